@@ -1,0 +1,379 @@
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use super::shaders::Shader;
+use crate::error::{Error, Result};
+
+/// Kernel variants are chosen per adapter class, by measurement (see `mechknow bench`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum AdapterClass {
+    /// A CPU rasteriser such as lavapipe or llvmpipe: SIMD lanes along x,
+    /// expensive barriers, so register-blocked kernels without workgroup memory win.
+    Software,
+    /// A real GPU: workgroup tiling and many invocations win.
+    Hardware,
+}
+
+/// What the user asked for; `Default` means "best available".
+#[derive(Debug, Clone, Default)]
+pub struct AdapterChoice {
+    /// Case-insensitive substring of the adapter name (`--adapter`, `MECHKNOW_ADAPTER`).
+    pub name: Option<String>,
+    /// Force a kernel class instead of deriving it from the device type (`MECHKNOW_KERNELS=software|hardware`).
+    pub class: Option<AdapterClass>,
+}
+
+impl AdapterChoice {
+    /// Reads `MECHKNOW_ADAPTER` (or wgpu's `WGPU_ADAPTER_NAME`) and `MECHKNOW_KERNELS`.
+    pub fn from_env() -> Self {
+        let name = std::env::var("MECHKNOW_ADAPTER")
+            .or_else(|_| std::env::var("WGPU_ADAPTER_NAME"))
+            .ok()
+            .filter(|s| !s.is_empty());
+        let class = match std::env::var("MECHKNOW_KERNELS").ok().as_deref() {
+            Some("software") => Some(AdapterClass::Software),
+            Some("hardware") => Some(AdapterClass::Hardware),
+            _ => None,
+        };
+        AdapterChoice { name, class }
+    }
+}
+
+/// The facts about the open adapter that commands print and benches record.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GpuInfo {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    pub driver: String,
+    pub class: AdapterClass,
+    pub subgroups: bool,
+    pub subgroup_size: u32,
+    pub timestamps: bool,
+    pub max_storage_binding_bytes: u64,
+}
+
+impl std::fmt::Display for GpuInfo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} ({}, {}, {} kernels{})",
+            self.name,
+            self.backend,
+            self.device_type,
+            match self.class {
+                AdapterClass::Software => "software",
+                AdapterClass::Hardware => "hardware",
+            },
+            if self.driver.is_empty() {
+                String::new()
+            } else {
+                format!(", driver {}", self.driver)
+            }
+        )
+    }
+}
+
+#[derive(Hash, PartialEq, Eq, Clone)]
+struct PipelineKey {
+    shader: &'static str,
+    entry: String,
+    constants: Vec<(String, u64)>,
+}
+
+/// One device and queue for the whole process; pipelines are built once and cached.
+pub struct Gpu {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: GpuInfo,
+    pub limits: wgpu::Limits,
+    pub features: wgpu::Features,
+    modules: Mutex<HashMap<&'static str, Arc<wgpu::ShaderModule>>>,
+    pipelines: Mutex<HashMap<PipelineKey, Arc<wgpu::ComputePipeline>>>,
+    /// wgpu reports validation errors through a callback; we keep the first
+    /// one and turn it into an `Error` at the next synchronisation point.
+    device_error: Arc<Mutex<Option<String>>>,
+    bounds_checks: bool,
+}
+
+/// The limits every kernel of this crate stays within; checked once at startup.
+const NEEDED_STORAGE_BUFFERS: u32 = 8;
+const NEEDED_INVOCATIONS: u32 = 256;
+const NEEDED_WORKGROUP_STORAGE: u32 = 16 * 1024;
+
+fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
+    let ty = match info.device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    };
+    // Vulkan compute on lavapipe beats GL compute on llvmpipe; prefer native APIs.
+    let backend = match info.backend {
+        wgpu::Backend::Vulkan | wgpu::Backend::Metal | wgpu::Backend::Dx12 => 0,
+        wgpu::Backend::Gl => 1,
+        _ => 2,
+    };
+    (ty, backend)
+}
+
+fn describe(info: &wgpu::AdapterInfo) -> String {
+    format!("{} ({:?}, {:?})", info.name, info.backend, info.device_type)
+}
+
+impl Gpu {
+    /// Opens the best adapter: hardware first, then software (lavapipe, then
+    /// llvmpipe on GL). `WGPU_BACKEND` restricts the backends, `choice.name` the adapter.
+    pub fn new(choice: &AdapterChoice) -> Result<Gpu> {
+        let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = backends;
+        desc.flags = wgpu::InstanceFlags::from_env_or_default();
+        let instance = wgpu::Instance::new(desc);
+        let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        if adapters.is_empty() {
+            return Err(Error::NoAdapter {
+                reason: format!("no adapter on backends {backends:?}"),
+                tried: "Vulkan, GL (EGL), Metal, DX12 as enabled by WGPU_BACKEND".into(),
+            });
+        }
+        adapters.sort_by_key(|a| rank(&a.get_info()));
+        let tried: Vec<String> = adapters.iter().map(|a| describe(&a.get_info())).collect();
+        let candidates: Vec<wgpu::Adapter> = match &choice.name {
+            Some(name) => {
+                let needle = name.to_lowercase();
+                let hits: Vec<_> = adapters
+                    .into_iter()
+                    .filter(|a| a.get_info().name.to_lowercase().contains(&needle))
+                    .collect();
+                if hits.is_empty() {
+                    return Err(Error::NoAdapter {
+                        reason: format!("no adapter name contains '{name}'"),
+                        tried: tried.join("; "),
+                    });
+                }
+                hits
+            }
+            None => adapters,
+        };
+        let mut failures = Vec::new();
+        for adapter in candidates {
+            match Self::open(adapter, choice) {
+                Ok(gpu) => return Ok(gpu),
+                Err(e) => failures.push(e.to_string()),
+            }
+        }
+        Err(Error::NoAdapter {
+            reason: failures.join("; "),
+            tried: tried.join("; "),
+        })
+    }
+
+    fn open(adapter: wgpu::Adapter, choice: &AdapterChoice) -> Result<Gpu> {
+        let info = adapter.get_info();
+        let limits = adapter.limits();
+        let name = describe(&info);
+        let check = |limit: &'static str, have: u64, need: u64| {
+            if have < need {
+                Err(Error::LimitTooSmall {
+                    adapter: name.clone(),
+                    limit,
+                    have,
+                    need,
+                })
+            } else {
+                Ok(())
+            }
+        };
+        check(
+            "max_storage_buffers_per_shader_stage",
+            limits.max_storage_buffers_per_shader_stage as u64,
+            NEEDED_STORAGE_BUFFERS as u64,
+        )?;
+        check(
+            "max_compute_invocations_per_workgroup",
+            limits.max_compute_invocations_per_workgroup as u64,
+            NEEDED_INVOCATIONS as u64,
+        )?;
+        check(
+            "max_compute_workgroup_size_x",
+            limits.max_compute_workgroup_size_x as u64,
+            NEEDED_INVOCATIONS as u64,
+        )?;
+        check(
+            "max_compute_workgroup_storage_size",
+            limits.max_compute_workgroup_storage_size as u64,
+            NEEDED_WORKGROUP_STORAGE as u64,
+        )?;
+
+        let wanted = wgpu::Features::SUBGROUP | wgpu::Features::TIMESTAMP_QUERY;
+        let features = adapter.features() & wanted;
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("mechknow"),
+            required_features: features,
+            // Ask for everything the adapter offers: big point clouds need big bindings.
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|e| Error::Device(format!("{name}: request_device failed: {e}")))?;
+
+        let device_error = Arc::new(Mutex::new(None::<String>));
+        let sink = device_error.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let mut slot = sink.lock().unwrap_or_else(|p| p.into_inner());
+            if slot.is_none() {
+                *slot = Some(e.to_string());
+            }
+        }));
+
+        let software = info.device_type == wgpu::DeviceType::Cpu
+            || info.name.to_lowercase().contains("llvmpipe")
+            || info.name.to_lowercase().contains("lavapipe")
+            || info.name.to_lowercase().contains("swiftshader");
+        let class = choice.class.unwrap_or(if software {
+            AdapterClass::Software
+        } else {
+            AdapterClass::Hardware
+        });
+        let subgroups = features.contains(wgpu::Features::SUBGROUP)
+            && info.subgroup_min_size == info.subgroup_max_size
+            && info.subgroup_min_size >= 4;
+        let gpu_info = GpuInfo {
+            name: info.name.clone(),
+            backend: format!("{:?}", info.backend),
+            device_type: format!("{:?}", info.device_type),
+            driver: info.driver_info.clone(),
+            class,
+            subgroups,
+            subgroup_size: if subgroups { info.subgroup_min_size } else { 0 },
+            timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
+            max_storage_binding_bytes: limits.max_storage_buffer_binding_size as u64,
+        };
+        Ok(Gpu {
+            device,
+            queue,
+            info: gpu_info,
+            limits,
+            features,
+            modules: Mutex::new(HashMap::new()),
+            pipelines: Mutex::new(HashMap::new()),
+            device_error,
+            bounds_checks: std::env::var("MECHKNOW_SHADER_CHECKS").is_ok_and(|v| v == "1"),
+        })
+    }
+
+    /// The GPU of this process, from the environment (`WGPU_BACKEND`,
+    /// `MECHKNOW_ADAPTER`, `MECHKNOW_KERNELS`).
+    pub fn from_env() -> Result<Gpu> {
+        Gpu::new(&AdapterChoice::from_env())
+    }
+
+    pub fn class(&self) -> AdapterClass {
+        self.info.class
+    }
+
+    fn module(&self, shader: &Shader) -> Arc<wgpu::ShaderModule> {
+        let mut modules = self.modules.lock().unwrap_or_else(|p| p.into_inner());
+        modules
+            .entry(shader.name)
+            .or_insert_with(|| {
+                let desc = wgpu::ShaderModuleDescriptor {
+                    label: Some(shader.name),
+                    source: wgpu::ShaderSource::Wgsl(shader.source.into()),
+                };
+                let module = if self.bounds_checks {
+                    self.device.create_shader_module(desc)
+                } else {
+                    // SAFETY: every kernel's indexing is exercised against its
+                    // CPU twin in the test suite (also with MECHKNOW_SHADER_CHECKS=1),
+                    // and launch code validates shapes before dispatch.
+                    unsafe {
+                        self.device
+                            .create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
+                    }
+                };
+                Arc::new(module)
+            })
+            .clone()
+    }
+
+    /// The compute pipeline for `shader`'s `entry` with pipeline-overridable
+    /// `constants`, built on first use and cached for the process.
+    pub fn pipeline(
+        &self,
+        shader: &Shader,
+        entry: &str,
+        constants: &[(&str, f64)],
+    ) -> Result<Arc<wgpu::ComputePipeline>> {
+        if shader.needs_subgroups && !self.info.subgroups {
+            return Err(Error::Invalid(format!(
+                "shader {} needs subgroup operations, which adapter '{}' lacks",
+                shader.name, self.info.name
+            )));
+        }
+        let key = PipelineKey {
+            shader: shader.name,
+            entry: entry.to_string(),
+            constants: constants
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_bits()))
+                .collect(),
+        };
+        if let Some(p) = self
+            .pipelines
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(&key)
+        {
+            return Ok(p.clone());
+        }
+        let module = self.module(shader);
+        self.check_device_error()
+            .map_err(|e| Error::Device(format!("compiling shader {}: {e}", shader.name)))?;
+        let pipeline = self
+            .device
+            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(entry),
+                layout: None,
+                module: &module,
+                entry_point: Some(entry),
+                compilation_options: wgpu::PipelineCompilationOptions {
+                    constants,
+                    // Our kernels initialise the workgroup memory they read.
+                    zero_initialize_workgroup_memory: false,
+                },
+                cache: None,
+            });
+        self.check_device_error()?;
+        let pipeline = Arc::new(pipeline);
+        self.pipelines
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(key, pipeline.clone());
+        Ok(pipeline)
+    }
+
+    /// Returns (and clears) the first device error wgpu reported since the last check.
+    pub fn check_device_error(&self) -> Result<()> {
+        match self
+            .device_error
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take()
+        {
+            Some(e) => Err(Error::Device(e)),
+            None => Ok(()),
+        }
+    }
+
+    /// Blocks until all submitted work is done.
+    pub fn wait(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::Device(format!("poll failed: {e}")))?;
+        self.check_device_error()
+    }
+}

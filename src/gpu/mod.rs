@@ -1,0 +1,12 @@
+//! Headless GPU runtime: adapter selection, typed tensors, a pipeline cache,
+//! command recording and optional timestamp timing.
+
+mod context;
+pub mod shaders;
+mod stream;
+mod tensor;
+
+pub use context::{AdapterClass, AdapterChoice, Gpu, GpuInfo};
+pub use shaders::Shader;
+pub use stream::{grid_1d, Binding, Stream, Timing};
+pub use tensor::{DType, Tensor};

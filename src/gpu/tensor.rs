@@ -1,0 +1,204 @@
+use std::sync::Arc;
+
+use wgpu::util::DeviceExt;
+
+use super::Gpu;
+use crate::error::{Error, Result};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DType {
+    F32,
+    U32,
+}
+
+impl DType {
+    pub fn size(self) -> usize {
+        4
+    }
+}
+
+/// A GPU buffer with a shape and element type. Cloning shares the buffer.
+#[derive(Clone, Debug)]
+pub struct Tensor {
+    pub buffer: Arc<wgpu::Buffer>,
+    pub shape: Vec<usize>,
+    pub dtype: DType,
+    pub name: String,
+}
+
+impl Tensor {
+    pub fn len(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn bytes(&self) -> u64 {
+        (self.len() * self.dtype.size()) as u64
+    }
+
+    /// `Err` unless the tensor has exactly `shape` and `dtype`.
+    pub fn expect(&self, op: &'static str, shape: &[usize], dtype: DType) -> Result<()> {
+        if self.shape != shape || self.dtype != dtype {
+            return Err(crate::error::shape_error(
+                op,
+                format!(
+                    "tensor '{}' is {:?} {:?}, expected {:?} {:?}",
+                    self.name, self.dtype, self.shape, dtype, shape
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// `Err` unless the tensor has rank `rank` and `dtype`; returns the shape.
+    pub fn dims<const R: usize>(&self, op: &'static str, dtype: DType) -> Result<[usize; R]> {
+        if self.shape.len() != R || self.dtype != dtype {
+            return Err(crate::error::shape_error(
+                op,
+                format!(
+                    "tensor '{}' is {:?} {:?}, expected a rank-{R} {:?} tensor",
+                    self.name, self.dtype, self.shape, dtype
+                ),
+            ));
+        }
+        let mut out = [0usize; R];
+        out.copy_from_slice(&self.shape);
+        Ok(out)
+    }
+}
+
+const STORAGE_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
+    .union(wgpu::BufferUsages::COPY_SRC)
+    .union(wgpu::BufferUsages::COPY_DST);
+
+impl Gpu {
+    fn check_size(&self, name: &str, bytes: u64) -> Result<()> {
+        let limit = (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size);
+        if bytes > limit {
+            return Err(Error::BufferTooLarge {
+                name: name.to_string(),
+                bytes,
+                limit,
+                adapter: self.info.name.clone(),
+            });
+        }
+        Ok(())
+    }
+
+    fn tensor_from_bytes(&self, name: &str, bytes: &[u8], shape: &[usize], dtype: DType) -> Result<Tensor> {
+        let len: usize = shape.iter().product();
+        if len * dtype.size() != bytes.len() {
+            return Err(crate::error::shape_error(
+                "upload",
+                format!("tensor '{name}': shape {shape:?} needs {len} elements, got {}", bytes.len() / 4),
+            ));
+        }
+        self.check_size(name, bytes.len() as u64)?;
+        // Zero-sized bindings are invalid; keep one element of padding.
+        let padded;
+        let contents = if bytes.is_empty() {
+            padded = [0u8; 4];
+            &padded[..]
+        } else {
+            bytes
+        };
+        let buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some(name),
+            contents,
+            usage: STORAGE_USAGE,
+        });
+        Ok(Tensor {
+            buffer: Arc::new(buffer),
+            shape: shape.to_vec(),
+            dtype,
+            name: name.to_string(),
+        })
+    }
+
+    pub fn upload_f32(&self, name: &str, data: &[f32], shape: &[usize]) -> Result<Tensor> {
+        self.tensor_from_bytes(name, bytemuck::cast_slice(data), shape, DType::F32)
+    }
+
+    pub fn upload_u32(&self, name: &str, data: &[u32], shape: &[usize]) -> Result<Tensor> {
+        self.tensor_from_bytes(name, bytemuck::cast_slice(data), shape, DType::U32)
+    }
+
+    /// A zero-filled tensor (wgpu zero-initialises new buffers).
+    pub fn zeros(&self, name: &str, shape: &[usize], dtype: DType) -> Result<Tensor> {
+        let len: usize = shape.iter().product();
+        let bytes = (len.max(1) * dtype.size()) as u64;
+        self.check_size(name, bytes)?;
+        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(name),
+            size: bytes,
+            usage: STORAGE_USAGE,
+            mapped_at_creation: false,
+        });
+        Ok(Tensor {
+            buffer: Arc::new(buffer),
+            shape: shape.to_vec(),
+            dtype,
+            name: name.to_string(),
+        })
+    }
+
+    /// Overwrites a tensor's contents from the host.
+    pub fn write_f32(&self, tensor: &Tensor, data: &[f32]) -> Result<()> {
+        if tensor.dtype != DType::F32 || data.len() != tensor.len() {
+            return Err(crate::error::shape_error(
+                "write",
+                format!("tensor '{}' {:?} {:?} cannot take {} f32", tensor.name, tensor.dtype, tensor.shape, data.len()),
+            ));
+        }
+        self.queue.write_buffer(&tensor.buffer, 0, bytemuck::cast_slice(data));
+        Ok(())
+    }
+
+    fn read_bytes(&self, tensor: &Tensor) -> Result<Vec<u8>> {
+        let size = tensor.bytes();
+        if size == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("readback"),
+            size,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let mut encoder = self.device.create_command_encoder(&Default::default());
+        encoder.copy_buffer_to_buffer(&tensor.buffer, 0, &staging, 0, size);
+        self.queue.submit([encoder.finish()]);
+        let slice = staging.slice(..);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.wait()?;
+        rx.recv()
+            .map_err(|_| Error::Device("readback callback never ran".into()))?
+            .map_err(|e| Error::Device(format!("mapping '{}' for readback failed: {e}", tensor.name)))?;
+        let data = slice
+            .get_mapped_range()
+            .map_err(|e| Error::Device(format!("reading back '{}': {e}", tensor.name)))?
+            .to_vec();
+        staging.unmap();
+        Ok(data)
+    }
+
+    pub fn read_f32(&self, tensor: &Tensor) -> Result<Vec<f32>> {
+        if tensor.dtype != DType::F32 {
+            return Err(crate::error::shape_error("read", format!("tensor '{}' is not f32", tensor.name)));
+        }
+        Ok(bytemuck::pod_collect_to_vec(&self.read_bytes(tensor)?))
+    }
+
+    pub fn read_u32(&self, tensor: &Tensor) -> Result<Vec<u32>> {
+        if tensor.dtype != DType::U32 {
+            return Err(crate::error::shape_error("read", format!("tensor '{}' is not u32", tensor.name)));
+        }
+        Ok(bytemuck::pod_collect_to_vec(&self.read_bytes(tensor)?))
+    }
+}

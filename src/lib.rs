@@ -1,0 +1,11 @@
+//! mechknow: mechanical knowledge from 3D point clouds.
+//!
+//! The PointNet++ operators run as WGSL compute shaders on wgpu (`gpu`, `ops`);
+//! every kernel has a plain-Rust CPU twin in the same file for testing.
+
+pub mod error;
+pub mod gpu;
+pub mod io;
+pub mod ops;
+
+pub use error::{Error, Result};

@@ -1,0 +1,90 @@
+//! Shared test helpers: one GPU per test binary, seeded data.
+#![allow(dead_code)]
+
+use std::sync::OnceLock;
+
+use mechknow::gpu::Gpu;
+
+/// The process-wide GPU (software adapter in CI). Tests share it, as the
+/// CLI does, so pipelines are compiled once per test binary.
+pub fn gpu() -> &'static Gpu {
+    static GPU: OnceLock<Gpu> = OnceLock::new();
+    GPU.get_or_init(|| {
+        let gpu = Gpu::from_env().unwrap_or_else(|e| panic!("tests need an adapter: {e}"));
+        eprintln!("adapter: {}", gpu.info);
+        gpu
+    })
+}
+
+/// xorshift-based deterministic floats in [lo, hi).
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+    pub fn next_u32(&mut self) -> u32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 32) as u32
+    }
+    pub fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * (self.next_u32() as f32 / 4294967296.0)
+    }
+    pub fn vec(&mut self, len: usize, lo: f32, hi: f32) -> Vec<f32> {
+        (0..len).map(|_| self.uniform(lo, hi)).collect()
+    }
+}
+
+/// Asserts |a - b| <= rel * max(|a|, |b|, floor) elementwise, naming the first bad index.
+pub fn assert_close(what: &str, gpu: &[f32], cpu: &[f32], rel: f32, floor: f32) {
+    assert_eq!(gpu.len(), cpu.len(), "{what}: length");
+    for (i, (&a, &b)) in gpu.iter().zip(cpu).enumerate() {
+        let scale = a.abs().max(b.abs()).max(floor);
+        assert!(
+            (a - b).abs() <= rel * scale,
+            "{what}[{i}]: gpu {a} vs cpu {b} (rel tol {rel}, floor {floor})"
+        );
+    }
+}
+
+/// Central finite differences of a scalar function `loss` at `x`, compared with
+/// `analytic` (the backward kernel's gradient). Perturbs at most `max_checks`
+/// coordinates (spread over the vector), in f64 around f32 inputs.
+/// Passes when |numeric - analytic| <= atol + rtol * |numeric| everywhere.
+pub fn finite_difference_check(
+    what: &str,
+    x: &[f32],
+    analytic: &[f32],
+    loss: impl Fn(&[f32]) -> f64,
+    eps: f32,
+    atol: f64,
+    rtol: f64,
+    max_checks: usize,
+) {
+    assert_eq!(x.len(), analytic.len(), "{what}: gradient length");
+    let step = (x.len() / max_checks.max(1)).max(1);
+    let mut probe = x.to_vec();
+    let mut checked = 0;
+    let mut nonzero = 0;
+    for i in (0..x.len()).step_by(step) {
+        probe[i] = x[i] + eps;
+        let up = loss(&probe);
+        probe[i] = x[i] - eps;
+        let down = loss(&probe);
+        probe[i] = x[i];
+        let numeric = (up - down) / (2.0 * eps as f64);
+        let a = analytic[i] as f64;
+        assert!(
+            (numeric - a).abs() <= atol + rtol * numeric.abs(),
+            "{what}: d/dx[{i}] numeric {numeric} vs analytic {a}"
+        );
+        checked += 1;
+        if a.abs() > 1e-6 {
+            nonzero += 1;
+        }
+    }
+    assert!(checked > 0, "{what}: nothing checked");
+    assert!(nonzero > 0, "{what}: every checked gradient is zero, the check proves nothing");
+}
