@@ -1,0 +1,39 @@
+// Inverted dropout with a counter-based mask: element i of a call with `seed`
+// is kept iff hash(seed, i) >= threshold, hash(seed, i) = pcg(i ^ pcg(seed)),
+// threshold = floor(rate * 2^32); kept elements are scaled by 1 / (1 - rate).
+// The backward pass is the same kernel on the gradient: the mask is regenerated,
+// never stored. The CPU twin (ops::dropout::cpu) reproduces it bit for bit.
+
+struct Params {
+    len: u32,
+    seed_key: u32,  // pcg(seed), hashed once on the host
+    threshold: u32,
+    scale: f32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+
+const WG: u32 = 64u;
+
+// PCG-RXS-M-XS hash (Jarzynski & Olano 2020, "Hash Functions for GPU Rendering").
+fn pcg(v: u32) -> u32 {
+    let state = v * 747796405u + 2891336453u;
+    let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+    return (word >> 22u) ^ word;
+}
+
+@compute @workgroup_size(WG)
+fn dropout(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let i = (wid.y * nwg.x + wid.x) * WG + lid;
+    if (i >= params.len) {
+        return;
+    }
+    let keep = pcg(i ^ params.seed_key) >= params.threshold;
+    y[i] = select(0.0, x[i] * params.scale, keep);
+}

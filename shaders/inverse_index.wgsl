@@ -1,0 +1,267 @@
+// Inverse index (CSR per batch) of idx [B, E] over M targets, and the gather
+// that uses it for deterministic backward passes (no float atomics).
+//
+// build: count (atomicAdd) -> exclusive scan per batch -> fill (atomicAdd
+// cursors) -> sort each bucket ascending, so the result does not depend on
+// the order the atomics happened in. Indices >= M are ignored; every read of
+// offsets/entries is clamped, so inconsistent tensors cannot reach outside
+// their buffers.
+
+struct Params {
+    batch: u32,
+    e: u32,          // entries per batch
+    m: u32,          // targets
+    q: u32,          // gather_sum: columns of grad per batch
+    ctot: u32,       // gather_sum: channels of grad
+    c_off: u32,      // gather_sum: first channel read
+    channels: u32,   // gather_sum: channels written
+    blocks: u32,     // gather_sum: ceil(channels / CB)
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> idx: array<u32>;                 // [B, E]
+@group(0) @binding(2) var<storage, read_write> counts: array<atomic<u32>>; // [B, M]
+@group(0) @binding(3) var<storage, read_write> offsets: array<u32>;        // [B, M + 1]
+@group(0) @binding(4) var<storage, read_write> entries: array<u32>;        // [B, E]
+// gather_sum
+@group(0) @binding(5) var<storage, read> offsets_in: array<u32>;
+@group(0) @binding(6) var<storage, read> entries_in: array<u32>;
+@group(0) @binding(7) var<storage, read> grad: array<f32>;                 // [B, Ctot, Q]
+@group(0) @binding(8) var<storage, read> weights: array<f32>;              // [B, E]
+@group(0) @binding(9) var<storage, read_write> out: array<f32>;            // [B, channels, M]
+
+const WG: u32 = 64u;
+// Threads per batch of the workgroup scan.
+const SCAN_WG: u32 = 256u;
+// Bucket size up to which insertion sort beats heapsort.
+const SMALL_BUCKET: u32 = 32u;
+
+override EPC: u32 = 1u;        // gather_sum: entries per grad column (e / EPC)
+override WEIGHTED: bool = false;
+const CB: u32 = 4u;            // gather_sum: channels per invocation
+
+fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
+    return (wid.y * nwg.x + wid.x) * WG + lid;
+}
+
+@compute @workgroup_size(WG)
+fn count(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = linear_id(wid, nwg, lid);
+    if (id >= params.batch * params.e) {
+        return;
+    }
+    let t = idx[id];
+    if (t < params.m) {
+        atomicAdd(&counts[(id / params.e) * params.m + t], 1u);
+    }
+}
+
+// One invocation per batch, sequential over targets (software adapters: the
+// batches are the SIMD lanes, no barriers). Leaves counts = bucket starts,
+// the fill's cursors.
+@compute @workgroup_size(WG)
+fn scan_serial(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let b = linear_id(wid, nwg, lid);
+    if (b >= params.batch) {
+        return;
+    }
+    let m = params.m;
+    var sum = 0u;
+    for (var t = 0u; t < m; t++) {
+        let c = atomicLoad(&counts[b * m + t]);
+        offsets[b * (m + 1u) + t] = sum;
+        atomicStore(&counts[b * m + t], sum);
+        sum += c;
+    }
+    offsets[b * (m + 1u) + m] = sum;
+}
+
+var<workgroup> partial: array<u32, SCAN_WG>;
+
+// One workgroup per batch (hardware adapters): each thread scans a
+// contiguous chunk, the chunk totals are scanned in workgroup memory.
+@compute @workgroup_size(SCAN_WG)
+fn scan_workgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
+    let b = wid.x;
+    let m = params.m;
+    let chunk = (m + SCAN_WG - 1u) / SCAN_WG;
+    let lo = min(lid * chunk, m);
+    let hi = min(lo + chunk, m);
+    var sum = 0u;
+    for (var t = lo; t < hi; t++) {
+        sum += atomicLoad(&counts[b * m + t]);
+    }
+    partial[lid] = sum;
+    workgroupBarrier();
+    // Hillis-Steele inclusive scan of the chunk totals.
+    for (var stride = 1u; stride < SCAN_WG; stride *= 2u) {
+        var v = partial[lid];
+        if (lid >= stride) {
+            v += partial[lid - stride];
+        }
+        workgroupBarrier();
+        partial[lid] = v;
+        workgroupBarrier();
+    }
+    var run = partial[lid] - sum;
+    for (var t = lo; t < hi; t++) {
+        let c = atomicLoad(&counts[b * m + t]);
+        offsets[b * (m + 1u) + t] = run;
+        atomicStore(&counts[b * m + t], run);
+        run += c;
+    }
+    if (lid == SCAN_WG - 1u) {
+        offsets[b * (m + 1u) + m] = partial[lid];
+    }
+}
+
+@compute @workgroup_size(WG)
+fn fill(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = linear_id(wid, nwg, lid);
+    if (id >= params.batch * params.e) {
+        return;
+    }
+    let t = idx[id];
+    if (t < params.m) {
+        let b = id / params.e;
+        let pos = atomicAdd(&counts[b * params.m + t], 1u);
+        // Always true when idx did not change since count; guards the write anyway.
+        if (pos < min(offsets[b * (params.m + 1u) + t + 1u], params.e)) {
+            entries[b * params.e + pos] = id - b * params.e;
+        }
+    }
+}
+
+fn swap(i: u32, j: u32) {
+    let v = entries[i];
+    entries[i] = entries[j];
+    entries[j] = v;
+}
+
+// Max-heap sift-down of the heap at entries[base .. base + end].
+fn sift_down(base: u32, start: u32, end: u32) {
+    var root = start;
+    loop {
+        var child = 2u * root + 1u;
+        if (child >= end) {
+            break;
+        }
+        if (child + 1u < end && entries[base + child] < entries[base + child + 1u]) {
+            child += 1u;
+        }
+        if (entries[base + root] < entries[base + child]) {
+            swap(base + root, base + child);
+            root = child;
+        } else {
+            break;
+        }
+    }
+}
+
+// One invocation per bucket: insertion sort for small buckets, heapsort
+// (O(k log k), in place) for big ones such as a single coarse point that
+// every fine point refers to.
+@compute @workgroup_size(WG)
+fn sort_buckets(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = linear_id(wid, nwg, lid);
+    let m = params.m;
+    if (id >= params.batch * m) {
+        return;
+    }
+    let b = id / m;
+    let t = id - b * m;
+    let e = params.e;
+    let lo = min(offsets[b * (m + 1u) + t], e);
+    let hi = clamp(offsets[b * (m + 1u) + t + 1u], lo, e);
+    let base = b * e + lo;
+    let k = hi - lo;
+    if (k <= SMALL_BUCKET) {
+        for (var i = 1u; i < k; i++) {
+            let v = entries[base + i];
+            var j = i;
+            while (j > 0u && entries[base + j - 1u] > v) {
+                entries[base + j] = entries[base + j - 1u];
+                j--;
+            }
+            entries[base + j] = v;
+        }
+    } else {
+        for (var s = k / 2u; s > 0u; s--) {
+            sift_down(base, s - 1u, k);
+        }
+        for (var end = k - 1u; end > 0u; end--) {
+            swap(base, base + end);
+            sift_down(base, 0u, end);
+        }
+    }
+}
+
+// out[b, c, m] = sum over the bucket of m, ascending, of w(e) * grad[b, c_off + c, e / EPC].
+// One invocation per (batch, block of CB channels, target); lanes run along
+// the targets, so the writes are contiguous.
+@compute @workgroup_size(WG)
+fn gather_sum(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = linear_id(wid, nwg, lid);
+    let m = params.m;
+    if (id >= params.batch * params.blocks * m) {
+        return;
+    }
+    let t = id % m;
+    let rest = id / m;
+    let blk = rest % params.blocks;
+    let b = rest / params.blocks;
+    let e = params.e;
+    let q = params.q;
+    let lo = min(offsets_in[b * (m + 1u) + t], e);
+    let hi = clamp(offsets_in[b * (m + 1u) + t + 1u], lo, e);
+    let c0 = blk * CB;
+    let last = params.channels - 1u;
+    // Rows of the CB channels; past the last channel they repeat it (never written).
+    let row = b * params.ctot + params.c_off;
+    let r0 = (row + min(c0, last)) * q;
+    let r1 = (row + min(c0 + 1u, last)) * q;
+    let r2 = (row + min(c0 + 2u, last)) * q;
+    let r3 = (row + min(c0 + 3u, last)) * q;
+    var acc = vec4<f32>(0.0);
+    for (var p = lo; p < hi; p++) {
+        let en = min(entries_in[b * e + p], e - 1u);
+        let col = en / EPC;
+        let g = vec4<f32>(grad[r0 + col], grad[r1 + col], grad[r2 + col], grad[r3 + col]);
+        if (WEIGHTED) {
+            acc += weights[b * e + en] * g;
+        } else {
+            acc += g;
+        }
+    }
+    let o = (b * params.channels + c0) * m + t;
+    out[o] = acc.x;
+    if (c0 + 1u <= last) {
+        out[o + m] = acc.y;
+    }
+    if (c0 + 2u <= last) {
+        out[o + 2u * m] = acc.z;
+    }
+    if (c0 + 3u <= last) {
+        out[o + 3u * m] = acc.w;
+    }
+}

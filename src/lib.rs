@@ -3,6 +3,7 @@
 //! The PointNet++ operators run as WGSL compute shaders on wgpu (`gpu`, `ops`);
 //! every kernel has a plain-Rust CPU twin in the same file for testing.
 
+pub mod commands;
 pub mod error;
 pub mod gpu;
 pub mod io;

@@ -65,3 +65,19 @@ fn adapter_class_is_reported() {
         assert_eq!(info.class, AdapterClass::Software);
     }
 }
+
+#[test]
+fn fps_large_clouds_use_the_global_path_and_still_match() {
+    // 5000 points exceed the per-lane register arrays (512 x 8) of the private variant.
+    let (b, n, npoint) = (1, 5000, 40);
+    let xyz = Rng::new(2).vec(b * n * 3, -1.0, 1.0);
+    let want = fps::cpu::farthest_point_sampling(&xyz, b, n, npoint);
+    let g = gpu();
+    let t = g.upload_f32("xyz", &xyz, &[b, n, 3]).unwrap();
+    for variant in variants() {
+        let mut s = Stream::new(g);
+        let idx = fps::farthest_point_sampling_with(&mut s, &t, npoint, variant).unwrap();
+        s.submit().unwrap();
+        assert_eq!(g.read_u32(&idx).unwrap(), want, "{variant:?}");
+    }
+}

@@ -21,6 +21,8 @@ pub struct AdapterChoice {
     pub name: Option<String>,
     /// Force a kernel class instead of deriving it from the device type (`MECHKNOW_KERNELS=software|hardware`).
     pub class: Option<AdapterClass>,
+    /// Backends to consider (`--backend`); `None` means `WGPU_BACKEND` or all.
+    pub backends: Option<wgpu::Backends>,
 }
 
 impl AdapterChoice {
@@ -35,7 +37,11 @@ impl AdapterChoice {
             Some("hardware") => Some(AdapterClass::Hardware),
             _ => None,
         };
-        AdapterChoice { name, class }
+        AdapterChoice {
+            name,
+            class,
+            backends: None,
+        }
     }
 }
 
@@ -118,6 +124,39 @@ fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
     (ty, backend)
 }
 
+/// `Err` naming the first limit of `limits` too small for our kernels.
+fn check_limits(adapter: &str, limits: &wgpu::Limits) -> Result<()> {
+    let needs: [(&'static str, u32, u32); 4] = [
+        (
+            "max_storage_buffers_per_shader_stage",
+            limits.max_storage_buffers_per_shader_stage,
+            NEEDED_STORAGE_BUFFERS,
+        ),
+        (
+            "max_compute_invocations_per_workgroup",
+            limits.max_compute_invocations_per_workgroup,
+            NEEDED_INVOCATIONS,
+        ),
+        ("max_compute_workgroup_size_x", limits.max_compute_workgroup_size_x, NEEDED_INVOCATIONS),
+        (
+            "max_compute_workgroup_storage_size",
+            limits.max_compute_workgroup_storage_size,
+            NEEDED_WORKGROUP_STORAGE,
+        ),
+    ];
+    for (limit, have, need) in needs {
+        if have < need {
+            return Err(Error::LimitTooSmall {
+                adapter: adapter.to_string(),
+                limit,
+                have: have as u64,
+                need: need as u64,
+            });
+        }
+    }
+    Ok(())
+}
+
 fn describe(info: &wgpu::AdapterInfo) -> String {
     format!("{} ({:?}, {:?})", info.name, info.backend, info.device_type)
 }
@@ -126,7 +165,10 @@ impl Gpu {
     /// Opens the best adapter: hardware first, then software (lavapipe, then
     /// llvmpipe on GL). `WGPU_BACKEND` restricts the backends, `choice.name` the adapter.
     pub fn new(choice: &AdapterChoice) -> Result<Gpu> {
-        let backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
+        let backends = choice
+            .backends
+            .or_else(wgpu::Backends::from_env)
+            .unwrap_or(wgpu::Backends::all());
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
         desc.backends = backends;
         desc.flags = wgpu::InstanceFlags::from_env_or_default();
@@ -174,38 +216,7 @@ impl Gpu {
         let info = adapter.get_info();
         let limits = adapter.limits();
         let name = describe(&info);
-        let check = |limit: &'static str, have: u64, need: u64| {
-            if have < need {
-                Err(Error::LimitTooSmall {
-                    adapter: name.clone(),
-                    limit,
-                    have,
-                    need,
-                })
-            } else {
-                Ok(())
-            }
-        };
-        check(
-            "max_storage_buffers_per_shader_stage",
-            limits.max_storage_buffers_per_shader_stage as u64,
-            NEEDED_STORAGE_BUFFERS as u64,
-        )?;
-        check(
-            "max_compute_invocations_per_workgroup",
-            limits.max_compute_invocations_per_workgroup as u64,
-            NEEDED_INVOCATIONS as u64,
-        )?;
-        check(
-            "max_compute_workgroup_size_x",
-            limits.max_compute_workgroup_size_x as u64,
-            NEEDED_INVOCATIONS as u64,
-        )?;
-        check(
-            "max_compute_workgroup_storage_size",
-            limits.max_compute_workgroup_storage_size as u64,
-            NEEDED_WORKGROUP_STORAGE as u64,
-        )?;
+        check_limits(&name, &limits)?;
 
         let wanted = wgpu::Features::SUBGROUP | wgpu::Features::TIMESTAMP_QUERY;
         let features = adapter.features() & wanted;
@@ -269,6 +280,19 @@ impl Gpu {
     /// `MECHKNOW_ADAPTER`, `MECHKNOW_KERNELS`).
     pub fn from_env() -> Result<Gpu> {
         Gpu::new(&AdapterChoice::from_env())
+    }
+
+    /// Every adapter wgpu can see on `backends`, best first, as "name (backend, type)".
+    pub fn list_adapters(backends: Option<wgpu::Backends>) -> Vec<String> {
+        let backends = backends
+            .or_else(wgpu::Backends::from_env)
+            .unwrap_or(wgpu::Backends::all());
+        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+        desc.backends = backends;
+        let instance = wgpu::Instance::new(desc);
+        let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        adapters.sort_by_key(|a| rank(&a.get_info()));
+        adapters.iter().map(|a| describe(&a.get_info())).collect()
     }
 
     pub fn class(&self) -> AdapterClass {
@@ -375,5 +399,18 @@ impl Gpu {
             .poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| Error::Device(format!("poll failed: {e}")))?;
         self.check_device_error()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_limits_name_the_failing_limit() {
+        let err = check_limits("tiny", &wgpu::Limits::downlevel_webgl2_defaults()).unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains("max_storage_buffers_per_shader_stage") && text.contains("tiny"), "{text}");
+        check_limits("webgpu", &wgpu::Limits::default()).unwrap();
     }
 }

@@ -1,1 +1,109 @@
-//! (in progress)
+//! Adam optimiser step as a kernel; the host passes the step number and learning rate.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{shape_error, Result};
+use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamConfig {
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+}
+
+impl Default for AdamConfig {
+    /// The paper trains with TensorFlow's defaults (beta1 0.9, beta2 0.999, eps 1e-8).
+    fn default() -> Self {
+        AdamConfig {
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    len: u32,
+    step: u32,
+    _pad: [u32; 2],
+    lr: f32,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    correction1: f32,
+    correction2: f32,
+}
+
+/// Bias corrections 1 - beta^step in f64 (f32 powers lose digits after ~10^4 steps).
+fn corrections(config: &AdamConfig, step: u32) -> (f32, f32) {
+    (
+        (1.0 - (config.beta1 as f64).powi(step as i32)) as f32,
+        (1.0 - (config.beta2 as f64).powi(step as i32)) as f32,
+    )
+}
+
+/// One in-place Adam update of `param` with `grad`; `step` counts from 1.
+pub fn adam_step(
+    stream: &mut Stream,
+    param: &Tensor,
+    grad: &Tensor,
+    moment1: &Tensor,
+    moment2: &Tensor,
+    step: u32,
+    lr: f32,
+    config: &AdamConfig,
+) -> Result<()> {
+    const OP: &str = "adam";
+    for t in [grad, moment1, moment2] {
+        t.expect(OP, &param.shape, DType::F32)?;
+    }
+    if param.dtype != DType::F32 {
+        return Err(shape_error(OP, format!("parameter '{}' is not f32", param.name)));
+    }
+    if step == 0 {
+        return Err(shape_error(OP, "step counts from 1"));
+    }
+    if !(lr.is_finite() && lr >= 0.0) {
+        return Err(shape_error(OP, format!("learning rate {lr} must be finite and >= 0")));
+    }
+    let (correction1, correction2) = corrections(config, step);
+    let params = Params {
+        len: param.len() as u32,
+        step,
+        _pad: [0; 2],
+        lr,
+        beta1: config.beta1,
+        beta2: config.beta2,
+        eps: config.eps,
+        correction1,
+        correction2,
+    };
+    let gpu = stream.gpu();
+    stream.dispatch(
+        OP,
+        gpu.pipeline(&shaders::ADAM, OP, &[])?,
+        bytemuck::bytes_of(&params),
+        &[(1, param), (2, grad), (3, moment1), (4, moment2)],
+        grid_1d(param.len(), 64),
+    )
+}
+
+pub mod cpu {
+    use super::AdamConfig;
+
+    /// CPU twin of the Adam kernel, same f32 arithmetic.
+    pub fn adam_step(param: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32], step: u32, lr: f32, config: &AdamConfig) {
+        let (c1, c2) = super::corrections(config, step);
+        for i in 0..param.len() {
+            let g = grad[i];
+            m[i] = config.beta1 * m[i] + (1.0 - config.beta1) * g;
+            v[i] = config.beta2 * v[i] + (1.0 - config.beta2) * g * g;
+            let m_hat = m[i] / c1;
+            let v_hat = v[i] / c2;
+            param[i] -= lr * m_hat / (v_hat.sqrt() + config.eps);
+        }
+    }
+}

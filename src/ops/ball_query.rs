@@ -1,1 +1,125 @@
-//! (in progress)
+//! Ball query: `xyz [B, N, 3]`, `centers [B, S, 3]` -> `[B, S, nsample]` u32 indices.
+//!
+//! Per centre: the first `nsample` points in index order with squared distance
+//! `< radius^2` (strict), remaining slots padded with the first one found; if
+//! the ball is empty, every slot holds the nearest point (ties: lowest index).
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{shape_error, Result};
+use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    batch: u32,
+    n: u32,
+    s: u32,
+    nsample: u32,
+    r2: f32,
+    _pad: [u32; 3],
+}
+
+const WG: u32 = 64;
+
+/// Checks shapes and parameters; returns `(B, N, S)`.
+pub fn validate(op: &'static str, xyz: &Tensor, centers: &Tensor, radius: f32, nsample: usize) -> Result<(usize, usize, usize)> {
+    let [b, n, three] = xyz.dims::<3>(op, DType::F32)?;
+    if three != 3 {
+        return Err(shape_error(op, format!("points must be [B, N, 3], got {:?}", xyz.shape)));
+    }
+    let [bc, s, three] = centers.dims::<3>(op, DType::F32)?;
+    if three != 3 || bc != b {
+        return Err(shape_error(
+            op,
+            format!("centers must be [B = {b}, S, 3] like the points {:?}, got {:?}", xyz.shape, centers.shape),
+        ));
+    }
+    if b == 0 || n == 0 || s == 0 {
+        return Err(shape_error(
+            op,
+            format!("empty input: points {:?}, centers {:?}", xyz.shape, centers.shape),
+        ));
+    }
+    if nsample == 0 {
+        return Err(shape_error(op, "nsample = 0: need at least one neighbour per centre"));
+    }
+    if !(radius.is_finite() && radius > 0.0) {
+        return Err(shape_error(op, format!("radius = {radius} must be finite and > 0")));
+    }
+    // Indices are u32 and the kernel's linear ids too.
+    if n > u32::MAX as usize || b * s * nsample > u32::MAX as usize {
+        return Err(shape_error(op, format!("{b} x {s} x {nsample} output is too large for u32 indexing")));
+    }
+    Ok((b, n, s))
+}
+
+/// Records the ball query; returns `[B, S, nsample]` u32 indices into each cloud.
+pub fn ball_query(stream: &mut Stream, xyz: &Tensor, centers: &Tensor, radius: f32, nsample: usize) -> Result<Tensor> {
+    const OP: &str = "ball_query";
+    let (b, n, s) = validate(OP, xyz, centers, radius, nsample)?;
+    let gpu = stream.gpu();
+    let out = gpu.zeros("ball_query.idx", &[b, s, nsample], DType::U32)?;
+    let params = Params {
+        batch: b as u32,
+        n: n as u32,
+        s: s as u32,
+        nsample: nsample as u32,
+        r2: radius * radius,
+        _pad: [0; 3],
+    };
+    let pipeline = gpu.pipeline(&shaders::BALL_QUERY, "ball_query", &[])?;
+    stream.dispatch(
+        OP,
+        pipeline,
+        bytemuck::bytes_of(&params),
+        &[(1, xyz), (2, centers), (3, &out)],
+        grid_1d(b * s, WG),
+    )?;
+    Ok(out)
+}
+
+pub mod cpu {
+    fn dist2(p: &[f32], c: &[f32]) -> f32 {
+        let (dx, dy, dz) = (p[0] - c[0], p[1] - c[1], p[2] - c[2]);
+        dx * dx + dy * dy + dz * dz
+    }
+
+    /// CPU twin of the ball-query kernel: identical indices, `[B, S, nsample]`.
+    pub fn ball_query(xyz: &[f32], centers: &[f32], batch: usize, n: usize, s: usize, radius: f32, nsample: usize) -> Vec<u32> {
+        assert_eq!(xyz.len(), batch * n * 3);
+        assert_eq!(centers.len(), batch * s * 3);
+        let r2 = radius * radius;
+        let mut out = Vec::with_capacity(batch * s * nsample);
+        for b in 0..batch {
+            let pts = &xyz[b * n * 3..(b + 1) * n * 3];
+            for c in centers[b * s * 3..(b + 1) * s * 3].chunks_exact(3) {
+                let start = out.len();
+                for j in 0..n {
+                    if dist2(&pts[3 * j..3 * j + 3], c) < r2 {
+                        out.push(j as u32);
+                        if out.len() - start == nsample {
+                            break;
+                        }
+                    }
+                }
+                let first = if out.len() > start {
+                    out[start]
+                } else {
+                    let mut best = dist2(&pts[0..3], c);
+                    let mut best_j = 0;
+                    for j in 1..n {
+                        let d = dist2(&pts[3 * j..3 * j + 3], c);
+                        if d < best {
+                            best = d;
+                            best_j = j as u32;
+                        }
+                    }
+                    best_j
+                };
+                out.resize(start + nsample, first);
+            }
+        }
+        out
+    }
+}

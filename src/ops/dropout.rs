@@ -1,1 +1,96 @@
-//! (in progress)
+//! Inverted dropout with a counter-based hash mask, so that the backward pass
+//! regenerates the mask from `(seed, element index)` instead of storing it.
+//!
+//! Mask, exactly: element `i` (flat index over the whole tensor) is kept iff
+//! `pcg(i ^ pcg(seed)) >= floor(rate * 2^32)`, with `pcg` the PCG-RXS-M-XS
+//! hash of [`cpu::pcg`]; kept elements are multiplied by
+//! `(1 / (1 - rate as f64)) as f32`, dropped ones are 0.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{shape_error, Result};
+use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    len: u32,
+    seed_key: u32,
+    threshold: u32,
+    scale: f32,
+}
+
+/// Must match `WG` in dropout.wgsl.
+const WG: u32 = 64;
+
+/// `(threshold, scale)` for `rate`, or `Err` unless `0 <= rate < 1`.
+pub fn mask_params(op: &'static str, rate: f32) -> Result<(u32, f32)> {
+    if !(0.0..1.0).contains(&rate) {
+        return Err(shape_error(op, format!("rate = {rate} must be in [0, 1)")));
+    }
+    let threshold = (rate as f64 * 4294967296.0).floor() as u32;
+    let scale = (1.0 / (1.0 - rate as f64)) as f32;
+    Ok((threshold, scale))
+}
+
+fn apply(op: &'static str, stream: &mut Stream, x: &Tensor, rate: f32, seed: u32) -> Result<Tensor> {
+    let (threshold, scale) = mask_params(op, rate)?;
+    if x.dtype != DType::F32 {
+        return Err(shape_error(op, format!("tensor '{}' must be f32", x.name)));
+    }
+    if x.len() > u32::MAX as usize {
+        return Err(shape_error(op, format!("tensor {:?} has more than 2^32 elements", x.shape)));
+    }
+    let gpu = stream.gpu();
+    let y = gpu.zeros(op, &x.shape, DType::F32)?;
+    if rate == 0.0 {
+        // Identity: a copy is exact and cheaper than the kernel.
+        stream.copy(x, 0, &y, 0, x.len())?;
+        return Ok(y);
+    }
+    let params = Params {
+        len: x.len() as u32,
+        seed_key: cpu::pcg(seed),
+        threshold,
+        scale,
+    };
+    let pipeline = gpu.pipeline(&shaders::DROPOUT, "dropout", &[])?;
+    stream.dispatch(op, pipeline, bytemuck::bytes_of(&params), &[(1, x), (2, &y)], grid_1d(x.len(), WG))?;
+    Ok(y)
+}
+
+/// `y = x * keep / (1 - rate)`, any shape; `rate` in `[0, 1)`, 0 is the identity.
+pub fn dropout(stream: &mut Stream, x: &Tensor, rate: f32, seed: u32) -> Result<Tensor> {
+    apply("dropout", stream, x, rate, seed)
+}
+
+/// Gradient of [`dropout`] with the same `rate` and `seed`: the same mask and scale.
+pub fn dropout_backward(stream: &mut Stream, grad: &Tensor, rate: f32, seed: u32) -> Result<Tensor> {
+    apply("dropout_backward", stream, grad, rate, seed)
+}
+
+pub mod cpu {
+    /// PCG-RXS-M-XS hash (Jarzynski & Olano 2020), as in dropout.wgsl.
+    pub fn pcg(v: u32) -> u32 {
+        let state = v.wrapping_mul(747796405).wrapping_add(2891336453);
+        let word = ((state >> ((state >> 28) + 4)) ^ state).wrapping_mul(277803737);
+        (word >> 22) ^ word
+    }
+
+    /// Whether element `i` survives; `threshold` from `mask_params`.
+    pub fn keep(seed: u32, i: u32, threshold: u32) -> bool {
+        pcg(i ^ pcg(seed)) >= threshold
+    }
+
+    /// CPU twin of `dropout` (and `dropout_backward`); panics on a bad rate.
+    pub fn dropout(x: &[f32], rate: f32, seed: u32) -> Vec<f32> {
+        let (threshold, scale) = super::mask_params("dropout", rate).expect("rate in [0, 1)");
+        if rate == 0.0 {
+            return x.to_vec();
+        }
+        x.iter()
+            .enumerate()
+            .map(|(i, &v)| if keep(seed, i as u32, threshold) { v * scale } else { 0.0 })
+            .collect()
+    }
+}

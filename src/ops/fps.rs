@@ -14,6 +14,9 @@ struct Params {
     _pad: u32,
 }
 
+/// `LANE_POINTS` of fps_subgroup.wgsl.
+const SUBGROUP_LANE_POINTS: usize = 512;
+
 /// Kernel variants; `mechknow bench` measures both on the adapter in use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FpsVariant {
@@ -64,7 +67,6 @@ pub fn farthest_point_sampling_with(
     const OP: &str = "farthest_point_sampling";
     let (b, n) = validate(OP, xyz, npoint)?;
     let gpu = stream.gpu();
-    let min_dist = gpu.zeros("fps.min_dist", &[b, n], DType::F32)?;
     let picked = gpu.zeros("fps.indices", &[b, npoint], DType::U32)?;
     let params = Params {
         batch: b as u32,
@@ -72,21 +74,23 @@ pub fn farthest_point_sampling_with(
         npoint: npoint as u32,
         _pad: 0,
     };
+    let sg = gpu.info.subgroup_size as usize;
+    // Clouds that fit the per-lane arrays keep them in registers (no scratch binding).
+    let in_registers = variant == FpsVariant::Subgroup && n <= SUBGROUP_LANE_POINTS * sg;
     let pipeline = match variant {
         FpsVariant::Workgroup => gpu.pipeline(&shaders::FPS, "fps_workgroup", &[])?,
-        FpsVariant::Subgroup => gpu.pipeline(
-            &shaders::FPS_SUBGROUP,
-            "fps_subgroup",
-            &[("SG", gpu.info.subgroup_size as f64)],
-        )?,
+        FpsVariant::Subgroup => {
+            let entry = if in_registers { "fps_subgroup_private" } else { "fps_subgroup" };
+            gpu.pipeline(&shaders::FPS_SUBGROUP, entry, &[("SG", sg as f64)])?
+        }
     };
-    stream.dispatch(
-        OP,
-        pipeline,
-        bytemuck::bytes_of(&params),
-        &[(1, xyz), (2, &min_dist), (3, &picked)],
-        [b as u32, 1, 1],
-    )?;
+    let params = bytemuck::bytes_of(&params);
+    if in_registers {
+        stream.dispatch(OP, pipeline, params, &[(1, xyz), (3, &picked)], [b as u32, 1, 1])?;
+    } else {
+        let min_dist = gpu.zeros("fps.min_dist", &[b, n], DType::F32)?;
+        stream.dispatch(OP, pipeline, params, &[(1, xyz), (2, &min_dist), (3, &picked)], [b as u32, 1, 1])?;
+    }
     Ok(picked)
 }
 

@@ -1,1 +1,290 @@
-//! (in progress)
+//! Feature propagation: 3-nearest-neighbour search from fine to coarse points,
+//! inverse-squared-distance weights (TF semantics), and the weighted gather of
+//! coarse features into (a channel slice of) a fine-level tensor.
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{shape_error, Result};
+use super::inverse_index;
+use crate::gpu::{shaders, DType, Stream, Tensor};
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    batch: u32,
+    n: u32,
+    m: u32,
+    c: u32,
+    ctot: u32,
+    offset: u32,
+    _pad: [u32; 2],
+}
+
+/// Must match `WG` in interpolate.wgsl.
+const WG: usize = 64;
+/// Channels per invocation of the interpolate kernel (`CB` in the shader).
+const CHANNEL_BLOCK: usize = 4;
+/// Workgroup counts per dimension that every adapter accepts.
+const MAX_GROUPS: usize = 65535;
+
+fn points(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
+    let [b, n, three] = t.dims::<3>(op, DType::F32)?;
+    if three != 3 {
+        return Err(shape_error(op, format!("{what} points must be [B, N, 3], got {:?}", t.shape)));
+    }
+    if b == 0 || n == 0 {
+        return Err(shape_error(op, format!("{what} point cloud is empty: {:?}", t.shape)));
+    }
+    Ok((b, n))
+}
+
+fn check_grid(op: &'static str, b: usize, n: usize) -> Result<()> {
+    if b > MAX_GROUPS || n.div_ceil(WG) > MAX_GROUPS {
+        return Err(shape_error(op, format!("B = {b}, N = {n} exceeds the launch grid")));
+    }
+    Ok(())
+}
+
+/// Indices `[B, N, 3]` u32 and weights `[B, N, 3]` f32 of the 3 nearest coarse
+/// points of every fine point, nearest first.
+pub fn three_nn(stream: &mut Stream, fine: &Tensor, coarse: &Tensor) -> Result<(Tensor, Tensor)> {
+    const OP: &str = "three_nn";
+    let (b, n) = points(OP, "fine", fine)?;
+    let (bc, m) = points(OP, "coarse", coarse)?;
+    if bc != b {
+        return Err(shape_error(OP, format!("batch mismatch: fine {:?}, coarse {:?}", fine.shape, coarse.shape)));
+    }
+    check_grid(OP, b, n)?;
+    let gpu = stream.gpu();
+    let idx = gpu.zeros("three_nn.idx", &[b, n, 3], DType::U32)?;
+    let weight = gpu.zeros("three_nn.weight", &[b, n, 3], DType::F32)?;
+    let params = Params {
+        batch: b as u32,
+        n: n as u32,
+        m: m as u32,
+        c: 0,
+        ctot: 0,
+        offset: 0,
+        _pad: [0; 2],
+    };
+    let pipeline = gpu.pipeline(&shaders::INTERPOLATE, "three_nn", &[])?;
+    stream.dispatch(
+        OP,
+        pipeline,
+        bytemuck::bytes_of(&params),
+        &[(1, fine), (2, coarse), (3, &idx), (4, &weight)],
+        [n.div_ceil(WG) as u32, b as u32, 1],
+    )?;
+    Ok((idx, weight))
+}
+
+/// Checks idx/weight `[B, N, 3]` against batch `b`; returns `N`.
+fn neighbours(op: &'static str, idx: &Tensor, weight: &Tensor, b: usize) -> Result<usize> {
+    let [bi, n, three] = idx.dims::<3>(op, DType::U32)?;
+    if bi != b || three != 3 || n == 0 {
+        return Err(shape_error(op, format!("idx must be [B = {b}, N, 3] u32, got {:?}", idx.shape)));
+    }
+    weight.expect(op, &[b, n, 3], DType::F32)?;
+    Ok(n)
+}
+
+/// Writes `sum_t weight[b,n,t] * features[b,c,idx[b,n,t]]` into channels
+/// `channel_offset .. channel_offset + C` of `out` `[B, Ctot, N]`, so that an
+/// FP layer can place `[interpolated, skip]` side by side without a copy.
+/// An index `>= M` (never produced by [`three_nn`]) contributes 0, here and in
+/// [`interpolate_backward`]; the kernel never reads out of range.
+pub fn interpolate(
+    stream: &mut Stream,
+    features: &Tensor,
+    idx: &Tensor,
+    weight: &Tensor,
+    out: &Tensor,
+    channel_offset: usize,
+) -> Result<()> {
+    const OP: &str = "interpolate";
+    let [b, c, m] = features.dims::<3>(OP, DType::F32)?;
+    if b == 0 || c == 0 || m == 0 {
+        return Err(shape_error(OP, format!("features must be non-empty [B, C, M], got {:?}", features.shape)));
+    }
+    let n = neighbours(OP, idx, weight, b)?;
+    let [bo, ctot, no] = out.dims::<3>(OP, DType::F32)?;
+    if bo != b || no != n || channel_offset + c > ctot {
+        return Err(shape_error(
+            OP,
+            format!(
+                "out {:?} cannot take channels {channel_offset}..{} of [B = {b}, _, N = {n}]",
+                out.shape,
+                channel_offset + c
+            ),
+        ));
+    }
+    if Arc::ptr_eq(&out.buffer, &features.buffer) {
+        return Err(shape_error(OP, "out must not alias the features"));
+    }
+    check_grid(OP, b, n)?;
+    if c.div_ceil(CHANNEL_BLOCK) > MAX_GROUPS || out.len() > u32::MAX as usize || features.len() > u32::MAX as usize {
+        return Err(shape_error(OP, "tensor too large for the u32-indexed kernel"));
+    }
+    let gpu = stream.gpu();
+    let params = Params {
+        batch: b as u32,
+        n: n as u32,
+        m: m as u32,
+        c: c as u32,
+        ctot: ctot as u32,
+        offset: channel_offset as u32,
+        _pad: [0; 2],
+    };
+    let pipeline = gpu.pipeline(&shaders::INTERPOLATE, "interpolate", &[("CB", CHANNEL_BLOCK as f64)])?;
+    stream.dispatch(
+        OP,
+        pipeline,
+        bytemuck::bytes_of(&params),
+        &[(5, features), (6, idx), (7, weight), (8, out)],
+        [n.div_ceil(WG) as u32, c.div_ceil(CHANNEL_BLOCK) as u32, b as u32],
+    )
+}
+
+/// [`interpolate`] into a new `[B, C, N]` tensor.
+pub fn interpolate_new(stream: &mut Stream, features: &Tensor, idx: &Tensor, weight: &Tensor) -> Result<Tensor> {
+    const OP: &str = "interpolate";
+    let [b, c, _] = features.dims::<3>(OP, DType::F32)?;
+    let n = neighbours(OP, idx, weight, b)?;
+    let out = stream.gpu().zeros("interpolate.out", &[b, c, n], DType::F32)?;
+    interpolate(stream, features, idx, weight, &out, 0)?;
+    Ok(out)
+}
+
+/// Gradient of [`interpolate`] w.r.t. the coarse features: channels
+/// `channel_offset .. channel_offset + channels` of `grad` `[B, Ctot, N]` go back to
+/// `[B, channels, coarse_points]`. A gather over the inverse index of `idx`
+/// (each coarse point sums its entries in ascending order): deterministic, no atomics.
+pub fn interpolate_backward(
+    stream: &mut Stream,
+    grad: &Tensor,
+    channel_offset: usize,
+    channels: usize,
+    idx: &Tensor,
+    weight: &Tensor,
+    coarse_points: usize,
+) -> Result<Tensor> {
+    const OP: &str = "interpolate_backward";
+    let [b, ctot, n] = grad.dims::<3>(OP, DType::F32)?;
+    let ni = neighbours(OP, idx, weight, b)?;
+    if ni != n {
+        return Err(shape_error(OP, format!("grad {:?} and idx {:?} disagree on N", grad.shape, idx.shape)));
+    }
+    if channels == 0 || channel_offset + channels > ctot {
+        return Err(shape_error(
+            OP,
+            format!("channels {channel_offset}..{} out of range for grad {:?}", channel_offset + channels, grad.shape),
+        ));
+    }
+    if coarse_points == 0 {
+        return Err(shape_error(OP, "coarse_points must be at least 1"));
+    }
+    let inverse = inverse_index::build(stream, idx, coarse_points)?;
+    inverse_index::gather_sum(stream, grad, channel_offset, channels, &inverse, Some(weight), 3)
+}
+
+pub mod cpu {
+    /// CPU twin of `three_nn`: same comparisons, same float operations.
+    pub fn three_nn(fine: &[f32], coarse: &[f32], batch: usize, n: usize, m: usize) -> (Vec<u32>, Vec<f32>) {
+        assert_eq!(fine.len(), batch * n * 3);
+        assert_eq!(coarse.len(), batch * m * 3);
+        assert!(m > 0);
+        const FAR: f32 = 3.0e38;
+        let mut idx = Vec::with_capacity(batch * n * 3);
+        let mut weight = Vec::with_capacity(batch * n * 3);
+        for b in 0..batch {
+            let q = &coarse[b * m * 3..(b + 1) * m * 3];
+            for p in fine[b * n * 3..(b + 1) * n * 3].chunks_exact(3) {
+                let mut d = [FAR; 3];
+                let mut i = [0u32; 3];
+                for (j, c) in q.chunks_exact(3).enumerate() {
+                    let (dx, dy, dz) = (c[0] - p[0], c[1] - p[1], c[2] - p[2]);
+                    let dist = dx * dx + dy * dy + dz * dz;
+                    if dist < d[0] {
+                        d = [dist, d[0], d[1]];
+                        i = [j as u32, i[0], i[1]];
+                    } else if dist < d[1] {
+                        d = [d[0], dist, d[1]];
+                        i = [i[0], j as u32, i[1]];
+                    } else if dist < d[2] {
+                        d[2] = dist;
+                        i[2] = j as u32;
+                    }
+                }
+                let r0 = 1.0 / d[0].max(1e-10);
+                let r1 = if m > 1 { 1.0 / d[1].max(1e-10) } else { 0.0 };
+                let r2 = if m > 2 { 1.0 / d[2].max(1e-10) } else { 0.0 };
+                let norm = r0 + r1 + r2;
+                idx.extend_from_slice(&i);
+                weight.extend_from_slice(&[r0 / norm, r1 / norm, r2 / norm]);
+            }
+        }
+        (idx, weight)
+    }
+
+    /// CPU twin of `interpolate_new`: features `[B, C, M]` -> `[B, C, N]`.
+    pub fn interpolate(features: &[f32], idx: &[u32], weight: &[f32], batch: usize, c: usize, m: usize) -> Vec<f32> {
+        assert_eq!(features.len(), batch * c * m);
+        assert_eq!(idx.len(), weight.len());
+        let n = idx.len() / (3 * batch);
+        let mut out = vec![0f32; batch * c * n];
+        for b in 0..batch {
+            for ch in 0..c {
+                let f = &features[(b * c + ch) * m..(b * c + ch + 1) * m];
+                for p in 0..n {
+                    let e = 3 * (b * n + p);
+                    let g = |t: usize| f.get(idx[e + t] as usize).copied().unwrap_or(0.0);
+                    out[(b * c + ch) * n + p] = weight[e] * g(0) + weight[e + 1] * g(1) + weight[e + 2] * g(2);
+                }
+            }
+        }
+        out
+    }
+
+    /// CPU twin of `interpolate_backward`: `grad` `[B, Ctot, N]`, channels
+    /// `offset .. offset + c`; returns `[B, c, M]`. Gather order: for each
+    /// coarse point, entries `(n, t)` in ascending `3n + t`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn interpolate_backward(
+        grad: &[f32],
+        ctot: usize,
+        offset: usize,
+        c: usize,
+        idx: &[u32],
+        weight: &[f32],
+        batch: usize,
+        m: usize,
+    ) -> Vec<f32> {
+        assert_eq!(idx.len(), weight.len());
+        let e_per_b = idx.len() / batch;
+        let n = e_per_b / 3;
+        assert_eq!(grad.len(), batch * ctot * n);
+        let mut out = vec![0f32; batch * c * m];
+        for b in 0..batch {
+            let mut buckets: Vec<Vec<usize>> = vec![Vec::new(); m];
+            for e in 0..e_per_b {
+                // Out-of-range indices contribute nothing, as in the forward pass.
+                if let Some(bucket) = buckets.get_mut(idx[b * e_per_b + e] as usize) {
+                    bucket.push(e);
+                }
+            }
+            for ch in 0..c {
+                let g = &grad[(b * ctot + offset + ch) * n..(b * ctot + offset + ch + 1) * n];
+                for (j, bucket) in buckets.iter().enumerate() {
+                    let mut acc = 0f32;
+                    for &e in bucket {
+                        acc += weight[b * e_per_b + e] * g[e / 3];
+                    }
+                    out[(b * c + ch) * m + j] = acc;
+                }
+            }
+        }
+        out
+    }
+}

@@ -1,1 +1,180 @@
-//! (in progress)
+//! Losses of the two-branch network: per-point softmax cross-entropy over the
+//! function classes and mean squared error of the pose offsets. Each returns
+//! the (unweighted) mean loss as a 1-element tensor and the gradient already
+//! multiplied by the loss weight, so backward starts from it directly.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{shape_error, Result};
+use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct CeParams {
+    batch: u32,
+    classes: u32,
+    n: u32,
+    _pad: u32,
+    grad_scale: f32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct MseParams {
+    len: u32,
+    _pad: [u32; 3],
+    grad_scale: f32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ReduceParams {
+    len: u32,
+    chunk: u32,
+    _pad: [u32; 2],
+    scale: f32,
+}
+
+/// Elements summed per workgroup in one reduction pass.
+const REDUCE_CHUNK: usize = 256 * 16;
+
+pub struct LossOutput {
+    /// Mean loss, shape [1].
+    pub loss: Tensor,
+    /// d(weight * loss) / d(input).
+    pub grad: Tensor,
+}
+
+/// Deterministic sum of all elements of `x` times `scale`, as a [1] tensor:
+/// fixed-shape partial sums per workgroup, repeated until one value remains.
+pub fn reduce_sum(stream: &mut Stream, x: &Tensor, scale: f32) -> Result<Tensor> {
+    if x.dtype != DType::F32 || x.is_empty() {
+        return Err(shape_error("reduce_sum", format!("needs a non-empty f32 tensor, got '{}' {:?}", x.name, x.shape)));
+    }
+    let gpu = stream.gpu();
+    let pipeline = gpu.pipeline(&shaders::LOSS, "reduce_sum", &[])?;
+    let mut current = x.clone();
+    loop {
+        let len = current.len();
+        let groups = len.div_ceil(REDUCE_CHUNK);
+        let last = groups == 1;
+        let out = gpu.zeros("reduce.partial", &[groups], DType::F32)?;
+        let params = ReduceParams {
+            len: len as u32,
+            chunk: REDUCE_CHUNK as u32,
+            _pad: [0; 2],
+            scale: if last { scale } else { 1.0 },
+        };
+        stream.dispatch(
+            "reduce_sum",
+            pipeline.clone(),
+            bytemuck::bytes_of(&params),
+            &[(9, &current), (10, &out)],
+            [groups as u32, 1, 1],
+        )?;
+        current = out;
+        if last {
+            return Ok(current);
+        }
+    }
+}
+
+/// Mean sparse softmax cross-entropy of `logits [B, K, N]` against `labels [B, N]`
+/// (values < K; validate them on the host with [`check_labels`]). The gradient is scaled by `weight`.
+pub fn softmax_cross_entropy(stream: &mut Stream, logits: &Tensor, labels: &Tensor, weight: f32) -> Result<LossOutput> {
+    const OP: &str = "softmax_cross_entropy";
+    let [b, k, n] = logits.dims::<3>(OP, DType::F32)?;
+    labels.expect(OP, &[b, n], DType::U32)?;
+    if b * k * n == 0 || k < 2 {
+        return Err(shape_error(OP, format!("logits {:?} need B, N >= 1 and at least 2 classes", logits.shape)));
+    }
+    let gpu = stream.gpu();
+    let point_loss = gpu.zeros("ce.point_loss", &[b, n], DType::F32)?;
+    let grad = gpu.zeros("ce.grad_logits", &[b, k, n], DType::F32)?;
+    let params = CeParams {
+        batch: b as u32,
+        classes: k as u32,
+        n: n as u32,
+        _pad: 0,
+        grad_scale: weight / (b * n) as f32,
+    };
+    stream.dispatch(
+        OP,
+        gpu.pipeline(&shaders::LOSS, OP, &[])?,
+        bytemuck::bytes_of(&params),
+        &[(1, logits), (2, labels), (3, &point_loss), (4, &grad)],
+        grid_1d(b * n, 64),
+    )?;
+    let loss = reduce_sum(stream, &point_loss, 1.0 / (b * n) as f32)?;
+    Ok(LossOutput { loss, grad })
+}
+
+/// Mean squared error between `prediction` and `target` (same shape); gradient scaled by `weight`.
+pub fn mean_squared_error(stream: &mut Stream, prediction: &Tensor, target: &Tensor, weight: f32) -> Result<LossOutput> {
+    const OP: &str = "mean_squared_error";
+    target.expect(OP, &prediction.shape, DType::F32)?;
+    if prediction.dtype != DType::F32 || prediction.is_empty() {
+        return Err(shape_error(OP, format!("prediction '{}' must be a non-empty f32 tensor", prediction.name)));
+    }
+    let len = prediction.len();
+    let gpu = stream.gpu();
+    let squared = gpu.zeros("mse.squared_error", &[len], DType::F32)?;
+    let grad = gpu.zeros("mse.grad", &prediction.shape, DType::F32)?;
+    let params = MseParams {
+        len: len as u32,
+        _pad: [0; 3],
+        grad_scale: weight * 2.0 / len as f32,
+    };
+    stream.dispatch(
+        OP,
+        gpu.pipeline(&shaders::LOSS, OP, &[])?,
+        bytemuck::bytes_of(&params),
+        &[(5, prediction), (6, target), (7, &squared), (8, &grad)],
+        grid_1d(len, 64),
+    )?;
+    let loss = reduce_sum(stream, &squared, 1.0 / len as f32)?;
+    Ok(LossOutput { loss, grad })
+}
+
+/// Host-side check that every label is a valid class (the kernel clamps instead of failing).
+pub fn check_labels(labels: &[u32], classes: usize) -> Result<()> {
+    match labels.iter().position(|&l| l as usize >= classes) {
+        None => Ok(()),
+        Some(i) => Err(shape_error(
+            "labels",
+            format!("label {} at element {i} is not a class in 0..{classes}", labels[i]),
+        )),
+    }
+}
+
+pub mod cpu {
+    /// (mean loss, gradient scaled by `weight`), accumulated in f64.
+    pub fn softmax_cross_entropy(logits: &[f32], labels: &[u32], b: usize, k: usize, n: usize, weight: f32) -> (f32, Vec<f32>) {
+        let mut grad = vec![0f32; b * k * n];
+        let mut total = 0f64;
+        let scale = weight / (b * n) as f32;
+        for bi in 0..b {
+            for j in 0..n {
+                let at = |c: usize| bi * k * n + c * n + j;
+                let label = (labels[bi * n + j] as usize).min(k - 1);
+                let top = (0..k).map(|c| logits[at(c)]).fold(f32::NEG_INFINITY, f32::max);
+                let sum: f32 = (0..k).map(|c| (logits[at(c)] - top).exp()).sum();
+                let log_sum = sum.ln();
+                total += (log_sum + top - logits[at(label)]) as f64;
+                for c in 0..k {
+                    let p = (logits[at(c)] - top - log_sum).exp();
+                    grad[at(c)] = scale * (p - if c == label { 1.0 } else { 0.0 });
+                }
+            }
+        }
+        ((total / (b * n) as f64) as f32, grad)
+    }
+
+    pub fn mean_squared_error(prediction: &[f32], target: &[f32], weight: f32) -> (f32, Vec<f32>) {
+        let len = prediction.len();
+        let scale = weight * 2.0 / len as f32;
+        let loss: f64 = prediction.iter().zip(target).map(|(p, t)| ((p - t) as f64).powi(2)).sum();
+        let grad = prediction.iter().zip(target).map(|(p, t)| scale * (p - t)).collect();
+        ((loss / len as f64) as f32, grad)
+    }
+}

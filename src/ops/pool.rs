@@ -1,1 +1,167 @@
-//! (in progress)
+//! Max pooling over the `nsample` neighbours of each group:
+//! `[B, C, S*K]` -> `[B, C, S]` values and `[B, C, S]` arg-max (`k` index, first max on ties).
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{shape_error, Result};
+use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    outputs: u32,
+    inputs: u32,
+    _pad: [u32; 2],
+}
+
+/// Must match `WG` in pool.wgsl.
+const WG: u32 = 64;
+
+/// Kernel variants of the forward pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PoolVariant {
+    /// Scalar loads, any `nsample`.
+    Scalar,
+    /// One vec4 load per 4 neighbours; needs `nsample % 4 == 0`.
+    Vec4,
+}
+
+/// The vec4 kernel where `nsample` allows it (it was faster on lavapipe).
+pub fn default_variant(nsample: usize) -> PoolVariant {
+    if nsample % 4 == 0 {
+        PoolVariant::Vec4
+    } else {
+        PoolVariant::Scalar
+    }
+}
+
+/// Checks `[B, C, S*K]` and returns `(B, C, S)`.
+pub fn validate(op: &'static str, x: &Tensor, nsample: usize) -> Result<(usize, usize, usize)> {
+    let [b, c, cols] = x.dims::<3>(op, DType::F32)?;
+    if nsample == 0 {
+        return Err(shape_error(op, "nsample must be at least 1"));
+    }
+    if b == 0 || c == 0 || cols == 0 {
+        return Err(shape_error(op, format!("empty input {:?}", x.shape)));
+    }
+    if cols % nsample != 0 {
+        return Err(shape_error(
+            op,
+            format!("input must be [B, C, S*K] with K = nsample = {nsample}, got {:?}", x.shape),
+        ));
+    }
+    // The kernels index with u32.
+    if x.len() > u32::MAX as usize {
+        return Err(shape_error(op, format!("input {:?} has more than 2^32 elements", x.shape)));
+    }
+    Ok((b, c, cols / nsample))
+}
+
+/// Records max pooling with the default variant.
+pub fn max_pool(stream: &mut Stream, x: &Tensor, nsample: usize) -> Result<(Tensor, Tensor)> {
+    max_pool_with(stream, x, nsample, default_variant(nsample))
+}
+
+pub fn max_pool_with(
+    stream: &mut Stream,
+    x: &Tensor,
+    nsample: usize,
+    variant: PoolVariant,
+) -> Result<(Tensor, Tensor)> {
+    const OP: &str = "max_pool";
+    let (b, c, s) = validate(OP, x, nsample)?;
+    if variant == PoolVariant::Vec4 && nsample % 4 != 0 {
+        return Err(shape_error(OP, format!("the vec4 kernel needs nsample % 4 == 0, got {nsample}")));
+    }
+    let gpu = stream.gpu();
+    let out = gpu.zeros("max_pool.out", &[b, c, s], DType::F32)?;
+    let argmax = gpu.zeros("max_pool.argmax", &[b, c, s], DType::U32)?;
+    let outputs = b * c * s;
+    let params = Params {
+        outputs: outputs as u32,
+        inputs: x.len() as u32,
+        _pad: [0; 2],
+    };
+    let constants = [("K", nsample as f64)];
+    let (pipeline, input_slot) = match variant {
+        PoolVariant::Scalar => (gpu.pipeline(&shaders::POOL, "max_pool", &constants)?, 1),
+        PoolVariant::Vec4 => (gpu.pipeline(&shaders::POOL, "max_pool_vec4", &constants)?, 4),
+    };
+    stream.dispatch(
+        OP,
+        pipeline,
+        bytemuck::bytes_of(&params),
+        &[(input_slot, x), (2, &out), (3, &argmax)],
+        grid_1d(outputs, WG),
+    )?;
+    Ok((out, argmax))
+}
+
+/// Gradient of [`max_pool`]: `grad_out` `[B, C, S]` goes to the arg-max
+/// neighbour of each group, zeros elsewhere; returns `[B, C, S*K]`.
+pub fn max_pool_backward(stream: &mut Stream, grad_out: &Tensor, argmax: &Tensor, nsample: usize) -> Result<Tensor> {
+    const OP: &str = "max_pool_backward";
+    let [b, c, s] = grad_out.dims::<3>(OP, DType::F32)?;
+    argmax.expect(OP, &[b, c, s], DType::U32)?;
+    if nsample == 0 {
+        return Err(shape_error(OP, "nsample must be at least 1"));
+    }
+    if b * c * s == 0 {
+        return Err(shape_error(OP, format!("empty gradient {:?}", grad_out.shape)));
+    }
+    let inputs = b * c * s * nsample;
+    if inputs > u32::MAX as usize {
+        return Err(shape_error(OP, format!("gradient [{b}, {c}, {s}*{nsample}] has more than 2^32 elements")));
+    }
+    let gpu = stream.gpu();
+    let grad_in = gpu.zeros("max_pool.grad_in", &[b, c, s * nsample], DType::F32)?;
+    let params = Params {
+        outputs: (b * c * s) as u32,
+        inputs: inputs as u32,
+        _pad: [0; 2],
+    };
+    let pipeline = gpu.pipeline(&shaders::POOL, "max_pool_backward", &[("K", nsample as f64)])?;
+    stream.dispatch(
+        OP,
+        pipeline,
+        bytemuck::bytes_of(&params),
+        &[(5, grad_out), (6, argmax), (7, &grad_in)],
+        grid_1d(inputs, WG),
+    )?;
+    Ok(grad_in)
+}
+
+pub mod cpu {
+    /// CPU twin of `max_pool`: `x` is `[rows, S*K]` flattened (`rows = B*C`);
+    /// returns values and arg-max, `[rows, S]` each.
+    pub fn max_pool(x: &[f32], nsample: usize) -> (Vec<f32>, Vec<u32>) {
+        assert!(nsample > 0 && x.len() % nsample == 0);
+        let groups = x.len() / nsample;
+        let mut out = Vec::with_capacity(groups);
+        let mut argmax = Vec::with_capacity(groups);
+        for g in x.chunks_exact(nsample) {
+            let (mut best, mut arg) = (g[0], 0u32);
+            for (k, &v) in g.iter().enumerate().skip(1) {
+                if v > best {
+                    best = v;
+                    arg = k as u32;
+                }
+            }
+            out.push(best);
+            argmax.push(arg);
+        }
+        (out, argmax)
+    }
+
+    /// CPU twin of `max_pool_backward`.
+    pub fn max_pool_backward(grad_out: &[f32], argmax: &[u32], nsample: usize) -> Vec<f32> {
+        assert_eq!(grad_out.len(), argmax.len());
+        let mut grad_in = vec![0f32; grad_out.len() * nsample];
+        for (o, (&g, &a)) in grad_out.iter().zip(argmax).enumerate() {
+            if (a as usize) < nsample {
+                grad_in[o * nsample + a as usize] = g;
+            }
+        }
+        grad_in
+    }
+}

@@ -1,0 +1,273 @@
+//! `mechknow bench`: kernel throughput at the paper network's shapes on the
+//! adapter in use. Each case is recorded on a fresh stream, submitted and
+//! waited for; the median wall time over `iterations` runs is reported
+//! (after one warm-up run that also compiles the pipelines).
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::error::Result;
+use crate::gpu::{DType, Gpu, GpuInfo, Stream, Tensor};
+pub use super::sample_scene::synthetic_scene;
+use crate::ops::{ball_query, fps, group, interpolate, inverse_index, mlp, pool};
+
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchCase {
+    pub kernel: String,
+    pub shape: String,
+    pub variant: String,
+    pub median_ms: f64,
+    pub min_ms: f64,
+    /// For arithmetic kernels: useful FLOP per run / median time.
+    pub gflops: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    pub adapter: GpuInfo,
+    pub batch: usize,
+    pub points: usize,
+    pub iterations: usize,
+    pub cases: Vec<BenchCase>,
+    /// Whole paper network's shared-MLP layers, forward: total FLOP / total median time.
+    pub mlp_forward_gflops: f64,
+    pub mlp_backward_gflops: f64,
+}
+
+pub struct BenchOptions {
+    pub batch: usize,
+    pub points: usize,
+    pub iterations: usize,
+    /// Case-name substring filter.
+    pub filter: Option<String>,
+}
+
+impl Default for BenchOptions {
+    fn default() -> Self {
+        BenchOptions {
+            batch: 32,
+            points: 2400,
+            iterations: 5,
+            filter: None,
+        }
+    }
+}
+
+/// The shared-MLP layers of the paper network: (name, C_in, C_out, points per sample).
+pub fn paper_mlp_layers() -> Vec<(&'static str, usize, usize, usize)> {
+    vec![
+        ("sa1.0", 4, 32, 512 * 32),
+        ("sa1.1", 32, 32, 512 * 32),
+        ("sa1.2", 32, 64, 512 * 32),
+        ("sa2.0", 67, 64, 256 * 64),
+        ("sa2.1", 64, 64, 256 * 64),
+        ("sa2.2", 64, 128, 256 * 64),
+        ("sa3.0", 131, 128, 256),
+        ("sa3.1", 128, 256, 256),
+        ("sa3.2", 256, 512, 256),
+        ("fp3.0", 640, 128, 256),
+        ("fp3.1", 128, 128, 256),
+        ("fp2.0", 192, 128, 512),
+        ("fp2.1", 128, 64, 512),
+        ("fp1.0", 68, 64, 2400),
+        ("fp1.1", 64, 64, 2400),
+        ("fp1.2", 64, 64, 2400),
+        ("head.0", 64, 128, 2400),
+        ("head.1", 128, 5, 2400),
+    ]
+}
+
+struct Runner<'g> {
+    gpu: &'g Gpu,
+    iterations: usize,
+    filter: Option<String>,
+    cases: Vec<BenchCase>,
+}
+
+impl Runner<'_> {
+    fn wanted(&self, kernel: &str) -> bool {
+        self.filter.as_ref().is_none_or(|f| kernel.contains(f.as_str()))
+    }
+
+    /// Times `record` (which records one run onto the stream) and stores the case.
+    fn case(
+        &mut self,
+        kernel: &str,
+        shape: String,
+        variant: &str,
+        flops: Option<f64>,
+        mut record: impl FnMut(&mut Stream) -> Result<()>,
+    ) -> Result<Option<f64>> {
+        if !self.wanted(kernel) {
+            return Ok(None);
+        }
+        let mut times = Vec::with_capacity(self.iterations);
+        for i in 0..=self.iterations {
+            let started = Instant::now();
+            let mut stream = Stream::new(self.gpu);
+            record(&mut stream)?;
+            stream.submit()?;
+            self.gpu.wait()?;
+            if i > 0 {
+                times.push(started.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        let median = times[times.len() / 2];
+        self.cases.push(BenchCase {
+            kernel: kernel.to_string(),
+            shape,
+            variant: variant.to_string(),
+            median_ms: median,
+            min_ms: times[0],
+            gflops: flops.map(|f| f / (median * 1e-3) / 1e9),
+        });
+        Ok(Some(median))
+    }
+}
+
+pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
+    let (b, n) = (options.batch, options.points);
+    let mut r = Runner {
+        gpu,
+        iterations: options.iterations.max(1),
+        filter: options.filter.clone(),
+        cases: Vec::new(),
+    };
+    let (xyz_host, flag_host) = synthetic_scene(b, n, 1);
+    let xyz = gpu.upload_f32("bench.xyz", &xyz_host, &[b, n, 3])?;
+    let flag = gpu.upload_f32("bench.flag", &flag_host, &[b, 1, n])?;
+
+    // Sampling and grouping at SA1 (2400 -> 512, r 0.02, 32) and SA2 (512 -> 256, r 0.05, 64).
+    let (s1, s2) = (512.min(n), 256.min(n));
+    let setup = |stream: &mut Stream| -> Result<(Tensor, Tensor, Tensor, Tensor)> {
+        let i1 = fps::farthest_point_sampling(stream, &xyz, s1)?;
+        let c1 = group::gather_points(stream, &xyz, &i1)?;
+        let i2 = fps::farthest_point_sampling(stream, &c1, s2)?;
+        let c2 = group::gather_points(stream, &c1, &i2)?;
+        Ok((i1, c1, i2, c2))
+    };
+    let mut stream = Stream::new(gpu);
+    let (_, c1, _, c2) = setup(&mut stream)?;
+    stream.submit()?;
+
+    let mut variants = vec![("workgroup", fps::FpsVariant::Workgroup)];
+    if gpu.info.subgroups {
+        variants.push(("subgroup", fps::FpsVariant::Subgroup));
+    }
+    for (name, variant) in variants {
+        r.case("fps", format!("{b}x{n} -> {s1}"), name, None, |s| {
+            fps::farthest_point_sampling_with(s, &xyz, s1, variant).map(drop)
+        })?;
+    }
+    r.case("ball_query", format!("{b}x{n}, {s1} centres, r 0.02, k 32"), "default", None, |s| {
+        ball_query::ball_query(s, &xyz, &c1, 0.02, 32).map(drop)
+    })?;
+    r.case("ball_query", format!("{b}x{s1}, {s2} centres, r 0.05, k 64"), "default", None, |s| {
+        ball_query::ball_query(s, &c1, &c2, 0.05, 64).map(drop)
+    })?;
+
+    let mut stream = Stream::new(gpu);
+    let idx1 = ball_query::ball_query(&mut stream, &xyz, &c1, 0.02, 32)?;
+    let idx2 = ball_query::ball_query(&mut stream, &c1, &c2, 0.05, 64)?;
+    let feat2 = gpu.upload_f32("bench.feat2", &vec![0.5; b * 64 * s1], &[b, 64, s1])?;
+    stream.submit()?;
+    r.case("group", format!("{b}x(3+1) <- {s1}x32"), "default", None, |s| {
+        group::group_points(s, &xyz, &c1, Some(&flag), &idx1).map(drop)
+    })?;
+    r.case("group", format!("{b}x(3+64) <- {s2}x64"), "default", None, |s| {
+        group::group_points(s, &c1, &c2, Some(&feat2), &idx2).map(drop)
+    })?;
+    let grad2 = gpu.zeros("bench.grad2", &[b, 67, s2 * 64], DType::F32)?;
+    r.case("group_backward", format!("{b}x64x{s1} <- {s2}x64"), "gather", None, |s| {
+        let inv = inverse_index::build(s, &idx2, s1)?;
+        group::group_points_backward(s, &grad2, &inv, 64).map(drop)
+    })?;
+
+    let pooled_in = gpu.zeros("bench.pool_in", &[b, 64, s1 * 32], DType::F32)?;
+    r.case("max_pool", format!("{b}x64x{s1}x32"), "default", None, |s| {
+        pool::max_pool(s, &pooled_in, 32).map(drop)
+    })?;
+
+    let coarse = gpu.upload_f32("bench.coarse_feat", &vec![0.25; b * 128 * s1], &[b, 128, s1])?;
+    r.case("interpolate", format!("{b}x{n} <- {s1}, 128 ch (3-NN + weights)"), "default", None, |s| {
+        let (idx, w) = interpolate::three_nn(s, &xyz, &c1)?;
+        interpolate::interpolate_new(s, &coarse, &idx, &w).map(drop)
+    })?;
+    let mut stream = Stream::new(gpu);
+    let (nn_idx, nn_w) = interpolate::three_nn(&mut stream, &xyz, &c1)?;
+    stream.submit()?;
+    let fine_grad = gpu.zeros("bench.fine_grad", &[b, 128, n], DType::F32)?;
+    r.case("interpolate_backward", format!("{b}x128x{s1} <- {n}"), "gather", None, |s| {
+        interpolate::interpolate_backward(s, &fine_grad, 0, 128, &nn_idx, &nn_w, s1).map(drop)
+    })?;
+
+    // Shared MLP: every layer of the paper network, both variants.
+    let mut totals = [(0.0f64, 0.0f64); 2];
+    for (name, variant) in [("register-blocked", mlp::MlpVariant::RegisterBlocked), ("tiled", mlp::MlpVariant::Tiled)] {
+        let default = mlp::default_variant(&Stream::new(gpu)) == variant;
+        let label = if default { format!("{name} (default)") } else { name.to_string() };
+        for (layer, cin, cout, p) in paper_mlp_layers() {
+            let x = gpu.upload_f32("bench.x", &vec![0.1; b * cin * p], &[b, cin, p])?;
+            let w = gpu.upload_f32("bench.w", &vec![0.01; cout * cin], &[cout, cin])?;
+            let bias = gpu.zeros("bench.b", &[cout], DType::F32)?;
+            let flops = mlp::flops_forward(b, cin, cout, p);
+            let shape = format!("{layer}: {b}x{cin}x{p} -> {cout}");
+            if let Some(ms) = r.case("mlp_forward", shape.clone(), &label, Some(flops), |s| {
+                mlp::linear_forward_with(s, &x, &w, &bias, true, variant).map(drop)
+            })? {
+                if default {
+                    totals[0].0 += flops;
+                    totals[0].1 += ms;
+                }
+            }
+            if default {
+                let mut s = Stream::new(gpu);
+                let y = mlp::linear_forward(&mut s, &x, &w, &bias, true)?;
+                s.submit()?;
+                // Backward: dX and dW are two products of the forward's size.
+                if let Some(ms) = r.case("mlp_backward", shape, &label, Some(2.0 * flops), |s| {
+                    mlp::linear_backward(s, &x, &w, &y, &y, true, true).map(drop)
+                })? {
+                    totals[1].0 += 2.0 * flops;
+                    totals[1].1 += ms;
+                }
+            }
+        }
+    }
+    let rate = |(flops, ms): (f64, f64)| if ms > 0.0 { flops / (ms * 1e-3) / 1e9 } else { 0.0 };
+    Ok(BenchReport {
+        adapter: gpu.info.clone(),
+        batch: b,
+        points: n,
+        iterations: r.iterations,
+        cases: r.cases,
+        mlp_forward_gflops: rate(totals[0]),
+        mlp_backward_gflops: rate(totals[1]),
+    })
+}
+
+/// Markdown table of a report.
+pub fn to_markdown(report: &BenchReport) -> String {
+    let mut out = format!(
+        "adapter: {}\nbatch {} x {} points, median of {} runs\n\n| kernel | shape | variant | median ms | min ms | GFLOP/s |\n|---|---|---|---:|---:|---:|\n",
+        report.adapter, report.batch, report.points, report.iterations
+    );
+    for c in &report.cases {
+        out += &format!(
+            "| {} | {} | {} | {:.3} | {:.3} | {} |\n",
+            c.kernel,
+            c.shape,
+            c.variant,
+            c.median_ms,
+            c.min_ms,
+            c.gflops.map(|g| format!("{g:.2}")).unwrap_or_else(|| "-".into())
+        );
+    }
+    out += &format!(
+        "\nshared-MLP, whole paper network (default variant): forward {:.2} GFLOP/s, backward {:.2} GFLOP/s\n",
+        report.mlp_forward_gflops, report.mlp_backward_gflops
+    );
+    out
+}

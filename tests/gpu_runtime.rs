@@ -1,0 +1,83 @@
+//! The runtime: adapter selection errors, tensor limits, timing.
+mod common;
+
+use common::gpu;
+use mechknow::gpu::{grid_1d, AdapterChoice, DType, Gpu, Stream};
+use mechknow::ops::fps;
+use mechknow::Error;
+
+#[test]
+fn unknown_adapter_name_is_a_clear_error() {
+    let choice = AdapterChoice {
+        name: Some("no-such-adapter-xyz".into()),
+        ..AdapterChoice::default()
+    };
+    let err = Gpu::new(&choice).err().expect("must fail");
+    let text = err.to_string();
+    assert!(matches!(err, Error::NoAdapter { .. }), "{text}");
+    assert!(text.contains("no-such-adapter-xyz") && text.contains("tried"), "{text}");
+}
+
+#[test]
+fn tensors_larger_than_the_adapter_allows_are_refused() {
+    let g = gpu();
+    let err = g.zeros("huge", &[1 << 31, 4], DType::F32).err().expect("must fail");
+    assert!(matches!(err, Error::BufferTooLarge { .. }), "{err}");
+    assert!(err.to_string().contains("huge"));
+}
+
+#[test]
+fn uploads_and_reads_check_shape_and_dtype() {
+    let g = gpu();
+    assert!(g.upload_f32("x", &[1.0, 2.0, 3.0], &[2, 2]).is_err());
+    let t = g.upload_f32("x", &[1.0, 2.0, 3.0, 4.0], &[2, 2]).unwrap();
+    assert_eq!(g.read_f32(&t).unwrap(), vec![1.0, 2.0, 3.0, 4.0]);
+    assert!(g.read_u32(&t).is_err());
+    assert!(g.write_f32(&t, &[0.0; 3]).is_err());
+    g.write_f32(&t, &[5.0; 4]).unwrap();
+    assert_eq!(g.read_f32(&t).unwrap(), vec![5.0; 4]);
+    let empty = g.zeros("empty", &[0, 3], DType::F32).unwrap();
+    assert!(g.read_f32(&empty).unwrap().is_empty());
+}
+
+#[test]
+fn stream_copy_and_clear_are_ordered() {
+    let g = gpu();
+    let a = g.upload_f32("a", &[1.0, 2.0, 3.0, 4.0], &[4]).unwrap();
+    let b = g.zeros("b", &[6], DType::F32).unwrap();
+    let mut s = Stream::new(g);
+    s.copy(&a, 1, &b, 2, 3).unwrap();
+    assert!(s.copy(&a, 2, &b, 0, 3).is_err(), "source range past the end");
+    s.submit().unwrap();
+    assert_eq!(g.read_f32(&b).unwrap(), vec![0.0, 0.0, 2.0, 3.0, 4.0, 0.0]);
+    let mut s = Stream::new(g);
+    s.clear(&b);
+    s.submit().unwrap();
+    assert_eq!(g.read_f32(&b).unwrap(), vec![0.0; 6]);
+}
+
+#[test]
+fn timed_streams_report_each_dispatch() {
+    let g = gpu();
+    let xyz = g.upload_f32("xyz", &common::Rng::new(4).vec(2 * 100 * 3, -1.0, 1.0), &[2, 100, 3]).unwrap();
+    let mut s = Stream::timed(g);
+    fps::farthest_point_sampling(&mut s, &xyz, 10).unwrap();
+    fps::farthest_point_sampling(&mut s, &xyz, 20).unwrap();
+    let timing = s.submit_and_wait().unwrap();
+    if g.info.timestamps {
+        assert_eq!(timing.entries.len(), 2);
+        assert!(timing.entries.iter().all(|(l, ms)| *l == "farthest_point_sampling" && *ms >= 0.0));
+        assert_eq!(timing.by_label().len(), 1);
+    } else {
+        assert!(timing.entries.is_empty());
+    }
+}
+
+#[test]
+fn grid_spills_into_y_past_the_dimension_limit() {
+    assert_eq!(grid_1d(64 * 10, 64), [10, 1, 1]);
+    assert_eq!(grid_1d(0, 64), [1, 1, 1]);
+    let [x, y, z] = grid_1d(64 * 70_000, 64);
+    assert_eq!((x, z), (65535, 1));
+    assert!(x as u64 * y as u64 >= 70_000);
+}

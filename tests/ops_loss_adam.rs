@@ -1,0 +1,122 @@
+mod common;
+
+use common::{assert_close, finite_difference_check, gpu, Rng};
+use mechknow::gpu::{DType, Stream};
+use mechknow::ops::adam::{self, AdamConfig};
+use mechknow::ops::loss;
+
+#[test]
+fn cross_entropy_matches_cpu_and_finite_differences() {
+    let (b, k, n) = (2, 5, 37);
+    let mut rng = Rng::new(7);
+    let logits = rng.vec(b * k * n, -3.0, 3.0);
+    let labels: Vec<u32> = (0..b * n).map(|_| rng.next_u32() % k as u32).collect();
+    let g = gpu();
+    let lt = g.upload_f32("logits", &logits, &[b, k, n]).unwrap();
+    let yt = g.upload_u32("labels", &labels, &[b, n]).unwrap();
+    let mut s = Stream::new(g);
+    let out = loss::softmax_cross_entropy(&mut s, &lt, &yt, 0.9).unwrap();
+    s.submit().unwrap();
+    let gl = g.read_f32(&out.loss).unwrap();
+    let gg = g.read_f32(&out.grad).unwrap();
+    let (cl, cg) = loss::cpu::softmax_cross_entropy(&logits, &labels, b, k, n, 0.9);
+    assert_close("ce loss", &gl, &[cl], 1e-5, 1e-6);
+    assert_close("ce grad", &gg, &cg, 1e-5, 1e-6);
+    // The gradient is that of 0.9 * mean loss.
+    finite_difference_check(
+        "ce",
+        &logits,
+        &gg,
+        |x| 0.9 * loss::cpu::softmax_cross_entropy(x, &labels, b, k, n, 0.9).0 as f64,
+        1e-2,
+        1e-5,
+        2e-2,
+        60,
+    );
+}
+
+#[test]
+fn mse_matches_cpu_and_finite_differences() {
+    let mut rng = Rng::new(8);
+    let p = rng.vec(4 * 21, -1.0, 1.0);
+    let t = rng.vec(4 * 21, -1.0, 1.0);
+    let g = gpu();
+    let pt = g.upload_f32("pred", &p, &[4, 21]).unwrap();
+    let tt = g.upload_f32("target", &t, &[4, 21]).unwrap();
+    let mut s = Stream::new(g);
+    let out = loss::mean_squared_error(&mut s, &pt, &tt, 0.1).unwrap();
+    s.submit().unwrap();
+    let (cl, cg) = loss::cpu::mean_squared_error(&p, &t, 0.1);
+    let gg = g.read_f32(&out.grad).unwrap();
+    assert_close("mse loss", &g.read_f32(&out.loss).unwrap(), &[cl], 1e-5, 1e-6);
+    assert_close("mse grad", &gg, &cg, 1e-5, 1e-7);
+    finite_difference_check(
+        "mse",
+        &p,
+        &gg,
+        |x| 0.1 * loss::cpu::mean_squared_error(x, &t, 0.1).0 as f64,
+        1e-2,
+        1e-5,
+        1e-2,
+        84,
+    );
+}
+
+#[test]
+fn reduction_is_deterministic_and_multi_pass() {
+    // 50,000 elements: two reduction passes.
+    let x = Rng::new(9).vec(50_000, -1.0, 1.0);
+    let g = gpu();
+    let t = g.upload_f32("x", &x, &[50_000]).unwrap();
+    let run = || {
+        let mut s = Stream::new(g);
+        let r = loss::reduce_sum(&mut s, &t, 1.0).unwrap();
+        s.submit().unwrap();
+        g.read_f32(&r).unwrap()[0]
+    };
+    let a = run();
+    assert_eq!(a.to_bits(), run().to_bits());
+    let want: f64 = x.iter().map(|&v| v as f64).sum();
+    assert!((a as f64 - want).abs() < 1e-3, "{a} vs {want}");
+}
+
+#[test]
+fn losses_reject_bad_shapes() {
+    let g = gpu();
+    let logits = g.zeros("logits", &[2, 5, 10], DType::F32).unwrap();
+    let labels = g.zeros("labels", &[2, 11], DType::U32).unwrap();
+    let mut s = Stream::new(g);
+    let err = loss::softmax_cross_entropy(&mut s, &logits, &labels, 1.0).err().unwrap().to_string();
+    assert!(err.contains("labels"), "{err}");
+    let a = g.zeros("a", &[2, 21], DType::F32).unwrap();
+    let b = g.zeros("b", &[2, 20], DType::F32).unwrap();
+    assert!(loss::mean_squared_error(&mut s, &a, &b, 1.0).is_err());
+    assert!(loss::check_labels(&[0, 4, 5], 5).unwrap_err().to_string().contains("label 5"));
+}
+
+#[test]
+fn adam_matches_cpu_twin_over_steps() {
+    let len = 1000;
+    let mut rng = Rng::new(10);
+    let mut p = rng.vec(len, -1.0, 1.0);
+    let g = gpu();
+    let pt = g.upload_f32("param", &p, &[len]).unwrap();
+    let m = g.zeros("m", &[len], DType::F32).unwrap();
+    let v = g.zeros("v", &[len], DType::F32).unwrap();
+    let (mut cm, mut cv) = (vec![0f32; len], vec![0f32; len]);
+    let config = AdamConfig::default();
+    for step in 1..=5u32 {
+        let grad = rng.vec(len, -0.5, 0.5);
+        let gt = g.upload_f32("grad", &grad, &[len]).unwrap();
+        let mut s = Stream::new(g);
+        adam::adam_step(&mut s, &pt, &gt, &m, &v, step, 1e-3, &config).unwrap();
+        s.submit().unwrap();
+        adam::cpu::adam_step(&mut p, &grad, &mut cm, &mut cv, step, 1e-3, &config);
+    }
+    assert_close("adam param", &g.read_f32(&pt).unwrap(), &p, 1e-5, 1e-6);
+    assert_close("adam m", &g.read_f32(&m).unwrap(), &cm, 1e-5, 1e-7);
+    assert_close("adam v", &g.read_f32(&v).unwrap(), &cv, 1e-5, 1e-9);
+    let mut s = Stream::new(g);
+    assert!(adam::adam_step(&mut s, &pt, &m, &m, &v, 0, 1e-3, &config).is_err());
+    assert!(adam::adam_step(&mut s, &pt, &m, &m, &v, 1, f32::NAN, &config).is_err());
+}

@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# The test suite, as CI runs it: installs a software Vulkan driver if needed,
+# checks formatting and lints, runs every test, then reruns the kernel tests
+# with shader bounds checks on.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+fallback=$(tools/setup.sh)
+if [ -n "$fallback" ]; then export "$fallback"; fi
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
+
+cargo fmt --all -- --check
+cargo clippy --all-targets --locked -- -D warnings
+cargo test --locked
+# Shaders ship without runtime bounds checks; prove the kernels never needed them.
+MECHKNOW_SHADER_CHECKS=1 cargo test --locked --test 'ops_*'
