@@ -32,7 +32,11 @@ fn main() {
     let gpu = Gpu::from_env().unwrap();
     let src: &'static str = Box::leak(std::fs::read_to_string(file).unwrap().into_boxed_str());
     let name: &'static str = Box::leak(file.clone().into_boxed_str());
-    let shader = Shader { name, source: src, needs_subgroups: false };
+    let shader = Shader {
+        name,
+        source: src,
+        needs_subgroups: false,
+    };
     let cs: Vec<(&str, f64)> = consts.iter().map(|(k, v)| (k.as_str(), *v)).collect();
     let t0 = Instant::now();
     let pipe = gpu.pipeline(&shader, entry, &cs).unwrap();
@@ -52,19 +56,55 @@ fn main() {
     let x = gpu.upload_f32("x", &xs, &[b, cin, p]).unwrap();
     let w = if std::env::var("UBO").is_ok() {
         use wgpu::util::DeviceExt;
-        let buf = gpu.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("wubo"),
-            contents: bytemuck::cast_slice(&{ let mut v = ws.clone(); v.resize(16384, 0.0); v }),
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-        });
-        mechknow::gpu::Tensor { buffer: std::sync::Arc::new(buf), shape: vec![cout, cin], dtype: mechknow::gpu::DType::F32, name: "wubo".into() }
+        let buf = gpu
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("wubo"),
+                contents: bytemuck::cast_slice(&{
+                    let mut v = ws.clone();
+                    v.resize(16384, 0.0);
+                    v
+                }),
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            });
+        mechknow::gpu::Tensor {
+            buffer: std::sync::Arc::new(buf),
+            shape: vec![cout, cin],
+            dtype: mechknow::gpu::DType::F32,
+            name: "wubo".into(),
+        }
     } else {
         gpu.upload_f32("w", &ws, &[cout, cin]).unwrap()
     };
     eprintln!("max ubo {}", gpu.limits.max_uniform_buffer_binding_size);
     let bb = gpu.upload_f32("b", &bs, &[cout]).unwrap();
-    let y = gpu.zeros("y", &[b, cout, p], mechknow::gpu::DType::F32).unwrap();
-    let params = Params { batch: b as u32, cin: cin as u32, cout: cout as u32, p: p as u32, p4: p.div_ceil(4) as u32, relu: 0, a: 0, b: 0 };
+    let y = gpu
+        .zeros("y", &[b, cout, p], mechknow::gpu::DType::F32)
+        .unwrap();
+    let new_layout = std::env::var("NEW").is_ok();
+    let params = if new_layout {
+        Params {
+            batch: b as u32,
+            cin: cin as u32,
+            cout: cout as u32,
+            p: p as u32,
+            p4: p.div_ceil(4) as u32,
+            relu: cin.div_ceil(4) as u32,
+            a: 2,
+            b: 0,
+        }
+    } else {
+        Params {
+            batch: b as u32,
+            cin: cin as u32,
+            cout: cout as u32,
+            p: p as u32,
+            p4: p.div_ceil(4) as u32,
+            relu: 0,
+            a: 0,
+            b: 0,
+        }
+    };
     let p4 = p.div_ceil(4);
     // mode: pl:WG:CO  (x over vec4 points in groups of WG, y over Cout/CO) ; ol:PB:OB (x over points / PB, y over cout/OB)
     let parts: Vec<&str> = mode.split(':').collect();
@@ -79,7 +119,25 @@ fn main() {
     let run = |n: usize| {
         let mut s = Stream::new(&gpu);
         for _ in 0..n {
-            s.dispatch("probe", pipe.clone(), bytemuck::bytes_of(&params), &[(1, &x), (2, &w), (3, &bb), (4, &y)], groups).unwrap();
+            if new_layout {
+                s.dispatch(
+                    "probe",
+                    pipe.clone(),
+                    bytemuck::bytes_of(&params),
+                    &[(1, &x), (2, &w), (3, &bb), (4, &x), (5, &y)],
+                    groups,
+                )
+                .unwrap();
+            } else {
+                s.dispatch(
+                    "probe",
+                    pipe.clone(),
+                    bytemuck::bytes_of(&params),
+                    &[(1, &x), (2, &w), (3, &bb), (4, &y)],
+                    groups,
+                )
+                .unwrap();
+            }
         }
         s.submit_and_wait().unwrap();
     };
@@ -89,7 +147,9 @@ fn main() {
     let mut maxerr = 0f32;
     let mut rng = 7usize;
     for _ in 0..2000 {
-        rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        rng = rng
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         let idx = (rng >> 20) % (b * cout * p);
         let (bi, o, pi) = (idx / (cout * p), (idx / p) % cout, idx % p);
         let mut acc = bs[o];

@@ -1,8 +1,14 @@
 // Ball query: for each centre, the first NSAMPLE points in index order with
 // squared distance < r^2 (strict), the remaining slots padded with the first
 // one found; an empty ball gets its nearest point (ties: lowest index).
-// One invocation per centre: the SIMD lanes scan the same point together, so
-// point loads are uniform and the centre stays in registers.
+//
+// Two kernels, identical results:
+// - ball_query: one centre per invocation with early exit (hardware GPUs).
+// - ball_query_blocked: 32 centres per invocation (software adapters).
+//   lavapipe runs every storage access as a loop over the SIMD lanes and
+//   executes both sides of every branch, so each point load is shared by 32
+//   centres, the in-ball test only sets bits, and the (rare) stores happen
+//   once per 32 points. Measured 12x faster than ball_query on lavapipe.
 
 struct Params {
     batch: u32,
@@ -10,7 +16,7 @@ struct Params {
     s: u32,
     nsample: u32,
     r2: f32,
-    _p0: u32,
+    n4: u32,        // ball_query_blocked: points per cloud in xyz4, N rounded up to 4
     _p1: u32,
     _p2: u32,
 }
@@ -19,17 +25,42 @@ struct Params {
 @group(0) @binding(1) var<storage, read> xyz: array<f32>;         // [B, N, 3]
 @group(0) @binding(2) var<storage, read> centers: array<f32>;     // [B, S, 3]
 @group(0) @binding(3) var<storage, read_write> idx: array<u32>;   // [B, S, nsample]
+// ball_query_blocked: the points as [B, N4, 3] read as vec4s (4 points = 3 vec4s).
+@group(0) @binding(4) var<storage, read> xyz4: array<vec4<f32>>;
 
-const WG: u32 = 64u;
+override WG: u32 = 64u;
 
 fn point(i: u32) -> vec3<f32> {
     return vec3<f32>(xyz[3u * i], xyz[3u * i + 1u], xyz[3u * i + 2u]);
 }
 
-// Written out (not dot()) so the CPU twin can round identically.
+// Written out (not dot()) so the CPU twin rounds identically.
 fn dist2(p: vec3<f32>, c: vec3<f32>) -> f32 {
     let d = p - c;
     return d.x * d.x + d.y * d.y + d.z * d.z;
+}
+
+fn centre(i: u32) -> vec3<f32> {
+    return vec3<f32>(centers[3u * i], centers[3u * i + 1u], centers[3u * i + 2u]);
+}
+
+// Pads slots count.. with the first point found, or with the nearest point
+// if the ball is empty (a second scan; rare, as centres are cloud points).
+fn finish(out: u32, base: u32, c: vec3<f32>, count: u32, first_found: u32) {
+    var first = first_found;
+    if (count == 0u) {
+        var best = dist2(point(base), c);
+        for (var j = 1u; j < params.n; j++) {
+            let d = dist2(point(base + j), c);
+            if (d < best) {
+                best = d;
+                first = j;
+            }
+        }
+    }
+    for (var s = count; s < params.nsample; s++) {
+        idx[out + s] = first;
+    }
 }
 
 @compute @workgroup_size(WG)
@@ -38,41 +69,200 @@ fn ball_query(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = (wid.y * nwg.x + wid.x) * WG + lid;
-    if (id >= params.batch * params.s) {
+    let local = (wid.y * nwg.x + wid.x) * WG + lid;
+    if (local >= params.s) {
         return;
     }
-    let n = params.n;
-    let k = params.nsample;
-    let base = (id / params.s) * n;
-    let c = vec3<f32>(centers[3u * id], centers[3u * id + 1u], centers[3u * id + 2u]);
-    let out = id * k;
+    let id = wid.z * params.s + local;
+    let base = wid.z * params.n;
+    let c = centre(id);
+    let out = id * params.nsample;
     var count = 0u;
     var first = 0u;
-    for (var j = 0u; j < n; j++) {
+    for (var j = 0u; j < params.n; j++) {
         if (dist2(point(base + j), c) < params.r2) {
             if (count == 0u) {
                 first = j;
             }
             idx[out + count] = j;
             count++;
-            if (count == k) {
+            if (count == params.nsample) {
                 break;
             }
         }
     }
-    if (count == 0u) {
-        // Rare (the centre is normally a cloud point): a second scan for the nearest.
-        var best = dist2(point(base), c);
-        for (var j = 1u; j < n; j++) {
-            let d = dist2(point(base + j), c);
-            if (d < best) {
-                best = d;
-                first = j;
-            }
+    finish(out, base, c, count, first);
+}
+
+// Four centres, structure of arrays.
+struct Quad {
+    x: vec4<f32>,
+    y: vec4<f32>,
+    z: vec4<f32>,
+}
+
+// Centres i0.. of the batch whose last centre is `last`; past it, repeats it (never written).
+fn make_quad(i0: u32, last: u32) -> Quad {
+    let a = centre(min(i0, last));
+    let b = centre(min(i0 + 1u, last));
+    let c = centre(min(i0 + 2u, last));
+    let d = centre(min(i0 + 3u, last));
+    return Quad(vec4<f32>(a.x, b.x, c.x, d.x), vec4<f32>(a.y, b.y, c.y, d.y), vec4<f32>(a.z, b.z, c.z, d.z));
+}
+
+// Bit `bit` set for the centres whose ball holds p.
+fn hits(q: Quad, p: vec3<f32>, bit: u32) -> vec4<u32> {
+    let dx = vec4<f32>(p.x) - q.x;
+    let dy = vec4<f32>(p.y) - q.y;
+    let dz = vec4<f32>(p.z) - q.z;
+    let d2 = dx * dx + dy * dy + dz * dz;
+    return select(vec4<u32>(0u), vec4<u32>(1u << bit), d2 < vec4<f32>(params.r2));
+}
+
+// Points bit .. bit + 3 against the four centres.
+fn hits4(q: Quad, p0: vec3<f32>, p1: vec3<f32>, p2: vec3<f32>, p3: vec3<f32>, bit: u32) -> vec4<u32> {
+    return hits(q, p0, bit) | hits(q, p1, bit + 1u) | hits(q, p2, bit + 2u) | hits(q, p3, bit + 3u);
+}
+
+// Per centre of a quad: slots filled, first point found.
+struct Found {
+    count: vec4<u32>,
+    first: vec4<u32>,
+}
+
+// Centres past S start full, so they never take a point.
+fn start(first: u32) -> Found {
+    let valid = vec4<u32>(first) + vec4<u32>(0u, 1u, 2u, 3u) < vec4<u32>(params.s);
+    return Found(select(vec4<u32>(params.nsample), vec4<u32>(0u), valid), vec4<u32>(0u));
+}
+
+// Appends the points of `mask` (bit i = point j0 + i) in index order for the
+// four centres whose slots start at idx[out].
+fn drain(found: Found, mask: vec4<u32>, j0: u32, out: u32) -> Found {
+    let k = params.nsample;
+    var m = select(vec4<u32>(0u), mask, found.count < vec4<u32>(k));
+    var f = found;
+    while (any(m != vec4<u32>(0u))) {
+        let has = m != vec4<u32>(0u);
+        let j = firstTrailingBit(m) + vec4<u32>(j0);
+        if (has.x) { idx[out + f.count.x] = j.x; }
+        if (has.y) { idx[out + k + f.count.y] = j.y; }
+        if (has.z) { idx[out + 2u * k + f.count.z] = j.z; }
+        if (has.w) { idx[out + 3u * k + f.count.w] = j.w; }
+        f.first = select(f.first, j, has & (f.count == vec4<u32>(0u)));
+        f.count += select(vec4<u32>(0u), vec4<u32>(1u), has);
+        // Drop the bit just taken; a full ball takes nothing more.
+        m = select(m & (m - vec4<u32>(1u)), vec4<u32>(0u), f.count >= vec4<u32>(k));
+    }
+    return f;
+}
+
+fn full(f: Found) -> bool {
+    return all(f.count >= vec4<u32>(params.nsample));
+}
+
+// Centre number `first` (within the batch) and the three after it.
+fn finish_quad(q: Quad, f: Found, b: u32, first: u32) {
+    let base = b * params.n;
+    for (var i = 0u; i < 4u; i++) {
+        if (first + i < params.s) {
+            let out = (b * params.s + first + i) * params.nsample;
+            finish(out, base, vec3<f32>(q.x[i], q.y[i], q.z[i]), f.count[i], f.first[i]);
         }
     }
-    for (var s = count; s < k; s++) {
-        idx[out + s] = first;
+}
+
+// 32 centres (8 quads, written out: loops over arrays of quads measured 1.5x slower
+// on lavapipe) against chunks of 32 points, one hit bit per (centre, point).
+@compute @workgroup_size(WG)
+fn ball_query_blocked(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let first = 32u * ((wid.y * nwg.x + wid.x) * WG + lid);
+    if (first >= params.s) {
+        return;
     }
+    let b = wid.z;
+    let n = params.n;
+    let k = params.nsample;
+    let c0 = b * params.s;
+    let last = c0 + params.s - 1u;
+    let q0 = make_quad(c0 + first + 0u, last);
+    let q1 = make_quad(c0 + first + 4u, last);
+    let q2 = make_quad(c0 + first + 8u, last);
+    let q3 = make_quad(c0 + first + 12u, last);
+    let q4 = make_quad(c0 + first + 16u, last);
+    let q5 = make_quad(c0 + first + 20u, last);
+    let q6 = make_quad(c0 + first + 24u, last);
+    let q7 = make_quad(c0 + first + 28u, last);
+    var f0 = start(first + 0u);
+    var f1 = start(first + 4u);
+    var f2 = start(first + 8u);
+    var f3 = start(first + 12u);
+    var f4 = start(first + 16u);
+    var f5 = start(first + 20u);
+    var f6 = start(first + 24u);
+    var f7 = start(first + 28u);
+    // Output slots of each quad (clamped like the centres; unused past S).
+    let o0 = min(c0 + first + 0u, last) * k;
+    let o1 = min(c0 + first + 4u, last) * k;
+    let o2 = min(c0 + first + 8u, last) * k;
+    let o3 = min(c0 + first + 12u, last) * k;
+    let o4 = min(c0 + first + 16u, last) * k;
+    let o5 = min(c0 + first + 20u, last) * k;
+    let o6 = min(c0 + first + 24u, last) * k;
+    let o7 = min(c0 + first + 28u, last) * k;
+    let v0 = (b * params.n4 / 4u) * 3u;
+    for (var c = 0u; c < n; c += 32u) {
+        var m0 = vec4<u32>(0u);
+        var m1 = vec4<u32>(0u);
+        var m2 = vec4<u32>(0u);
+        var m3 = vec4<u32>(0u);
+        var m4 = vec4<u32>(0u);
+        var m5 = vec4<u32>(0u);
+        var m6 = vec4<u32>(0u);
+        var m7 = vec4<u32>(0u);
+        let end = min(c + 32u, n);
+        for (var j = c; j < end; j += 4u) {
+            let v = v0 + 3u * (j / 4u);
+            let a = xyz4[v];
+            let bq = xyz4[v + 1u];
+            let cq = xyz4[v + 2u];
+            let p1 = vec3<f32>(a.w, bq.x, bq.y);
+            let p2 = vec3<f32>(bq.z, bq.w, cq.x);
+            let bit = j - c;
+            m0 |= hits4(q0, a.xyz, p1, p2, cq.yzw, bit);
+            m1 |= hits4(q1, a.xyz, p1, p2, cq.yzw, bit);
+            m2 |= hits4(q2, a.xyz, p1, p2, cq.yzw, bit);
+            m3 |= hits4(q3, a.xyz, p1, p2, cq.yzw, bit);
+            m4 |= hits4(q4, a.xyz, p1, p2, cq.yzw, bit);
+            m5 |= hits4(q5, a.xyz, p1, p2, cq.yzw, bit);
+            m6 |= hits4(q6, a.xyz, p1, p2, cq.yzw, bit);
+            m7 |= hits4(q7, a.xyz, p1, p2, cq.yzw, bit);
+        }
+        // Padding points past N (N not a multiple of 4) are not points.
+        let keep = vec4<u32>(select(0xffffffffu, (1u << (end - c)) - 1u, end - c < 32u));
+        f0 = drain(f0, m0 & keep, c, o0);
+        f1 = drain(f1, m1 & keep, c, o1);
+        f2 = drain(f2, m2 & keep, c, o2);
+        f3 = drain(f3, m3 & keep, c, o3);
+        f4 = drain(f4, m4 & keep, c, o4);
+        f5 = drain(f5, m5 & keep, c, o5);
+        f6 = drain(f6, m6 & keep, c, o6);
+        f7 = drain(f7, m7 & keep, c, o7);
+        let done = full(f0) && full(f1) && full(f2) && full(f3);
+        if (done && full(f4) && full(f5) && full(f6) && full(f7)) {
+            break;
+        }
+    }
+    finish_quad(q0, f0, b, first + 0u);
+    finish_quad(q1, f1, b, first + 4u);
+    finish_quad(q2, f2, b, first + 8u);
+    finish_quad(q3, f3, b, first + 12u);
+    finish_quad(q4, f4, b, first + 16u);
+    finish_quad(q5, f5, b, first + 20u);
+    finish_quad(q6, f6, b, first + 24u);
+    finish_quad(q7, f7, b, first + 28u);
 }

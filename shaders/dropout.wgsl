@@ -14,6 +14,9 @@ struct Params {
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read_write> y: array<f32>;
+// The same tensors as vec4 (len % 4 == 0): 4x fewer storage accesses.
+@group(0) @binding(3) var<storage, read> x4: array<vec4<f32>>;
+@group(0) @binding(4) var<storage, read_write> y4: array<vec4<f32>>;
 
 const WG: u32 = 64u;
 
@@ -22,6 +25,12 @@ fn pcg(v: u32) -> u32 {
     let state = v * 747796405u + 2891336453u;
     let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
     return (word >> 22u) ^ word;
+}
+
+fn pcg4(v: vec4<u32>) -> vec4<u32> {
+    let state = v * 747796405u + 2891336453u;
+    let word = ((state >> ((state >> vec4<u32>(28u)) + 4u)) ^ state) * 277803737u;
+    return (word >> vec4<u32>(22u)) ^ word;
 }
 
 @compute @workgroup_size(WG)
@@ -36,4 +45,19 @@ fn dropout(
     }
     let keep = pcg(i ^ params.seed_key) >= params.threshold;
     y[i] = select(0.0, x[i] * params.scale, keep);
+}
+
+@compute @workgroup_size(WG)
+fn dropout_vec4(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let i4 = (wid.y * nwg.x + wid.x) * WG + lid;
+    if (i4 >= params.len / 4u) {
+        return;
+    }
+    let i = vec4<u32>(4u * i4) + vec4<u32>(0u, 1u, 2u, 3u);
+    let keep = pcg4(i ^ vec4<u32>(params.seed_key)) >= vec4<u32>(params.threshold);
+    y4[i4] = select(vec4<f32>(0.0), x4[i4] * params.scale, keep);
 }

@@ -20,6 +20,9 @@ struct Params {
 @group(0) @binding(3) var<storage, read> features: array<f32>;     // [B, C, N]
 @group(0) @binding(4) var<storage, read> idx: array<u32>;          // [B, S] or [B, S, K]
 @group(0) @binding(5) var<storage, read_write> out: array<f32>;
+// group_points4: the same idx and out, four columns at a time.
+@group(0) @binding(6) var<storage, read> idx4: array<vec4<u32>>;
+@group(0) @binding(7) var<storage, read_write> out4: array<vec4<f32>>;
 
 const WG: u32 = 64u;
 
@@ -73,6 +76,41 @@ fn group_points(
         out[o] = features[f];
         o += cols;
         f += params.n;
+    }
+}
+
+// group_points for K % 4 == 0: four columns (of one centre) per invocation,
+// written as vec4s. lavapipe runs each storage access as a loop over the SIMD
+// lanes; a vec4 store costs about what a scalar one does.
+@compute @workgroup_size(WG)
+fn group_points4(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = linear_id(wid, nwg, lid);
+    let quads = params.s * params.k / 4u;
+    if (id >= params.batch * quads) {
+        return;
+    }
+    let n = params.n;
+    let b = id / quads;
+    let q = id - b * quads;
+    let centre = 3u * (b * params.s + (4u * q) / params.k);
+    let j = min(idx4[id], vec4<u32>(n - 1u));
+    let p = 3u * (vec4<u32>(b * n) + j);
+    let channels = 3u + params.c;
+    var o = b * channels * quads + q;
+    for (var d = 0u; d < 3u; d++) {
+        let x = vec4<f32>(xyz[p.x + d], xyz[p.y + d], xyz[p.z + d], xyz[p.w + d]);
+        out4[o] = x - vec4<f32>(centers[centre + d]);
+        o += quads;
+    }
+    var f = vec4<u32>(b * params.c * n) + j;
+    for (var ch = 0u; ch < params.c; ch++) {
+        out4[o] = vec4<f32>(features[f.x], features[f.y], features[f.z], features[f.w]);
+        o += quads;
+        f += vec4<u32>(n);
     }
 }
 

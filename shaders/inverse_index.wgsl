@@ -1,11 +1,15 @@
 // Inverse index (CSR per batch) of idx [B, E] over M targets, and the gather
 // that uses it for deterministic backward passes (no float atomics).
 //
-// build: count (atomicAdd) -> exclusive scan per batch -> fill (atomicAdd
-// cursors) -> sort each bucket ascending, so the result does not depend on
-// the order the atomics happened in. Indices >= M are ignored; every read of
-// offsets/entries is clamped, so inconsistent tensors cannot reach outside
-// their buffers.
+// Two builds, identical results:
+// - build_serial: one invocation per batch counts, scans and fills in entry
+//   order (software adapters: every storage access is a loop over the SIMD
+//   lanes there, and this needs the fewest; 30x faster than the atomic build).
+// - count (atomicAdd) -> scan_workgroup -> fill (atomicAdd cursors) ->
+//   sort_buckets ascending, so the result does not depend on the order the
+//   atomics happened in (hardware adapters).
+// Indices >= M are ignored; every read of offsets/entries is clamped, so
+// inconsistent tensors cannot reach outside their buffers.
 
 struct Params {
     batch: u32,
@@ -29,6 +33,8 @@ struct Params {
 @group(0) @binding(7) var<storage, read> grad: array<f32>;                 // [B, Ctot, Q]
 @group(0) @binding(8) var<storage, read> weights: array<f32>;              // [B, E]
 @group(0) @binding(9) var<storage, read_write> out: array<f32>;            // [B, channels, M]
+// build_serial: the counts buffer without atomics.
+@group(0) @binding(10) var<storage, read_write> cursor: array<u32>;         // [B, M], zeroed
 
 const WG: u32 = 64u;
 // Threads per batch of the workgroup scan.
@@ -38,7 +44,7 @@ const SMALL_BUCKET: u32 = 32u;
 
 override EPC: u32 = 1u;        // gather_sum: entries per grad column (e / EPC)
 override WEIGHTED: bool = false;
-const CB: u32 = 4u;            // gather_sum: channels per invocation
+const CB: u32 = 8u;            // gather_sum: channels per invocation
 
 fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
     return (wid.y * nwg.x + wid.x) * WG + lid;
@@ -60,28 +66,48 @@ fn count(
     }
 }
 
-// One invocation per batch, sequential over targets (software adapters: the
-// batches are the SIMD lanes, no barriers). Leaves counts = bucket starts,
-// the fill's cursors.
-@compute @workgroup_size(WG)
-fn scan_serial(
+// One invocation per batch; a workgroup is one SIMD vector of batches on lavapipe,
+// so batches spread over its threads.
+@compute @workgroup_size(8)
+fn build_serial(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let b = linear_id(wid, nwg, lid);
+    let b = (wid.y * nwg.x + wid.x) * 8u + lid;
     if (b >= params.batch) {
         return;
     }
     let m = params.m;
+    let e = params.e;
+    let cb = b * m;
+    let ob = b * (m + 1u);
+    let eb = b * e;
+    for (var i = 0u; i < e; i++) {
+        let t = idx[eb + i];
+        if (t < m) {
+            cursor[cb + t] += 1u;
+        }
+    }
     var sum = 0u;
     for (var t = 0u; t < m; t++) {
-        let c = atomicLoad(&counts[b * m + t]);
-        offsets[b * (m + 1u) + t] = sum;
-        atomicStore(&counts[b * m + t], sum);
+        let c = cursor[cb + t];
+        offsets[ob + t] = sum;
+        cursor[cb + t] = sum;
         sum += c;
     }
-    offsets[b * (m + 1u) + m] = sum;
+    offsets[ob + m] = sum;
+    // Entry order: every bucket comes out ascending.
+    for (var i = 0u; i < e; i++) {
+        let t = idx[eb + i];
+        if (t < m) {
+            let p = cursor[cb + t];
+            cursor[cb + t] = p + 1u;
+            if (p < e) {
+                entries[eb + p] = i;
+            }
+        }
+    }
 }
 
 var<workgroup> partial: array<u32, SCAN_WG>;
@@ -213,8 +239,9 @@ fn sort_buckets(
 }
 
 // out[b, c, m] = sum over the bucket of m, ascending, of w(e) * grad[b, c_off + c, e / EPC].
-// One invocation per (batch, block of CB channels, target); lanes run along
-// the targets, so the writes are contiguous.
+// One invocation per (batch, block of CB = 8 channels, target); lanes run along
+// the targets, so the writes are contiguous. Eight channels share each entry
+// (and weight) load.
 @compute @workgroup_size(WG)
 fn gather_sum(
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -236,32 +263,30 @@ fn gather_sum(
     let hi = clamp(offsets_in[b * (m + 1u) + t + 1u], lo, e);
     let c0 = blk * CB;
     let last = params.channels - 1u;
-    // Rows of the CB channels; past the last channel they repeat it (never written).
+    // Row starts of the CB channels; past the last channel they repeat it (never written).
     let row = b * params.ctot + params.c_off;
-    let r0 = (row + min(c0, last)) * q;
-    let r1 = (row + min(c0 + 1u, last)) * q;
-    let r2 = (row + min(c0 + 2u, last)) * q;
-    let r3 = (row + min(c0 + 3u, last)) * q;
-    var acc = vec4<f32>(0.0);
+    let ra = (vec4<u32>(row) + min(vec4<u32>(c0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(last))) * q;
+    let rb = (vec4<u32>(row) + min(vec4<u32>(c0) + vec4<u32>(4u, 5u, 6u, 7u), vec4<u32>(last))) * q;
+    var acc_a = vec4<f32>(0.0);
+    var acc_b = vec4<f32>(0.0);
     for (var p = lo; p < hi; p++) {
         let en = min(entries_in[b * e + p], e - 1u);
         let col = en / EPC;
-        let g = vec4<f32>(grad[r0 + col], grad[r1 + col], grad[r2 + col], grad[r3 + col]);
+        let ga = vec4<f32>(grad[ra.x + col], grad[ra.y + col], grad[ra.z + col], grad[ra.w + col]);
+        let gb = vec4<f32>(grad[rb.x + col], grad[rb.y + col], grad[rb.z + col], grad[rb.w + col]);
         if (WEIGHTED) {
-            acc += weights[b * e + en] * g;
+            let w = weights[b * e + en];
+            acc_a += w * ga;
+            acc_b += w * gb;
         } else {
-            acc += g;
+            acc_a += ga;
+            acc_b += gb;
         }
     }
     let o = (b * params.channels + c0) * m + t;
-    out[o] = acc.x;
-    if (c0 + 1u <= last) {
-        out[o + m] = acc.y;
-    }
-    if (c0 + 2u <= last) {
-        out[o + 2u * m] = acc.z;
-    }
-    if (c0 + 3u <= last) {
-        out[o + 3u * m] = acc.w;
+    for (var i = 0u; i < CB; i++) {
+        if (c0 + i <= last) {
+            out[o + i * m] = select(acc_b[i % 4u], acc_a[i % 4u], i < 4u);
+        }
     }
 }

@@ -1,0 +1,471 @@
+// Shared MLP (1x1 convolution), register-blocked kernels for software adapters
+// (lavapipe). Forward: Y[b, o, p] = act(sum_k W[o, k] X[b, k, p] + bias[o]) with
+// channel-major X [B, K, P]; the same kernel computes dX = W^T dZ (W transposed
+// by the host, MASK applies the ReLU derivative on load). mlp_dw_* computes the
+// split-K partial sums of dW and db.
+//
+// Why this shape: on lavapipe every storage access whose offset is not a
+// compile-time constant runs as a loop over the 8 SIMD lanes (~80 cycles per
+// vec4 load), so loads bound the kernel, not FMAs. A lane owns 4 points (a
+// vec4) and 8 * NB output channels. The 8 lanes of a subgroup each load one W
+// row chunk (a vec4 along K) and share it with subgroupBroadcast: one W load
+// feeds 8 lanes x 32 FMAs, one X load 8 * NB outputs. No workgroup memory, no
+// barriers. Needs subgroups whose size is a multiple of 8 (lavapipe: 8).
+//
+// Bindings are shared by slot: the vec4 entries (P % 4 == 0) and the scalar
+// ones (any P; 4 points per lane gathered by scalar loads) declare the same
+// slots with different element types.
+
+struct Params {
+    batch: u32,
+    k: u32,     // input channels (reduction length)
+    n: u32,     // output channels
+    p: u32,     // points
+    p4: u32,    // ceil(p / 4)
+    k4: u32,    // row length of w4 in vec4s: K padded to a multiple of 4 with zeros
+    flags: u32, // bit 0: ReLU on the output, bit 1: add bias
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> x4: array<vec4<f32>>;       // [B, K, P/4]
+@group(0) @binding(1) var<storage, read> x1: array<f32>;             // [B, K, P]
+@group(0) @binding(2) var<storage, read> w4: array<vec4<f32>>;       // [N, K4 * 4]
+@group(0) @binding(3) var<storage, read> bias: array<f32>;           // [N], or a dummy
+@group(0) @binding(4) var<storage, read> mask4: array<vec4<f32>>;    // [B, K, P/4], MASK only
+@group(0) @binding(4) var<storage, read> mask1: array<f32>;
+@group(0) @binding(5) var<storage, read_write> y4: array<vec4<f32>>; // [B, N, P/4]
+@group(0) @binding(5) var<storage, read_write> y1: array<f32>;       // [B, N, P]
+
+// Output blocks of 8 channels per invocation (1..8), set per layer by the host.
+override NB: u32 = 4u;
+// Input is X * (mask > 0): the ReLU backward applied to dY while computing dX.
+override MASK: bool = false;
+
+struct Acc8 {
+    a0: vec4<f32>,
+    a1: vec4<f32>,
+    a2: vec4<f32>,
+    a3: vec4<f32>,
+    a4: vec4<f32>,
+    a5: vec4<f32>,
+    a6: vec4<f32>,
+    a7: vec4<f32>,
+}
+
+fn fma4(w: vec4<f32>, x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>, x3: vec4<f32>, a: vec4<f32>) -> vec4<f32> {
+    return fma(vec4(w.w), x3, fma(vec4(w.z), x2, fma(vec4(w.y), x1, fma(vec4(w.x), x0, a))));
+}
+
+// Lane j of the subgroup holds W[row j][k..k+4] in `wv`; accumulates all 8 rows.
+fn step8(acc: Acc8, wv: vec4<f32>, x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>, x3: vec4<f32>) -> Acc8 {
+    var r = acc;
+    r.a0 = fma4(subgroupBroadcast(wv, 0u), x0, x1, x2, x3, r.a0);
+    r.a1 = fma4(subgroupBroadcast(wv, 1u), x0, x1, x2, x3, r.a1);
+    r.a2 = fma4(subgroupBroadcast(wv, 2u), x0, x1, x2, x3, r.a2);
+    r.a3 = fma4(subgroupBroadcast(wv, 3u), x0, x1, x2, x3, r.a3);
+    r.a4 = fma4(subgroupBroadcast(wv, 4u), x0, x1, x2, x3, r.a4);
+    r.a5 = fma4(subgroupBroadcast(wv, 5u), x0, x1, x2, x3, r.a5);
+    r.a6 = fma4(subgroupBroadcast(wv, 6u), x0, x1, x2, x3, r.a6);
+    r.a7 = fma4(subgroupBroadcast(wv, 7u), x0, x1, x2, x3, r.a7);
+    return r;
+}
+
+// Bias of rows o0 .. o0 + 7 (lane j loads row o0 + j), or zeros.
+fn init8(o0: u32, lane: u32) -> Acc8 {
+    let has_bias = (params.flags & 2u) != 0u;
+    // Index 0 of the dummy binding when there is no bias: never out of range.
+    let bv = select(0.0, bias[select(0u, min(o0 + lane, params.n - 1u), has_bias)], has_bias);
+    return Acc8(
+        vec4(subgroupBroadcast(bv, 0u)), vec4(subgroupBroadcast(bv, 1u)),
+        vec4(subgroupBroadcast(bv, 2u)), vec4(subgroupBroadcast(bv, 3u)),
+        vec4(subgroupBroadcast(bv, 4u)), vec4(subgroupBroadcast(bv, 5u)),
+        vec4(subgroupBroadcast(bv, 6u)), vec4(subgroupBroadcast(bv, 7u)),
+    );
+}
+
+fn act(v: vec4<f32>) -> vec4<f32> {
+    return select(v, max(v, vec4(0.0)), (params.flags & 1u) != 0u);
+}
+
+// Input channel `ci` of batch `b` at vec4 `q`; zero past K (the W padding is
+// zero too, but 0 * inf would not be).
+fn load_x4(b: u32, ci: u32, q: u32) -> vec4<f32> {
+    let i = (b * params.k + min(ci, params.k - 1u)) * params.p4 + q;
+    var v = x4[i];
+    if (MASK) {
+        v = select(vec4(0.0), v, mask4[i] > vec4(0.0));
+    }
+    return select(vec4(0.0), v, ci < params.k);
+}
+
+// Points 4q .. 4q + 3 by scalar loads (clamped to P - 1: lanes past P never store).
+fn load_x1(b: u32, ci: u32, q: u32) -> vec4<f32> {
+    let row = (b * params.k + min(ci, params.k - 1u)) * params.p;
+    let last = params.p - 1u;
+    let i = vec4(row) + min(vec4(4u * q) + vec4(0u, 1u, 2u, 3u), vec4(last));
+    var v = vec4(x1[i.x], x1[i.y], x1[i.z], x1[i.w]);
+    if (MASK) {
+        let m = vec4(mask1[i.x], mask1[i.y], mask1[i.z], mask1[i.w]);
+        v = select(vec4(0.0), v, m > vec4(0.0));
+    }
+    return select(vec4(0.0), v, ci < params.k);
+}
+
+fn store4(yb: u32, o: u32, v: vec4<f32>) {
+    if (o < params.n) {
+        y4[yb] = act(v);
+    }
+}
+
+fn store8_v4(a: Acc8, o0: u32, b: u32, q: u32) {
+    let p4 = params.p4;
+    let yb = (b * params.n + o0) * p4 + q;
+    store4(yb, o0, a.a0);
+    store4(yb + p4, o0 + 1u, a.a1);
+    store4(yb + 2u * p4, o0 + 2u, a.a2);
+    store4(yb + 3u * p4, o0 + 3u, a.a3);
+    store4(yb + 4u * p4, o0 + 4u, a.a4);
+    store4(yb + 5u * p4, o0 + 5u, a.a5);
+    store4(yb + 6u * p4, o0 + 6u, a.a6);
+    store4(yb + 7u * p4, o0 + 7u, a.a7);
+}
+
+fn store1(row: u32, o: u32, q: u32, v: vec4<f32>) {
+    if (o < params.n) {
+        let r = act(v);
+        let p0 = 4u * q;
+        let i = row * params.p + p0;
+        y1[i] = r.x;
+        if (p0 + 1u < params.p) {
+            y1[i + 1u] = r.y;
+        }
+        if (p0 + 2u < params.p) {
+            y1[i + 2u] = r.z;
+        }
+        if (p0 + 3u < params.p) {
+            y1[i + 3u] = r.w;
+        }
+    }
+}
+
+fn store8_v1(a: Acc8, o0: u32, b: u32, q: u32) {
+    let row = b * params.n + o0;
+    store1(row, o0, q, a.a0);
+    store1(row + 1u, o0 + 1u, q, a.a1);
+    store1(row + 2u, o0 + 2u, q, a.a2);
+    store1(row + 3u, o0 + 3u, q, a.a3);
+    store1(row + 4u, o0 + 4u, q, a.a4);
+    store1(row + 5u, o0 + 5u, q, a.a5);
+    store1(row + 6u, o0 + 6u, q, a.a6);
+    store1(row + 7u, o0 + 7u, q, a.a7);
+}
+
+// W row chunk index of block m for this lane (rows past N clamped; never stored).
+fn wrow(o0: u32, m: u32, lane: u32) -> u32 {
+    return min(o0 + 8u * m + lane, params.n - 1u) * params.k4;
+}
+
+// The 8 * NB accumulators of a lane; blocks past NB are dead code once NB is set.
+struct Accs {
+    b0: Acc8,
+    b1: Acc8,
+    b2: Acc8,
+    b3: Acc8,
+    b4: Acc8,
+    b5: Acc8,
+    b6: Acc8,
+    b7: Acc8,
+}
+
+fn init_all(o0: u32, lane: u32) -> Accs {
+    var a: Accs;
+    a.b0 = init8(o0, lane);
+    if (NB > 1u) { a.b1 = init8(o0 + 8u, lane); }
+    if (NB > 2u) { a.b2 = init8(o0 + 16u, lane); }
+    if (NB > 3u) { a.b3 = init8(o0 + 24u, lane); }
+    if (NB > 4u) { a.b4 = init8(o0 + 32u, lane); }
+    if (NB > 5u) { a.b5 = init8(o0 + 40u, lane); }
+    if (NB > 6u) { a.b6 = init8(o0 + 48u, lane); }
+    if (NB > 7u) { a.b7 = init8(o0 + 56u, lane); }
+    return a;
+}
+
+// Input channels 4c .. 4c + 3 (x0 .. x3) into every block.
+fn kstep(acc: Accs, o0: u32, lane: u32, c: u32, x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>, x3: vec4<f32>) -> Accs {
+    var a = acc;
+    a.b0 = step8(a.b0, w4[wrow(o0, 0u, lane) + c], x0, x1, x2, x3);
+    if (NB > 1u) { a.b1 = step8(a.b1, w4[wrow(o0, 1u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 2u) { a.b2 = step8(a.b2, w4[wrow(o0, 2u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 3u) { a.b3 = step8(a.b3, w4[wrow(o0, 3u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 4u) { a.b4 = step8(a.b4, w4[wrow(o0, 4u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 5u) { a.b5 = step8(a.b5, w4[wrow(o0, 5u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 6u) { a.b6 = step8(a.b6, w4[wrow(o0, 6u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 7u) { a.b7 = step8(a.b7, w4[wrow(o0, 7u, lane) + c], x0, x1, x2, x3); }
+    return a;
+}
+
+// Grid: x = ceil(P4 / 64), y = ceil(N / (8 NB)), z = B.
+@compute @workgroup_size(64)
+fn mlp_v4(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(subgroup_invocation_id) sid: u32,
+) {
+    let lane = sid % 8u;
+    let q = min(gid.x, params.p4 - 1u);
+    let b = wid.z;
+    let o0 = wid.y * 8u * NB;
+    var a = init_all(o0, lane);
+    for (var c = 0u; c < params.k4; c++) {
+        let i0 = 4u * c;
+        a = kstep(a, o0, lane, c, load_x4(b, i0, q), load_x4(b, i0 + 1u, q), load_x4(b, i0 + 2u, q), load_x4(b, i0 + 3u, q));
+    }
+    if (gid.x < params.p4) {
+        store8_v4(a.b0, o0, b, q);
+        if (NB > 1u) { store8_v4(a.b1, o0 + 8u, b, q); }
+        if (NB > 2u) { store8_v4(a.b2, o0 + 16u, b, q); }
+        if (NB > 3u) { store8_v4(a.b3, o0 + 24u, b, q); }
+        if (NB > 4u) { store8_v4(a.b4, o0 + 32u, b, q); }
+        if (NB > 5u) { store8_v4(a.b5, o0 + 40u, b, q); }
+        if (NB > 6u) { store8_v4(a.b6, o0 + 48u, b, q); }
+        if (NB > 7u) { store8_v4(a.b7, o0 + 56u, b, q); }
+    }
+}
+
+// Any P: the same with 4 points per lane gathered by scalar loads.
+@compute @workgroup_size(64)
+fn mlp_v1(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(subgroup_invocation_id) sid: u32,
+) {
+    let lane = sid % 8u;
+    let q = min(gid.x, params.p4 - 1u);
+    let b = wid.z;
+    let o0 = wid.y * 8u * NB;
+    var a = init_all(o0, lane);
+    for (var c = 0u; c < params.k4; c++) {
+        let i0 = 4u * c;
+        a = kstep(a, o0, lane, c, load_x1(b, i0, q), load_x1(b, i0 + 1u, q), load_x1(b, i0 + 2u, q), load_x1(b, i0 + 3u, q));
+    }
+    if (gid.x < params.p4) {
+        store8_v1(a.b0, o0, b, q);
+        if (NB > 1u) { store8_v1(a.b1, o0 + 8u, b, q); }
+        if (NB > 2u) { store8_v1(a.b2, o0 + 16u, b, q); }
+        if (NB > 3u) { store8_v1(a.b3, o0 + 24u, b, q); }
+        if (NB > 4u) { store8_v1(a.b4, o0 + 32u, b, q); }
+        if (NB > 5u) { store8_v1(a.b5, o0 + 40u, b, q); }
+        if (NB > 6u) { store8_v1(a.b6, o0 + 48u, b, q); }
+        if (NB > 7u) { store8_v1(a.b7, o0 + 56u, b, q); }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// dW and db, split-K: part[s, o, i] = sum over the points of split s of
+// dZ[b, o, p] X[b, i, p] (i < K), part[s, o, K] = sum of dZ[b, o, p], where
+// dZ = dY, times (Y > 0) when MASK. Points are summed in order within a split
+// (4 per step, x y z w), splits are summed in order by mlp_backward.wgsl's
+// reduction: deterministic, no atomics.
+//
+// One workgroup = one subgroup of 8 lanes (larger subgroups keep 8 active
+// lanes). Lane l owns output rows o0 + l + 8j (j < NBO) and all 8 * NBI input
+// rows i0 + 8m + kk: each lane loads one X row chunk per block and the
+// subgroup shares them by subgroupBroadcast. Grid: x = splits, y = output
+// blocks of 8 NBO rows, z = input blocks of 8 NBI rows.
+
+struct DwParams {
+    batch: u32,
+    k: u32,     // input channels
+    n: u32,     // output channels
+    p: u32,
+    p4: u32,
+    steps: u32, // vec4 steps per split
+    total: u32, // B * P4
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> dwp: DwParams;
+@group(0) @binding(2) var<storage, read> dy4: array<vec4<f32>>;      // [B, N, P/4]
+@group(0) @binding(2) var<storage, read> dy1: array<f32>;            // [B, N, P]
+@group(0) @binding(5) var<storage, read_write> part: array<f32>;     // [S, N, K + 1]
+
+override NBO: u32 = 2u;
+override NBI: u32 = 4u;
+
+struct Dot8 {
+    s0: f32,
+    s1: f32,
+    s2: f32,
+    s3: f32,
+    s4: f32,
+    s5: f32,
+    s6: f32,
+    s7: f32,
+}
+
+fn dot_acc(a: vec4<f32>, b: vec4<f32>, s: f32) -> f32 {
+    return fma(a.w, b.w, fma(a.z, b.z, fma(a.y, b.y, fma(a.x, b.x, s))));
+}
+
+// Input rows held by lanes 0..7 in `xv` against this lane's dZ chunk.
+fn dstep(acc: Dot8, dz: vec4<f32>, xv: vec4<f32>) -> Dot8 {
+    var r = acc;
+    r.s0 = dot_acc(dz, subgroupBroadcast(xv, 0u), r.s0);
+    r.s1 = dot_acc(dz, subgroupBroadcast(xv, 1u), r.s1);
+    r.s2 = dot_acc(dz, subgroupBroadcast(xv, 2u), r.s2);
+    r.s3 = dot_acc(dz, subgroupBroadcast(xv, 3u), r.s3);
+    r.s4 = dot_acc(dz, subgroupBroadcast(xv, 4u), r.s4);
+    r.s5 = dot_acc(dz, subgroupBroadcast(xv, 5u), r.s5);
+    r.s6 = dot_acc(dz, subgroupBroadcast(xv, 6u), r.s6);
+    r.s7 = dot_acc(dz, subgroupBroadcast(xv, 7u), r.s7);
+    return r;
+}
+
+// One output row against the NBI input blocks, plus its db sum.
+struct DRow {
+    m0: Dot8,
+    m1: Dot8,
+    m2: Dot8,
+    m3: Dot8,
+    bsum: vec4<f32>,
+}
+
+fn drow_step(acc: DRow, dz: vec4<f32>, x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>, x3: vec4<f32>) -> DRow {
+    var r = acc;
+    r.m0 = dstep(r.m0, dz, x0);
+    if (NBI > 1u) { r.m1 = dstep(r.m1, dz, x1); }
+    if (NBI > 2u) { r.m2 = dstep(r.m2, dz, x2); }
+    if (NBI > 3u) { r.m3 = dstep(r.m3, dz, x3); }
+    r.bsum += dz;
+    return r;
+}
+
+fn dw_store8(d: Dot8, base: u32, i: u32) {
+    let k = dwp.k;
+    if (i < k) { part[base + i] = d.s0; }
+    if (i + 1u < k) { part[base + i + 1u] = d.s1; }
+    if (i + 2u < k) { part[base + i + 2u] = d.s2; }
+    if (i + 3u < k) { part[base + i + 3u] = d.s3; }
+    if (i + 4u < k) { part[base + i + 4u] = d.s4; }
+    if (i + 5u < k) { part[base + i + 5u] = d.s5; }
+    if (i + 6u < k) { part[base + i + 6u] = d.s6; }
+    if (i + 7u < k) { part[base + i + 7u] = d.s7; }
+}
+
+fn drow_store(r: DRow, s: u32, o: u32, i0: u32, first_block: bool) {
+    if (o < dwp.n) {
+        let base = (s * dwp.n + o) * (dwp.k + 1u);
+        dw_store8(r.m0, base, i0);
+        if (NBI > 1u) { dw_store8(r.m1, base, i0 + 8u); }
+        if (NBI > 2u) { dw_store8(r.m2, base, i0 + 16u); }
+        if (NBI > 3u) { dw_store8(r.m3, base, i0 + 24u); }
+        if (first_block) {
+            part[base + dwp.k] = (r.bsum.x + r.bsum.y) + (r.bsum.z + r.bsum.w);
+        }
+    }
+}
+
+fn dz_v4(b: u32, o: u32, q: u32) -> vec4<f32> {
+    let i = (b * dwp.n + min(o, dwp.n - 1u)) * dwp.p4 + q;
+    var v = dy4[i];
+    if (MASK) {
+        v = select(vec4(0.0), v, mask4[i] > vec4(0.0));
+    }
+    return v;
+}
+
+fn dx_v4(b: u32, i: u32, q: u32) -> vec4<f32> {
+    return x4[(b * dwp.k + min(i, dwp.k - 1u)) * dwp.p4 + q];
+}
+
+// Scalar path: points past P read as zero (they must not add to the sums).
+fn pidx(row: u32, q: u32) -> vec4<u32> {
+    return vec4(row) + min(vec4(4u * q) + vec4(0u, 1u, 2u, 3u), vec4(dwp.p - 1u));
+}
+
+fn pvalid(q: u32) -> vec4<bool> {
+    return vec4(4u * q) + vec4(0u, 1u, 2u, 3u) < vec4(dwp.p);
+}
+
+fn dz_v1(b: u32, o: u32, q: u32) -> vec4<f32> {
+    let i = pidx((b * dwp.n + min(o, dwp.n - 1u)) * dwp.p, q);
+    var v = vec4(dy1[i.x], dy1[i.y], dy1[i.z], dy1[i.w]);
+    if (MASK) {
+        let m = vec4(mask1[i.x], mask1[i.y], mask1[i.z], mask1[i.w]);
+        v = select(vec4(0.0), v, m > vec4(0.0));
+    }
+    return select(vec4(0.0), v, pvalid(q));
+}
+
+fn dx_v1(b: u32, i: u32, q: u32) -> vec4<f32> {
+    let j = pidx((b * dwp.k + min(i, dwp.k - 1u)) * dwp.p, q);
+    return select(vec4(0.0), vec4(x1[j.x], x1[j.y], x1[j.z], x1[j.w]), pvalid(q));
+}
+
+struct DAcc {
+    r0: DRow,
+    r1: DRow,
+    r2: DRow,
+    r3: DRow,
+}
+
+fn dw_store_all(a: DAcc, wid: vec3<u32>, o0: u32, i0: u32) {
+    let first = wid.z == 0u;
+    drow_store(a.r0, wid.x, o0, i0, first);
+    if (NBO > 1u) { drow_store(a.r1, wid.x, o0 + 8u, i0, first); }
+    if (NBO > 2u) { drow_store(a.r2, wid.x, o0 + 16u, i0, first); }
+    if (NBO > 3u) { drow_store(a.r3, wid.x, o0 + 24u, i0, first); }
+}
+
+@compute @workgroup_size(8)
+fn mlp_dw_v4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation_id) sid: u32) {
+    let lane = sid % 8u;
+    let o0 = wid.y * 8u * NBO + lane;
+    let i0 = wid.z * 8u * NBI;
+    var a: DAcc;
+    let t0 = wid.x * dwp.steps;
+    let t1 = min(t0 + dwp.steps, dwp.total);
+    for (var t = t0; t < t1; t++) {
+        let b = t / dwp.p4;
+        let q = t - b * dwp.p4;
+        let x0 = dx_v4(b, i0 + lane, q);
+        var x1v: vec4<f32>;
+        var x2: vec4<f32>;
+        var x3: vec4<f32>;
+        if (NBI > 1u) { x1v = dx_v4(b, i0 + 8u + lane, q); }
+        if (NBI > 2u) { x2 = dx_v4(b, i0 + 16u + lane, q); }
+        if (NBI > 3u) { x3 = dx_v4(b, i0 + 24u + lane, q); }
+        a.r0 = drow_step(a.r0, dz_v4(b, o0, q), x0, x1v, x2, x3);
+        if (NBO > 1u) { a.r1 = drow_step(a.r1, dz_v4(b, o0 + 8u, q), x0, x1v, x2, x3); }
+        if (NBO > 2u) { a.r2 = drow_step(a.r2, dz_v4(b, o0 + 16u, q), x0, x1v, x2, x3); }
+        if (NBO > 3u) { a.r3 = drow_step(a.r3, dz_v4(b, o0 + 24u, q), x0, x1v, x2, x3); }
+    }
+    dw_store_all(a, wid, o0, i0);
+}
+
+@compute @workgroup_size(8)
+fn mlp_dw_v1(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation_id) sid: u32) {
+    let lane = sid % 8u;
+    let o0 = wid.y * 8u * NBO + lane;
+    let i0 = wid.z * 8u * NBI;
+    var a: DAcc;
+    let t0 = wid.x * dwp.steps;
+    let t1 = min(t0 + dwp.steps, dwp.total);
+    for (var t = t0; t < t1; t++) {
+        let b = t / dwp.p4;
+        let q = t - b * dwp.p4;
+        let x0 = dx_v1(b, i0 + lane, q);
+        var x1v: vec4<f32>;
+        var x2: vec4<f32>;
+        var x3: vec4<f32>;
+        if (NBI > 1u) { x1v = dx_v1(b, i0 + 8u + lane, q); }
+        if (NBI > 2u) { x2 = dx_v1(b, i0 + 16u + lane, q); }
+        if (NBI > 3u) { x3 = dx_v1(b, i0 + 24u + lane, q); }
+        a.r0 = drow_step(a.r0, dz_v1(b, o0, q), x0, x1v, x2, x3);
+        if (NBO > 1u) { a.r1 = drow_step(a.r1, dz_v1(b, o0 + 8u, q), x0, x1v, x2, x3); }
+        if (NBO > 2u) { a.r2 = drow_step(a.r2, dz_v1(b, o0 + 16u, q), x0, x1v, x2, x3); }
+        if (NBO > 3u) { a.r3 = drow_step(a.r3, dz_v1(b, o0 + 24u, q), x0, x1v, x2, x3); }
+    }
+    dw_store_all(a, wid, o0, i0);
+}

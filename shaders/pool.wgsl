@@ -28,9 +28,7 @@ struct Best {
 @group(0) @binding(5) var<storage, read> grad_out: array<f32>;       // [B, C, S]
 @group(0) @binding(6) var<storage, read> arg_in: array<u32>;         // [B, C, S]
 @group(0) @binding(7) var<storage, read_write> grad_in: array<f32>;  // [B, C, S*K]
-@group(0) @binding(8) var<storage, read_write> out4: array<vec4<f32>>;     // out as vec4
-@group(0) @binding(9) var<storage, read_write> argmax4: array<vec4<u32>>;  // argmax as vec4
-@group(0) @binding(10) var<storage, read_write> grad_in4: array<vec4<f32>>; // grad_in as vec4
+@group(0) @binding(8) var<storage, read_write> grad_in4: array<vec4<f32>>; // grad_in as vec4
 
 // A pipeline constant: loops unroll and i / K becomes a multiply.
 override K: u32 = 32u;
@@ -92,25 +90,6 @@ fn max_pool_vec4(
     let b = pool_vec4(o);
     out[o] = b.value;
     argmax[o] = b.arg;
-}
-
-// Four consecutive groups per invocation, stored as one vec4 each (outputs % 4 == 0).
-@compute @workgroup_size(WG)
-fn max_pool_vec4x4(
-    @builtin(workgroup_id) wid: vec3<u32>,
-    @builtin(num_workgroups) nwg: vec3<u32>,
-    @builtin(local_invocation_index) lid: u32,
-) {
-    let t = linear_id(wid, nwg, lid);
-    if (t >= params.outputs / 4u) {
-        return;
-    }
-    let b0 = pool_vec4(4u * t);
-    let b1 = pool_vec4(4u * t + 1u);
-    let b2 = pool_vec4(4u * t + 2u);
-    let b3 = pool_vec4(4u * t + 3u);
-    out4[t] = vec4<f32>(b0.value, b1.value, b2.value, b3.value);
-    argmax4[t] = vec4<u32>(b0.arg, b1.arg, b2.arg, b3.arg);
 }
 
 // One invocation per input element.

@@ -5,7 +5,8 @@ mod common;
 
 use common::{assert_close, finite_difference_check, gpu, Rng};
 use mechknow::gpu::{DType, Stream, Tensor};
-use mechknow::ops::inverse_index::{InverseIndex, ScanVariant};
+use mechknow::ops::ball_query::BallQueryVariant;
+use mechknow::ops::inverse_index::{BuildVariant, InverseIndex};
 use mechknow::ops::tensor::CopyVariant;
 use mechknow::ops::{ball_query, fps, group, inverse_index, tensor};
 use mechknow::Result;
@@ -59,28 +60,89 @@ fn scene(b: usize, n: usize, s_fps: usize, seed: u64) -> Scene {
         centers.extend(fps_centres.drain(..s_fps * 3));
         centers.extend(far.iter().flatten().map(|v| v + 0.01 * bi as f32));
     }
-    Scene { b, n, s, xyz, centers }
+    Scene {
+        b,
+        n,
+        s,
+        xyz,
+        centers,
+    }
 }
 
-fn gpu_ball_query(sc: &Scene, radius: f32, k: usize) -> Vec<u32> {
+const BALL_QUERY_VARIANTS: [BallQueryVariant; 2] =
+    [BallQueryVariant::Simple, BallQueryVariant::Blocked];
+
+fn gpu_ball_query(sc: &Scene, radius: f32, k: usize, variant: BallQueryVariant) -> Vec<u32> {
     let xyz = up(&sc.xyz, &[sc.b, sc.n, 3]);
     let centers = up(&sc.centers, &[sc.b, sc.s, 3]);
-    read_u32(&run(|s| ball_query::ball_query(s, &xyz, &centers, radius, k)))
+    read_u32(&run(|s| {
+        ball_query::ball_query_with(s, &xyz, &centers, radius, k, variant)
+    }))
 }
 
 // ---------------------------------------------------------------- ball query
 
 #[test]
 fn ball_query_matches_cpu_twin_exactly() {
-    let sc = scene(2, 300, 40, 11);
-    for (radius, k) in [(0.25f32, 8usize), (0.5, 32), (0.12, 5), (4.0, 16)] {
-        let want = ball_query::cpu::ball_query(&sc.xyz, &sc.centers, sc.b, sc.n, sc.s, radius, k);
-        assert_eq!(gpu_ball_query(&sc, radius, k), want, "r {radius} k {k}");
-        if radius < 1.0 {
-            // Padding repeats the first index: the data exercises it.
-            let padded = want.chunks(k).filter(|g| g[k - 1] == g[0]).count();
-            assert!(padded > 0, "r {radius} k {k}: no padded ball");
+    // N = 301: not a multiple of 4 (the blocked kernel pads); S = 43 + 3: a partial block.
+    for (n, s_fps) in [(300, 40), (301, 43)] {
+        let sc = scene(2, n, s_fps, 11);
+        for (radius, k) in [(0.25f32, 8usize), (0.5, 32), (0.12, 5), (4.0, 16)] {
+            let want =
+                ball_query::cpu::ball_query(&sc.xyz, &sc.centers, sc.b, sc.n, sc.s, radius, k);
+            for variant in BALL_QUERY_VARIANTS {
+                assert_eq!(
+                    gpu_ball_query(&sc, radius, k, variant),
+                    want,
+                    "N {n} r {radius} k {k} {variant:?}"
+                );
+            }
+            if radius < 1.0 {
+                // Padding repeats the first index: the data exercises it.
+                let padded = want.chunks(k).filter(|g| g[k - 1] == g[0]).count();
+                assert!(padded > 0, "r {radius} k {k}: no padded ball");
+            }
         }
+    }
+}
+
+#[test]
+fn ball_query_rounds_like_the_cpu_twin_at_the_boundary() {
+    // Points within a few ulps of the sphere |p - c| = r: any difference in
+    // rounding (e.g. fused multiply-adds) would flip some of them.
+    let (b, n, s) = (1, 1024, 4);
+    let r = 0.5f32;
+    let mut rng = Rng::new(12);
+    let centres: Vec<f32> = vec![
+        0.0, 0.0, 0.0, 0.1, -0.2, 0.3, 0.25, 0.0, 0.0, -0.3, 0.1, 0.05,
+    ];
+    let mut xyz = Vec::with_capacity(n * 3);
+    for i in 0..n {
+        let c = &centres[3 * (i % s)..3 * (i % s) + 3];
+        let d = [
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(-1.0, 1.0),
+        ];
+        let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let scale = r * (1.0 + rng.uniform(-4e-7, 4e-7)) / len;
+        xyz.extend((0..3).map(|a| c[a] + d[a] * scale));
+    }
+    let want = ball_query::cpu::ball_query(&xyz, &centres, b, n, s, r, 64);
+    let inside = want
+        .chunks(64)
+        .map(|g| g.iter().filter(|&&j| j != g[0]).count())
+        .sum::<usize>();
+    assert!(
+        inside > 20,
+        "only {inside} boundary points inside: the test proves little"
+    );
+    let (xt, ct) = (up(&xyz, &[b, n, 3]), up(&centres, &[b, s, 3]));
+    for variant in BALL_QUERY_VARIANTS {
+        let got = read_u32(&run(|st| {
+            ball_query::ball_query_with(st, &xt, &ct, r, 64, variant)
+        }));
+        assert_eq!(got, want, "{variant:?}");
     }
 }
 
@@ -113,13 +175,26 @@ fn ball_query_edge_cases() {
     let n = 7;
     let xyz = up(&pts, &[1, n, 3]);
     let c = up(&centres, &[1, 4, 3]);
-    let got = read_u32(&run(|s| ball_query::ball_query(s, &xyz, &c, 0.5, 6)));
     let want: Vec<u32> = [[0, 2, 3, 6, 0, 0], [0, 2, 3, 6, 0, 0], [4; 6], [6; 6]].concat();
-    assert_eq!(got, want);
-    assert_eq!(ball_query::cpu::ball_query(&pts, &centres, 1, n, 4, 0.5, 6), want);
-    let got = read_u32(&run(|s| ball_query::ball_query(s, &xyz, &c, 0.5, 2)));
-    assert_eq!(got, [0, 2, 0, 2, 4, 4, 6, 6]);
-    assert_eq!(ball_query::cpu::ball_query(&pts, &centres, 1, n, 4, 0.5, 2), got);
+    assert_eq!(
+        ball_query::cpu::ball_query(&pts, &centres, 1, n, 4, 0.5, 6),
+        want
+    );
+    let want2 = [0, 2, 0, 2, 4, 4, 6, 6];
+    assert_eq!(
+        ball_query::cpu::ball_query(&pts, &centres, 1, n, 4, 0.5, 2),
+        want2
+    );
+    for variant in BALL_QUERY_VARIANTS {
+        let got = read_u32(&run(|s| {
+            ball_query::ball_query_with(s, &xyz, &c, 0.5, 6, variant)
+        }));
+        assert_eq!(got, want, "{variant:?}");
+        let got = read_u32(&run(|s| {
+            ball_query::ball_query_with(s, &xyz, &c, 0.5, 2, variant)
+        }));
+        assert_eq!(got, want2, "{variant:?}");
+    }
 }
 
 #[test]
@@ -130,7 +205,10 @@ fn ball_query_rejects_bad_parameters() {
     let mut s = Stream::new(g);
     assert!(err_text(ball_query::ball_query(&mut s, &xyz, &c, 0.1, 0)).contains("nsample = 0"));
     for r in [0.0, -1.0, f32::NAN, f32::INFINITY] {
-        assert!(err_text(ball_query::ball_query(&mut s, &xyz, &c, r, 4)).contains("radius"), "{r}");
+        assert!(
+            err_text(ball_query::ball_query(&mut s, &xyz, &c, r, 4)).contains("radius"),
+            "{r}"
+        );
     }
     let c2 = up(&[0.0; 12], &[2, 2, 3]);
     assert!(err_text(ball_query::ball_query(&mut s, &xyz, &c2, 0.1, 4)).contains("centers"));
@@ -160,17 +238,29 @@ fn gather_points_matches_cpu_twin() {
 #[test]
 fn group_points_matches_cpu_twin() {
     let sc = scene(2, 300, 40, 5);
-    let k = 16;
-    let idx = ball_query::cpu::ball_query(&sc.xyz, &sc.centers, sc.b, sc.n, sc.s, 0.3, k);
-    let (xyz, centers, it) = (up(&sc.xyz, &[sc.b, sc.n, 3]), up(&sc.centers, &[sc.b, sc.s, 3]), up_u32(&idx, &[sc.b, sc.s, k]));
-    for c in [0usize, 1, 5] {
+    // K = 16: four columns per invocation; K = 5: one.
+    for (k, c) in [(16, 0usize), (16, 1), (16, 5), (5, 0), (5, 3)] {
+        let mut idx = ball_query::cpu::ball_query(&sc.xyz, &sc.centers, sc.b, sc.n, sc.s, 0.3, k);
+        idx[3] = 1000; // out of range: clamped to N - 1 on both sides
+        let (xyz, centers, it) = (
+            up(&sc.xyz, &[sc.b, sc.n, 3]),
+            up(&sc.centers, &[sc.b, sc.s, 3]),
+            up_u32(&idx, &[sc.b, sc.s, k]),
+        );
         let feats = Rng::new(6 + c as u64).vec(sc.b * c * sc.n, -2.0, 2.0);
         let ft = up(&feats, &[sc.b, c, sc.n]);
         let f = (c > 0).then_some(&ft);
         let got = run(|s| group::group_points(s, &xyz, &centers, f, &it));
         assert_eq!(got.shape, [sc.b, 3 + c, sc.s * k]);
-        let want = group::cpu::group_points(&sc.xyz, &sc.centers, &feats, &idx, sc.b, sc.n, sc.s, k, c);
-        assert_close(&format!("group_points C={c}"), &read(&got), &want, 1e-5, 1e-6);
+        let want =
+            group::cpu::group_points(&sc.xyz, &sc.centers, &feats, &idx, sc.b, sc.n, sc.s, k, c);
+        assert_close(
+            &format!("group_points K={k} C={c}"),
+            &read(&got),
+            &want,
+            1e-5,
+            1e-6,
+        );
     }
 }
 
@@ -184,7 +274,11 @@ fn group_all_matches_cpu_twin() {
         let ft = up(&feats, &[b, c, n]);
         let got = run(|s| group::group_all(s, &t, (c > 0).then_some(&ft)));
         assert_eq!(got.shape, [b, 3 + c, n]);
-        assert_eq!(read(&got), group::cpu::group_all(&xyz, &feats, b, n, c), "C={c}");
+        assert_eq!(
+            read(&got),
+            group::cpu::group_all(&xyz, &feats, b, n, c),
+            "C={c}"
+        );
     }
 }
 
@@ -195,14 +289,28 @@ fn grouping_rejects_bad_shapes() {
     let centers = up(&[0.0; 24], &[2, 4, 3]);
     let idx = up_u32(&[0; 2 * 4 * 5], &[2, 4, 5]);
     let feats = up(&[0.0; 2 * 3 * 9], &[2, 3, 9]);
-    assert!(err_text(group::group_points(&mut s, &xyz, &centers, Some(&feats), &idx)).contains("features"));
+    assert!(err_text(group::group_points(
+        &mut s,
+        &xyz,
+        &centers,
+        Some(&feats),
+        &idx
+    ))
+    .contains("features"));
     let idx_bad = up_u32(&[0; 2 * 3 * 5], &[2, 3, 5]);
-    assert!(err_text(group::group_points(&mut s, &xyz, &centers, None, &idx_bad)).contains("indices"));
+    assert!(
+        err_text(group::group_points(&mut s, &xyz, &centers, None, &idx_bad)).contains("indices")
+    );
     let idx_f = up(&[0.0; 2 * 4 * 5], &[2, 4, 5]);
     assert!(err_text(group::group_points(&mut s, &xyz, &centers, None, &idx_f)).contains("U32"));
     let c1 = up(&[0.0; 12], &[1, 4, 3]);
     assert!(err_text(group::group_points(&mut s, &xyz, &c1, None, &idx)).contains("differ in B"));
-    assert!(err_text(group::gather_points(&mut s, &xyz, &up_u32(&[0; 4], &[1, 4]))).contains("indices"));
+    assert!(err_text(group::gather_points(
+        &mut s,
+        &xyz,
+        &up_u32(&[0; 4], &[1, 4])
+    ))
+    .contains("indices"));
     assert!(err_text(group::group_all(&mut s, &xyz, Some(&feats))).contains("features"));
     let grad = up(&[0.0; 2 * 6 * 10], &[2, 6, 10]);
     assert!(err_text(group::group_all_backward(&mut s, &grad, 4)).contains("3 + C = 7"));
@@ -210,7 +318,12 @@ fn grouping_rejects_bad_shapes() {
 
 // ---------------------------------------------------------------- inverse index
 
-fn gpu_inverse(idx: &[u32], shape: &[usize], targets: usize, variant: ScanVariant) -> (InverseIndex, Vec<u32>, Vec<u32>) {
+fn gpu_inverse(
+    idx: &[u32],
+    shape: &[usize],
+    targets: usize,
+    variant: BuildVariant,
+) -> (InverseIndex, Vec<u32>, Vec<u32>) {
     let t = up_u32(idx, shape);
     let inv = run(|s| inverse_index::build_with(s, &t, targets, variant));
     let (o, e) = (read_u32(&inv.offsets), read_u32(&inv.entries));
@@ -221,9 +334,13 @@ fn check_inverse(what: &str, idx: &[u32], shape: &[usize], targets: usize) {
     let b = shape[0];
     let e = idx.len() / b;
     let want = inverse_index::cpu::build(idx, b, e, targets);
-    for variant in [ScanVariant::Serial, ScanVariant::Workgroup] {
+    for variant in [BuildVariant::Serial, BuildVariant::Atomic] {
         let (inv, offsets, entries) = gpu_inverse(idx, shape, targets, variant);
-        assert_eq!((inv.batch, inv.targets, inv.entries_per_batch), (b, targets, e), "{what}");
+        assert_eq!(
+            (inv.batch, inv.targets, inv.entries_per_batch),
+            (b, targets, e),
+            "{what}"
+        );
         assert_eq!(offsets, want.offsets, "{what} {variant:?}: offsets");
         assert_eq!(entries, want.entries, "{what} {variant:?}: entries");
     }
@@ -236,8 +353,14 @@ fn inverse_index_matches_cpu_twin_exactly() {
     let k = 32;
     let idx = ball_query::cpu::ball_query(&sc.xyz, &sc.centers, sc.b, sc.n, sc.s, 0.2, k);
     let want = inverse_index::cpu::build(&idx, sc.b, sc.s * k, sc.n);
-    let biggest = (0..sc.n).map(|m| want.offsets[m + 1] - want.offsets[m]).max().unwrap();
-    assert!(biggest > 32, "largest bucket {biggest}: the heapsort path is not exercised");
+    let biggest = (0..sc.n)
+        .map(|m| want.offsets[m + 1] - want.offsets[m])
+        .max()
+        .unwrap();
+    assert!(
+        biggest > 32,
+        "largest bucket {biggest}: the heapsort path is not exercised"
+    );
     check_inverse("ball query", &idx, &[sc.b, sc.s, k], sc.n);
 
     // 3-NN style [B, Q, 3] with out-of-range indices (ignored) and more targets than scan threads.
@@ -343,10 +466,29 @@ fn group_points_backward_matches_cpu_gradient_and_is_deterministic() {
     let want = group::cpu::group_points_backward(&r, &idx, sc.b, sc.n, cols, c);
     assert_close("group_points_backward", &got, &want, 1e-5, 1e-6);
     let again = backward();
-    assert!(got.iter().zip(&again).all(|(a, b)| a.to_bits() == b.to_bits()), "not bit-identical over two runs");
+    assert!(
+        got.iter()
+            .zip(&again)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "not bit-identical over two runs"
+    );
 
-    let loss = |f: &[f32]| dot(&group::cpu::group_points(&sc.xyz, &sc.centers, f, &idx, sc.b, sc.n, sc.s, k, c), &r);
-    finite_difference_check("group_points_backward", &feats, &got, loss, 1e-2, 1e-3, 1e-3, 300);
+    let loss = |f: &[f32]| {
+        dot(
+            &group::cpu::group_points(&sc.xyz, &sc.centers, f, &idx, sc.b, sc.n, sc.s, k, c),
+            &r,
+        )
+    };
+    finite_difference_check(
+        "group_points_backward",
+        &feats,
+        &got,
+        loss,
+        1e-2,
+        1e-3,
+        1e-3,
+        300,
+    );
 }
 
 #[test]
@@ -359,17 +501,36 @@ fn group_all_backward_matches_finite_differences() {
     let got = read(&run(|s| group::group_all_backward(s, &rt, c)));
     assert_eq!(got, group::cpu::group_all_backward(&r, b, n, c));
     let loss = |f: &[f32]| dot(&group::cpu::group_all(&xyz, f, b, n, c), &r);
-    finite_difference_check("group_all_backward", &feats, &got, loss, 1e-2, 1e-3, 1e-3, 200);
+    finite_difference_check(
+        "group_all_backward",
+        &feats,
+        &got,
+        loss,
+        1e-2,
+        1e-3,
+        1e-3,
+        200,
+    );
 }
 
 /// 3-NN style forward: out[b, c, q] = sum_j w[b, q, j] * f[b, c, idx[b, q, j]].
-fn interpolate_cpu(f: &[f32], idx: &[u32], w: &[f32], b: usize, c: usize, m: usize, q: usize) -> Vec<f32> {
+fn interpolate_cpu(
+    f: &[f32],
+    idx: &[u32],
+    w: &[f32],
+    b: usize,
+    c: usize,
+    m: usize,
+    q: usize,
+) -> Vec<f32> {
     let mut out = vec![0f32; b * c * q];
     for bi in 0..b {
         for ch in 0..c {
             for qi in 0..q {
                 let e = (bi * q + qi) * 3;
-                out[(bi * c + ch) * q + qi] = (0..3).map(|j| w[e + j] * f[(bi * c + ch) * m + idx[e + j] as usize]).sum();
+                out[(bi * c + ch) * q + qi] = (0..3)
+                    .map(|j| w[e + j] * f[(bi * c + ch) * m + idx[e + j] as usize])
+                    .sum();
             }
         }
     }
@@ -379,13 +540,17 @@ fn interpolate_cpu(f: &[f32], idx: &[u32], w: &[f32], b: usize, c: usize, m: usi
 #[test]
 fn gather_sum_with_weights_matches_cpu_and_finite_differences() {
     // Interpolation backward: grad [B, Ctot, Q] with the wanted block at channel 2.
-    let (b, q, m, c, ctot, off) = (2, 300, 40, 6, 9, 2);
+    let (b, q, m, c, ctot, off) = (2, 300, 40, 11, 14, 2); // 11 channels: a full and a partial block
     let mut rng = Rng::new(51);
     let idx: Vec<u32> = (0..b * q * 3).map(|_| rng.next_u32() % m as u32).collect();
     let w = Rng::new(52).vec(b * q * 3, 0.0, 1.0);
     let f = Rng::new(53).vec(b * c * m, -1.0, 1.0);
     let r = Rng::new(54).vec(b * ctot * q, -1.0, 1.0);
-    let (it, wt, rt) = (up_u32(&idx, &[b, q, 3]), up(&w, &[b, q, 3]), up(&r, &[b, ctot, q]));
+    let (it, wt, rt) = (
+        up_u32(&idx, &[b, q, 3]),
+        up(&w, &[b, q, 3]),
+        up(&r, &[b, ctot, q]),
+    );
     let backward = |weights: Option<&Tensor>| {
         read(&run(|s| {
             let inv = inverse_index::build(s, &it, m)?;
@@ -397,12 +562,19 @@ fn gather_sum_with_weights_matches_cpu_and_finite_differences() {
     let want = inverse_index::cpu::gather_sum(&r, b, ctot, q, off, c, &inv, Some(&w), 3);
     assert_close("gather_sum weighted", &got, &want, 1e-5, 1e-6);
     let again = backward(Some(&wt));
-    assert!(got.iter().zip(&again).all(|(a, b)| a.to_bits() == b.to_bits()), "not bit-identical over two runs");
+    assert!(
+        got.iter()
+            .zip(&again)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "not bit-identical over two runs"
+    );
     let unweighted = backward(None);
     let want = inverse_index::cpu::gather_sum(&r, b, ctot, q, off, c, &inv, None, 3);
     assert_close("gather_sum unweighted", &unweighted, &want, 1e-5, 1e-6);
 
-    let r_block: Vec<f32> = (0..b).flat_map(|bi| r[(bi * ctot + off) * q..(bi * ctot + off + c) * q].to_vec()).collect();
+    let r_block: Vec<f32> = (0..b)
+        .flat_map(|bi| r[(bi * ctot + off) * q..(bi * ctot + off + c) * q].to_vec())
+        .collect();
     let loss = |f: &[f32]| dot(&interpolate_cpu(f, &idx, &w, b, c, m, q), &r_block);
     finite_difference_check("gather_sum weighted", &f, &got, loss, 1e-2, 1e-3, 1e-3, 240);
 }
@@ -413,17 +585,40 @@ fn gather_sum_rejects_bad_shapes() {
     let it = up_u32(&[0; 2 * 10 * 3], &[2, 10, 3]);
     let inv = inverse_index::build(&mut s, &it, 4).unwrap();
     let grad = up(&[0.0; 2 * 5 * 10], &[2, 5, 10]);
-    assert!(err_text(inverse_index::gather_sum(&mut s, &grad, 3, 3, &inv, None, 3)).contains("out of range"));
-    assert!(err_text(inverse_index::gather_sum(&mut s, &grad, 0, 2, &inv, None, 1)).contains("entries per column"));
+    assert!(err_text(inverse_index::gather_sum(
+        &mut s, &grad, 3, 3, &inv, None, 3
+    ))
+    .contains("out of range"));
+    assert!(err_text(inverse_index::gather_sum(
+        &mut s, &grad, 0, 2, &inv, None, 1
+    ))
+    .contains("entries per column"));
     let w = up(&[0.0; 2 * 10 * 2], &[2, 10, 2]);
-    assert!(err_text(inverse_index::gather_sum(&mut s, &grad, 0, 2, &inv, Some(&w), 3)).contains("weights"));
+    assert!(err_text(inverse_index::gather_sum(
+        &mut s,
+        &grad,
+        0,
+        2,
+        &inv,
+        Some(&w),
+        3
+    ))
+    .contains("weights"));
     let grad1 = up(&[0.0; 5 * 10], &[1, 5, 10]);
-    assert!(err_text(inverse_index::gather_sum(&mut s, &grad1, 0, 2, &inv, None, 3)).contains("B = 1"));
+    assert!(err_text(inverse_index::gather_sum(
+        &mut s, &grad1, 0, 2, &inv, None, 3
+    ))
+    .contains("B = 1"));
     let grouped = up(&[0.0; 2 * 5 * 30], &[2, 5, 30]);
-    assert!(err_text(group::group_points_backward(&mut s, &grouped, &inv, 3)).contains("3 + C = 6"));
+    assert!(
+        err_text(group::group_points_backward(&mut s, &grouped, &inv, 3)).contains("3 + C = 6")
+    );
     let mut broken = inv.clone();
     broken.targets = 5;
-    assert!(err_text(inverse_index::gather_sum(&mut s, &grad, 0, 2, &broken, None, 3)).contains("offsets"));
+    assert!(err_text(inverse_index::gather_sum(
+        &mut s, &grad, 0, 2, &broken, None, 3
+    ))
+    .contains("offsets"));
 }
 
 // ---------------------------------------------------------------- channel copies
@@ -459,7 +654,16 @@ fn copy_channels_concat_and_slice() {
             tensor::copy_channels_with(s, &rt, ca, &gb, 0, cb, variant)
         });
         let ga = read(&ga);
-        finite_difference_check("copy_channels backward", &a, &ga, |a| dot(&concat_cpu(a), &r), 1e-2, 1e-3, 1e-3, 200);
+        finite_difference_check(
+            "copy_channels backward",
+            &a,
+            &ga,
+            |a| dot(&concat_cpu(a), &r),
+            1e-2,
+            1e-3,
+            1e-3,
+            200,
+        );
         let mut want_gb = vec![0f32; b * cb * n];
         tensor::cpu::copy_channels(&r, ca + cb, ca, &mut want_gb, cb, 0, cb, b, n);
         assert_eq!(read(&gb), want_gb, "{variant:?}");
@@ -477,10 +681,16 @@ fn copy_channels_rejects_bad_ranges() {
     let mut s = Stream::new(gpu());
     let src = up(&[0.0; 2 * 4 * 5], &[2, 4, 5]);
     let dst = gpu().zeros("dst", &[2, 3, 5], DType::F32).unwrap();
-    assert!(err_text(tensor::copy_channels(&mut s, &src, 2, &dst, 0, 3)).contains("src channels 2..5"));
-    assert!(err_text(tensor::copy_channels(&mut s, &src, 0, &dst, 1, 3)).contains("dst channels 1..4"));
+    assert!(
+        err_text(tensor::copy_channels(&mut s, &src, 2, &dst, 0, 3)).contains("src channels 2..5")
+    );
+    assert!(
+        err_text(tensor::copy_channels(&mut s, &src, 0, &dst, 1, 3)).contains("dst channels 1..4")
+    );
     let other = gpu().zeros("dst", &[2, 3, 6], DType::F32).unwrap();
-    assert!(err_text(tensor::copy_channels(&mut s, &src, 0, &other, 0, 1)).contains("differ in B or N"));
+    assert!(
+        err_text(tensor::copy_channels(&mut s, &src, 0, &other, 0, 1)).contains("differ in B or N")
+    );
     let ints = gpu().zeros("dst", &[2, 3, 5], DType::U32).unwrap();
     assert!(err_text(tensor::copy_channels(&mut s, &src, 0, &ints, 0, 1)).contains("U32"));
     assert!(err_text(tensor::copy_channels(&mut s, &src, 0, &src, 2, 1)).contains("same buffer"));
@@ -489,8 +699,21 @@ fn copy_channels_rejects_bad_ranges() {
 
 // ---------------------------------------------------------------- timing
 
+/// User + system CPU seconds of this process (all threads, so lavapipe's
+/// workers too): a measure that other processes on the machine do not inflate.
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let Some(rest) = stat.rfind(')').map(|i| &stat[i + 2..]) else {
+        return 0.0;
+    };
+    // Fields 14 and 15 of stat (utime, stime), in clock ticks (100 Hz on Linux).
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0
+}
+
 /// Not a test: per-dispatch milliseconds at the paper's shapes.
-/// `cargo test --release --test ops_group -- --ignored --nocapture`
+/// `cargo test --test ops_group timing -- --ignored --nocapture`
 #[test]
 #[ignore]
 fn timing_at_paper_shapes() {
@@ -500,16 +723,35 @@ fn timing_at_paper_shapes() {
     let mut rng = Rng::new(71);
     let mut xyz = Vec::with_capacity(b * n * 3);
     for _ in 0..b * n {
-        let (u, v) = (rng.uniform(-1.0, 1.0), rng.uniform(0.0, std::f32::consts::TAU));
+        let (u, v) = (
+            rng.uniform(-1.0, 1.0),
+            rng.uniform(0.0, std::f32::consts::TAU),
+        );
         let r = (1.0 - u * u).sqrt();
         xyz.extend([0.15 * r * v.cos(), 0.15 * r * v.sin(), 0.15 * u]);
     }
     let (s1, k1, s2, k2) = (512, 32, 256, 64);
     // Centres from the CPU FPS twin: this file does not depend on the FPS kernels.
-    let c1 = group::cpu::gather_points(&xyz, &fps::cpu::farthest_point_sampling(&xyz, b, n, s1), b, n, s1);
-    let c2 = group::cpu::gather_points(&c1, &fps::cpu::farthest_point_sampling(&c1, b, s1, s2), b, s1, s2);
-    let (xyz, c1, c2) = (up(&xyz, &[b, n, 3]), up(&c1, &[b, s1, 3]), up(&c2, &[b, s2, 3]));
-    let reps = 5;
+    let c1 = group::cpu::gather_points(
+        &xyz,
+        &fps::cpu::farthest_point_sampling(&xyz, b, n, s1),
+        b,
+        n,
+        s1,
+    );
+    let c2 = group::cpu::gather_points(
+        &c1,
+        &fps::cpu::farthest_point_sampling(&c1, b, s1, s2),
+        b,
+        s1,
+        s2,
+    );
+    let (xyz, c1, c2) = (
+        up(&xyz, &[b, n, 3]),
+        up(&c1, &[b, s1, 3]),
+        up(&c2, &[b, s2, 3]),
+    );
+    let reps = 10;
     let time = |what: &str, f: &dyn Fn(&mut Stream) -> Result<()>| {
         let mut s = Stream::timed(g);
         f(&mut s).unwrap(); // warm-up: pipelines
@@ -518,101 +760,97 @@ fn timing_at_paper_shapes() {
         for _ in 0..reps {
             f(&mut s).unwrap();
         }
-        let t0 = std::time::Instant::now();
+        let (t0, c0) = (std::time::Instant::now(), cpu_seconds());
         let timing = s.submit_and_wait().unwrap();
         let wall = t0.elapsed().as_secs_f64() * 1e3 / reps as f64;
-        let parts: Vec<String> = timing.by_label().iter().map(|(l, ms)| format!("{l} {:.3}", ms / reps as f64)).collect();
-        eprintln!("{what}: {wall:.3} ms wall per rep; gpu ms: {}", parts.join(", "));
+        let cpu = (cpu_seconds() - c0) * 1e3 / reps as f64;
+        let parts: Vec<String> = timing
+            .by_label()
+            .iter()
+            .map(|(l, ms)| format!("{l} {:.2}", ms / reps as f64))
+            .collect();
+        eprintln!(
+            "{what}: {wall:.2} ms wall, {cpu:.1} ms cpu per rep; gpu ms: {}",
+            parts.join(", ")
+        );
     };
-    let flag = up(&vec![1.0; b * n], &[b, 1, n]);
-    let feat2 = up(&Rng::new(72).vec(b * 64 * s1, -1.0, 1.0), &[b, 64, s1]);
-    time("ball_query SA1 32x2400, 512 centres, r 0.02, k 32", &|s| {
-        ball_query::ball_query(s, &xyz, &c1, 0.02, k1).map(drop)
-    });
-    time("ball_query SA2 32x512, 256 centres, r 0.05, k 64", &|s| {
-        ball_query::ball_query(s, &c1, &c2, 0.05, k2).map(drop)
-    });
+    for variant in BALL_QUERY_VARIANTS {
+        time(
+            &format!("ball_query SA1 32x2400, 512 centres, r 0.02, k 32 ({variant:?})"),
+            &|s| ball_query::ball_query_with(s, &xyz, &c1, 0.02, k1, variant).map(drop),
+        );
+        time(
+            &format!("ball_query SA2 32x512, 256 centres, r 0.05, k 64 ({variant:?})"),
+            &|s| ball_query::ball_query_with(s, &c1, &c2, 0.05, k2, variant).map(drop),
+        );
+    }
     let idx1 = run(|s| ball_query::ball_query(s, &xyz, &c1, 0.02, k1));
     let idx2 = run(|s| ball_query::ball_query(s, &c1, &c2, 0.05, k2));
-    let i1 = read_u32(&idx1);
-    let pad = i1.chunks(k1).map(|g| g.iter().filter(|&&j| j == g[0]).count()).sum::<usize>() as f64 / (b * s1) as f64;
-    eprintln!("SA1 balls: {pad:.1} of {k1} slots hold the first index on average");
-    time("gather_points 32x512", &|s| {
-        let i = up_u32(&vec![3; b * s1], &[b, s1]);
-        group::gather_points(s, &xyz, &i).map(drop)
-    });
-    time("group_points SA1 (3+1) x 512x32", &|s| group::group_points(s, &xyz, &c1, Some(&flag), &idx1).map(drop));
-    time("group_points SA2 (3+64) x 256x64", &|s| group::group_points(s, &c1, &c2, Some(&feat2), &idx2).map(drop));
-    let feat3 = up(&vec![0.5; b * 128 * s2], &[b, 128, s2]);
-    time("group_all SA3 (3+128) x 256", &|s| group::group_all(s, &c2, Some(&feat3)).map(drop));
-    let grad2 = up(&Rng::new(73).vec(b * 67 * s2 * k2, -1.0, 1.0), &[b, 67, s2 * k2]);
-    for variant in [ScanVariant::Serial, ScanVariant::Workgroup] {
-        time(&format!("inverse_index::build SA2 [32,256,64] over 512 ({variant:?})"), &|s| {
-            inverse_index::build_with(s, &idx2, s1, variant).map(drop)
-        });
+    for (name, idx, k) in [("SA1", &idx1, k1), ("SA2", &idx2, k2)] {
+        let v = read_u32(idx);
+        let found = v
+            .chunks(k)
+            .map(|g| 1 + g.iter().skip(1).filter(|&&j| j != g[0]).count())
+            .sum::<usize>() as f64;
+        eprintln!(
+            "{name} balls: {:.1} of {k} slots found on average",
+            found / (v.len() / k) as f64
+        );
     }
-    time("inverse_index::build SA1 [32,512,32] over 2400", &|s| inverse_index::build(s, &idx1, n).map(drop));
-    let inv2 = run(|s| inverse_index::build(s, &idx2, s1));
-    time("group_points_backward SA2 64 ch <- 256x64", &|s| group::group_points_backward(s, &grad2, &inv2, 64).map(drop));
+    let i1 = up_u32(&vec![3; b * s1], &[b, s1]);
+    time("gather_points 32x512", &|s| {
+        group::gather_points(s, &xyz, &i1).map(drop)
+    });
+    let flag = up(&vec![1.0; b * n], &[b, 1, n]);
+    time("group_points SA1 (3+1) x 512x32", &|s| {
+        group::group_points(s, &xyz, &c1, Some(&flag), &idx1).map(drop)
+    });
+    // [32, 67, 16384] f32 is 140 MB, past lavapipe's 128 MiB binding limit: time half a batch.
+    let h = b / 2;
+    let c1h = up(&read(&c1)[..h * s1 * 3], &[h, s1, 3]);
+    let c2h = up(&read(&c2)[..h * s2 * 3], &[h, s2, 3]);
+    let idx2h = up_u32(&read_u32(&idx2)[..h * s2 * k2], &[h, s2, k2]);
+    let feat2 = up(&Rng::new(72).vec(h * 64 * s1, -1.0, 1.0), &[h, 64, s1]);
+    time("group_points SA2 (3+64) x 256x64, B = 16", &|s| {
+        group::group_points(s, &c1h, &c2h, Some(&feat2), &idx2h).map(drop)
+    });
+    let feat3 = up(&vec![0.5; b * 128 * s2], &[b, 128, s2]);
+    time("group_all SA3 (3+128) x 256", &|s| {
+        group::group_all(s, &c2, Some(&feat3)).map(drop)
+    });
+    for variant in [BuildVariant::Serial, BuildVariant::Atomic] {
+        time(
+            &format!("inverse_index::build SA2 [32,256,64] over 512 ({variant:?})"),
+            &|s| inverse_index::build_with(s, &idx2, s1, variant).map(drop),
+        );
+    }
+    time("inverse_index::build SA1 [32,512,32] over 2400", &|s| {
+        inverse_index::build(s, &idx1, n).map(drop)
+    });
+    let grad2 = up(
+        &Rng::new(73).vec(h * 67 * s2 * k2, -1.0, 1.0),
+        &[h, 67, s2 * k2],
+    );
+    let inv2h = run(|s| inverse_index::build(s, &idx2h, s1));
+    time("group_points_backward SA2 64 ch <- 256x64, B = 16", &|s| {
+        group::group_points_backward(s, &grad2, &inv2h, 64).map(drop)
+    });
     let nn: Vec<u32> = (0..b * n * 3).map(|i| ((i * 7919) % s1) as u32).collect();
     let nn = up_u32(&nn, &[b, n, 3]);
     let w = up(&vec![1.0 / 3.0; b * n * 3], &[b, n, 3]);
+    time("inverse_index::build 3-NN [32,2400,3] over 512", &|s| {
+        inverse_index::build(s, &nn, s1).map(drop)
+    });
     let inv_nn = run(|s| inverse_index::build(s, &nn, s1));
-    time("inverse_index::build 3-NN [32,2400,3] over 512", &|s| inverse_index::build(s, &nn, s1).map(drop));
     let fine = up(&vec![0.25; b * 128 * n], &[b, 128, n]);
     time("gather_sum weighted 128 ch, 2400x3 -> 512", &|s| {
         inverse_index::gather_sum(s, &fine, 0, 128, &inv_nn, Some(&w), 3).map(drop)
     });
     let dst = g.zeros("dst", &[b, 192, n], DType::F32).unwrap();
     for variant in [CopyVariant::Kernel, CopyVariant::Copies] {
-        time(&format!("copy_channels 128 of [32,128,2400] into [32,192,2400] ({variant:?})"), &|s| {
-            tensor::copy_channels_with(s, &fine, 0, &dst, 64, 128, variant)
-        });
+        time(
+            &format!("copy_channels 128 of [32,128,2400] into [32,192,2400] ({variant:?})"),
+            &|s| tensor::copy_channels_with(s, &fine, 0, &dst, 64, 128, variant),
+        );
     }
 }
-
-// SCRATCH-BEGIN
-#[test]
-#[ignore]
-fn scratch_variants() {
-    use mechknow::gpu::{grid_1d, Shader};
-    let g = gpu();
-    let (b, n) = (32, 2400);
-    let mut rng = Rng::new(71);
-    let mut xyz = Vec::with_capacity(b * n * 3);
-    for _ in 0..b * n {
-        let (u, v) = (rng.uniform(-1.0, 1.0), rng.uniform(0.0, std::f32::consts::TAU));
-        let r = (1.0 - u * u).sqrt();
-        xyz.extend([0.15 * r * v.cos(), 0.15 * r * v.sin(), 0.15 * u]);
-    }
-    let s1 = 512;
-    let c1 = group::cpu::gather_points(&xyz, &fps::cpu::farthest_point_sampling(&xyz, b, n, s1), b, n, s1);
-    let want = ball_query::cpu::ball_query(&xyz, &c1, b, n, s1, 0.02, 32);
-    let (xyz, c1) = (up(&xyz, &[b, n, 3]), up(&c1, &[b, s1, 3]));
-    let files: Vec<String> = std::env::var("VARIANTS").unwrap().split(',').map(String::from).collect();
-    for round in 0..2 {
-        for f in &files {
-            let src: &'static str = Box::leak(std::fs::read_to_string(f).unwrap().into_boxed_str());
-            let name: &'static str = Box::leak(f.clone().into_boxed_str());
-            let sh = Shader { name, source: src, needs_subgroups: false };
-            let zgrid = !f.contains("v0");
-            let p: [u32; 8] = [b as u32, n as u32, s1 as u32, 32, (0.02f32 * 0.02).to_bits(), 0, 0, 0];
-            let out = g.zeros("o", &[b, s1, 32], DType::U32).unwrap();
-            let pipe = g.pipeline(&sh, "ball_query", &[]).unwrap();
-            let per = if f.contains("v3") { 4 } else { 1 };
-            let mut groups = if zgrid { grid_1d(s1.div_ceil(per), 64) } else { grid_1d(b * s1, 64) };
-            if zgrid { groups[2] = b as u32; }
-            let mut s = Stream::timed(g);
-            for _ in 0..3 {
-                s.dispatch("bq", pipe.clone(), bytemuck::cast_slice(&p), &[(1, &xyz), (2, &c1), (3, &out)], groups).unwrap();
-            }
-            let t = s.submit_and_wait().unwrap();
-            let got = read_u32(&out);
-            let bad: Vec<usize> = (0..got.len()).filter(|&i| got[i] != want[i]).collect();
-            let ok = bad.len();
-            if let Some(&i) = bad.first() { eprintln!("first bad {i}: ball {:?} vs {:?}", &got[i / 32 * 32..i / 32 * 32 + 32], &want[i / 32 * 32..i / 32 * 32 + 32]); }
-            eprintln!("round {round} {f}: {:?} ok {ok}", t.entries.iter().map(|e| format!("{:.2}", e.1)).collect::<Vec<_>>());
-        }
-    }
-}
-// SCRATCH-END

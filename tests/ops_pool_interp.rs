@@ -25,7 +25,9 @@ fn dot(a: &[f32], r: &[f32]) -> f64 {
 /// Distinct values at least 0.01 apart, shuffled: no near-ties for finite differences.
 fn distinct(len: usize, seed: u64) -> Vec<f32> {
     let mut rng = Rng::new(seed);
-    let mut v: Vec<f32> = (0..len).map(|i| i as f32 * 0.01 - len as f32 * 0.005).collect();
+    let mut v: Vec<f32> = (0..len)
+        .map(|i| i as f32 * 0.01 - len as f32 * 0.005)
+        .collect();
     for i in (1..len).rev() {
         v.swap(i, rng.next_u32() as usize % (i + 1));
     }
@@ -41,8 +43,16 @@ fn run_max_pool(x: &Tensor, k: usize, variant: pool::PoolVariant) -> (Vec<f32>, 
 
 fn pool_variants(k: usize) -> Vec<pool::PoolVariant> {
     let mut v = vec![pool::PoolVariant::Scalar];
-    if k % 4 == 0 {
+    if k.is_multiple_of(4) {
         v.push(pool::PoolVariant::Vec4);
+    }
+    v
+}
+
+fn backward_variants(k: usize) -> Vec<pool::PoolBackwardVariant> {
+    let mut v = vec![pool::PoolBackwardVariant::PerElement];
+    if k.is_multiple_of(4) {
+        v.push(pool::PoolBackwardVariant::PerGroupVec4);
     }
     v
 }
@@ -88,11 +98,16 @@ fn max_pool_ties_take_first_max() {
     }
 }
 
-fn run_max_pool_backward(grad: &[f32], arg: &Tensor, k: usize) -> Vec<f32> {
+fn run_max_pool_backward(
+    grad: &[f32],
+    arg: &Tensor,
+    k: usize,
+    variant: pool::PoolBackwardVariant,
+) -> Vec<f32> {
     let g = gpu();
     let gt = g.upload_f32("grad", grad, &arg.shape).unwrap();
     let mut s = Stream::new(g);
-    let gi = pool::max_pool_backward(&mut s, &gt, arg, k).unwrap();
+    let gi = pool::max_pool_backward_with(&mut s, &gt, arg, k, variant).unwrap();
     s.submit().unwrap();
     assert_eq!(gi.shape, vec![arg.shape[0], arg.shape[1], arg.shape[2] * k]);
     read_f32(&gi)
@@ -101,24 +116,34 @@ fn run_max_pool_backward(grad: &[f32], arg: &Tensor, k: usize) -> Vec<f32> {
 #[test]
 fn max_pool_backward_matches_twin_and_finite_differences() {
     let g = gpu();
-    let (b, c, s, k) = (2, 3, 6, 8);
-    let x = distinct(b * c * s * k, 11);
-    let t = g.upload_f32("x", &x, &[b, c, s * k]).unwrap();
-    let mut st = Stream::new(g);
-    let (_, arg) = pool::max_pool(&mut st, &t, k).unwrap();
-    st.submit().unwrap();
-    let r = Rng::new(12).vec(b * c * s, -1.0, 1.0);
-    let analytic = run_max_pool_backward(&r, &arg, k);
-    let want = pool::cpu::max_pool_backward(&r, &read_u32(&arg), k);
-    assert_eq!(bits(&analytic), bits(&want));
-    // Exactly one non-zero per group.
-    for (grp, chunk) in analytic.chunks_exact(k).enumerate() {
-        assert_eq!(chunk.iter().filter(|v| **v != 0.0).count(), 1, "group {grp}");
+    for &(b, c, s, k) in &[(2, 3, 6, 8), (1, 2, 5, 3)] {
+        let x = distinct(b * c * s * k, 11);
+        let t = g.upload_f32("x", &x, &[b, c, s * k]).unwrap();
+        let mut st = Stream::new(g);
+        let (_, arg) = pool::max_pool(&mut st, &t, k).unwrap();
+        st.submit().unwrap();
+        let r = Rng::new(12).vec(b * c * s, -1.0, 1.0);
+        let want = pool::cpu::max_pool_backward(&r, &read_u32(&arg), k);
+        for variant in backward_variants(k) {
+            let analytic = run_max_pool_backward(&r, &arg, k, variant);
+            assert_eq!(bits(&analytic), bits(&want), "{variant:?}");
+            // Exactly one non-zero per group.
+            for (grp, chunk) in analytic.chunks_exact(k).enumerate() {
+                assert_eq!(
+                    chunk.iter().filter(|v| **v != 0.0).count(),
+                    1,
+                    "group {grp}"
+                );
+            }
+            let loss = |x: &[f32]| dot(&pool::cpu::max_pool(x, k).0, &r);
+            finite_difference_check("max_pool", &x, &analytic, loss, 1e-3, 1e-3, 1e-3, 200);
+            // Determinism: bit-identical on a second run.
+            assert_eq!(
+                bits(&run_max_pool_backward(&r, &arg, k, variant)),
+                bits(&analytic)
+            );
+        }
     }
-    let loss = |x: &[f32]| dot(&pool::cpu::max_pool(x, k).0, &r);
-    finite_difference_check("max_pool", &x, &analytic, loss, 1e-3, 1e-3, 1e-3, 200);
-    // Determinism: bit-identical on a second run.
-    assert_eq!(bits(&run_max_pool_backward(&r, &arg, k)), bits(&analytic));
 }
 
 #[test]
@@ -130,6 +155,7 @@ fn max_pool_rejects_bad_shapes() {
     assert!(err.contains("nsample = 5"), "{err}");
     assert!(pool::max_pool(&mut s, &t, 0).is_err());
     assert!(pool::max_pool_with(&mut s, &t, 6, pool::PoolVariant::Vec4).is_err());
+    assert!(pool::max_pool_with(&mut s, &t, 4, pool::PoolVariant::Vec4).is_ok());
     let flat = g.upload_f32("x", &[0.0; 24], &[2, 12]).unwrap();
     assert!(pool::max_pool(&mut s, &flat, 4).is_err());
     let ints = g.upload_u32("x", &[0; 24], &[1, 2, 12]).unwrap();
@@ -142,22 +168,48 @@ fn max_pool_rejects_bad_shapes() {
     let arg = g.zeros("a", &[1, 2, 3], DType::U32).unwrap();
     assert!(pool::max_pool_backward(&mut s, &grad, &arg, 0).is_err());
     assert!(pool::max_pool_backward(&mut s, &grad, &arg, 4).is_ok());
+    assert!(pool::max_pool_backward_with(
+        &mut s,
+        &grad,
+        &arg,
+        3,
+        pool::PoolBackwardVariant::PerGroupVec4
+    )
+    .is_err());
+    s.submit().unwrap();
 }
 
+/// three_nn with every variant the shape allows; asserts they agree bit for bit.
 fn run_three_nn(fine: &[f32], coarse: &[f32], b: usize) -> (Vec<u32>, Vec<f32>) {
+    use interpolate::ThreeNnVariant::*;
     let g = gpu();
-    let f = g.upload_f32("fine", fine, &[b, fine.len() / (3 * b), 3]).unwrap();
-    let c = g.upload_f32("coarse", coarse, &[b, coarse.len() / (3 * b), 3]).unwrap();
-    let mut s = Stream::new(g);
-    let (idx, w) = interpolate::three_nn(&mut s, &f, &c).unwrap();
-    s.submit().unwrap();
-    assert_eq!(idx.shape, f.shape);
-    (read_u32(&idx), read_f32(&w))
+    let m = coarse.len() / (3 * b);
+    let f = g
+        .upload_f32("fine", fine, &[b, fine.len() / (3 * b), 3])
+        .unwrap();
+    let c = g.upload_f32("coarse", coarse, &[b, m, 3]).unwrap();
+    let mut results = Vec::new();
+    for variant in [Simple, Blocked, BlockedVec4] {
+        if variant == BlockedVec4 && !m.is_multiple_of(4) {
+            continue;
+        }
+        let mut s = Stream::new(g);
+        let (idx, w) = interpolate::three_nn_with(&mut s, &f, &c, variant).unwrap();
+        s.submit().unwrap();
+        assert_eq!(idx.shape, f.shape);
+        results.push((variant, read_u32(&idx), read_f32(&w)));
+    }
+    let (_, idx, w) = results.pop().unwrap();
+    for (variant, i, ws) in results {
+        assert_eq!(i, idx, "{variant:?} indices");
+        assert_eq!(bits(&ws), bits(&w), "{variant:?} weights");
+    }
+    (idx, w)
 }
 
 #[test]
 fn three_nn_matches_cpu_twin() {
-    for &(b, n, m) in &[(2, 300, 40), (1, 65, 3), (3, 17, 130)] {
+    for &(b, n, m) in &[(2, 300, 40), (1, 65, 3), (3, 17, 130), (2, 6, 8)] {
         let mut rng = Rng::new(n as u64);
         let fine = rng.vec(b * n * 3, -1.0, 1.0);
         let coarse = rng.vec(b * m * 3, -1.0, 1.0);
@@ -166,7 +218,10 @@ fn three_nn_matches_cpu_twin() {
         assert_eq!(idx, want_idx, "B={b} N={n} M={m}");
         assert_close("three_nn weights", &w, &want_w, 1e-5, 1e-6);
         for (t, ws) in w.chunks_exact(3).enumerate() {
-            assert!((ws.iter().sum::<f32>() - 1.0).abs() < 1e-5, "weights of {t} sum to {ws:?}");
+            assert!(
+                (ws.iter().sum::<f32>() - 1.0).abs() < 1e-5,
+                "weights of {t} sum to {ws:?}"
+            );
             assert!(ws[0] >= ws[1] && ws[1] >= ws[2], "nearest first: {ws:?}");
         }
         // The nearest really is the nearest (brute force on the CPU).
@@ -177,7 +232,9 @@ fn three_nn_matches_cpu_twin() {
                     let q = &coarse[3 * (bi * m + j)..][..3];
                     (0..3).map(|a| (q[a] - f[a]) * (q[a] - f[a])).sum::<f32>()
                 };
-                let best = (0..m).min_by(|&x, &y| d(x).partial_cmp(&d(y)).unwrap()).unwrap();
+                let best = (0..m)
+                    .min_by(|&x, &y| d(x).partial_cmp(&d(y)).unwrap())
+                    .unwrap();
                 assert_eq!(idx[3 * (bi * n + p)] as usize, best);
             }
         }
@@ -223,7 +280,11 @@ fn three_nn_ties_prefer_earlier_index_and_coincident_points_dominate() {
     assert_eq!(&idx[..3], &[1, 2, 4]);
     assert_close("ties", &w[..3], &[1.0 / 3.0; 3], 1e-6, 1e-6);
     assert_eq!(idx[3], 3);
-    assert!(w[3] > 1.0 - 1e-6 && w[4] < 1e-6 && w[5] < 1e-6, "{:?}", &w[3..]);
+    assert!(
+        w[3] > 1.0 - 1e-6 && w[4] < 1e-6 && w[5] < 1e-6,
+        "{:?}",
+        &w[3..]
+    );
     let (want_idx, want_w) = interpolate::cpu::three_nn(&fine, &coarse, 1, 2, 7);
     assert_eq!(idx, want_idx);
     assert_close("ties vs twin", &w, &want_w, 1e-5, 1e-6);
@@ -260,9 +321,12 @@ impl InterpCase {
     fn upload(&self) -> (Tensor, Tensor, Tensor) {
         let g = gpu();
         (
-            g.upload_f32("features", &self.features, &[self.b, self.c, self.m]).unwrap(),
-            g.upload_u32("idx", &self.idx, &[self.b, self.n, 3]).unwrap(),
-            g.upload_f32("weight", &self.weight, &[self.b, self.n, 3]).unwrap(),
+            g.upload_f32("features", &self.features, &[self.b, self.c, self.m])
+                .unwrap(),
+            g.upload_u32("idx", &self.idx, &[self.b, self.n, 3])
+                .unwrap(),
+            g.upload_f32("weight", &self.weight, &[self.b, self.n, 3])
+                .unwrap(),
         )
     }
 }
@@ -270,7 +334,13 @@ impl InterpCase {
 #[test]
 fn interpolate_matches_cpu_twin_and_writes_only_its_channels() {
     let g = gpu();
-    for &(b, c, m, n) in &[(2, 6, 20, 150), (1, 1, 1, 10), (3, 9, 2, 70)] {
+    for &(b, c, m, n) in &[
+        (2, 6, 20, 150),
+        (1, 1, 1, 10),
+        (3, 9, 2, 70),
+        (2, 20, 7, 36),
+        (1, 8, 1, 12),
+    ] {
         let case = interp_case(b, c, m, n, (b * c + m) as u64);
         let want = interpolate::cpu::interpolate(&case.features, &case.idx, &case.weight, b, c, m);
         let (f, i, w) = case.upload();
@@ -280,25 +350,40 @@ fn interpolate_matches_cpu_twin_and_writes_only_its_channels() {
         assert_eq!(out.shape, vec![b, c, n]);
         assert_close("interpolate", &read_f32(&out), &want, 1e-5, 1e-6);
 
-        // Into channels 2..2+c of a [B, c+5, N] tensor pre-filled with a sentinel.
-        let (offset, ctot) = (2, c + 5);
-        let wide = g.upload_f32("wide", &vec![7.5; b * ctot * n], &[b, ctot, n]).unwrap();
-        let mut s = Stream::new(g);
-        interpolate::interpolate(&mut s, &f, &i, &w, &wide, offset).unwrap();
-        s.submit().unwrap();
-        let got = read_f32(&wide);
-        for bi in 0..b {
-            for ch in 0..ctot {
-                let row = &got[(bi * ctot + ch) * n..][..n];
-                if (offset..offset + c).contains(&ch) {
-                    let want_row = &want[(bi * c + ch - offset) * n..][..n];
-                    assert_close("interpolate slice", row, want_row, 1e-5, 1e-6);
-                } else {
-                    assert!(row.iter().all(|&v| v == 7.5), "channel {ch} of batch {bi} was touched");
+        for variant in interp_variants(c, n) {
+            // Into channels 2..2+c of a [B, c+5, N] tensor pre-filled with a sentinel.
+            let (offset, ctot) = (2, c + 5);
+            let wide = g
+                .upload_f32("wide", &vec![7.5; b * ctot * n], &[b, ctot, n])
+                .unwrap();
+            let mut s = Stream::new(g);
+            interpolate::interpolate_with(&mut s, &f, &i, &w, &wide, offset, variant).unwrap();
+            s.submit().unwrap();
+            let got = read_f32(&wide);
+            for bi in 0..b {
+                for ch in 0..ctot {
+                    let row = &got[(bi * ctot + ch) * n..][..n];
+                    if (offset..offset + c).contains(&ch) {
+                        let want_row = &want[(bi * c + ch - offset) * n..][..n];
+                        assert_close("interpolate slice", row, want_row, 1e-5, 1e-6);
+                    } else {
+                        assert!(
+                            row.iter().all(|&v| v == 7.5),
+                            "{variant:?}: channel {ch} of batch {bi} was touched"
+                        );
+                    }
                 }
             }
         }
     }
+}
+
+fn interp_variants(c: usize, n: usize) -> Vec<interpolate::InterpolateVariant> {
+    let mut v = vec![interpolate::InterpolateVariant::Simple];
+    if c.is_multiple_of(4) && n.is_multiple_of(4) {
+        v.push(interpolate::InterpolateVariant::Blocked);
+    }
+    v
 }
 
 #[test]
@@ -309,14 +394,18 @@ fn interpolate_rejects_bad_shapes() {
     let mut s = Stream::new(g);
     let out = g.zeros("out", &[2, 6, 8], DType::F32).unwrap();
     assert!(interpolate::interpolate(&mut s, &f, &i, &w, &out, 3).is_ok());
-    let err = interpolate::interpolate(&mut s, &f, &i, &w, &out, 4).unwrap_err().to_string();
+    let err = interpolate::interpolate(&mut s, &f, &i, &w, &out, 4)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("channels 4..7"), "{err}");
     let short = g.zeros("out", &[2, 6, 7], DType::F32).unwrap();
     assert!(interpolate::interpolate(&mut s, &f, &i, &w, &short, 0).is_err());
     // Aliasing: features [2, 3, 8] and out [2, 3, 8] on one buffer.
     let square = interp_case(2, 3, 8, 8, 4);
     let (sf, si, sw) = square.upload();
-    let err = interpolate::interpolate(&mut s, &sf, &si, &sw, &sf.clone(), 0).unwrap_err().to_string();
+    let err = interpolate::interpolate(&mut s, &sf, &si, &sw, &sf.clone(), 0)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("alias"), "{err}");
     // idx/weight swapped, wrong batch, wrong last dimension.
     assert!(interpolate::interpolate_new(&mut s, &f, &w, &i).is_err());
@@ -327,11 +416,21 @@ fn interpolate_rejects_bad_shapes() {
     // three_nn: batch mismatch, not xyz, empty coarse level.
     let fine = g.zeros("fine", &[2, 8, 3], DType::F32).unwrap();
     let coarse = g.zeros("coarse", &[1, 4, 3], DType::F32).unwrap();
-    assert!(interpolate::three_nn(&mut s, &fine, &coarse).unwrap_err().to_string().contains("batch"));
+    assert!(interpolate::three_nn(&mut s, &fine, &coarse)
+        .unwrap_err()
+        .to_string()
+        .contains("batch"));
     let coarse4 = g.zeros("coarse", &[2, 4, 4], DType::F32).unwrap();
     assert!(interpolate::three_nn(&mut s, &fine, &coarse4).is_err());
     let empty = g.zeros("coarse", &[2, 0, 3], DType::F32).unwrap();
     assert!(interpolate::three_nn(&mut s, &fine, &empty).is_err());
+    let coarse5 = g.zeros("coarse", &[2, 5, 3], DType::F32).unwrap();
+    let vec4 = interpolate::ThreeNnVariant::BlockedVec4;
+    assert!(interpolate::three_nn_with(&mut s, &fine, &coarse5, vec4).is_err());
+    assert!(interpolate::three_nn(&mut s, &fine, &coarse5).is_ok());
+    // Blocked needs C % 4 == 0 and N % 4 == 0 (here C = 3).
+    let blocked = interpolate::InterpolateVariant::Blocked;
+    assert!(interpolate::interpolate_with(&mut s, &f, &i, &w, &out, 0, blocked).is_err());
     s.submit().unwrap();
 }
 
@@ -354,10 +453,24 @@ fn dropout_mask_matches_cpu_twin_bit_for_bit() {
     let t = g.upload_f32("x", &x, &[4, 3, 1001]).unwrap();
     for &(rate, seed) in &[(0.5f32, 0u32), (0.1, 7), (0.9, 0xdead_beef), (0.0, 3)] {
         let want = dropout::cpu::dropout(&x, rate, seed);
-        assert_eq!(bits(&run_dropout(&t, rate, seed, false)), bits(&want), "rate {rate} seed {seed}");
-        assert_eq!(bits(&run_dropout(&t, rate, seed, true)), bits(&want), "backward, rate {rate}");
+        assert_eq!(
+            bits(&run_dropout(&t, rate, seed, false)),
+            bits(&want),
+            "rate {rate} seed {seed}"
+        );
+        assert_eq!(
+            bits(&run_dropout(&t, rate, seed, true)),
+            bits(&want),
+            "backward, rate {rate}"
+        );
     }
     assert_eq!(run_dropout(&t, 0.0, 9, false), x, "rate 0 is the identity");
+    // An odd length takes the scalar kernel.
+    let odd = g.upload_f32("x", &x[..1001], &[7, 143]).unwrap();
+    assert_eq!(
+        bits(&run_dropout(&odd, 0.4, 5, false)),
+        bits(&dropout::cpu::dropout(&x[..1001], 0.4, 5))
+    );
 }
 
 #[test]
@@ -365,18 +478,31 @@ fn dropout_keep_fraction_and_seeds() {
     let g = gpu();
     let len = 1 << 20;
     let ones = g.upload_f32("ones", &vec![1.0; len], &[len]).unwrap();
+    let empty = g.zeros("empty", &[0, 4], DType::F32).unwrap();
+    assert!(run_dropout(&empty, 0.5, 1, false).is_empty());
     for &rate in &[0.5f32, 0.2] {
         let y = run_dropout(&ones, rate, 42, false);
         let kept = y.iter().filter(|&&v| v != 0.0).count() as f64 / len as f64;
-        assert!((kept - (1.0 - rate as f64)).abs() < 0.003, "rate {rate}: kept {kept}");
+        assert!(
+            (kept - (1.0 - rate as f64)).abs() < 0.003,
+            "rate {rate}: kept {kept}"
+        );
         let scale = 1.0 / (1.0 - rate);
         assert!(y.iter().all(|&v| v == 0.0 || (v - scale).abs() < 1e-6));
         // Same seed, same mask; another seed, another mask (about rate*(1-rate)*2 differ).
         assert_eq!(bits(&run_dropout(&ones, rate, 42, false)), bits(&y));
         let other = run_dropout(&ones, rate, 43, false);
-        let differ = y.iter().zip(&other).filter(|(a, b)| (**a == 0.0) != (**b == 0.0)).count() as f64 / len as f64;
+        let differ = y
+            .iter()
+            .zip(&other)
+            .filter(|(a, b)| (**a == 0.0) != (**b == 0.0))
+            .count() as f64
+            / len as f64;
         let expect = 2.0 * rate as f64 * (1.0 - rate as f64);
-        assert!((differ - expect).abs() < 0.005, "seed 42 vs 43 differ in {differ}, expected {expect}");
+        assert!(
+            (differ - expect).abs() < 0.005,
+            "seed 42 vs 43 differ in {differ}, expected {expect}"
+        );
     }
 }
 
@@ -390,7 +516,11 @@ fn dropout_backward_finite_differences() {
     let analytic = run_dropout(&rt, rate, seed, true);
     let loss = |x: &[f32]| dot(&dropout::cpu::dropout(x, rate, seed), &r);
     finite_difference_check("dropout", &x, &analytic, loss, 1e-2, 1e-4, 1e-3, 100);
-    assert_eq!(bits(&run_dropout(&rt, rate, seed, true)), bits(&analytic), "deterministic");
+    assert_eq!(
+        bits(&run_dropout(&rt, rate, seed, true)),
+        bits(&analytic),
+        "deterministic"
+    );
 }
 
 #[test]
@@ -399,7 +529,9 @@ fn dropout_rejects_bad_rates() {
     let t = g.upload_f32("x", &[1.0; 8], &[2, 4]).unwrap();
     let mut s = Stream::new(g);
     for rate in [1.0f32, 1.5, -0.1, f32::NAN] {
-        let err = dropout::dropout(&mut s, &t, rate, 0).unwrap_err().to_string();
+        let err = dropout::dropout(&mut s, &t, rate, 0)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("[0, 1)"), "{err}");
         assert!(dropout::dropout_backward(&mut s, &t, rate, 0).is_err());
     }
@@ -407,7 +539,13 @@ fn dropout_rejects_bad_rates() {
     assert!(dropout::dropout(&mut s, &ints, 0.5, 0).is_err());
 }
 
-fn run_interpolate_backward(grad: &Tensor, offset: usize, case: &InterpCase, i: &Tensor, w: &Tensor) -> Vec<f32> {
+fn run_interpolate_backward(
+    grad: &Tensor,
+    offset: usize,
+    case: &InterpCase,
+    i: &Tensor,
+    w: &Tensor,
+) -> Vec<f32> {
     let mut s = Stream::new(gpu());
     let gf = interpolate::interpolate_backward(&mut s, grad, offset, case.c, i, w, case.m).unwrap();
     s.submit().unwrap();
@@ -418,23 +556,49 @@ fn run_interpolate_backward(grad: &Tensor, offset: usize, case: &InterpCase, i: 
 #[test]
 fn interpolate_backward_matches_twin_finite_differences_and_is_deterministic() {
     let g = gpu();
-    for &(b, c, m, n, offset, ctot) in &[(2, 5, 12, 60, 3, 10), (1, 3, 1, 20, 0, 3), (2, 2, 2, 9, 1, 4)] {
+    for &(b, c, m, n, offset, ctot) in &[
+        (2, 5, 12, 60, 3, 10),
+        (1, 3, 1, 20, 0, 3),
+        (2, 2, 2, 9, 1, 4),
+    ] {
         let case = interp_case(b, c, m, n, (m * n) as u64);
         let (_, i, w) = case.upload();
         let r = Rng::new(77).vec(b * ctot * n, -1.0, 1.0);
         let rt = g.upload_f32("r", &r, &[b, ctot, n]).unwrap();
         let analytic = run_interpolate_backward(&rt, offset, &case, &i, &w);
-        let want =
-            interpolate::cpu::interpolate_backward(&r, ctot, offset, c, &case.idx, &case.weight, b, m);
+        let want = interpolate::cpu::interpolate_backward(
+            &r,
+            ctot,
+            offset,
+            c,
+            &case.idx,
+            &case.weight,
+            b,
+            m,
+        );
         assert_close("interpolate_backward", &analytic, &want, 1e-5, 1e-5);
         // L = sum(out[:, offset..offset+c] * R[:, offset..offset+c]).
         let loss = |f: &[f32]| {
             let out = interpolate::cpu::interpolate(f, &case.idx, &case.weight, b, c, m);
             (0..b)
-                .map(|bi| dot(&out[bi * c * n..][..c * n], &r[(bi * ctot + offset) * n..][..c * n]))
+                .map(|bi| {
+                    dot(
+                        &out[bi * c * n..][..c * n],
+                        &r[(bi * ctot + offset) * n..][..c * n],
+                    )
+                })
                 .sum::<f64>()
         };
-        finite_difference_check("interpolate", &case.features, &analytic, loss, 1e-2, 1e-4, 1e-3, 60);
+        finite_difference_check(
+            "interpolate",
+            &case.features,
+            &analytic,
+            loss,
+            1e-2,
+            1e-4,
+            1e-3,
+            60,
+        );
         for _ in 0..2 {
             let again = run_interpolate_backward(&rt, offset, &case, &i, &w);
             assert_eq!(bits(&again), bits(&analytic), "bit-identical rerun");
@@ -445,22 +609,43 @@ fn interpolate_backward_matches_twin_finite_differences_and_is_deterministic() {
 #[test]
 fn out_of_range_indices_contribute_nothing() {
     let g = gpu();
-    let (b, c, m, n) = (1, 2, 4, 3);
+    let (b, c, m, n) = (1, 4, 4, 4);
     let features: Vec<f32> = (0..b * c * m).map(|v| v as f32 + 1.0).collect();
-    let idx = [0u32, 9, 3, 4, 1, 1, 2, 2, 100];
-    let weight = [0.5f32, 0.25, 0.25, 1.0, 0.5, 0.5, 0.1, 0.2, 0.7];
+    let idx = [0u32, 9, 3, 4, 1, 1, 2, 2, 100, 3, 2, 1];
+    let weight = [
+        0.5f32, 0.25, 0.25, 1.0, 0.5, 0.5, 0.1, 0.2, 0.7, 0.2, 0.3, 0.5,
+    ];
     let want = interpolate::cpu::interpolate(&features, &idx, &weight, b, c, m);
-    assert_eq!(want[..3], [0.5 * 1.0 + 0.25 * 4.0, 0.5 * 2.0 + 0.5 * 2.0, 0.1 * 3.0 + 0.2 * 3.0]);
+    assert_eq!(
+        want[..3],
+        [
+            0.5 * 1.0 + 0.25 * 4.0,
+            0.5 * 2.0 + 0.5 * 2.0,
+            0.1 * 3.0 + 0.2 * 3.0
+        ]
+    );
     let f = g.upload_f32("f", &features, &[b, c, m]).unwrap();
     let i = g.upload_u32("i", &idx, &[b, n, 3]).unwrap();
     let w = g.upload_f32("w", &weight, &[b, n, 3]).unwrap();
-    let grad = g.upload_f32("g", &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], &[b, c, n]).unwrap();
+    for variant in interp_variants(c, n) {
+        let out = g.zeros("out", &[b, c, n], DType::F32).unwrap();
+        let mut s = Stream::new(g);
+        interpolate::interpolate_with(&mut s, &f, &i, &w, &out, 0, variant).unwrap();
+        s.submit().unwrap();
+        assert_close(
+            &format!("forward {variant:?}"),
+            &read_f32(&out),
+            &want,
+            1e-6,
+            1e-6,
+        );
+    }
+    let grad: Vec<f32> = (0..b * c * n).map(|v| v as f32 * 0.5 - 2.0).collect();
+    let gt = g.upload_f32("g", &grad, &[b, c, n]).unwrap();
     let mut s = Stream::new(g);
-    let out = interpolate::interpolate_new(&mut s, &f, &i, &w).unwrap();
-    let gf = interpolate::interpolate_backward(&mut s, &grad, 0, c, &i, &w, m).unwrap();
+    let gf = interpolate::interpolate_backward(&mut s, &gt, 0, c, &i, &w, m).unwrap();
     s.submit().unwrap();
-    assert_close("forward", &read_f32(&out), &want, 1e-6, 1e-6);
-    let want_grad = interpolate::cpu::interpolate_backward(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], c, 0, c, &idx, &weight, b, m);
+    let want_grad = interpolate::cpu::interpolate_backward(&grad, c, 0, c, &idx, &weight, b, m);
     assert_close("backward", &read_f32(&gf), &want_grad, 1e-6, 1e-6);
 }
 
@@ -493,18 +678,28 @@ fn timing_at_paper_shapes() {
     }
     let time = |what: &str, record: &dyn Fn(&mut Stream)| {
         let mut best = f64::INFINITY;
+        let mut split = None;
         for _ in 0..4 {
             let mut s = Stream::timed(g);
             record(&mut s);
             let t = s.submit_and_wait().unwrap();
-            best = best.min(t.entries.iter().map(|e| e.1).sum());
+            let total = t.entries.iter().map(|e| e.1).sum();
+            if total < best {
+                best = total;
+                split = (t.entries.len() > 1).then_some(t);
+            }
         }
         eprintln!("{what}: {best:.2} ms");
+        if let Some(t) = &split {
+            eprintln!("    {:?}", t.by_label());
+        }
     };
     let mut rng = Rng::new(1);
     // [32, 128, 256*64] is 256 MiB, over lavapipe's 128 MiB binding limit: B = 16 there.
     for &(bp, c, s, k) in &[(32, 64, 512, 32), (16, 128, 256, 64)] {
-        let x = g.upload_f32("x", &rng.vec(bp * c * s * k, -1.0, 1.0), &[bp, c, s * k]).unwrap();
+        let x = g
+            .upload_f32("x", &rng.vec(bp * c * s * k, -1.0, 1.0), &[bp, c, s * k])
+            .unwrap();
         for variant in pool_variants(k) {
             time(&format!("max_pool {variant:?} [{bp},{c},{s}*{k}]"), &|st| {
                 pool::max_pool_with(st, &x, k, variant).unwrap();
@@ -513,93 +708,54 @@ fn timing_at_paper_shapes() {
         let mut st = Stream::new(g);
         let (out, arg) = pool::max_pool(&mut st, &x, k).unwrap();
         st.submit().unwrap();
-        time(&format!("max_pool_backward [{bp},{c},{s}*{k}]"), &|st| {
-            pool::max_pool_backward(st, &out, &arg, k).unwrap();
-        });
+        for variant in backward_variants(k) {
+            time(
+                &format!("max_pool_backward {variant:?} [{bp},{c},{s}*{k}]"),
+                &|st| {
+                    pool::max_pool_backward_with(st, &out, &arg, k, variant).unwrap();
+                },
+            );
+        }
     }
     let (b, n, m, c) = (32, 2400, 512, 64);
-    let fine = g.upload_f32("fine", &rng.vec(b * n * 3, -1.0, 1.0), &[b, n, 3]).unwrap();
-    let coarse = g.upload_f32("coarse", &rng.vec(b * m * 3, -1.0, 1.0), &[b, m, 3]).unwrap();
-    let features = g.upload_f32("f", &rng.vec(b * c * m, -1.0, 1.0), &[b, c, m]).unwrap();
+    let fine = g
+        .upload_f32("fine", &rng.vec(b * n * 3, -1.0, 1.0), &[b, n, 3])
+        .unwrap();
+    let coarse = g
+        .upload_f32("coarse", &rng.vec(b * m * 3, -1.0, 1.0), &[b, m, 3])
+        .unwrap();
+    let features = g
+        .upload_f32("f", &rng.vec(b * c * m, -1.0, 1.0), &[b, c, m])
+        .unwrap();
     let mut st = Stream::new(g);
     let (idx, w) = interpolate::three_nn(&mut st, &fine, &coarse).unwrap();
     st.submit().unwrap();
-    time("three_nn N=2400 M=512", &|st| {
-        interpolate::three_nn(st, &fine, &coarse).unwrap();
-    });
+    use interpolate::{InterpolateVariant, ThreeNnVariant};
+    for variant in [
+        ThreeNnVariant::Simple,
+        ThreeNnVariant::Blocked,
+        ThreeNnVariant::BlockedVec4,
+    ] {
+        time(&format!("three_nn {variant:?} N=2400 M=512"), &|st| {
+            interpolate::three_nn_with(st, &fine, &coarse, variant).unwrap();
+        });
+    }
     let out = g.zeros("out", &[b, c + 64, n], DType::F32).unwrap();
-    time("interpolate C=64 N=2400 M=512", &|st| {
-        interpolate::interpolate(st, &features, &idx, &w, &out, 0).unwrap();
-    });
+    for variant in [InterpolateVariant::Simple, InterpolateVariant::Blocked] {
+        time(
+            &format!("interpolate {variant:?} C=64 N=2400 M=512"),
+            &|st| {
+                interpolate::interpolate_with(st, &features, &idx, &w, &out, 0, variant).unwrap();
+            },
+        );
+    }
     time("interpolate_backward C=64 (build + gather)", &|st| {
         interpolate::interpolate_backward(st, &out, 0, c, &idx, &w, m).unwrap();
     });
-    let x = g.upload_f32("x", &rng.vec(32 * 128 * 2400, -1.0, 1.0), &[32, 128, 2400]).unwrap();
+    let x = g
+        .upload_f32("x", &rng.vec(32 * 128 * 2400, -1.0, 1.0), &[32, 128, 2400])
+        .unwrap();
     time("dropout [32,128,2400]", &|st| {
         dropout::dropout(st, &x, 0.5, 3).unwrap();
     });
-}
-
-#[test]
-#[ignore]
-fn probe_copy_variants() {
-    use mechknow::gpu::{grid_1d, shaders::Shader};
-    static SRC: &str = r#"
-struct P { len: u32, a: u32, b: u32, c: u32 }
-@group(0) @binding(0) var<uniform> p: P;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read_write> y: array<f32>;
-@group(0) @binding(3) var<storage, read> x4: array<vec4<f32>>;
-@group(0) @binding(4) var<storage, read_write> y4: array<vec4<f32>>;
-override WG: u32 = 64u;
-override PER: u32 = 1u;
-@compute @workgroup_size(WG)
-fn copy1(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = (wid.y * nwg.x + wid.x) * WG + lid;
-    if (i >= p.len) { return; }
-    y[i] = x[i] * 2.0;
-}
-@compute @workgroup_size(WG)
-fn copy_per(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let g = (wid.y * nwg.x + wid.x) * WG * PER + lid;
-    for (var j = 0u; j < PER; j++) {
-        let i = g + j * WG;
-        if (i < p.len) { y[i] = x[i] * 2.0; }
-    }
-}
-@compute @workgroup_size(WG)
-fn copy_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let i = (wid.y * nwg.x + wid.x) * WG + lid;
-    if (i >= p.len / 4u) { return; }
-    y4[i] = x4[i] * 2.0;
-}
-"#;
-    let shader = Shader { name: "probe_copy", source: SRC, needs_subgroups: false };
-    let g = gpu();
-    let len = 32 * 64 * 512 * 32;
-    let x = g.upload_f32("x", &vec![1.0; len], &[len]).unwrap();
-    let y = g.zeros("y", &[len], DType::F32).unwrap();
-    let params: [u32; 4] = [len as u32, 0, 0, 0];
-    let run = |what: &str, entry: &str, wg: u32, per: u32, inv: usize, slots: (u32, u32)| {
-        let pipe = g.pipeline(&shader, entry, &[("WG", wg as f64), ("PER", per as f64)]).unwrap();
-        let mut best = f64::INFINITY;
-        let mut wall = f64::INFINITY;
-        for _ in 0..6 {
-            let mut s = Stream::timed(g);
-            s.dispatch("probe", pipe.clone(), bytemuck::cast_slice(&params), &[(slots.0, &x), (slots.1, &y)], grid_1d(inv, wg)).unwrap();
-            let t0 = std::time::Instant::now();
-            let t = s.submit_and_wait().unwrap();
-            wall = wall.min(t0.elapsed().as_secs_f64() * 1e3);
-            best = best.min(t.entries.iter().map(|e| e.1).sum());
-        }
-        eprintln!("{what}: {best:.2} ms (wall {wall:.2})");
-    };
-    run("copy1 wg64", "copy1", 64, 1, len, (1, 2));
-    run("copy1 wg256", "copy1", 256, 1, len, (1, 2));
-    run("copy1 wg8", "copy1", 8, 1, len, (1, 2));
-    run("per4 wg64", "copy_per", 64, 4, len / 4, (1, 2));
-    run("per16 wg64", "copy_per", 64, 16, len / 16, (1, 2));
-    run("per64 wg64", "copy_per", 64, 64, len / 64, (1, 2));
-    run("vec4 wg64", "copy_vec4", 64, 1, len / 4, (3, 4));
-    run("vec4 wg256", "copy_vec4", 256, 1, len / 4, (3, 4));
 }

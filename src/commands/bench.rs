@@ -8,7 +8,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use crate::error::Result;
-use crate::gpu::{DType, Gpu, GpuInfo, Stream, Tensor};
+use crate::gpu::{DType, Gpu, GpuInfo, Stream};
 pub use super::sample_scene::synthetic_scene;
 use crate::ops::{ball_query, fps, group, interpolate, inverse_index, mlp, pool};
 
@@ -78,6 +78,15 @@ pub fn paper_mlp_layers() -> Vec<(&'static str, usize, usize, usize)> {
     ]
 }
 
+/// Splits `batch` into equal chunks whose largest tensor (`bytes_per_sample`
+/// each) fits the adapter's storage-binding limit (lavapipe: 128 MiB, which
+/// SA2's [32, 67, 16384] tensors exceed). Returns (chunk size, chunk count).
+pub fn batch_chunks(gpu: &Gpu, batch: usize, bytes_per_sample: usize) -> (usize, usize) {
+    let fit = ((gpu.info.max_storage_binding_bytes as usize) / bytes_per_sample.max(1)).clamp(1, batch);
+    let chunks = batch.div_ceil(fit);
+    (batch.div_ceil(chunks), chunks)
+}
+
 struct Runner<'g> {
     gpu: &'g Gpu,
     iterations: usize,
@@ -127,6 +136,15 @@ impl Runner<'_> {
     }
 }
 
+/// "name (default)" for the variant the adapter class uses.
+fn mark(name: &str, default: bool) -> String {
+    if default {
+        format!("{name} (default)")
+    } else {
+        name.to_string()
+    }
+}
+
 pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
     let (b, n) = (options.batch, options.points);
     let mut r = Runner {
@@ -141,48 +159,60 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
 
     // Sampling and grouping at SA1 (2400 -> 512, r 0.02, 32) and SA2 (512 -> 256, r 0.05, 64).
     let (s1, s2) = (512.min(n), 256.min(n));
-    let setup = |stream: &mut Stream| -> Result<(Tensor, Tensor, Tensor, Tensor)> {
-        let i1 = fps::farthest_point_sampling(stream, &xyz, s1)?;
-        let c1 = group::gather_points(stream, &xyz, &i1)?;
-        let i2 = fps::farthest_point_sampling(stream, &c1, s2)?;
-        let c2 = group::gather_points(stream, &c1, &i2)?;
-        Ok((i1, c1, i2, c2))
-    };
     let mut stream = Stream::new(gpu);
-    let (_, c1, _, c2) = setup(&mut stream)?;
+    let i1 = fps::farthest_point_sampling(&mut stream, &xyz, s1)?;
+    let c1 = group::gather_points(&mut stream, &xyz, &i1)?;
+    let i2 = fps::farthest_point_sampling(&mut stream, &c1, s2)?;
+    let c2 = group::gather_points(&mut stream, &c1, &i2)?;
     stream.submit()?;
 
     let mut variants = vec![("workgroup", fps::FpsVariant::Workgroup)];
     if gpu.info.subgroups {
         variants.push(("subgroup", fps::FpsVariant::Subgroup));
     }
+    let fps_default = fps::default_variant(&Stream::new(gpu));
     for (name, variant) in variants {
-        r.case("fps", format!("{b}x{n} -> {s1}"), name, None, |s| {
+        r.case("fps", format!("{b}x{n} -> {s1}"), &mark(name, variant == fps_default), None, |s| {
             fps::farthest_point_sampling_with(s, &xyz, s1, variant).map(drop)
         })?;
     }
-    r.case("ball_query", format!("{b}x{n}, {s1} centres, r 0.02, k 32"), "default", None, |s| {
-        ball_query::ball_query(s, &xyz, &c1, 0.02, 32).map(drop)
-    })?;
+    let bq_default = ball_query::default_variant(&Stream::new(gpu));
+    for (name, variant) in [("simple", ball_query::BallQueryVariant::Simple), ("blocked", ball_query::BallQueryVariant::Blocked)] {
+        r.case("ball_query", format!("{b}x{n}, {s1} centres, r 0.02, k 32"), &mark(name, variant == bq_default), None, |s| {
+            ball_query::ball_query_with(s, &xyz, &c1, 0.02, 32, variant).map(drop)
+        })?;
+    }
     r.case("ball_query", format!("{b}x{s1}, {s2} centres, r 0.05, k 64"), "default", None, |s| {
         ball_query::ball_query(s, &c1, &c2, 0.05, 64).map(drop)
+    })?;
+    r.case("fps", format!("{b}x{s1} -> {s2}"), "default", None, |s| {
+        fps::farthest_point_sampling(s, &c1, s2).map(drop)
     })?;
 
     let mut stream = Stream::new(gpu);
     let idx1 = ball_query::ball_query(&mut stream, &xyz, &c1, 0.02, 32)?;
-    let idx2 = ball_query::ball_query(&mut stream, &c1, &c2, 0.05, 64)?;
-    let feat2 = gpu.upload_f32("bench.feat2", &vec![0.5; b * 64 * s1], &[b, 64, s1])?;
     stream.submit()?;
     r.case("group", format!("{b}x(3+1) <- {s1}x32"), "default", None, |s| {
         group::group_points(s, &xyz, &c1, Some(&flag), &idx1).map(drop)
     })?;
-    r.case("group", format!("{b}x(3+64) <- {s2}x64"), "default", None, |s| {
-        group::group_points(s, &c1, &c2, Some(&feat2), &idx2).map(drop)
+    // SA2 tensors exceed a 128 MiB binding at B = 32: run in batch chunks.
+    let (cb, chunks) = batch_chunks(gpu, b, 67 * s2 * 64 * 4);
+    let chunked = if chunks > 1 { format!(" ({chunks} chunks of {cb})") } else { String::new() };
+    let c1_chunk = gpu.upload_f32("bench.c1", &gpu.read_f32(&c1)?[..cb * s1 * 3], &[cb, s1, 3])?;
+    let c2_chunk = gpu.upload_f32("bench.c2", &gpu.read_f32(&c2)?[..cb * s2 * 3], &[cb, s2, 3])?;
+    let mut stream = Stream::new(gpu);
+    let idx2 = ball_query::ball_query(&mut stream, &c1_chunk, &c2_chunk, 0.05, 64)?;
+    stream.submit()?;
+    let feat2 = gpu.upload_f32("bench.feat2", &vec![0.5; cb * 64 * s1], &[cb, 64, s1])?;
+    r.case("group", format!("{b}x(3+64) <- {s2}x64{chunked}"), "default", None, |s| {
+        (0..chunks).try_for_each(|_| group::group_points(s, &c1_chunk, &c2_chunk, Some(&feat2), &idx2).map(drop))
     })?;
-    let grad2 = gpu.zeros("bench.grad2", &[b, 67, s2 * 64], DType::F32)?;
-    r.case("group_backward", format!("{b}x64x{s1} <- {s2}x64"), "gather", None, |s| {
-        let inv = inverse_index::build(s, &idx2, s1)?;
-        group::group_points_backward(s, &grad2, &inv, 64).map(drop)
+    let grad2 = gpu.zeros("bench.grad2", &[cb, 67, s2 * 64], DType::F32)?;
+    r.case("group_backward", format!("{b}x64x{s1} <- {s2}x64{chunked}"), "gather", None, |s| {
+        (0..chunks).try_for_each(|_| {
+            let inv = inverse_index::build(s, &idx2, s1)?;
+            group::group_points_backward(s, &grad2, &inv, 64).map(drop)
+        })
     })?;
 
     let pooled_in = gpu.zeros("bench.pool_in", &[b, 64, s1 * 32], DType::F32)?;
@@ -204,35 +234,38 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
     })?;
 
     // Shared MLP: every layer of the paper network, both variants.
+    let default_variant = mlp::default_variant(&Stream::new(gpu));
     let mut totals = [(0.0f64, 0.0f64); 2];
     for (name, variant) in [("register-blocked", mlp::MlpVariant::RegisterBlocked), ("tiled", mlp::MlpVariant::Tiled)] {
-        let default = mlp::default_variant(&Stream::new(gpu)) == variant;
-        let label = if default { format!("{name} (default)") } else { name.to_string() };
+        let default = default_variant == variant;
+        let label = mark(name, default);
         for (layer, cin, cout, p) in paper_mlp_layers() {
-            let x = gpu.upload_f32("bench.x", &vec![0.1; b * cin * p], &[b, cin, p])?;
+            let (cb, chunks) = batch_chunks(gpu, b, cin.max(cout) * p * 4);
+            let x = gpu.upload_f32("bench.x", &vec![0.1; cb * cin * p], &[cb, cin, p])?;
             let w = gpu.upload_f32("bench.w", &vec![0.01; cout * cin], &[cout, cin])?;
             let bias = gpu.zeros("bench.b", &[cout], DType::F32)?;
             let flops = mlp::flops_forward(b, cin, cout, p);
-            let shape = format!("{layer}: {b}x{cin}x{p} -> {cout}");
-            if let Some(ms) = r.case("mlp_forward", shape.clone(), &label, Some(flops), |s| {
-                mlp::linear_forward_with(s, &x, &w, &bias, true, variant).map(drop)
-            })? {
-                if default {
-                    totals[0].0 += flops;
-                    totals[0].1 += ms;
-                }
+            let chunked = if chunks > 1 { format!(" ({chunks} chunks of {cb})") } else { String::new() };
+            let shape = format!("{layer}: {b}x{cin}x{p} -> {cout}{chunked}");
+            let ms = r.case("mlp_forward", shape.clone(), &label, Some(flops), |s| {
+                (0..chunks).try_for_each(|_| mlp::linear_forward_with(s, &x, &w, &bias, true, variant).map(drop))
+            })?;
+            if !default {
+                continue;
             }
-            if default {
-                let mut s = Stream::new(gpu);
-                let y = mlp::linear_forward(&mut s, &x, &w, &bias, true)?;
-                s.submit()?;
-                // Backward: dX and dW are two products of the forward's size.
-                if let Some(ms) = r.case("mlp_backward", shape, &label, Some(2.0 * flops), |s| {
-                    mlp::linear_backward(s, &x, &w, &y, &y, true, true).map(drop)
-                })? {
-                    totals[1].0 += 2.0 * flops;
-                    totals[1].1 += ms;
-                }
+            if let Some(ms) = ms {
+                totals[0].0 += flops;
+                totals[0].1 += ms;
+            }
+            let mut s = Stream::new(gpu);
+            let y = mlp::linear_forward(&mut s, &x, &w, &bias, true)?;
+            s.submit()?;
+            // Backward computes dX and dW: two products the size of the forward.
+            if let Some(ms) = r.case("mlp_backward", shape, &label, Some(2.0 * flops), |s| {
+                (0..chunks).try_for_each(|_| mlp::linear_backward(s, &x, &w, &y, &y, true, true).map(drop))
+            })? {
+                totals[1].0 += 2.0 * flops;
+                totals[1].1 += ms;
             }
         }
     }

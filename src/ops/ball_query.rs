@@ -7,7 +7,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::{shape_error, Result};
-use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
+use crate::gpu::{grid_1d, shaders, AdapterClass, DType, Stream, Tensor};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -17,65 +17,168 @@ struct Params {
     s: u32,
     nsample: u32,
     r2: f32,
-    _pad: [u32; 3],
+    n4: u32,
+    _pad: [u32; 2],
 }
 
-const WG: u32 = 64;
+/// Kernel variants (same indices); `default_variant` picks by adapter class.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BallQueryVariant {
+    /// One centre per invocation with early exit: hardware GPUs.
+    Simple,
+    /// 32 centres per invocation sharing every point load, hits as bit masks:
+    /// software adapters (lavapipe: 12x faster than `Simple` at SA1 shapes).
+    Blocked,
+}
+
+pub fn default_variant(stream: &Stream) -> BallQueryVariant {
+    match stream.gpu().class() {
+        AdapterClass::Software => BallQueryVariant::Blocked,
+        AdapterClass::Hardware => BallQueryVariant::Simple,
+    }
+}
+
+const WG_SIMPLE: u32 = 64;
+const WG_BLOCKED: u32 = 16;
+/// Centres per invocation of the blocked kernel.
+const BLOCK: usize = 32;
 
 /// Checks shapes and parameters; returns `(B, N, S)`.
-pub fn validate(op: &'static str, xyz: &Tensor, centers: &Tensor, radius: f32, nsample: usize) -> Result<(usize, usize, usize)> {
+pub fn validate(
+    op: &'static str,
+    xyz: &Tensor,
+    centers: &Tensor,
+    radius: f32,
+    nsample: usize,
+) -> Result<(usize, usize, usize)> {
     let [b, n, three] = xyz.dims::<3>(op, DType::F32)?;
     if three != 3 {
-        return Err(shape_error(op, format!("points must be [B, N, 3], got {:?}", xyz.shape)));
+        return Err(shape_error(
+            op,
+            format!("points must be [B, N, 3], got {:?}", xyz.shape),
+        ));
     }
     let [bc, s, three] = centers.dims::<3>(op, DType::F32)?;
     if three != 3 || bc != b {
         return Err(shape_error(
             op,
-            format!("centers must be [B = {b}, S, 3] like the points {:?}, got {:?}", xyz.shape, centers.shape),
+            format!(
+                "centers must be [B = {b}, S, 3] like the points {:?}, got {:?}",
+                xyz.shape, centers.shape
+            ),
         ));
     }
     if b == 0 || n == 0 || s == 0 {
         return Err(shape_error(
             op,
-            format!("empty input: points {:?}, centers {:?}", xyz.shape, centers.shape),
+            format!(
+                "empty input: points {:?}, centers {:?}",
+                xyz.shape, centers.shape
+            ),
         ));
     }
     if nsample == 0 {
-        return Err(shape_error(op, "nsample = 0: need at least one neighbour per centre"));
+        return Err(shape_error(
+            op,
+            "nsample = 0: need at least one neighbour per centre",
+        ));
     }
     if !(radius.is_finite() && radius > 0.0) {
-        return Err(shape_error(op, format!("radius = {radius} must be finite and > 0")));
+        return Err(shape_error(
+            op,
+            format!("radius = {radius} must be finite and > 0"),
+        ));
     }
     // Indices are u32 and the kernel's linear ids too.
     if n > u32::MAX as usize || b * s * nsample > u32::MAX as usize {
-        return Err(shape_error(op, format!("{b} x {s} x {nsample} output is too large for u32 indexing")));
+        return Err(shape_error(
+            op,
+            format!("{b} x {s} x {nsample} output is too large for u32 indexing"),
+        ));
     }
     Ok((b, n, s))
 }
 
 /// Records the ball query; returns `[B, S, nsample]` u32 indices into each cloud.
-pub fn ball_query(stream: &mut Stream, xyz: &Tensor, centers: &Tensor, radius: f32, nsample: usize) -> Result<Tensor> {
+pub fn ball_query(
+    stream: &mut Stream,
+    xyz: &Tensor,
+    centers: &Tensor,
+    radius: f32,
+    nsample: usize,
+) -> Result<Tensor> {
+    let variant = default_variant(stream);
+    ball_query_with(stream, xyz, centers, radius, nsample, variant)
+}
+
+pub fn ball_query_with(
+    stream: &mut Stream,
+    xyz: &Tensor,
+    centers: &Tensor,
+    radius: f32,
+    nsample: usize,
+    variant: BallQueryVariant,
+) -> Result<Tensor> {
     const OP: &str = "ball_query";
     let (b, n, s) = validate(OP, xyz, centers, radius, nsample)?;
     let gpu = stream.gpu();
     let out = gpu.zeros("ball_query.idx", &[b, s, nsample], DType::U32)?;
+    let n4 = n.next_multiple_of(4);
     let params = Params {
         batch: b as u32,
         n: n as u32,
         s: s as u32,
         nsample: nsample as u32,
         r2: radius * radius,
-        _pad: [0; 3],
+        n4: n4 as u32,
+        _pad: [0; 2],
     };
-    let pipeline = gpu.pipeline(&shaders::BALL_QUERY, "ball_query", &[])?;
-    stream.dispatch(
-        OP,
-        pipeline,
-        bytemuck::bytes_of(&params),
-        &[(1, xyz), (2, centers), (3, &out)],
-        grid_1d(b * s, WG),
-    )?;
+    let params = bytemuck::bytes_of(&params);
+    match variant {
+        BallQueryVariant::Simple => {
+            let pipeline = gpu.pipeline(
+                &shaders::BALL_QUERY,
+                "ball_query",
+                &[("WG", WG_SIMPLE as f64)],
+            )?;
+            let mut groups = grid_1d(s, WG_SIMPLE);
+            groups[2] = b as u32;
+            stream.dispatch(
+                OP,
+                pipeline,
+                params,
+                &[(1, xyz), (2, centers), (3, &out)],
+                groups,
+            )?;
+        }
+        BallQueryVariant::Blocked => {
+            // vec4 loads need every cloud to start on a 16-byte boundary:
+            // pad clouds to a multiple of 4 points (the kernel masks the padding).
+            let packed = if n4 == n {
+                xyz.clone()
+            } else {
+                let padded = gpu.zeros("ball_query.xyz_padded", &[b, n4, 3], DType::F32)?;
+                for bi in 0..b {
+                    stream.copy(xyz, bi * n * 3, &padded, bi * n4 * 3, n * 3)?;
+                }
+                padded
+            };
+            let pipeline = gpu.pipeline(
+                &shaders::BALL_QUERY,
+                "ball_query_blocked",
+                &[("WG", WG_BLOCKED as f64)],
+            )?;
+            let mut groups = grid_1d(s.div_ceil(BLOCK), WG_BLOCKED);
+            groups[2] = b as u32;
+            stream.dispatch(
+                OP,
+                pipeline,
+                params,
+                &[(1, xyz), (2, centers), (3, &out), (4, &packed)],
+                groups,
+            )?;
+        }
+    }
     Ok(out)
 }
 
@@ -86,7 +189,15 @@ pub mod cpu {
     }
 
     /// CPU twin of the ball-query kernel: identical indices, `[B, S, nsample]`.
-    pub fn ball_query(xyz: &[f32], centers: &[f32], batch: usize, n: usize, s: usize, radius: f32, nsample: usize) -> Vec<u32> {
+    pub fn ball_query(
+        xyz: &[f32],
+        centers: &[f32],
+        batch: usize,
+        n: usize,
+        s: usize,
+        radius: f32,
+        nsample: usize,
+    ) -> Vec<u32> {
         assert_eq!(xyz.len(), batch * n * 3);
         assert_eq!(centers.len(), batch * s * 3);
         let r2 = radius * radius;

@@ -33,16 +33,28 @@ pub fn mask_params(op: &'static str, rate: f32) -> Result<(u32, f32)> {
     Ok((threshold, scale))
 }
 
-fn apply(op: &'static str, stream: &mut Stream, x: &Tensor, rate: f32, seed: u32) -> Result<Tensor> {
+fn apply(
+    op: &'static str,
+    stream: &mut Stream,
+    x: &Tensor,
+    rate: f32,
+    seed: u32,
+) -> Result<Tensor> {
     let (threshold, scale) = mask_params(op, rate)?;
     if x.dtype != DType::F32 {
         return Err(shape_error(op, format!("tensor '{}' must be f32", x.name)));
     }
     if x.len() > u32::MAX as usize {
-        return Err(shape_error(op, format!("tensor {:?} has more than 2^32 elements", x.shape)));
+        return Err(shape_error(
+            op,
+            format!("tensor {:?} has more than 2^32 elements", x.shape),
+        ));
     }
     let gpu = stream.gpu();
     let y = gpu.zeros(op, &x.shape, DType::F32)?;
+    if x.is_empty() {
+        return Ok(y);
+    }
     if rate == 0.0 {
         // Identity: a copy is exact and cheaper than the kernel.
         stream.copy(x, 0, &y, 0, x.len())?;
@@ -54,8 +66,20 @@ fn apply(op: &'static str, stream: &mut Stream, x: &Tensor, rate: f32, seed: u32
         threshold,
         scale,
     };
-    let pipeline = gpu.pipeline(&shaders::DROPOUT, "dropout", &[])?;
-    stream.dispatch(op, pipeline, bytemuck::bytes_of(&params), &[(1, x), (2, &y)], grid_1d(x.len(), WG))?;
+    // vec4 accesses where the length allows: 4x fewer storage accesses (what costs on lavapipe).
+    let (entry, bindings, invocations) = if x.len().is_multiple_of(4) {
+        ("dropout_vec4", [(3, x), (4, &y)], x.len() / 4)
+    } else {
+        ("dropout", [(1, x), (2, &y)], x.len())
+    };
+    let pipeline = gpu.pipeline(&shaders::DROPOUT, entry, &[])?;
+    stream.dispatch(
+        op,
+        pipeline,
+        bytemuck::bytes_of(&params),
+        &bindings,
+        grid_1d(invocations, WG),
+    )?;
     Ok(y)
 }
 
@@ -65,7 +89,12 @@ pub fn dropout(stream: &mut Stream, x: &Tensor, rate: f32, seed: u32) -> Result<
 }
 
 /// Gradient of [`dropout`] with the same `rate` and `seed`: the same mask and scale.
-pub fn dropout_backward(stream: &mut Stream, grad: &Tensor, rate: f32, seed: u32) -> Result<Tensor> {
+pub fn dropout_backward(
+    stream: &mut Stream,
+    grad: &Tensor,
+    rate: f32,
+    seed: u32,
+) -> Result<Tensor> {
     apply("dropout_backward", stream, grad, rate, seed)
 }
 
@@ -90,7 +119,13 @@ pub mod cpu {
         }
         x.iter()
             .enumerate()
-            .map(|(i, &v)| if keep(seed, i as u32, threshold) { v * scale } else { 0.0 })
+            .map(|(i, &v)| {
+                if keep(seed, i as u32, threshold) {
+                    v * scale
+                } else {
+                    0.0
+                }
+            })
             .collect()
     }
 }

@@ -4,7 +4,9 @@
 //! `[xyz - centroid (3), features (C)]`, column `s * K + k`.
 //! Indices past the cloud (>= N) are clamped to N - 1 on the GPU and in the
 //! CPU twins alike: kernels cannot return errors, and reading back to check
-//! would stall the stream.
+//! would stall the stream. The backward passes go through the inverse index,
+//! which ignores such indices instead; valid input (ball query, FPS) meets
+//! neither rule.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -29,7 +31,10 @@ const WG: u32 = 64;
 fn points(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
     let [b, n, three] = t.dims::<3>(op, DType::F32)?;
     if three != 3 {
-        return Err(shape_error(op, format!("{what} must be [B, N, 3], got {:?}", t.shape)));
+        return Err(shape_error(
+            op,
+            format!("{what} must be [B, N, 3], got {:?}", t.shape),
+        ));
     }
     if b == 0 || n == 0 {
         return Err(shape_error(op, format!("{what} is empty: {:?}", t.shape)));
@@ -38,7 +43,12 @@ fn points(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
 }
 
 /// `[B, C, N]` features matching `b`, `n`; returns C (0 without features).
-fn feature_channels(op: &'static str, features: Option<&Tensor>, b: usize, n: usize) -> Result<usize> {
+fn feature_channels(
+    op: &'static str,
+    features: Option<&Tensor>,
+    b: usize,
+    n: usize,
+) -> Result<usize> {
     let Some(f) = features else { return Ok(0) };
     let [fb, c, fn_] = f.dims::<3>(op, DType::F32)?;
     if fb != b || fn_ != n {
@@ -50,9 +60,21 @@ fn feature_channels(op: &'static str, features: Option<&Tensor>, b: usize, n: us
     Ok(c)
 }
 
-fn dispatch(stream: &mut Stream, entry: &'static str, params: Params, bindings: &[(u32, &Tensor)], invocations: usize) -> Result<()> {
+fn dispatch(
+    stream: &mut Stream,
+    entry: &'static str,
+    params: Params,
+    bindings: &[(u32, &Tensor)],
+    invocations: usize,
+) -> Result<()> {
     let pipeline = stream.gpu().pipeline(&shaders::GROUP, entry, &[])?;
-    stream.dispatch(entry, pipeline, bytemuck::bytes_of(&params), bindings, grid_1d(invocations, WG))
+    stream.dispatch(
+        entry,
+        pipeline,
+        bytemuck::bytes_of(&params),
+        bindings,
+        grid_1d(invocations, WG),
+    )
 }
 
 /// `xyz [B, N, 3]`, `idx [B, S]` u32 -> `[B, S, 3]`: the coordinates of the picked points.
@@ -61,9 +83,14 @@ pub fn gather_points(stream: &mut Stream, xyz: &Tensor, idx: &Tensor) -> Result<
     let (b, n) = points(OP, "points", xyz)?;
     let [ib, s] = idx.dims::<2>(OP, DType::U32)?;
     if ib != b || s == 0 {
-        return Err(shape_error(OP, format!("indices must be [B = {b}, S > 0], got {:?}", idx.shape)));
+        return Err(shape_error(
+            OP,
+            format!("indices must be [B = {b}, S > 0], got {:?}", idx.shape),
+        ));
     }
-    let out = stream.gpu().zeros("gather_points.xyz", &[b, s, 3], DType::F32)?;
+    let out = stream
+        .gpu()
+        .zeros("gather_points.xyz", &[b, s, 3], DType::F32)?;
     let params = Params {
         batch: b as u32,
         n: n as u32,
@@ -72,28 +99,51 @@ pub fn gather_points(stream: &mut Stream, xyz: &Tensor, idx: &Tensor) -> Result<
         c: 0,
         _pad: [0; 3],
     };
-    dispatch(stream, "gather_points", params, &[(1, xyz), (4, idx), (5, &out)], b * s)?;
+    dispatch(
+        stream,
+        "gather_points",
+        params,
+        &[(1, xyz), (4, idx), (5, &out)],
+        b * s,
+    )?;
     Ok(out)
 }
 
 /// `xyz [B, N, 3]`, `centers [B, S, 3]`, `features [B, C, N]` (optional),
 /// `idx [B, S, K]` -> `[B, 3 + C, S * K]`.
-pub fn group_points(stream: &mut Stream, xyz: &Tensor, centers: &Tensor, features: Option<&Tensor>, idx: &Tensor) -> Result<Tensor> {
+pub fn group_points(
+    stream: &mut Stream,
+    xyz: &Tensor,
+    centers: &Tensor,
+    features: Option<&Tensor>,
+    idx: &Tensor,
+) -> Result<Tensor> {
     const OP: &str = "group_points";
     let (b, n) = points(OP, "points", xyz)?;
     let (cb, s) = points(OP, "centers", centers)?;
     if cb != b {
-        return Err(shape_error(OP, format!("centers {:?} and points {:?} differ in B", centers.shape, xyz.shape)));
+        return Err(shape_error(
+            OP,
+            format!(
+                "centers {:?} and points {:?} differ in B",
+                centers.shape, xyz.shape
+            ),
+        ));
     }
     let c = feature_channels(OP, features, b, n)?;
     let [ib, is, k] = idx.dims::<3>(OP, DType::U32)?;
     if ib != b || is != s || k == 0 {
         return Err(shape_error(
             OP,
-            format!("indices must be [B = {b}, S = {s}, K > 0], got {:?}", idx.shape),
+            format!(
+                "indices must be [B = {b}, S = {s}, K > 0], got {:?}",
+                idx.shape
+            ),
         ));
     }
-    let out = stream.gpu().zeros("group_points.grouped", &[b, 3 + c, s * k], DType::F32)?;
+    let out = stream
+        .gpu()
+        .zeros("group_points.grouped", &[b, 3 + c, s * k], DType::F32)?;
     let params = Params {
         batch: b as u32,
         n: n as u32,
@@ -104,13 +154,24 @@ pub fn group_points(stream: &mut Stream, xyz: &Tensor, centers: &Tensor, feature
     };
     // Without features the (unread) feature slot gets the points buffer.
     let feat = features.unwrap_or(xyz);
-    dispatch(
-        stream,
-        "group_points",
-        params,
-        &[(1, xyz), (2, centers), (3, feat), (4, idx), (5, &out)],
-        b * s * k,
-    )?;
+    if k % 4 == 0 {
+        // Four columns of one centre per invocation, vec4 stores.
+        dispatch(
+            stream,
+            "group_points4",
+            params,
+            &[(1, xyz), (2, centers), (3, feat), (6, idx), (7, &out)],
+            b * s * k / 4,
+        )?;
+    } else {
+        dispatch(
+            stream,
+            "group_points",
+            params,
+            &[(1, xyz), (2, centers), (3, feat), (4, idx), (5, &out)],
+            b * s * k,
+        )?;
+    }
     Ok(out)
 }
 
@@ -120,7 +181,9 @@ pub fn group_all(stream: &mut Stream, xyz: &Tensor, features: Option<&Tensor>) -
     const OP: &str = "group_all";
     let (b, n) = points(OP, "points", xyz)?;
     let c = feature_channels(OP, features, b, n)?;
-    let out = stream.gpu().zeros("group_all.grouped", &[b, 3 + c, n], DType::F32)?;
+    let out = stream
+        .gpu()
+        .zeros("group_all.grouped", &[b, 3 + c, n], DType::F32)?;
     let params = Params {
         batch: b as u32,
         n: n as u32,
@@ -130,7 +193,13 @@ pub fn group_all(stream: &mut Stream, xyz: &Tensor, features: Option<&Tensor>) -
         _pad: [0; 3],
     };
     let feat = features.unwrap_or(xyz);
-    dispatch(stream, "group_all", params, &[(1, xyz), (3, feat), (5, &out)], b * n)?;
+    dispatch(
+        stream,
+        "group_all",
+        params,
+        &[(1, xyz), (3, feat), (5, &out)],
+        b * n,
+    )?;
     Ok(out)
 }
 
@@ -138,13 +207,22 @@ pub fn group_all(stream: &mut Stream, xyz: &Tensor, features: Option<&Tensor>) -
 /// `grad_grouped [B, 3 + C, S * K]`, `inverse` = `inverse_index::build(idx, N)`
 /// -> `[B, C, N]`. Each point sums, in ascending column order, the gradient of
 /// the columns that gathered it (deterministic; no float atomics).
-pub fn group_points_backward(stream: &mut Stream, grad_grouped: &Tensor, inverse: &InverseIndex, channels: usize) -> Result<Tensor> {
+pub fn group_points_backward(
+    stream: &mut Stream,
+    grad_grouped: &Tensor,
+    inverse: &InverseIndex,
+    channels: usize,
+) -> Result<Tensor> {
     const OP: &str = "group_points_backward";
     let [b, ctot, q] = grad_grouped.dims::<3>(OP, DType::F32)?;
     if ctot != 3 + channels {
         return Err(shape_error(
             OP,
-            format!("grad {:?} must have 3 + C = {} channels", grad_grouped.shape, 3 + channels),
+            format!(
+                "grad {:?} must have 3 + C = {} channels",
+                grad_grouped.shape,
+                3 + channels
+            ),
         ));
     }
     if inverse.entries_per_batch != q || inverse.batch != b {
@@ -166,10 +244,16 @@ pub fn group_all_backward(stream: &mut Stream, grad: &Tensor, channels: usize) -
     if ctot != 3 + channels {
         return Err(shape_error(
             OP,
-            format!("grad {:?} must have 3 + C = {} channels", grad.shape, 3 + channels),
+            format!(
+                "grad {:?} must have 3 + C = {} channels",
+                grad.shape,
+                3 + channels
+            ),
         ));
     }
-    let out = stream.gpu().zeros("group_all.grad_features", &[b, channels, n], DType::F32)?;
+    let out = stream
+        .gpu()
+        .zeros("group_all.grad_features", &[b, channels, n], DType::F32)?;
     copy_channels(stream, grad, 3, &out, 0, channels)?;
     Ok(out)
 }
@@ -240,7 +324,14 @@ pub mod cpu {
     }
 
     /// CPU twin of `group_points_backward`: `[B, C, N]`, summing in ascending column order.
-    pub fn group_points_backward(grad: &[f32], idx: &[u32], batch: usize, n: usize, cols: usize, c: usize) -> Vec<f32> {
+    pub fn group_points_backward(
+        grad: &[f32],
+        idx: &[u32],
+        batch: usize,
+        n: usize,
+        cols: usize,
+        c: usize,
+    ) -> Vec<f32> {
         let inv = super::inverse_index::cpu::build(idx, batch, cols, n);
         super::inverse_index::cpu::gather_sum(grad, batch, 3 + c, cols, 3, c, &inv, None, 1)
     }

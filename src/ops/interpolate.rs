@@ -6,9 +6,9 @@ use std::sync::Arc;
 
 use bytemuck::{Pod, Zeroable};
 
-use crate::error::{shape_error, Result};
 use super::inverse_index;
-use crate::gpu::{shaders, DType, Stream, Tensor};
+use crate::error::{shape_error, Result};
+use crate::gpu::{shaders, AdapterClass, DType, Stream, Tensor};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -32,31 +32,94 @@ const MAX_GROUPS: usize = 65535;
 fn points(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
     let [b, n, three] = t.dims::<3>(op, DType::F32)?;
     if three != 3 {
-        return Err(shape_error(op, format!("{what} points must be [B, N, 3], got {:?}", t.shape)));
+        return Err(shape_error(
+            op,
+            format!("{what} points must be [B, N, 3], got {:?}", t.shape),
+        ));
     }
     if b == 0 || n == 0 {
-        return Err(shape_error(op, format!("{what} point cloud is empty: {:?}", t.shape)));
+        return Err(shape_error(
+            op,
+            format!("{what} point cloud is empty: {:?}", t.shape),
+        ));
     }
     Ok((b, n))
 }
 
 fn check_grid(op: &'static str, b: usize, n: usize) -> Result<()> {
     if b > MAX_GROUPS || n.div_ceil(WG) > MAX_GROUPS {
-        return Err(shape_error(op, format!("B = {b}, N = {n} exceeds the launch grid")));
+        return Err(shape_error(
+            op,
+            format!("B = {b}, N = {n} exceeds the launch grid"),
+        ));
     }
     Ok(())
 }
 
+/// Kernel variants of [`three_nn`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ThreeNnVariant {
+    /// One fine point per invocation, scalar loads.
+    Simple,
+    /// 16 fine points per invocation share each coarse load.
+    Blocked,
+    /// Blocked, coarse points read as 3 vec4 per 4 points; needs `M % 4 == 0`.
+    BlockedVec4,
+}
+
+/// Software adapters: the blocked kernels (16 fine points share each coarse
+/// load; vec4 loads when aligned) measured ~8x faster than the simple one at
+/// N = 2400, M = 512 on lavapipe. Hardware: one point per invocation keeps
+/// the GPU full (the blocked kernel launches 16x fewer invocations).
+pub fn default_three_nn_variant(class: AdapterClass, m: usize) -> ThreeNnVariant {
+    match class {
+        AdapterClass::Hardware => ThreeNnVariant::Simple,
+        AdapterClass::Software if m.is_multiple_of(4) => ThreeNnVariant::BlockedVec4,
+        AdapterClass::Software => ThreeNnVariant::Blocked,
+    }
+}
+
+/// Fine points per invocation of the blocked kernels (`FP` in the shader).
+const FINE_BLOCK: usize = 16;
+
 /// Indices `[B, N, 3]` u32 and weights `[B, N, 3]` f32 of the 3 nearest coarse
-/// points of every fine point, nearest first.
+/// points of every fine point, nearest first (ties: earlier index). Weights are
+/// `1 / max(d^2, 1e-10)` normalised to sum 1; with `M < 3` the missing slots
+/// get index 0 and weight 0.
 pub fn three_nn(stream: &mut Stream, fine: &Tensor, coarse: &Tensor) -> Result<(Tensor, Tensor)> {
+    let (_, m) = points("three_nn", "coarse", coarse)?;
+    let variant = default_three_nn_variant(stream.gpu().class(), m);
+    three_nn_with(stream, fine, coarse, variant)
+}
+
+pub fn three_nn_with(
+    stream: &mut Stream,
+    fine: &Tensor,
+    coarse: &Tensor,
+    variant: ThreeNnVariant,
+) -> Result<(Tensor, Tensor)> {
     const OP: &str = "three_nn";
     let (b, n) = points(OP, "fine", fine)?;
     let (bc, m) = points(OP, "coarse", coarse)?;
     if bc != b {
-        return Err(shape_error(OP, format!("batch mismatch: fine {:?}, coarse {:?}", fine.shape, coarse.shape)));
+        return Err(shape_error(
+            OP,
+            format!(
+                "batch mismatch: fine {:?}, coarse {:?}",
+                fine.shape, coarse.shape
+            ),
+        ));
+    }
+    if variant == ThreeNnVariant::BlockedVec4 && !m.is_multiple_of(4) {
+        return Err(shape_error(
+            OP,
+            format!("{variant:?} needs M % 4 == 0, got M = {m}"),
+        ));
     }
     check_grid(OP, b, n)?;
+    if fine.len() > u32::MAX as usize || coarse.len() > u32::MAX as usize {
+        return Err(shape_error(OP, "point clouds too large for u32 indexing"));
+    }
     let gpu = stream.gpu();
     let idx = gpu.zeros("three_nn.idx", &[b, n, 3], DType::U32)?;
     let weight = gpu.zeros("three_nn.weight", &[b, n, 3], DType::F32)?;
@@ -69,13 +132,18 @@ pub fn three_nn(stream: &mut Stream, fine: &Tensor, coarse: &Tensor) -> Result<(
         offset: 0,
         _pad: [0; 2],
     };
-    let pipeline = gpu.pipeline(&shaders::INTERPOLATE, "three_nn", &[])?;
+    let (entry, coarse_slot, per) = match variant {
+        ThreeNnVariant::Simple => ("three_nn", 2, 1),
+        ThreeNnVariant::Blocked => ("three_nn_blocked", 2, FINE_BLOCK),
+        ThreeNnVariant::BlockedVec4 => ("three_nn_blocked_vec4", 10, FINE_BLOCK),
+    };
+    let pipeline = gpu.pipeline(&shaders::INTERPOLATE, entry, &[])?;
     stream.dispatch(
         OP,
         pipeline,
         bytemuck::bytes_of(&params),
-        &[(1, fine), (2, coarse), (3, &idx), (4, &weight)],
-        [n.div_ceil(WG) as u32, b as u32, 1],
+        &[(1, fine), (coarse_slot, coarse), (3, &idx), (4, &weight)],
+        [n.div_ceil(per).div_ceil(WG) as u32, b as u32, 1],
     )?;
     Ok((idx, weight))
 }
@@ -84,17 +152,44 @@ pub fn three_nn(stream: &mut Stream, fine: &Tensor, coarse: &Tensor) -> Result<(
 fn neighbours(op: &'static str, idx: &Tensor, weight: &Tensor, b: usize) -> Result<usize> {
     let [bi, n, three] = idx.dims::<3>(op, DType::U32)?;
     if bi != b || three != 3 || n == 0 {
-        return Err(shape_error(op, format!("idx must be [B = {b}, N, 3] u32, got {:?}", idx.shape)));
+        return Err(shape_error(
+            op,
+            format!("idx must be [B = {b}, N, 3] u32, got {:?}", idx.shape),
+        ));
     }
     weight.expect(op, &[b, n, 3], DType::F32)?;
     Ok(n)
 }
 
+/// Kernel variants of [`interpolate`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InterpolateVariant {
+    /// One fine point x 4 channels per invocation, scalar gathers; any shape.
+    Simple,
+    /// Features transposed to `[B, M, C]` first, then 4 fine points x 16
+    /// channels per invocation with vec4 gathers and stores; needs
+    /// `C % 4 == 0` and `N % 4 == 0`.
+    Blocked,
+}
+
+/// Blocked where the shape allows: ~2x fewer storage accesses, measured ~2x
+/// faster on lavapipe at C = 64, N = 2400, M = 512 (transpose included).
+pub fn default_interpolate_variant(c: usize, n: usize) -> InterpolateVariant {
+    if c.is_multiple_of(4) && n.is_multiple_of(4) {
+        InterpolateVariant::Blocked
+    } else {
+        InterpolateVariant::Simple
+    }
+}
+
+/// Channel quads per invocation of the blocked kernel (`CQ` in the shader).
+const CHANNEL_QUADS: usize = 4;
+
 /// Writes `sum_t weight[b,n,t] * features[b,c,idx[b,n,t]]` into channels
 /// `channel_offset .. channel_offset + C` of `out` `[B, Ctot, N]`, so that an
 /// FP layer can place `[interpolated, skip]` side by side without a copy.
 /// An index `>= M` (never produced by [`three_nn`]) contributes 0, here and in
-/// [`interpolate_backward`]; the kernel never reads out of range.
+/// [`interpolate_backward`]; the kernels never read out of range.
 pub fn interpolate(
     stream: &mut Stream,
     features: &Tensor,
@@ -103,10 +198,31 @@ pub fn interpolate(
     out: &Tensor,
     channel_offset: usize,
 ) -> Result<()> {
+    let [_, c, _] = features.dims::<3>("interpolate", DType::F32)?;
+    let [_, n, _] = idx.dims::<3>("interpolate", DType::U32)?;
+    let variant = default_interpolate_variant(c, n);
+    interpolate_with(stream, features, idx, weight, out, channel_offset, variant)
+}
+
+pub fn interpolate_with(
+    stream: &mut Stream,
+    features: &Tensor,
+    idx: &Tensor,
+    weight: &Tensor,
+    out: &Tensor,
+    channel_offset: usize,
+    variant: InterpolateVariant,
+) -> Result<()> {
     const OP: &str = "interpolate";
     let [b, c, m] = features.dims::<3>(OP, DType::F32)?;
     if b == 0 || c == 0 || m == 0 {
-        return Err(shape_error(OP, format!("features must be non-empty [B, C, M], got {:?}", features.shape)));
+        return Err(shape_error(
+            OP,
+            format!(
+                "features must be non-empty [B, C, M], got {:?}",
+                features.shape
+            ),
+        ));
     }
     let n = neighbours(OP, idx, weight, b)?;
     let [bo, ctot, no] = out.dims::<3>(OP, DType::F32)?;
@@ -123,9 +239,23 @@ pub fn interpolate(
     if Arc::ptr_eq(&out.buffer, &features.buffer) {
         return Err(shape_error(OP, "out must not alias the features"));
     }
+    if variant == InterpolateVariant::Blocked && (!c.is_multiple_of(4) || !n.is_multiple_of(4)) {
+        return Err(shape_error(
+            OP,
+            format!("{variant:?} needs C % 4 == 0 and N % 4 == 0, got C = {c}, N = {n}"),
+        ));
+    }
     check_grid(OP, b, n)?;
-    if c.div_ceil(CHANNEL_BLOCK) > MAX_GROUPS || out.len() > u32::MAX as usize || features.len() > u32::MAX as usize {
-        return Err(shape_error(OP, "tensor too large for the u32-indexed kernel"));
+    if m.div_ceil(WG) > MAX_GROUPS
+        || c.div_ceil(CHANNEL_BLOCK) > MAX_GROUPS
+        || out.len() > u32::MAX as usize
+        || features.len() > u32::MAX as usize
+        || idx.len() > u32::MAX as usize
+    {
+        return Err(shape_error(
+            OP,
+            "tensor too large for the u32-indexed kernel",
+        ));
     }
     let gpu = stream.gpu();
     let params = Params {
@@ -137,22 +267,69 @@ pub fn interpolate(
         offset: channel_offset as u32,
         _pad: [0; 2],
     };
-    let pipeline = gpu.pipeline(&shaders::INTERPOLATE, "interpolate", &[("CB", CHANNEL_BLOCK as f64)])?;
-    stream.dispatch(
-        OP,
-        pipeline,
-        bytemuck::bytes_of(&params),
-        &[(5, features), (6, idx), (7, weight), (8, out)],
-        [n.div_ceil(WG) as u32, c.div_ceil(CHANNEL_BLOCK) as u32, b as u32],
-    )
+    let params = bytemuck::bytes_of(&params);
+    match variant {
+        InterpolateVariant::Simple => {
+            let pipeline = gpu.pipeline(
+                &shaders::INTERPOLATE,
+                "interpolate",
+                &[("CB", CHANNEL_BLOCK as f64)],
+            )?;
+            stream.dispatch(
+                OP,
+                pipeline,
+                params,
+                &[(5, features), (6, idx), (7, weight), (8, out)],
+                [
+                    n.div_ceil(WG) as u32,
+                    c.div_ceil(CHANNEL_BLOCK) as u32,
+                    b as u32,
+                ],
+            )
+        }
+        InterpolateVariant::Blocked => {
+            let ft = gpu.zeros("interpolate.features_t", &[b, m, c], DType::F32)?;
+            let transpose = gpu.pipeline(&shaders::INTERPOLATE, "transpose_features", &[])?;
+            stream.dispatch(
+                "interpolate.transpose",
+                transpose,
+                params,
+                &[(5, features), (11, &ft)],
+                [m.div_ceil(WG) as u32, (c / 4) as u32, b as u32],
+            )?;
+            let pipeline = gpu.pipeline(
+                &shaders::INTERPOLATE,
+                "interpolate_blocked",
+                &[("CQ", CHANNEL_QUADS as f64)],
+            )?;
+            stream.dispatch(
+                OP,
+                pipeline,
+                params,
+                &[(12, &ft), (13, idx), (14, weight), (15, out)],
+                [
+                    (n / 4).div_ceil(WG) as u32,
+                    (c / 4).div_ceil(CHANNEL_QUADS) as u32,
+                    b as u32,
+                ],
+            )
+        }
+    }
 }
 
 /// [`interpolate`] into a new `[B, C, N]` tensor.
-pub fn interpolate_new(stream: &mut Stream, features: &Tensor, idx: &Tensor, weight: &Tensor) -> Result<Tensor> {
+pub fn interpolate_new(
+    stream: &mut Stream,
+    features: &Tensor,
+    idx: &Tensor,
+    weight: &Tensor,
+) -> Result<Tensor> {
     const OP: &str = "interpolate";
     let [b, c, _] = features.dims::<3>(OP, DType::F32)?;
     let n = neighbours(OP, idx, weight, b)?;
-    let out = stream.gpu().zeros("interpolate.out", &[b, c, n], DType::F32)?;
+    let out = stream
+        .gpu()
+        .zeros("interpolate.out", &[b, c, n], DType::F32)?;
     interpolate(stream, features, idx, weight, &out, 0)?;
     Ok(out)
 }
@@ -174,24 +351,48 @@ pub fn interpolate_backward(
     let [b, ctot, n] = grad.dims::<3>(OP, DType::F32)?;
     let ni = neighbours(OP, idx, weight, b)?;
     if ni != n {
-        return Err(shape_error(OP, format!("grad {:?} and idx {:?} disagree on N", grad.shape, idx.shape)));
+        return Err(shape_error(
+            OP,
+            format!(
+                "grad {:?} and idx {:?} disagree on N",
+                grad.shape, idx.shape
+            ),
+        ));
     }
     if channels == 0 || channel_offset + channels > ctot {
         return Err(shape_error(
             OP,
-            format!("channels {channel_offset}..{} out of range for grad {:?}", channel_offset + channels, grad.shape),
+            format!(
+                "channels {channel_offset}..{} out of range for grad {:?}",
+                channel_offset + channels,
+                grad.shape
+            ),
         ));
     }
     if coarse_points == 0 {
         return Err(shape_error(OP, "coarse_points must be at least 1"));
     }
     let inverse = inverse_index::build(stream, idx, coarse_points)?;
-    inverse_index::gather_sum(stream, grad, channel_offset, channels, &inverse, Some(weight), 3)
+    inverse_index::gather_sum(
+        stream,
+        grad,
+        channel_offset,
+        channels,
+        &inverse,
+        Some(weight),
+        3,
+    )
 }
 
 pub mod cpu {
     /// CPU twin of `three_nn`: same comparisons, same float operations.
-    pub fn three_nn(fine: &[f32], coarse: &[f32], batch: usize, n: usize, m: usize) -> (Vec<u32>, Vec<f32>) {
+    pub fn three_nn(
+        fine: &[f32],
+        coarse: &[f32],
+        batch: usize,
+        n: usize,
+        m: usize,
+    ) -> (Vec<u32>, Vec<f32>) {
         assert_eq!(fine.len(), batch * n * 3);
         assert_eq!(coarse.len(), batch * m * 3);
         assert!(m > 0);
@@ -229,7 +430,14 @@ pub mod cpu {
     }
 
     /// CPU twin of `interpolate_new`: features `[B, C, M]` -> `[B, C, N]`.
-    pub fn interpolate(features: &[f32], idx: &[u32], weight: &[f32], batch: usize, c: usize, m: usize) -> Vec<f32> {
+    pub fn interpolate(
+        features: &[f32],
+        idx: &[u32],
+        weight: &[f32],
+        batch: usize,
+        c: usize,
+        m: usize,
+    ) -> Vec<f32> {
         assert_eq!(features.len(), batch * c * m);
         assert_eq!(idx.len(), weight.len());
         let n = idx.len() / (3 * batch);
@@ -240,7 +448,8 @@ pub mod cpu {
                 for p in 0..n {
                     let e = 3 * (b * n + p);
                     let g = |t: usize| f.get(idx[e + t] as usize).copied().unwrap_or(0.0);
-                    out[(b * c + ch) * n + p] = weight[e] * g(0) + weight[e + 1] * g(1) + weight[e + 2] * g(2);
+                    out[(b * c + ch) * n + p] =
+                        weight[e] * g(0) + weight[e + 1] * g(1) + weight[e + 2] * g(2);
                 }
             }
         }

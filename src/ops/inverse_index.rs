@@ -27,7 +27,7 @@ struct Params {
 
 const WG: u32 = 64;
 /// Channels per gather_sum invocation (`CB` in the shader).
-const CB: usize = 4;
+const CB: usize = 8;
 
 /// Per-batch CSR: bucket `m` of batch `b` is
 /// `entries[b, offsets[b, m] .. offsets[b, m + 1]]`, ascending.
@@ -46,8 +46,10 @@ pub struct InverseIndex {
 impl InverseIndex {
     /// Checks that the tensors have the shapes the fields claim.
     pub fn validate(&self, op: &'static str) -> Result<()> {
-        self.offsets.expect(op, &[self.batch, self.targets + 1], DType::U32)?;
-        self.entries.expect(op, &[self.batch, self.entries_per_batch], DType::U32)?;
+        self.offsets
+            .expect(op, &[self.batch, self.targets + 1], DType::U32)?;
+        self.entries
+            .expect(op, &[self.batch, self.entries_per_batch], DType::U32)?;
         if self.batch == 0 || self.targets == 0 || self.entries_per_batch == 0 {
             return Err(shape_error(
                 op,
@@ -61,34 +63,44 @@ impl InverseIndex {
     }
 }
 
-/// How the per-batch exclusive scan of bucket sizes runs.
+/// How the index is built (identical results).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ScanVariant {
-    /// One invocation per batch (batches on SIMD lanes, no barriers): software adapters.
+pub enum BuildVariant {
+    /// One invocation per batch, count, scan and fill in entry order: software
+    /// adapters, where it needs 30x less time than `Atomic`.
     Serial,
-    /// One workgroup per batch with a scan in workgroup memory: hardware adapters.
-    Workgroup,
+    /// Parallel count and fill with integer atomics, a workgroup scan, then a
+    /// sort of every bucket: hardware adapters.
+    Atomic,
 }
 
-pub fn default_scan(stream: &Stream) -> ScanVariant {
+pub fn default_variant(stream: &Stream) -> BuildVariant {
     match stream.gpu().class() {
-        AdapterClass::Software => ScanVariant::Serial,
-        AdapterClass::Hardware => ScanVariant::Workgroup,
+        AdapterClass::Software => BuildVariant::Serial,
+        AdapterClass::Hardware => BuildVariant::Atomic,
     }
 }
 
 /// Records the build of the inverse index of `idx` over `targets` targets.
 pub fn build(stream: &mut Stream, idx: &Tensor, targets: usize) -> Result<InverseIndex> {
-    let variant = default_scan(stream);
+    let variant = default_variant(stream);
     build_with(stream, idx, targets, variant)
 }
 
-pub fn build_with(stream: &mut Stream, idx: &Tensor, targets: usize, variant: ScanVariant) -> Result<InverseIndex> {
+pub fn build_with(
+    stream: &mut Stream,
+    idx: &Tensor,
+    targets: usize,
+    variant: BuildVariant,
+) -> Result<InverseIndex> {
     const OP: &str = "inverse_index";
     if idx.shape.len() < 2 || idx.dtype != DType::U32 {
         return Err(shape_error(
             OP,
-            format!("indices '{}' are {:?} {:?}, expected a u32 tensor [B, ...]", idx.name, idx.dtype, idx.shape),
+            format!(
+                "indices '{}' are {:?} {:?}, expected a u32 tensor [B, ...]",
+                idx.name, idx.dtype, idx.shape
+            ),
         ));
     }
     let b = idx.shape[0];
@@ -100,7 +112,10 @@ pub fn build_with(stream: &mut Stream, idx: &Tensor, targets: usize, variant: Sc
         return Err(shape_error(OP, "targets = 0: nothing to index into"));
     }
     if b * (targets + 1) > u32::MAX as usize || b * e > u32::MAX as usize {
-        return Err(shape_error(OP, format!("{b} x {e} entries over {targets} targets overflow u32 indexing")));
+        return Err(shape_error(
+            OP,
+            format!("{b} x {e} entries over {targets} targets overflow u32 indexing"),
+        ));
     }
     let gpu = stream.gpu();
     let counts = gpu.zeros("inverse_index.counts", &[b, targets], DType::U32)?;
@@ -118,27 +133,6 @@ pub fn build_with(stream: &mut Stream, idx: &Tensor, targets: usize, variant: Sc
     };
     let params = bytemuck::bytes_of(&params);
     let pipe = |entry: &str| gpu.pipeline(&shaders::INVERSE_INDEX, entry, &[]);
-    stream.dispatch(
-        "inverse_index.count",
-        pipe("count")?,
-        params,
-        &[(1, idx), (2, &counts)],
-        grid_1d(b * e, WG),
-    )?;
-    let scan_bindings = [(2, &counts), (3, &offsets)];
-    match variant {
-        ScanVariant::Serial => stream.dispatch("inverse_index.scan", pipe("scan_serial")?, params, &scan_bindings, grid_1d(b, WG))?,
-        ScanVariant::Workgroup => {
-            stream.dispatch("inverse_index.scan", pipe("scan_workgroup")?, params, &scan_bindings, [b as u32, 1, 1])?
-        }
-    }
-    stream.dispatch(
-        "inverse_index.fill",
-        pipe("fill")?,
-        params,
-        &[(1, idx), (2, &counts), (3, &offsets), (4, &entries)],
-        grid_1d(b * e, WG),
-    )?;
     let inverse = InverseIndex {
         offsets,
         entries,
@@ -146,10 +140,41 @@ pub fn build_with(stream: &mut Stream, idx: &Tensor, targets: usize, variant: Sc
         targets,
         entries_per_batch: e,
     };
+    let (offsets, entries) = (&inverse.offsets, &inverse.entries);
+    if variant == BuildVariant::Serial {
+        stream.dispatch(
+            "inverse_index.build",
+            pipe("build_serial")?,
+            params,
+            &[(1, idx), (3, offsets), (4, entries), (10, &counts)],
+            grid_1d(b, 8),
+        )?;
+        return Ok(inverse);
+    }
+    stream.dispatch(
+        "inverse_index.count",
+        pipe("count")?,
+        params,
+        &[(1, idx), (2, &counts)],
+        grid_1d(b * e, WG),
+    )?;
+    stream.dispatch(
+        "inverse_index.scan",
+        pipe("scan_workgroup")?,
+        params,
+        &[(2, &counts), (3, offsets)],
+        [b as u32, 1, 1],
+    )?;
+    stream.dispatch(
+        "inverse_index.fill",
+        pipe("fill")?,
+        params,
+        &[(1, idx), (2, &counts), (3, offsets), (4, entries)],
+        grid_1d(b * e, WG),
+    )?;
     sort_buckets(stream, &inverse)?;
     Ok(inverse)
 }
-
 /// Records the in-place ascending sort of every bucket (the last step of
 /// `build`, which fills buckets in atomic order). Public so tests can feed it
 /// adversarial orders.
@@ -165,7 +190,9 @@ pub fn sort_buckets(stream: &mut Stream, inverse: &InverseIndex) -> Result<()> {
         channels: 0,
         blocks: 0,
     };
-    let pipeline = stream.gpu().pipeline(&shaders::INVERSE_INDEX, "sort_buckets", &[])?;
+    let pipeline = stream
+        .gpu()
+        .pipeline(&shaders::INVERSE_INDEX, "sort_buckets", &[])?;
     stream.dispatch(
         "inverse_index.sort",
         pipeline,
@@ -194,13 +221,20 @@ pub fn gather_sum(
     if inverse.batch != b {
         return Err(shape_error(
             OP,
-            format!("grad {:?} has B = {b}, the inverse index {}", grad.shape, inverse.batch),
+            format!(
+                "grad {:?} has B = {b}, the inverse index {}",
+                grad.shape, inverse.batch
+            ),
         ));
     }
     if channel_offset + channels > ctot {
         return Err(shape_error(
             OP,
-            format!("channels {channel_offset}..{} out of range for grad {:?}", channel_offset + channels, grad.shape),
+            format!(
+                "channels {channel_offset}..{} out of range for grad {:?}",
+                channel_offset + channels,
+                grad.shape
+            ),
         ));
     }
     if entries_per_column == 0 || q * entries_per_column != e {
@@ -216,7 +250,10 @@ pub fn gather_sum(
         if w.dtype != DType::F32 || w.shape.len() < 2 || w.shape[0] != b || per_batch != e {
             return Err(shape_error(
                 OP,
-                format!("weights '{}' are {:?} {:?}, expected f32 [B = {b}, E = {e}]", w.name, w.dtype, w.shape),
+                format!(
+                    "weights '{}' are {:?} {:?}, expected f32 [B = {b}, E = {e}]",
+                    w.name, w.dtype, w.shape
+                ),
             ));
         }
     }
@@ -227,7 +264,10 @@ pub fn gather_sum(
     }
     let blocks = channels.div_ceil(CB);
     if b * blocks * m > u32::MAX as usize {
-        return Err(shape_error(OP, format!("{b} x {channels} x {m} output overflows u32 indexing")));
+        return Err(shape_error(
+            OP,
+            format!("{b} x {channels} x {m} output overflows u32 indexing"),
+        ));
     }
     let params = Params {
         batch: b as u32,
@@ -242,7 +282,10 @@ pub fn gather_sum(
     let pipeline = gpu.pipeline(
         &shaders::INVERSE_INDEX,
         "gather_sum",
-        &[("EPC", entries_per_column as f64), ("WEIGHTED", weights.is_some() as u8 as f64)],
+        &[
+            ("EPC", entries_per_column as f64),
+            ("WEIGHTED", weights.is_some() as u8 as f64),
+        ],
     )?;
     // Unweighted: the (unread) weight slot gets grad, also a read-only f32 buffer.
     let w = weights.unwrap_or(grad);
@@ -250,7 +293,13 @@ pub fn gather_sum(
         OP,
         pipeline,
         bytemuck::bytes_of(&params),
-        &[(5, &inverse.offsets), (6, &inverse.entries), (7, grad), (8, w), (9, &out)],
+        &[
+            (5, &inverse.offsets),
+            (6, &inverse.entries),
+            (7, grad),
+            (8, w),
+            (9, &out),
+        ],
         grid_1d(b * blocks * m, WG),
     )?;
     Ok(out)

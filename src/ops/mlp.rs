@@ -1,1 +1,591 @@
-//! (in progress)
+//! Shared MLP layer (1x1 convolution) on channel-major features, forward and
+//! backward: `Y[B, Cout, P] = act(W[Cout, Cin] X[B, Cin, P] + b)`, act = ReLU
+//! or identity. The same kernels serve 1-D convolutions and fully connected
+//! layers (a `[B, C]` vector is `P = 1`).
+//!
+//! Backward is deterministic: dW and db are split-K partial sums over fixed
+//! point ranges, reduced in a fixed order (no atomics), so repeated runs are
+//! bit-identical.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{shape_error, Error, Result};
+use crate::gpu::{grid_1d, shaders, AdapterClass, DType, Gpu, Stream, Tensor};
+
+const OP: &str = "linear";
+
+/// Kernel variants; `benches/mlp.rs` measures both on the adapter in use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MlpVariant {
+    /// For software adapters (shaders/mlp.wgsl): each lane owns 4 points and up
+    /// to 32 output channels in registers; weights are loaded once per subgroup
+    /// and shared by `subgroupBroadcast`; no workgroup memory or barriers.
+    /// Needs subgroups whose size is a multiple of 8.
+    RegisterBlocked,
+    /// For hardware GPUs (shaders/mlp_tiled.wgsl): 64 x 64 output tiles with
+    /// 16-deep reduction tiles in workgroup memory.
+    Tiled,
+}
+
+/// Whether the adapter can run [`MlpVariant::RegisterBlocked`].
+pub fn register_blocked_supported(gpu: &Gpu) -> bool {
+    let sg = gpu.info.subgroup_size;
+    gpu.info.subgroups && sg % 8 == 0 && (8..=64).contains(&sg)
+}
+
+/// RegisterBlocked on software adapters (where it measured ~2x faster than a
+/// plain vec4 kernel and ~10x faster than tiling), Tiled on hardware and on
+/// software adapters without usable subgroups.
+pub fn default_variant(stream: &Stream) -> MlpVariant {
+    let gpu = stream.gpu();
+    if gpu.info.class == AdapterClass::Software && register_blocked_supported(gpu) {
+        MlpVariant::RegisterBlocked
+    } else {
+        MlpVariant::Tiled
+    }
+}
+
+/// Multiply-adds of one forward pass, counted as 2 flops each.
+pub fn flops_forward(b: usize, cin: usize, cout: usize, p: usize) -> f64 {
+    2.0 * b as f64 * cin as f64 * cout as f64 * p as f64
+}
+
+/// Gradients of one layer. `dx` is a 1-element dummy when it was not asked for.
+pub struct LinearGrads {
+    pub dx: Tensor,
+    pub dw: Tensor,
+    pub db: Tensor,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Dims {
+    batch: usize,
+    cin: usize,
+    cout: usize,
+    p: usize,
+}
+
+fn validate(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Dims> {
+    let [batch, cin, p] = x.dims::<3>(OP, DType::F32)?;
+    let [cout, wcin] = w.dims::<2>(OP, DType::F32)?;
+    let [nb] = b.dims::<1>(OP, DType::F32)?;
+    if batch == 0 || cin == 0 || p == 0 || cout == 0 {
+        return Err(shape_error(
+            OP,
+            format!("empty layer: X is {:?} [B, Cin, P], W is {:?} [Cout, Cin]", x.shape, w.shape),
+        ));
+    }
+    if wcin != cin {
+        return Err(shape_error(
+            OP,
+            format!("W is {:?} [Cout, Cin] but X {:?} has Cin = {cin}", w.shape, x.shape),
+        ));
+    }
+    if nb != cout {
+        return Err(shape_error(OP, format!("bias has {nb} values but W has Cout = {cout}")));
+    }
+    Ok(Dims { batch, cin, cout, p })
+}
+
+/// Records `Y = act(W X + b)` with the adapter's default variant.
+pub fn linear_forward(stream: &mut Stream, x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> {
+    let variant = default_variant(stream);
+    linear_forward_with(stream, x, w, b, relu, variant)
+}
+
+pub fn linear_forward_with(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    relu: bool,
+    variant: MlpVariant,
+) -> Result<Tensor> {
+    let d = validate(x, w, b)?;
+    let g = Gemm {
+        input: x,
+        mask: None,
+        w,
+        transposed: false,
+        bias: Some(b),
+        relu,
+        batch: d.batch,
+        k: d.cin,
+        n: d.cout,
+        p: d.p,
+    };
+    gemm(stream, &g, variant, "mlp.y")
+}
+
+/// Records the gradients of `Y = act(W X + b)`: `y` is the forward output (the
+/// ReLU mask when `relu`), `dy` the upstream gradient. Without `need_dx` (the
+/// first layer) `dx` is a 1-element dummy.
+pub fn linear_backward(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    y: &Tensor,
+    dy: &Tensor,
+    relu: bool,
+    need_dx: bool,
+) -> Result<LinearGrads> {
+    let variant = default_variant(stream);
+    linear_backward_with(stream, x, w, y, dy, relu, need_dx, variant)
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn linear_backward_with(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    y: &Tensor,
+    dy: &Tensor,
+    relu: bool,
+    need_dx: bool,
+    variant: MlpVariant,
+) -> Result<LinearGrads> {
+    let [batch, cin, p] = x.dims::<3>(OP, DType::F32)?;
+    let [cout, _] = w.dims::<2>(OP, DType::F32)?;
+    // The bias only fixes Cout for validation; W's first dimension is it.
+    let d = validate_backward(x, w, batch, cin, cout, p)?;
+    y.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
+    dy.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
+    let mask = relu.then_some(y);
+    let dx = if need_dx {
+        // dX = W^T dZ: the forward GEMM with K = Cout, N = Cin.
+        let g = Gemm {
+            input: dy,
+            mask,
+            w,
+            transposed: true,
+            bias: None,
+            relu: false,
+            batch: d.batch,
+            k: d.cout,
+            n: d.cin,
+            p: d.p,
+        };
+        gemm(stream, &g, variant, "mlp.dx")?
+    } else {
+        stream.gpu().zeros("mlp.dx (not needed)", &[1], DType::F32)?
+    };
+    let (dw, db) = weight_grads(stream, x, dy, mask, d, variant)?;
+    Ok(LinearGrads { dx, dw, db })
+}
+
+fn validate_backward(x: &Tensor, w: &Tensor, batch: usize, cin: usize, cout: usize, p: usize) -> Result<Dims> {
+    if batch == 0 || cin == 0 || p == 0 || cout == 0 {
+        return Err(shape_error(
+            OP,
+            format!("empty layer: X is {:?} [B, Cin, P], W is {:?} [Cout, Cin]", x.shape, w.shape),
+        ));
+    }
+    if w.shape[1] != cin {
+        return Err(shape_error(
+            OP,
+            format!("W is {:?} [Cout, Cin] but X {:?} has Cin = {cin}", w.shape, x.shape),
+        ));
+    }
+    Ok(Dims { batch, cin, cout, p })
+}
+
+/// One `out[B, N, P] = act(W' in[B, K, P] + bias)` with `W'` = W or W^T and
+/// the input optionally multiplied by `(mask > 0)`.
+struct Gemm<'a> {
+    input: &'a Tensor,
+    mask: Option<&'a Tensor>,
+    /// `[N, K]`, or `[K, N]` when `transposed`.
+    w: &'a Tensor,
+    transposed: bool,
+    bias: Option<&'a Tensor>,
+    relu: bool,
+    batch: usize,
+    k: usize,
+    n: usize,
+    p: usize,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct BlockedParams {
+    batch: u32,
+    k: u32,
+    n: u32,
+    p: u32,
+    p4: u32,
+    k4: u32,
+    flags: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct TiledParams {
+    batch: u32,
+    k: u32,
+    n: u32,
+    p: u32,
+    flags: u32,
+    _pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct PrepParams {
+    rows: u32,
+    cols: u32,
+    cols4: u32,
+    trans: u32,
+    total: u32,
+    _pad: [u32; 3],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct DwParams {
+    batch: u32,
+    k: u32,
+    n: u32,
+    p: u32,
+    /// RegisterBlocked: p4, steps, total (vec4 units); Tiled: steps, total, 0 (points).
+    a: u32,
+    b: u32,
+    c: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct RedParams {
+    n: u32,
+    k: u32,
+    splits: u32,
+    total: u32,
+}
+
+const FLAG_RELU: u32 = 1;
+const FLAG_BIAS: u32 = 2;
+const FLAG_TRANS: u32 = 4;
+
+/// Output channel blocks of 8 per RegisterBlocked invocation (32 channels:
+/// 128 vec4 accumulators per lane; 64 measured no faster).
+const NB_MAX: usize = 4;
+/// RegisterBlocked dW: output and input row blocks of 8 per subgroup.
+const NBO_MAX: usize = 2;
+const NBI_MAX: usize = 4;
+/// Tiled kernels: 64 x 64 tiles.
+const TILE: usize = 64;
+
+fn u32_of(v: usize, what: &str) -> Result<u32> {
+    u32::try_from(v).map_err(|_| shape_error(OP, format!("{what} = {v} does not fit the kernels' u32 indices")))
+}
+
+fn gemm(stream: &mut Stream, g: &Gemm, variant: MlpVariant, name: &str) -> Result<Tensor> {
+    let gpu = stream.gpu();
+    let out = gpu.zeros(name, &[g.batch, g.n, g.p], DType::F32)?;
+    let flags = if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
+    // Unused bindings still need a buffer; the kernels never read them.
+    let bias = g.bias.unwrap_or(g.w);
+    let mask = g.mask.unwrap_or(g.input);
+    let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
+    match variant {
+        MlpVariant::RegisterBlocked => {
+            if !register_blocked_supported(gpu) {
+                return Err(Error::Invalid(format!(
+                    "{OP}: the RegisterBlocked kernels need subgroups of a multiple of 8 lanes; adapter '{}' has {}",
+                    gpu.info.name,
+                    if gpu.info.subgroups { format!("size {}", gpu.info.subgroup_size) } else { "none".into() }
+                )));
+            }
+            let k4 = g.k.div_ceil(4);
+            // The kernel reads W rows as vec4s: pad K to a multiple of 4 (and transpose).
+            let w4 = if g.transposed || g.k % 4 != 0 {
+                prep_weights(stream, g.w, g.n, g.k, g.transposed)?
+            } else {
+                g.w.clone()
+            };
+            let nb = g.n.div_ceil(8).clamp(1, NB_MAX);
+            let p4 = g.p.div_ceil(4);
+            let params = BlockedParams {
+                batch: u32_of(g.batch, "B")?,
+                k: u32_of(g.k, "K")?,
+                n: u32_of(g.n, "N")?,
+                p: u32_of(g.p, "P")?,
+                p4: u32_of(p4, "P/4")?,
+                k4: u32_of(k4, "K/4")?,
+                flags,
+                _pad: 0,
+            };
+            let entry = if g.p % 4 == 0 { "mlp_v4" } else { "mlp_v1" };
+            let pipeline = gpu.pipeline(&shaders::MLP, entry, &[("NB", nb as f64), ("MASK", mask_const)])?;
+            let groups = [
+                u32_of(p4.div_ceil(64), "P/256")?,
+                u32_of(g.n.div_ceil(8 * nb), "N/8")?,
+                u32_of(g.batch, "B")?,
+            ];
+            stream.dispatch(
+                "mlp",
+                pipeline,
+                bytemuck::bytes_of(&params),
+                &[(1, g.input), (2, &w4), (3, bias), (4, mask), (5, &out)],
+                groups,
+            )?;
+        }
+        MlpVariant::Tiled => {
+            let params = TiledParams {
+                batch: u32_of(g.batch, "B")?,
+                k: u32_of(g.k, "K")?,
+                n: u32_of(g.n, "N")?,
+                p: u32_of(g.p, "P")?,
+                flags: flags | if g.transposed { FLAG_TRANS } else { 0 },
+                _pad: [0; 3],
+            };
+            let pipeline = gpu.pipeline(&shaders::MLP_TILED, "mlp_tiled", &[("MASK", mask_const)])?;
+            let groups = [
+                u32_of(g.p.div_ceil(TILE), "P/64")?,
+                u32_of(g.n.div_ceil(TILE), "N/64")?,
+                u32_of(g.batch, "B")?,
+            ];
+            stream.dispatch(
+                "mlp_tiled",
+                pipeline,
+                bytemuck::bytes_of(&params),
+                &[(1, g.input), (2, g.w), (3, bias), (4, mask), (5, &out)],
+                groups,
+            )?;
+        }
+    }
+    Ok(out)
+}
+
+/// `[rows, cols4 * 4]` copy of `w` (`[rows, cols]`, or `[cols, rows]` when
+/// `transposed`) with zero padding columns.
+fn prep_weights(stream: &mut Stream, w: &Tensor, rows: usize, cols: usize, transposed: bool) -> Result<Tensor> {
+    let gpu = stream.gpu();
+    let cols4 = cols.div_ceil(4) * 4;
+    let out = gpu.zeros("mlp.w_padded", &[rows, cols4], DType::F32)?;
+    let total = rows * cols4;
+    let params = PrepParams {
+        rows: u32_of(rows, "rows")?,
+        cols: u32_of(cols, "cols")?,
+        cols4: u32_of(cols4, "cols")?,
+        trans: transposed as u32,
+        total: u32_of(total, "W size")?,
+        _pad: [0; 3],
+    };
+    let pipeline = gpu.pipeline(&shaders::MLP_BACKWARD, "mlp_prep_w", &[])?;
+    stream.dispatch(
+        "mlp_prep_w",
+        pipeline,
+        bytemuck::bytes_of(&params),
+        &[(1, w), (5, &out)],
+        grid_1d(total, 64),
+    )?;
+    Ok(out)
+}
+
+/// Number of split-K partial sums for dW: a function of the shape (and the
+/// binding limit) only, so results are reproducible.
+fn dw_splits(gpu: &Gpu, d: Dims) -> usize {
+    let points = d.batch * d.p;
+    let mut splits = points.div_ceil(4096).clamp(1, 64);
+    let row_bytes = (d.cout * (d.cin + 1) * 4) as u64;
+    while splits > 1 && splits as u64 * row_bytes > gpu.info.max_storage_binding_bytes {
+        splits /= 2;
+    }
+    splits
+}
+
+fn weight_grads(
+    stream: &mut Stream,
+    x: &Tensor,
+    dy: &Tensor,
+    mask: Option<&Tensor>,
+    d: Dims,
+    variant: MlpVariant,
+) -> Result<(Tensor, Tensor)> {
+    let gpu = stream.gpu();
+    let splits = dw_splits(gpu, d);
+    let part = gpu.zeros("mlp.dw_partials", &[splits, d.cout, d.cin + 1], DType::F32)?;
+    let mask_t = mask.unwrap_or(dy);
+    let mask_const = if mask.is_some() { 1.0 } else { 0.0 };
+    match variant {
+        MlpVariant::RegisterBlocked => {
+            if !register_blocked_supported(gpu) {
+                return Err(Error::Invalid(format!(
+                    "{OP}: the RegisterBlocked kernels need subgroups of a multiple of 8 lanes; adapter '{}' lacks them",
+                    gpu.info.name
+                )));
+            }
+            let p4 = d.p.div_ceil(4);
+            let total = d.batch * p4;
+            let steps = total.div_ceil(splits);
+            let params = DwParams {
+                batch: u32_of(d.batch, "B")?,
+                k: u32_of(d.cin, "Cin")?,
+                n: u32_of(d.cout, "Cout")?,
+                p: u32_of(d.p, "P")?,
+                a: u32_of(p4, "P/4")?,
+                b: u32_of(steps, "steps")?,
+                c: u32_of(total, "B*P/4")?,
+                _pad: 0,
+            };
+            let nbo = d.cout.div_ceil(8).clamp(1, NBO_MAX);
+            let nbi = d.cin.div_ceil(8).clamp(1, NBI_MAX);
+            let entry = if d.p % 4 == 0 { "mlp_dw_v4" } else { "mlp_dw_v1" };
+            let pipeline = gpu.pipeline(
+                &shaders::MLP,
+                entry,
+                &[("NBO", nbo as f64), ("NBI", nbi as f64), ("MASK", mask_const)],
+            )?;
+            let groups = [
+                splits as u32,
+                u32_of(d.cout.div_ceil(8 * nbo), "Cout/8")?,
+                u32_of(d.cin.div_ceil(8 * nbi), "Cin/8")?,
+            ];
+            stream.dispatch(
+                "mlp_dw",
+                pipeline,
+                bytemuck::bytes_of(&params),
+                &[(1, x), (2, dy), (4, mask_t), (5, &part)],
+                groups,
+            )?;
+        }
+        MlpVariant::Tiled => {
+            let total = d.batch * d.p;
+            let steps = total.div_ceil(splits);
+            let params = DwParams {
+                batch: u32_of(d.batch, "B")?,
+                k: u32_of(d.cin, "Cin")?,
+                n: u32_of(d.cout, "Cout")?,
+                p: u32_of(d.p, "P")?,
+                a: u32_of(steps, "steps")?,
+                b: u32_of(total, "B*P")?,
+                c: 0,
+                _pad: 0,
+            };
+            let pipeline = gpu.pipeline(&shaders::MLP_TILED, "mlp_dw_tiled", &[("MASK", mask_const)])?;
+            let groups = [
+                u32_of((d.cin + 1).div_ceil(TILE), "Cin/64")?,
+                u32_of(d.cout.div_ceil(TILE), "Cout/64")?,
+                splits as u32,
+            ];
+            stream.dispatch(
+                "mlp_dw_tiled",
+                pipeline,
+                bytemuck::bytes_of(&params),
+                &[(1, x), (2, dy), (4, mask_t), (5, &part)],
+                groups,
+            )?;
+        }
+    }
+    let dw = gpu.zeros("mlp.dw", &[d.cout, d.cin], DType::F32)?;
+    let db = gpu.zeros("mlp.db", &[d.cout], DType::F32)?;
+    let total = d.cout * (d.cin + 1);
+    let params = RedParams {
+        n: u32_of(d.cout, "Cout")?,
+        k: u32_of(d.cin, "Cin")?,
+        splits: splits as u32,
+        total: u32_of(total, "dW size")?,
+    };
+    let pipeline = gpu.pipeline(&shaders::MLP_BACKWARD, "mlp_reduce", &[])?;
+    stream.dispatch(
+        "mlp_reduce",
+        pipeline,
+        bytemuck::bytes_of(&params),
+        &[(1, &part), (5, &dw), (6, &db)],
+        grid_1d(total, 64),
+    )?;
+    Ok((dw, db))
+}
+
+pub mod cpu {
+    //! CPU twins of the MLP kernels, same semantics.
+
+    /// `Y = act(W X + b)`; each output sums in the kernels' order: bias first,
+    /// then input channels ascending, in f32.
+    #[allow(clippy::too_many_arguments)]
+    pub fn linear_forward(
+        x: &[f32],
+        w: &[f32],
+        b: &[f32],
+        batch: usize,
+        cin: usize,
+        cout: usize,
+        p: usize,
+        relu: bool,
+    ) -> Vec<f32> {
+        assert_eq!(x.len(), batch * cin * p);
+        assert_eq!(w.len(), cout * cin);
+        assert_eq!(b.len(), cout);
+        let mut y = vec![0f32; batch * cout * p];
+        for bi in 0..batch {
+            for o in 0..cout {
+                let row = &mut y[(bi * cout + o) * p..][..p];
+                row.fill(b[o]);
+                for i in 0..cin {
+                    let wv = w[o * cin + i];
+                    let xr = &x[(bi * cin + i) * p..][..p];
+                    for (acc, &xv) in row.iter_mut().zip(xr) {
+                        *acc += wv * xv;
+                    }
+                }
+                if relu {
+                    for v in row.iter_mut() {
+                        *v = v.max(0.0);
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    /// Returns `(dx [B, Cin, P], dw [Cout, Cin], db [Cout])` for upstream `dy`
+    /// and forward output `y`: dZ = dY * (Y > 0) when `relu`; dX = W^T dZ
+    /// (f32, output channels ascending, like the kernels); dW and db in f64.
+    #[allow(clippy::too_many_arguments)]
+    pub fn linear_backward(
+        x: &[f32],
+        w: &[f32],
+        y: &[f32],
+        dy: &[f32],
+        batch: usize,
+        cin: usize,
+        cout: usize,
+        p: usize,
+        relu: bool,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        assert_eq!(x.len(), batch * cin * p);
+        assert_eq!(w.len(), cout * cin);
+        assert_eq!(y.len(), batch * cout * p);
+        assert_eq!(dy.len(), batch * cout * p);
+        let dz: Vec<f32> = dy
+            .iter()
+            .zip(y)
+            .map(|(&g, &v)| if !relu || v > 0.0 { g } else { 0.0 })
+            .collect();
+        let mut dx = vec![0f32; batch * cin * p];
+        let mut dw = vec![0f64; cout * cin];
+        let mut db = vec![0f64; cout];
+        for bi in 0..batch {
+            for o in 0..cout {
+                let dzr = &dz[(bi * cout + o) * p..][..p];
+                db[o] += dzr.iter().map(|&v| v as f64).sum::<f64>();
+                for i in 0..cin {
+                    let xr = &x[(bi * cin + i) * p..][..p];
+                    dw[o * cin + i] += dzr.iter().zip(xr).map(|(&a, &b)| a as f64 * b as f64).sum::<f64>();
+                    let wv = w[o * cin + i];
+                    let dxr = &mut dx[(bi * cin + i) * p..][..p];
+                    for (acc, &g) in dxr.iter_mut().zip(dzr) {
+                        *acc += wv * g;
+                    }
+                }
+            }
+        }
+        (
+            dx,
+            dw.into_iter().map(|v| v as f32).collect(),
+            db.into_iter().map(|v| v as f32).collect(),
+        )
+    }
+}

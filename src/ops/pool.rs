@@ -20,18 +20,38 @@ const WG: u32 = 64;
 /// Kernel variants of the forward pass.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PoolVariant {
-    /// Scalar loads, any `nsample`.
+    /// Scalar loads, one group per invocation; any `nsample`.
     Scalar,
-    /// One vec4 load per 4 neighbours; needs `nsample % 4 == 0`.
+    /// vec4 loads, one group per invocation; `nsample % 4 == 0`.
     Vec4,
 }
 
-/// The vec4 kernel where `nsample` allows it (it was faster on lavapipe).
+/// Kernel variants of the backward pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PoolBackwardVariant {
+    /// One invocation per input element; any `nsample`.
+    PerElement,
+    /// One invocation per group writing `nsample / 4` vec4; `nsample % 4 == 0`.
+    PerGroupVec4,
+}
+
+/// vec4 loads where `nsample` allows. On lavapipe every storage access is a
+/// loop over the SIMD lanes whatever its width, so the vec4 kernels measured
+/// ~1.8x (forward) and ~5x (backward) faster at [32, 64, 512*32]. (Four groups
+/// per invocation with vec4 stores measured slower than one.)
 pub fn default_variant(nsample: usize) -> PoolVariant {
-    if nsample % 4 == 0 {
+    if nsample.is_multiple_of(4) {
         PoolVariant::Vec4
     } else {
         PoolVariant::Scalar
+    }
+}
+
+pub fn default_backward_variant(nsample: usize) -> PoolBackwardVariant {
+    if nsample.is_multiple_of(4) {
+        PoolBackwardVariant::PerGroupVec4
+    } else {
+        PoolBackwardVariant::PerElement
     }
 }
 
@@ -44,20 +64,27 @@ pub fn validate(op: &'static str, x: &Tensor, nsample: usize) -> Result<(usize, 
     if b == 0 || c == 0 || cols == 0 {
         return Err(shape_error(op, format!("empty input {:?}", x.shape)));
     }
-    if cols % nsample != 0 {
+    if !cols.is_multiple_of(nsample) {
         return Err(shape_error(
             op,
-            format!("input must be [B, C, S*K] with K = nsample = {nsample}, got {:?}", x.shape),
+            format!(
+                "input must be [B, C, S*K] with K = nsample = {nsample}, got {:?}",
+                x.shape
+            ),
         ));
     }
     // The kernels index with u32.
     if x.len() > u32::MAX as usize {
-        return Err(shape_error(op, format!("input {:?} has more than 2^32 elements", x.shape)));
+        return Err(shape_error(
+            op,
+            format!("input {:?} has more than 2^32 elements", x.shape),
+        ));
     }
     Ok((b, c, cols / nsample))
 }
 
-/// Records max pooling with the default variant.
+/// Max over the `nsample` neighbours of each group: values `[B, C, S]` f32 and
+/// arg-max `[B, C, S]` u32 (`k`, first max on ties). Uses the default variant.
 pub fn max_pool(stream: &mut Stream, x: &Tensor, nsample: usize) -> Result<(Tensor, Tensor)> {
     max_pool_with(stream, x, nsample, default_variant(nsample))
 }
@@ -70,23 +97,27 @@ pub fn max_pool_with(
 ) -> Result<(Tensor, Tensor)> {
     const OP: &str = "max_pool";
     let (b, c, s) = validate(OP, x, nsample)?;
-    if variant == PoolVariant::Vec4 && nsample % 4 != 0 {
-        return Err(shape_error(OP, format!("the vec4 kernel needs nsample % 4 == 0, got {nsample}")));
+    let outputs = b * c * s;
+    if variant == PoolVariant::Vec4 && !nsample.is_multiple_of(4) {
+        return Err(shape_error(
+            OP,
+            format!("{variant:?} needs nsample % 4 == 0, got {nsample}"),
+        ));
     }
     let gpu = stream.gpu();
     let out = gpu.zeros("max_pool.out", &[b, c, s], DType::F32)?;
     let argmax = gpu.zeros("max_pool.argmax", &[b, c, s], DType::U32)?;
-    let outputs = b * c * s;
     let params = Params {
         outputs: outputs as u32,
         inputs: x.len() as u32,
         _pad: [0; 2],
     };
     let constants = [("K", nsample as f64)];
-    let (pipeline, input_slot) = match variant {
-        PoolVariant::Scalar => (gpu.pipeline(&shaders::POOL, "max_pool", &constants)?, 1),
-        PoolVariant::Vec4 => (gpu.pipeline(&shaders::POOL, "max_pool_vec4", &constants)?, 4),
+    let (entry, input_slot) = match variant {
+        PoolVariant::Scalar => ("max_pool", 1),
+        PoolVariant::Vec4 => ("max_pool_vec4", 4),
     };
+    let pipeline = gpu.pipeline(&shaders::POOL, entry, &constants)?;
     stream.dispatch(
         OP,
         pipeline,
@@ -99,34 +130,72 @@ pub fn max_pool_with(
 
 /// Gradient of [`max_pool`]: `grad_out` `[B, C, S]` goes to the arg-max
 /// neighbour of each group, zeros elsewhere; returns `[B, C, S*K]`.
-pub fn max_pool_backward(stream: &mut Stream, grad_out: &Tensor, argmax: &Tensor, nsample: usize) -> Result<Tensor> {
+pub fn max_pool_backward(
+    stream: &mut Stream,
+    grad_out: &Tensor,
+    argmax: &Tensor,
+    nsample: usize,
+) -> Result<Tensor> {
+    max_pool_backward_with(
+        stream,
+        grad_out,
+        argmax,
+        nsample,
+        default_backward_variant(nsample),
+    )
+}
+
+pub fn max_pool_backward_with(
+    stream: &mut Stream,
+    grad_out: &Tensor,
+    argmax: &Tensor,
+    nsample: usize,
+    variant: PoolBackwardVariant,
+) -> Result<Tensor> {
     const OP: &str = "max_pool_backward";
     let [b, c, s] = grad_out.dims::<3>(OP, DType::F32)?;
     argmax.expect(OP, &[b, c, s], DType::U32)?;
     if nsample == 0 {
         return Err(shape_error(OP, "nsample must be at least 1"));
     }
-    if b * c * s == 0 {
-        return Err(shape_error(OP, format!("empty gradient {:?}", grad_out.shape)));
+    if variant == PoolBackwardVariant::PerGroupVec4 && !nsample.is_multiple_of(4) {
+        return Err(shape_error(
+            OP,
+            format!("{variant:?} needs nsample % 4 == 0, got {nsample}"),
+        ));
     }
-    let inputs = b * c * s * nsample;
+    let outputs = b * c * s;
+    if outputs == 0 {
+        return Err(shape_error(
+            OP,
+            format!("empty gradient {:?}", grad_out.shape),
+        ));
+    }
+    let inputs = outputs * nsample;
     if inputs > u32::MAX as usize {
-        return Err(shape_error(OP, format!("gradient [{b}, {c}, {s}*{nsample}] has more than 2^32 elements")));
+        return Err(shape_error(
+            OP,
+            format!("gradient [{b}, {c}, {s}*{nsample}] has more than 2^32 elements"),
+        ));
     }
     let gpu = stream.gpu();
     let grad_in = gpu.zeros("max_pool.grad_in", &[b, c, s * nsample], DType::F32)?;
     let params = Params {
-        outputs: (b * c * s) as u32,
+        outputs: outputs as u32,
         inputs: inputs as u32,
         _pad: [0; 2],
     };
-    let pipeline = gpu.pipeline(&shaders::POOL, "max_pool_backward", &[("K", nsample as f64)])?;
+    let (entry, slot, invocations) = match variant {
+        PoolBackwardVariant::PerElement => ("max_pool_backward", 7, inputs),
+        PoolBackwardVariant::PerGroupVec4 => ("max_pool_backward_vec4", 8, outputs),
+    };
+    let pipeline = gpu.pipeline(&shaders::POOL, entry, &[("K", nsample as f64)])?;
     stream.dispatch(
         OP,
         pipeline,
         bytemuck::bytes_of(&params),
-        &[(5, grad_out), (6, argmax), (7, &grad_in)],
-        grid_1d(inputs, WG),
+        &[(5, grad_out), (6, argmax), (slot, &grad_in)],
+        grid_1d(invocations, WG),
     )?;
     Ok(grad_in)
 }
@@ -135,7 +204,7 @@ pub mod cpu {
     /// CPU twin of `max_pool`: `x` is `[rows, S*K]` flattened (`rows = B*C`);
     /// returns values and arg-max, `[rows, S]` each.
     pub fn max_pool(x: &[f32], nsample: usize) -> (Vec<f32>, Vec<u32>) {
-        assert!(nsample > 0 && x.len() % nsample == 0);
+        assert!(nsample > 0 && x.len().is_multiple_of(nsample));
         let groups = x.len() / nsample;
         let mut out = Vec::with_capacity(groups);
         let mut argmax = Vec::with_capacity(groups);

@@ -20,12 +20,14 @@ struct Params {
 
 const WG: u32 = 64;
 
-/// How a channel block is moved.
+/// How a channel block is moved (bit-identical results).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CopyVariant {
     /// One dispatch, one invocation per element.
     Kernel,
-    /// One buffer-to-buffer copy per batch (a single one when the blocks are contiguous).
+    /// One buffer-to-buffer copy per batch (a single one when the blocks are
+    /// contiguous). The default: 12x faster than `Kernel` on lavapipe (a memcpy
+    /// each), and copy engines do the same on GPUs.
     Copies,
 }
 
@@ -41,7 +43,10 @@ pub fn validate(
     if src.shape.len() != 3 || dst.shape.len() != 3 {
         return Err(shape_error(
             op,
-            format!("src {:?} and dst {:?} must both be [B, C, N]", src.shape, dst.shape),
+            format!(
+                "src {:?} and dst {:?} must both be [B, C, N]",
+                src.shape, dst.shape
+            ),
         ));
     }
     let (b, cs, n) = (src.shape[0], src.shape[1], src.shape[2]);
@@ -49,32 +54,49 @@ pub fn validate(
     if dst.shape[0] != b || dst.shape[2] != n {
         return Err(shape_error(
             op,
-            format!("src {:?} and dst {:?} differ in B or N", src.shape, dst.shape),
+            format!(
+                "src {:?} and dst {:?} differ in B or N",
+                src.shape, dst.shape
+            ),
         ));
     }
     if src.dtype != dst.dtype {
-        return Err(shape_error(op, format!("src is {:?}, dst is {:?}", src.dtype, dst.dtype)));
+        return Err(shape_error(
+            op,
+            format!("src is {:?}, dst is {:?}", src.dtype, dst.dtype),
+        ));
     }
     if src_offset + count > cs {
         return Err(shape_error(
             op,
-            format!("src channels {src_offset}..{} out of range for '{}' with {cs} channels", src_offset + count, src.name),
+            format!(
+                "src channels {src_offset}..{} out of range for '{}' with {cs} channels",
+                src_offset + count,
+                src.name
+            ),
         ));
     }
     if dst_offset + count > cd {
         return Err(shape_error(
             op,
-            format!("dst channels {dst_offset}..{} out of range for '{}' with {cd} channels", dst_offset + count, dst.name),
+            format!(
+                "dst channels {dst_offset}..{} out of range for '{}' with {cd} channels",
+                dst_offset + count,
+                dst.name
+            ),
         ));
     }
     if std::sync::Arc::ptr_eq(&src.buffer, &dst.buffer) {
-        return Err(shape_error(op, format!("src and dst are the same buffer ('{}')", src.name)));
+        return Err(shape_error(
+            op,
+            format!("src and dst are the same buffer ('{}')", src.name),
+        ));
     }
     Ok((b, cs, cd, n))
 }
 
 /// Records `dst[b, dst_offset + c, :] = src[b, src_offset + c, :]` for `c < count`
-/// (f32 or u32, bit-exact).
+/// (f32 or u32, bit-exact). `src` and `dst` must be different buffers.
 pub fn copy_channels(
     stream: &mut Stream,
     src: &Tensor,
@@ -83,7 +105,15 @@ pub fn copy_channels(
     dst_offset: usize,
     count: usize,
 ) -> Result<()> {
-    copy_channels_with(stream, src, src_offset, dst, dst_offset, count, CopyVariant::Copies)
+    copy_channels_with(
+        stream,
+        src,
+        src_offset,
+        dst,
+        dst_offset,
+        count,
+        CopyVariant::Copies,
+    )
 }
 
 pub fn copy_channels_with(
@@ -107,7 +137,13 @@ pub fn copy_channels_with(
                 return stream.copy(src, 0, dst, 0, b * run);
             }
             for bi in 0..b {
-                stream.copy(src, (bi * cs + src_offset) * n, dst, (bi * cd + dst_offset) * n, run)?;
+                stream.copy(
+                    src,
+                    (bi * cs + src_offset) * n,
+                    dst,
+                    (bi * cd + dst_offset) * n,
+                    run,
+                )?;
             }
             Ok(())
         }
@@ -123,8 +159,16 @@ pub fn copy_channels_with(
                 dst_off: dst_offset as u32,
                 _pad: [0; 2],
             };
-            let pipeline = stream.gpu().pipeline(&shaders::TENSOR, "copy_channels", &[])?;
-            stream.dispatch(OP, pipeline, bytemuck::bytes_of(&params), &[(1, src), (2, dst)], groups)
+            let pipeline = stream
+                .gpu()
+                .pipeline(&shaders::TENSOR, "copy_channels", &[])?;
+            stream.dispatch(
+                OP,
+                pipeline,
+                bytemuck::bytes_of(&params),
+                &[(1, src), (2, dst)],
+                groups,
+            )
         }
     }
 }

@@ -1,0 +1,140 @@
+//! A composed set-abstraction -> feature-propagation -> loss chain, run
+//! forward and backward on the GPU, checked against finite differences of the
+//! same chain built from the CPU twins. This is the network's gradient path
+//! in miniature: FPS, ball query, grouping, shared MLP, max-pool, 3-NN
+//! interpolation, concat, shared MLP, softmax cross-entropy.
+mod common;
+
+use common::{assert_close, finite_difference_check, gpu, Rng};
+use mechknow::gpu::{DType, Stream, Tensor};
+use mechknow::ops::{ball_query, fps, group, interpolate, loss, mlp, pool, tensor};
+
+const B: usize = 2;
+const N: usize = 96;
+const S: usize = 24;
+const K: usize = 8;
+const RADIUS: f32 = 0.5;
+const H: usize = 8; // SA feature width
+const CLASSES: usize = 5;
+
+struct Scene {
+    xyz: Vec<f32>,
+    flag: Vec<f32>,
+    labels: Vec<u32>,
+}
+
+fn scene() -> Scene {
+    let mut rng = Rng::new(21);
+    let xyz = rng.vec(B * N * 3, -1.0, 1.0);
+    let flag = (0..B * N).map(|i| if i % N < N / 2 { 1.0 } else { 0.0 }).collect();
+    let labels = (0..B * N).map(|_| rng.next_u32() % CLASSES as u32).collect();
+    Scene { xyz, flag, labels }
+}
+
+/// Weights: w1 [H, 4], b1 [H], w2 [CLASSES, H + 1], b2 [CLASSES], concatenated.
+const W1: usize = H * 4;
+const W2: usize = CLASSES * (H + 1);
+const PARAMS: usize = W1 + H + W2 + CLASSES;
+
+fn split(p: &[f32]) -> (&[f32], &[f32], &[f32], &[f32]) {
+    let (w1, rest) = p.split_at(W1);
+    let (b1, rest) = rest.split_at(H);
+    let (w2, b2) = rest.split_at(W2);
+    (w1, b1, w2, b2)
+}
+
+/// The chain's loss from the CPU twins (weights vary, geometry is fixed).
+fn cpu_loss(sc: &Scene, p: &[f32]) -> f64 {
+    let (w1, b1, w2, b2) = split(p);
+    let centers_idx = fps::cpu::farthest_point_sampling(&sc.xyz, B, N, S);
+    let centers = group::cpu::gather_points(&sc.xyz, &centers_idx, B, N, S);
+    let nb = ball_query::cpu::ball_query(&sc.xyz, &centers, B, N, S, RADIUS, K);
+    let grouped = group::cpu::group_points(&sc.xyz, &centers, &sc.flag, &nb, B, N, S, K, 1);
+    let h = mlp::cpu::linear_forward(&grouped, w1, b1, B, 4, H, S * K, true);
+    let (pooled, _) = pool::cpu::max_pool(&h, K);
+    let (nn_idx, nn_w) = interpolate::cpu::three_nn(&sc.xyz, &centers, B, N, S);
+    let interp = interpolate::cpu::interpolate(&pooled, &nn_idx, &nn_w, B, H, S);
+    let mut cat = vec![0f32; B * (H + 1) * N];
+    tensor::cpu::copy_channels(&interp, H, 0, &mut cat, H + 1, 0, H, B, N);
+    tensor::cpu::copy_channels(&sc.flag, 1, 0, &mut cat, H + 1, H, 1, B, N);
+    let logits = mlp::cpu::linear_forward(&cat, w2, b2, B, H + 1, CLASSES, N, false);
+    loss::cpu::softmax_cross_entropy(&logits, &sc.labels, B, CLASSES, N, 1.0).0 as f64
+}
+
+struct GpuRun {
+    loss: f32,
+    grads: Vec<f32>,
+}
+
+fn gpu_forward_backward(sc: &Scene, p: &[f32]) -> GpuRun {
+    let g = gpu();
+    let (w1, b1, w2, b2) = split(p);
+    let up = |name: &str, data: &[f32], shape: &[usize]| g.upload_f32(name, data, shape).unwrap();
+    let xyz = up("xyz", &sc.xyz, &[B, N, 3]);
+    let flag = up("flag", &sc.flag, &[B, 1, N]);
+    let labels = g.upload_u32("labels", &sc.labels, &[B, N]).unwrap();
+    let (w1, b1) = (up("w1", w1, &[H, 4]), up("b1", b1, &[H]));
+    let (w2, b2) = (up("w2", w2, &[CLASSES, H + 1]), up("b2", b2, &[CLASSES]));
+
+    let mut s = Stream::new(g);
+    // Forward.
+    let centers_idx = fps::farthest_point_sampling(&mut s, &xyz, S).unwrap();
+    let centers = group::gather_points(&mut s, &xyz, &centers_idx).unwrap();
+    let nb = ball_query::ball_query(&mut s, &xyz, &centers, RADIUS, K).unwrap();
+    let grouped = group::group_points(&mut s, &xyz, &centers, Some(&flag), &nb).unwrap();
+    let h = mlp::linear_forward(&mut s, &grouped, &w1, &b1, true).unwrap();
+    let (pooled, argmax) = pool::max_pool(&mut s, &h, K).unwrap();
+    let (nn_idx, nn_w) = interpolate::three_nn(&mut s, &xyz, &centers).unwrap();
+    let cat = g.zeros("cat", &[B, H + 1, N], DType::F32).unwrap();
+    interpolate::interpolate(&mut s, &pooled, &nn_idx, &nn_w, &cat, 0).unwrap();
+    tensor::copy_channels(&mut s, &flag, 0, &cat, H, 1).unwrap();
+    let logits = mlp::linear_forward(&mut s, &cat, &w2, &b2, false).unwrap();
+    let ce = loss::softmax_cross_entropy(&mut s, &logits, &labels, 1.0).unwrap();
+    // Backward.
+    let g2 = mlp::linear_backward(&mut s, &cat, &w2, &logits, &ce.grad, false, true).unwrap();
+    let d_pooled = interpolate::interpolate_backward(&mut s, &g2.dx, 0, H, &nn_idx, &nn_w, S).unwrap();
+    let d_h = pool::max_pool_backward(&mut s, &d_pooled, &argmax, K).unwrap();
+    let g1 = mlp::linear_backward(&mut s, &grouped, &w1, &h, &d_h, true, false).unwrap();
+    s.submit().unwrap();
+
+    let read = |t: &Tensor| g.read_f32(t).unwrap();
+    let mut grads = read(&g1.dw);
+    grads.extend(read(&g1.db));
+    grads.extend(read(&g2.dw));
+    grads.extend(read(&g2.db));
+    GpuRun {
+        loss: read(&ce.loss)[0],
+        grads,
+    }
+}
+
+fn params() -> Vec<f32> {
+    let mut rng = Rng::new(22);
+    let mut p = rng.vec(PARAMS, -0.6, 0.6);
+    // Positive first-layer biases keep most ReLUs active, so few FD probes sit on a kink.
+    for b in &mut p[W1..W1 + H] {
+        *b = b.abs() + 0.2;
+    }
+    p
+}
+
+#[test]
+fn composed_chain_gradient_matches_finite_differences() {
+    let sc = scene();
+    let p = params();
+    let run = gpu_forward_backward(&sc, &p);
+    assert_close("chain loss", &[run.loss], &[cpu_loss(&sc, &p) as f32], 1e-5, 1e-6);
+    assert_eq!(run.grads.len(), PARAMS);
+    finite_difference_check("chain dW", &p, &run.grads, |q| cpu_loss(&sc, q), 1e-3, 2e-4, 3e-2, PARAMS);
+}
+
+#[test]
+fn composed_chain_is_bit_deterministic() {
+    let sc = scene();
+    let p = params();
+    let a = gpu_forward_backward(&sc, &p);
+    let b = gpu_forward_backward(&sc, &p);
+    assert_eq!(a.loss.to_bits(), b.loss.to_bits());
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&a.grads), bits(&b.grads));
+}
