@@ -1,35 +1,84 @@
-//! Criterion benches of the sampling/grouping kernels at the paper network's
-//! shapes (B = 32, N = 2400). `mechknow bench` reports the same cases as a table.
+//! Criterion benches of the sampling, grouping, pooling and interpolation
+//! kernels at the paper network's shapes (B = 32, N = 2400). `mechknow bench`
+//! reports the same cases (and the shared MLP) as one table; benches/mlp.rs
+//! covers the shared MLP in detail.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use mechknow::commands::sample_scene::synthetic_scene;
-use mechknow::gpu::{Gpu, Stream};
+use mechknow::gpu::{DType, Gpu, Stream, Tensor};
 use mechknow::ops::fps::{self, FpsVariant};
+use mechknow::ops::{ball_query, group, interpolate, pool};
 
-fn bench_fps(c: &mut Criterion) {
-    let gpu = Gpu::from_env().expect("benches need an adapter");
-    eprintln!("adapter: {}", gpu.info);
-    let (b, n) = (32, 2400);
-    let (xyz, _) = synthetic_scene(b, n, 1);
-    let xyz = gpu.upload_f32("xyz", &xyz, &[b, n, 3]).unwrap();
-    let mut group = c.benchmark_group("fps 32x2400->512");
-    group.sample_size(10);
-    let mut variants = vec![("workgroup", FpsVariant::Workgroup)];
-    if gpu.info.subgroups {
-        variants.push(("subgroup", FpsVariant::Subgroup));
-    }
-    for (name, variant) in variants {
-        group.bench_function(name, |bench| {
-            bench.iter(|| {
-                let mut s = Stream::new(&gpu);
-                fps::farthest_point_sampling_with(&mut s, &xyz, 512, variant).unwrap();
-                s.submit().unwrap();
-                gpu.wait().unwrap();
-            })
-        });
-    }
-    group.finish();
+const B: usize = 32;
+const N: usize = 2400;
+
+struct Inputs {
+    gpu: Gpu,
+    xyz: Tensor,
+    flag: Tensor,
+    centers: Tensor,
 }
 
-criterion_group!(benches, bench_fps);
+fn inputs() -> Inputs {
+    let gpu = Gpu::from_env().expect("benches need an adapter");
+    eprintln!("adapter: {}", gpu.info);
+    let (xyz, flag) = synthetic_scene(B, N, 1);
+    let xyz = gpu.upload_f32("xyz", &xyz, &[B, N, 3]).unwrap();
+    let flag = gpu.upload_f32("flag", &flag, &[B, 1, N]).unwrap();
+    let mut s = Stream::new(&gpu);
+    let idx = fps::farthest_point_sampling(&mut s, &xyz, 512).unwrap();
+    let centers = group::gather_points(&mut s, &xyz, &idx).unwrap();
+    s.submit().unwrap();
+    Inputs { gpu, xyz, flag, centers }
+}
+
+/// One run: record on a fresh stream, submit, wait.
+fn run(gpu: &Gpu, record: impl Fn(&mut Stream)) {
+    let mut s = Stream::new(gpu);
+    record(&mut s);
+    s.submit().unwrap();
+    gpu.wait().unwrap();
+}
+
+fn kernels(c: &mut Criterion) {
+    let inp = inputs();
+    let g = &inp.gpu;
+    let mut group_ = c.benchmark_group("paper shapes B=32 N=2400");
+    group_.sample_size(10);
+
+    let mut variants = vec![("fps 2400->512 workgroup", FpsVariant::Workgroup)];
+    if g.info.subgroups {
+        variants.push(("fps 2400->512 subgroup", FpsVariant::Subgroup));
+    }
+    for (name, variant) in variants {
+        group_.bench_function(name, |b| {
+            b.iter(|| run(g, |s| drop(fps::farthest_point_sampling_with(s, &inp.xyz, 512, variant).unwrap())))
+        });
+    }
+    group_.bench_function("ball_query sa1 r0.02 k32", |b| {
+        b.iter(|| run(g, |s| drop(ball_query::ball_query(s, &inp.xyz, &inp.centers, 0.02, 32).unwrap())))
+    });
+    let mut s = Stream::new(g);
+    let idx = ball_query::ball_query(&mut s, &inp.xyz, &inp.centers, 0.02, 32).unwrap();
+    s.submit().unwrap();
+    group_.bench_function("group sa1 (3+1) 512x32", |b| {
+        b.iter(|| run(g, |s| drop(group::group_points(s, &inp.xyz, &inp.centers, Some(&inp.flag), &idx).unwrap())))
+    });
+    let pooled = g.zeros("pool_in", &[B, 64, 512 * 32], DType::F32).unwrap();
+    group_.bench_function("max_pool sa1 64x512x32", |b| {
+        b.iter(|| run(g, |s| drop(pool::max_pool(s, &pooled, 32).unwrap())))
+    });
+    let coarse = g.zeros("coarse", &[B, 128, 512], DType::F32).unwrap();
+    group_.bench_function("three_nn+interpolate fp1 2400<-512 128ch", |b| {
+        b.iter(|| {
+            run(g, |s| {
+                let (i, w) = interpolate::three_nn(s, &inp.xyz, &inp.centers).unwrap();
+                drop(interpolate::interpolate_new(s, &coarse, &i, &w).unwrap());
+            })
+        })
+    });
+    group_.finish();
+}
+
+criterion_group!(benches, kernels);
 criterion_main!(benches);

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use mechknow::commands::sample;
+use mechknow::commands::{bench, sample};
 use mechknow::gpu::{AdapterChoice, AdapterClass, Gpu};
 use mechknow::io::ply::Format;
 
@@ -68,6 +68,9 @@ enum Command {
         /// Only cases whose kernel name contains this text.
         #[arg(long)]
         filter: Option<String>,
+        /// Also time the kernel variants meant for the other adapter class.
+        #[arg(long)]
+        all_variants: bool,
     },
     /// List the adapters wgpu can see, best first.
     Adapters,
@@ -121,8 +124,33 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 report.seconds
             );
         }
-        Command::Bench { .. } => {
-            return Err(mechknow::Error::Invalid("bench is being assembled".into()));
+        Command::Bench {
+            json,
+            batch,
+            points,
+            iterations,
+            filter,
+            all_variants,
+        } => {
+            if batch == 0 || points < 512 {
+                return Err(mechknow::Error::Invalid(format!(
+                    "bench needs --batch >= 1 and --points >= 512 (the SA1 sample size), got {batch} and {points}"
+                )));
+            }
+            let gpu = open_gpu(&cli.gpu)?;
+            let options = bench::BenchOptions {
+                batch,
+                points,
+                iterations,
+                filter,
+                all_variants,
+            };
+            let report = bench::run(&gpu, &options)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report).map_err(|e| mechknow::Error::Invalid(e.to_string()))?);
+            } else {
+                print!("{}", bench::to_markdown(&report));
+            }
         }
         Command::Adapters => {
             let backends = cli.gpu.backend.as_deref().map(wgpu::Backends::from_comma_list);

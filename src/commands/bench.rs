@@ -41,6 +41,8 @@ pub struct BenchOptions {
     pub iterations: usize,
     /// Case-name substring filter.
     pub filter: Option<String>,
+    /// Also time the non-default kernel variants (slow on the wrong adapter class).
+    pub all_variants: bool,
 }
 
 impl Default for BenchOptions {
@@ -50,6 +52,7 @@ impl Default for BenchOptions {
             points: 2400,
             iterations: 5,
             filter: None,
+            all_variants: false,
         }
     }
 }
@@ -171,6 +174,8 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
         variants.push(("subgroup", fps::FpsVariant::Subgroup));
     }
     let fps_default = fps::default_variant(&Stream::new(gpu));
+    let all = options.all_variants;
+    variants.retain(|v| all || v.1 == fps_default);
     for (name, variant) in variants {
         r.case("fps", format!("{b}x{n} -> {s1}"), &mark(name, variant == fps_default), None, |s| {
             fps::farthest_point_sampling_with(s, &xyz, s1, variant).map(drop)
@@ -178,6 +183,9 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
     }
     let bq_default = ball_query::default_variant(&Stream::new(gpu));
     for (name, variant) in [("simple", ball_query::BallQueryVariant::Simple), ("blocked", ball_query::BallQueryVariant::Blocked)] {
+        if !all && variant != bq_default {
+            continue;
+        }
         r.case("ball_query", format!("{b}x{n}, {s1} centres, r 0.02, k 32"), &mark(name, variant == bq_default), None, |s| {
             ball_query::ball_query_with(s, &xyz, &c1, 0.02, 32, variant).map(drop)
         })?;
@@ -238,6 +246,9 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
     let mut totals = [(0.0f64, 0.0f64); 2];
     for (name, variant) in [("register-blocked", mlp::MlpVariant::RegisterBlocked), ("tiled", mlp::MlpVariant::Tiled)] {
         let default = default_variant == variant;
+        if !all && !default {
+            continue;
+        }
         let label = mark(name, default);
         for (layer, cin, cout, p) in paper_mlp_layers() {
             let (cb, chunks) = batch_chunks(gpu, b, cin.max(cout) * p * 4);

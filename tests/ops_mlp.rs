@@ -1,0 +1,244 @@
+mod common;
+
+use common::{assert_close, finite_difference_check, gpu, Rng};
+use mechknow::gpu::{DType, Stream, Tensor};
+use mechknow::ops::mlp::{self, cpu, MlpVariant};
+
+fn variants() -> Vec<MlpVariant> {
+    let mut v = vec![MlpVariant::Tiled];
+    if mlp::register_blocked_supported(gpu()) {
+        v.push(MlpVariant::RegisterBlocked);
+    }
+    v
+}
+
+/// Relative tolerance 1e-5; the floor of 0.1 (absolute 1e-6) covers outputs
+/// that cancel to near zero: f32 rounding of a sum is relative to the sum of
+/// |terms| (~1 here), and fused or unfused multiply-adds differ by that much.
+const REL: f32 = 1e-5;
+const FLOOR: f32 = 0.1;
+
+struct Layer {
+    b: usize,
+    cin: usize,
+    cout: usize,
+    p: usize,
+    x: Vec<f32>,
+    w: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+impl Layer {
+    fn new(seed: u64, b: usize, cin: usize, cout: usize, p: usize) -> Layer {
+        let mut rng = Rng::new(seed);
+        Layer {
+            b,
+            cin,
+            cout,
+            p,
+            x: rng.vec(b * cin * p, -1.0, 1.0),
+            w: rng.vec(cout * cin, -1.0, 1.0),
+            bias: rng.vec(cout, -0.5, 0.5),
+        }
+    }
+    fn upload(&self) -> (Tensor, Tensor, Tensor) {
+        let g = gpu();
+        (
+            g.upload_f32("x", &self.x, &[self.b, self.cin, self.p]).unwrap(),
+            g.upload_f32("w", &self.w, &[self.cout, self.cin]).unwrap(),
+            g.upload_f32("b", &self.bias, &[self.cout]).unwrap(),
+        )
+    }
+    fn cpu_forward(&self, relu: bool) -> Vec<f32> {
+        cpu::linear_forward(&self.x, &self.w, &self.bias, self.b, self.cin, self.cout, self.p, relu)
+    }
+}
+
+fn forward(l: &Layer, relu: bool, variant: MlpVariant) -> Vec<f32> {
+    let (x, w, b) = l.upload();
+    let mut s = Stream::new(gpu());
+    let y = mlp::linear_forward_with(&mut s, &x, &w, &b, relu, variant).unwrap();
+    s.submit().unwrap();
+    assert_eq!(y.shape, vec![l.b, l.cout, l.p]);
+    gpu().read_f32(&y).unwrap()
+}
+
+/// GPU gradients `(dx, dw, db)` for upstream `dy` at the GPU forward output.
+fn backward(l: &Layer, dy: &[f32], relu: bool, need_dx: bool, variant: MlpVariant) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let g = gpu();
+    let (x, w, b) = l.upload();
+    let dyt = g.upload_f32("dy", dy, &[l.b, l.cout, l.p]).unwrap();
+    let mut s = Stream::new(g);
+    let y = mlp::linear_forward_with(&mut s, &x, &w, &b, relu, variant).unwrap();
+    let grads = mlp::linear_backward_with(&mut s, &x, &w, &y, &dyt, relu, need_dx, variant).unwrap();
+    s.submit().unwrap();
+    assert_eq!(grads.dw.shape, vec![l.cout, l.cin]);
+    assert_eq!(grads.db.shape, vec![l.cout]);
+    if need_dx {
+        assert_eq!(grads.dx.shape, vec![l.b, l.cin, l.p]);
+    }
+    (
+        g.read_f32(&y).unwrap(),
+        g.read_f32(&grads.dx).unwrap(),
+        g.read_f32(&grads.dw).unwrap(),
+        g.read_f32(&grads.db).unwrap(),
+    )
+}
+
+// (B, Cin, Cout, P): vec4 path; P % 4 != 0 with Cin and Cout off every block
+// size; a fully connected layer (P = 1); Cout spanning two output blocks.
+const SHAPES: &[(usize, usize, usize, usize)] = &[(2, 8, 16, 64), (2, 67, 21, 37), (3, 5, 5, 1), (1, 32, 40, 100)];
+
+#[test]
+fn forward_matches_cpu_twin() {
+    for (seed, &(b, cin, cout, p)) in SHAPES.iter().enumerate() {
+        let l = Layer::new(seed as u64 + 1, b, cin, cout, p);
+        for relu in [false, true] {
+            let want = l.cpu_forward(relu);
+            for variant in variants() {
+                let got = forward(&l, relu, variant);
+                let what = format!("{variant:?} relu={relu} B={b} {cin}->{cout} P={p}");
+                assert_close(&what, &got, &want, REL, FLOOR);
+            }
+        }
+    }
+}
+
+#[test]
+fn backward_matches_cpu_twin() {
+    // vec4 path with ReLU, scalar path with ReLU, identity, first layer.
+    let cases = [(2, 12, 20, 36, true, true), (2, 67, 21, 37, true, true), (3, 9, 6, 16, false, true), (2, 4, 32, 24, true, false)];
+    for (seed, &(b, cin, cout, p, relu, need_dx)) in cases.iter().enumerate() {
+        let l = Layer::new(100 + seed as u64, b, cin, cout, p);
+        let dy = Rng::new(200 + seed as u64).vec(b * cout * p, -1.0, 1.0);
+        for variant in variants() {
+            let (y, dx, dw, db) = backward(&l, &dy, relu, need_dx, variant);
+            // The twin takes the GPU's y so that both see the same ReLU mask.
+            let (wdx, wdw, wdb) = cpu::linear_backward(&l.x, &l.w, &y, &dy, b, cin, cout, p, relu);
+            let what = format!("{variant:?} relu={relu} B={b} {cin}->{cout} P={p}");
+            if need_dx {
+                assert_close(&format!("dx {what}"), &dx, &wdx, REL, FLOOR);
+            } else {
+                assert_eq!(dx.len(), 1, "dx dummy");
+            }
+            assert_close(&format!("dw {what}"), &dw, &wdw, REL, FLOOR);
+            assert_close(&format!("db {what}"), &db, &wdb, REL, FLOOR);
+        }
+    }
+}
+
+/// f64 forward for finite differences: L = sum(Y * R).
+fn loss(x: &[f32], w: &[f32], bias: &[f32], r: &[f32], l: &Layer) -> f64 {
+    let mut total = 0.0;
+    for bi in 0..l.b {
+        for o in 0..l.cout {
+            for pi in 0..l.p {
+                let mut z = bias[o] as f64;
+                for i in 0..l.cin {
+                    z += w[o * l.cin + i] as f64 * x[(bi * l.cin + i) * l.p + pi] as f64;
+                }
+                total += z.max(0.0) * r[(bi * l.cout + o) * l.p + pi] as f64;
+            }
+        }
+    }
+    total
+}
+
+#[test]
+fn gradients_match_finite_differences() {
+    const EPS: f32 = 1e-3;
+    // First seed whose pre-activations all keep 2 * EPS from the ReLU kink, so
+    // no finite-difference step (which moves each by at most EPS) crosses it.
+    let l = (0..1000)
+        .map(|seed| Layer::new(300 + seed, 2, 6, 5, 9))
+        .find(|l| l.cpu_forward(false).iter().all(|z| z.abs() > 2.0 * EPS))
+        .expect("a seed without near-kink pre-activations");
+    let r = Rng::new(7).vec(l.b * l.cout * l.p, -1.0, 1.0);
+    assert!(l.cpu_forward(false).iter().any(|&z| z < 0.0), "ReLU must mask something");
+    for variant in variants() {
+        let (_, dx, dw, db) = backward(&l, &r, true, true, variant);
+        let v = format!("{variant:?}");
+        finite_difference_check(&format!("dx {v}"), &l.x, &dx, |x| loss(x, &l.w, &l.bias, &r, &l), EPS, 1e-4, 1e-3, 40);
+        finite_difference_check(&format!("dw {v}"), &l.w, &dw, |w| loss(&l.x, w, &l.bias, &r, &l), EPS, 1e-4, 1e-3, 30);
+        finite_difference_check(&format!("db {v}"), &l.bias, &db, |b| loss(&l.x, &l.w, b, &r, &l), EPS, 1e-4, 1e-3, 5);
+    }
+}
+
+#[test]
+fn results_are_bit_identical_across_runs() {
+    // 8200 points: several split-K partial sums for dW.
+    let (b, cin, cout, p) = (2, 12, 20, 4100);
+    let l = Layer::new(400, b, cin, cout, p);
+    let dy = Rng::new(401).vec(b * cout * p, -1.0, 1.0);
+    for variant in variants() {
+        let first = backward(&l, &dy, true, true, variant);
+        let second = backward(&l, &dy, true, true, variant);
+        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+        for (name, a, c) in [("y", &first.0, &second.0), ("dx", &first.1, &second.1), ("dw", &first.2, &second.2), ("db", &first.3, &second.3)] {
+            assert!(bits(a) == bits(c), "{variant:?}: {name} differs between runs");
+        }
+        // Long sums (4100 points per split): f32 vs the twin's f64, looser.
+        let (wdx, wdw, wdb) = cpu::linear_backward(&l.x, &l.w, &first.0, &dy, b, cin, cout, p, true);
+        assert_close(&format!("dx {variant:?}"), &first.1, &wdx, REL, FLOOR);
+        assert_close(&format!("dw {variant:?}"), &first.2, &wdw, 1e-4, 1.0);
+        assert_close(&format!("db {variant:?}"), &first.3, &wdb, 1e-4, 1.0);
+    }
+}
+
+#[test]
+fn bad_shapes_are_named() {
+    let g = gpu();
+    let x = g.upload_f32("x", &[0.5; 2 * 3 * 8], &[2, 3, 8]).unwrap();
+    let w = g.upload_f32("w", &[0.5; 4 * 3], &[4, 3]).unwrap();
+    let b = g.upload_f32("b", &[0.0; 4], &[4]).unwrap();
+    let mut s = Stream::new(g);
+    let err = |r: mechknow::Result<Tensor>| r.map(|_| ()).unwrap_err().to_string();
+
+    let w_bad = g.upload_f32("w", &[0.5; 4 * 5], &[4, 5]).unwrap();
+    let e = err(mlp::linear_forward(&mut s, &x, &w_bad, &b, true));
+    assert!(e.contains("Cin = 3"), "{e}");
+    let b_bad = g.upload_f32("b", &[0.0; 5], &[5]).unwrap();
+    let e = err(mlp::linear_forward(&mut s, &x, &w, &b_bad, true));
+    assert!(e.contains("bias has 5 values"), "{e}");
+    let x2 = g.upload_f32("x", &[0.5; 24], &[3, 8]).unwrap();
+    let e = err(mlp::linear_forward(&mut s, &x2, &w, &b, true));
+    assert!(e.contains("rank-3"), "{e}");
+    let xu = g.upload_u32("x", &[0; 48], &[2, 3, 8]).unwrap();
+    let e = err(mlp::linear_forward(&mut s, &xu, &w, &b, true));
+    assert!(e.contains("U32"), "{e}");
+    let x0 = g.zeros("x", &[2, 3, 0], DType::F32).unwrap();
+    let e = err(mlp::linear_forward(&mut s, &x0, &w, &b, true));
+    assert!(e.contains("empty"), "{e}");
+
+    // Output larger than the adapter's binding limit.
+    let limit = g.info.max_storage_binding_bytes as usize;
+    let p = 1 << 20;
+    let cout = limit / (4 * p) + 1;
+    let xb = g.zeros("x", &[1, 1, p], DType::F32).unwrap();
+    let wb = g.zeros("w", &[cout, 1], DType::F32).unwrap();
+    let bb = g.zeros("b", &[cout], DType::F32).unwrap();
+    let e = err(mlp::linear_forward(&mut s, &xb, &wb, &bb, true));
+    assert!(e.contains("allows at most"), "{e}");
+
+    let y = mlp::linear_forward(&mut s, &x, &w, &b, true).unwrap();
+    let dy_bad = g.zeros("dy", &[2, 4, 7], DType::F32).unwrap();
+    let e = mlp::linear_backward(&mut s, &x, &w, &y, &dy_bad, true, true).map(|_| ()).unwrap_err().to_string();
+    assert!(e.contains("'dy'") && e.contains("[2, 4, 8]"), "{e}");
+    let e = mlp::linear_backward(&mut s, &x, &w, &dy_bad, &y, true, true).map(|_| ()).unwrap_err().to_string();
+    assert!(e.contains("'dy'"), "{e}");
+    let e = mlp::linear_backward(&mut s, &x, &w_bad, &y, &y, true, true).map(|_| ()).unwrap_err().to_string();
+    assert!(e.contains("Cin = 3"), "{e}");
+}
+
+#[test]
+fn software_adapters_default_to_register_blocked() {
+    let g = gpu();
+    let s = Stream::new(g);
+    let want = if g.info.class == mechknow::gpu::AdapterClass::Software && mlp::register_blocked_supported(g) {
+        MlpVariant::RegisterBlocked
+    } else {
+        MlpVariant::Tiled
+    };
+    assert_eq!(mlp::default_variant(&s), want);
+    assert_eq!(mlp::flops_forward(32, 32, 64, 16384), 2.0 * 32.0 * 32.0 * 64.0 * 16384.0);
+}
