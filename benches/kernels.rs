@@ -29,7 +29,12 @@ fn inputs() -> Inputs {
     let idx = fps::farthest_point_sampling(&mut s, &xyz, 512).unwrap();
     let centers = group::gather_points(&mut s, &xyz, &idx).unwrap();
     s.submit().unwrap();
-    Inputs { gpu, xyz, flag, centers }
+    Inputs {
+        gpu,
+        xyz,
+        flag,
+        centers,
+    }
 }
 
 /// One run: record on a fresh stream, submit, wait.
@@ -52,17 +57,29 @@ fn kernels(c: &mut Criterion) {
     }
     for (name, variant) in variants {
         group_.bench_function(name, |b| {
-            b.iter(|| run(g, |s| drop(fps::farthest_point_sampling_with(s, &inp.xyz, 512, variant).unwrap())))
+            b.iter(|| {
+                run(g, |s| {
+                    drop(fps::farthest_point_sampling_with(s, &inp.xyz, 512, variant).unwrap())
+                })
+            })
         });
     }
     group_.bench_function("ball_query sa1 r0.02 k32", |b| {
-        b.iter(|| run(g, |s| drop(ball_query::ball_query(s, &inp.xyz, &inp.centers, 0.02, 32).unwrap())))
+        b.iter(|| {
+            run(g, |s| {
+                drop(ball_query::ball_query(s, &inp.xyz, &inp.centers, 0.02, 32).unwrap())
+            })
+        })
     });
     let mut s = Stream::new(g);
     let idx = ball_query::ball_query(&mut s, &inp.xyz, &inp.centers, 0.02, 32).unwrap();
     s.submit().unwrap();
     group_.bench_function("group sa1 (3+1) 512x32", |b| {
-        b.iter(|| run(g, |s| drop(group::group_points(s, &inp.xyz, &inp.centers, Some(&inp.flag), &idx).unwrap())))
+        b.iter(|| {
+            run(g, |s| {
+                drop(group::group_points(s, &inp.xyz, &inp.centers, Some(&inp.flag), &idx).unwrap())
+            })
+        })
     });
     let pooled = g.zeros("pool_in", &[B, 64, 512 * 32], DType::F32).unwrap();
     group_.bench_function("max_pool sa1 64x512x32", |b| {

@@ -4,13 +4,16 @@
 // by the host, MASK applies the ReLU derivative on load). mlp_dw_* computes the
 // split-K partial sums of dW and db.
 //
-// Why this shape: on lavapipe every storage access whose offset is not a
-// compile-time constant runs as a loop over the 8 SIMD lanes (~80 cycles per
-// vec4 load), so loads bound the kernel, not FMAs. A lane owns 4 points (a
-// vec4) and 8 * NB output channels. The 8 lanes of a subgroup each load one W
-// row chunk (a vec4 along K) and share it with subgroupBroadcast: one W load
-// feeds 8 lanes x 32 FMAs, one X load 8 * NB outputs. No workgroup memory, no
-// barriers. Needs subgroups whose size is a multiple of 8 (lavapipe: 8).
+// Why this shape: on lavapipe (Mesa 22.3) every storage-buffer access whose
+// offset is not a compile-time constant runs as a branchy loop over the 8 SIMD
+// lanes (~250 instructions per vec4), so these loads and stores, not FMAs,
+// bound the kernel. A lane owns 4 points (a vec4) and 8 * NB output channels.
+// The 8 lanes of a subgroup each load one W row chunk (a vec4 along K) and
+// share it with subgroupBroadcast: one W load feeds 8 lanes x 32 FMAs, one X
+// load 8 * NB outputs. W comes from a uniform buffer, whose non-uniform loads
+// lavapipe compiles to straight-line gathers (~10x cheaper than the storage
+// loop). No workgroup memory, no barriers. Needs subgroups whose size is a
+// multiple of 8 (lavapipe: 8) and 64 KiB uniform bindings.
 //
 // Bindings are shared by slot: the vec4 entries (P % 4 == 0) and the scalar
 // ones (any P; 4 points per lane gathered by scalar loads) declare the same
@@ -22,15 +25,19 @@ struct Params {
     n: u32,     // output channels
     p: u32,     // points
     p4: u32,    // ceil(p / 4)
-    k4: u32,    // row length of w4 in vec4s: K padded to a multiple of 4 with zeros
+    k4: u32,    // row length of wu in vec4s: K padded to a multiple of 4 with zeros
     flags: u32, // bit 0: ReLU on the output, bit 1: add bias
-    _pad: u32,
+    o_base: u32, // first output row of this dispatch (row 0 of wu)
+    o_end: u32,  // end of this dispatch's rows (<= n)
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> x4: array<vec4<f32>>;       // [B, K, P/4]
 @group(0) @binding(1) var<storage, read> x1: array<f32>;             // [B, K, P]
-@group(0) @binding(2) var<storage, read> w4: array<vec4<f32>>;       // [N, K4 * 4]
+@group(0) @binding(2) var<uniform> wu: array<vec4<f32>, 4096>;      // rows o_base.. of W, K4 vec4s each
 @group(0) @binding(3) var<storage, read> bias: array<f32>;           // [N], or a dummy
 @group(0) @binding(4) var<storage, read> mask4: array<vec4<f32>>;    // [B, K, P/4], MASK only
 @group(0) @binding(4) var<storage, read> mask1: array<f32>;
@@ -113,7 +120,7 @@ fn load_x1(b: u32, ci: u32, q: u32) -> vec4<f32> {
 }
 
 fn store4(yb: u32, o: u32, v: vec4<f32>) {
-    if (o < params.n) {
+    if (o < params.o_end) {
         y4[yb] = act(v);
     }
 }
@@ -132,7 +139,7 @@ fn store8_v4(a: Acc8, o0: u32, b: u32, q: u32) {
 }
 
 fn store1(row: u32, o: u32, q: u32, v: vec4<f32>) {
-    if (o < params.n) {
+    if (o < params.o_end) {
         let r = act(v);
         let p0 = 4u * q;
         let i = row * params.p + p0;
@@ -161,9 +168,10 @@ fn store8_v1(a: Acc8, o0: u32, b: u32, q: u32) {
     store1(row + 7u, o0 + 7u, q, a.a7);
 }
 
-// W row chunk index of block m for this lane (rows past N clamped; never stored).
+// W row chunk index of block m for this lane (rows past this dispatch's end
+// are clamped and never stored).
 fn wrow(o0: u32, m: u32, lane: u32) -> u32 {
-    return min(o0 + 8u * m + lane, params.n - 1u) * params.k4;
+    return (min(o0 + 8u * m + lane, params.o_end - 1u) - params.o_base) * params.k4;
 }
 
 // The 8 * NB accumulators of a lane; blocks past NB are dead code once NB is set.
@@ -194,18 +202,18 @@ fn init_all(o0: u32, lane: u32) -> Accs {
 // Input channels 4c .. 4c + 3 (x0 .. x3) into every block.
 fn kstep(acc: Accs, o0: u32, lane: u32, c: u32, x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>, x3: vec4<f32>) -> Accs {
     var a = acc;
-    a.b0 = step8(a.b0, w4[wrow(o0, 0u, lane) + c], x0, x1, x2, x3);
-    if (NB > 1u) { a.b1 = step8(a.b1, w4[wrow(o0, 1u, lane) + c], x0, x1, x2, x3); }
-    if (NB > 2u) { a.b2 = step8(a.b2, w4[wrow(o0, 2u, lane) + c], x0, x1, x2, x3); }
-    if (NB > 3u) { a.b3 = step8(a.b3, w4[wrow(o0, 3u, lane) + c], x0, x1, x2, x3); }
-    if (NB > 4u) { a.b4 = step8(a.b4, w4[wrow(o0, 4u, lane) + c], x0, x1, x2, x3); }
-    if (NB > 5u) { a.b5 = step8(a.b5, w4[wrow(o0, 5u, lane) + c], x0, x1, x2, x3); }
-    if (NB > 6u) { a.b6 = step8(a.b6, w4[wrow(o0, 6u, lane) + c], x0, x1, x2, x3); }
-    if (NB > 7u) { a.b7 = step8(a.b7, w4[wrow(o0, 7u, lane) + c], x0, x1, x2, x3); }
+    a.b0 = step8(a.b0, wu[wrow(o0, 0u, lane) + c], x0, x1, x2, x3);
+    if (NB > 1u) { a.b1 = step8(a.b1, wu[wrow(o0, 1u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 2u) { a.b2 = step8(a.b2, wu[wrow(o0, 2u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 3u) { a.b3 = step8(a.b3, wu[wrow(o0, 3u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 4u) { a.b4 = step8(a.b4, wu[wrow(o0, 4u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 5u) { a.b5 = step8(a.b5, wu[wrow(o0, 5u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 6u) { a.b6 = step8(a.b6, wu[wrow(o0, 6u, lane) + c], x0, x1, x2, x3); }
+    if (NB > 7u) { a.b7 = step8(a.b7, wu[wrow(o0, 7u, lane) + c], x0, x1, x2, x3); }
     return a;
 }
 
-// Grid: x = ceil(P4 / 64), y = ceil(N / (8 NB)), z = B.
+// Grid: x = ceil(P4 / 64), y = ceil((o_end - o_base) / (8 NB)), z = B.
 @compute @workgroup_size(64)
 fn mlp_v4(
     @builtin(global_invocation_id) gid: vec3<u32>,
@@ -215,7 +223,7 @@ fn mlp_v4(
     let lane = sid % 8u;
     let q = min(gid.x, params.p4 - 1u);
     let b = wid.z;
-    let o0 = wid.y * 8u * NB;
+    let o0 = params.o_base + wid.y * 8u * NB;
     var a = init_all(o0, lane);
     for (var c = 0u; c < params.k4; c++) {
         let i0 = 4u * c;
@@ -243,7 +251,7 @@ fn mlp_v1(
     let lane = sid % 8u;
     let q = min(gid.x, params.p4 - 1u);
     let b = wid.z;
-    let o0 = wid.y * 8u * NB;
+    let o0 = params.o_base + wid.y * 8u * NB;
     var a = init_all(o0, lane);
     for (var c = 0u; c < params.k4; c++) {
         let i0 = 4u * c;

@@ -26,8 +26,12 @@ struct Scene {
 fn scene() -> Scene {
     let mut rng = Rng::new(21);
     let xyz = rng.vec(B * N * 3, -1.0, 1.0);
-    let flag = (0..B * N).map(|i| if i % N < N / 2 { 1.0 } else { 0.0 }).collect();
-    let labels = (0..B * N).map(|_| rng.next_u32() % CLASSES as u32).collect();
+    let flag = (0..B * N)
+        .map(|i| if i % N < N / 2 { 1.0 } else { 0.0 })
+        .collect();
+    let labels = (0..B * N)
+        .map(|_| rng.next_u32() % CLASSES as u32)
+        .collect();
     Scene { xyz, flag, labels }
 }
 
@@ -92,7 +96,8 @@ fn gpu_forward_backward(sc: &Scene, p: &[f32]) -> GpuRun {
     let ce = loss::softmax_cross_entropy(&mut s, &logits, &labels, 1.0).unwrap();
     // Backward.
     let g2 = mlp::linear_backward(&mut s, &cat, &w2, &logits, &ce.grad, false, true).unwrap();
-    let d_pooled = interpolate::interpolate_backward(&mut s, &g2.dx, 0, H, &nn_idx, &nn_w, S).unwrap();
+    let d_pooled =
+        interpolate::interpolate_backward(&mut s, &g2.dx, 0, H, &nn_idx, &nn_w, S).unwrap();
     let d_h = pool::max_pool_backward(&mut s, &d_pooled, &argmax, K).unwrap();
     let g1 = mlp::linear_backward(&mut s, &grouped, &w1, &h, &d_h, true, false).unwrap();
     s.submit().unwrap();
@@ -123,9 +128,24 @@ fn composed_chain_gradient_matches_finite_differences() {
     let sc = scene();
     let p = params();
     let run = gpu_forward_backward(&sc, &p);
-    assert_close("chain loss", &[run.loss], &[cpu_loss(&sc, &p) as f32], 1e-5, 1e-6);
+    assert_close(
+        "chain loss",
+        &[run.loss],
+        &[cpu_loss(&sc, &p) as f32],
+        1e-5,
+        1e-6,
+    );
     assert_eq!(run.grads.len(), PARAMS);
-    finite_difference_check("chain dW", &p, &run.grads, |q| cpu_loss(&sc, q), 1e-3, 2e-4, 3e-2, PARAMS);
+    finite_difference_check(
+        "chain dW",
+        &p,
+        &run.grads,
+        |q| cpu_loss(&sc, q),
+        1e-3,
+        2e-4,
+        3e-2,
+        PARAMS,
+    );
 }
 
 #[test]

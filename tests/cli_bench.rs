@@ -4,21 +4,49 @@ use std::process::Command;
 #[test]
 fn bench_json_reports_every_kernel_on_a_tiny_batch() {
     let out = Command::new(env!("CARGO_BIN_EXE_mechknow"))
-        .args(["bench", "--json", "--batch", "1", "--points", "600", "--iterations", "1"])
+        .args([
+            "bench",
+            "--json",
+            "--batch",
+            "1",
+            "--points",
+            "600",
+            "--iterations",
+            "1",
+        ])
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("bench --json prints JSON");
-    assert!(report["adapter"]["name"].as_str().is_some_and(|n| !n.is_empty()));
+    let report: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("bench --json prints JSON");
+    assert!(report["adapter"]["name"]
+        .as_str()
+        .is_some_and(|n| !n.is_empty()));
     let cases = report["cases"].as_array().unwrap();
-    for kernel in ["fps", "ball_query", "group", "group_backward", "max_pool", "interpolate", "interpolate_backward", "mlp_forward", "mlp_backward"] {
-        assert!(cases.iter().any(|c| c["kernel"] == kernel), "no {kernel} case");
+    for kernel in [
+        "fps",
+        "ball_query",
+        "group",
+        "group_backward",
+        "max_pool",
+        "interpolate",
+        "interpolate_backward",
+        "mlp_forward",
+        "mlp_backward",
+    ] {
+        assert!(
+            cases.iter().any(|c| c["kernel"] == kernel),
+            "no {kernel} case"
+        );
     }
     for c in cases {
         assert!(c["median_ms"].as_f64().unwrap() > 0.0, "{c}");
     }
-    assert!(cases.iter().filter(|c| c["kernel"] == "mlp_forward").all(|c| c["gflops"].as_f64().unwrap() > 0.0));
+    assert!(cases
+        .iter()
+        .filter(|c| c["kernel"] == "mlp_forward")
+        .all(|c| c["gflops"].as_f64().unwrap() > 0.0));
     assert!(report["mlp_forward_gflops"].as_f64().unwrap() > 0.0);
 }
 

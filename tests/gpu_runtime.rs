@@ -15,13 +15,18 @@ fn unknown_adapter_name_is_a_clear_error() {
     let err = Gpu::new(&choice).err().expect("must fail");
     let text = err.to_string();
     assert!(matches!(err, Error::NoAdapter { .. }), "{text}");
-    assert!(text.contains("no-such-adapter-xyz") && text.contains("tried"), "{text}");
+    assert!(
+        text.contains("no-such-adapter-xyz") && text.contains("tried"),
+        "{text}"
+    );
 }
 
 #[test]
 fn tensors_larger_than_the_adapter_allows_are_refused() {
     let g = gpu();
-    let err = g.zeros("huge", &[1 << 31, 4], DType::F32).err().expect("must fail");
+    let err = g
+        .zeros("huge", &[1 << 31, 4], DType::F32)
+        .expect_err("must fail");
     assert!(matches!(err, Error::BufferTooLarge { .. }), "{err}");
     assert!(err.to_string().contains("huge"));
 }
@@ -47,7 +52,10 @@ fn stream_copy_and_clear_are_ordered() {
     let b = g.zeros("b", &[6], DType::F32).unwrap();
     let mut s = Stream::new(g);
     s.copy(&a, 1, &b, 2, 3).unwrap();
-    assert!(s.copy(&a, 2, &b, 0, 3).is_err(), "source range past the end");
+    assert!(
+        s.copy(&a, 2, &b, 0, 3).is_err(),
+        "source range past the end"
+    );
     s.submit().unwrap();
     assert_eq!(g.read_f32(&b).unwrap(), vec![0.0, 0.0, 2.0, 3.0, 4.0, 0.0]);
     let mut s = Stream::new(g);
@@ -59,14 +67,23 @@ fn stream_copy_and_clear_are_ordered() {
 #[test]
 fn timed_streams_report_each_dispatch() {
     let g = gpu();
-    let xyz = g.upload_f32("xyz", &common::Rng::new(4).vec(2 * 100 * 3, -1.0, 1.0), &[2, 100, 3]).unwrap();
+    let xyz = g
+        .upload_f32(
+            "xyz",
+            &common::Rng::new(4).vec(2 * 100 * 3, -1.0, 1.0),
+            &[2, 100, 3],
+        )
+        .unwrap();
     let mut s = Stream::timed(g);
     fps::farthest_point_sampling(&mut s, &xyz, 10).unwrap();
     fps::farthest_point_sampling(&mut s, &xyz, 20).unwrap();
     let timing = s.submit_and_wait().unwrap();
     if g.info.timestamps {
         assert_eq!(timing.entries.len(), 2);
-        assert!(timing.entries.iter().all(|(l, ms)| *l == "farthest_point_sampling" && *ms >= 0.0));
+        assert!(timing
+            .entries
+            .iter()
+            .all(|(l, ms)| *l == "farthest_point_sampling" && *ms >= 0.0));
         assert_eq!(timing.by_label().len(), 1);
     } else {
         assert!(timing.entries.is_empty());

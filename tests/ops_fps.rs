@@ -31,7 +31,13 @@ fn fps_matches_cpu_twin_exactly() {
 #[test]
 fn fps_ties_go_to_lowest_index() {
     // Duplicated points: every tie must resolve to the first copy.
-    let base = [[0.0f32, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0]];
+    let base = [
+        [0.0f32, 0.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 2.0, 0.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 2.0, 0.0],
+    ];
     let xyz: Vec<f32> = base.iter().flatten().copied().collect();
     let want = fps::cpu::farthest_point_sampling(&xyz, 1, 5, 5);
     assert_eq!(&want[..3], &[0, 2, 1]);
@@ -50,11 +56,16 @@ fn fps_rejects_bad_shapes() {
     let g = gpu();
     let t = g.upload_f32("xyz", &[0.0; 30], &[1, 10, 3]).unwrap();
     let mut s = Stream::new(g);
-    let err = fps::farthest_point_sampling(&mut s, &t, 11).unwrap_err().to_string();
+    let err = fps::farthest_point_sampling(&mut s, &t, 11)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("npoint = 11"), "{err}");
     assert!(fps::farthest_point_sampling(&mut s, &t, 0).is_err());
     let bad = g.upload_f32("xyz", &[0.0; 40], &[1, 10, 4]).unwrap();
-    assert!(fps::farthest_point_sampling(&mut s, &bad, 4).unwrap_err().to_string().contains("[B, N, 3]"));
+    assert!(fps::farthest_point_sampling(&mut s, &bad, 4)
+        .unwrap_err()
+        .to_string()
+        .contains("[B, N, 3]"));
 }
 
 #[test]

@@ -2,7 +2,7 @@ mod common;
 
 use common::{assert_close, finite_difference_check, gpu, Rng};
 use mechknow::gpu::{DType, Stream};
-use mechknow::ops::adam::{self, AdamConfig};
+use mechknow::ops::adam::{self, AdamConfig, AdamState};
 use mechknow::ops::loss;
 
 #[test]
@@ -48,7 +48,13 @@ fn mse_matches_cpu_and_finite_differences() {
     s.submit().unwrap();
     let (cl, cg) = loss::cpu::mean_squared_error(&p, &t, 0.1);
     let gg = g.read_f32(&out.grad).unwrap();
-    assert_close("mse loss", &g.read_f32(&out.loss).unwrap(), &[cl], 1e-5, 1e-6);
+    assert_close(
+        "mse loss",
+        &g.read_f32(&out.loss).unwrap(),
+        &[cl],
+        1e-5,
+        1e-6,
+    );
     assert_close("mse grad", &gg, &cg, 1e-5, 1e-7);
     finite_difference_check(
         "mse",
@@ -86,12 +92,18 @@ fn losses_reject_bad_shapes() {
     let logits = g.zeros("logits", &[2, 5, 10], DType::F32).unwrap();
     let labels = g.zeros("labels", &[2, 11], DType::U32).unwrap();
     let mut s = Stream::new(g);
-    let err = loss::softmax_cross_entropy(&mut s, &logits, &labels, 1.0).err().unwrap().to_string();
+    let err = loss::softmax_cross_entropy(&mut s, &logits, &labels, 1.0)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(err.contains("labels"), "{err}");
     let a = g.zeros("a", &[2, 21], DType::F32).unwrap();
     let b = g.zeros("b", &[2, 20], DType::F32).unwrap();
     assert!(loss::mean_squared_error(&mut s, &a, &b, 1.0).is_err());
-    assert!(loss::check_labels(&[0, 4, 5], 5).unwrap_err().to_string().contains("label 5"));
+    assert!(loss::check_labels(&[0, 4, 5], 5)
+        .unwrap_err()
+        .to_string()
+        .contains("label 5"));
 }
 
 #[test]
@@ -101,22 +113,24 @@ fn adam_matches_cpu_twin_over_steps() {
     let mut p = rng.vec(len, -1.0, 1.0);
     let g = gpu();
     let pt = g.upload_f32("param", &p, &[len]).unwrap();
-    let m = g.zeros("m", &[len], DType::F32).unwrap();
-    let v = g.zeros("v", &[len], DType::F32).unwrap();
+    let state = AdamState::zeros(g, &[len]).unwrap();
+    let (m, v) = (&state.moment1, &state.moment2);
     let (mut cm, mut cv) = (vec![0f32; len], vec![0f32; len]);
     let config = AdamConfig::default();
     for step in 1..=5u32 {
         let grad = rng.vec(len, -0.5, 0.5);
         let gt = g.upload_f32("grad", &grad, &[len]).unwrap();
         let mut s = Stream::new(g);
-        adam::adam_step(&mut s, &pt, &gt, &m, &v, step, 1e-3, &config).unwrap();
+        adam::adam_step(&mut s, &pt, &gt, &state, step, 1e-3, &config).unwrap();
         s.submit().unwrap();
         adam::cpu::adam_step(&mut p, &grad, &mut cm, &mut cv, step, 1e-3, &config);
     }
     assert_close("adam param", &g.read_f32(&pt).unwrap(), &p, 1e-5, 1e-6);
-    assert_close("adam m", &g.read_f32(&m).unwrap(), &cm, 1e-5, 1e-7);
-    assert_close("adam v", &g.read_f32(&v).unwrap(), &cv, 1e-5, 1e-9);
+    assert_close("adam m", &g.read_f32(m).unwrap(), &cm, 1e-5, 1e-7);
+    assert_close("adam v", &g.read_f32(v).unwrap(), &cv, 1e-5, 1e-9);
     let mut s = Stream::new(g);
-    assert!(adam::adam_step(&mut s, &pt, &m, &m, &v, 0, 1e-3, &config).is_err());
-    assert!(adam::adam_step(&mut s, &pt, &m, &m, &v, 1, f32::NAN, &config).is_err());
+    assert!(adam::adam_step(&mut s, &pt, m, &state, 0, 1e-3, &config).is_err());
+    assert!(adam::adam_step(&mut s, &pt, m, &state, 1, f32::NAN, &config).is_err());
+    let wrong = AdamState::zeros(g, &[len + 1]).unwrap();
+    assert!(adam::adam_step(&mut s, &pt, m, &wrong, 1, 1e-3, &config).is_err());
 }

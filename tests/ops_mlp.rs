@@ -44,13 +44,16 @@ impl Layer {
     fn upload(&self) -> (Tensor, Tensor, Tensor) {
         let g = gpu();
         (
-            g.upload_f32("x", &self.x, &[self.b, self.cin, self.p]).unwrap(),
+            g.upload_f32("x", &self.x, &[self.b, self.cin, self.p])
+                .unwrap(),
             g.upload_f32("w", &self.w, &[self.cout, self.cin]).unwrap(),
             g.upload_f32("b", &self.bias, &[self.cout]).unwrap(),
         )
     }
     fn cpu_forward(&self, relu: bool) -> Vec<f32> {
-        cpu::linear_forward(&self.x, &self.w, &self.bias, self.b, self.cin, self.cout, self.p, relu)
+        cpu::linear_forward(
+            &self.x, &self.w, &self.bias, self.b, self.cin, self.cout, self.p, relu,
+        )
     }
 }
 
@@ -64,13 +67,20 @@ fn forward(l: &Layer, relu: bool, variant: MlpVariant) -> Vec<f32> {
 }
 
 /// GPU gradients `(dx, dw, db)` for upstream `dy` at the GPU forward output.
-fn backward(l: &Layer, dy: &[f32], relu: bool, need_dx: bool, variant: MlpVariant) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+fn backward(
+    l: &Layer,
+    dy: &[f32],
+    relu: bool,
+    need_dx: bool,
+    variant: MlpVariant,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
     let g = gpu();
     let (x, w, b) = l.upload();
     let dyt = g.upload_f32("dy", dy, &[l.b, l.cout, l.p]).unwrap();
     let mut s = Stream::new(g);
     let y = mlp::linear_forward_with(&mut s, &x, &w, &b, relu, variant).unwrap();
-    let grads = mlp::linear_backward_with(&mut s, &x, &w, &y, &dyt, relu, need_dx, variant).unwrap();
+    let grads =
+        mlp::linear_backward_with(&mut s, &x, &w, &y, &dyt, relu, need_dx, variant).unwrap();
     s.submit().unwrap();
     assert_eq!(grads.dw.shape, vec![l.cout, l.cin]);
     assert_eq!(grads.db.shape, vec![l.cout]);
@@ -86,8 +96,17 @@ fn backward(l: &Layer, dy: &[f32], relu: bool, need_dx: bool, variant: MlpVarian
 }
 
 // (B, Cin, Cout, P): vec4 path; P % 4 != 0 with Cin and Cout off every block
-// size; a fully connected layer (P = 1); Cout spanning two output blocks.
-const SHAPES: &[(usize, usize, usize, usize)] = &[(2, 8, 16, 64), (2, 67, 21, 37), (3, 5, 5, 1), (1, 32, 40, 100)];
+// size; a fully connected layer (P = 1); Cout past one 64-channel invocation;
+// W too large for one 64 KiB uniform block (3 dispatches); Cin > 2048 (the
+// register-blocked variant falls back to tiles).
+const SHAPES: &[(usize, usize, usize, usize)] = &[
+    (2, 8, 16, 64),
+    (2, 67, 21, 37),
+    (3, 5, 5, 1),
+    (1, 32, 72, 100),
+    (1, 640, 50, 12),
+    (1, 2100, 9, 4),
+];
 
 #[test]
 fn forward_matches_cpu_twin() {
@@ -105,9 +124,42 @@ fn forward_matches_cpu_twin() {
 }
 
 #[test]
+fn forward_into_reuses_the_output() {
+    let l = Layer::new(50, 2, 12, 20, 36);
+    let want = l.cpu_forward(true);
+    let g = gpu();
+    let (x, w, b) = l.upload();
+    for variant in variants() {
+        let out = g.zeros("y", &[2, 20, 36], DType::F32).unwrap();
+        let mut s = Stream::new(g);
+        mlp::linear_forward_into(&mut s, &x, &w, &b, true, variant, &out).unwrap();
+        mlp::linear_forward_into(&mut s, &x, &w, &b, true, variant, &out).unwrap();
+        s.submit().unwrap();
+        assert_close(
+            &format!("{variant:?}"),
+            &g.read_f32(&out).unwrap(),
+            &want,
+            REL,
+            FLOOR,
+        );
+        let wrong = g.zeros("y", &[2, 20, 35], DType::F32).unwrap();
+        let mut s = Stream::new(g);
+        let e = mlp::linear_forward_into(&mut s, &x, &w, &b, true, variant, &wrong)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("[2, 20, 36]"), "{e}");
+    }
+}
+
+#[test]
 fn backward_matches_cpu_twin() {
     // vec4 path with ReLU, scalar path with ReLU, identity, first layer.
-    let cases = [(2, 12, 20, 36, true, true), (2, 67, 21, 37, true, true), (3, 9, 6, 16, false, true), (2, 4, 32, 24, true, false)];
+    let cases = [
+        (2, 12, 20, 36, true, true),
+        (2, 67, 21, 37, true, true),
+        (3, 9, 6, 16, false, true),
+        (2, 4, 32, 24, true, false),
+    ];
     for (seed, &(b, cin, cout, p, relu, need_dx)) in cases.iter().enumerate() {
         let l = Layer::new(100 + seed as u64, b, cin, cout, p);
         let dy = Rng::new(200 + seed as u64).vec(b * cout * p, -1.0, 1.0);
@@ -154,13 +206,43 @@ fn gradients_match_finite_differences() {
         .find(|l| l.cpu_forward(false).iter().all(|z| z.abs() > 2.0 * EPS))
         .expect("a seed without near-kink pre-activations");
     let r = Rng::new(7).vec(l.b * l.cout * l.p, -1.0, 1.0);
-    assert!(l.cpu_forward(false).iter().any(|&z| z < 0.0), "ReLU must mask something");
+    assert!(
+        l.cpu_forward(false).iter().any(|&z| z < 0.0),
+        "ReLU must mask something"
+    );
     for variant in variants() {
         let (_, dx, dw, db) = backward(&l, &r, true, true, variant);
         let v = format!("{variant:?}");
-        finite_difference_check(&format!("dx {v}"), &l.x, &dx, |x| loss(x, &l.w, &l.bias, &r, &l), EPS, 1e-4, 1e-3, 40);
-        finite_difference_check(&format!("dw {v}"), &l.w, &dw, |w| loss(&l.x, w, &l.bias, &r, &l), EPS, 1e-4, 1e-3, 30);
-        finite_difference_check(&format!("db {v}"), &l.bias, &db, |b| loss(&l.x, &l.w, b, &r, &l), EPS, 1e-4, 1e-3, 5);
+        finite_difference_check(
+            &format!("dx {v}"),
+            &l.x,
+            &dx,
+            |x| loss(x, &l.w, &l.bias, &r, &l),
+            EPS,
+            1e-4,
+            1e-3,
+            40,
+        );
+        finite_difference_check(
+            &format!("dw {v}"),
+            &l.w,
+            &dw,
+            |w| loss(&l.x, w, &l.bias, &r, &l),
+            EPS,
+            1e-4,
+            1e-3,
+            30,
+        );
+        finite_difference_check(
+            &format!("db {v}"),
+            &l.bias,
+            &db,
+            |b| loss(&l.x, &l.w, b, &r, &l),
+            EPS,
+            1e-4,
+            1e-3,
+            5,
+        );
     }
 }
 
@@ -174,11 +256,20 @@ fn results_are_bit_identical_across_runs() {
         let first = backward(&l, &dy, true, true, variant);
         let second = backward(&l, &dy, true, true, variant);
         let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
-        for (name, a, c) in [("y", &first.0, &second.0), ("dx", &first.1, &second.1), ("dw", &first.2, &second.2), ("db", &first.3, &second.3)] {
-            assert!(bits(a) == bits(c), "{variant:?}: {name} differs between runs");
+        for (name, a, c) in [
+            ("y", &first.0, &second.0),
+            ("dx", &first.1, &second.1),
+            ("dw", &first.2, &second.2),
+            ("db", &first.3, &second.3),
+        ] {
+            assert!(
+                bits(a) == bits(c),
+                "{variant:?}: {name} differs between runs"
+            );
         }
         // Long sums (4100 points per split): f32 vs the twin's f64, looser.
-        let (wdx, wdw, wdb) = cpu::linear_backward(&l.x, &l.w, &first.0, &dy, b, cin, cout, p, true);
+        let (wdx, wdw, wdb) =
+            cpu::linear_backward(&l.x, &l.w, &first.0, &dy, b, cin, cout, p, true);
         assert_close(&format!("dx {variant:?}"), &first.1, &wdx, REL, FLOOR);
         assert_close(&format!("dw {variant:?}"), &first.2, &wdw, 1e-4, 1.0);
         assert_close(&format!("db {variant:?}"), &first.3, &wdb, 1e-4, 1.0);
@@ -222,11 +313,20 @@ fn bad_shapes_are_named() {
 
     let y = mlp::linear_forward(&mut s, &x, &w, &b, true).unwrap();
     let dy_bad = g.zeros("dy", &[2, 4, 7], DType::F32).unwrap();
-    let e = mlp::linear_backward(&mut s, &x, &w, &y, &dy_bad, true, true).map(|_| ()).unwrap_err().to_string();
+    let e = mlp::linear_backward(&mut s, &x, &w, &y, &dy_bad, true, true)
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("'dy'") && e.contains("[2, 4, 8]"), "{e}");
-    let e = mlp::linear_backward(&mut s, &x, &w, &dy_bad, &y, true, true).map(|_| ()).unwrap_err().to_string();
+    let e = mlp::linear_backward(&mut s, &x, &w, &dy_bad, &y, true, true)
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("'dy'"), "{e}");
-    let e = mlp::linear_backward(&mut s, &x, &w_bad, &y, &y, true, true).map(|_| ()).unwrap_err().to_string();
+    let e = mlp::linear_backward(&mut s, &x, &w_bad, &y, &y, true, true)
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("Cin = 3"), "{e}");
 }
 
@@ -234,11 +334,16 @@ fn bad_shapes_are_named() {
 fn software_adapters_default_to_register_blocked() {
     let g = gpu();
     let s = Stream::new(g);
-    let want = if g.info.class == mechknow::gpu::AdapterClass::Software && mlp::register_blocked_supported(g) {
+    let want = if g.info.class == mechknow::gpu::AdapterClass::Software
+        && mlp::register_blocked_supported(g)
+    {
         MlpVariant::RegisterBlocked
     } else {
         MlpVariant::Tiled
     };
     assert_eq!(mlp::default_variant(&s), want);
-    assert_eq!(mlp::flops_forward(32, 32, 64, 16384), 2.0 * 32.0 * 32.0 * 64.0 * 16384.0);
+    assert_eq!(
+        mlp::flops_forward(32, 32, 64, 16384),
+        2.0 * 32.0 * 32.0 * 64.0 * 16384.0
+    );
 }

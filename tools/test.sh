@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The test suite, as CI runs it: installs a software Vulkan driver if needed,
-# checks formatting and lints, runs every test, then reruns the kernel tests
-# with shader bounds checks on.
+# checks formatting and lints, runs every test, reruns the kernel tests with
+# shader bounds checks on, and once more on wgpu's GL backend when one exists
+# (the fallback path of machines without Vulkan).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 fallback=$(tools/setup.sh)
@@ -12,4 +13,8 @@ cargo fmt --all -- --check
 cargo clippy --all-targets --locked -- -D warnings
 cargo test --locked
 # Shaders ship without runtime bounds checks; prove the kernels never needed them.
-MECHKNOW_SHADER_CHECKS=1 cargo test --locked --test 'ops_*'
+MECHKNOW_SHADER_CHECKS=1 cargo test --locked --test 'ops_*' --test chain_gradient
+gl_adapters=$(./target/debug/mechknow adapters --backend gl 2>/dev/null || true)
+if [ -z "$fallback" ] && [[ "$gl_adapters" == *"(Gl,"* ]]; then
+  WGPU_BACKEND=gl cargo test --locked --test 'ops_*' --test chain_gradient
+fi

@@ -8,7 +8,11 @@ use clap::Parser;
 use mechknow::gpu::{AdapterChoice, Gpu};
 
 #[derive(Parser)]
-#[command(name = "gpu-train", version, about = "Train the two-branch PointNet++ on the GPU (not implemented yet)")]
+#[command(
+    name = "gpu-train",
+    version,
+    about = "Train the two-branch PointNet++ on the GPU (not implemented yet)"
+)]
 struct Cli {
     /// Use the adapter whose name contains this text. Also MECHKNOW_ADAPTER.
     #[arg(long, value_name = "NAME")]

@@ -9,7 +9,11 @@ use mechknow::gpu::{AdapterChoice, AdapterClass, Gpu};
 use mechknow::io::ply::Format;
 
 #[derive(Parser)]
-#[command(name = "mechknow", version, about = "Mechanical knowledge from 3D point clouds: PointNet++ on the GPU (wgpu)")]
+#[command(
+    name = "mechknow",
+    version,
+    about = "Mechanical knowledge from 3D point clouds: PointNet++ on the GPU (wgpu)"
+)]
 struct Cli {
     #[command(flatten)]
     gpu: GpuArgs,
@@ -147,13 +151,21 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             };
             let report = bench::run(&gpu, &options)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&report).map_err(|e| mechknow::Error::Invalid(e.to_string()))?);
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&report)
+                        .map_err(|e| mechknow::Error::Invalid(e.to_string()))?
+                );
             } else {
                 print!("{}", bench::to_markdown(&report));
             }
         }
         Command::Adapters => {
-            let backends = cli.gpu.backend.as_deref().map(wgpu::Backends::from_comma_list);
+            let backends = cli
+                .gpu
+                .backend
+                .as_deref()
+                .map(wgpu::Backends::from_comma_list);
             let list = Gpu::list_adapters(backends);
             if list.is_empty() {
                 println!("no adapters found");

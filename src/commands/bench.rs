@@ -7,9 +7,9 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+pub use super::sample_scene::synthetic_scene;
 use crate::error::Result;
 use crate::gpu::{DType, Gpu, GpuInfo, Stream};
-pub use super::sample_scene::synthetic_scene;
 use crate::ops::{ball_query, fps, group, interpolate, inverse_index, mlp, pool};
 
 #[derive(Debug, Clone, Serialize)]
@@ -85,7 +85,8 @@ pub fn paper_mlp_layers() -> Vec<(&'static str, usize, usize, usize)> {
 /// each) fits the adapter's storage-binding limit (lavapipe: 128 MiB, which
 /// SA2's [32, 67, 16384] tensors exceed). Returns (chunk size, chunk count).
 pub fn batch_chunks(gpu: &Gpu, batch: usize, bytes_per_sample: usize) -> (usize, usize) {
-    let fit = ((gpu.info.max_storage_binding_bytes as usize) / bytes_per_sample.max(1)).clamp(1, batch);
+    let fit =
+        ((gpu.info.max_storage_binding_bytes as usize) / bytes_per_sample.max(1)).clamp(1, batch);
     let chunks = batch.div_ceil(fit);
     (batch.div_ceil(chunks), chunks)
 }
@@ -99,7 +100,9 @@ struct Runner<'g> {
 
 impl Runner<'_> {
     fn wanted(&self, kernel: &str) -> bool {
-        self.filter.as_ref().is_none_or(|f| kernel.contains(f.as_str()))
+        self.filter
+            .as_ref()
+            .is_none_or(|f| kernel.contains(f.as_str()))
     }
 
     /// Times `record` (which records one run onto the stream) and stores the case.
@@ -177,22 +180,37 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
     let all = options.all_variants;
     variants.retain(|v| all || v.1 == fps_default);
     for (name, variant) in variants {
-        r.case("fps", format!("{b}x{n} -> {s1}"), &mark(name, variant == fps_default), None, |s| {
-            fps::farthest_point_sampling_with(s, &xyz, s1, variant).map(drop)
-        })?;
+        r.case(
+            "fps",
+            format!("{b}x{n} -> {s1}"),
+            &mark(name, variant == fps_default),
+            None,
+            |s| fps::farthest_point_sampling_with(s, &xyz, s1, variant).map(drop),
+        )?;
     }
     let bq_default = ball_query::default_variant(&Stream::new(gpu));
-    for (name, variant) in [("simple", ball_query::BallQueryVariant::Simple), ("blocked", ball_query::BallQueryVariant::Blocked)] {
+    for (name, variant) in [
+        ("simple", ball_query::BallQueryVariant::Simple),
+        ("blocked", ball_query::BallQueryVariant::Blocked),
+    ] {
         if !all && variant != bq_default {
             continue;
         }
-        r.case("ball_query", format!("{b}x{n}, {s1} centres, r 0.02, k 32"), &mark(name, variant == bq_default), None, |s| {
-            ball_query::ball_query_with(s, &xyz, &c1, 0.02, 32, variant).map(drop)
-        })?;
+        r.case(
+            "ball_query",
+            format!("{b}x{n}, {s1} centres, r 0.02, k 32"),
+            &mark(name, variant == bq_default),
+            None,
+            |s| ball_query::ball_query_with(s, &xyz, &c1, 0.02, 32, variant).map(drop),
+        )?;
     }
-    r.case("ball_query", format!("{b}x{s1}, {s2} centres, r 0.05, k 64"), "default", None, |s| {
-        ball_query::ball_query(s, &c1, &c2, 0.05, 64).map(drop)
-    })?;
+    r.case(
+        "ball_query",
+        format!("{b}x{s1}, {s2} centres, r 0.05, k 64"),
+        "default",
+        None,
+        |s| ball_query::ball_query(s, &c1, &c2, 0.05, 64).map(drop),
+    )?;
     r.case("fps", format!("{b}x{s1} -> {s2}"), "default", None, |s| {
         fps::farthest_point_sampling(s, &c1, s2).map(drop)
     })?;
@@ -200,51 +218,94 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
     let mut stream = Stream::new(gpu);
     let idx1 = ball_query::ball_query(&mut stream, &xyz, &c1, 0.02, 32)?;
     stream.submit()?;
-    r.case("group", format!("{b}x(3+1) <- {s1}x32"), "default", None, |s| {
-        group::group_points(s, &xyz, &c1, Some(&flag), &idx1).map(drop)
-    })?;
+    r.case(
+        "group",
+        format!("{b}x(3+1) <- {s1}x32"),
+        "default",
+        None,
+        |s| group::group_points(s, &xyz, &c1, Some(&flag), &idx1).map(drop),
+    )?;
     // SA2 tensors exceed a 128 MiB binding at B = 32: run in batch chunks.
     let (cb, chunks) = batch_chunks(gpu, b, 67 * s2 * 64 * 4);
-    let chunked = if chunks > 1 { format!(" ({chunks} chunks of {cb})") } else { String::new() };
+    let chunked = if chunks > 1 {
+        format!(" ({chunks} chunks of {cb})")
+    } else {
+        String::new()
+    };
     let c1_chunk = gpu.upload_f32("bench.c1", &gpu.read_f32(&c1)?[..cb * s1 * 3], &[cb, s1, 3])?;
     let c2_chunk = gpu.upload_f32("bench.c2", &gpu.read_f32(&c2)?[..cb * s2 * 3], &[cb, s2, 3])?;
     let mut stream = Stream::new(gpu);
     let idx2 = ball_query::ball_query(&mut stream, &c1_chunk, &c2_chunk, 0.05, 64)?;
     stream.submit()?;
     let feat2 = gpu.upload_f32("bench.feat2", &vec![0.5; cb * 64 * s1], &[cb, 64, s1])?;
-    r.case("group", format!("{b}x(3+64) <- {s2}x64{chunked}"), "default", None, |s| {
-        (0..chunks).try_for_each(|_| group::group_points(s, &c1_chunk, &c2_chunk, Some(&feat2), &idx2).map(drop))
-    })?;
+    r.case(
+        "group",
+        format!("{b}x(3+64) <- {s2}x64{chunked}"),
+        "default",
+        None,
+        |s| {
+            (0..chunks).try_for_each(|_| {
+                group::group_points(s, &c1_chunk, &c2_chunk, Some(&feat2), &idx2).map(drop)
+            })
+        },
+    )?;
     let grad2 = gpu.zeros("bench.grad2", &[cb, 67, s2 * 64], DType::F32)?;
-    r.case("group_backward", format!("{b}x64x{s1} <- {s2}x64{chunked}"), "gather", None, |s| {
-        (0..chunks).try_for_each(|_| {
-            let inv = inverse_index::build(s, &idx2, s1)?;
-            group::group_points_backward(s, &grad2, &inv, 64).map(drop)
-        })
-    })?;
+    r.case(
+        "group_backward",
+        format!("{b}x64x{s1} <- {s2}x64{chunked}"),
+        "gather",
+        None,
+        |s| {
+            (0..chunks).try_for_each(|_| {
+                let inv = inverse_index::build(s, &idx2, s1)?;
+                group::group_points_backward(s, &grad2, &inv, 64).map(drop)
+            })
+        },
+    )?;
 
     let pooled_in = gpu.zeros("bench.pool_in", &[b, 64, s1 * 32], DType::F32)?;
-    r.case("max_pool", format!("{b}x64x{s1}x32"), "default", None, |s| {
-        pool::max_pool(s, &pooled_in, 32).map(drop)
-    })?;
+    r.case(
+        "max_pool",
+        format!("{b}x64x{s1}x32"),
+        "default",
+        None,
+        |s| pool::max_pool(s, &pooled_in, 32).map(drop),
+    )?;
 
-    let coarse = gpu.upload_f32("bench.coarse_feat", &vec![0.25; b * 128 * s1], &[b, 128, s1])?;
-    r.case("interpolate", format!("{b}x{n} <- {s1}, 128 ch (3-NN + weights)"), "default", None, |s| {
-        let (idx, w) = interpolate::three_nn(s, &xyz, &c1)?;
-        interpolate::interpolate_new(s, &coarse, &idx, &w).map(drop)
-    })?;
+    let coarse = gpu.upload_f32(
+        "bench.coarse_feat",
+        &vec![0.25; b * 128 * s1],
+        &[b, 128, s1],
+    )?;
+    r.case(
+        "interpolate",
+        format!("{b}x{n} <- {s1}, 128 ch (3-NN + weights)"),
+        "default",
+        None,
+        |s| {
+            let (idx, w) = interpolate::three_nn(s, &xyz, &c1)?;
+            interpolate::interpolate_new(s, &coarse, &idx, &w).map(drop)
+        },
+    )?;
     let mut stream = Stream::new(gpu);
     let (nn_idx, nn_w) = interpolate::three_nn(&mut stream, &xyz, &c1)?;
     stream.submit()?;
     let fine_grad = gpu.zeros("bench.fine_grad", &[b, 128, n], DType::F32)?;
-    r.case("interpolate_backward", format!("{b}x128x{s1} <- {n}"), "gather", None, |s| {
-        interpolate::interpolate_backward(s, &fine_grad, 0, 128, &nn_idx, &nn_w, s1).map(drop)
-    })?;
+    r.case(
+        "interpolate_backward",
+        format!("{b}x128x{s1} <- {n}"),
+        "gather",
+        None,
+        |s| interpolate::interpolate_backward(s, &fine_grad, 0, 128, &nn_idx, &nn_w, s1).map(drop),
+    )?;
 
     // Shared MLP: every layer of the paper network, both variants.
     let default_variant = mlp::default_variant(&Stream::new(gpu));
     let mut totals = [(0.0f64, 0.0f64); 2];
-    for (name, variant) in [("register-blocked", mlp::MlpVariant::RegisterBlocked), ("tiled", mlp::MlpVariant::Tiled)] {
+    for (name, variant) in [
+        ("register-blocked", mlp::MlpVariant::RegisterBlocked),
+        ("tiled", mlp::MlpVariant::Tiled),
+    ] {
         let default = default_variant == variant;
         if !all && !default {
             continue;
@@ -256,10 +317,16 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
             let w = gpu.upload_f32("bench.w", &vec![0.01; cout * cin], &[cout, cin])?;
             let bias = gpu.zeros("bench.b", &[cout], DType::F32)?;
             let flops = mlp::flops_forward(b, cin, cout, p);
-            let chunked = if chunks > 1 { format!(" ({chunks} chunks of {cb})") } else { String::new() };
+            let chunked = if chunks > 1 {
+                format!(" ({chunks} chunks of {cb})")
+            } else {
+                String::new()
+            };
             let shape = format!("{layer}: {b}x{cin}x{p} -> {cout}{chunked}");
             let ms = r.case("mlp_forward", shape.clone(), &label, Some(flops), |s| {
-                (0..chunks).try_for_each(|_| mlp::linear_forward_with(s, &x, &w, &bias, true, variant).map(drop))
+                (0..chunks).try_for_each(|_| {
+                    mlp::linear_forward_with(s, &x, &w, &bias, true, variant).map(drop)
+                })
             })?;
             if !default {
                 continue;
@@ -273,14 +340,21 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
             s.submit()?;
             // Backward computes dX and dW: two products the size of the forward.
             if let Some(ms) = r.case("mlp_backward", shape, &label, Some(2.0 * flops), |s| {
-                (0..chunks).try_for_each(|_| mlp::linear_backward(s, &x, &w, &y, &y, true, true).map(drop))
+                (0..chunks)
+                    .try_for_each(|_| mlp::linear_backward(s, &x, &w, &y, &y, true, true).map(drop))
             })? {
                 totals[1].0 += 2.0 * flops;
                 totals[1].1 += ms;
             }
         }
     }
-    let rate = |(flops, ms): (f64, f64)| if ms > 0.0 { flops / (ms * 1e-3) / 1e9 } else { 0.0 };
+    let rate = |(flops, ms): (f64, f64)| {
+        if ms > 0.0 {
+            flops / (ms * 1e-3) / 1e9
+        } else {
+            0.0
+        }
+    };
     Ok(BenchReport {
         adapter: gpu.info.clone(),
         batch: b,
@@ -306,7 +380,9 @@ pub fn to_markdown(report: &BenchReport) -> String {
             c.variant,
             c.median_ms,
             c.min_ms,
-            c.gflops.map(|g| format!("{g:.2}")).unwrap_or_else(|| "-".into())
+            c.gflops
+                .map(|g| format!("{g:.2}"))
+                .unwrap_or_else(|| "-".into())
         );
     }
     out += &format!(

@@ -18,7 +18,10 @@ pub struct SampleReport {
 fn header_format(bytes: &[u8]) -> Format {
     let head = &bytes[..bytes.len().min(512)];
     let text = String::from_utf8_lossy(head);
-    if text.lines().any(|l| l.trim_start().starts_with("format ascii")) {
+    if text
+        .lines()
+        .any(|l| l.trim_start().starts_with("format ascii"))
+    {
         Format::Ascii
     } else {
         Format::BinaryLittleEndian
@@ -27,7 +30,13 @@ fn header_format(bytes: &[u8]) -> Format {
 
 /// Keeps `npoint` points of `input` chosen by FPS (index 0 first) and writes
 /// them with all their other vertex properties to `output`, atomically.
-pub fn sample_file(gpu: &Gpu, input: &Path, output: &Path, npoint: usize, format: Option<Format>) -> Result<SampleReport> {
+pub fn sample_file(
+    gpu: &Gpu,
+    input: &Path,
+    output: &Path,
+    npoint: usize,
+    format: Option<Format>,
+) -> Result<SampleReport> {
     let started = std::time::Instant::now();
     let bytes = std::fs::read(input).map_err(|source| Error::Io {
         path: input.to_path_buf(),
@@ -38,7 +47,10 @@ pub fn sample_file(gpu: &Gpu, input: &Path, output: &Path, npoint: usize, format
     let xyz = cloud.xyz_f32().map_err(in_path)?;
     let n = cloud.len();
     if n == 0 {
-        return Err(Error::Invalid(format!("{}: the cloud has no points", input.display())));
+        return Err(Error::Invalid(format!(
+            "{}: the cloud has no points",
+            input.display()
+        )));
     }
     if npoint == 0 || npoint > n {
         return Err(Error::Invalid(format!(
@@ -53,7 +65,8 @@ pub fn sample_file(gpu: &Gpu, input: &Path, output: &Path, npoint: usize, format
     let rows = gpu.read_u32(&picked)?;
     let kept = cloud.select_rows(&rows).map_err(in_path)?;
     let format = format.unwrap_or_else(|| header_format(&bytes));
-    ply::write_ply_file(&kept, format, output).map_err(|e| Error::Invalid(format!("{}: {e}", output.display())))?;
+    ply::write_ply_file(&kept, format, output)
+        .map_err(|e| Error::Invalid(format!("{}: {e}", output.display())))?;
     Ok(SampleReport {
         input_points: n,
         kept: rows.len(),

@@ -25,4 +25,3 @@ pub fn synthetic_scene(batch: usize, n: usize, seed: u64) -> (Vec<f32>, Vec<f32>
     }
     (xyz, flag)
 }
-

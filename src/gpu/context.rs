@@ -137,7 +137,11 @@ fn check_limits(adapter: &str, limits: &wgpu::Limits) -> Result<()> {
             limits.max_compute_invocations_per_workgroup,
             NEEDED_INVOCATIONS,
         ),
-        ("max_compute_workgroup_size_x", limits.max_compute_workgroup_size_x, NEEDED_INVOCATIONS),
+        (
+            "max_compute_workgroup_size_x",
+            limits.max_compute_workgroup_size_x,
+            NEEDED_INVOCATIONS,
+        ),
         (
             "max_compute_workgroup_storage_size",
             limits.max_compute_workgroup_storage_size,
@@ -261,7 +265,7 @@ impl Gpu {
             subgroups,
             subgroup_size: if subgroups { info.subgroup_min_size } else { 0 },
             timestamps: features.contains(wgpu::Features::TIMESTAMP_QUERY),
-            max_storage_binding_bytes: limits.max_storage_buffer_binding_size as u64,
+            max_storage_binding_bytes: limits.max_storage_buffer_binding_size,
         };
         Ok(Gpu {
             device,
@@ -315,8 +319,10 @@ impl Gpu {
                     // CPU twin in the test suite (also with MECHKNOW_SHADER_CHECKS=1),
                     // and launch code validates shapes before dispatch.
                     unsafe {
-                        self.device
-                            .create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked())
+                        self.device.create_shader_module_trusted(
+                            desc,
+                            wgpu::ShaderRuntimeChecks::unchecked(),
+                        )
                     }
                 };
                 Arc::new(module)
@@ -410,7 +416,10 @@ mod tests {
     fn small_limits_name_the_failing_limit() {
         let err = check_limits("tiny", &wgpu::Limits::downlevel_webgl2_defaults()).unwrap_err();
         let text = err.to_string();
-        assert!(text.contains("max_storage_buffers_per_shader_stage") && text.contains("tiny"), "{text}");
+        assert!(
+            text.contains("max_storage_buffers_per_shader_stage") && text.contains("tiny"),
+            "{text}"
+        );
         check_limits("webgpu", &wgpu::Limits::default()).unwrap();
     }
 }

@@ -6,7 +6,7 @@ pub mod shaders;
 mod stream;
 mod tensor;
 
-pub use context::{AdapterClass, AdapterChoice, Gpu, GpuInfo};
+pub use context::{AdapterChoice, AdapterClass, Gpu, GpuInfo};
 pub use shaders::Shader;
 pub use stream::{grid_1d, Binding, Stream, Timing};
 pub use tensor::{DType, Tensor};

@@ -29,7 +29,7 @@ shaders! {
     GROUP = "group";
     INVERSE_INDEX = "inverse_index";
     TENSOR = "tensor";
-    MLP = "mlp";
+    MLP = "mlp", subgroups;
     MLP_TILED = "mlp_tiled";
     MLP_BACKWARD = "mlp_backward";
     POOL = "pool";

@@ -122,11 +122,14 @@ impl<'g> Stream<'g> {
             // Uniform structs are padded to 16 bytes.
             let mut bytes = params.to_vec();
             bytes.resize(params.len().div_ceil(16) * 16, 0);
-            uniform = self.gpu.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some(label),
-                contents: &bytes,
-                usage: wgpu::BufferUsages::UNIFORM,
-            });
+            uniform = self
+                .gpu
+                .device
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some(label),
+                    contents: &bytes,
+                    usage: wgpu::BufferUsages::UNIFORM,
+                });
             entries.push(wgpu::BindGroupEntry {
                 binding: 0,
                 resource: uniform.as_entire_binding(),
@@ -138,11 +141,14 @@ impl<'g> Stream<'g> {
                 resource: tensor.buffer.as_entire_binding(),
             });
         }
-        let bind_group = self.gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(label),
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &entries,
-        });
+        let bind_group = self
+            .gpu
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout: &pipeline.get_bind_group_layout(0),
+                entries: &entries,
+            });
         self.commands.push(Command::Dispatch {
             label,
             pipeline,
@@ -160,11 +166,21 @@ impl<'g> Stream<'g> {
     }
 
     /// Records a copy of `count` elements between tensors (element offsets).
-    pub fn copy(&mut self, src: &Tensor, src_offset: usize, dst: &Tensor, dst_offset: usize, count: usize) -> Result<()> {
+    pub fn copy(
+        &mut self,
+        src: &Tensor,
+        src_offset: usize,
+        dst: &Tensor,
+        dst_offset: usize,
+        count: usize,
+    ) -> Result<()> {
         if src_offset + count > src.len() || dst_offset + count > dst.len() {
             return Err(crate::error::shape_error(
                 "copy",
-                format!("{count} elements from '{}'+{src_offset} to '{}'+{dst_offset} out of range", src.name, dst.name),
+                format!(
+                    "{count} elements from '{}'+{src_offset} to '{}'+{dst_offset} out of range",
+                    src.name, dst.name
+                ),
             ));
         }
         if count > 0 {
@@ -213,13 +229,14 @@ impl<'g> Stream<'g> {
                 Command::Dispatch { .. } => {
                     // A run of dispatches shares a pass unless timed (one pass each).
                     let writes_index = labels.len() as u32 * 2;
-                    let timestamp_writes = queries.as_ref().filter(|_| writes_index + 1 < query_count).map(|q| {
-                        wgpu::ComputePassTimestampWrites {
+                    let timestamp_writes = queries
+                        .as_ref()
+                        .filter(|_| writes_index + 1 < query_count)
+                        .map(|q| wgpu::ComputePassTimestampWrites {
                             query_set: q,
                             beginning_of_pass_write_index: Some(writes_index),
                             end_of_pass_write_index: Some(writes_index + 1),
-                        }
-                    });
+                        });
                     let one_per_pass = timestamp_writes.is_some();
                     let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                         label: None,
@@ -298,7 +315,9 @@ impl<'g> Stream<'g> {
                 let period_ns = gpu.queue.get_timestamp_period() as f64;
                 for (k, label) in labels.iter().enumerate() {
                     let ticks = stamps[2 * k + 1].saturating_sub(stamps[2 * k]);
-                    timing.entries.push((label, ticks as f64 * period_ns * 1e-6));
+                    timing
+                        .entries
+                        .push((label, ticks as f64 * period_ns * 1e-6));
                 }
             }
         }

@@ -76,7 +76,10 @@ const STORAGE_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
 
 impl Gpu {
     fn check_size(&self, name: &str, bytes: u64) -> Result<()> {
-        let limit = (self.limits.max_storage_buffer_binding_size as u64).min(self.limits.max_buffer_size);
+        let limit = self
+            .limits
+            .max_storage_buffer_binding_size
+            .min(self.limits.max_buffer_size);
         if bytes > limit {
             return Err(Error::BufferTooLarge {
                 name: name.to_string(),
@@ -88,12 +91,21 @@ impl Gpu {
         Ok(())
     }
 
-    fn tensor_from_bytes(&self, name: &str, bytes: &[u8], shape: &[usize], dtype: DType) -> Result<Tensor> {
+    fn tensor_from_bytes(
+        &self,
+        name: &str,
+        bytes: &[u8],
+        shape: &[usize],
+        dtype: DType,
+    ) -> Result<Tensor> {
         let len: usize = shape.iter().product();
         if len * dtype.size() != bytes.len() {
             return Err(crate::error::shape_error(
                 "upload",
-                format!("tensor '{name}': shape {shape:?} needs {len} elements, got {}", bytes.len() / 4),
+                format!(
+                    "tensor '{name}': shape {shape:?} needs {len} elements, got {}",
+                    bytes.len() / 4
+                ),
             ));
         }
         self.check_size(name, bytes.len() as u64)?;
@@ -105,11 +117,13 @@ impl Gpu {
         } else {
             bytes
         };
-        let buffer = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some(name),
-            contents,
-            usage: STORAGE_USAGE,
-        });
+        let buffer = self
+            .device
+            .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some(name),
+                contents,
+                usage: STORAGE_USAGE,
+            });
         Ok(Tensor {
             buffer: Arc::new(buffer),
             shape: shape.to_vec(),
@@ -150,10 +164,17 @@ impl Gpu {
         if tensor.dtype != DType::F32 || data.len() != tensor.len() {
             return Err(crate::error::shape_error(
                 "write",
-                format!("tensor '{}' {:?} {:?} cannot take {} f32", tensor.name, tensor.dtype, tensor.shape, data.len()),
+                format!(
+                    "tensor '{}' {:?} {:?} cannot take {} f32",
+                    tensor.name,
+                    tensor.dtype,
+                    tensor.shape,
+                    data.len()
+                ),
             ));
         }
-        self.queue.write_buffer(&tensor.buffer, 0, bytemuck::cast_slice(data));
+        self.queue
+            .write_buffer(&tensor.buffer, 0, bytemuck::cast_slice(data));
         Ok(())
     }
 
@@ -179,7 +200,12 @@ impl Gpu {
         self.wait()?;
         rx.recv()
             .map_err(|_| Error::Device("readback callback never ran".into()))?
-            .map_err(|e| Error::Device(format!("mapping '{}' for readback failed: {e}", tensor.name)))?;
+            .map_err(|e| {
+                Error::Device(format!(
+                    "mapping '{}' for readback failed: {e}",
+                    tensor.name
+                ))
+            })?;
         let data = slice
             .get_mapped_range()
             .map_err(|e| Error::Device(format!("reading back '{}': {e}", tensor.name)))?
@@ -190,14 +216,20 @@ impl Gpu {
 
     pub fn read_f32(&self, tensor: &Tensor) -> Result<Vec<f32>> {
         if tensor.dtype != DType::F32 {
-            return Err(crate::error::shape_error("read", format!("tensor '{}' is not f32", tensor.name)));
+            return Err(crate::error::shape_error(
+                "read",
+                format!("tensor '{}' is not f32", tensor.name),
+            ));
         }
         Ok(bytemuck::pod_collect_to_vec(&self.read_bytes(tensor)?))
     }
 
     pub fn read_u32(&self, tensor: &Tensor) -> Result<Vec<u32>> {
         if tensor.dtype != DType::U32 {
-            return Err(crate::error::shape_error("read", format!("tensor '{}' is not u32", tensor.name)));
+            return Err(crate::error::shape_error(
+                "read",
+                format!("tensor '{}' is not u32", tensor.name),
+            ));
         }
         Ok(bytemuck::pod_collect_to_vec(&self.read_bytes(tensor)?))
     }

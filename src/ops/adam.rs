@@ -45,29 +45,51 @@ fn corrections(config: &AdamConfig, step: u32) -> (f32, f32) {
     )
 }
 
+/// Adam's first and second moments of one parameter tensor.
+pub struct AdamState {
+    pub moment1: Tensor,
+    pub moment2: Tensor,
+}
+
+impl AdamState {
+    /// Zero moments for a parameter of `shape`.
+    pub fn zeros(gpu: &crate::gpu::Gpu, shape: &[usize]) -> Result<AdamState> {
+        Ok(AdamState {
+            moment1: gpu.zeros("adam.m", shape, DType::F32)?,
+            moment2: gpu.zeros("adam.v", shape, DType::F32)?,
+        })
+    }
+}
+
 /// One in-place Adam update of `param` with `grad`; `step` counts from 1.
 pub fn adam_step(
     stream: &mut Stream,
     param: &Tensor,
     grad: &Tensor,
-    moment1: &Tensor,
-    moment2: &Tensor,
+    state: &AdamState,
     step: u32,
     lr: f32,
     config: &AdamConfig,
 ) -> Result<()> {
     const OP: &str = "adam";
+    let (moment1, moment2) = (&state.moment1, &state.moment2);
     for t in [grad, moment1, moment2] {
         t.expect(OP, &param.shape, DType::F32)?;
     }
     if param.dtype != DType::F32 {
-        return Err(shape_error(OP, format!("parameter '{}' is not f32", param.name)));
+        return Err(shape_error(
+            OP,
+            format!("parameter '{}' is not f32", param.name),
+        ));
     }
     if step == 0 {
         return Err(shape_error(OP, "step counts from 1"));
     }
     if !(lr.is_finite() && lr >= 0.0) {
-        return Err(shape_error(OP, format!("learning rate {lr} must be finite and >= 0")));
+        return Err(shape_error(
+            OP,
+            format!("learning rate {lr} must be finite and >= 0"),
+        ));
     }
     let (correction1, correction2) = corrections(config, step);
     let params = Params {
@@ -95,7 +117,15 @@ pub mod cpu {
     use super::AdamConfig;
 
     /// CPU twin of the Adam kernel, same f32 arithmetic.
-    pub fn adam_step(param: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32], step: u32, lr: f32, config: &AdamConfig) {
+    pub fn adam_step(
+        param: &mut [f32],
+        grad: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        step: u32,
+        lr: f32,
+        config: &AdamConfig,
+    ) {
         let (c1, c2) = super::corrections(config, step);
         for i in 0..param.len() {
             let g = grad[i];

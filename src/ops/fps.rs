@@ -41,13 +41,22 @@ pub fn default_variant(stream: &Stream) -> FpsVariant {
 pub fn validate(op: &'static str, xyz: &Tensor, npoint: usize) -> Result<(usize, usize)> {
     let [b, n, three] = xyz.dims::<3>(op, DType::F32)?;
     if three != 3 {
-        return Err(shape_error(op, format!("points must be [B, N, 3], got {:?}", xyz.shape)));
+        return Err(shape_error(
+            op,
+            format!("points must be [B, N, 3], got {:?}", xyz.shape),
+        ));
     }
     if n == 0 || b == 0 {
-        return Err(shape_error(op, format!("empty point cloud {:?}", xyz.shape)));
+        return Err(shape_error(
+            op,
+            format!("empty point cloud {:?}", xyz.shape),
+        ));
     }
     if npoint == 0 || npoint > n {
-        return Err(shape_error(op, format!("npoint = {npoint} must be in 1..={n} (the cloud size)")));
+        return Err(shape_error(
+            op,
+            format!("npoint = {npoint} must be in 1..={n} (the cloud size)"),
+        ));
     }
     Ok((b, n))
 }
@@ -80,16 +89,32 @@ pub fn farthest_point_sampling_with(
     let pipeline = match variant {
         FpsVariant::Workgroup => gpu.pipeline(&shaders::FPS, "fps_workgroup", &[])?,
         FpsVariant::Subgroup => {
-            let entry = if in_registers { "fps_subgroup_private" } else { "fps_subgroup" };
+            let entry = if in_registers {
+                "fps_subgroup_private"
+            } else {
+                "fps_subgroup"
+            };
             gpu.pipeline(&shaders::FPS_SUBGROUP, entry, &[("SG", sg as f64)])?
         }
     };
     let params = bytemuck::bytes_of(&params);
     if in_registers {
-        stream.dispatch(OP, pipeline, params, &[(1, xyz), (3, &picked)], [b as u32, 1, 1])?;
+        stream.dispatch(
+            OP,
+            pipeline,
+            params,
+            &[(1, xyz), (3, &picked)],
+            [b as u32, 1, 1],
+        )?;
     } else {
         let min_dist = gpu.zeros("fps.min_dist", &[b, n], DType::F32)?;
-        stream.dispatch(OP, pipeline, params, &[(1, xyz), (2, &min_dist), (3, &picked)], [b as u32, 1, 1])?;
+        stream.dispatch(
+            OP,
+            pipeline,
+            params,
+            &[(1, xyz), (2, &min_dist), (3, &picked)],
+            [b as u32, 1, 1],
+        )?;
     }
     Ok(picked)
 }
@@ -109,7 +134,11 @@ pub mod cpu {
                 let c = [pts[3 * last], pts[3 * last + 1], pts[3 * last + 2]];
                 let (mut best, mut best_i) = (-1.0f32, 0usize);
                 for i in 0..n {
-                    let (dx, dy, dz) = (pts[3 * i] - c[0], pts[3 * i + 1] - c[1], pts[3 * i + 2] - c[2]);
+                    let (dx, dy, dz) = (
+                        pts[3 * i] - c[0],
+                        pts[3 * i + 1] - c[1],
+                        pts[3 * i + 2] - c[2],
+                    );
                     let d = dx * dx + dy * dy + dz * dz;
                     let m = min_dist[i].min(d);
                     min_dist[i] = m;

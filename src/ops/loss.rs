@@ -49,7 +49,13 @@ pub struct LossOutput {
 /// fixed-shape partial sums per workgroup, repeated until one value remains.
 pub fn reduce_sum(stream: &mut Stream, x: &Tensor, scale: f32) -> Result<Tensor> {
     if x.dtype != DType::F32 || x.is_empty() {
-        return Err(shape_error("reduce_sum", format!("needs a non-empty f32 tensor, got '{}' {:?}", x.name, x.shape)));
+        return Err(shape_error(
+            "reduce_sum",
+            format!(
+                "needs a non-empty f32 tensor, got '{}' {:?}",
+                x.name, x.shape
+            ),
+        ));
     }
     let gpu = stream.gpu();
     let pipeline = gpu.pipeline(&shaders::LOSS, "reduce_sum", &[])?;
@@ -81,12 +87,23 @@ pub fn reduce_sum(stream: &mut Stream, x: &Tensor, scale: f32) -> Result<Tensor>
 
 /// Mean sparse softmax cross-entropy of `logits [B, K, N]` against `labels [B, N]`
 /// (values < K; validate them on the host with [`check_labels`]). The gradient is scaled by `weight`.
-pub fn softmax_cross_entropy(stream: &mut Stream, logits: &Tensor, labels: &Tensor, weight: f32) -> Result<LossOutput> {
+pub fn softmax_cross_entropy(
+    stream: &mut Stream,
+    logits: &Tensor,
+    labels: &Tensor,
+    weight: f32,
+) -> Result<LossOutput> {
     const OP: &str = "softmax_cross_entropy";
     let [b, k, n] = logits.dims::<3>(OP, DType::F32)?;
     labels.expect(OP, &[b, n], DType::U32)?;
     if b * k * n == 0 || k < 2 {
-        return Err(shape_error(OP, format!("logits {:?} need B, N >= 1 and at least 2 classes", logits.shape)));
+        return Err(shape_error(
+            OP,
+            format!(
+                "logits {:?} need B, N >= 1 and at least 2 classes",
+                logits.shape
+            ),
+        ));
     }
     let gpu = stream.gpu();
     let point_loss = gpu.zeros("ce.point_loss", &[b, n], DType::F32)?;
@@ -110,11 +127,22 @@ pub fn softmax_cross_entropy(stream: &mut Stream, logits: &Tensor, labels: &Tens
 }
 
 /// Mean squared error between `prediction` and `target` (same shape); gradient scaled by `weight`.
-pub fn mean_squared_error(stream: &mut Stream, prediction: &Tensor, target: &Tensor, weight: f32) -> Result<LossOutput> {
+pub fn mean_squared_error(
+    stream: &mut Stream,
+    prediction: &Tensor,
+    target: &Tensor,
+    weight: f32,
+) -> Result<LossOutput> {
     const OP: &str = "mean_squared_error";
     target.expect(OP, &prediction.shape, DType::F32)?;
     if prediction.dtype != DType::F32 || prediction.is_empty() {
-        return Err(shape_error(OP, format!("prediction '{}' must be a non-empty f32 tensor", prediction.name)));
+        return Err(shape_error(
+            OP,
+            format!(
+                "prediction '{}' must be a non-empty f32 tensor",
+                prediction.name
+            ),
+        ));
     }
     let len = prediction.len();
     let gpu = stream.gpu();
@@ -142,14 +170,24 @@ pub fn check_labels(labels: &[u32], classes: usize) -> Result<()> {
         None => Ok(()),
         Some(i) => Err(shape_error(
             "labels",
-            format!("label {} at element {i} is not a class in 0..{classes}", labels[i]),
+            format!(
+                "label {} at element {i} is not a class in 0..{classes}",
+                labels[i]
+            ),
         )),
     }
 }
 
 pub mod cpu {
     /// (mean loss, gradient scaled by `weight`), accumulated in f64.
-    pub fn softmax_cross_entropy(logits: &[f32], labels: &[u32], b: usize, k: usize, n: usize, weight: f32) -> (f32, Vec<f32>) {
+    pub fn softmax_cross_entropy(
+        logits: &[f32],
+        labels: &[u32],
+        b: usize,
+        k: usize,
+        n: usize,
+        weight: f32,
+    ) -> (f32, Vec<f32>) {
         let mut grad = vec![0f32; b * k * n];
         let mut total = 0f64;
         let scale = weight / (b * n) as f32;
@@ -157,7 +195,9 @@ pub mod cpu {
             for j in 0..n {
                 let at = |c: usize| bi * k * n + c * n + j;
                 let label = (labels[bi * n + j] as usize).min(k - 1);
-                let top = (0..k).map(|c| logits[at(c)]).fold(f32::NEG_INFINITY, f32::max);
+                let top = (0..k)
+                    .map(|c| logits[at(c)])
+                    .fold(f32::NEG_INFINITY, f32::max);
                 let sum: f32 = (0..k).map(|c| (logits[at(c)] - top).exp()).sum();
                 let log_sum = sum.ln();
                 total += (log_sum + top - logits[at(label)]) as f64;
@@ -173,8 +213,16 @@ pub mod cpu {
     pub fn mean_squared_error(prediction: &[f32], target: &[f32], weight: f32) -> (f32, Vec<f32>) {
         let len = prediction.len();
         let scale = weight * 2.0 / len as f32;
-        let loss: f64 = prediction.iter().zip(target).map(|(p, t)| ((p - t) as f64).powi(2)).sum();
-        let grad = prediction.iter().zip(target).map(|(p, t)| scale * (p - t)).collect();
+        let loss: f64 = prediction
+            .iter()
+            .zip(target)
+            .map(|(p, t)| ((p - t) as f64).powi(2))
+            .sum();
+        let grad = prediction
+            .iter()
+            .zip(target)
+            .map(|(p, t)| scale * (p - t))
+            .collect();
         ((loss / len as f64) as f32, grad)
     }
 }

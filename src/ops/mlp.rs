@@ -18,9 +18,10 @@ const OP: &str = "linear";
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MlpVariant {
     /// For software adapters (shaders/mlp.wgsl): each lane owns 4 points and up
-    /// to 32 output channels in registers; weights are loaded once per subgroup
-    /// and shared by `subgroupBroadcast`; no workgroup memory or barriers.
-    /// Needs subgroups whose size is a multiple of 8.
+    /// to 64 output channels; weight rows come from a uniform buffer, one per
+    /// lane, shared by `subgroupBroadcast`; no workgroup memory or barriers.
+    /// Needs subgroups whose size is a multiple of 8 and 64 KiB uniform
+    /// bindings (see [`register_blocked_supported`]).
     RegisterBlocked,
     /// For hardware GPUs (shaders/mlp_tiled.wgsl): 64 x 64 output tiles with
     /// 16-deep reduction tiles in workgroup memory.
@@ -30,12 +31,15 @@ pub enum MlpVariant {
 /// Whether the adapter can run [`MlpVariant::RegisterBlocked`].
 pub fn register_blocked_supported(gpu: &Gpu) -> bool {
     let sg = gpu.info.subgroup_size;
-    gpu.info.subgroups && sg % 8 == 0 && (8..=64).contains(&sg)
+    gpu.info.subgroups
+        && sg.is_multiple_of(8)
+        && (8..=64).contains(&sg)
+        && gpu.limits.max_uniform_buffer_binding_size as usize >= UBO_VEC4 * 16
 }
 
-/// RegisterBlocked on software adapters (where it measured ~2x faster than a
-/// plain vec4 kernel and ~10x faster than tiling), Tiled on hardware and on
-/// software adapters without usable subgroups.
+/// RegisterBlocked on software adapters (on lavapipe ~2x a plain vec4 kernel
+/// and 6-10x the tiled one, benches/mlp.rs), Tiled on hardware and on
+/// software adapters without usable subgroups (e.g. llvmpipe on GL).
 pub fn default_variant(stream: &Stream) -> MlpVariant {
     let gpu = stream.gpu();
     if gpu.info.class == AdapterClass::Software && register_blocked_supported(gpu) {
@@ -65,30 +69,53 @@ struct Dims {
     p: usize,
 }
 
-fn validate(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Dims> {
+/// Checks X `[B, Cin, P]`, W `[Cout, Cin]` and (forward) the bias `[Cout]`.
+fn validate(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Dims> {
     let [batch, cin, p] = x.dims::<3>(OP, DType::F32)?;
     let [cout, wcin] = w.dims::<2>(OP, DType::F32)?;
-    let [nb] = b.dims::<1>(OP, DType::F32)?;
     if batch == 0 || cin == 0 || p == 0 || cout == 0 {
         return Err(shape_error(
             OP,
-            format!("empty layer: X is {:?} [B, Cin, P], W is {:?} [Cout, Cin]", x.shape, w.shape),
+            format!(
+                "empty layer: X is {:?} [B, Cin, P], W is {:?} [Cout, Cin]",
+                x.shape, w.shape
+            ),
         ));
     }
     if wcin != cin {
         return Err(shape_error(
             OP,
-            format!("W is {:?} [Cout, Cin] but X {:?} has Cin = {cin}", w.shape, x.shape),
+            format!(
+                "W is {:?} [Cout, Cin] but X {:?} has Cin = {cin}",
+                w.shape, x.shape
+            ),
         ));
     }
-    if nb != cout {
-        return Err(shape_error(OP, format!("bias has {nb} values but W has Cout = {cout}")));
+    if let Some(b) = b {
+        let [nb] = b.dims::<1>(OP, DType::F32)?;
+        if nb != cout {
+            return Err(shape_error(
+                OP,
+                format!("bias has {nb} values but W has Cout = {cout}"),
+            ));
+        }
     }
-    Ok(Dims { batch, cin, cout, p })
+    Ok(Dims {
+        batch,
+        cin,
+        cout,
+        p,
+    })
 }
 
 /// Records `Y = act(W X + b)` with the adapter's default variant.
-pub fn linear_forward(stream: &mut Stream, x: &Tensor, w: &Tensor, b: &Tensor, relu: bool) -> Result<Tensor> {
+pub fn linear_forward(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    relu: bool,
+) -> Result<Tensor> {
     let variant = default_variant(stream);
     linear_forward_with(stream, x, w, b, relu, variant)
 }
@@ -101,7 +128,7 @@ pub fn linear_forward_with(
     relu: bool,
     variant: MlpVariant,
 ) -> Result<Tensor> {
-    let d = validate(x, w, b)?;
+    let d = validate(x, w, Some(b))?;
     let g = Gemm {
         input: x,
         mask: None,
@@ -115,6 +142,36 @@ pub fn linear_forward_with(
         p: d.p,
     };
     gemm(stream, &g, variant, "mlp.y")
+}
+
+/// [`linear_forward_with`] into an existing `out` (`[B, Cout, P]` f32), for
+/// callers that reuse activation buffers: on lavapipe a fresh 128 MiB output
+/// costs ~90 ms of page faults and zero-fill, a third of a 32->64 SA1 layer.
+#[allow(clippy::too_many_arguments)]
+pub fn linear_forward_into(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    relu: bool,
+    variant: MlpVariant,
+    out: &Tensor,
+) -> Result<()> {
+    let d = validate(x, w, Some(b))?;
+    out.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
+    let g = Gemm {
+        input: x,
+        mask: None,
+        w,
+        transposed: false,
+        bias: Some(b),
+        relu,
+        batch: d.batch,
+        k: d.cin,
+        n: d.cout,
+        p: d.p,
+    };
+    gemm_into(stream, &g, variant, out)
 }
 
 /// Records the gradients of `Y = act(W X + b)`: `y` is the forward output (the
@@ -144,10 +201,7 @@ pub fn linear_backward_with(
     need_dx: bool,
     variant: MlpVariant,
 ) -> Result<LinearGrads> {
-    let [batch, cin, p] = x.dims::<3>(OP, DType::F32)?;
-    let [cout, _] = w.dims::<2>(OP, DType::F32)?;
-    // The bias only fixes Cout for validation; W's first dimension is it.
-    let d = validate_backward(x, w, batch, cin, cout, p)?;
+    let d = validate(x, w, None)?;
     y.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
     dy.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
     let mask = relu.then_some(y);
@@ -167,26 +221,12 @@ pub fn linear_backward_with(
         };
         gemm(stream, &g, variant, "mlp.dx")?
     } else {
-        stream.gpu().zeros("mlp.dx (not needed)", &[1], DType::F32)?
+        stream
+            .gpu()
+            .zeros("mlp.dx (not needed)", &[1], DType::F32)?
     };
     let (dw, db) = weight_grads(stream, x, dy, mask, d, variant)?;
     Ok(LinearGrads { dx, dw, db })
-}
-
-fn validate_backward(x: &Tensor, w: &Tensor, batch: usize, cin: usize, cout: usize, p: usize) -> Result<Dims> {
-    if batch == 0 || cin == 0 || p == 0 || cout == 0 {
-        return Err(shape_error(
-            OP,
-            format!("empty layer: X is {:?} [B, Cin, P], W is {:?} [Cout, Cin]", x.shape, w.shape),
-        ));
-    }
-    if w.shape[1] != cin {
-        return Err(shape_error(
-            OP,
-            format!("W is {:?} [Cout, Cin] but X {:?} has Cin = {cin}", w.shape, x.shape),
-        ));
-    }
-    Ok(Dims { batch, cin, cout, p })
 }
 
 /// One `out[B, N, P] = act(W' in[B, K, P] + bias)` with `W'` = W or W^T and
@@ -215,7 +255,9 @@ struct BlockedParams {
     p4: u32,
     k4: u32,
     flags: u32,
-    _pad: u32,
+    o_base: u32,
+    o_end: u32,
+    _pad: [u32; 3],
 }
 
 #[repr(C)]
@@ -267,22 +309,65 @@ const FLAG_RELU: u32 = 1;
 const FLAG_BIAS: u32 = 2;
 const FLAG_TRANS: u32 = 4;
 
-/// Output channel blocks of 8 per RegisterBlocked invocation (32 channels:
-/// 128 vec4 accumulators per lane; 64 measured no faster).
-const NB_MAX: usize = 4;
-/// RegisterBlocked dW: output and input row blocks of 8 per subgroup.
+/// Output channel blocks of 8 per RegisterBlocked invocation: 64 channels
+/// (256 accumulators per lane, spilled) load X once for layers up to 64
+/// outputs; measured ~5% faster than 32 at 32->64 and 64->128.
+const NB_MAX: usize = 8;
+/// RegisterBlocked dW: output and input row blocks of 8 per subgroup (2 x 4
+/// measured fastest of {1, 2, 4} x {2, 4} at 32->64).
 const NBO_MAX: usize = 2;
 const NBI_MAX: usize = 4;
 /// Tiled kernels: 64 x 64 tiles.
 const TILE: usize = 64;
 
+/// vec4s in one 64 KiB uniform block of W (the kernel's `wu`).
+const UBO_VEC4: usize = 4096;
+
+fn unsupported(gpu: &Gpu) -> Error {
+    Error::Invalid(format!(
+        "{OP}: the RegisterBlocked kernels need subgroups of a multiple of 8 lanes and 64 KiB uniform bindings; adapter '{}' has {}",
+        gpu.info.name,
+        if gpu.info.subgroups { format!("subgroups of {}", gpu.info.subgroup_size) } else { "no subgroups".into() }
+    ))
+}
+
+/// A 64 KiB uniform buffer for one block of W rows (filled by a copy).
+fn uniform_block(gpu: &Gpu) -> Result<Tensor> {
+    let buffer = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("mlp.w_uniform"),
+        size: (UBO_VEC4 * 16) as u64,
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    Ok(Tensor {
+        buffer: std::sync::Arc::new(buffer),
+        shape: vec![UBO_VEC4 * 4],
+        dtype: DType::F32,
+        name: "mlp.w_uniform".into(),
+    })
+}
+
 fn u32_of(v: usize, what: &str) -> Result<u32> {
-    u32::try_from(v).map_err(|_| shape_error(OP, format!("{what} = {v} does not fit the kernels' u32 indices")))
+    u32::try_from(v).map_err(|_| {
+        shape_error(
+            OP,
+            format!("{what} = {v} does not fit the kernels' u32 indices"),
+        )
+    })
 }
 
 fn gemm(stream: &mut Stream, g: &Gemm, variant: MlpVariant, name: &str) -> Result<Tensor> {
+    let out = stream.gpu().zeros(name, &[g.batch, g.n, g.p], DType::F32)?;
+    gemm_into(stream, g, variant, &out)?;
+    Ok(out)
+}
+
+fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -> Result<()> {
     let gpu = stream.gpu();
-    let out = gpu.zeros(name, &[g.batch, g.n, g.p], DType::F32)?;
+    if variant == MlpVariant::RegisterBlocked && 8 * g.k.div_ceil(4) > UBO_VEC4 {
+        // K > 2048: not even 8 rows of W fit one uniform block.
+        return gemm_into(stream, g, MlpVariant::Tiled, out);
+    }
     let flags = if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
     // Unused bindings still need a buffer; the kernels never read them.
     let bias = g.bias.unwrap_or(g.w);
@@ -291,45 +376,58 @@ fn gemm(stream: &mut Stream, g: &Gemm, variant: MlpVariant, name: &str) -> Resul
     match variant {
         MlpVariant::RegisterBlocked => {
             if !register_blocked_supported(gpu) {
-                return Err(Error::Invalid(format!(
-                    "{OP}: the RegisterBlocked kernels need subgroups of a multiple of 8 lanes; adapter '{}' has {}",
-                    gpu.info.name,
-                    if gpu.info.subgroups { format!("size {}", gpu.info.subgroup_size) } else { "none".into() }
-                )));
+                return Err(unsupported(gpu));
             }
             let k4 = g.k.div_ceil(4);
             // The kernel reads W rows as vec4s: pad K to a multiple of 4 (and transpose).
-            let w4 = if g.transposed || g.k % 4 != 0 {
+            let w4 = if g.transposed || !g.k.is_multiple_of(4) {
                 prep_weights(stream, g.w, g.n, g.k, g.transposed)?
             } else {
                 g.w.clone()
             };
-            let nb = g.n.div_ceil(8).clamp(1, NB_MAX);
+            // Rows of W per 64 KiB uniform block, in whole invocation blocks of 8 NB.
+            let nb = g.n.div_ceil(8).min(NB_MAX).min(UBO_VEC4 / (8 * k4));
+            let rows = (UBO_VEC4 / k4) / (8 * nb) * (8 * nb);
             let p4 = g.p.div_ceil(4);
-            let params = BlockedParams {
-                batch: u32_of(g.batch, "B")?,
-                k: u32_of(g.k, "K")?,
-                n: u32_of(g.n, "N")?,
-                p: u32_of(g.p, "P")?,
-                p4: u32_of(p4, "P/4")?,
-                k4: u32_of(k4, "K/4")?,
-                flags,
-                _pad: 0,
+            let entry = if g.p.is_multiple_of(4) {
+                "mlp_v4"
+            } else {
+                "mlp_v1"
             };
-            let entry = if g.p % 4 == 0 { "mlp_v4" } else { "mlp_v1" };
-            let pipeline = gpu.pipeline(&shaders::MLP, entry, &[("NB", nb as f64), ("MASK", mask_const)])?;
-            let groups = [
-                u32_of(p4.div_ceil(64), "P/256")?,
-                u32_of(g.n.div_ceil(8 * nb), "N/8")?,
-                u32_of(g.batch, "B")?,
-            ];
-            stream.dispatch(
-                "mlp",
-                pipeline,
-                bytemuck::bytes_of(&params),
-                &[(1, g.input), (2, &w4), (3, bias), (4, mask), (5, &out)],
-                groups,
+            let pipeline = gpu.pipeline(
+                &shaders::MLP,
+                entry,
+                &[("NB", nb as f64), ("MASK", mask_const)],
             )?;
+            for o_base in (0..g.n).step_by(rows) {
+                let o_end = (o_base + rows).min(g.n);
+                let wu = uniform_block(gpu)?;
+                stream.copy(&w4, o_base * k4 * 4, &wu, 0, (o_end - o_base) * k4 * 4)?;
+                let params = BlockedParams {
+                    batch: u32_of(g.batch, "B")?,
+                    k: u32_of(g.k, "K")?,
+                    n: u32_of(g.n, "N")?,
+                    p: u32_of(g.p, "P")?,
+                    p4: u32_of(p4, "P/4")?,
+                    k4: u32_of(k4, "K/4")?,
+                    flags,
+                    o_base: o_base as u32,
+                    o_end: o_end as u32,
+                    _pad: [0; 3],
+                };
+                let groups = [
+                    u32_of(p4.div_ceil(64), "P/256")?,
+                    u32_of((o_end - o_base).div_ceil(8 * nb), "N/8")?,
+                    u32_of(g.batch, "B")?,
+                ];
+                stream.dispatch(
+                    "mlp",
+                    pipeline.clone(),
+                    bytemuck::bytes_of(&params),
+                    &[(1, g.input), (2, &wu), (3, bias), (4, mask), (5, out)],
+                    groups,
+                )?;
+            }
         }
         MlpVariant::Tiled => {
             let params = TiledParams {
@@ -340,7 +438,8 @@ fn gemm(stream: &mut Stream, g: &Gemm, variant: MlpVariant, name: &str) -> Resul
                 flags: flags | if g.transposed { FLAG_TRANS } else { 0 },
                 _pad: [0; 3],
             };
-            let pipeline = gpu.pipeline(&shaders::MLP_TILED, "mlp_tiled", &[("MASK", mask_const)])?;
+            let pipeline =
+                gpu.pipeline(&shaders::MLP_TILED, "mlp_tiled", &[("MASK", mask_const)])?;
             let groups = [
                 u32_of(g.p.div_ceil(TILE), "P/64")?,
                 u32_of(g.n.div_ceil(TILE), "N/64")?,
@@ -350,17 +449,23 @@ fn gemm(stream: &mut Stream, g: &Gemm, variant: MlpVariant, name: &str) -> Resul
                 "mlp_tiled",
                 pipeline,
                 bytemuck::bytes_of(&params),
-                &[(1, g.input), (2, g.w), (3, bias), (4, mask), (5, &out)],
+                &[(1, g.input), (2, g.w), (3, bias), (4, mask), (5, out)],
                 groups,
             )?;
         }
     }
-    Ok(out)
+    Ok(())
 }
 
 /// `[rows, cols4 * 4]` copy of `w` (`[rows, cols]`, or `[cols, rows]` when
 /// `transposed`) with zero padding columns.
-fn prep_weights(stream: &mut Stream, w: &Tensor, rows: usize, cols: usize, transposed: bool) -> Result<Tensor> {
+fn prep_weights(
+    stream: &mut Stream,
+    w: &Tensor,
+    rows: usize,
+    cols: usize,
+    transposed: bool,
+) -> Result<Tensor> {
     let gpu = stream.gpu();
     let cols4 = cols.div_ceil(4) * 4;
     let out = gpu.zeros("mlp.w_padded", &[rows, cols4], DType::F32)?;
@@ -412,10 +517,7 @@ fn weight_grads(
     match variant {
         MlpVariant::RegisterBlocked => {
             if !register_blocked_supported(gpu) {
-                return Err(Error::Invalid(format!(
-                    "{OP}: the RegisterBlocked kernels need subgroups of a multiple of 8 lanes; adapter '{}' lacks them",
-                    gpu.info.name
-                )));
+                return Err(unsupported(gpu));
             }
             let p4 = d.p.div_ceil(4);
             let total = d.batch * p4;
@@ -432,11 +534,19 @@ fn weight_grads(
             };
             let nbo = d.cout.div_ceil(8).clamp(1, NBO_MAX);
             let nbi = d.cin.div_ceil(8).clamp(1, NBI_MAX);
-            let entry = if d.p % 4 == 0 { "mlp_dw_v4" } else { "mlp_dw_v1" };
+            let entry = if d.p.is_multiple_of(4) {
+                "mlp_dw_v4"
+            } else {
+                "mlp_dw_v1"
+            };
             let pipeline = gpu.pipeline(
                 &shaders::MLP,
                 entry,
-                &[("NBO", nbo as f64), ("NBI", nbi as f64), ("MASK", mask_const)],
+                &[
+                    ("NBO", nbo as f64),
+                    ("NBI", nbi as f64),
+                    ("MASK", mask_const),
+                ],
             )?;
             let groups = [
                 splits as u32,
@@ -464,7 +574,8 @@ fn weight_grads(
                 c: 0,
                 _pad: 0,
             };
-            let pipeline = gpu.pipeline(&shaders::MLP_TILED, "mlp_dw_tiled", &[("MASK", mask_const)])?;
+            let pipeline =
+                gpu.pipeline(&shaders::MLP_TILED, "mlp_dw_tiled", &[("MASK", mask_const)])?;
             let groups = [
                 u32_of((d.cin + 1).div_ceil(TILE), "Cin/64")?,
                 u32_of(d.cout.div_ceil(TILE), "Cout/64")?,
@@ -573,7 +684,11 @@ pub mod cpu {
                 db[o] += dzr.iter().map(|&v| v as f64).sum::<f64>();
                 for i in 0..cin {
                     let xr = &x[(bi * cin + i) * p..][..p];
-                    dw[o * cin + i] += dzr.iter().zip(xr).map(|(&a, &b)| a as f64 * b as f64).sum::<f64>();
+                    dw[o * cin + i] += dzr
+                        .iter()
+                        .zip(xr)
+                        .map(|(&a, &b)| a as f64 * b as f64)
+                        .sum::<f64>();
                     let wv = w[o * cin + i];
                     let dxr = &mut dx[(bi * cin + i) * p..][..p];
                     for (acc, &g) in dxr.iter_mut().zip(dzr) {

@@ -23,6 +23,9 @@ use crate::error::{shape_error, Result};
 pub fn check_finite(op: &'static str, what: &str, data: &[f32]) -> Result<()> {
     match data.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
-        Some(i) => Err(shape_error(op, format!("{what} has a non-finite value at element {i}"))),
+        Some(i) => Err(shape_error(
+            op,
+            format!("{what} has a non-finite value at element {i}"),
+        )),
     }
 }

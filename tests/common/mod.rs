@@ -53,6 +53,7 @@ pub fn assert_close(what: &str, gpu: &[f32], cpu: &[f32], rel: f32, floor: f32) 
 /// `analytic` (the backward kernel's gradient). Perturbs at most `max_checks`
 /// coordinates (spread over the vector), in f64 around f32 inputs.
 /// Passes when |numeric - analytic| <= atol + rtol * |numeric| everywhere.
+#[allow(clippy::too_many_arguments)] // tolerances are spelled out at each call on purpose
 pub fn finite_difference_check(
     what: &str,
     x: &[f32],
@@ -86,5 +87,8 @@ pub fn finite_difference_check(
         }
     }
     assert!(checked > 0, "{what}: nothing checked");
-    assert!(nonzero > 0, "{what}: every checked gradient is zero, the check proves nothing");
+    assert!(
+        nonzero > 0,
+        "{what}: every checked gradient is zero, the check proves nothing"
+    );
 }
