@@ -7,7 +7,7 @@ mod common;
 
 use common::{assert_close, finite_difference_check, gpu, Rng};
 use mechknow::gpu::{DType, Stream, Tensor};
-use mechknow::ops::{ball_query, fps, group, interpolate, loss, mlp, pool, tensor};
+use mechknow::ops::{ball_query, fps, group, interpolate, inverse_index, loss, mlp, pool, tensor};
 
 const B: usize = 2;
 const N: usize = 96;
@@ -49,25 +49,33 @@ fn split(p: &[f32]) -> (&[f32], &[f32], &[f32], &[f32]) {
 
 /// The chain's loss from the CPU twins (weights vary, geometry is fixed).
 fn cpu_loss(sc: &Scene, p: &[f32]) -> f64 {
+    cpu_loss_with_flag(sc, p, &sc.flag)
+}
+
+/// The same with the activated-flag input replaced (to differentiate by it).
+fn cpu_loss_with_flag(sc: &Scene, p: &[f32], flag: &[f32]) -> f64 {
     let (w1, b1, w2, b2) = split(p);
     let centers_idx = fps::cpu::farthest_point_sampling(&sc.xyz, B, N, S);
     let centers = group::cpu::gather_points(&sc.xyz, &centers_idx, B, N, S);
     let nb = ball_query::cpu::ball_query(&sc.xyz, &centers, B, N, S, RADIUS, K);
-    let grouped = group::cpu::group_points(&sc.xyz, &centers, &sc.flag, &nb, B, N, S, K, 1);
+    let grouped = group::cpu::group_points(&sc.xyz, &centers, flag, &nb, B, N, S, K, 1);
     let h = mlp::cpu::linear_forward(&grouped, w1, b1, B, 4, H, S * K, true);
     let (pooled, _) = pool::cpu::max_pool(&h, K);
     let (nn_idx, nn_w) = interpolate::cpu::three_nn(&sc.xyz, &centers, B, N, S);
     let interp = interpolate::cpu::interpolate(&pooled, &nn_idx, &nn_w, B, H, S);
     let mut cat = vec![0f32; B * (H + 1) * N];
     tensor::cpu::copy_channels(&interp, H, 0, &mut cat, H + 1, 0, H, B, N);
-    tensor::cpu::copy_channels(&sc.flag, 1, 0, &mut cat, H + 1, H, 1, B, N);
+    tensor::cpu::copy_channels(flag, 1, 0, &mut cat, H + 1, H, 1, B, N);
     let logits = mlp::cpu::linear_forward(&cat, w2, b2, B, H + 1, CLASSES, N, false);
     loss::cpu::softmax_cross_entropy(&logits, &sc.labels, B, CLASSES, N, 1.0).0 as f64
 }
 
 struct GpuRun {
     loss: f32,
+    /// d loss / d (w1, b1, w2, b2).
     grads: Vec<f32>,
+    /// d loss / d flag: through grouping (SA) and the skip concat (FP).
+    flag_grad: Vec<f32>,
 }
 
 fn gpu_forward_backward(sc: &Scene, p: &[f32]) -> GpuRun {
@@ -99,7 +107,12 @@ fn gpu_forward_backward(sc: &Scene, p: &[f32]) -> GpuRun {
     let d_pooled =
         interpolate::interpolate_backward(&mut s, &g2.dx, 0, H, &nn_idx, &nn_w, S).unwrap();
     let d_h = pool::max_pool_backward(&mut s, &d_pooled, &argmax, K).unwrap();
-    let g1 = mlp::linear_backward(&mut s, &grouped, &w1, &h, &d_h, true, false).unwrap();
+    let g1 = mlp::linear_backward(&mut s, &grouped, &w1, &h, &d_h, true, true).unwrap();
+    // The flag feeds the grouped features (channel 3) and the skip channel H of the concat.
+    let inv = inverse_index::build(&mut s, &nb, N).unwrap();
+    let d_flag_sa = group::group_points_backward(&mut s, &g1.dx, &inv, 1).unwrap();
+    let d_flag_fp = g.zeros("d_flag_fp", &[B, 1, N], DType::F32).unwrap();
+    tensor::copy_channels(&mut s, &g2.dx, H, &d_flag_fp, 0, 1).unwrap();
     s.submit().unwrap();
 
     let read = |t: &Tensor| g.read_f32(t).unwrap();
@@ -107,9 +120,15 @@ fn gpu_forward_backward(sc: &Scene, p: &[f32]) -> GpuRun {
     grads.extend(read(&g1.db));
     grads.extend(read(&g2.dw));
     grads.extend(read(&g2.db));
+    let flag_grad = read(&d_flag_sa)
+        .iter()
+        .zip(read(&d_flag_fp))
+        .map(|(a, b)| a + b)
+        .collect();
     GpuRun {
         loss: read(&ce.loss)[0],
         grads,
+        flag_grad,
     }
 }
 
@@ -136,15 +155,30 @@ fn composed_chain_gradient_matches_finite_differences() {
         1e-6,
     );
     assert_eq!(run.grads.len(), PARAMS);
+    // Tolerances: the CPU chain is f32 with ReLU/max kinks; central
+    // differences at eps 1e-3 carry ~1e-5 absolute noise, a wrong gradient is
+    // off by O(|g|) (a 5 % error in any term fails this check).
     finite_difference_check(
         "chain dW",
         &p,
         &run.grads,
         |q| cpu_loss(&sc, q),
         1e-3,
-        2e-4,
-        3e-2,
+        5e-5,
+        1e-2,
         PARAMS,
+    );
+    finite_difference_check(
+        "chain d flag (grouping backward + concat slice)",
+        &sc.flag,
+        &run.flag_grad,
+        |f| cpu_loss_with_flag(&sc, &p, f),
+        // Flag gradients are ~1e-4..1e-2: a step of 3e-3 keeps the f32 rounding
+        // of the loss (~2e-5) below atol while rarely crossing a ReLU/max kink.
+        3e-3,
+        3e-5,
+        1e-2,
+        B * N,
     );
 }
 
@@ -157,4 +191,5 @@ fn composed_chain_is_bit_deterministic() {
     assert_eq!(a.loss.to_bits(), b.loss.to_bits());
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&a.grads), bits(&b.grads));
+    assert_eq!(bits(&a.flag_grad), bits(&b.flag_grad));
 }

@@ -98,3 +98,62 @@ fn grid_spills_into_y_past_the_dimension_limit() {
     assert_eq!((x, z), (65535, 1));
     assert!(x as u64 * y as u64 >= 70_000);
 }
+
+#[test]
+fn outputs_are_recycled_only_when_no_tensor_holds_them() {
+    let g = gpu();
+    let a = g.output("a", &[1234, 3], DType::F32).unwrap();
+    let held = a.clone();
+    drop(a);
+    let b = g.output("b", &[1234, 3], DType::F32).unwrap();
+    assert!(
+        !std::sync::Arc::ptr_eq(&held.buffer, &b.buffer),
+        "a held buffer is never handed out again"
+    );
+    let ptr = std::sync::Arc::as_ptr(&b.buffer);
+    drop(b);
+    let c = g.output("c", &[3, 1234], DType::F32).unwrap();
+    assert_eq!(
+        std::sync::Arc::as_ptr(&c.buffer),
+        ptr,
+        "an idle buffer of the same size is reused"
+    );
+    assert_eq!(c.shape, vec![3, 1234]);
+}
+
+#[test]
+fn recycled_garbage_never_leaks_into_mlp_outputs() {
+    use mechknow::ops::mlp;
+    let g = gpu();
+    let (b, cin, cout, p) = (2, 5, 7, 37);
+    let mut rng = common::Rng::new(5);
+    let (x, w, bias) = (
+        rng.vec(b * cin * p, -1.0, 1.0),
+        rng.vec(cout * cin, -1.0, 1.0),
+        rng.vec(cout, -1.0, 1.0),
+    );
+    // Leave an idle pooled buffer of exactly the output's size, full of NaN.
+    let poison = g.output("poison", &[b, cout, p], DType::F32).unwrap();
+    g.write_f32(&poison, &vec![f32::NAN; b * cout * p]).unwrap();
+    let poisoned = std::sync::Arc::as_ptr(&poison.buffer);
+    drop(poison);
+    let xt = g.upload_f32("x", &x, &[b, cin, p]).unwrap();
+    let wt = g.upload_f32("w", &w, &[cout, cin]).unwrap();
+    let bt = g.upload_f32("b", &bias, &[cout]).unwrap();
+    let mut s = Stream::new(g);
+    let y = mlp::linear_forward(&mut s, &xt, &wt, &bt, false).unwrap();
+    s.submit().unwrap();
+    assert_eq!(
+        std::sync::Arc::as_ptr(&y.buffer),
+        poisoned,
+        "the test must exercise a recycled buffer"
+    );
+    let want = mlp::cpu::linear_forward(&x, &w, &bias, b, cin, cout, p, false);
+    common::assert_close(
+        "recycled mlp output",
+        &g.read_f32(&y).unwrap(),
+        &want,
+        1e-5,
+        1e-1,
+    );
+}

@@ -69,12 +69,19 @@ fn fps_rejects_bad_shapes() {
 }
 
 #[test]
-fn adapter_class_is_reported() {
-    let info = &gpu().info;
-    assert!(!info.name.is_empty());
+fn adapter_class_picks_the_measured_fps_variant() {
+    let g = gpu();
+    let info = &g.info;
+    assert!(!info.name.is_empty() && !info.backend.is_empty());
     if info.device_type == "Cpu" {
         assert_eq!(info.class, AdapterClass::Software);
     }
+    let want = if info.class == AdapterClass::Software && info.subgroups {
+        FpsVariant::Subgroup
+    } else {
+        FpsVariant::Workgroup
+    };
+    assert_eq!(fps::default_variant(&Stream::new(g)), want);
 }
 
 #[test]

@@ -1,8 +1,7 @@
 #!/usr/bin/env bash
 # The main job on a small default, end to end on this machine's adapter.
 # Until the dataset and training issues land, the main job is the kernel
-# benchmark at the paper network's shapes plus a GPU FPS downsampling of a
-# generated cloud. Extra arguments go to `mechknow bench`.
+# benchmark at the paper network's shapes. Extra arguments go to `mechknow bench`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 fallback=$(tools/setup.sh)

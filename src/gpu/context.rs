@@ -100,6 +100,8 @@ pub struct Gpu {
     /// one and turn it into an `Error` at the next synchronisation point.
     device_error: Arc<Mutex<Option<String>>>,
     bounds_checks: bool,
+    /// Buffers handed out by `Gpu::output`, recycled once no tensor holds them.
+    pub(super) output_pool: Mutex<Vec<Arc<wgpu::Buffer>>>,
 }
 
 /// The limits every kernel of this crate stays within; checked once at startup.
@@ -275,6 +277,7 @@ impl Gpu {
             features,
             modules: Mutex::new(HashMap::new()),
             pipelines: Mutex::new(HashMap::new()),
+            output_pool: Mutex::new(Vec::new()),
             device_error,
             bounds_checks: std::env::var("MECHKNOW_SHADER_CHECKS").is_ok_and(|v| v == "1"),
         })

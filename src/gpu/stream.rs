@@ -29,6 +29,10 @@ enum Command {
         pipeline: Arc<wgpu::ComputePipeline>,
         bind_group: wgpu::BindGroup,
         groups: [u32; 3],
+        /// Keeps the bound buffers out of `Gpu::output`'s recycling until the
+        /// stream is submitted, so a later-recorded stream submitted earlier
+        /// cannot overwrite them.
+        _held: Vec<Arc<wgpu::Buffer>>,
     },
     Clear {
         buffer: Arc<wgpu::Buffer>,
@@ -154,6 +158,7 @@ impl<'g> Stream<'g> {
             pipeline,
             bind_group,
             groups,
+            _held: buffers.iter().map(|(_, t)| t.buffer.clone()).collect(),
         });
         Ok(())
     }
@@ -174,7 +179,9 @@ impl<'g> Stream<'g> {
         dst_offset: usize,
         count: usize,
     ) -> Result<()> {
-        if src_offset + count > src.len() || dst_offset + count > dst.len() {
+        let fits =
+            |offset: usize, len: usize| offset.checked_add(count).is_some_and(|end| end <= len);
+        if !fits(src_offset, src.len()) || !fits(dst_offset, dst.len()) {
             return Err(crate::error::shape_error(
                 "copy",
                 format!(
@@ -247,6 +254,7 @@ impl<'g> Stream<'g> {
                         pipeline,
                         bind_group,
                         groups,
+                        ..
                     }) = self.commands.get(i)
                     {
                         pass.set_pipeline(pipeline);

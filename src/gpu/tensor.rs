@@ -70,15 +70,29 @@ impl Tensor {
     }
 }
 
+/// Idle recycled output memory kept for reuse before the pool is trimmed.
+const OUTPUT_POOL_IDLE_BYTES: u64 = 1 << 30;
+
 const STORAGE_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
     .union(wgpu::BufferUsages::COPY_SRC)
     .union(wgpu::BufferUsages::COPY_DST);
 
+/// Element count of `shape`, or an error if it overflows.
+fn element_count(name: &str, shape: &[usize]) -> Result<usize> {
+    shape
+        .iter()
+        .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+        .filter(|n| n.checked_mul(4).is_some())
+        .ok_or_else(|| {
+            crate::error::shape_error("tensor", format!("'{name}': shape {shape:?} is too large"))
+        })
+}
+
 impl Gpu {
     fn check_size(&self, name: &str, bytes: u64) -> Result<()> {
-        let limit = self
-            .limits
-            .max_storage_buffer_binding_size
+        // Kernels index with u32 arithmetic: never allow a binding past 4 GiB.
+        let limit = (u32::MAX as u64)
+            .min(self.limits.max_storage_buffer_binding_size)
             .min(self.limits.max_buffer_size);
         if bytes > limit {
             return Err(Error::BufferTooLarge {
@@ -142,7 +156,7 @@ impl Gpu {
 
     /// A zero-filled tensor (wgpu zero-initialises new buffers).
     pub fn zeros(&self, name: &str, shape: &[usize], dtype: DType) -> Result<Tensor> {
-        let len: usize = shape.iter().product();
+        let len = element_count(name, shape)?;
         let bytes = (len.max(1) * dtype.size()) as u64;
         self.check_size(name, bytes)?;
         let buffer = self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -157,6 +171,50 @@ impl Gpu {
             dtype,
             name: name.to_string(),
         })
+    }
+
+    /// An output tensor whose contents are unspecified (recycled): for kernels
+    /// that overwrite every element. Fresh buffers cost lavapipe page faults
+    /// plus wgpu's zero fill (~90 ms for 128 MiB), so outputs of the same size
+    /// are reused once no `Tensor` refers to them. Reuse is safe without any
+    /// fence: the queue runs commands in recording order, so every command that
+    /// used the old tensor runs before any command that writes the new one.
+    pub fn output(&self, name: &str, shape: &[usize], dtype: DType) -> Result<Tensor> {
+        let len = element_count(name, shape)?;
+        let bytes = (len.max(1) * dtype.size()) as u64;
+        self.check_size(name, bytes)?;
+        let mut pool = self.output_pool.lock().unwrap_or_else(|p| p.into_inner());
+        let idle = |b: &Arc<wgpu::Buffer>| Arc::strong_count(b) == 1;
+        let buffer = match pool.iter().find(|b| b.size() == bytes && idle(b)) {
+            Some(b) => b.clone(),
+            None => {
+                // Keep at most OUTPUT_POOL_IDLE_BYTES of idle buffers around.
+                let idle_bytes: u64 = pool.iter().filter(|b| idle(b)).map(|b| b.size()).sum();
+                if idle_bytes + bytes > OUTPUT_POOL_IDLE_BYTES {
+                    pool.retain(|b| !idle(b));
+                }
+                let buffer = Arc::new(self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some(name),
+                    size: bytes,
+                    usage: STORAGE_USAGE,
+                    mapped_at_creation: false,
+                }));
+                pool.push(buffer.clone());
+                buffer
+            }
+        };
+        Ok(Tensor {
+            buffer,
+            shape: shape.to_vec(),
+            dtype,
+            name: name.to_string(),
+        })
+    }
+
+    /// Bytes held by the output pool (in use and idle).
+    pub fn output_pool_bytes(&self) -> u64 {
+        let pool = self.output_pool.lock().unwrap_or_else(|p| p.into_inner());
+        pool.iter().map(|b| b.size()).sum()
     }
 
     /// Overwrites a tensor's contents from the host.

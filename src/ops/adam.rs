@@ -82,8 +82,22 @@ pub fn adam_step(
             format!("parameter '{}' is not f32", param.name),
         ));
     }
-    if step == 0 {
-        return Err(shape_error(OP, "step counts from 1"));
+    if step == 0 || step > i32::MAX as u32 {
+        return Err(shape_error(
+            OP,
+            format!("step {step} must be in 1..=2^31-1 (it counts from 1)"),
+        ));
+    }
+    let beta_ok = |b: f32| (0.0..1.0).contains(&b);
+    let valid = beta_ok(config.beta1)
+        && beta_ok(config.beta2)
+        && config.eps > 0.0
+        && config.eps.is_finite();
+    if !valid {
+        return Err(shape_error(
+            OP,
+            format!("betas must be in [0, 1) and eps > 0, got {config:?}"),
+        ));
     }
     if !(lr.is_finite() && lr >= 0.0) {
         return Err(shape_error(

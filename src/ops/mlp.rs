@@ -357,7 +357,10 @@ fn u32_of(v: usize, what: &str) -> Result<u32> {
 }
 
 fn gemm(stream: &mut Stream, g: &Gemm, variant: MlpVariant, name: &str) -> Result<Tensor> {
-    let out = stream.gpu().zeros(name, &[g.batch, g.n, g.p], DType::F32)?;
+    // Every element is written by the kernel, so a recycled buffer will do.
+    let out = stream
+        .gpu()
+        .output(name, &[g.batch, g.n, g.p], DType::F32)?;
     gemm_into(stream, g, variant, &out)?;
     Ok(out)
 }

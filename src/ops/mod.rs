@@ -16,16 +16,3 @@ pub mod loss;
 pub mod mlp;
 pub mod pool;
 pub mod tensor;
-
-use crate::error::{shape_error, Result};
-
-/// Rejects NaN/inf in host data before it reaches a kernel.
-pub fn check_finite(op: &'static str, what: &str, data: &[f32]) -> Result<()> {
-    match data.iter().position(|v| !v.is_finite()) {
-        None => Ok(()),
-        Some(i) => Err(shape_error(
-            op,
-            format!("{what} has a non-finite value at element {i}"),
-        )),
-    }
-}
