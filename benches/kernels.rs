@@ -4,7 +4,7 @@
 //! covers the shared MLP in detail.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use mechknow::commands::sample_scene::synthetic_scene;
+use mechknow::commands::synthetic::synthetic_scene;
 use mechknow::gpu::{DType, Gpu, Stream, Tensor};
 use mechknow::ops::fps::{self, FpsVariant};
 use mechknow::ops::{ball_query, group, interpolate, pool};

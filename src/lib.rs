@@ -6,6 +6,7 @@
 pub mod commands;
 pub mod error;
 pub mod gpu;
+pub mod infer;
 pub mod io;
 pub mod ops;
 

@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-pub use super::sample_scene::synthetic_scene;
+pub use super::synthetic::synthetic_scene;
 use crate::error::Result;
 use crate::gpu::{DType, Gpu, GpuInfo, Stream};
 use crate::ops::{ball_query, fps, group, interpolate, inverse_index, mlp, pool};

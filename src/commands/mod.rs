@@ -2,4 +2,4 @@
 
 pub mod bench;
 pub mod sample;
-pub mod sample_scene;
+pub mod synthetic;

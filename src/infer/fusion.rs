@@ -1,0 +1,288 @@
+//! Fusion of the two network heads (paper Sec. III-C): a logic module, not trained.
+//!
+//! # Function decision
+//! Every finite point is counted under its predicted class ([`ClassCounts`], reported as
+//! the confidence). With two objects in the cloud, the function class (not
+//! [`Function::NoFunction`]) with the most points wins (ties go to the lower class id);
+//! if it has fewer than [`FusionConfig::min_function_points`] points (default 100) the
+//! decision is [`Function::NoFunction`]. With a single object (one of the two roles has no
+//! points) the decision is always [`Function::Grasp`], as in the paper ("the output
+//! function is always grasp"), independent of the labels.
+//!
+//! # Which object moves, and where each state is anchored
+//! Positions are `offset_i + centroid(anchor_i)`; the orientation is the offset's
+//! quaternion, normalised. A "function part" is the set of points of that object whose
+//! predicted label is the winning class.
+//!
+//! | function | moving object | S1 anchor                          | S2, S3 anchor                       |
+//! |----------|---------------|------------------------------------|-------------------------------------|
+//! | pour     | activated     | activated object's pour part       | associated object's pour part       |
+//! | pound    | activated     | activated object's pound part (hammer head) | associated object's pound part (e.g. the apple) |
+//! | support  | associated    | associated object's support part   | activated object's (plate's) support part |
+//! | grasp    | the single object (or the activated one in a pair) | all points of that object, S1 only | - |
+//! | none     | -             | -                                  | -                                   |
+//!
+//! For grasp only one state is produced (the paper's grasp output repeats the same state).
+//! An empty anchor set is an [`InferError::EmptyFunctionPart`], never a panic.
+//!
+//! # Invalid points
+//! Points with a non-finite coordinate or activated flag are ignored (they are counted in
+//! [`FusionOutcome::ignored_points`]); if no point is left the output is rejected.
+
+use glam::{DVec3, Vec3};
+use serde::{Deserialize, Serialize};
+
+use super::{Function, InferError, InferResult, NetworkOutput, Pose, NUM_CLASSES};
+
+/// Which of the two input objects a state or a motion refers to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectRole {
+    /// Points with `activated >= 0.5` (e.g. the bottle pouring, the hammer, the plate).
+    Activated,
+    /// Points with `activated < 0.5` (e.g. the cup poured into, the apple, the cup placed).
+    Associated,
+}
+
+/// Fusion parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FusionConfig {
+    /// Fewer points than this in the winning function class means "no function"
+    /// (the paper's 100 for 2400-point clouds).
+    pub min_function_points: usize,
+}
+
+impl Default for FusionConfig {
+    fn default() -> Self {
+        FusionConfig {
+            min_function_points: 100,
+        }
+    }
+}
+
+/// Number of (finite) points predicted for each class: the fusion's confidence.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ClassCounts {
+    pub no_function: usize,
+    pub grasp: usize,
+    pub pour: usize,
+    pub pound: usize,
+    pub support: usize,
+}
+
+impl ClassCounts {
+    /// Count for one class.
+    pub fn get(&self, f: Function) -> usize {
+        match f {
+            Function::NoFunction => self.no_function,
+            Function::Grasp => self.grasp,
+            Function::Pour => self.pour,
+            Function::Pound => self.pound,
+            Function::Support => self.support,
+        }
+    }
+
+    fn from_array(c: [usize; NUM_CLASSES]) -> Self {
+        ClassCounts {
+            no_function: c[0],
+            grasp: c[1],
+            pour: c[2],
+            pound: c[3],
+            support: c[4],
+        }
+    }
+
+    /// Points in any function class (everything but "no function").
+    pub fn function_points(&self) -> usize {
+        self.grasp + self.pour + self.pound + self.support
+    }
+}
+
+/// What the fusion decided for one network output.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FusionOutcome {
+    pub function: Function,
+    /// Per-class point counts over all finite points (both objects).
+    pub counts: ClassCounts,
+    /// The object the robot manipulates; `None` for no function.
+    pub moving_object: Option<ObjectRole>,
+    /// Object states S1, S2, ... in the camera frame (one for grasp, none for no function).
+    /// Each is the pose of the moving object's function part.
+    pub states: Vec<Pose>,
+    /// Points skipped because a coordinate or the activated flag was not finite.
+    pub ignored_points: usize,
+}
+
+/// A validated point: camera-frame position, role and class.
+struct LabelledPoint {
+    position: Vec3,
+    role: ObjectRole,
+    function: Function,
+}
+
+fn validate(output: &NetworkOutput) -> InferResult<(Vec<LabelledPoint>, usize)> {
+    if output.points.is_empty() {
+        return Err(InferError::EmptyCloud);
+    }
+    if output.points.len() != output.labels.len() {
+        return Err(InferError::LabelCountMismatch {
+            points: output.points.len(),
+            labels: output.labels.len(),
+        });
+    }
+    let mut points = Vec::with_capacity(output.points.len());
+    let mut ignored = 0;
+    for (index, (p, &id)) in output.points.iter().zip(&output.labels).enumerate() {
+        let function =
+            Function::from_class_id(id).ok_or(InferError::InvalidClassId { index, id })?;
+        if !p.iter().all(|v| v.is_finite()) {
+            ignored += 1;
+            continue;
+        }
+        let role = if p[3] >= 0.5 {
+            ObjectRole::Activated
+        } else {
+            ObjectRole::Associated
+        };
+        points.push(LabelledPoint {
+            position: Vec3::new(p[0], p[1], p[2]),
+            role,
+            function,
+        });
+    }
+    if points.is_empty() {
+        return Err(InferError::NoFinitePoints {
+            count: output.points.len(),
+        });
+    }
+    Ok((points, ignored))
+}
+
+/// Centroid (f64 accumulation) of the points of `role` whose class is `class`
+/// (`None`: any class). `None` if the set is empty.
+fn centroid(points: &[LabelledPoint], role: ObjectRole, class: Option<Function>) -> Option<Vec3> {
+    let mut sum = DVec3::ZERO;
+    let mut n = 0usize;
+    for p in points {
+        if p.role == role && class.is_none_or(|c| c == p.function) {
+            sum += p.position.as_dvec3();
+            n += 1;
+        }
+    }
+    (n > 0).then(|| (sum / n as f64).as_vec3())
+}
+
+/// `offsets[index]` re-anchored at the centroid of `role`'s points of `class`.
+fn recover_state(
+    output: &NetworkOutput,
+    points: &[LabelledPoint],
+    index: usize,
+    function: Function,
+    role: ObjectRole,
+    class: Option<Function>,
+) -> InferResult<Pose> {
+    let c = centroid(points, role, class).ok_or(InferError::EmptyFunctionPart {
+        function,
+        object: role,
+        state: index + 1,
+    })?;
+    let offset = Pose::from_array7(
+        &output.offsets[index],
+        &format!("offset pose {}", index + 1),
+    )?;
+    Pose::new(
+        offset.position + c,
+        offset.orientation,
+        &format!("state {}", index + 1),
+    )
+}
+
+/// Fuses one network output (see the module docs for the rules).
+pub fn fuse(output: &NetworkOutput, config: &FusionConfig) -> InferResult<FusionOutcome> {
+    let (points, ignored_points) = validate(output)?;
+    let mut raw = [0usize; NUM_CLASSES];
+    let mut n_activated = 0usize;
+    for p in &points {
+        raw[p.function as usize] += 1;
+        if p.role == ObjectRole::Activated {
+            n_activated += 1;
+        }
+    }
+    let counts = ClassCounts::from_array(raw);
+    let single_object = match (n_activated, points.len() - n_activated) {
+        (_, 0) => Some(ObjectRole::Activated),
+        (0, _) => Some(ObjectRole::Associated),
+        _ => None,
+    };
+
+    let function = match single_object {
+        Some(_) => Function::Grasp,
+        None => {
+            // Highest count among function classes; `max_by_key` keeps the last maximum,
+            // so iterate in reverse to let the lower class id win ties.
+            let best = Function::ALL[1..]
+                .iter()
+                .rev()
+                .copied()
+                .max_by_key(|&f| counts.get(f))
+                .unwrap_or(Function::NoFunction);
+            if counts.get(best) < config.min_function_points {
+                Function::NoFunction
+            } else {
+                best
+            }
+        }
+    };
+
+    let (moving, other) = match function {
+        Function::NoFunction => {
+            return Ok(FusionOutcome {
+                function,
+                counts,
+                moving_object: None,
+                states: Vec::new(),
+                ignored_points,
+            })
+        }
+        Function::Grasp => {
+            let role = single_object.unwrap_or(ObjectRole::Activated);
+            let state = recover_state(output, &points, 0, function, role, None)?;
+            return Ok(FusionOutcome {
+                function,
+                counts,
+                moving_object: Some(role),
+                states: vec![state],
+                ignored_points,
+            });
+        }
+        Function::Pour | Function::Pound => (ObjectRole::Activated, ObjectRole::Associated),
+        Function::Support => (ObjectRole::Associated, ObjectRole::Activated),
+    };
+    let states = (0..output.offsets.len())
+        .map(|i| {
+            let anchor = if i == 0 { moving } else { other };
+            recover_state(output, &points, i, function, anchor, Some(function))
+        })
+        .collect::<InferResult<Vec<_>>>()?;
+    Ok(FusionOutcome {
+        function,
+        counts,
+        moving_object: Some(moving),
+        states,
+        ignored_points,
+    })
+}
+
+/// Grasp pose from the second network pass, run on the moving object alone:
+/// first offset + centroid of all finite points, in the camera frame. This is the pose of
+/// `hand_palm_link` to grasp the object with.
+pub fn grasp_pose(single_object_output: &NetworkOutput) -> InferResult<Pose> {
+    let (points, _) = validate(single_object_output)?;
+    let mut sum = DVec3::ZERO;
+    for p in &points {
+        sum += p.position.as_dvec3();
+    }
+    let c = (sum / points.len() as f64).as_vec3();
+    let offset = Pose::from_array7(&single_object_output.offsets[0], "grasp offset pose")?;
+    Pose::new(offset.position + c, offset.orientation, "grasp pose")
+}
