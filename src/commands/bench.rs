@@ -385,9 +385,17 @@ pub fn to_markdown(report: &BenchReport) -> String {
                 .unwrap_or_else(|| "-".into())
         );
     }
+    let rate = |g: f64| {
+        if g > 0.0 {
+            format!("{g:.2} GFLOP/s")
+        } else {
+            "not measured".into()
+        }
+    };
     out += &format!(
-        "\nshared-MLP, whole paper network (default variant): forward {:.2} GFLOP/s, backward {:.2} GFLOP/s\n",
-        report.mlp_forward_gflops, report.mlp_backward_gflops
+        "\nshared-MLP, whole paper network (default variant): forward {}, backward {}\n",
+        rate(report.mlp_forward_gflops),
+        rate(report.mlp_backward_gflops)
     );
     out
 }
