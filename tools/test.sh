@@ -12,8 +12,9 @@ export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 cargo fmt --all -- --check
 cargo clippy --all-targets --locked -- -D warnings
 cargo test --locked
-# Shaders ship without runtime bounds checks; prove the kernels never needed them.
-MECHKNOW_SHADER_CHECKS=1 cargo test --locked --test 'ops_*' --test chain_gradient
+# Shaders ship without runtime bounds checks, and outputs are recycled buffers:
+# prove the kernels never needed checks and write every output element.
+MECHKNOW_SHADER_CHECKS=1 MECHKNOW_POISON_OUTPUTS=1 cargo test --locked --test 'ops_*' --test chain_gradient
 gl_adapters=$(./target/debug/mechknow adapters --backend gl 2>/dev/null || true)
 if [ -z "$fallback" ] && [[ "$gl_adapters" == *"(Gl,"* ]]; then
   WGPU_BACKEND=gl cargo test --locked --test 'ops_*' --test chain_gradient

@@ -102,6 +102,8 @@ pub struct Gpu {
     bounds_checks: bool,
     /// Buffers handed out by `Gpu::output`, recycled once no tensor holds them.
     pub(super) output_pool: Mutex<Vec<Arc<wgpu::Buffer>>>,
+    /// `MECHKNOW_POISON_OUTPUTS=1`: fill every `Gpu::output` with NaN bits (tests).
+    pub(super) poison_outputs: bool,
 }
 
 /// The limits every kernel of this crate stays within; checked once at startup.
@@ -278,6 +280,7 @@ impl Gpu {
             modules: Mutex::new(HashMap::new()),
             pipelines: Mutex::new(HashMap::new()),
             output_pool: Mutex::new(Vec::new()),
+            poison_outputs: std::env::var("MECHKNOW_POISON_OUTPUTS").is_ok_and(|v| v == "1"),
             device_error,
             bounds_checks: std::env::var("MECHKNOW_SHADER_CHECKS").is_ok_and(|v| v == "1"),
         })

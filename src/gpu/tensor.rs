@@ -203,6 +203,12 @@ impl Gpu {
                 buffer
             }
         };
+        drop(pool);
+        if self.poison_outputs {
+            // Test mode: all-ones bits (NaN / u32::MAX) expose kernels that skip elements.
+            self.queue
+                .write_buffer(&buffer, 0, &vec![0xFF; bytes as usize]);
+        }
         Ok(Tensor {
             buffer,
             shape: shape.to_vec(),

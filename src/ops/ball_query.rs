@@ -122,7 +122,7 @@ pub fn ball_query_with(
     const OP: &str = "ball_query";
     let (b, n, s) = validate(OP, xyz, centers, radius, nsample)?;
     let gpu = stream.gpu();
-    let out = gpu.zeros("ball_query.idx", &[b, s, nsample], DType::U32)?;
+    let out = gpu.output("ball_query.idx", &[b, s, nsample], DType::U32)?;
     let n4 = n.next_multiple_of(4);
     let params = Params {
         batch: b as u32,

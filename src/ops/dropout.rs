@@ -51,7 +51,7 @@ fn apply(
         ));
     }
     let gpu = stream.gpu();
-    let y = gpu.zeros(op, &x.shape, DType::F32)?;
+    let y = gpu.output(op, &x.shape, DType::F32)?;
     if x.is_empty() {
         return Ok(y);
     }

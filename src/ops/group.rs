@@ -143,7 +143,7 @@ pub fn group_points(
     }
     let out = stream
         .gpu()
-        .zeros("group_points.grouped", &[b, 3 + c, s * k], DType::F32)?;
+        .output("group_points.grouped", &[b, 3 + c, s * k], DType::F32)?;
     let params = Params {
         batch: b as u32,
         n: n as u32,
@@ -183,7 +183,7 @@ pub fn group_all(stream: &mut Stream, xyz: &Tensor, features: Option<&Tensor>) -
     let c = feature_channels(OP, features, b, n)?;
     let out = stream
         .gpu()
-        .zeros("group_all.grouped", &[b, 3 + c, n], DType::F32)?;
+        .output("group_all.grouped", &[b, 3 + c, n], DType::F32)?;
     let params = Params {
         batch: b as u32,
         n: n as u32,
@@ -253,7 +253,7 @@ pub fn group_all_backward(stream: &mut Stream, grad: &Tensor, channels: usize) -
     }
     let out = stream
         .gpu()
-        .zeros("group_all.grad_features", &[b, channels, n], DType::F32)?;
+        .output("group_all.grad_features", &[b, channels, n], DType::F32)?;
     copy_channels(stream, grad, 3, &out, 0, channels)?;
     Ok(out)
 }

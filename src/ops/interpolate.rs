@@ -121,8 +121,8 @@ pub fn three_nn_with(
         return Err(shape_error(OP, "point clouds too large for u32 indexing"));
     }
     let gpu = stream.gpu();
-    let idx = gpu.zeros("three_nn.idx", &[b, n, 3], DType::U32)?;
-    let weight = gpu.zeros("three_nn.weight", &[b, n, 3], DType::F32)?;
+    let idx = gpu.output("three_nn.idx", &[b, n, 3], DType::U32)?;
+    let weight = gpu.output("three_nn.weight", &[b, n, 3], DType::F32)?;
     let params = Params {
         batch: b as u32,
         n: n as u32,
@@ -329,7 +329,7 @@ pub fn interpolate_new(
     let n = neighbours(OP, idx, weight, b)?;
     let out = stream
         .gpu()
-        .zeros("interpolate.out", &[b, c, n], DType::F32)?;
+        .output("interpolate.out", &[b, c, n], DType::F32)?;
     interpolate(stream, features, idx, weight, &out, 0)?;
     Ok(out)
 }

@@ -258,7 +258,7 @@ pub fn gather_sum(
         }
     }
     let gpu = stream.gpu();
-    let out = gpu.zeros("gather_sum.out", &[b, channels, m], DType::F32)?;
+    let out = gpu.output("gather_sum.out", &[b, channels, m], DType::F32)?;
     if channels == 0 {
         return Ok(out);
     }

@@ -64,7 +64,7 @@ pub fn reduce_sum(stream: &mut Stream, x: &Tensor, scale: f32) -> Result<Tensor>
         let len = current.len();
         let groups = len.div_ceil(REDUCE_CHUNK);
         let last = groups == 1;
-        let out = gpu.zeros("reduce.partial", &[groups], DType::F32)?;
+        let out = gpu.output("reduce.partial", &[groups], DType::F32)?;
         let params = ReduceParams {
             len: len as u32,
             chunk: REDUCE_CHUNK as u32,
@@ -106,8 +106,8 @@ pub fn softmax_cross_entropy(
         ));
     }
     let gpu = stream.gpu();
-    let point_loss = gpu.zeros("ce.point_loss", &[b, n], DType::F32)?;
-    let grad = gpu.zeros("ce.grad_logits", &[b, k, n], DType::F32)?;
+    let point_loss = gpu.output("ce.point_loss", &[b, n], DType::F32)?;
+    let grad = gpu.output("ce.grad_logits", &[b, k, n], DType::F32)?;
     let params = CeParams {
         batch: b as u32,
         classes: k as u32,
@@ -146,8 +146,8 @@ pub fn mean_squared_error(
     }
     let len = prediction.len();
     let gpu = stream.gpu();
-    let squared = gpu.zeros("mse.squared_error", &[len], DType::F32)?;
-    let grad = gpu.zeros("mse.grad", &prediction.shape, DType::F32)?;
+    let squared = gpu.output("mse.squared_error", &[len], DType::F32)?;
+    let grad = gpu.output("mse.grad", &prediction.shape, DType::F32)?;
     let params = MseParams {
         len: len as u32,
         _pad: [0; 3],

@@ -105,8 +105,8 @@ pub fn max_pool_with(
         ));
     }
     let gpu = stream.gpu();
-    let out = gpu.zeros("max_pool.out", &[b, c, s], DType::F32)?;
-    let argmax = gpu.zeros("max_pool.argmax", &[b, c, s], DType::U32)?;
+    let out = gpu.output("max_pool.out", &[b, c, s], DType::F32)?;
+    let argmax = gpu.output("max_pool.argmax", &[b, c, s], DType::U32)?;
     let params = Params {
         outputs: outputs as u32,
         inputs: x.len() as u32,
@@ -179,7 +179,7 @@ pub fn max_pool_backward_with(
         ));
     }
     let gpu = stream.gpu();
-    let grad_in = gpu.zeros("max_pool.grad_in", &[b, c, s * nsample], DType::F32)?;
+    let grad_in = gpu.output("max_pool.grad_in", &[b, c, s * nsample], DType::F32)?;
     let params = Params {
         outputs: outputs as u32,
         inputs: inputs as u32,
