@@ -165,6 +165,21 @@ fn check_limits(adapter: &str, limits: &wgpu::Limits) -> Result<()> {
     Ok(())
 }
 
+/// The backends in force (`backends`, else `WGPU_BACKEND`, else all) and
+/// their adapters, best first.
+fn sorted_adapters(backends: Option<wgpu::Backends>) -> (wgpu::Backends, Vec<wgpu::Adapter>) {
+    let backends = backends
+        .or_else(wgpu::Backends::from_env)
+        .unwrap_or(wgpu::Backends::all());
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = backends;
+    desc.flags = wgpu::InstanceFlags::from_env_or_default();
+    let instance = wgpu::Instance::new(desc);
+    let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
+    adapters.sort_by_key(|a| rank(&a.get_info()));
+    (backends, adapters)
+}
+
 fn describe(info: &wgpu::AdapterInfo) -> String {
     format!("{} ({:?}, {:?})", info.name, info.backend, info.device_type)
 }
@@ -173,22 +188,13 @@ impl Gpu {
     /// Opens the best adapter: hardware first, then software (lavapipe, then
     /// llvmpipe on GL). `WGPU_BACKEND` restricts the backends, `choice.name` the adapter.
     pub fn new(choice: &AdapterChoice) -> Result<Gpu> {
-        let backends = choice
-            .backends
-            .or_else(wgpu::Backends::from_env)
-            .unwrap_or(wgpu::Backends::all());
-        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
-        desc.backends = backends;
-        desc.flags = wgpu::InstanceFlags::from_env_or_default();
-        let instance = wgpu::Instance::new(desc);
-        let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
+        let (backends, adapters) = sorted_adapters(choice.backends);
         if adapters.is_empty() {
             return Err(Error::NoAdapter {
                 reason: format!("no adapter on backends {backends:?}"),
                 tried: "Vulkan, GL (EGL), Metal, DX12 as enabled by WGPU_BACKEND".into(),
             });
         }
-        adapters.sort_by_key(|a| rank(&a.get_info()));
         let tried: Vec<String> = adapters.iter().map(|a| describe(&a.get_info())).collect();
         let candidates: Vec<wgpu::Adapter> = match &choice.name {
             Some(name) => {
@@ -294,14 +300,7 @@ impl Gpu {
 
     /// Every adapter wgpu can see on `backends`, best first, as "name (backend, type)".
     pub fn list_adapters(backends: Option<wgpu::Backends>) -> Vec<String> {
-        let backends = backends
-            .or_else(wgpu::Backends::from_env)
-            .unwrap_or(wgpu::Backends::all());
-        let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
-        desc.backends = backends;
-        let instance = wgpu::Instance::new(desc);
-        let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
-        adapters.sort_by_key(|a| rank(&a.get_info()));
+        let (_, adapters) = sorted_adapters(backends);
         adapters.iter().map(|a| describe(&a.get_info())).collect()
     }
 

@@ -305,21 +305,12 @@ impl<'g> Stream<'g> {
         if !wait {
             return gpu.check_device_error().map(|_| Timing::default());
         }
-        gpu.wait()?;
         let mut timing = Timing::default();
-        if let Some(readable) = resolve {
-            let slice = readable.slice(..);
-            let (tx, rx) = std::sync::mpsc::channel();
-            slice.map_async(wgpu::MapMode::Read, move |r| {
-                let _ = tx.send(r);
-            });
-            gpu.wait()?;
-            if let Ok(Ok(())) = rx.recv() {
-                let view = slice
-                    .get_mapped_range()
-                    .map_err(|e| Error::Device(format!("timestamp readback: {e}")))?;
-                let stamps: Vec<u64> = bytemuck::pod_collect_to_vec(&view);
-                drop(view);
+        match resolve {
+            // map_read waits for the queue, so the submission is done either way.
+            Some(readable) => {
+                let stamps: Vec<u64> =
+                    bytemuck::pod_collect_to_vec(&gpu.map_read(&readable, "timestamps")?);
                 let period_ns = gpu.queue.get_timestamp_period() as f64;
                 for (k, label) in labels.iter().enumerate() {
                     let ticks = stamps[2 * k + 1].saturating_sub(stamps[2 * k]);
@@ -328,6 +319,7 @@ impl<'g> Stream<'g> {
                         .push((label, ticks as f64 * period_ns * 1e-6));
                 }
             }
+            None => gpu.wait()?,
         }
         Ok(timing)
     }

@@ -256,25 +256,25 @@ impl Gpu {
         let mut encoder = self.device.create_command_encoder(&Default::default());
         encoder.copy_buffer_to_buffer(&tensor.buffer, 0, &staging, 0, size);
         self.queue.submit([encoder.finish()]);
-        let slice = staging.slice(..);
+        self.map_read(&staging, &tensor.name)
+    }
+
+    /// Maps a MAP_READ buffer once the queue is idle and copies its bytes out.
+    pub(super) fn map_read(&self, buffer: &wgpu::Buffer, what: &str) -> Result<Vec<u8>> {
+        let slice = buffer.slice(..);
         let (tx, rx) = std::sync::mpsc::channel();
         slice.map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
         self.wait()?;
         rx.recv()
-            .map_err(|_| Error::Device("readback callback never ran".into()))?
-            .map_err(|e| {
-                Error::Device(format!(
-                    "mapping '{}' for readback failed: {e}",
-                    tensor.name
-                ))
-            })?;
+            .map_err(|_| Error::Device(format!("readback of '{what}': callback never ran")))?
+            .map_err(|e| Error::Device(format!("mapping '{what}' for readback failed: {e}")))?;
         let data = slice
             .get_mapped_range()
-            .map_err(|e| Error::Device(format!("reading back '{}': {e}", tensor.name)))?
+            .map_err(|e| Error::Device(format!("reading back '{what}': {e}")))?
             .to_vec();
-        staging.unmap();
+        buffer.unmap();
         Ok(data)
     }
 

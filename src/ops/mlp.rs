@@ -128,8 +128,14 @@ pub fn linear_forward_with(
     relu: bool,
     variant: MlpVariant,
 ) -> Result<Tensor> {
+    let g = forward_gemm(x, w, b, relu)?;
+    gemm(stream, &g, variant, "mlp.y")
+}
+
+/// The product of the forward pass, after validating the shapes.
+fn forward_gemm<'a>(x: &'a Tensor, w: &'a Tensor, b: &'a Tensor, relu: bool) -> Result<Gemm<'a>> {
     let d = validate(x, w, Some(b))?;
-    let g = Gemm {
+    Ok(Gemm {
         input: x,
         mask: None,
         w,
@@ -140,8 +146,7 @@ pub fn linear_forward_with(
         k: d.cin,
         n: d.cout,
         p: d.p,
-    };
-    gemm(stream, &g, variant, "mlp.y")
+    })
 }
 
 /// [`linear_forward_with`] into an existing `out` (`[B, Cout, P]` f32), for
@@ -157,20 +162,8 @@ pub fn linear_forward_into(
     variant: MlpVariant,
     out: &Tensor,
 ) -> Result<()> {
-    let d = validate(x, w, Some(b))?;
-    out.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
-    let g = Gemm {
-        input: x,
-        mask: None,
-        w,
-        transposed: false,
-        bias: Some(b),
-        relu,
-        batch: d.batch,
-        k: d.cin,
-        n: d.cout,
-        p: d.p,
-    };
+    let g = forward_gemm(x, w, b, relu)?;
+    out.expect(OP, &[g.batch, g.n, g.p], DType::F32)?;
     gemm_into(stream, &g, variant, out)
 }
 
