@@ -4,6 +4,7 @@
 //! every kernel has a plain-Rust CPU twin in the same file for testing.
 
 pub mod commands;
+pub mod data;
 pub mod error;
 pub mod gpu;
 pub mod infer;
