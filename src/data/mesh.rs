@@ -70,42 +70,7 @@ impl std::fmt::Display for Category {
     }
 }
 
-/// Per-point function classes; the numeric values are the network's class ids.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-#[repr(u8)]
-pub enum Function {
-    NoFunction = 0,
-    Grasp = 1,
-    Pour = 2,
-    Pound = 3,
-    Support = 4,
-}
-
-impl Function {
-    pub const ALL: [Function; 5] = [
-        Function::NoFunction,
-        Function::Grasp,
-        Function::Pour,
-        Function::Pound,
-        Function::Support,
-    ];
-    pub const COUNT: usize = 5;
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Function::NoFunction => "no_function",
-            Function::Grasp => "grasp",
-            Function::Pour => "pour",
-            Function::Pound => "pound",
-            Function::Support => "support",
-        }
-    }
-
-    pub fn from_id(id: u8) -> Option<Function> {
-        Function::ALL.get(id as usize).copied()
-    }
-}
+pub use crate::infer::Function;
 
 /// Part labels of catalogue and imported meshes. Values are stored in files.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]

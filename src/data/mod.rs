@@ -4,6 +4,12 @@
 //! The shared vocabulary (categories, parts, functions, meshes, labelled clouds)
 //! lives in `mesh`; every other module builds on it.
 
+pub mod catalogue;
+pub mod import;
 pub mod mesh;
+pub mod resample;
+pub mod shard;
+pub mod surface;
+pub mod views;
 
 pub use mesh::{Category, Function, LabelledCloud, Mesh, Part};

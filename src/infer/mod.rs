@@ -71,6 +71,17 @@ impl Function {
     pub fn class_id(self) -> u8 {
         self as u8
     }
+
+    /// Lower-case name as used in files and tables (`no_function`, `grasp`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            Function::NoFunction => "no_function",
+            Function::Grasp => "grasp",
+            Function::Pour => "pour",
+            Function::Pound => "pound",
+            Function::Support => "support",
+        }
+    }
 }
 
 /// Raw outputs of one forward pass of the two-branch network for one input cloud.
