@@ -1,0 +1,59 @@
+//! `acc += x` on the GPU: the sums of the network's backward pass (a feature
+//! used by two branches) and of micro-batch gradients.
+
+use bytemuck::{Pod, Zeroable};
+
+use crate::error::{shape_error, Result};
+use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    len: u32,
+    _pad: [u32; 3],
+}
+
+/// Records `acc[i] += x[i]` (same shape, f32, different buffers).
+pub fn add_assign(stream: &mut Stream, acc: &Tensor, x: &Tensor) -> Result<()> {
+    const OP: &str = "add_assign";
+    x.expect(OP, &acc.shape, DType::F32)?;
+    if acc.dtype != DType::F32 {
+        return Err(shape_error(OP, format!("'{}' must be f32", acc.name)));
+    }
+    if std::sync::Arc::ptr_eq(&acc.buffer, &x.buffer) {
+        return Err(shape_error(OP, format!("'{}' is added to itself", acc.name)));
+    }
+    if acc.len() > u32::MAX as usize {
+        return Err(shape_error(OP, format!("{:?} is too large", acc.shape)));
+    }
+    if acc.is_empty() {
+        return Ok(());
+    }
+    let (entry, bindings, invocations) = if acc.len().is_multiple_of(4) {
+        ("add_assign_vec4", [(3, acc), (4, x)], acc.len() / 4)
+    } else {
+        ("add_assign", [(1, acc), (2, x)], acc.len())
+    };
+    let params = Params {
+        len: invocations as u32,
+        _pad: [0; 3],
+    };
+    let gpu = stream.gpu();
+    stream.dispatch(
+        OP,
+        gpu.pipeline(&shaders::NN, entry, &[])?,
+        bytemuck::bytes_of(&params),
+        &bindings,
+        grid_1d(invocations, 64),
+    )
+}
+
+pub mod cpu {
+    /// CPU twin of `add_assign`: one f32 add per element.
+    pub fn add_assign(acc: &mut [f32], x: &[f32]) {
+        assert_eq!(acc.len(), x.len());
+        for (a, &v) in acc.iter_mut().zip(x) {
+            *a += v;
+        }
+    }
+}

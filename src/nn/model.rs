@@ -1,0 +1,813 @@
+//! The two-branch PointNet++ on the GPU: forward (inference), and the loss
+//! with every parameter gradient (training), recorded on streams; the host
+//! only prepares inputs and reads back the results.
+//!
+//! Data flow (channel-major features `[B, C, points]`):
+//! - SA1: FPS(xyz) -> ball query -> group `[xyz_rel, flag]` -> shared MLP -> max-pool;
+//! - SA2: the same on the SA1 centres with the SA1 features;
+//! - SA3: group_all -> shared MLP -> max over all points: the global feature `[B, C3, 1]`;
+//! - FP3 / FP2 / FP1: 3-NN interpolation, concat `[interpolated, skip]`, shared MLP
+//!   (FP1's skip is `[xyz, flag]`);
+//! - function head: conv + ReLU, dropout (training), conv -> logits `[B, classes, N]`;
+//! - pose head from the global feature: FC + ReLU ..., FC -> `[B, states * 7]`.
+//!
+//! Batches are processed in micro-batches whose largest tensor fits the
+//! adapter's storage-binding limit (lavapipe: 128 MiB) and whose activations
+//! stay within a memory budget; each chunk's losses are weighted by its share
+//! of the batch and the gradients summed in chunk order, which is the
+//! full-batch math (up to float summation order) and bit-reproducible.
+
+use std::time::Instant;
+
+use super::config::ModelConfig;
+use super::elementwise::add_assign;
+use super::params::{layer_specs, LayerSpec, NamedTensor, Parameters};
+use crate::error::{Error, Result};
+use crate::gpu::{DType, Gpu, Stream, Tensor};
+use crate::ops::{ball_query, dropout, fps, group, interpolate, inverse_index, loss, mlp, pool};
+use crate::ops::{loss::check_labels, tensor::copy_channels};
+
+/// Activation memory a micro-batch may hold (forward tape and gradients), so
+/// that paper-preset training stays well under 4 GB.
+const CHUNK_MEMORY_BUDGET: u64 = 2 << 30;
+
+/// One training batch on the host.
+pub struct Batch<'a> {
+    /// `[B, N, 4]`: x, y, z, activated flag.
+    pub points: &'a [f32],
+    /// `[B, N]` class per point.
+    pub labels: &'a [u32],
+    /// `[B, states * 7]`.
+    pub pose_targets: &'a [f32],
+    pub batch: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossWeights {
+    pub ce: f32,
+    pub mse: f32,
+}
+
+impl Default for LossWeights {
+    /// The paper's 0.9 cross-entropy + 0.1 MSE.
+    fn default() -> Self {
+        LossWeights { ce: 0.9, mse: 0.1 }
+    }
+}
+
+/// Batch means: `total = ce_weight * ce + mse_weight * mse`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossValues {
+    pub ce: f64,
+    pub mse: f64,
+    pub total: f64,
+}
+
+/// Network outputs on the host.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outputs {
+    /// `[B, N, classes]`.
+    pub logits: Vec<f32>,
+    /// `[B, states * 7]`.
+    pub poses: Vec<f32>,
+}
+
+/// Layer index ranges of each stage in [`layer_specs`] order.
+#[derive(Debug, Clone)]
+struct Stages {
+    sa1: std::ops::Range<usize>,
+    sa2: std::ops::Range<usize>,
+    sa3: std::ops::Range<usize>,
+    fp3: std::ops::Range<usize>,
+    fp2: std::ops::Range<usize>,
+    fp1: std::ops::Range<usize>,
+    head: std::ops::Range<usize>,
+    pose: std::ops::Range<usize>,
+}
+
+fn stages(specs: &[LayerSpec]) -> Stages {
+    let range = |prefix: &str| {
+        let first = specs.iter().position(|l| l.name.starts_with(prefix));
+        let first = first.expect("every stage has a layer");
+        let count = specs.iter().filter(|l| l.name.starts_with(prefix)).count();
+        first..first + count
+    };
+    Stages {
+        sa1: range("sa1."),
+        sa2: range("sa2."),
+        sa3: range("sa3."),
+        fp3: range("fp3."),
+        fp2: range("fp2."),
+        fp1: range("fp1."),
+        head: range("head."),
+        pose: range("pose."),
+    }
+}
+
+/// Host inputs of one (micro-)batch, validated and laid out for the kernels.
+pub(crate) struct HostInputs {
+    pub batch: usize,
+    /// `[B, N, 3]`.
+    pub xyz: Vec<f32>,
+    /// `[B, 1, N]`.
+    pub flag: Vec<f32>,
+    /// `[B, 4, N]`: channel-major `[xyz, flag]`, FP1's skip features.
+    pub l0: Vec<f32>,
+}
+
+/// Checks `points` `[batch, N, 4]` (finite) and splits it for the kernels.
+pub(crate) fn prepare_points(
+    config: &ModelConfig,
+    points: &[f32],
+    batch: usize,
+) -> Result<HostInputs> {
+    let n = config.num_points;
+    if batch == 0 {
+        return Err(Error::Invalid("points: batch size must be at least 1".into()));
+    }
+    if points.len() != batch * n * 4 {
+        return Err(Error::Invalid(format!(
+            "points: expected [B = {batch}, N = {n}, 4] = {} values, got {}",
+            batch * n * 4,
+            points.len()
+        )));
+    }
+    if let Some(i) = points.iter().position(|v| !v.is_finite()) {
+        return Err(Error::Invalid(format!(
+            "points: sample {}, point {}, channel {} is {} (not finite)",
+            i / (n * 4),
+            (i / 4) % n,
+            i % 4,
+            points[i]
+        )));
+    }
+    let mut xyz = Vec::with_capacity(batch * n * 3);
+    let mut flag = Vec::with_capacity(batch * n);
+    let mut l0 = vec![0f32; batch * 4 * n];
+    for b in 0..batch {
+        for j in 0..n {
+            let p = &points[(b * n + j) * 4..][..4];
+            xyz.extend_from_slice(&p[..3]);
+            flag.push(p[3]);
+            for (c, &v) in p.iter().enumerate() {
+                l0[(b * 4 + c) * n + j] = v;
+            }
+        }
+    }
+    Ok(HostInputs {
+        batch,
+        xyz,
+        flag,
+        l0,
+    })
+}
+
+/// Checks labels and pose targets of a batch.
+pub(crate) fn check_targets(config: &ModelConfig, batch: &Batch) -> Result<()> {
+    let n = config.num_points;
+    let b = batch.batch;
+    if batch.labels.len() != b * n {
+        return Err(Error::Invalid(format!(
+            "labels: expected [B = {b}, N = {n}] = {} values, got {}",
+            b * n,
+            batch.labels.len()
+        )));
+    }
+    check_labels(batch.labels, config.classes).map_err(|e| Error::Invalid(e.to_string()))?;
+    let k = config.pose_outputs();
+    if batch.pose_targets.len() != b * k {
+        return Err(Error::Invalid(format!(
+            "pose_targets: expected [B = {b}, {k}] = {} values, got {}",
+            b * k,
+            batch.pose_targets.len()
+        )));
+    }
+    if let Some(i) = batch.pose_targets.iter().position(|v| !v.is_finite()) {
+        return Err(Error::Invalid(format!(
+            "pose_targets: sample {}, value {} is {} (not finite)",
+            i / k,
+            i % k,
+            batch.pose_targets[i]
+        )));
+    }
+    Ok(())
+}
+
+/// The dropout seed of the micro-batch that starts at sample `first`: the
+/// mask indexes elements within a chunk, so chunks need distinct seeds (the
+/// first chunk keeps `seed`, so an unchunked batch uses it as given).
+pub fn chunk_dropout_seed(seed: u32, first: usize) -> u32 {
+    seed.wrapping_add((first as u32).wrapping_mul(0x9E37_79B9))
+}
+
+/// Records streams, optionally cutting them at stage boundaries to time each stage.
+pub(crate) struct Recorder<'g> {
+    gpu: &'g Gpu,
+    stream: Option<Stream<'g>>,
+    /// Per-stage wall milliseconds (submit and wait at every mark) when profiling.
+    profile: Option<Vec<(String, f64)>>,
+    since: Instant,
+}
+
+impl<'g> Recorder<'g> {
+    pub fn new(gpu: &'g Gpu, profile: bool) -> Self {
+        Recorder {
+            gpu,
+            stream: Some(Stream::new(gpu)),
+            profile: profile.then(Vec::new),
+            since: Instant::now(),
+        }
+    }
+
+    pub fn s(&mut self) -> &mut Stream<'g> {
+        self.stream.get_or_insert_with(|| Stream::new(self.gpu))
+    }
+
+    /// Ends stage `name`: when profiling, runs what was recorded and adds its time.
+    pub fn mark(&mut self, name: &str) -> Result<()> {
+        let Some(profile) = self.profile.as_mut() else {
+            return Ok(());
+        };
+        if let Some(s) = self.stream.take() {
+            s.submit_and_wait()?;
+        }
+        let ms = self.since.elapsed().as_secs_f64() * 1e3;
+        match profile.iter_mut().find(|(n, _)| n == name) {
+            Some(slot) => slot.1 += ms,
+            None => profile.push((name.to_string(), ms)),
+        }
+        self.since = Instant::now();
+        Ok(())
+    }
+
+    /// Submits what is left and waits (bounds memory: one chunk in flight).
+    pub fn flush(&mut self) -> Result<()> {
+        if let Some(s) = self.stream.take() {
+            s.submit()?;
+        }
+        self.gpu.wait()?;
+        self.since = Instant::now();
+        Ok(())
+    }
+
+    pub fn take_profile(&mut self) -> Vec<(String, f64)> {
+        self.profile.take().unwrap_or_default()
+    }
+}
+
+/// Forward tensors kept for the backward pass.
+struct Tape {
+    g1: Tensor,
+    sa1: Vec<Tensor>,
+    argmax1: Tensor,
+    nb2: Tensor,
+    g2: Tensor,
+    sa2: Vec<Tensor>,
+    argmax2: Tensor,
+    g3: Tensor,
+    sa3: Vec<Tensor>,
+    argmax3: Tensor,
+    /// Global feature `[B, C3, 1]`.
+    f3: Tensor,
+    nn3: (Tensor, Tensor),
+    cat3: Tensor,
+    fp3: Vec<Tensor>,
+    nn2: (Tensor, Tensor),
+    cat2: Tensor,
+    fp2: Vec<Tensor>,
+    nn1: (Tensor, Tensor),
+    cat1: Tensor,
+    fp1: Vec<Tensor>,
+    /// Head hidden layer before and after dropout (the same tensor without dropout).
+    hidden: Tensor,
+    hidden_dropped: Tensor,
+    logits: Tensor,
+    pose: Vec<Tensor>,
+}
+
+/// The network: its configuration and the parameters on the GPU.
+pub struct Model {
+    pub config: ModelConfig,
+    specs: Vec<LayerSpec>,
+    stages: Stages,
+    /// In [`super::params::parameter_shapes`] order.
+    pub params: Vec<Tensor>,
+    /// Samples per micro-batch; `None`: the largest that [`Model::auto_micro_batch`] allows.
+    pub micro_batch: Option<usize>,
+}
+
+impl Model {
+    /// Uploads `params` (checked against `config`).
+    pub fn new(gpu: &Gpu, config: &ModelConfig, params: &Parameters) -> Result<Model> {
+        config.validate()?;
+        params.check(config)?;
+        let specs = layer_specs(config);
+        let tensors = params
+            .tensors
+            .iter()
+            .map(|t| gpu.upload_f32(&t.name, &t.data, &t.shape))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Model {
+            config: config.clone(),
+            stages: stages(&specs),
+            specs,
+            params: tensors,
+            micro_batch: None,
+        })
+    }
+
+    /// A freshly initialised model (see `params` for the scheme).
+    pub fn init(gpu: &Gpu, config: &ModelConfig, seed: u64) -> Result<Model> {
+        Model::new(gpu, config, &Parameters::init(config, seed))
+    }
+
+    /// Reads every parameter back.
+    pub fn params_to_host(&self, gpu: &Gpu) -> Result<Parameters> {
+        let names = super::params::parameter_shapes(&self.config);
+        let tensors = names
+            .into_iter()
+            .zip(&self.params)
+            .map(|((name, shape), t)| {
+                Ok(NamedTensor {
+                    name,
+                    shape,
+                    data: gpu.read_f32(t)?,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Parameters { tensors })
+    }
+
+    /// Overwrites the GPU parameters (checked against the config).
+    pub fn load_params(&self, gpu: &Gpu, params: &Parameters) -> Result<()> {
+        params.check(&self.config)?;
+        for (t, host) in self.params.iter().zip(&params.tensors) {
+            gpu.write_f32(t, &host.data)?;
+        }
+        Ok(())
+    }
+
+    pub fn layer_specs(&self) -> &[LayerSpec] {
+        &self.specs
+    }
+
+    /// Elements per sample of the largest tensor and of all activations a
+    /// training micro-batch holds (forward tape plus gradients, approximately).
+    fn per_sample_elements(&self) -> (usize, usize) {
+        let c = &self.config;
+        let w = c.widths();
+        let q1 = c.sa1.npoint * c.sa1.nsample;
+        let q2 = c.sa2.npoint * c.sa2.nsample;
+        fn widths(cin: usize, mlp: &[usize]) -> impl Iterator<Item = usize> + '_ {
+            std::iter::once(cin).chain(mlp.iter().copied())
+        }
+        let levels = [
+            (q1, widths(4, &c.sa1.mlp).collect::<Vec<_>>()),
+            (q2, widths(3 + w.sa1, &c.sa2.mlp).collect()),
+            (c.sa2.npoint, widths(3 + w.sa2, &c.sa3.mlp).collect()),
+            (c.sa2.npoint, widths(w.sa3 + w.sa2, &c.fp3).collect()),
+            (c.sa1.npoint, widths(w.fp3 + w.sa1, &c.fp2).collect()),
+            (c.num_points, widths(w.fp2 + 4, &c.fp1).collect()),
+            (c.num_points, vec![w.fp1, c.head_hidden, c.head_hidden, c.classes]),
+        ];
+        let largest = levels
+            .iter()
+            .map(|(p, ws)| p * ws.iter().max().copied().unwrap_or(0))
+            .max()
+            .unwrap_or(1);
+        // Activations and their gradients: twice the tape.
+        let total = 2 * levels
+            .iter()
+            .map(|(p, ws)| p * ws.iter().sum::<usize>())
+            .sum::<usize>();
+        (largest, total)
+    }
+
+    /// The largest micro-batch whose tensors fit the binding limit and the memory budget.
+    pub fn auto_micro_batch(&self, gpu: &Gpu) -> usize {
+        let (largest, total) = self.per_sample_elements();
+        let binding = gpu
+            .info
+            .max_storage_binding_bytes
+            .min(gpu.limits.max_buffer_size);
+        let by_binding = binding / (largest as u64 * 4).max(1);
+        let by_memory = CHUNK_MEMORY_BUDGET / (total as u64 * 4).max(1);
+        by_binding.min(by_memory).max(1) as usize
+    }
+
+    /// Equal chunks (the last may be smaller) of at most the micro-batch size.
+    pub fn chunks(&self, gpu: &Gpu, batch: usize) -> Vec<std::ops::Range<usize>> {
+        let fit = self
+            .micro_batch
+            .unwrap_or_else(|| self.auto_micro_batch(gpu))
+            .clamp(1, batch.max(1));
+        let count = batch.div_ceil(fit);
+        let size = batch.div_ceil(count.max(1));
+        (0..batch)
+            .step_by(size.max(1))
+            .map(|s| s..(s + size).min(batch))
+            .collect()
+    }
+
+    fn wb(&self, layer: usize) -> (&Tensor, &Tensor) {
+        (&self.params[2 * layer], &self.params[2 * layer + 1])
+    }
+
+    /// Shared MLP over `layers`: the output of every layer.
+    fn mlp_forward(
+        &self,
+        s: &mut Stream,
+        x: &Tensor,
+        layers: std::ops::Range<usize>,
+    ) -> Result<Vec<Tensor>> {
+        let mut outs: Vec<Tensor> = Vec::with_capacity(layers.len());
+        for l in layers {
+            let (w, b) = self.wb(l);
+            let input = outs.last().unwrap_or(x);
+            let y = mlp::linear_forward(s, input, w, b, self.specs[l].relu)?;
+            outs.push(y);
+        }
+        Ok(outs)
+    }
+
+    /// Backward of [`Self::mlp_forward`]: gradient w.r.t. `x` (a dummy
+    /// without `need_dx`) and stores each layer's (dW, db) in `grads`.
+    #[allow(clippy::too_many_arguments)]
+    fn mlp_backward(
+        &self,
+        s: &mut Stream,
+        x: &Tensor,
+        outs: &[Tensor],
+        layers: std::ops::Range<usize>,
+        dy: Tensor,
+        need_dx: bool,
+        grads: &mut [Option<Tensor>],
+    ) -> Result<Tensor> {
+        let mut d = dy;
+        for (i, l) in layers.clone().enumerate().rev() {
+            let input = if i == 0 { x } else { &outs[i - 1] };
+            let (w, _) = self.wb(l);
+            let g = mlp::linear_backward(
+                s,
+                input,
+                w,
+                &outs[i],
+                &d,
+                self.specs[l].relu,
+                need_dx || i > 0,
+            )?;
+            grads[2 * l] = Some(g.dw);
+            grads[2 * l + 1] = Some(g.db);
+            d = g.dx;
+        }
+        Ok(d)
+    }
+
+    /// Records the forward pass of one micro-batch; `dropout_seed` enables dropout.
+    fn record_forward(
+        &self,
+        rec: &mut Recorder,
+        gpu: &Gpu,
+        inp: &HostInputs,
+        dropout_seed: Option<u32>,
+    ) -> Result<Tape> {
+        let c = &self.config;
+        let w = c.widths();
+        let (b, n) = (inp.batch, c.num_points);
+        let xyz = gpu.upload_f32("input.xyz", &inp.xyz, &[b, n, 3])?;
+        let flag = gpu.upload_f32("input.flag", &inp.flag, &[b, 1, n])?;
+        let l0 = gpu.upload_f32("input.xyz_flag", &inp.l0, &[b, 4, n])?;
+
+        // SA1.
+        let s = rec.s();
+        let i1 = fps::farthest_point_sampling(s, &xyz, c.sa1.npoint)?;
+        let c1 = group::gather_points(s, &xyz, &i1)?;
+        let nb1 = ball_query::ball_query(s, &xyz, &c1, c.sa1.radius, c.sa1.nsample)?;
+        let g1 = group::group_points(s, &xyz, &c1, Some(&flag), &nb1)?;
+        let sa1 = self.mlp_forward(s, &g1, self.stages.sa1.clone())?;
+        let (f1, argmax1) = pool::max_pool(s, sa1.last().expect("non-empty"), c.sa1.nsample)?;
+        rec.mark("forward sa1")?;
+        // SA2.
+        let s = rec.s();
+        let i2 = fps::farthest_point_sampling(s, &c1, c.sa2.npoint)?;
+        let c2 = group::gather_points(s, &c1, &i2)?;
+        let nb2 = ball_query::ball_query(s, &c1, &c2, c.sa2.radius, c.sa2.nsample)?;
+        let g2 = group::group_points(s, &c1, &c2, Some(&f1), &nb2)?;
+        let sa2 = self.mlp_forward(s, &g2, self.stages.sa2.clone())?;
+        let (f2, argmax2) = pool::max_pool(s, sa2.last().expect("non-empty"), c.sa2.nsample)?;
+        rec.mark("forward sa2")?;
+        // SA3: one group of all SA2 points.
+        let s = rec.s();
+        let g3 = group::group_all(s, &c2, Some(&f2))?;
+        let sa3 = self.mlp_forward(s, &g3, self.stages.sa3.clone())?;
+        let (f3, argmax3) = pool::max_pool(s, sa3.last().expect("non-empty"), c.sa2.npoint)?;
+        rec.mark("forward sa3")?;
+        // FP3: the single global point (at the origin) spreads to every SA2 point.
+        let s = rec.s();
+        let origin = gpu.zeros("sa3.centre", &[b, 1, 3], DType::F32)?;
+        let nn3 = interpolate::three_nn(s, &c2, &origin)?;
+        let cat3 = gpu.output("fp3.cat", &[b, w.sa3 + w.sa2, c.sa2.npoint], DType::F32)?;
+        interpolate::interpolate(s, &f3, &nn3.0, &nn3.1, &cat3, 0)?;
+        copy_channels(s, &f2, 0, &cat3, w.sa3, w.sa2)?;
+        let fp3 = self.mlp_forward(s, &cat3, self.stages.fp3.clone())?;
+        rec.mark("forward fp3")?;
+        // FP2.
+        let s = rec.s();
+        let nn2 = interpolate::three_nn(s, &c1, &c2)?;
+        let cat2 = gpu.output("fp2.cat", &[b, w.fp3 + w.sa1, c.sa1.npoint], DType::F32)?;
+        interpolate::interpolate(s, fp3.last().expect("non-empty"), &nn2.0, &nn2.1, &cat2, 0)?;
+        copy_channels(s, &f1, 0, &cat2, w.fp3, w.sa1)?;
+        let fp2 = self.mlp_forward(s, &cat2, self.stages.fp2.clone())?;
+        rec.mark("forward fp2")?;
+        // FP1: skip features [xyz, flag].
+        let s = rec.s();
+        let nn1 = interpolate::three_nn(s, &xyz, &c1)?;
+        let cat1 = gpu.output("fp1.cat", &[b, w.fp2 + 4, n], DType::F32)?;
+        interpolate::interpolate(s, fp2.last().expect("non-empty"), &nn1.0, &nn1.1, &cat1, 0)?;
+        copy_channels(s, &l0, 0, &cat1, w.fp2, 4)?;
+        let fp1 = self.mlp_forward(s, &cat1, self.stages.fp1.clone())?;
+        rec.mark("forward fp1")?;
+        // Function head.
+        let s = rec.s();
+        let head = self.stages.head.clone();
+        let (w0, b0) = self.wb(head.start);
+        let hidden = mlp::linear_forward(s, fp1.last().expect("non-empty"), w0, b0, true)?;
+        let hidden_dropped = match dropout_seed {
+            Some(seed) if c.dropout > 0.0 => dropout::dropout(s, &hidden, c.dropout, seed)?,
+            _ => hidden.clone(),
+        };
+        let (w1, b1) = self.wb(head.start + 1);
+        let logits = mlp::linear_forward(s, &hidden_dropped, w1, b1, false)?;
+        rec.mark("forward head")?;
+        // Pose head on the global feature (P = 1).
+        let s = rec.s();
+        let pose = self.mlp_forward(s, &f3, self.stages.pose.clone())?;
+        rec.mark("forward pose")?;
+        Ok(Tape {
+            g1,
+            sa1,
+            argmax1,
+            nb2,
+            g2,
+            sa2,
+            argmax2,
+            g3,
+            sa3,
+            argmax3,
+            f3,
+            nn3,
+            cat3,
+            fp3,
+            nn2,
+            cat2,
+            fp2,
+            nn1,
+            cat1,
+            fp1,
+            hidden,
+            hidden_dropped,
+            logits,
+            pose,
+        })
+    }
+
+    /// Inference (no dropout): logits `[B, N, classes]` and poses `[B, states * 7]`.
+    pub fn forward(&self, gpu: &Gpu, points: &[f32], batch: usize) -> Result<Outputs> {
+        let inp = prepare_points(&self.config, points, batch)?;
+        let (n, k, p) = (
+            self.config.num_points,
+            self.config.classes,
+            self.config.pose_outputs(),
+        );
+        let mut logits = Vec::with_capacity(batch * n * k);
+        let mut poses = Vec::with_capacity(batch * p);
+        for range in self.chunks(gpu, batch) {
+            let part = slice_inputs(&inp, n, range);
+            let mut rec = Recorder::new(gpu, false);
+            let tape = self.record_forward(&mut rec, gpu, &part, None)?;
+            rec.flush()?;
+            let l = gpu.read_f32(&tape.logits)?;
+            // [b, K, N] -> [b, N, K].
+            for bi in 0..part.batch {
+                for j in 0..n {
+                    logits.extend((0..k).map(|c| l[(bi * k + c) * n + j]));
+                }
+            }
+            poses.extend(gpu.read_f32(tape.pose.last().expect("non-empty"))?);
+        }
+        Ok(Outputs { logits, poses })
+    }
+
+    /// Loss of `batch` and the gradient of the weighted total w.r.t. every
+    /// parameter (in parameter order), with dropout seeded by `dropout_seed`.
+    pub fn loss_and_gradients(
+        &self,
+        gpu: &Gpu,
+        batch: &Batch,
+        weights: LossWeights,
+        dropout_seed: u32,
+    ) -> Result<(LossValues, Vec<Tensor>)> {
+        self.loss_and_gradients_profiled(gpu, batch, weights, dropout_seed, false)
+            .map(|(l, g, _)| (l, g))
+    }
+
+    /// [`Self::loss_and_gradients`]; with `profile`, every stage is submitted
+    /// and waited for separately and its wall time returned (slower overall).
+    pub fn loss_and_gradients_profiled(
+        &self,
+        gpu: &Gpu,
+        batch: &Batch,
+        weights: LossWeights,
+        dropout_seed: u32,
+        profile: bool,
+    ) -> Result<(LossValues, Vec<Tensor>, Vec<(String, f64)>)> {
+        for (what, v) in [("ce", weights.ce), ("mse", weights.mse)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::Invalid(format!(
+                    "loss weight {what} = {v} must be finite and >= 0"
+                )));
+            }
+        }
+        let inp = prepare_points(&self.config, batch.points, batch.batch)?;
+        check_targets(&self.config, batch)?;
+        let (n, k) = (self.config.num_points, self.config.pose_outputs());
+        let mut rec = Recorder::new(gpu, profile);
+        let mut acc: Option<Vec<Tensor>> = None;
+        let mut losses = Vec::new();
+        for range in self.chunks(gpu, batch.batch) {
+            let share = range.len() as f32 / batch.batch as f32;
+            let part = slice_inputs(&inp, n, range.clone());
+            let labels = gpu.upload_u32(
+                "labels",
+                &batch.labels[range.start * n..range.end * n],
+                &[part.batch, n],
+            )?;
+            let targets = gpu.upload_f32(
+                "pose_targets",
+                &batch.pose_targets[range.start * k..range.end * k],
+                &[part.batch, k, 1],
+            )?;
+            let seed = chunk_dropout_seed(dropout_seed, range.start);
+            let tape = self.record_forward(&mut rec, gpu, &part, Some(seed))?;
+            let (ce, mse, grads) =
+                self.record_backward(&mut rec, gpu, &tape, &labels, &targets, weights, share, seed)?;
+            match acc.as_mut() {
+                None => acc = Some(grads),
+                Some(acc) => {
+                    for (a, g) in acc.iter().zip(&grads) {
+                        add_assign(rec.s(), a, g)?;
+                    }
+                    rec.mark("gradient accumulation")?;
+                }
+            }
+            rec.flush()?;
+            losses.push((share as f64, ce, mse));
+        }
+        let (mut ce_mean, mut mse_mean) = (0f64, 0f64);
+        for (share, ce, mse) in losses {
+            ce_mean += share * gpu.read_f32(&ce)?[0] as f64;
+            mse_mean += share * gpu.read_f32(&mse)?[0] as f64;
+        }
+        let values = LossValues {
+            ce: ce_mean,
+            mse: mse_mean,
+            total: weights.ce as f64 * ce_mean + weights.mse as f64 * mse_mean,
+        };
+        let profile = rec.take_profile();
+        Ok((values, acc.expect("at least one chunk"), profile))
+    }
+
+    /// Records losses and the backward pass of one micro-batch: (CE, MSE, gradients).
+    #[allow(clippy::too_many_arguments)]
+    fn record_backward(
+        &self,
+        rec: &mut Recorder,
+        gpu: &Gpu,
+        t: &Tape,
+        labels: &Tensor,
+        targets: &Tensor,
+        weights: LossWeights,
+        share: f32,
+        seed: u32,
+    ) -> Result<(Tensor, Tensor, Vec<Tensor>)> {
+        let c = &self.config;
+        let w = c.widths();
+        let mut grads: Vec<Option<Tensor>> = vec![None; self.params.len()];
+        let s = rec.s();
+        let ce = loss::softmax_cross_entropy(s, &t.logits, labels, weights.ce * share)?;
+        let pose_out = t.pose.last().expect("non-empty");
+        let mse = loss::mean_squared_error(s, pose_out, targets, weights.mse * share)?;
+        rec.mark("backward loss")?;
+        // Function head.
+        let s = rec.s();
+        let head = self.stages.head.clone();
+        let g = mlp::linear_backward(
+            s,
+            &t.hidden_dropped,
+            self.wb(head.start + 1).0,
+            &t.logits,
+            &ce.grad,
+            false,
+            true,
+        )?;
+        grads[2 * (head.start + 1)] = Some(g.dw);
+        grads[2 * (head.start + 1) + 1] = Some(g.db);
+        let d_hidden = if c.dropout > 0.0 {
+            dropout::dropout_backward(s, &g.dx, c.dropout, seed)?
+        } else {
+            g.dx
+        };
+        let fp1_out = t.fp1.last().expect("non-empty");
+        let g = mlp::linear_backward(
+            s,
+            fp1_out,
+            self.wb(head.start).0,
+            &t.hidden,
+            &d_hidden,
+            true,
+            true,
+        )?;
+        grads[2 * head.start] = Some(g.dw);
+        grads[2 * head.start + 1] = Some(g.db);
+        rec.mark("backward head")?;
+        // FP1.
+        let s = rec.s();
+        let d_cat1 = self.mlp_backward(s, &t.cat1, &t.fp1, self.stages.fp1.clone(), g.dx, true, &mut grads)?;
+        let d_fp2 = interpolate::interpolate_backward(
+            s,
+            &d_cat1,
+            0,
+            w.fp2,
+            &t.nn1.0,
+            &t.nn1.1,
+            c.sa1.npoint,
+        )?;
+        rec.mark("backward fp1")?;
+        // FP2.
+        let s = rec.s();
+        let d_cat2 = self.mlp_backward(s, &t.cat2, &t.fp2, self.stages.fp2.clone(), d_fp2, true, &mut grads)?;
+        let d_fp3 = interpolate::interpolate_backward(
+            s,
+            &d_cat2,
+            0,
+            w.fp3,
+            &t.nn2.0,
+            &t.nn2.1,
+            c.sa2.npoint,
+        )?;
+        let b = t.cat2.shape[0];
+        let d_f1 = gpu.output("grad.sa1_features", &[b, w.sa1, c.sa1.npoint], DType::F32)?;
+        copy_channels(s, &d_cat2, w.fp3, &d_f1, 0, w.sa1)?;
+        rec.mark("backward fp2")?;
+        // FP3.
+        let s = rec.s();
+        let d_cat3 = self.mlp_backward(s, &t.cat3, &t.fp3, self.stages.fp3.clone(), d_fp3, true, &mut grads)?;
+        let d_f3 = interpolate::interpolate_backward(s, &d_cat3, 0, w.sa3, &t.nn3.0, &t.nn3.1, 1)?;
+        let d_f2 = gpu.output("grad.sa2_features", &[b, w.sa2, c.sa2.npoint], DType::F32)?;
+        copy_channels(s, &d_cat3, w.sa3, &d_f2, 0, w.sa2)?;
+        rec.mark("backward fp3")?;
+        // Pose head; its gradient joins FP3's at the global feature.
+        let s = rec.s();
+        let d_f3_pose = self.mlp_backward(s, &t.f3, &t.pose, self.stages.pose.clone(), mse.grad, true, &mut grads)?;
+        add_assign(s, &d_f3, &d_f3_pose)?;
+        rec.mark("backward pose")?;
+        // SA3.
+        let s = rec.s();
+        let d = pool::max_pool_backward(s, &d_f3, &t.argmax3, c.sa2.npoint)?;
+        let d_g3 = self.mlp_backward(s, &t.g3, &t.sa3, self.stages.sa3.clone(), d, true, &mut grads)?;
+        let d_f2_sa3 = group::group_all_backward(s, &d_g3, w.sa2)?;
+        add_assign(s, &d_f2, &d_f2_sa3)?;
+        rec.mark("backward sa3")?;
+        // SA2.
+        let s = rec.s();
+        let d = pool::max_pool_backward(s, &d_f2, &t.argmax2, c.sa2.nsample)?;
+        let d_g2 = self.mlp_backward(s, &t.g2, &t.sa2, self.stages.sa2.clone(), d, true, &mut grads)?;
+        let inverse = inverse_index::build(s, &t.nb2, c.sa1.npoint)?;
+        let d_f1_sa2 = group::group_points_backward(s, &d_g2, &inverse, w.sa1)?;
+        add_assign(s, &d_f1, &d_f1_sa2)?;
+        rec.mark("backward sa2")?;
+        // SA1: no gradient w.r.t. the input.
+        let s = rec.s();
+        let d = pool::max_pool_backward(s, &d_f1, &t.argmax1, c.sa1.nsample)?;
+        self.mlp_backward(s, &t.g1, &t.sa1, self.stages.sa1.clone(), d, false, &mut grads)?;
+        rec.mark("backward sa1")?;
+        let grads = grads
+            .into_iter()
+            .enumerate()
+            .map(|(i, g)| {
+                g.ok_or_else(|| Error::Invalid(format!("internal: no gradient for parameter {i}")))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok((ce.loss, mse.loss, grads))
+    }
+}
+
+/// Samples `range` of prepared inputs.
+fn slice_inputs(inp: &HostInputs, n: usize, range: std::ops::Range<usize>) -> HostInputs {
+    HostInputs {
+        batch: range.len(),
+        xyz: inp.xyz[range.start * n * 3..range.end * n * 3].to_vec(),
+        flag: inp.flag[range.start * n..range.end * n].to_vec(),
+        l0: inp.l0[range.start * 4 * n..range.end * 4 * n].to_vec(),
+    }
+}

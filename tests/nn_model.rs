@@ -1,0 +1,294 @@
+//! The two-branch network on the tiny preset (B = 2): GPU against the CPU
+//! reference composed from the ops' twins, finite differences of the total
+//! loss in every layer, micro-batching, determinism, Adam, checkpoints and
+//! input errors. Config presets and their TOML files are checked here too.
+mod common;
+
+use std::collections::HashMap;
+
+use common::{assert_close, finite_difference_check, gpu, Rng};
+use mechknow::nn::{cpu, parameter_shapes, Batch, LossWeights, Model, ModelConfig, Parameters, TrainState};
+use mechknow::ops::adam::AdamConfig;
+
+const B: usize = 2;
+
+struct Data {
+    points: Vec<f32>,
+    labels: Vec<u32>,
+    poses: Vec<f32>,
+}
+
+fn data(config: &ModelConfig, batch: usize, seed: u64) -> Data {
+    let n = config.num_points;
+    let mut rng = Rng::new(seed);
+    let mut points = Vec::with_capacity(batch * n * 4);
+    for _ in 0..batch {
+        for j in 0..n {
+            points.extend(rng.vec(3, -1.0, 1.0));
+            points.push(if j < n / 2 { 1.0 } else { 0.0 });
+        }
+    }
+    let labels = (0..batch * n)
+        .map(|_| rng.next_u32() % config.classes as u32)
+        .collect();
+    let poses = rng.vec(batch * config.pose_outputs(), -0.5, 0.5);
+    Data {
+        points,
+        labels,
+        poses,
+    }
+}
+
+fn batch<'a>(d: &'a Data, b: usize) -> Batch<'a> {
+    Batch {
+        points: &d.points,
+        labels: &d.labels,
+        pose_targets: &d.poses,
+        batch: b,
+    }
+}
+
+fn tiny() -> ModelConfig {
+    ModelConfig::preset("tiny").unwrap()
+}
+
+/// Initialised parameters with small positive biases, so few finite-difference
+/// probes sit on a ReLU kink and few units are dead.
+fn params(config: &ModelConfig) -> Parameters {
+    let mut p = Parameters::init(config, 7);
+    let mut rng = Rng::new(8);
+    for t in &mut p.tensors {
+        if t.name.ends_with(".bias") {
+            t.data = rng.vec(t.data.len(), 0.02, 0.1);
+        }
+    }
+    p
+}
+
+fn read_grads(g: &[mechknow::gpu::Tensor]) -> Vec<Vec<f32>> {
+    g.iter().map(|t| gpu().read_f32(t).unwrap()).collect()
+}
+
+#[test]
+fn gpu_forward_matches_cpu_reference() {
+    let config = tiny();
+    let p = params(&config);
+    let d = data(&config, B, 1);
+    let model = Model::new(gpu(), &config, &p).unwrap();
+    let out = model.forward(gpu(), &d.points, B).unwrap();
+    let reference = cpu::forward(&config, &p, &d.points, B).unwrap();
+    assert_eq!(out.logits.len(), B * config.num_points * config.classes);
+    assert_eq!(out.poses.len(), B * 21);
+    // Same float operations up to summation order in the kernels: 1e-4 relative.
+    assert_close("logits", &out.logits, &reference.logits, 1e-4, 1e-4);
+    assert_close("poses", &out.poses, &reference.poses, 1e-4, 1e-4);
+}
+
+#[test]
+fn gpu_gradients_match_cpu_reference() {
+    let config = tiny();
+    let p = params(&config);
+    let d = data(&config, B, 2);
+    let model = Model::new(gpu(), &config, &p).unwrap();
+    let weights = LossWeights::default();
+    let (loss, grads) = model.loss_and_gradients(gpu(), &batch(&d, B), weights, 11).unwrap();
+    let (ref_loss, ref_grads) = cpu::loss_and_gradients(&config, &p, &batch(&d, B), weights, 11).unwrap();
+    assert!((loss.ce - ref_loss.ce).abs() <= 1e-5 * ref_loss.ce.abs().max(1.0), "{loss:?} vs {ref_loss:?}");
+    assert!((loss.mse - ref_loss.mse).abs() <= 1e-5 * ref_loss.mse.abs().max(1e-3), "{loss:?} vs {ref_loss:?}");
+    let names = parameter_shapes(&config);
+    assert_eq!(grads.len(), names.len());
+    // dW: GPU split-K f32 sums vs CPU f64 sums of f32 products.
+    for ((g, r), (name, _)) in read_grads(&grads).iter().zip(&ref_grads).zip(&names) {
+        assert_close(name, g, r, 1e-3, 1e-5);
+    }
+}
+
+#[test]
+fn total_loss_gradient_matches_finite_differences_in_every_layer() {
+    let config = tiny();
+    let p = params(&config);
+    let d = data(&config, B, 3);
+    let weights = LossWeights::default();
+    let seed = 5;
+    let model = Model::new(gpu(), &config, &p).unwrap();
+    let (_, grads) = model.loss_and_gradients(gpu(), &batch(&d, B), weights, seed).unwrap();
+    let grads = read_grads(&grads);
+    for (i, t) in p.tensors.iter().enumerate() {
+        let loss = |x: &[f32]| {
+            let mut q = p.clone();
+            q.tensors[i].data = x.to_vec();
+            cpu::loss_and_gradients(&config, &q, &batch(&d, B), weights, seed).unwrap().0.total
+        };
+        // Central differences of an f32 loss ~1.5: eps 2e-3 keeps rounding
+        // noise near 1e-5 while rarely crossing a ReLU / max kink.
+        finite_difference_check(&t.name, &t.data, &grads[i], loss, 2e-3, 5e-5, 2e-2, 6);
+    }
+}
+
+#[test]
+fn micro_batches_equal_the_full_batch() {
+    let mut config = tiny();
+    // The dropout mask depends on the chunk; compare without it.
+    config.dropout = 0.0;
+    let p = params(&config);
+    let d = data(&config, 3, 4);
+    let mut model = Model::new(gpu(), &config, &p).unwrap();
+    let weights = LossWeights::default();
+    let (full, g_full) = model.loss_and_gradients(gpu(), &batch(&d, 3), weights, 1).unwrap();
+    let out_full = model.forward(gpu(), &d.points, 3).unwrap();
+    model.micro_batch = Some(2);
+    assert_eq!(model.chunks(gpu(), 3).len(), 2);
+    let (chunked, g_chunked) = model.loss_and_gradients(gpu(), &batch(&d, 3), weights, 1).unwrap();
+    let out_chunked = model.forward(gpu(), &d.points, 3).unwrap();
+    assert!((full.total - chunked.total).abs() <= 1e-6 * full.total.abs(), "{full:?} vs {chunked:?}");
+    for ((a, b), (name, _)) in read_grads(&g_full).iter().zip(read_grads(&g_chunked)).zip(parameter_shapes(&config)) {
+        assert_close(&name, a, &b, 1e-4, 1e-6);
+    }
+    assert_eq!(out_full, out_chunked, "inference does not depend on the chunking");
+}
+
+#[test]
+fn training_is_bit_deterministic() {
+    let config = tiny();
+    let p = params(&config);
+    let d = data(&config, 3, 5);
+    let mut model = Model::new(gpu(), &config, &p).unwrap();
+    model.micro_batch = Some(2);
+    let run = || {
+        let (l, g) = model.loss_and_gradients(gpu(), &batch(&d, 3), LossWeights::default(), 9).unwrap();
+        let bits: Vec<Vec<u32>> = read_grads(&g).iter().map(|v| v.iter().map(|x| x.to_bits()).collect()).collect();
+        (l.total.to_bits(), bits)
+    };
+    assert_eq!(run(), run());
+}
+
+#[test]
+fn adam_steps_reduce_the_loss() {
+    let config = tiny();
+    let d = data(&config, B, 6);
+    let model = Model::new(gpu(), &config, &params(&config)).unwrap();
+    let mut state = TrainState::new(gpu(), model, AdamConfig::default()).unwrap();
+    let b = batch(&d, B);
+    let weights = LossWeights::default();
+    let first = state.step(gpu(), &b, weights, 3e-3, 1).unwrap();
+    let mut last = first;
+    for _ in 0..14 {
+        // A fixed dropout seed makes the objective fixed.
+        last = state.step(gpu(), &b, weights, 3e-3, 1).unwrap();
+    }
+    assert_eq!(state.step, 15);
+    assert!(last.total < 0.8 * first.total, "loss {} -> {}", first.total, last.total);
+    // The moments round-trip through the host.
+    let moments = state.adam_moments_to_host(gpu()).unwrap();
+    assert_eq!(moments.len(), 2 * parameter_shapes(&config).len());
+    assert!(moments.iter().any(|m| m.data.iter().any(|&v| v != 0.0)));
+    let model = Model::new(gpu(), &config, &state.params_to_host(gpu()).unwrap()).unwrap();
+    let mut restored = TrainState::new(gpu(), model, AdamConfig::default()).unwrap();
+    restored.adam_moments_from_host(gpu(), &moments).unwrap();
+    restored.step = state.step;
+    let a = state.step(gpu(), &b, weights, 3e-3, 2).unwrap();
+    let r = restored.step(gpu(), &b, weights, 3e-3, 2).unwrap();
+    assert_eq!(a.total.to_bits(), r.total.to_bits());
+    assert_eq!(state.params_to_host(gpu()).unwrap(), restored.params_to_host(gpu()).unwrap());
+}
+
+#[test]
+fn safetensors_round_trip_and_architecture_check() {
+    let config = tiny();
+    let p = Parameters::init(&config, 3);
+    let meta = HashMap::from([("preset".to_string(), "tiny".to_string())]);
+    let bytes = p.to_safetensors_bytes(&meta).unwrap();
+    let back = Parameters::from_safetensors_bytes(&bytes, &config).unwrap();
+    assert_eq!(back, p);
+    let (_, read_meta) = mechknow::nn::params::tensors_from_safetensors(&bytes).unwrap();
+    assert_eq!(read_meta, meta);
+
+    let lite = ModelConfig::preset("lite").unwrap();
+    let err = Parameters::from_safetensors_bytes(&bytes, &lite).unwrap_err().to_string();
+    assert!(err.contains("sa1.mlp.0.weight") && err.contains("another architecture"), "{err}");
+    let err = Parameters::from_safetensors_bytes(b"not a checkpoint", &config).unwrap_err().to_string();
+    assert!(err.contains("safetensors"), "{err}");
+    // A NaN in a checkpoint is refused.
+    let mut bad = p.clone();
+    bad.tensors[3].data[0] = f32::NAN;
+    assert!(bad.to_safetensors_bytes(&meta).unwrap_err().to_string().contains("sa1.mlp.1.bias"));
+}
+
+#[test]
+fn bad_inputs_are_clear_errors() {
+    let config = tiny();
+    let d = data(&config, B, 7);
+    let model = Model::init(gpu(), &config, 1).unwrap();
+    let err = model.forward(gpu(), &d.points[..d.points.len() - 4], B).unwrap_err().to_string();
+    assert!(err.contains("points") && err.contains("[B = 2, N = 64, 4]"), "{err}");
+    let mut nan = d.points.clone();
+    nan[4 * 70 + 1] = f32::NAN;
+    let err = model.forward(gpu(), &nan, B).unwrap_err().to_string();
+    assert!(err.contains("sample 1, point 6, channel 1"), "{err}");
+    let mut labels = d.labels.clone();
+    labels[5] = 9;
+    let b = Batch {
+        labels: &labels,
+        ..batch(&d, B)
+    };
+    let err = model.loss_and_gradients(gpu(), &b, LossWeights::default(), 0).unwrap_err().to_string();
+    assert!(err.contains("label 9 at element 5"), "{err}");
+    let b = Batch {
+        pose_targets: &d.poses[..20],
+        ..batch(&d, B)
+    };
+    let err = model.loss_and_gradients(gpu(), &b, LossWeights::default(), 0).unwrap_err().to_string();
+    assert!(err.contains("pose_targets"), "{err}");
+    assert!(model.forward(gpu(), &[], 0).is_err());
+}
+
+#[test]
+fn toml_configs_equal_the_presets() {
+    for name in ["paper", "lite", "tiny"] {
+        let path = format!("{}/assets/configs/model-{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        let from_file = ModelConfig::from_file(std::path::Path::new(&path)).unwrap();
+        assert_eq!(from_file, ModelConfig::preset(name).unwrap(), "{path}");
+        let again = ModelConfig::from_toml_str(&from_file.to_toml_string().unwrap(), "round trip").unwrap();
+        assert_eq!(again, from_file);
+    }
+    assert!(ModelConfig::preset("huge").unwrap_err().to_string().contains("huge"));
+}
+
+#[test]
+fn invalid_configs_name_the_key() {
+    let text = std::fs::read_to_string(format!("{}/assets/configs/model-tiny.toml", env!("CARGO_MANIFEST_DIR"))).unwrap();
+    let cases = [
+        (text.replace("npoint = 16", "npoint = 100"), "sa1.npoint"),
+        (text.replace("radius = 0.4", "radius = 0.0"), "sa1.radius"),
+        (text.replace("mlp = [16, 32]", "mlp = []"), "sa3.mlp"),
+        (text.replace("dropout = 0.5", "dropout = 1.5"), "dropout"),
+        (text.replace("classes = 5", "classes = 5\ncolour = 1"), "colour"),
+        (text.replace("classes = 5", "classes = \"five\""), "classes"),
+    ];
+    for (bad, key) in cases {
+        let err = ModelConfig::from_toml_str(&bad, "bad.toml").unwrap_err().to_string();
+        assert!(err.contains("bad.toml") && err.contains(key), "{key}: {err}");
+    }
+}
+
+#[test]
+fn paper_parameter_names_and_shapes() {
+    let config = ModelConfig::preset("paper").unwrap();
+    let shapes = parameter_shapes(&config);
+    assert_eq!(shapes[0], ("sa1.mlp.0.weight".to_string(), vec![32, 4]));
+    assert_eq!(shapes[6], ("sa2.mlp.0.weight".to_string(), vec![64, 67]));
+    let find = |n: &str| shapes.iter().find(|(name, _)| name == n).unwrap().1.clone();
+    assert_eq!(find("sa3.mlp.0.weight"), vec![128, 131]);
+    assert_eq!(find("fp3.mlp.0.weight"), vec![128, 640]);
+    assert_eq!(find("fp2.mlp.0.weight"), vec![128, 192]);
+    assert_eq!(find("fp1.mlp.0.weight"), vec![64, 68]);
+    assert_eq!(find("head.conv.1.weight"), vec![5, 128]);
+    assert_eq!(find("pose.fc.0.weight"), vec![256, 512]);
+    assert_eq!(find("pose.fc.2.weight"), vec![21, 128]);
+    assert_eq!(shapes.len(), 2 * 21);
+    let table = mechknow::nn::parameter_table(&config);
+    assert!(table.contains("| `pose.fc.2.bias` | [21] | 21 |"), "{table}");
+    // Seeded: the same seed gives the same values, another seed others.
+    assert_eq!(Parameters::init(&config, 1), Parameters::init(&config, 1));
+    assert_ne!(Parameters::init(&config, 1), Parameters::init(&config, 2));
+}
