@@ -10,5 +10,6 @@ pub mod gpu;
 pub mod infer;
 pub mod io;
 pub mod ops;
+pub mod render;
 
 pub use error::{Error, Result};

@@ -4,7 +4,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use mechknow::commands::{bench, sample};
+use mechknow::commands::{bench, preview, sample};
+use mechknow::data::shard::Split;
 use mechknow::gpu::{AdapterChoice, AdapterClass, Gpu};
 use mechknow::io::ply::Format;
 
@@ -76,8 +77,37 @@ enum Command {
         #[arg(long)]
         all_variants: bool,
     },
+    /// Render scenes of a dataset split offscreen into a contact sheet PNG (points coloured by
+    /// function: 0 no function grey, 1 grasp green, 2 pour blue, 3 pound red, 4 support orange;
+    /// activated object outlined; state poses as x red / y green / z blue axis markers).
+    Preview {
+        /// Dataset directory (the shards written by `mechknow generate`).
+        data: PathBuf,
+        /// Output PNG (written atomically).
+        #[arg(long, value_name = "FILE.png")]
+        out: PathBuf,
+        /// Number of scenes (evenly spaced over the split unless --seed is given).
+        #[arg(long, default_value_t = 16)]
+        count: usize,
+        /// Split to draw from.
+        #[arg(long, value_enum, default_value_t = SplitArg::Train)]
+        split: SplitArg,
+        /// Pick a seeded random sample instead of evenly spaced scenes.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Tile side in pixels.
+        #[arg(long, default_value_t = 256)]
+        tile: u32,
+    },
     /// List the adapters wgpu can see, best first.
     Adapters,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SplitArg {
+    Train,
+    Val,
+    Test,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -159,6 +189,36 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             } else {
                 print!("{}", bench::to_markdown(&report));
             }
+        }
+        Command::Preview {
+            data,
+            out,
+            count,
+            split,
+            seed,
+            tile,
+        } => {
+            let split = match split {
+                SplitArg::Train => Split::Train,
+                SplitArg::Val => Split::Val,
+                SplitArg::Test => Split::Test,
+            };
+            let gpu = open_gpu(&cli.gpu)?;
+            let options = preview::PreviewOptions {
+                count,
+                seed,
+                tile,
+                columns: None,
+            };
+            let report = preview::preview(&gpu, &data, split, &out, &options)?;
+            eprintln!(
+                "rendered {} {} scenes -> {} ({} x {} px)",
+                report.scenes.len(),
+                split.name(),
+                report.output.display(),
+                report.width,
+                report.height
+            );
         }
         Command::Adapters => {
             let backends = cli

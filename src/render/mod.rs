@@ -1,0 +1,280 @@
+//! Offscreen rendering: GPU point splatting with a CPU twin (`splat`), host-side
+//! overlays (axis markers, polylines, tiny digits: `draw`), contact sheets of
+//! labelled scenes (`sheet`), training-curve plots (`plot`), and atomic PNG writes.
+//!
+//! Conventions: cameras are OpenCV pinhole cameras (x right, y down, z forward),
+//! pixel `(x, y)` covers `[x, x + 1) x [y, y + 1)`, images are RGBA8, row-major, top row first.
+
+pub mod draw;
+pub mod plot;
+pub mod sheet;
+pub mod splat;
+
+use std::path::Path;
+
+use glam::{Mat3, Vec3};
+pub use image::RgbaImage;
+
+use crate::data::Function;
+use crate::error::{Error, Result};
+
+pub use sheet::{contact_sheet, SceneView};
+pub use splat::{render, Cloud, RenderOptions};
+
+/// Largest image side we render (keeps `width * height` and pixel indices far inside u32).
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+
+/// A pinhole camera: intrinsics in pixels and the world-to-camera rigid transform.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Camera {
+    pub fx: f32,
+    pub fy: f32,
+    pub cx: f32,
+    pub cy: f32,
+    /// World-to-camera rotation (rows are the camera axes in world coordinates).
+    pub rotation: Mat3,
+    /// World-to-camera translation: `p_cam = rotation * p_world + translation`.
+    pub translation: Vec3,
+    /// Points at depth `<= near` (metres) are not drawn.
+    pub near: f32,
+}
+
+impl Camera {
+    /// A camera at `eye` looking at `target`, `up` pointing up in the image, with
+    /// vertical field of view `fov_y_deg` for a `width x height` image.
+    pub fn look_at(
+        eye: Vec3,
+        target: Vec3,
+        up: Vec3,
+        fov_y_deg: f32,
+        width: u32,
+        height: u32,
+    ) -> Result<Camera> {
+        check_image_size(width, height)?;
+        let forward = (target - eye).normalize_or_zero();
+        if !eye.is_finite() || !target.is_finite() || forward == Vec3::ZERO {
+            return Err(Error::Invalid(format!(
+                "camera: eye {eye} and target {target} must be finite and distinct"
+            )));
+        }
+        if !(1.0..=170.0).contains(&fov_y_deg) {
+            return Err(Error::Invalid(format!(
+                "camera: vertical field of view {fov_y_deg} deg is outside 1..=170"
+            )));
+        }
+        let right = forward.cross(up).normalize_or_zero();
+        if right == Vec3::ZERO || !right.is_finite() {
+            return Err(Error::Invalid(format!(
+                "camera: up {up} is parallel to the viewing direction {forward}"
+            )));
+        }
+        // OpenCV: y points down in the image.
+        let down = forward.cross(right);
+        let rotation = Mat3::from_cols(right, down, forward).transpose();
+        let fy = 0.5 * height as f32 / (0.5 * fov_y_deg.to_radians()).tan();
+        Ok(Camera {
+            fx: fy,
+            fy,
+            cx: 0.5 * width as f32,
+            cy: 0.5 * height as f32,
+            rotation,
+            translation: -(rotation * eye),
+            near: 1e-4,
+        })
+    }
+
+    /// Frames `points` for a `width x height` image: looks at their centroid from
+    /// `elevation_deg` above the horizontal plane (the plane normal to `up`) and
+    /// `azimuth_deg` around `up` (0: looking along `forward`), at the distance where
+    /// the bounding sphere about the centroid fits the narrower field of view.
+    /// Non-finite points are ignored; with no finite point the camera looks at the origin.
+    pub fn frame(
+        points: impl IntoIterator<Item = [f32; 3]>,
+        view: &ViewDirection,
+        width: u32,
+        height: u32,
+    ) -> Result<Camera> {
+        check_image_size(width, height)?;
+        let finite: Vec<Vec3> = points
+            .into_iter()
+            .map(Vec3::from)
+            .filter(|p| p.is_finite())
+            .collect();
+        let centroid = if finite.is_empty() {
+            glam::DVec3::ZERO
+        } else {
+            finite.iter().map(|p| p.as_dvec3()).sum::<glam::DVec3>() / finite.len() as f64
+        }
+        .as_vec3();
+        let radius = finite
+            .iter()
+            .map(|p| p.distance(centroid))
+            .fold(0.0f32, f32::max)
+            .max(1e-3);
+        let up = view.up.normalize_or_zero();
+        let forward = (view.forward - up * view.forward.dot(up)).normalize_or_zero();
+        if up == Vec3::ZERO || forward == Vec3::ZERO {
+            return Err(Error::Invalid(format!(
+                "camera framing: up {} and forward {} must be non-zero and not parallel",
+                view.up, view.forward
+            )));
+        }
+        let right = forward.cross(up);
+        let (el, az) = (
+            view.elevation_deg.to_radians(),
+            view.azimuth_deg.to_radians(),
+        );
+        let horizontal = forward * az.cos() + right * az.sin();
+        let direction = horizontal * el.cos() - up * el.sin();
+        const FOV_Y_DEG: f32 = 40.0;
+        let half_y = (0.5 * FOV_Y_DEG).to_radians();
+        let half_x = (half_y.tan() * width as f32 / height as f32).atan();
+        let half = half_x.min(half_y);
+        // 5% margin so splat discs at the sphere's rim stay inside.
+        let distance = 1.05 * radius / half.sin();
+        // Looking straight down the up axis: use `forward` as the image up instead.
+        let image_up = if direction.cross(up).length() < 1e-4 {
+            forward
+        } else {
+            up
+        };
+        let mut camera = Camera::look_at(
+            centroid - direction * distance,
+            centroid,
+            image_up,
+            FOV_Y_DEG,
+            width,
+            height,
+        )?;
+        camera.near = (distance - 2.0 * radius).max(distance * 1e-3);
+        Ok(camera)
+    }
+
+    /// World point to camera coordinates.
+    pub fn to_camera(&self, p: Vec3) -> Vec3 {
+        self.rotation * p + self.translation
+    }
+
+    /// Camera coordinates to continuous pixel coordinates (no near check).
+    pub fn project_camera(&self, c: Vec3) -> (f32, f32) {
+        (self.fx * c.x / c.z + self.cx, self.fy * c.y / c.z + self.cy)
+    }
+
+    /// World point to `(u, v, depth)`; `None` at or behind the near plane or non-finite.
+    pub fn project(&self, p: Vec3) -> Option<(f32, f32, f32)> {
+        let c = self.to_camera(p);
+        if !c.is_finite() || c.z <= self.near {
+            return None;
+        }
+        let (u, v) = self.project_camera(c);
+        (u.is_finite() && v.is_finite()).then_some((u, v, c.z))
+    }
+
+    pub(crate) fn validate(&self) -> Result<()> {
+        let scalars = [self.fx, self.fy, self.cx, self.cy, self.near];
+        if scalars.iter().any(|v| !v.is_finite())
+            || !self.rotation.is_finite()
+            || !self.translation.is_finite()
+            || self.fx <= 0.0
+            || self.fy <= 0.0
+            || self.near <= 0.0
+        {
+            return Err(Error::Invalid(format!(
+                "camera: intrinsics fx {} fy {} cx {} cy {}, near {} and the pose must be finite, focal lengths and near positive",
+                self.fx, self.fy, self.cx, self.cy, self.near
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// A viewing direction for `Camera::frame`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ViewDirection {
+    /// World "up" (for the mechknow camera frame, OpenCV: `-y`).
+    pub up: Vec3,
+    /// Horizontal direction the camera faces at azimuth 0 (projected onto the plane normal to `up`).
+    pub forward: Vec3,
+    pub elevation_deg: f32,
+    pub azimuth_deg: f32,
+}
+
+impl Default for ViewDirection {
+    /// 45 deg above the scene, facing the scene the way the head camera does
+    /// (data are in the head camera's OpenCV frame: up is `-y`, forward `+z`).
+    fn default() -> Self {
+        ViewDirection {
+            up: Vec3::NEG_Y,
+            forward: Vec3::Z,
+            elevation_deg: 45.0,
+            azimuth_deg: 0.0,
+        }
+    }
+}
+
+/// `Err` unless `1..=MAX_IMAGE_SIDE` on both sides.
+pub fn check_image_size(width: u32, height: u32) -> Result<()> {
+    if width == 0 || height == 0 || width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
+        return Err(Error::Invalid(format!(
+            "image size {width} x {height}: both sides must be in 1..={MAX_IMAGE_SIDE}"
+        )));
+    }
+    Ok(())
+}
+
+/// Point colour of a function class: no function grey, grasp green, pour blue,
+/// pound red, support orange.
+pub fn function_colour(function: Function) -> [u8; 3] {
+    match function {
+        Function::NoFunction => [150, 150, 150],
+        Function::Grasp => [40, 170, 60],
+        Function::Pour => [40, 100, 230],
+        Function::Pound => [220, 40, 40],
+        Function::Support => [245, 150, 20],
+    }
+}
+
+/// Default background and outline colours.
+pub const BACKGROUND: [u8; 4] = [255, 255, 255, 255];
+pub const OUTLINE: [u8; 4] = [25, 25, 25, 255];
+
+/// Writes `image` as PNG to `path` atomically: a temporary file in the same
+/// directory, flushed and synced, then renamed over `path`.
+pub fn save_png_atomic(image: &RgbaImage, path: &Path) -> Result<()> {
+    let io = |source: std::io::Error| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| Error::Invalid(format!("{}: not a file path", path.display())))?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let tmp = dir.join(format!(
+        ".{}.tmp.{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let result = (|| {
+        let file = std::fs::File::create(&tmp).map_err(io)?;
+        let mut writer = std::io::BufWriter::new(file);
+        let encoder = image::codecs::png::PngEncoder::new(&mut writer);
+        image::ImageEncoder::write_image(
+            encoder,
+            image.as_raw(),
+            image.width(),
+            image.height(),
+            image::ExtendedColorType::Rgba8,
+        )
+        .map_err(|e| Error::Invalid(format!("{}: PNG encoding failed: {e}", path.display())))?;
+        let file = writer.into_inner().map_err(|e| io(e.into_error()))?;
+        file.sync_all().map_err(io)?;
+        std::fs::rename(&tmp, path).map_err(io)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
