@@ -11,5 +11,6 @@ pub mod infer;
 pub mod io;
 pub mod nn;
 pub mod ops;
+pub mod render;
 
 pub use error::{Error, Result};

@@ -38,4 +38,5 @@ shaders! {
     LOSS = "loss";
     ADAM = "adam";
     NN = "nn";
+    SPLAT_RENDER = "splat_render";
 }
