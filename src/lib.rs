@@ -12,5 +12,6 @@ pub mod io;
 pub mod nn;
 pub mod ops;
 pub mod render;
+pub mod train;
 
 pub use error::{Error, Result};

@@ -1,37 +1,105 @@
-//! Headless training binary. Training itself is the subject of the training
-//! issue; until it lands this binary opens the GPU, reports the adapter and
-//! says plainly that it cannot train yet.
+//! Headless training of the two-branch PointNet++ on the GPU (paper Sec. III-D).
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use mechknow::gpu::{AdapterChoice, Gpu};
+use mechknow::data::shard::{load_split, Split};
+use mechknow::train::{run, TrainConfig, TrainOptions};
 
 #[derive(Parser)]
 #[command(
     name = "gpu-train",
     version,
-    about = "Train the two-branch PointNet++ on the GPU (not implemented yet)"
+    about = "Train the two-branch PointNet++ on the GPU: validation every epoch, atomic checkpoints, exact resume",
+    after_help = "Writes into RUN_DIR: checkpoint-last.safetensors (every epoch), checkpoint-best.safetensors (lowest validation loss), metrics.jsonl, metrics.csv, curves.png, config.toml.\nExample: gpu-train --config assets/configs/lite.toml --data data/small --out runs/lite --epochs 5"
 )]
 struct Cli {
-    /// Use the adapter whose name contains this text. Also MECHKNOW_ADAPTER.
+    /// Training config (TOML, e.g. assets/configs/lite.toml). With --resume, defaults to RUN_DIR/config.toml.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Dataset directory written by `mechknow generate` (train and val splits).
+    #[arg(long, value_name = "DIR")]
+    data: PathBuf,
+    /// Run directory for checkpoints and logs.
+    #[arg(long, value_name = "RUN_DIR")]
+    out: PathBuf,
+    /// Continue the run in RUN_DIR from its last checkpoint (bit-exact on the same adapter).
+    #[arg(long)]
+    resume: bool,
+    /// Total number of epochs (overrides the config's `epochs`).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Override any config value, e.g. --set batch=16 --set model.sa1.npoint=128 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Use the adapter whose name contains this text (default: hardware first, then software). Also MECHKNOW_ADAPTER.
     #[arg(long, value_name = "NAME")]
     adapter: Option<String>,
+    /// Restrict to these wgpu backends, comma separated (vulkan, gl, metal, dx12). Also WGPU_BACKEND.
+    #[arg(long, value_name = "LIST")]
+    backend: Option<String>,
+    /// Stop after this many epochs in this process (the run resumes later with --resume).
+    #[arg(long, value_name = "N")]
+    stop_after: Option<usize>,
+    /// Never draw a progress bar (default: only on a terminal).
+    #[arg(long)]
+    no_progress: bool,
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
-    let mut choice = AdapterChoice::from_env();
-    if cli.adapter.is_some() {
-        choice.name = cli.adapter;
-    }
-    match Gpu::new(&choice) {
-        Ok(gpu) => eprintln!("adapter: {}", gpu.info),
+    match real_main(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            return ExitCode::FAILURE;
+            ExitCode::FAILURE
         }
     }
-    eprintln!("gpu-train: training is not implemented yet; the network and trainer come with the training issue");
-    ExitCode::from(2)
+}
+
+fn real_main(cli: Cli) -> mechknow::Result<()> {
+    let config_path = match (&cli.config, cli.resume) {
+        (Some(p), _) => p.clone(),
+        (None, true) => cli.out.join(run::CONFIG_TOML),
+        (None, false) => {
+            return Err(mechknow::Error::Invalid(
+                "--config FILE is required (e.g. assets/configs/lite.toml)".into(),
+            ))
+        }
+    };
+    let mut overrides = cli.set.clone();
+    if let Some(e) = cli.epochs {
+        overrides.push(format!("epochs={e}"));
+    }
+    let config = TrainConfig::load(&config_path, &overrides)?;
+    let gpu = mechknow::commands::open_gpu(cli.adapter.as_deref(), cli.backend.as_deref(), None)?;
+    let train_set = load_split(&cli.data, Split::Train)?;
+    let val_set = load_split(&cli.data, Split::Val)?;
+    eprintln!(
+        "data: {} training and {} validation scenes of {} points from {}",
+        train_set.len(),
+        val_set.len(),
+        train_set.num_points,
+        cli.data.display()
+    );
+    let mut options = TrainOptions {
+        resume: cli.resume,
+        stop_after_epochs: cli.stop_after,
+        ..TrainOptions::default()
+    };
+    if cli.no_progress {
+        options.progress = false;
+    }
+    let summary = run::train(&gpu, &config, &train_set, &val_set, &cli.out, &options)?;
+    eprintln!(
+        "done: {} of {} epochs, best validation loss {}, checkpoints in {}",
+        summary.epochs_done,
+        config.epochs,
+        summary
+            .best_val_loss
+            .map(|v| format!("{v:.4}"))
+            .unwrap_or_else(|| "-".into()),
+        summary.run_dir.display()
+    );
+    Ok(())
 }

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use mechknow::commands::{bench, preview, sample};
 use mechknow::data::shard::Split;
-use mechknow::gpu::{AdapterChoice, AdapterClass, Gpu};
+use mechknow::gpu::{AdapterClass, Gpu};
 use mechknow::io::ply::Format;
 
 #[derive(Parser)]
@@ -99,8 +99,35 @@ enum Command {
         #[arg(long, default_value_t = 256)]
         tile: u32,
     },
+    /// Evaluate checkpoints on a dataset split: function accuracy per class (the paper's
+    /// Table I layout) and state-position MAE in cm per task (Table II layout; give an
+    /// offset-trained and an original-trained model to compare them).
+    Eval {
+        /// Checkpoint written by gpu-train (repeatable).
+        #[arg(long = "model", value_name = "CKPT", required = true)]
+        models: Vec<PathBuf>,
+        /// Dataset directory (the shards written by `mechknow generate`).
+        #[arg(long, value_name = "DIR")]
+        data: PathBuf,
+        /// Split to evaluate.
+        #[arg(long, value_enum, default_value_t = SplitArg::Val)]
+        split: SplitArg,
+        /// Print JSON instead of markdown tables.
+        #[arg(long)]
+        json: bool,
+    },
     /// List the adapters wgpu can see, best first.
     Adapters,
+}
+
+impl From<SplitArg> for Split {
+    fn from(s: SplitArg) -> Split {
+        match s {
+            SplitArg::Train => Split::Train,
+            SplitArg::Val => Split::Val,
+            SplitArg::Test => Split::Test,
+        }
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -117,22 +144,11 @@ enum PlyFormat {
 }
 
 fn open_gpu(args: &GpuArgs) -> mechknow::Result<Gpu> {
-    let mut choice = AdapterChoice::from_env();
-    if args.adapter.is_some() {
-        choice.name = args.adapter.clone();
-    }
-    if let Some(list) = &args.backend {
-        choice.backends = Some(wgpu::Backends::from_comma_list(list));
-    }
-    if let Some(k) = args.kernels {
-        choice.class = Some(match k {
-            KernelClass::Software => AdapterClass::Software,
-            KernelClass::Hardware => AdapterClass::Hardware,
-        });
-    }
-    let gpu = Gpu::new(&choice)?;
-    eprintln!("adapter: {}", gpu.info);
-    Ok(gpu)
+    let class = args.kernels.map(|k| match k {
+        KernelClass::Software => AdapterClass::Software,
+        KernelClass::Hardware => AdapterClass::Hardware,
+    });
+    mechknow::commands::open_gpu(args.adapter.as_deref(), args.backend.as_deref(), class)
 }
 
 fn run(cli: Cli) -> mechknow::Result<()> {
@@ -198,11 +214,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             seed,
             tile,
         } => {
-            let split = match split {
-                SplitArg::Train => Split::Train,
-                SplitArg::Val => Split::Val,
-                SplitArg::Test => Split::Test,
-            };
+            let split = Split::from(split);
             let gpu = open_gpu(&cli.gpu)?;
             let options = preview::PreviewOptions {
                 count,
@@ -219,6 +231,24 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 report.width,
                 report.height
             );
+        }
+        Command::Eval {
+            models,
+            data,
+            split,
+            json,
+        } => {
+            let gpu = open_gpu(&cli.gpu)?;
+            let report = mechknow::train::eval::run(&gpu, &models, &data, split.into())?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&report)
+                        .map_err(|e| mechknow::Error::Invalid(e.to_string()))?
+                );
+            } else {
+                print!("{}", mechknow::train::eval::markdown(&report));
+            }
         }
         Command::Adapters => {
             let backends = cli

@@ -1,0 +1,249 @@
+//! Training configuration: TOML files under `assets/configs/`, every value
+//! overridable from the command line with `--set key=value` (dotted keys).
+//!
+//! `model` is either a preset name (`"paper"`, `"lite"`, `"tiny"`) or a full model
+//! table; a preset name is expanded into its table before overrides apply, so
+//! `--set model.sa1.npoint=128` works on presets too.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::nn::ModelConfig;
+use crate::{Error, Result};
+
+/// What the pose head is trained to predict (the paper's Table II compares both).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseTarget {
+    /// Positions relative to the anchoring function-part centroid (the paper's method).
+    #[default]
+    Offsets,
+    /// Original state poses.
+    Original,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub model: ModelConfig,
+    /// Seed of initialisation, shuffles and dropout.
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default = "defaults::epochs")]
+    pub epochs: usize,
+    #[serde(default = "defaults::batch")]
+    pub batch: usize,
+    #[serde(default = "defaults::learning_rate")]
+    pub learning_rate: f32,
+    /// Multiply the learning rate by this every `decay_step_samples` training samples.
+    #[serde(default = "defaults::decay_rate")]
+    pub decay_rate: f32,
+    #[serde(default = "defaults::decay_step_samples")]
+    pub decay_step_samples: usize,
+    #[serde(default = "defaults::learning_rate_floor")]
+    pub learning_rate_floor: f32,
+    #[serde(default = "defaults::ce_weight")]
+    pub ce_weight: f32,
+    #[serde(default = "defaults::mse_weight")]
+    pub mse_weight: f32,
+    #[serde(default)]
+    pub pose_target: PoseTarget,
+    #[serde(default = "defaults::beta1")]
+    pub adam_beta1: f32,
+    #[serde(default = "defaults::beta2")]
+    pub adam_beta2: f32,
+    #[serde(default = "defaults::epsilon")]
+    pub adam_epsilon: f32,
+    /// Fewer function points than this means "no function" (decision rule).
+    #[serde(default = "defaults::min_function_points")]
+    pub min_function_points: usize,
+    /// Stop an epoch after this many steps (0: the whole training split). For quick runs.
+    #[serde(default)]
+    pub max_steps_per_epoch: usize,
+    /// Validate on at most this many scenes (0: all).
+    #[serde(default)]
+    pub max_val_scenes: usize,
+}
+
+mod defaults {
+    pub fn epochs() -> usize {
+        200
+    }
+    pub fn batch() -> usize {
+        32
+    }
+    pub fn learning_rate() -> f32 {
+        1e-3
+    }
+    pub fn decay_rate() -> f32 {
+        0.7
+    }
+    pub fn decay_step_samples() -> usize {
+        200_000
+    }
+    pub fn learning_rate_floor() -> f32 {
+        1e-5
+    }
+    pub fn ce_weight() -> f32 {
+        0.9
+    }
+    pub fn mse_weight() -> f32 {
+        0.1
+    }
+    pub fn beta1() -> f32 {
+        0.9
+    }
+    pub fn beta2() -> f32 {
+        0.999
+    }
+    pub fn epsilon() -> f32 {
+        1e-8
+    }
+    pub fn min_function_points() -> usize {
+        100
+    }
+}
+
+impl TrainConfig {
+    /// Parses TOML text (`origin` names the source in errors) and applies overrides.
+    pub fn from_toml_str(text: &str, origin: &str, overrides: &[String]) -> Result<TrainConfig> {
+        let mut value: toml::Table = toml::from_str(text)
+            .map_err(|e| Error::Invalid(format!("{origin}: not a valid TOML config: {e}")))?;
+        expand_model_preset(&mut value, origin)?;
+        for item in overrides {
+            apply_override(&mut value, item)?;
+        }
+        let config: TrainConfig = toml::Value::Table(value)
+            .try_into()
+            .map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
+        config
+            .validate()
+            .map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
+        Ok(config)
+    }
+
+    pub fn load(path: &Path, overrides: &[String]) -> Result<TrainConfig> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string(), overrides)
+    }
+
+    /// The configuration as TOML (stored in checkpoints and run directories).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# unserialisable config: {e}"))
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let fail = |m: String| Err(Error::Invalid(m));
+        self.model.validate()?;
+        if self.batch == 0 {
+            return fail("batch must be at least 1".into());
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return fail(format!(
+                "learning_rate must be > 0, got {}",
+                self.learning_rate
+            ));
+        }
+        if !(self.decay_rate.is_finite() && self.decay_rate > 0.0 && self.decay_rate <= 1.0) {
+            return fail(format!(
+                "decay_rate must be in (0, 1], got {}",
+                self.decay_rate
+            ));
+        }
+        if self.decay_step_samples == 0 {
+            return fail("decay_step_samples must be at least 1".into());
+        }
+        if !(self.learning_rate_floor.is_finite() && self.learning_rate_floor >= 0.0) {
+            return fail(format!(
+                "learning_rate_floor must be >= 0, got {}",
+                self.learning_rate_floor
+            ));
+        }
+        for (name, w) in [
+            ("ce_weight", self.ce_weight),
+            ("mse_weight", self.mse_weight),
+        ] {
+            if !(w.is_finite() && w >= 0.0) {
+                return fail(format!("{name} must be >= 0, got {w}"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Learning rate for the step that starts after `samples_seen` training samples:
+    /// staircase exponential decay with a floor (the PointNet++ training scripts).
+    pub fn learning_rate_at(&self, samples_seen: u64) -> f32 {
+        let decays = (samples_seen / self.decay_step_samples as u64) as i32;
+        (self.learning_rate * self.decay_rate.powi(decays)).max(self.learning_rate_floor)
+    }
+}
+
+fn expand_model_preset(table: &mut toml::Table, origin: &str) -> Result<()> {
+    let Some(model) = table.get("model") else {
+        return Err(Error::Invalid(format!(
+            "{origin}: missing key 'model' (a preset name such as \"lite\" or a model table)"
+        )));
+    };
+    if let toml::Value::String(name) = model {
+        let preset = ModelConfig::preset(name)?;
+        let value = toml::Value::try_from(&preset)
+            .map_err(|e| Error::Invalid(format!("{origin}: model preset '{name}': {e}")))?;
+        table.insert("model".into(), value);
+    }
+    Ok(())
+}
+
+/// `key.sub=value`: the value is parsed as a TOML value (number, bool, array,
+/// quoted string), falling back to a bare string.
+fn apply_override(table: &mut toml::Table, item: &str) -> Result<()> {
+    let (key, raw) = item
+        .split_once('=')
+        .ok_or_else(|| Error::Invalid(format!("--set '{item}': expected key=value")))?;
+    let key = key.trim();
+    if key.is_empty() {
+        return Err(Error::Invalid(format!("--set '{item}': empty key")));
+    }
+    let value = parse_value(raw.trim());
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut current = table;
+    for (depth, part) in parts.iter().enumerate() {
+        if depth + 1 == parts.len() {
+            if key == "model" {
+                if let toml::Value::String(name) = &value {
+                    let preset = ModelConfig::preset(name)?;
+                    let v = toml::Value::try_from(&preset)
+                        .map_err(|e| Error::Invalid(format!("--set model={name}: {e}")))?;
+                    current.insert((*part).into(), v);
+                    return Ok(());
+                }
+            }
+            current.insert((*part).into(), value);
+            return Ok(());
+        }
+        let entry = current
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        current = match entry {
+            toml::Value::Table(t) => t,
+            _ => {
+                return Err(Error::Invalid(format!(
+                    "--set '{item}': '{}' is not a table",
+                    parts[..=depth].join(".")
+                )))
+            }
+        };
+    }
+    Ok(())
+}
+
+fn parse_value(raw: &str) -> toml::Value {
+    let wrapped = format!("v = {raw}");
+    match toml::from_str::<toml::Table>(&wrapped) {
+        Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(raw.into())),
+        Err(_) => toml::Value::String(raw.into()),
+    }
+}

@@ -1,0 +1,355 @@
+//! Validation metrics: per-class point accuracy, function classification under
+//! the paper's decision rule, and state-position errors in centimetres.
+//!
+//! Positions of offset-trained models are recovered the way inference does it
+//! (`infer::fusion`): offset + centroid of the anchoring part, where the part is the
+//! points the network *predicted* as the scene's function class on the anchoring
+//! object. If the network predicted no such point the ground-truth part is used and
+//! the scene is counted in `anchor_fallbacks`, so the table never hides a failure.
+
+use serde::{Deserialize, Serialize};
+
+use crate::data::Function;
+use crate::infer::NUM_CLASSES;
+
+pub const STATES: usize = 3;
+pub const POSE: usize = 7;
+
+/// Which object anchors each state, per function (the table of `infer::fusion`):
+/// `Some(true)` = the activated object, `Some(false)` = the associated object.
+fn anchor_roles(function: Function) -> Option<[bool; STATES]> {
+    match function {
+        Function::NoFunction => None,
+        Function::Grasp => Some([true; 3]),
+        Function::Pour | Function::Pound => Some([true, false, false]),
+        Function::Support => Some([false, true, true]),
+    }
+}
+
+/// Centroid of the anchoring part of each state: for grasp all points of the single
+/// (activated) object; otherwise the points of the anchoring object labelled
+/// `function`. `None` where that set is empty or for no function.
+pub fn state_anchors(points: &[f32], labels: &[u8], function: Function) -> [Option<[f32; 3]>; 3] {
+    let Some(roles) = anchor_roles(function) else {
+        return [None; 3];
+    };
+    let centroid = |activated: bool| {
+        let mut sum = [0f64; 3];
+        let mut n = 0usize;
+        for (p, &l) in points.chunks_exact(4).zip(labels) {
+            let is_activated = p[3] >= 0.5;
+            if is_activated != activated {
+                continue;
+            }
+            if function != Function::Grasp && l != function.class_id() {
+                continue;
+            }
+            for k in 0..3 {
+                sum[k] += f64::from(p[k]);
+            }
+            n += 1;
+        }
+        (n > 0).then(|| sum.map(|s| (s / n as f64) as f32))
+    };
+    let activated = centroid(true);
+    let associated = centroid(false);
+    roles.map(|a| if a { activated } else { associated })
+}
+
+/// The paper's decision rule: the function class (not "no function") with the most
+/// points wins, ties to the lower class id; fewer than `min_points` means none.
+pub fn decide_function(labels: &[u8], min_points: usize) -> Function {
+    let mut counts = [0usize; NUM_CLASSES];
+    for &l in labels {
+        if let Some(c) = counts.get_mut(l as usize) {
+            *c += 1;
+        }
+    }
+    let (best, &n) = counts[1..]
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
+        .expect("four function classes");
+    if n < min_points {
+        Function::NoFunction
+    } else {
+        Function::ALL[best + 1]
+    }
+}
+
+/// Running sums over validation scenes; `finish` turns them into a report.
+#[derive(Clone, Debug, Default)]
+pub struct MetricsAccumulator {
+    scenes: usize,
+    loss_ce: f64,
+    loss_mse: f64,
+    point_correct: [u64; 5],
+    point_total: [u64; 5],
+    function_correct: [u64; 5],
+    function_total: [u64; 5],
+    /// Sum of |error| over coordinates (m) and number of coordinates, per function.
+    position_abs: [f64; 5],
+    position_count: [u64; 5],
+    anchor_fallbacks: usize,
+}
+
+/// One scene as the metrics see it.
+pub struct SceneEval<'a> {
+    /// [N, 4]
+    pub points: &'a [f32],
+    /// [N]
+    pub labels: &'a [u8],
+    pub function: Function,
+    /// [3, 7] ground-truth original states.
+    pub states: &'a [f32],
+    /// [3, 7] training target (offsets or original states).
+    pub target: &'a [f32],
+    /// [N, classes] logits.
+    pub logits: &'a [f32],
+    /// [3, 7] pose head output.
+    pub poses: &'a [f32],
+    /// The pose head predicts offsets (true) or original poses (false).
+    pub offsets: bool,
+}
+
+impl MetricsAccumulator {
+    pub fn add(&mut self, scene: &SceneEval, ce_weight: f32, mse_weight: f32, min_points: usize) {
+        let classes = NUM_CLASSES;
+        let n = scene.labels.len();
+        let mut predicted = Vec::with_capacity(n);
+        let mut ce = 0f64;
+        for (row, &label) in scene.logits.chunks_exact(classes).zip(scene.labels) {
+            let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let sum: f64 = row.iter().map(|&v| f64::from(v - max).exp()).sum();
+            ce += sum.ln() - f64::from(row[label as usize] - max);
+            let arg = row
+                .iter()
+                .enumerate()
+                .fold(0, |best, (i, &v)| if v > row[best] { i } else { best });
+            predicted.push(arg as u8);
+            self.point_total[label as usize] += 1;
+            if arg == label as usize {
+                self.point_correct[label as usize] += 1;
+            }
+        }
+        let mse: f64 = scene
+            .poses
+            .iter()
+            .zip(scene.target)
+            .map(|(p, t)| f64::from(p - t).powi(2))
+            .sum::<f64>()
+            / scene.target.len().max(1) as f64;
+        self.loss_ce += f64::from(ce_weight) * ce / n.max(1) as f64;
+        self.loss_mse += f64::from(mse_weight) * mse;
+
+        let truth = scene.function as usize;
+        self.function_total[truth] += 1;
+        if decide_function(&predicted, min_points) == scene.function {
+            self.function_correct[truth] += 1;
+        }
+
+        if scene.function != Function::NoFunction {
+            let anchors = if scene.offsets {
+                let predicted_anchors = state_anchors(scene.points, &predicted, scene.function);
+                let truth_anchors = state_anchors(scene.points, scene.labels, scene.function);
+                let mut fell_back = false;
+                let mut out = [[0f32; 3]; 3];
+                for s in 0..STATES {
+                    out[s] = match (predicted_anchors[s], truth_anchors[s]) {
+                        (Some(a), _) => a,
+                        (None, Some(a)) => {
+                            fell_back = true;
+                            a
+                        }
+                        (None, None) => [0.0; 3],
+                    };
+                }
+                self.anchor_fallbacks += usize::from(fell_back);
+                out
+            } else {
+                [[0f32; 3]; 3]
+            };
+            for (s, anchor) in anchors.iter().enumerate() {
+                for (k, a) in anchor.iter().enumerate() {
+                    let predicted = scene.poses[s * POSE + k] + a;
+                    let truth_value = scene.states[s * POSE + k];
+                    self.position_abs[truth] += f64::from((predicted - truth_value).abs());
+                    self.position_count[truth] += 1;
+                }
+            }
+        }
+        self.scenes += 1;
+    }
+
+    pub fn finish(&self) -> Metrics {
+        let ratio = |a: u64, b: u64| {
+            if b == 0 {
+                None
+            } else {
+                Some(a as f64 / b as f64)
+            }
+        };
+        let scenes = self.scenes.max(1) as f64;
+        let all_correct: u64 = self.point_correct.iter().sum();
+        let all_points: u64 = self.point_total.iter().sum();
+        let fn_correct: u64 = self.function_correct.iter().sum();
+        let fn_total: u64 = self.function_total.iter().sum();
+        let pos_abs: f64 = self.position_abs.iter().sum();
+        let pos_n: u64 = self.position_count.iter().sum();
+        Metrics {
+            scenes: self.scenes,
+            loss: (self.loss_ce + self.loss_mse) / scenes,
+            loss_ce: self.loss_ce / scenes,
+            loss_mse: self.loss_mse / scenes,
+            point_accuracy: ratio(all_correct, all_points),
+            point_accuracy_per_class: std::array::from_fn(|c| {
+                ratio(self.point_correct[c], self.point_total[c])
+            }),
+            function_accuracy: ratio(fn_correct, fn_total),
+            function_accuracy_per_class: std::array::from_fn(|c| {
+                ratio(self.function_correct[c], self.function_total[c])
+            }),
+            function_scenes_per_class: self.function_total,
+            position_mae_cm: (pos_n > 0).then(|| 100.0 * pos_abs / pos_n as f64),
+            position_mae_cm_per_class: std::array::from_fn(|c| {
+                (self.position_count[c] > 0)
+                    .then(|| 100.0 * self.position_abs[c] / self.position_count[c] as f64)
+            }),
+            anchor_fallbacks: self.anchor_fallbacks,
+        }
+    }
+}
+
+/// Validation results; per-class arrays are indexed by function class id.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    pub scenes: usize,
+    /// Mean weighted loss per scene (same weights as training, no dropout).
+    pub loss: f64,
+    pub loss_ce: f64,
+    pub loss_mse: f64,
+    pub point_accuracy: Option<f64>,
+    pub point_accuracy_per_class: [Option<f64>; 5],
+    pub function_accuracy: Option<f64>,
+    pub function_accuracy_per_class: [Option<f64>; 5],
+    pub function_scenes_per_class: [u64; 5],
+    pub position_mae_cm: Option<f64>,
+    pub position_mae_cm_per_class: [Option<f64>; 5],
+    /// Scenes whose predicted anchor part was empty (ground truth used instead).
+    pub anchor_fallbacks: usize,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scene_points() -> (Vec<f32>, Vec<u8>) {
+        // Activated object: 2 pour points at x=1 and 1 other; associated: 2 pour at x=-1.
+        let points = vec![
+            1.0, 0.0, 0.0, 1.0, //
+            1.0, 2.0, 0.0, 1.0, //
+            5.0, 5.0, 5.0, 1.0, //
+            -1.0, 0.0, 0.0, 0.0, //
+            -1.0, 0.0, 4.0, 0.0,
+        ];
+        (points, vec![2, 2, 0, 2, 2])
+    }
+
+    #[test]
+    fn anchors_follow_the_fusion_table() {
+        let (points, labels) = scene_points();
+        let pour = state_anchors(&points, &labels, Function::Pour);
+        assert_eq!(pour[0], Some([1.0, 1.0, 0.0]));
+        assert_eq!(pour[1], Some([-1.0, 0.0, 2.0]));
+        assert_eq!(pour[2], pour[1]);
+        let support = state_anchors(&points, &labels, Function::Support);
+        assert_eq!(support, [None; 3], "no support labels");
+        let grasp = state_anchors(&points, &labels, Function::Grasp);
+        assert_eq!(grasp[0], Some([7.0 / 3.0, 7.0 / 3.0, 5.0 / 3.0]));
+        assert_eq!(
+            state_anchors(&points, &labels, Function::NoFunction),
+            [None; 3]
+        );
+    }
+
+    #[test]
+    fn decision_rule() {
+        let mut labels = vec![0u8; 2400];
+        assert_eq!(decide_function(&labels, 100), Function::NoFunction);
+        labels[..99].fill(3);
+        assert_eq!(decide_function(&labels, 100), Function::NoFunction);
+        labels[..150].fill(3);
+        labels[150..300].fill(2);
+        assert_eq!(
+            decide_function(&labels, 100),
+            Function::Pour,
+            "tie -> lower id"
+        );
+        labels[300..301].fill(3);
+        assert_eq!(decide_function(&labels, 100), Function::Pound);
+    }
+
+    #[test]
+    fn perfect_prediction_scores_perfectly() {
+        let (points, labels) = scene_points();
+        let mut logits = vec![0f32; labels.len() * 5];
+        for (i, &l) in labels.iter().enumerate() {
+            logits[i * 5 + l as usize] = 30.0;
+        }
+        let anchors = state_anchors(&points, &labels, Function::Pour);
+        let states: Vec<f32> = (0..21).map(|i| i as f32 * 0.1).collect();
+        let mut offsets = states.clone();
+        for s in 0..3 {
+            for k in 0..3 {
+                offsets[s * 7 + k] -= anchors[s].unwrap()[k];
+            }
+        }
+        let mut acc = MetricsAccumulator::default();
+        acc.add(
+            &SceneEval {
+                points: &points,
+                labels: &labels,
+                function: Function::Pour,
+                states: &states,
+                target: &offsets,
+                logits: &logits,
+                poses: &offsets,
+                offsets: true,
+            },
+            0.9,
+            0.1,
+            2,
+        );
+        let m = acc.finish();
+        assert_eq!(m.point_accuracy, Some(1.0));
+        assert_eq!(m.function_accuracy_per_class[2], Some(1.0));
+        assert!(m.position_mae_cm.unwrap() < 1e-4, "{:?}", m.position_mae_cm);
+        assert!(m.loss_mse == 0.0 && m.loss_ce < 1e-10);
+        assert_eq!(m.anchor_fallbacks, 0);
+
+        // A pose 1 cm off in x of every state gives MAE 1/3 cm.
+        let mut shifted = offsets.clone();
+        for s in 0..3 {
+            shifted[s * 7] += 0.01;
+        }
+        let mut acc = MetricsAccumulator::default();
+        acc.add(
+            &SceneEval {
+                points: &points,
+                labels: &labels,
+                function: Function::Pour,
+                states: &states,
+                target: &offsets,
+                logits: &logits,
+                poses: &shifted,
+                offsets: true,
+            },
+            0.9,
+            0.1,
+            1000,
+        );
+        let m = acc.finish();
+        assert!((m.position_mae_cm.unwrap() - 1.0 / 3.0).abs() < 1e-3);
+        assert_eq!(m.function_accuracy, Some(0.0), "5 points < 1000 -> none");
+    }
+}

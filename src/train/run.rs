@@ -1,0 +1,463 @@
+//! The training loop behind `gpu-train`: epochs of shuffled batches, validation,
+//! logs (JSON lines + CSV + PNG curves), atomic checkpoints, exact resume.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rand::{seq::SliceRandom, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
+
+use super::checkpoint::Checkpoint;
+use super::config::{PoseTarget, TrainConfig};
+use super::metrics::{Metrics, MetricsAccumulator, SceneEval};
+use super::state::{HostBatch, TrainingState};
+use crate::data::shard::SceneSet;
+use crate::data::Function;
+use crate::gpu::Gpu;
+use crate::nn::{LossWeights, Model};
+use crate::{Error, Result};
+
+/// File names inside a run directory.
+pub const LAST_CHECKPOINT: &str = "checkpoint-last.safetensors";
+pub const BEST_CHECKPOINT: &str = "checkpoint-best.safetensors";
+pub const LOG_JSONL: &str = "metrics.jsonl";
+pub const LOG_CSV: &str = "metrics.csv";
+pub const PLOT_PNG: &str = "curves.png";
+pub const CONFIG_TOML: &str = "config.toml";
+
+pub struct TrainOptions {
+    /// Continue from `run_dir/checkpoint-last.safetensors`.
+    pub resume: bool,
+    /// Show a progress bar (default: when stderr is a terminal).
+    pub progress: bool,
+    /// Stop after this many epochs in this process (tests, time-boxed runs); the
+    /// checkpoint then resumes where it stopped.
+    pub stop_after_epochs: Option<usize>,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        TrainOptions {
+            resume: false,
+            progress: std::io::stderr().is_terminal(),
+            stop_after_epochs: None,
+        }
+    }
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Clone, Debug, Serialize)]
+pub struct EpochLog {
+    pub epoch: usize,
+    pub step: u64,
+    pub samples_seen: u64,
+    pub learning_rate: f32,
+    pub train_loss: f64,
+    pub train_ce: f64,
+    pub train_mse: f64,
+    pub train_samples_per_s: f64,
+    pub seconds: f64,
+    pub val: Metrics,
+}
+
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    pub epochs_done: usize,
+    pub last: Option<EpochLog>,
+    pub best_val_loss: Option<f64>,
+    pub run_dir: PathBuf,
+}
+
+/// Shuffle of epoch `epoch`: a pure function of (seed, epoch), so a resumed run
+/// sees the same order.
+pub fn epoch_order(len: usize, seed: u64, epoch: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..len).collect();
+    let mut rng =
+        Pcg64Mcg::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    order.shuffle(&mut rng);
+    order
+}
+
+/// Dropout seed of Adam step `step` (pure function of seed and step).
+pub fn dropout_seed(seed: u64, step: u64) -> u32 {
+    let x = seed.wrapping_mul(0xD6E8_FEB8_6659_FD93) ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    ((x >> 32) ^ x) as u32
+}
+
+/// Copies scenes `indices` of `set` into one batch.
+pub fn make_batch(set: &SceneSet, indices: &[usize], target: PoseTarget) -> HostBatch {
+    let n = set.num_points;
+    let mut batch = HostBatch {
+        batch: indices.len(),
+        points: Vec::with_capacity(indices.len() * n * 4),
+        labels: Vec::with_capacity(indices.len() * n),
+        pose_targets: Vec::with_capacity(indices.len() * 21),
+    };
+    let poses = match target {
+        PoseTarget::Offsets => &set.offsets,
+        PoseTarget::Original => &set.states,
+    };
+    for &i in indices {
+        batch
+            .points
+            .extend_from_slice(&set.points[i * n * 4..(i + 1) * n * 4]);
+        batch
+            .labels
+            .extend(set.labels[i * n..(i + 1) * n].iter().map(|&l| u32::from(l)));
+        batch
+            .pose_targets
+            .extend_from_slice(&poses[i * 21..(i + 1) * 21]);
+    }
+    batch
+}
+
+fn check_set(set: &SceneSet, config: &TrainConfig, what: &str) -> Result<()> {
+    if set.is_empty() {
+        return Err(Error::Invalid(format!("the {what} split has no scenes")));
+    }
+    if set.num_points != config.model.num_points {
+        return Err(Error::Invalid(format!(
+            "the {what} split has {} points per scene but the model expects {}",
+            set.num_points, config.model.num_points
+        )));
+    }
+    Ok(())
+}
+
+/// Runs the model over `set` (no dropout) and accumulates the validation metrics.
+pub fn evaluate(
+    gpu: &Gpu,
+    model: &Model,
+    set: &SceneSet,
+    config: &TrainConfig,
+    limit: usize,
+) -> Result<Metrics> {
+    let count = if limit == 0 {
+        set.len()
+    } else {
+        limit.min(set.len())
+    };
+    let n = set.num_points;
+    let classes = config.model.classes;
+    let mut acc = MetricsAccumulator::default();
+    let indices: Vec<usize> = (0..count).collect();
+    for chunk in indices.chunks(config.batch) {
+        let batch = make_batch(set, chunk, config.pose_target);
+        let out = model.forward(gpu, &batch.points, chunk.len())?;
+        for (k, &i) in chunk.iter().enumerate() {
+            let function = Function::from_class_id(set.function[i]).ok_or_else(|| {
+                Error::Invalid(format!(
+                    "scene {i}: function id {} out of range",
+                    set.function[i]
+                ))
+            })?;
+            acc.add(
+                &SceneEval {
+                    points: &batch.points[k * n * 4..(k + 1) * n * 4],
+                    labels: &set.labels[i * n..(i + 1) * n],
+                    function,
+                    states: &set.states[i * 21..(i + 1) * 21],
+                    target: &batch.pose_targets[k * 21..(k + 1) * 21],
+                    logits: &out.logits[k * n * classes..(k + 1) * n * classes],
+                    poses: &out.poses[k * 21..(k + 1) * 21],
+                    offsets: config.pose_target == PoseTarget::Offsets,
+                },
+                config.ce_weight,
+                config.mse_weight,
+                config.min_function_points,
+            );
+        }
+    }
+    Ok(acc.finish())
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Trains `config` on `train`, validating on `val`, writing into `run_dir`.
+pub fn train(
+    gpu: &Gpu,
+    config: &TrainConfig,
+    train_set: &SceneSet,
+    val_set: &SceneSet,
+    run_dir: &Path,
+    options: &TrainOptions,
+) -> Result<TrainSummary> {
+    config.validate()?;
+    check_set(train_set, config, "training")?;
+    check_set(val_set, config, "validation")?;
+    std::fs::create_dir_all(run_dir).map_err(io_err(run_dir))?;
+    let last_path = run_dir.join(LAST_CHECKPOINT);
+
+    let (mut state, mut epoch, mut step, mut samples_seen, mut best) = if options.resume {
+        let ckpt = Checkpoint::load(&last_path)?;
+        if ckpt.config.model != config.model {
+            return Err(Error::Invalid(format!(
+                "{}: the checkpoint's model differs from the config's; resume with the run's own config.toml",
+                last_path.display()
+            )));
+        }
+        let state = TrainingState::from_checkpoint(gpu, &ckpt)?;
+        (
+            state,
+            ckpt.epoch,
+            ckpt.step,
+            ckpt.samples_seen,
+            ckpt.best_val_loss,
+        )
+    } else {
+        if last_path.exists() {
+            return Err(Error::Invalid(format!(
+                "{} exists: pass --resume to continue that run, or choose another --out",
+                last_path.display()
+            )));
+        }
+        let model = Model::init(gpu, &config.model, config.seed)?;
+        (TrainingState::new(gpu, model, config)?, 0, 0, 0, None)
+    };
+    crate::io::atomic::write_bytes(&run_dir.join(CONFIG_TOML), config.to_toml().as_bytes())?;
+    truncate_logs(run_dir, epoch)?;
+
+    let weights = LossWeights {
+        ce: config.ce_weight,
+        mse: config.mse_weight,
+    };
+    let steps_per_epoch = {
+        let full = train_set.len().div_ceil(config.batch);
+        if config.max_steps_per_epoch > 0 {
+            full.min(config.max_steps_per_epoch)
+        } else {
+            full
+        }
+    };
+    let mut last_log = None;
+    let mut epochs_this_process = 0;
+    while epoch < config.epochs {
+        if options
+            .stop_after_epochs
+            .is_some_and(|n| epochs_this_process >= n)
+        {
+            break;
+        }
+        let started = Instant::now();
+        let order = epoch_order(train_set.len(), config.seed, epoch);
+        let bar = progress_bar(options.progress, steps_per_epoch, epoch, config.epochs);
+        let (mut loss_sum, mut ce_sum, mut mse_sum, mut seen) = (0f64, 0f64, 0f64, 0usize);
+        let mut lr = config.learning_rate_at(samples_seen);
+        for chunk in order.chunks(config.batch).take(steps_per_epoch) {
+            let batch = make_batch(train_set, chunk, config.pose_target);
+            lr = config.learning_rate_at(samples_seen);
+            let stopped = |why: String| {
+                let saved = if epoch == 0 {
+                    "no checkpoint was written yet".to_string()
+                } else {
+                    format!(
+                        "the last good checkpoint is {} (epoch {epoch})",
+                        last_path.display()
+                    )
+                };
+                Error::Invalid(format!(
+                    "training stopped at epoch {} step {}: {why}; {saved}",
+                    epoch + 1,
+                    step + 1
+                ))
+            };
+            let loss = state
+                .step(gpu, &batch, weights, lr, dropout_seed(config.seed, step))
+                .map_err(|e| stopped(e.to_string()))?;
+            if !(loss.total.is_finite() && loss.ce.is_finite() && loss.mse.is_finite()) {
+                return Err(stopped(format!(
+                    "the loss is not finite (total {}, ce {}, mse {})",
+                    loss.total, loss.ce, loss.mse
+                )));
+            }
+            step += 1;
+            samples_seen += chunk.len() as u64;
+            seen += chunk.len();
+            loss_sum += loss.total * chunk.len() as f64;
+            ce_sum += loss.ce * chunk.len() as f64;
+            mse_sum += loss.mse * chunk.len() as f64;
+            if let Some(bar) = &bar {
+                let rate = seen as f64 / started.elapsed().as_secs_f64().max(1e-9);
+                bar.set_message(format!("loss {:.4}  {:.1} samples/s", loss.total, rate));
+                bar.inc(1);
+            }
+        }
+        let train_seconds = started.elapsed().as_secs_f64();
+        let val = evaluate(gpu, state.model(), val_set, config, config.max_val_scenes)?;
+        if let Some(bar) = bar {
+            bar.finish_and_clear();
+        }
+        epoch += 1;
+        epochs_this_process += 1;
+        let improved = best.is_none_or(|b| val.loss < b);
+        if improved {
+            best = Some(val.loss);
+        }
+        let ckpt =
+            state.to_checkpoint(gpu, config, epoch, step, samples_seen, Some(val.loss), best)?;
+        // Checkpoint first: a log line never refers to an epoch that a resume would redo.
+        ckpt.save(&last_path)?;
+        if improved {
+            ckpt.save(&run_dir.join(BEST_CHECKPOINT))?;
+        }
+        let log = EpochLog {
+            epoch,
+            step,
+            samples_seen,
+            learning_rate: lr,
+            train_loss: loss_sum / seen.max(1) as f64,
+            train_ce: ce_sum / seen.max(1) as f64,
+            train_mse: mse_sum / seen.max(1) as f64,
+            train_samples_per_s: seen as f64 / train_seconds.max(1e-9),
+            seconds: started.elapsed().as_secs_f64(),
+            val,
+        };
+        append_logs(run_dir, &log)?;
+        super::plot::write_curves(run_dir)?;
+        eprintln!("{}", epoch_line(&log, config.epochs));
+        last_log = Some(log);
+    }
+    Ok(TrainSummary {
+        epochs_done: epoch,
+        last: last_log,
+        best_val_loss: best,
+        run_dir: run_dir.to_path_buf(),
+    })
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map(|x| format!("{:.1}%", 100.0 * x))
+        .unwrap_or_else(|| "-".into())
+}
+
+pub fn epoch_line(log: &EpochLog, epochs: usize) -> String {
+    format!(
+        "epoch {}/{}: train loss {:.4} ({:.1} samples/s, lr {:.2e}) | val loss {:.4}, point acc {}, function acc {}, position MAE {} cm",
+        log.epoch,
+        epochs,
+        log.train_loss,
+        log.train_samples_per_s,
+        log.learning_rate,
+        log.val.loss,
+        pct(log.val.point_accuracy),
+        pct(log.val.function_accuracy),
+        log.val
+            .position_mae_cm
+            .map(|v| format!("{v:.2}"))
+            .unwrap_or_else(|| "-".into())
+    )
+}
+
+fn progress_bar(
+    show: bool,
+    steps: usize,
+    epoch: usize,
+    epochs: usize,
+) -> Option<indicatif::ProgressBar> {
+    if !show {
+        return None;
+    }
+    let bar = indicatif::ProgressBar::new(steps as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "epoch {prefix} [{bar:30}] step {pos}/{len} {msg} ETA {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("{}/{}", epoch + 1, epochs));
+    Some(bar)
+}
+
+const CSV_HEADER: &str = "epoch,step,samples_seen,learning_rate,train_loss,train_ce,train_mse,train_samples_per_s,val_loss,val_ce,val_mse,val_point_accuracy,val_function_accuracy,val_position_mae_cm,acc_no_function,acc_grasp,acc_pour,acc_pound,acc_support";
+
+fn csv_line(log: &EpochLog) -> String {
+    let o = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
+    let mut s = format!(
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        log.epoch,
+        log.step,
+        log.samples_seen,
+        log.learning_rate,
+        log.train_loss,
+        log.train_ce,
+        log.train_mse,
+        log.train_samples_per_s,
+        log.val.loss,
+        log.val.loss_ce,
+        log.val.loss_mse,
+        o(log.val.point_accuracy),
+        o(log.val.function_accuracy),
+        o(log.val.position_mae_cm)
+    );
+    for c in log.val.function_accuracy_per_class {
+        s.push(',');
+        s.push_str(&o(c));
+    }
+    s
+}
+
+/// Drops log lines of epochs after `epoch` (a run killed between its checkpoint and
+/// a later epoch's log), so a resumed run's logs have no duplicates.
+fn truncate_logs(run_dir: &Path, epoch: usize) -> Result<()> {
+    let jsonl = run_dir.join(LOG_JSONL);
+    let csv = run_dir.join(LOG_CSV);
+    let keep = |line: &str, json: bool| -> bool {
+        let e = if json {
+            serde_json::from_str::<serde_json::Value>(line)
+                .ok()
+                .and_then(|v| v.get("epoch").and_then(|e| e.as_u64()))
+        } else {
+            line.split(',').next().and_then(|e| e.parse::<u64>().ok())
+        };
+        e.is_some_and(|e| e as usize <= epoch)
+    };
+    for (path, json) in [(&jsonl, true), (&csv, false)] {
+        if epoch == 0 || !path.exists() {
+            if path.exists() {
+                std::fs::remove_file(path).map_err(io_err(path))?;
+            }
+            continue;
+        }
+        let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+        let mut out = String::new();
+        for (i, line) in text.lines().enumerate() {
+            if (!json && i == 0) || keep(line, json) {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+        crate::io::atomic::write_bytes(path, out.as_bytes())?;
+    }
+    Ok(())
+}
+
+fn append_logs(run_dir: &Path, log: &EpochLog) -> Result<()> {
+    let jsonl = run_dir.join(LOG_JSONL);
+    let csv = run_dir.join(LOG_CSV);
+    let append = |path: &Path, line: &str, header: Option<&str>| -> Result<()> {
+        let fresh = !path.exists();
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(io_err(path))?;
+        if fresh {
+            if let Some(h) = header {
+                writeln!(f, "{h}").map_err(io_err(path))?;
+            }
+        }
+        writeln!(f, "{line}").map_err(io_err(path))?;
+        f.sync_data().map_err(io_err(path))
+    };
+    let json = serde_json::to_string(log).map_err(|e| Error::Invalid(format!("log line: {e}")))?;
+    append(&jsonl, &json, None)?;
+    append(&csv, &csv_line(log), Some(CSV_HEADER))
+}
