@@ -5,10 +5,15 @@
 //! lives in `mesh`; every other module builds on it.
 
 pub mod catalogue;
+pub mod config;
+pub mod generate;
 pub mod import;
 pub mod mesh;
+pub mod pairs;
 pub mod resample;
+pub mod scene;
 pub mod shard;
+pub mod states;
 pub mod surface;
 pub mod views;
 

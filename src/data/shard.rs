@@ -2,17 +2,35 @@
 //!
 //! Tensors per shard: `points` [S, N, 4] f32 (x, y, z, activated), `labels` [S, N] u8
 //! (function class ids), `states` [S, 3, 7] f32, `offsets` [S, 3, 7] f32, `function`
-//! [S] u8, plus per-scene object ids and instance names; metadata holds the schema
-//! version and the generation config.
+//! [S] u8, `objects` [S, 2] u8 (category ids of the activated and associated object,
+//! 255 for none), `pair_type` [S] u8 (index in `pairs::PAIR_TYPES`). Metadata (all
+//! strings): `schema_version`, `split`, `shard_index`, `first_scene` (index of the
+//! shard's first scene in its split), `config` (the generation config as JSON) and
+//! `instances` (JSON list of `first+second` instance names, one per scene).
+//!
+//! Files are named `{split}-{shard_index:05}.safetensors`; `load_split` reads all of a
+//! split in shard order.
 
-use std::path::Path;
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
 
+use safetensors::{tensor::TensorView, Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
+use super::pairs::PairType;
+use super::scene::Scene;
+use super::Function;
 use crate::{Error, Result};
 
+/// Version of the tensor layout and metadata keys above.
+pub const SCHEMA_VERSION: &str = "1";
+
+/// States per scene and values per state.
+pub const STATES: usize = 3;
+pub const POSE_LEN: usize = 7;
+
 /// Dataset splits (by instance).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Split {
     Train,
@@ -21,12 +39,34 @@ pub enum Split {
 }
 
 impl Split {
+    pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
+
     pub fn name(self) -> &'static str {
         match self {
             Split::Train => "train",
             Split::Val => "val",
             Split::Test => "test",
         }
+    }
+
+    pub fn id(self) -> u64 {
+        match self {
+            Split::Train => 0,
+            Split::Val => 1,
+            Split::Test => 2,
+        }
+    }
+}
+
+impl std::str::FromStr for Split {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Split> {
+        Split::ALL
+            .into_iter()
+            .find(|x| x.name() == s.trim())
+            .ok_or_else(|| {
+                Error::Invalid(format!("unknown split '{s}' (expected train, val or test)"))
+            })
     }
 }
 
@@ -58,12 +98,505 @@ impl SceneSet {
     }
 }
 
+/// Per-scene tensors of a shard that `SceneSet` does not hold.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SceneExtras {
+    /// [S] category ids of the activated and associated object (255: none).
+    pub objects: Vec<[u8; 2]>,
+    /// [S] pair type ids.
+    pub pair_types: Vec<u8>,
+}
+
+/// Metadata of one shard.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShardInfo {
+    pub split: Split,
+    pub shard_index: usize,
+    pub first_scene: usize,
+    /// The generation config as JSON text (compared verbatim across shards).
+    pub config_json: String,
+}
+
+/// One decoded and validated shard.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Shard {
+    pub info: ShardInfo,
+    pub scenes: SceneSet,
+    pub extras: SceneExtras,
+}
+
+/// `{split}-{index:05}.safetensors`.
+pub fn shard_file_name(split: Split, shard_index: usize) -> String {
+    format!("{}-{shard_index:05}.safetensors", split.name())
+}
+
+/// Writes `bytes` to `path` through a temp file in the same directory and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| Error::Io { path, source }
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| Error::Invalid(format!("output path {}: no file name", path.display())))?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let tmp = dir.join(format!(
+        ".{}.{}.{}.tmp",
+        name.to_string_lossy(),
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let result = (|| {
+        let mut file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+            .map_err(io(&tmp))?;
+        file.write_all(bytes).map_err(io(&tmp))?;
+        file.sync_all().map_err(io(&tmp))?;
+        drop(file);
+        std::fs::rename(&tmp, path).map_err(io(path))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+fn view(dtype: Dtype, shape: Vec<usize>, data: &[u8]) -> Result<TensorView<'_>> {
+    TensorView::new(dtype, shape, data).map_err(|e| Error::Invalid(format!("shard: {e}")))
+}
+
+fn f32_bytes(values: impl Iterator<Item = f32>) -> Vec<u8> {
+    values.flat_map(f32::to_le_bytes).collect()
+}
+
+/// Encodes scenes as a shard (all scenes must have the same point count).
+pub fn encode_shard(scenes: &[Scene], info: &ShardInfo) -> Result<Vec<u8>> {
+    let s = scenes.len();
+    let n = scenes.first().map_or(0, |x| x.points.len());
+    if let Some((i, bad)) = scenes
+        .iter()
+        .enumerate()
+        .find(|(_, x)| x.points.len() != n || x.labels.len() != n)
+    {
+        return Err(Error::Invalid(format!(
+            "scene {i} has {} points and {} labels, the shard's first has {n}",
+            bad.points.len(),
+            bad.labels.len()
+        )));
+    }
+    let points = f32_bytes(
+        scenes
+            .iter()
+            .flat_map(|x| x.points.iter().flatten().copied()),
+    );
+    let labels: Vec<u8> = scenes
+        .iter()
+        .flat_map(|x| x.labels.iter().copied())
+        .collect();
+    let states = f32_bytes(
+        scenes
+            .iter()
+            .flat_map(|x| x.states.iter().flatten().copied()),
+    );
+    let offsets = f32_bytes(
+        scenes
+            .iter()
+            .flat_map(|x| x.offsets.iter().flatten().copied()),
+    );
+    let function: Vec<u8> = scenes.iter().map(|x| x.function().class_id()).collect();
+    let objects: Vec<u8> = scenes.iter().flat_map(|x| x.objects).collect();
+    let pair_type: Vec<u8> = scenes.iter().map(|x| x.pair_type.id()).collect();
+    let instances: Vec<&str> = scenes.iter().map(|x| x.instances.as_str()).collect();
+
+    let tensors: [(&str, Dtype, Vec<usize>, &[u8]); 7] = [
+        ("points", Dtype::F32, vec![s, n, 4], &points),
+        ("labels", Dtype::U8, vec![s, n], &labels),
+        ("states", Dtype::F32, vec![s, STATES, POSE_LEN], &states),
+        ("offsets", Dtype::F32, vec![s, STATES, POSE_LEN], &offsets),
+        ("function", Dtype::U8, vec![s], &function),
+        ("objects", Dtype::U8, vec![s, 2], &objects),
+        ("pair_type", Dtype::U8, vec![s], &pair_type),
+    ];
+    let json = |e: serde_json::Error| Error::Invalid(format!("shard metadata: {e}"));
+    let metadata = BTreeMap::from([
+        ("schema_version", SCHEMA_VERSION.to_string()),
+        ("split", info.split.name().to_string()),
+        ("shard_index", info.shard_index.to_string()),
+        ("first_scene", info.first_scene.to_string()),
+        ("config", info.config_json.clone()),
+        (
+            "instances",
+            serde_json::to_string(&instances).map_err(json)?,
+        ),
+    ]);
+    // The header is written here rather than by `safetensors::serialize`, whose
+    // metadata is a HashMap with random order: shards must be identical bit for bit
+    // for a seed. serde_json maps are sorted, so the header is canonical.
+    let mut header = serde_json::Map::new();
+    header.insert(
+        "__metadata__".into(),
+        serde_json::to_value(&metadata).map_err(json)?,
+    );
+    let mut offset = 0usize;
+    for (name, dtype, shape, data) in &tensors {
+        // Checks that the byte count matches the shape.
+        view(*dtype, shape.clone(), data)?;
+        header.insert(
+            name.to_string(),
+            serde_json::json!({
+                "dtype": format!("{dtype:?}"),
+                "shape": shape,
+                "data_offsets": [offset, offset + data.len()],
+            }),
+        );
+        offset += data.len();
+    }
+    let mut header = serde_json::to_vec(&serde_json::Value::Object(header)).map_err(json)?;
+    // Pad with spaces to 8-byte alignment, as the safetensors writer does.
+    header.resize(header.len().div_ceil(8) * 8, b' ');
+    let mut out = Vec::with_capacity(8 + header.len() + offset);
+    out.extend((header.len() as u64).to_le_bytes());
+    out.extend(header);
+    for (_, _, _, data) in &tensors {
+        out.extend_from_slice(data);
+    }
+    Ok(out)
+}
+
+/// Writes scenes as the shard `dir/{split}-{index}.safetensors`, atomically; returns the path.
+pub fn write_shard(dir: &Path, scenes: &[Scene], info: &ShardInfo) -> Result<PathBuf> {
+    let bytes = encode_shard(scenes, info)?;
+    let path = dir.join(shard_file_name(info.split, info.shard_index));
+    write_atomic(&path, &bytes)?;
+    Ok(path)
+}
+
+fn tensor<'a>(
+    st: &SafeTensors<'a>,
+    name: &str,
+    dtype: Dtype,
+    shape: &[Option<usize>],
+) -> std::result::Result<(TensorView<'a>, Vec<usize>), String> {
+    let t = st
+        .tensor(name)
+        .map_err(|_| format!("tensor '{name}' is missing"))?;
+    if t.dtype() != dtype {
+        return Err(format!(
+            "tensor '{name}' has dtype {:?}, expected {dtype:?}",
+            t.dtype()
+        ));
+    }
+    let ok = t.shape().len() == shape.len()
+        && t.shape()
+            .iter()
+            .zip(shape)
+            .all(|(have, want)| want.is_none_or(|w| w == *have));
+    if !ok {
+        let want: Vec<String> = shape
+            .iter()
+            .map(|d| d.map_or("*".into(), |d| d.to_string()))
+            .collect();
+        return Err(format!(
+            "tensor '{name}' has shape {:?}, expected [{}]",
+            t.shape(),
+            want.join(", ")
+        ));
+    }
+    let shape = t.shape().to_vec();
+    Ok((t, shape))
+}
+
+fn f32s(data: &[u8]) -> Vec<f32> {
+    data.chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
+
+/// Quaternion norms within this of 1 count as unit (f32 storage, normalised in f32).
+const UNIT_TOLERANCE: f32 = 1e-3;
+
+fn decode(bytes: &[u8], expected_split: Option<Split>) -> std::result::Result<Shard, String> {
+    let st = SafeTensors::deserialize(bytes).map_err(|e| format!("not a safetensors file: {e}"))?;
+    let (_, header) =
+        SafeTensors::read_metadata(bytes).map_err(|e| format!("not a safetensors file: {e}"))?;
+    let empty = HashMap::new();
+    let meta = header.metadata().as_ref().unwrap_or(&empty);
+    let key = |k: &str| {
+        meta.get(k)
+            .ok_or_else(|| format!("metadata key '{k}' is missing"))
+    };
+    let version = key("schema_version")?;
+    if version != SCHEMA_VERSION {
+        return Err(format!(
+            "schema_version is '{version}', this build reads '{SCHEMA_VERSION}'"
+        ));
+    }
+    let split: Split = key("split")?
+        .parse()
+        .map_err(|e: Error| format!("metadata 'split': {e}"))?;
+    if let Some(want) = expected_split {
+        if split != want {
+            return Err(format!(
+                "metadata says split '{}', expected '{}'",
+                split.name(),
+                want.name()
+            ));
+        }
+    }
+    let number = |k: &str| -> std::result::Result<usize, String> {
+        key(k)?
+            .parse()
+            .map_err(|_| format!("metadata '{k}' is not a number"))
+    };
+    let info = ShardInfo {
+        split,
+        shard_index: number("shard_index")?,
+        first_scene: number("first_scene")?,
+        config_json: key("config")?.clone(),
+    };
+    let instances: Vec<String> = serde_json::from_str(key("instances")?)
+        .map_err(|e| format!("metadata 'instances' is not a JSON list of strings: {e}"))?;
+
+    let (points, shape) = tensor(&st, "points", Dtype::F32, &[None, None, Some(4)])?;
+    let (s, n) = (shape[0], shape[1]);
+    let (labels, _) = tensor(&st, "labels", Dtype::U8, &[Some(s), Some(n)])?;
+    let pose_shape = [Some(s), Some(STATES), Some(POSE_LEN)];
+    let (states, _) = tensor(&st, "states", Dtype::F32, &pose_shape)?;
+    let (offsets, _) = tensor(&st, "offsets", Dtype::F32, &pose_shape)?;
+    let (function, _) = tensor(&st, "function", Dtype::U8, &[Some(s)])?;
+    let (objects, _) = tensor(&st, "objects", Dtype::U8, &[Some(s), Some(2)])?;
+    let (pair_type, _) = tensor(&st, "pair_type", Dtype::U8, &[Some(s)])?;
+    if instances.len() != s {
+        return Err(format!(
+            "metadata 'instances' has {} names for {s} scenes",
+            instances.len()
+        ));
+    }
+
+    let points = f32s(points.data());
+    for (i, p) in points.chunks_exact(4).enumerate() {
+        let (scene, point) = (i / n.max(1), i % n.max(1));
+        if !p[..3].iter().all(|v| v.is_finite()) {
+            return Err(format!(
+                "tensor 'points': scene {scene} point {point} is not finite: {p:?}"
+            ));
+        }
+        if p[3] != 0.0 && p[3] != 1.0 {
+            return Err(format!(
+                "tensor 'points': scene {scene} point {point} has activated flag {}, expected 0 or 1",
+                p[3]
+            ));
+        }
+    }
+    let labels = labels.data().to_vec();
+    if let Some(i) = labels.iter().position(|&l| l >= 5) {
+        return Err(format!(
+            "tensor 'labels': scene {} point {} has class {}, expected 0..=4",
+            i / n.max(1),
+            i % n.max(1),
+            labels[i]
+        ));
+    }
+    let function = function.data().to_vec();
+    let pair_types = pair_type.data().to_vec();
+    let objects: Vec<[u8; 2]> = objects
+        .data()
+        .chunks_exact(2)
+        .map(|c| [c[0], c[1]])
+        .collect();
+    let states = f32s(states.data());
+    let offsets = f32s(offsets.data());
+    for i in 0..s {
+        let f = Function::from_class_id(function[i])
+            .ok_or_else(|| format!("tensor 'function': scene {i} has class {}", function[i]))?;
+        let pair = PairType::from_id(pair_types[i]).ok_or_else(|| {
+            format!(
+                "tensor 'pair_type': scene {i} has id {}, expected 0..24",
+                pair_types[i]
+            )
+        })?;
+        if pair.function != f {
+            return Err(format!(
+                "scene {i}: tensor 'function' says {} but pair type {} is {}",
+                f.name(),
+                pair.name(),
+                pair.function.name()
+            ));
+        }
+        let want = [pair.activated.id(), pair.associated.map_or(255, |c| c.id())];
+        if objects[i] != want {
+            return Err(format!(
+                "tensor 'objects': scene {i} has {:?}, pair type {} needs {want:?}",
+                objects[i],
+                pair.name()
+            ));
+        }
+        for k in 0..STATES {
+            let at = (i * STATES + k) * POSE_LEN;
+            let (st7, off7) = (&states[at..at + POSE_LEN], &offsets[at..at + POSE_LEN]);
+            for (name, pose) in [("states", st7), ("offsets", off7)] {
+                if !pose.iter().all(|v| v.is_finite()) {
+                    return Err(format!(
+                        "tensor '{name}': scene {i} state {k} is not finite: {pose:?}"
+                    ));
+                }
+                if f == Function::NoFunction {
+                    if pose.iter().any(|v| *v != 0.0) {
+                        return Err(format!(
+                            "tensor '{name}': scene {i} is no function but state {k} is not zero: {pose:?}"
+                        ));
+                    }
+                    continue;
+                }
+                let norm = pose[3..].iter().map(|v| v * v).sum::<f32>().sqrt();
+                if (norm - 1.0).abs() > UNIT_TOLERANCE || pose[6] < 0.0 {
+                    return Err(format!(
+                        "tensor '{name}': scene {i} state {k} quaternion {:?} is not unit with w >= 0",
+                        &pose[3..]
+                    ));
+                }
+            }
+            if st7[3..] != off7[3..] {
+                return Err(format!(
+                    "scene {i} state {k}: 'states' and 'offsets' quaternions differ"
+                ));
+            }
+        }
+    }
+    Ok(Shard {
+        info,
+        scenes: SceneSet {
+            num_points: n,
+            points,
+            labels,
+            states,
+            offsets,
+            function,
+            instances,
+        },
+        extras: SceneExtras {
+            objects,
+            pair_types,
+        },
+    })
+}
+
+/// Decodes and validates shard bytes; `origin` names the file in errors.
+pub fn decode_shard(bytes: &[u8], origin: &str, split: Option<Split>) -> Result<Shard> {
+    decode(bytes, split).map_err(|e| Error::Invalid(format!("{origin}: {e}")))
+}
+
+/// Reads and validates one shard file.
+pub fn read_shard(path: &Path, split: Option<Split>) -> Result<Shard> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    decode_shard(&bytes, &path.display().to_string(), split)
+}
+
+/// The shard files of `split` in `dir`, by shard index.
+pub fn split_files(dir: &Path, split: Split) -> Result<Vec<(usize, PathBuf)>> {
+    let entries = std::fs::read_dir(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let prefix = format!("{}-", split.name());
+    let mut files = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|source| Error::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(index) = name
+            .strip_prefix(&prefix)
+            .and_then(|r| r.strip_suffix(".safetensors"))
+        else {
+            continue;
+        };
+        let index: usize = index.parse().map_err(|_| {
+            Error::Invalid(format!(
+                "{}: shard file name does not end in a number",
+                entry.path().display()
+            ))
+        })?;
+        files.push((index, entry.path()));
+    }
+    files.sort();
+    Ok(files)
+}
+
+fn append(into: &mut SceneSet, extras: &mut SceneExtras, shard: Shard) {
+    into.points.extend(shard.scenes.points);
+    into.labels.extend(shard.scenes.labels);
+    into.states.extend(shard.scenes.states);
+    into.offsets.extend(shard.scenes.offsets);
+    into.function.extend(shard.scenes.function);
+    into.instances.extend(shard.scenes.instances);
+    extras.objects.extend(shard.extras.objects);
+    extras.pair_types.extend(shard.extras.pair_types);
+}
+
+/// `load_split` with the object and pair type tensors.
+pub fn load_split_with_extras(dir: &Path, split: Split) -> Result<(SceneSet, SceneExtras)> {
+    let files = split_files(dir, split)?;
+    if files.is_empty() {
+        return Err(Error::Invalid(format!(
+            "{}: no {} shards ({}-*.safetensors)",
+            dir.display(),
+            split.name(),
+            split.name()
+        )));
+    }
+    let mut set = SceneSet::default();
+    let mut extras = SceneExtras::default();
+    let mut config: Option<String> = None;
+    for (index, path) in files {
+        let shard = read_shard(&path, Some(split))?;
+        let bad = |m: String| Err(Error::Invalid(format!("{}: {m}", path.display())));
+        if shard.info.shard_index != index {
+            return bad(format!(
+                "metadata shard_index {} does not match the file name",
+                shard.info.shard_index
+            ));
+        }
+        if shard.info.first_scene != set.len() {
+            return bad(format!(
+                "first scene is {} but the shards before it hold {} scenes (a shard is missing?)",
+                shard.info.first_scene,
+                set.len()
+            ));
+        }
+        match &config {
+            Some(c) if *c != shard.info.config_json => {
+                return bad("generated with a different config than the shards before it".into())
+            }
+            _ => config = Some(shard.info.config_json.clone()),
+        }
+        if set.num_points == 0 {
+            set.num_points = shard.scenes.num_points;
+        } else if shard.scenes.num_points != set.num_points && !shard.scenes.is_empty() {
+            return bad(format!(
+                "{} points per scene, the shards before it have {}",
+                shard.scenes.num_points, set.num_points
+            ));
+        }
+        append(&mut set, &mut extras, shard);
+    }
+    Ok((set, extras))
+}
+
 /// Loads and validates every shard of `split` under `dir` (shapes, dtypes, ranges);
 /// an error names the bad shard.
 pub fn load_split(dir: &Path, split: Split) -> Result<SceneSet> {
-    Err(Error::Invalid(format!(
-        "{}: loading the {} split is not built yet",
-        dir.display(),
-        split.name()
-    )))
+    load_split_with_extras(dir, split).map(|(set, _)| set)
 }

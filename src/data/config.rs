@@ -1,0 +1,217 @@
+//! `mechknow generate` configuration (TOML). Every field has the paper's default, so an
+//! empty file is the paper dataset; unknown keys and wrong types are errors that name
+//! the key and the file.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::catalogue::CatalogueCounts;
+use super::resample::Padding;
+use super::shard::Split;
+use super::views::ViewConfig;
+use super::Category;
+use crate::{Error, Result};
+
+/// Scene counts per pair type, per split.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SplitCounts {
+    pub train: usize,
+    pub val: usize,
+    pub test: usize,
+}
+
+impl Default for SplitCounts {
+    /// The paper's 500 training and 50 validation scenes per pair type; the paper has no
+    /// synthetic test split, ours is as large as validation.
+    fn default() -> Self {
+        SplitCounts {
+            train: 500,
+            val: 50,
+            test: 50,
+        }
+    }
+}
+
+impl SplitCounts {
+    pub fn get(&self, split: Split) -> usize {
+        match split {
+            Split::Train => self.train,
+            Split::Val => self.val,
+            Split::Test => self.test,
+        }
+    }
+}
+
+/// Instances per category held out of training for the validation and test splits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HeldOut {
+    pub val: usize,
+    pub test: usize,
+}
+
+impl Default for HeldOut {
+    /// Three per category for validation (the paper); two for test (hammers have only 8).
+    fn default() -> Self {
+        HeldOut { val: 3, test: 2 }
+    }
+}
+
+/// Per-object augmentation of a scene (paper Sec. III-E).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Augmentation {
+    /// Uniform scale factor range about the object origin.
+    pub scale: [f32; 2],
+    /// Uniform translation range, metres, drawn independently per axis (x, y, z).
+    pub translation_m: [f32; 2],
+    /// Two objects whose (visible-point) centroids are closer than this are re-placed.
+    pub min_centroid_distance_m: f32,
+    /// Draws before giving up (placements per scene, and scenes with an empty anchor).
+    pub max_attempts: usize,
+}
+
+impl Default for Augmentation {
+    fn default() -> Self {
+        Augmentation {
+            scale: [0.8, 1.2],
+            translation_m: [-1.0, 1.0],
+            min_centroid_distance_m: 0.2,
+            max_attempts: 1000,
+        }
+    }
+}
+
+/// Everything `mechknow generate` needs; defaults are the paper's dataset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GenerateConfig {
+    pub seed: u64,
+    pub catalogue: CatalogueCounts,
+    /// Surface samples per instance before partial views (paper: 100,000).
+    pub samples_per_instance: usize,
+    pub views: ViewConfig,
+    /// Points per scene after resampling (paper: 2,400).
+    pub points_per_scene: usize,
+    pub padding: Padding,
+    pub scenes_per_pair: SplitCounts,
+    pub held_out: HeldOut,
+    /// Scenes per shard file.
+    pub shard_size: usize,
+    pub augmentation: Augmentation,
+}
+
+impl Default for GenerateConfig {
+    fn default() -> Self {
+        GenerateConfig {
+            seed: 0,
+            catalogue: CatalogueCounts::default(),
+            samples_per_instance: 100_000,
+            views: ViewConfig::default(),
+            points_per_scene: 2400,
+            padding: Padding::Repeat,
+            scenes_per_pair: SplitCounts::default(),
+            held_out: HeldOut::default(),
+            shard_size: 1000,
+            augmentation: Augmentation::default(),
+        }
+    }
+}
+
+impl GenerateConfig {
+    /// Parses and validates TOML; `origin` names the source in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<GenerateConfig> {
+        let config: GenerateConfig =
+            toml::from_str(text).map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
+        config
+            .validate()
+            .map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
+        Ok(config)
+    }
+
+    pub fn load(path: &Path) -> Result<GenerateConfig> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+
+    /// Checks ranges and that every split has the instances it needs.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Invalid(m));
+        if self.samples_per_instance == 0 {
+            return bad("samples_per_instance must be at least 1".into());
+        }
+        if self.points_per_scene == 0 {
+            return bad("points_per_scene must be at least 1".into());
+        }
+        if self.shard_size == 0 {
+            return bad("shard_size must be at least 1".into());
+        }
+        if self.views.views == 0 {
+            return bad("views.views must be at least 1".into());
+        }
+        let a = &self.augmentation;
+        let [s0, s1] = a.scale;
+        if !(s0.is_finite() && s1.is_finite() && s0 > 0.0 && s0 <= s1) {
+            return bad(format!(
+                "augmentation.scale must be 0 < lo <= hi, got {:?}",
+                a.scale
+            ));
+        }
+        let [t0, t1] = a.translation_m;
+        if !(t0.is_finite() && t1.is_finite() && t0 <= t1) {
+            return bad(format!(
+                "augmentation.translation_m must be finite with lo <= hi, got {:?}",
+                a.translation_m
+            ));
+        }
+        if !(a.min_centroid_distance_m.is_finite() && a.min_centroid_distance_m >= 0.0) {
+            return bad(format!(
+                "augmentation.min_centroid_distance_m must be >= 0, got {}",
+                a.min_centroid_distance_m
+            ));
+        }
+        if a.max_attempts == 0 {
+            return bad("augmentation.max_attempts must be at least 1".into());
+        }
+        for category in Category::ALL {
+            let have = self.catalogue.get(category);
+            // Held-out instances are reserved even for a split with no scenes.
+            let mut need = self.held_out.val + self.held_out.test;
+            for (split, held) in [
+                (Split::Val, self.held_out.val),
+                (Split::Test, self.held_out.test),
+            ] {
+                if self.scenes_per_pair.get(split) > 0 {
+                    if held == 0 {
+                        return bad(format!(
+                            "held_out.{} is 0 but scenes_per_pair.{} is {}: the split would have no {category} instance",
+                            split.name(),
+                            split.name(),
+                            self.scenes_per_pair.get(split)
+                        ));
+                    }
+                }
+            }
+            if self.scenes_per_pair.train > 0 {
+                need += 1;
+            }
+            if have < need {
+                return bad(format!(
+                    "catalogue.{category} = {have} instances, but the splits need {need} (held_out val {} + test {} + at least 1 for training)",
+                    self.held_out.val, self.held_out.test
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Scenes in `split` (all pair types).
+    pub fn scenes_in(&self, split: Split) -> usize {
+        self.scenes_per_pair.get(split) * super::pairs::PAIR_TYPES.len()
+    }
+}

@@ -1,0 +1,526 @@
+//! The dataset generation pipeline behind `mechknow generate`.
+//!
+//! Two stages. The expensive one, per instance a job needs and once per instance:
+//! catalogue mesh -> `sample_surface` -> GPU `partial_views` -> [`ObjectModel`] (the
+//! views and the geometry of the full sample; the full sample is dropped). The cheap
+//! one, per scene: [`build_scene`] on the instances of the scene's split, seeded from
+//! `(seed, split, scene index)` only, so a scene does not depend on which job builds it
+//! or on the shard size.
+//!
+//! Scene `i` of a split has pair type `PAIR_TYPES[i % 24]` (every shard mixes all pair
+//! types). Shards hold `shard_size` consecutive scenes; all shards of all splits are
+//! numbered globally in the order train, val, test, and job `K` of `N` (`K` counts from
+//! 0) writes the shards whose global number is `K mod N`. Files are named by split and
+//! shard index within the split, so jobs never collide. `merge` checks that every
+//! planned shard is present and consistent and writes `dataset.json`.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+use rand::{seq::SliceRandom, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+
+use super::config::GenerateConfig;
+use super::pairs::{PairType, PAIR_TYPES};
+use super::scene::{build_scene, Candidates, ObjectModel, Scene, SceneConfig};
+use super::shard::{
+    read_shard, shard_file_name, split_files, write_atomic, write_shard, ShardInfo, Split,
+    SCHEMA_VERSION,
+};
+use super::{catalogue, surface, views, Category, Function};
+use crate::gpu::Gpu;
+use crate::{Error, Result};
+
+/// File name of the merged manifest.
+pub const MANIFEST: &str = "dataset.json";
+
+/// One catalogue instance: category and index within it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct InstanceRef {
+    pub category: Category,
+    pub index: usize,
+}
+
+/// One job of a sharded run: `index` of `count` (0-based).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Job {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Job {
+    pub const SINGLE: Job = Job { index: 0, count: 1 };
+
+    /// Parses `K/N` with `0 <= K < N`.
+    pub fn parse(text: &str) -> Result<Job> {
+        let bad = || {
+            Error::Invalid(format!(
+                "--shard '{text}': expected K/N with 0 <= K < N, e.g. 0/4"
+            ))
+        };
+        let (k, n) = text.split_once('/').ok_or_else(bad)?;
+        let index: usize = k.trim().parse().map_err(|_| bad())?;
+        let count: usize = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Job { index, count })
+    }
+}
+
+/// SplitMix64 finaliser: decorrelates the seeds of neighbouring streams.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A seed derived from the config seed and a path of stream ids.
+pub fn derive_seed(seed: u64, path: &[u64]) -> u64 {
+    path.iter().fold(mix(seed), |acc, &p| mix(acc ^ mix(p)))
+}
+
+const STREAM_SPLIT: u64 = 1;
+const STREAM_SURFACE: u64 = 2;
+const STREAM_VIEWS: u64 = 3;
+const STREAM_SCENE: u64 = 4;
+
+/// The seed of scene `index` of `split`.
+pub fn scene_seed(seed: u64, split: Split, index: usize) -> u64 {
+    derive_seed(seed, &[STREAM_SCENE, split.id(), index as u64])
+}
+
+/// Pair type of scene `index` (all 24 interleaved).
+pub fn scene_pair(index: usize) -> PairType {
+    PAIR_TYPES[index % PAIR_TYPES.len()]
+}
+
+/// Which instances belong to which split: per category a seeded shuffle, the first
+/// `held_out.val` go to validation, the next `held_out.test` to test, the rest to train.
+/// Each list is sorted.
+pub fn split_assignment(config: &GenerateConfig) -> Result<BTreeMap<Split, Vec<InstanceRef>>> {
+    config.validate()?;
+    let mut out: BTreeMap<Split, Vec<InstanceRef>> =
+        Split::ALL.iter().map(|s| (*s, Vec::new())).collect();
+    for category in Category::ALL {
+        let mut order: Vec<usize> = (0..config.catalogue.get(category)).collect();
+        let mut rng = Pcg64Mcg::seed_from_u64(derive_seed(
+            config.seed,
+            &[STREAM_SPLIT, u64::from(category.id())],
+        ));
+        order.shuffle(&mut rng);
+        let (val, rest) = order.split_at(config.held_out.val);
+        let (test, train) = rest.split_at(config.held_out.test);
+        for (split, list) in [
+            (Split::Val, val),
+            (Split::Test, test),
+            (Split::Train, train),
+        ] {
+            let entry = out.get_mut(&split).expect("all splits present");
+            entry.extend(list.iter().map(|&index| InstanceRef { category, index }));
+        }
+    }
+    for list in out.values_mut() {
+        list.sort();
+    }
+    Ok(out)
+}
+
+/// One shard of the plan.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ShardSpec {
+    pub split: Split,
+    pub shard_index: usize,
+    /// Index of its first scene in the split.
+    pub first_scene: usize,
+    pub scenes: usize,
+    /// Position in the global shard order (train, val, test).
+    pub global_index: usize,
+}
+
+/// Every shard of every split, in global order.
+pub fn shard_plan(config: &GenerateConfig) -> Vec<ShardSpec> {
+    let mut plan = Vec::new();
+    for split in Split::ALL {
+        let total = config.scenes_in(split);
+        let mut first = 0;
+        while first < total {
+            let scenes = config.shard_size.min(total - first);
+            plan.push(ShardSpec {
+                split,
+                shard_index: first / config.shard_size,
+                first_scene: first,
+                scenes,
+                global_index: plan.len(),
+            });
+            first += scenes;
+        }
+    }
+    plan
+}
+
+/// The shards job `job` writes.
+pub fn job_shards(config: &GenerateConfig, job: Job) -> Vec<ShardSpec> {
+    shard_plan(config)
+        .into_iter()
+        .filter(|s| s.global_index % job.count == job.index)
+        .collect()
+}
+
+/// The instances job `job` needs (all instances of the splits it writes), sorted.
+pub fn needed_instances(config: &GenerateConfig, job: Job) -> Result<Vec<InstanceRef>> {
+    let assignment = split_assignment(config)?;
+    let mut splits: Vec<Split> = job_shards(config, job).iter().map(|s| s.split).collect();
+    splits.dedup();
+    let mut out: Vec<InstanceRef> = splits
+        .iter()
+        .flat_map(|s| assignment[s].iter().copied())
+        .collect();
+    out.sort();
+    Ok(out)
+}
+
+/// Stage reporting: an indicatif bar on a terminal, plain lines otherwise.
+pub struct Progress {
+    terminal: bool,
+    quiet: bool,
+}
+
+impl Progress {
+    /// Reports to stderr (a bar when it is a terminal).
+    pub fn stderr() -> Progress {
+        Progress {
+            terminal: std::io::stderr().is_terminal(),
+            quiet: false,
+        }
+    }
+    /// Reports nothing (tests).
+    pub fn quiet() -> Progress {
+        Progress {
+            terminal: false,
+            quiet: true,
+        }
+    }
+    fn stage(&self, name: &str, total: u64) -> Stage {
+        let bar = if self.terminal && !self.quiet {
+            let bar = indicatif::ProgressBar::new(total);
+            if let Ok(style) = indicatif::ProgressStyle::with_template(
+                "{msg:>10} [{bar:40}] {pos}/{len} {elapsed_precise} ETA {eta}",
+            ) {
+                bar.set_style(style.progress_chars("=> "));
+            }
+            bar.set_message(name.to_string());
+            Some(bar)
+        } else {
+            if !self.quiet {
+                eprintln!("{name}: {total} to do");
+            }
+            None
+        };
+        Stage {
+            bar,
+            name: name.to_string(),
+            quiet: self.quiet,
+            started: std::time::Instant::now(),
+            done: 0,
+        }
+    }
+}
+
+struct Stage {
+    bar: Option<indicatif::ProgressBar>,
+    name: String,
+    quiet: bool,
+    started: std::time::Instant,
+    done: u64,
+}
+
+impl Stage {
+    fn inc(&mut self, n: u64) {
+        self.done += n;
+        if let Some(bar) = &self.bar {
+            bar.inc(n);
+        }
+    }
+    fn finish(self) {
+        let secs = self.started.elapsed().as_secs_f64();
+        if let Some(bar) = self.bar {
+            bar.finish_with_message(self.name.clone());
+        } else if !self.quiet {
+            eprintln!("{}: {} done in {secs:.1} s", self.name, self.done);
+        }
+    }
+}
+
+/// The expensive stage for one instance: mesh, surface sample, partial views.
+pub fn prepare_instance(
+    gpu: &Gpu,
+    config: &GenerateConfig,
+    instance: InstanceRef,
+) -> Result<ObjectModel> {
+    let InstanceRef { category, index } = instance;
+    let mesh = catalogue::instance(category, index, config.seed)?;
+    let id = [u64::from(category.id()), index as u64];
+    let cloud = surface::sample_surface(
+        &mesh,
+        config.samples_per_instance,
+        derive_seed(config.seed, &[STREAM_SURFACE, id[0], id[1]]),
+    )?;
+    let views = views::partial_views(
+        gpu,
+        &mesh,
+        &cloud,
+        &config.views,
+        derive_seed(config.seed, &[STREAM_VIEWS, id[0], id[1]]),
+    )?;
+    let clouds = views.iter().map(|v| v.extract(&cloud)).collect();
+    ObjectModel::new(&mesh.name, category, &cloud, clouds)
+}
+
+/// Runs the expensive stage for every instance in `instances`.
+pub fn prepare_models(
+    gpu: &Gpu,
+    config: &GenerateConfig,
+    instances: &[InstanceRef],
+    progress: &Progress,
+) -> Result<HashMap<InstanceRef, ObjectModel>> {
+    let mut stage = progress.stage("instances", instances.len() as u64);
+    let mut out = HashMap::with_capacity(instances.len());
+    for &instance in instances {
+        out.insert(instance, prepare_instance(gpu, config, instance)?);
+        stage.inc(1);
+    }
+    stage.finish();
+    Ok(out)
+}
+
+/// The scenes of one planned shard.
+pub fn assemble_shard(
+    config: &GenerateConfig,
+    spec: &ShardSpec,
+    candidates: &Candidates<'_>,
+) -> Result<Vec<Scene>> {
+    let scene_config = SceneConfig {
+        num_points: config.points_per_scene,
+        padding: config.padding,
+        augmentation: config.augmentation,
+    };
+    (spec.first_scene..spec.first_scene + spec.scenes)
+        .map(|i| {
+            build_scene(
+                &scene_pair(i),
+                candidates,
+                &scene_config,
+                scene_seed(config.seed, spec.split, i),
+            )
+            .map_err(|e| Error::Invalid(format!("{} scene {i}: {e}", spec.split.name())))
+        })
+        .collect()
+}
+
+/// The generation config as stored in shard metadata and the manifest.
+pub fn config_json(config: &GenerateConfig) -> Result<String> {
+    serde_json::to_string(config).map_err(|e| Error::Invalid(format!("config to JSON: {e}")))
+}
+
+/// The cheap stage: assembles and writes the shards of `job` from prepared `models`
+/// (which must hold every instance of [`needed_instances`]). Returns the files written.
+pub fn write_job(
+    config: &GenerateConfig,
+    models: &HashMap<InstanceRef, ObjectModel>,
+    out: &Path,
+    job: Job,
+    progress: &Progress,
+) -> Result<Vec<PathBuf>> {
+    let assignment = split_assignment(config)?;
+    let json = config_json(config)?;
+    std::fs::create_dir_all(out).map_err(|source| Error::Io {
+        path: out.to_path_buf(),
+        source,
+    })?;
+    let shards = job_shards(config, job);
+    let mut stage = progress.stage("scenes", shards.iter().map(|s| s.scenes as u64).sum());
+    let mut written = Vec::with_capacity(shards.len());
+    for spec in &shards {
+        let members = assignment[&spec.split]
+            .iter()
+            .map(|r| {
+                models.get(r).ok_or_else(|| {
+                    Error::Invalid(format!(
+                        "{} instance {} {} was not prepared",
+                        spec.split.name(),
+                        r.category,
+                        r.index
+                    ))
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let candidates = Candidates::from_models(members);
+        let scenes = assemble_shard(config, spec, &candidates)?;
+        let info = ShardInfo {
+            split: spec.split,
+            shard_index: spec.shard_index,
+            first_scene: spec.first_scene,
+            config_json: json.clone(),
+        };
+        written.push(write_shard(out, &scenes, &info)?);
+        stage.inc(spec.scenes as u64);
+    }
+    stage.finish();
+    Ok(written)
+}
+
+/// Counts of one split in the manifest.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SplitSummary {
+    pub scenes: usize,
+    pub instances: usize,
+    pub shards: Vec<String>,
+    /// Scenes per function class name.
+    pub functions: BTreeMap<String, usize>,
+    /// Scenes per pair type name.
+    pub pair_types: BTreeMap<String, usize>,
+}
+
+/// `dataset.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub schema_version: String,
+    pub config: GenerateConfig,
+    pub splits: BTreeMap<String, SplitSummary>,
+}
+
+/// Checks that every planned shard of the config stored in the shards is present and
+/// consistent, then writes `dir/dataset.json` (atomically).
+pub fn merge(dir: &Path) -> Result<Manifest> {
+    let mut found = Vec::new();
+    for split in Split::ALL {
+        found.extend(split_files(dir, split)?.into_iter().map(|f| (split, f)));
+    }
+    let Some((_, (_, first))) = found.first() else {
+        return Err(Error::Invalid(format!(
+            "{}: no shards (*-NNNNN.safetensors) to merge",
+            dir.display()
+        )));
+    };
+    let reference = read_shard(first, None)?.info.config_json;
+    let config: GenerateConfig = serde_json::from_str(&reference).map_err(|e| {
+        Error::Invalid(format!(
+            "{}: metadata 'config' is not a generation config: {e}",
+            first.display()
+        ))
+    })?;
+    let plan = shard_plan(&config);
+    let assignment = split_assignment(&config)?;
+    let mut splits = BTreeMap::new();
+    for split in Split::ALL {
+        let specs: Vec<&ShardSpec> = plan.iter().filter(|s| s.split == split).collect();
+        let files: Vec<&(usize, PathBuf)> = found
+            .iter()
+            .filter(|(s, _)| *s == split)
+            .map(|(_, f)| f)
+            .collect();
+        if let Some((index, path)) = files.iter().find(|(i, _)| *i >= specs.len()) {
+            return Err(Error::Invalid(format!(
+                "{}: shard {index} is not in the plan ({} {} shards for this config)",
+                path.display(),
+                specs.len(),
+                split.name()
+            )));
+        }
+        let mut summary = SplitSummary {
+            instances: assignment[&split].len(),
+            ..Default::default()
+        };
+        for spec in specs {
+            let path = dir.join(shard_file_name(split, spec.shard_index));
+            if !path.exists() {
+                return Err(Error::Invalid(format!(
+                    "{}: missing (job {} of the run writes it)",
+                    path.display(),
+                    spec.global_index
+                )));
+            }
+            let shard = read_shard(&path, Some(split))?;
+            let bad = |m: String| Err(Error::Invalid(format!("{}: {m}", path.display())));
+            if shard.info.config_json != reference {
+                return bad(format!(
+                    "generated with a different config than {}",
+                    first.display()
+                ));
+            }
+            if shard.info.shard_index != spec.shard_index
+                || shard.info.first_scene != spec.first_scene
+                || shard.scenes.len() != spec.scenes
+            {
+                return bad(format!(
+                    "holds {} scenes from {} (shard index {}), the plan has {} from {}",
+                    shard.scenes.len(),
+                    shard.info.first_scene,
+                    shard.info.shard_index,
+                    spec.scenes,
+                    spec.first_scene
+                ));
+            }
+            if shard.scenes.num_points != config.points_per_scene && spec.scenes > 0 {
+                return bad(format!(
+                    "{} points per scene, the config has {}",
+                    shard.scenes.num_points, config.points_per_scene
+                ));
+            }
+            for (f, p) in shard.scenes.function.iter().zip(&shard.extras.pair_types) {
+                let name = Function::from_class_id(*f).map_or("?", |f| f.name());
+                *summary.functions.entry(name.to_string()).or_default() += 1;
+                let pair = PairType::from_id(*p).map_or("?".into(), |p| p.name());
+                *summary.pair_types.entry(pair).or_default() += 1;
+            }
+            summary.scenes += shard.scenes.len();
+            summary
+                .shards
+                .push(shard_file_name(split, spec.shard_index));
+        }
+        splits.insert(split.name().to_string(), summary);
+    }
+    let manifest = Manifest {
+        schema_version: SCHEMA_VERSION.to_string(),
+        config,
+        splits,
+    };
+    let text = serde_json::to_string_pretty(&manifest)
+        .map_err(|e| Error::Invalid(format!("manifest to JSON: {e}")))?;
+    write_atomic(&dir.join(MANIFEST), format!("{text}\n").as_bytes())?;
+    Ok(manifest)
+}
+
+/// Markdown table: scenes per function class (rows) and split (columns).
+pub fn summary_table(manifest: &Manifest) -> String {
+    let mut out = String::from("| function | train | val | test |\n|---|---:|---:|---:|\n");
+    let get = |split: Split, f: &str| {
+        manifest
+            .splits
+            .get(split.name())
+            .and_then(|s| s.functions.get(f))
+            .copied()
+            .unwrap_or(0)
+    };
+    for f in Function::ALL {
+        out += &format!(
+            "| {} | {} | {} | {} |\n",
+            f.name(),
+            get(Split::Train, f.name()),
+            get(Split::Val, f.name()),
+            get(Split::Test, f.name())
+        );
+    }
+    let total = |split: Split| manifest.splits.get(split.name()).map_or(0, |s| s.scenes);
+    out += &format!(
+        "| **all** | {} | {} | {} |\n",
+        total(Split::Train),
+        total(Split::Val),
+        total(Split::Test)
+    );
+    out
+}

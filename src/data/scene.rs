@@ -1,0 +1,344 @@
+//! Scene assembly: one or two partial views, augmented, labelled, resampled, with state
+//! labels and offsets. Pure CPU and seeded, so it is tested on synthetic views.
+//!
+//! Scene frame: metres, gravity-aligned (+z up), the frame of the object views (which
+//! are in their object frame, +z up, origin at the object centroid) after each object's
+//! augmentation `p' = scale * p + t` (scale uniform in `augmentation.scale`, each axis
+//! of `t` uniform in `augmentation.translation_m`; objects are not rotated). The states
+//! are expressed in the same frame.
+//!
+//! Offsets follow `infer::fusion` exactly: each state's position minus the centroid
+//! (f64 sum of the f32 points, divided, rounded to f32) of its anchor set among the
+//! final resampled points, where the role of a point is its activated flag and its
+//! class is its label:
+//!
+//! | function | state 1 anchor | states 2, 3 anchor |
+//! |----------|----------------|--------------------|
+//! | grasp    | all activated points | all activated points |
+//! | pour, pound | activated points labelled with the function | associated points labelled with the function |
+//! | support  | associated points labelled support | activated (plate) points labelled support |
+//! | none     | zeros          | zeros              |
+//!
+//! A draw whose anchor set is empty after resampling (e.g. a mouth hidden in the view),
+//! or a grasp scene without a visible graspable part, is re-drawn with new views and
+//! placements.
+
+use glam::{DVec3, Vec3};
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+use super::config::Augmentation;
+use super::pairs::{point_label, PairType};
+use super::resample::{resample_indices, Padding};
+use super::states::{state_poses, ObjectGeometry, PlacedObject, Placement};
+use super::{Category, Function, LabelledCloud, Part};
+use crate::infer::ObjectRole;
+use crate::{Error, Result};
+
+/// One instance ready for scene assembly: its partial views and the geometry of its
+/// full surface sample (the full sample itself is not kept).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ObjectModel {
+    pub name: String,
+    pub category: Category,
+    /// Whether the full sample has handle points (decides a cup's grasp part).
+    pub has_handle: bool,
+    pub geometry: ObjectGeometry,
+    pub views: Vec<LabelledCloud>,
+}
+
+impl ObjectModel {
+    /// Checks the views (non-empty, finite, one part per point).
+    pub fn new(
+        name: &str,
+        category: Category,
+        full: &LabelledCloud,
+        views: Vec<LabelledCloud>,
+    ) -> Result<ObjectModel> {
+        let geometry = ObjectGeometry::from_cloud(full)
+            .map_err(|e| Error::Invalid(format!("instance '{name}': full sample: {e}")))?;
+        if views.is_empty() {
+            return Err(Error::Invalid(format!("instance '{name}' has no views")));
+        }
+        for (v, view) in views.iter().enumerate() {
+            if view.is_empty() {
+                return Err(Error::Invalid(format!(
+                    "instance '{name}': view {v} has no points"
+                )));
+            }
+            ObjectGeometry::from_cloud(view)
+                .map_err(|e| Error::Invalid(format!("instance '{name}': view {v}: {e}")))?;
+        }
+        Ok(ObjectModel {
+            name: name.to_string(),
+            category,
+            has_handle: full.parts.contains(&Part::Handle),
+            geometry,
+            views,
+        })
+    }
+}
+
+/// The instances a split may draw from, per category (in `Category::ALL` order).
+#[derive(Clone, Debug, Default)]
+pub struct Candidates<'a> {
+    pub per_category: [Vec<&'a ObjectModel>; 6],
+}
+
+impl<'a> Candidates<'a> {
+    pub fn from_models(models: impl IntoIterator<Item = &'a ObjectModel>) -> Self {
+        let mut out = Candidates::default();
+        for m in models {
+            out.per_category[m.category.id() as usize].push(m);
+        }
+        out
+    }
+    fn of(&self, category: Category) -> Result<&[&'a ObjectModel]> {
+        let list = &self.per_category[category.id() as usize];
+        if list.is_empty() {
+            Err(Error::Invalid(format!(
+                "no {category} instance to draw from in this split"
+            )))
+        } else {
+            Ok(list)
+        }
+    }
+}
+
+/// How a scene is assembled.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SceneConfig {
+    pub num_points: usize,
+    pub padding: Padding,
+    pub augmentation: Augmentation,
+}
+
+/// One labelled scene.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scene {
+    pub pair_type: PairType,
+    /// `[x, y, z, activated]` per point (`num_points` of them).
+    pub points: Vec<[f32; 4]>,
+    /// Function class id per point.
+    pub labels: Vec<u8>,
+    pub states: [[f32; 7]; 3],
+    pub offsets: [[f32; 7]; 3],
+    /// Category ids of the activated and associated object (255: none).
+    pub objects: [u8; 2],
+    /// `first+second` instance names (second empty for single objects).
+    pub instances: String,
+    /// Index of the view used per object.
+    pub views: Vec<usize>,
+    pub placements: Vec<Placement>,
+}
+
+impl Scene {
+    pub fn function(&self) -> Function {
+        self.pair_type.function
+    }
+}
+
+/// Centroid of the points of `role` (by activated flag, as `infer::fusion` decides
+/// it) whose label is `class` (`None`: any), computed as the fusion does.
+pub fn anchor_centroid(
+    points: &[[f32; 4]],
+    labels: &[u8],
+    role: ObjectRole,
+    class: Option<Function>,
+) -> Option<[f32; 3]> {
+    let mut sum = DVec3::ZERO;
+    let mut n = 0usize;
+    for (p, &l) in points.iter().zip(labels) {
+        let r = if p[3] >= 0.5 {
+            ObjectRole::Activated
+        } else {
+            ObjectRole::Associated
+        };
+        if r == role && class.is_none_or(|c| c.class_id() == l) {
+            sum += Vec3::new(p[0], p[1], p[2]).as_dvec3();
+            n += 1;
+        }
+    }
+    (n > 0).then(|| (sum / n as f64).as_vec3().to_array())
+}
+
+/// The anchor set of state `index` (0..3) for `function`: role and class (module table).
+pub fn anchor(function: Function, index: usize) -> Option<(ObjectRole, Option<Function>)> {
+    use ObjectRole::{Activated, Associated};
+    match function {
+        Function::NoFunction => None,
+        Function::Grasp => Some((Activated, None)),
+        Function::Pour | Function::Pound => Some((
+            if index == 0 { Activated } else { Associated },
+            Some(function),
+        )),
+        Function::Support => Some((
+            if index == 0 { Associated } else { Activated },
+            Some(function),
+        )),
+    }
+}
+
+fn uniform(rng: &mut Pcg64Mcg, [lo, hi]: [f32; 2]) -> f32 {
+    if hi > lo {
+        rng.random_range(lo..=hi)
+    } else {
+        lo
+    }
+}
+
+fn view_centroid(view: &LabelledCloud) -> Vec3 {
+    let mut sum = DVec3::ZERO;
+    for p in &view.points {
+        sum += Vec3::from(*p).as_dvec3();
+    }
+    (sum / view.points.len().max(1) as f64).as_vec3()
+}
+
+/// Builds one scene of `pair` from `candidates`; deterministic for `seed`.
+pub fn build_scene(
+    pair: &PairType,
+    candidates: &Candidates<'_>,
+    config: &SceneConfig,
+    seed: u64,
+) -> Result<Scene> {
+    let aug = &config.augmentation;
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    let categories: Vec<Category> = std::iter::once(pair.activated)
+        .chain(pair.associated)
+        .collect();
+    let pools = categories
+        .iter()
+        .map(|c| candidates.of(*c))
+        .collect::<Result<Vec<_>>>()?;
+    for _ in 0..aug.max_attempts {
+        let mut chosen = Vec::with_capacity(2);
+        for pool in &pools {
+            let model = pool[rng.random_range(0..pool.len())];
+            let view = rng.random_range(0..model.views.len());
+            chosen.push((model, view));
+        }
+        let scales: Vec<f32> = chosen
+            .iter()
+            .map(|_| uniform(&mut rng, aug.scale))
+            .collect();
+        let centroids: Vec<Vec3> = chosen
+            .iter()
+            .map(|(m, v)| view_centroid(&m.views[*v]))
+            .collect();
+        let mut placements = None;
+        for _ in 0..aug.max_attempts {
+            let candidate: Vec<Placement> = scales
+                .iter()
+                .map(|&scale| Placement {
+                    scale,
+                    translation: [0; 3].map(|_| uniform(&mut rng, aug.translation_m)),
+                })
+                .collect();
+            let far_enough = candidate.len() < 2 || {
+                let a = Vec3::from(candidate[0].apply(centroids[0].to_array()));
+                let b = Vec3::from(candidate[1].apply(centroids[1].to_array()));
+                a.distance(b) >= aug.min_centroid_distance_m
+            };
+            if far_enough {
+                placements = Some(candidate);
+                break;
+            }
+        }
+        let Some(placements) = placements else {
+            return Err(Error::Invalid(format!(
+                "{}: no placement with centroids {} m apart in {} draws (translation range {:?})",
+                pair.name(),
+                aug.min_centroid_distance_m,
+                aug.max_attempts,
+                aug.translation_m
+            )));
+        };
+
+        let mut all_points = Vec::new();
+        let mut all_labels = Vec::new();
+        for (k, ((model, view), placement)) in chosen.iter().zip(&placements).enumerate() {
+            let role = if k == 0 {
+                ObjectRole::Activated
+            } else {
+                ObjectRole::Associated
+            };
+            let flag = if k == 0 { 1.0 } else { 0.0 };
+            let cloud = &model.views[*view];
+            for (p, part) in cloud.points.iter().zip(&cloud.parts) {
+                let [x, y, z] = placement.apply(*p);
+                all_points.push([x, y, z, flag]);
+                all_labels.push(
+                    point_label(pair, role, model.category, *part, model.has_handle).class_id(),
+                );
+            }
+        }
+        let indices = resample_indices(
+            all_points.len(),
+            config.num_points,
+            config.padding,
+            rng.random::<u64>(),
+        )?;
+        let points: Vec<[f32; 4]> = indices
+            .iter()
+            .map(|i| i.map_or([0.0; 4], |i| all_points[i]))
+            .collect();
+        let labels: Vec<u8> = indices
+            .iter()
+            .map(|i| i.map_or(Function::NoFunction.class_id(), |i| all_labels[i]))
+            .collect();
+
+        let placed: Vec<PlacedObject<'_>> = chosen
+            .iter()
+            .zip(&placements)
+            .map(|((m, _), p)| PlacedObject {
+                category: m.category,
+                has_handle: m.has_handle,
+                geometry: &m.geometry,
+                placement: *p,
+            })
+            .collect();
+        let states = state_poses(pair, &placed).map_err(|e| {
+            let names: Vec<&str> = chosen.iter().map(|(m, _)| m.name.as_str()).collect();
+            Error::Invalid(format!("{} ({}): {e}", pair.name(), names.join("+")))
+        })?;
+        let mut offsets = states;
+        let mut complete = true;
+        for (i, offset) in offsets.iter_mut().enumerate() {
+            if let Some((role, class)) = anchor(pair.function, i) {
+                match anchor_centroid(&points, &labels, role, class) {
+                    Some(c) => (0..3).for_each(|d| offset[d] -= c[d]),
+                    None => complete = false,
+                }
+            }
+        }
+        // A grasp scene must show its graspable part (a hidden cup handle is re-drawn).
+        let labelled =
+            pair.function == Function::NoFunction || labels.contains(&pair.function.class_id());
+        if !complete || !labelled {
+            continue;
+        }
+        let objects = [pair.activated.id(), pair.associated.map_or(255, |c| c.id())];
+        let instances = format!(
+            "{}+{}",
+            chosen[0].0.name,
+            chosen.get(1).map_or("", |(m, _)| m.name.as_str())
+        );
+        return Ok(Scene {
+            pair_type: *pair,
+            points,
+            labels,
+            states,
+            offsets,
+            objects,
+            instances,
+            views: chosen.iter().map(|(_, v)| *v).collect(),
+            placements,
+        });
+    }
+    Err(Error::Invalid(format!(
+        "{}: every one of {} draws left a state's anchor part without points (is the function part visible in the views?)",
+        pair.name(),
+        aug.max_attempts
+    )))
+}
