@@ -835,23 +835,25 @@ fn load_split_names_bad_shards_and_tensors() {
 }
 
 fn small_config() -> GenerateConfig {
-    let mut c = GenerateConfig::default();
-    c.seed = 7;
-    c.catalogue = mechknow::data::catalogue::CatalogueCounts {
-        bottle: 4,
-        bowl: 4,
-        cup: 4,
-        plate: 4,
-        hammer: 4,
-        food: 4,
+    let mut c = GenerateConfig {
+        seed: 7,
+        catalogue: mechknow::data::catalogue::CatalogueCounts {
+            bottle: 4,
+            bowl: 4,
+            cup: 4,
+            plate: 4,
+            hammer: 4,
+            food: 4,
+        },
+        points_per_scene: 128,
+        shard_size: 10,
+        ..Default::default()
     };
     c.held_out.val = 1;
     c.held_out.test = 1;
     c.scenes_per_pair.train = 2;
     c.scenes_per_pair.val = 1;
     c.scenes_per_pair.test = 1;
-    c.points_per_scene = 128;
-    c.shard_size = 10;
     c
 }
 

@@ -4,7 +4,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use mechknow::commands::{bench, sample};
+use mechknow::commands::{bench, generate, sample};
+use mechknow::data::generate::{summary_table, Job, Progress};
 use mechknow::gpu::{AdapterChoice, AdapterClass, Gpu};
 use mechknow::io::ply::Format;
 
@@ -78,6 +79,25 @@ enum Command {
     },
     /// List the adapters wgpu can see, best first.
     Adapters,
+    /// Generate the training data (object-pair scenes with labels and states) as safetensors shards.
+    ///
+    /// A single run generates everything and writes DIR/dataset.json. With --shard K/N
+    /// it writes only job K's shards (K counts from 0), so N jobs can run anywhere; then
+    /// `mechknow generate --merge DIR` checks that all shards are there and writes the manifest.
+    Generate {
+        /// Dataset config (TOML), e.g. assets/configs/data-paper.toml or data-small.toml.
+        #[arg(long, value_name = "FILE", required_unless_present = "merge")]
+        config: Option<PathBuf>,
+        /// Output directory for the shards.
+        #[arg(long, value_name = "DIR", required_unless_present = "merge")]
+        out: Option<PathBuf>,
+        /// Run job K of N (0 <= K < N).
+        #[arg(long, value_name = "K/N", conflicts_with = "merge")]
+        shard: Option<String>,
+        /// Only merge: validate the shards in DIR and write DIR/dataset.json.
+        #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out"])]
+        merge: Option<PathBuf>,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -159,6 +179,46 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             } else {
                 print!("{}", bench::to_markdown(&report));
             }
+        }
+        Command::Generate {
+            config,
+            out,
+            shard,
+            merge,
+        } => {
+            let manifest = if let Some(dir) = merge {
+                generate::merge(&dir)?
+            } else {
+                let (Some(config), Some(out)) = (config, out) else {
+                    return Err(mechknow::Error::Invalid(
+                        "generate needs --config FILE and --out DIR (or --merge DIR)".into(),
+                    ));
+                };
+                let job = shard.as_deref().map_or(Ok(Job::SINGLE), Job::parse)?;
+                let gpu = open_gpu(&cli.gpu)?;
+                let report = generate::generate(&gpu, &config, &out, job, &Progress::stderr())?;
+                eprintln!(
+                    "job {}/{}: {} instances, {} shards -> {} in {:.1} s",
+                    job.index,
+                    job.count,
+                    report.instances,
+                    report.files.len(),
+                    out.display(),
+                    report.seconds
+                );
+                match report.manifest {
+                    Some(m) => m,
+                    None => {
+                        eprintln!(
+                            "when all {} jobs are done: mechknow generate --merge {}",
+                            job.count,
+                            out.display()
+                        );
+                        return Ok(());
+                    }
+                }
+            };
+            print!("{}", summary_table(&manifest));
         }
         Command::Adapters => {
             let backends = cli

@@ -186,15 +186,13 @@ impl GenerateConfig {
                 (Split::Val, self.held_out.val),
                 (Split::Test, self.held_out.test),
             ] {
-                if self.scenes_per_pair.get(split) > 0 {
-                    if held == 0 {
-                        return bad(format!(
-                            "held_out.{} is 0 but scenes_per_pair.{} is {}: the split would have no {category} instance",
-                            split.name(),
-                            split.name(),
-                            self.scenes_per_pair.get(split)
-                        ));
-                    }
+                if self.scenes_per_pair.get(split) > 0 && held == 0 {
+                    return bad(format!(
+                        "held_out.{} is 0 but scenes_per_pair.{} is {}: the split would have no {category} instance",
+                        split.name(),
+                        split.name(),
+                        self.scenes_per_pair.get(split)
+                    ));
                 }
             }
             if self.scenes_per_pair.train > 0 {
