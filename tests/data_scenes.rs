@@ -936,6 +936,55 @@ fn sharded_generation_equals_one_job_bit_for_bit() {
 }
 
 #[test]
+fn cli_merge_prints_the_summary_and_rejects_bad_input() {
+    let config = small_config();
+    let dir = tempfile::tempdir().unwrap();
+    let models = synthetic_models_for(&config, Job::SINGLE);
+    generate::write_job(
+        &config,
+        &models,
+        dir.path(),
+        Job::SINGLE,
+        &Progress::quiet(),
+    )
+    .unwrap();
+    let bin = env!("CARGO_BIN_EXE_mechknow");
+    let out = std::process::Command::new(bin)
+        .args(["generate", "--merge"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("| no_function | 20 | 10 | 10 |"), "{table}");
+    let manifest: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(manifest["splits"]["test"]["scenes"], 24);
+    assert_eq!(manifest["config"]["seed"], 7);
+
+    std::fs::remove_file(dir.path().join("val-00001.safetensors")).unwrap();
+    let out = std::process::Command::new(bin)
+        .args(["generate", "--merge"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("val-00001.safetensors: missing"));
+    let out = std::process::Command::new(bin)
+        .args([
+            "generate", "--config", "x.toml", "--out", "y", "--shard", "2/2",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--shard '2/2'"));
+}
+
+#[test]
 fn split_assignment_holds_out_instances() {
     let config = GenerateConfig::default();
     let a = generate::split_assignment(&config).unwrap();

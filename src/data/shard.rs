@@ -367,6 +367,9 @@ fn decode(bytes: &[u8], expected_split: Option<Split>) -> std::result::Result<Sh
 
     let (points, shape) = tensor(&st, "points", Dtype::F32, &[None, None, Some(4)])?;
     let (s, n) = (shape[0], shape[1]);
+    if s > 0 && n == 0 {
+        return Err("tensor 'points' has 0 points per scene".into());
+    }
     let (labels, _) = tensor(&st, "labels", Dtype::U8, &[Some(s), Some(n)])?;
     let pose_shape = [Some(s), Some(STATES), Some(POSE_LEN)];
     let (states, _) = tensor(&st, "states", Dtype::F32, &pose_shape)?;
