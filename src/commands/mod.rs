@@ -1,6 +1,7 @@
 //! The work behind the CLI subcommands, as library calls (tested directly).
 
 pub mod bench;
+pub mod generate;
 pub mod preview;
 pub mod sample;
 pub mod synthetic;
