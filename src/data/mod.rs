@@ -8,6 +8,7 @@ pub mod catalogue;
 pub mod import;
 pub mod mesh;
 pub mod resample;
+pub mod scan;
 pub mod shard;
 pub mod surface;
 pub mod views;

@@ -18,7 +18,9 @@
 //! (second pass on the moving object alone), [`trajectory::plan`] (hand waypoints and the
 //! dense path), [`plan`] (both steps in one call).
 
+pub mod candidates;
 pub mod fusion;
+pub mod input;
 pub mod trajectory;
 
 use glam::{Quat, Vec3};
