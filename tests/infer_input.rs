@@ -225,27 +225,66 @@ proptest! {
     }
 }
 
+/// Byte overwrites, an optional removed range and an optional truncation.
+type Damage = (
+    Vec<(prop::sample::Index, u8)>,
+    Option<(prop::sample::Index, usize)>,
+    Option<prop::sample::Index>,
+);
+
+fn damage_strategy() -> impl Strategy<Value = Damage> {
+    (
+        prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 0..6),
+        prop::option::of((any::<prop::sample::Index>(), 1usize..16)),
+        prop::option::of(any::<prop::sample::Index>()),
+    )
+}
+
+/// Damages a valid file; the reader must return Ok or Err, and an undamaged file
+/// must read back exactly.
+fn damage_and_read(
+    kind: PcdData,
+    n: usize,
+    (flips, removal, cut): Damage,
+) -> Result<(), TestCaseError> {
+    let cloud = sample_cloud(n, 3);
+    let mut bytes = pcd_bytes(&cloud, kind);
+    let intact = flips.is_empty() && removal.is_none() && cut.is_none();
+    for (at, value) in flips {
+        let i = at.index(bytes.len());
+        bytes[i] = value;
+    }
+    if let Some((at, len)) = removal {
+        let start = at.index(bytes.len());
+        bytes.drain(start..(start + len).min(bytes.len()));
+    }
+    if let Some(cut) = cut {
+        bytes.truncate(cut.index(bytes.len() + 1));
+    }
+    let result = read_pcd(&bytes);
+    if intact {
+        prop_assert_eq!(result.unwrap().cloud, cloud);
+    }
+    Ok(())
+}
+
 // Thousands of damaged files per DATA kind: the reader returns Ok or Err, never panics.
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 3000, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
 
     #[test]
-    fn pcd_reader_never_panics_on_damaged_files(
-        kind in 0usize..3,
-        n in 0usize..24,
-        cut in any::<prop::sample::Index>(),
-        flips in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 0..6),
-        truncate in any::<bool>(),
-    ) {
-        let mut bytes = pcd_bytes(&sample_cloud(n, 3), KINDS[kind]);
-        for (at, value) in flips {
-            let i = at.index(bytes.len());
-            bytes[i] = value;
-        }
-        if truncate {
-            bytes.truncate(cut.index(bytes.len() + 1));
-        }
-        let _ = read_pcd(&bytes);
+    fn pcd_ascii_never_panics_on_damaged_files(n in 0usize..24, damage in damage_strategy()) {
+        damage_and_read(PcdData::Ascii, n, damage)?;
+    }
+
+    #[test]
+    fn pcd_binary_never_panics_on_damaged_files(n in 0usize..24, damage in damage_strategy()) {
+        damage_and_read(PcdData::Binary, n, damage)?;
+    }
+
+    #[test]
+    fn pcd_compressed_never_panics_on_damaged_files(n in 0usize..24, damage in damage_strategy()) {
+        damage_and_read(PcdData::BinaryCompressed, n, damage)?;
     }
 
     #[test]

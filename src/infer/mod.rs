@@ -14,6 +14,10 @@
 //!   (z forward, x right, y down); [`trajectory`] also reports everything in
 //!   [`BASE_FRAME`].
 //!
+//! Inputs: [`input::load_scene`] (clouds per object, an instance-labelled cloud, or an
+//! RGB-D frame with masks) and [`candidates::pair_input`] (the resampled network input
+//! of each ordered object pair or single object from [`candidates::candidates`]).
+//!
 //! Entry points: [`fusion::fuse`] (pair or single-object pass), [`fusion::grasp_pose`]
 //! (second pass on the moving object alone), [`trajectory::plan`] (hand waypoints and the
 //! dense path), [`plan`] (both steps in one call).
