@@ -138,6 +138,24 @@ fn organised_pcd_with_nan_points_and_old_headers() {
         p.cloud.rgb.unwrap(),
         vec![[0, 0, 255], [255, 0, 0], [0, 255, 0], packed]
     );
+    // Headers as hand-written by other tools: indented lines, trailing spaces, VIEWPOINT
+    // before WIDTH, packed colour as a signed integer type or as a `%e` float.
+    let tools = "  # written by a script\n  VERSION 0.7\n  FIELDS x y z rgb\n  SIZE 4 4 4 4\n  TYPE F F F I\n  \
+        COUNT 1 1 1 1\n  VIEWPOINT 0.5 0 0 1 0 0 0\n  WIDTH 2 \n  HEIGHT 1\n  POINTS 2 \n  DATA ascii\n\
+        0.100000 0.200000 0.300000 16711935\n1 1 1 -1\n";
+    let p = read_pcd(tools.as_bytes()).unwrap();
+    assert_eq!(p.cloud.rgb.unwrap(), vec![[255, 0, 255], [255, 255, 255]]);
+    assert_eq!(
+        p.header.viewpoint,
+        Some([0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    );
+    let bits = 1.0e-39f32.to_bits();
+    let e_float = "FIELDS x y z rgb\nPOINTS 1\nDATA ascii\n1 2 3 1.000000e-39\n";
+    let p = read_pcd(e_float.as_bytes()).unwrap();
+    assert_eq!(
+        p.cloud.rgb.unwrap(),
+        vec![[(bits >> 16) as u8, (bits >> 8) as u8, bits as u8]]
+    );
     // v0.5 style: COLUMNS, no SIZE/TYPE/COUNT/WIDTH/HEIGHT (all float32, unorganised).
     let old = "COLUMNS x y z\nPOINTS 2\nDATA ascii\n1 2 3\n4 5 6\n";
     let p = read_pcd(old.as_bytes()).unwrap();
