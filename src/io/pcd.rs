@@ -150,12 +150,14 @@ fn point_err(index: usize, msg: impl Into<String>) -> PcdError {
     }
 }
 
-/// True when `bytes` start like a PCD header (a `#` comment, `VERSION` or `FIELDS`).
+/// True when `bytes` start like a PCD header (a `#` comment, `VERSION`, `FIELDS` or `COLUMNS`).
 pub fn looks_like_pcd(bytes: &[u8]) -> bool {
     let head = &bytes[..bytes.len().min(64)];
     let text = String::from_utf8_lossy(head);
     let t = text.trim_start();
-    t.starts_with('#') || t.starts_with("VERSION") || t.starts_with("FIELDS")
+    ["#", "VERSION", "FIELDS", "COLUMNS"]
+        .iter()
+        .any(|k| t.starts_with(k))
 }
 
 /// Parses the header up to and including the `DATA` line.
