@@ -12,6 +12,7 @@ pub mod mesh;
 pub mod pairs;
 pub mod resample;
 pub mod scene;
+pub mod scan;
 pub mod shard;
 pub mod states;
 pub mod surface;
