@@ -11,8 +11,7 @@
 //!
 //! Any other property is ignored.
 
-use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use super::{pcd, ply};
 use crate::{Error, Result};
@@ -165,44 +164,3 @@ fn colour_byte(ty: ply::PropertyType, v: f64) -> Option<u8> {
     }
 }
 
-/// Writes `bytes` to a temp file in `path`'s directory, syncs, then renames it over
-/// `path`, so readers see the old file or the complete new one.
-pub(crate) fn write_atomic(
-    path: &Path,
-    bytes: &[u8],
-) -> std::result::Result<(), (PathBuf, std::io::Error)> {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let file_name = path.file_name().ok_or_else(|| {
-        (
-            path.to_path_buf(),
-            std::io::Error::new(std::io::ErrorKind::InvalidInput, "no file name"),
-        )
-    })?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let tmp = dir.join(format!(
-        ".{}.{}.{}.tmp",
-        file_name.to_string_lossy(),
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let result = (|| {
-        let mut f = std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err((tmp, e));
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        (path.to_path_buf(), e)
-    })
-}

@@ -1143,7 +1143,13 @@ fn push_ascii_f32(buf: &mut String, v: f32) {
 pub fn write_pcd_file(cloud: &PointCloud, data: PcdData, path: &Path) -> Result<(), PcdError> {
     let mut bytes = Vec::new();
     write_pcd(cloud, data, &mut bytes)?;
-    super::cloud::write_atomic(path, &bytes).map_err(|(path, source)| PcdError::Io { path, source })
+    super::atomic::write_bytes(path, &bytes).map_err(|e| match e {
+        crate::Error::Io { path, source } => PcdError::Io { path, source },
+        other => PcdError::Io {
+            path: path.to_path_buf(),
+            source: std::io::Error::other(other.to_string()),
+        },
+    })
 }
 
 #[cfg(test)]

@@ -962,58 +962,14 @@ pub fn write_ply(
 /// Atomic: writes to a temp file in the same directory, fsyncs, renames over `path`.
 /// A reader of `path` sees either the old file or the complete new one.
 pub fn write_ply_file(cloud: &PointCloud, format: Format, path: &Path) -> Result<(), PlyError> {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-
-    let io_err = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| PlyError::Io { path, source }
-    };
     // Validate first so a bad cloud leaves nothing behind.
     cloud.check_shape()?;
-    let file_name = path.file_name().ok_or_else(|| {
-        PlyError::Invalid(format!("output path {}: no file name", path.display()))
-    })?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    // Same directory so the rename stays on one filesystem; unique per process
-    // and call so concurrent writers never share a temp file.
-    let tmp = dir.join(format!(
-        ".{}.{}.{}.tmp",
-        file_name.to_string_lossy(),
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let file = std::fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(&tmp)
-        .map_err(io_err(&tmp))?;
-    let result = (|| {
-        let mut w = std::io::BufWriter::new(file);
-        write_ply(cloud, format, &mut w).map_err(|e| match e {
-            PlyError::Write(source) => PlyError::Io {
-                path: tmp.clone(),
-                source,
-            },
-            other => other,
-        })?;
-        let file = w.into_inner().map_err(|e| io_err(&tmp)(e.into_error()))?;
-        file.sync_all().map_err(io_err(&tmp))?;
-        drop(file);
-        std::fs::rename(&tmp, path).map_err(io_err(path))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result?;
-    // Persist the rename itself. Best effort: not every platform can fsync a directory.
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
+    let mut bytes = Vec::new();
+    write_ply(cloud, format, &mut bytes)?;
+    crate::io::atomic::write_bytes(path, &bytes).map_err(|e| match e {
+        crate::Error::Io { path, source } => PlyError::Io { path, source },
+        other => PlyError::Invalid(other.to_string()),
+    })
 }
 
 #[cfg(test)]
