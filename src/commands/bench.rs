@@ -21,6 +21,9 @@ pub struct BenchCase {
     pub min_ms: f64,
     /// For arithmetic kernels: useful FLOP per run / median time.
     pub gflops: Option<f64>,
+    /// For whole-network cases (training step, inference): samples per second.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub samples_per_s: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -137,6 +140,7 @@ impl Runner<'_> {
             median_ms: median,
             min_ms: times[0],
             gflops: flops.map(|f| f / (median * 1e-3) / 1e9),
+            samples_per_s: None,
         });
         Ok(Some(median))
     }
@@ -348,6 +352,9 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
             }
         }
     }
+    let wanted = |name: &str| r.wanted(name);
+    let network = super::bench_network::cases(gpu, b, n, r.iterations, wanted)?;
+    r.cases.extend(network);
     let rate = |(flops, ms): (f64, f64)| {
         if ms > 0.0 {
             flops / (ms * 1e-3) / 1e9
@@ -369,12 +376,12 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
 /// Markdown table of a report.
 pub fn to_markdown(report: &BenchReport) -> String {
     let mut out = format!(
-        "adapter: {}\nbatch {} x {} points, median of {} runs\n\n| kernel | shape | variant | median ms | min ms | GFLOP/s |\n|---|---|---|---:|---:|---:|\n",
+        "adapter: {}\nbatch {} x {} points, median of {} runs\n\n| kernel | shape | variant | median ms | min ms | GFLOP/s | samples/s |\n|---|---|---|---:|---:|---:|---:|\n",
         report.adapter, report.batch, report.points, report.iterations
     );
     for c in &report.cases {
         out += &format!(
-            "| {} | {} | {} | {:.3} | {:.3} | {} |\n",
+            "| {} | {} | {} | {:.3} | {:.3} | {} | {} |\n",
             c.kernel,
             c.shape,
             c.variant,
@@ -382,6 +389,9 @@ pub fn to_markdown(report: &BenchReport) -> String {
             c.min_ms,
             c.gflops
                 .map(|g| format!("{g:.2}"))
+                .unwrap_or_else(|| "-".into()),
+            c.samples_per_s
+                .map(|s| format!("{s:.2}"))
                 .unwrap_or_else(|| "-".into())
         );
     }

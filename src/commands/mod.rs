@@ -1,5 +1,6 @@
 //! The work behind the CLI subcommands, as library calls (tested directly).
 
 pub mod bench;
+pub mod bench_network;
 pub mod sample;
 pub mod synthetic;

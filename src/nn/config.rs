@@ -160,7 +160,8 @@ impl ModelConfig {
 
     /// Checks every size; the message names the offending key.
     pub fn validate(&self) -> Result<()> {
-        let bad = |key: &str, why: String| Err(Error::Invalid(format!("model config: {key} {why}")));
+        let bad =
+            |key: &str, why: String| Err(Error::Invalid(format!("model config: {key} {why}")));
         if self.num_points == 0 {
             return bad("num_points", "must be at least 1".into());
         }
@@ -171,7 +172,10 @@ impl ModelConfig {
             if sa.npoint == 0 || sa.npoint > points {
                 return bad(
                     &format!("{key}.npoint"),
-                    format!("= {} must be in 1..={points} (the points it samples from)", sa.npoint),
+                    format!(
+                        "= {} must be in 1..={points} (the points it samples from)",
+                        sa.npoint
+                    ),
                 );
             }
             if !(sa.radius.is_finite() && sa.radius > 0.0) {
@@ -200,7 +204,10 @@ impl ModelConfig {
             }
         }
         if let Some(i) = self.pose_hidden.iter().position(|&w| w == 0) {
-            return bad(&format!("pose_hidden[{i}]"), "is 0; widths must be >= 1".into());
+            return bad(
+                &format!("pose_hidden[{i}]"),
+                "is 0; widths must be >= 1".into(),
+            );
         }
         if self.head_hidden == 0 {
             return bad("head_hidden", "must be at least 1".into());

@@ -6,7 +6,9 @@
 
 use super::config::ModelConfig;
 use super::elementwise::cpu::add_assign;
-use super::model::{check_targets, prepare_points, Batch, HostInputs, LossValues, LossWeights, Outputs};
+use super::model::{
+    check_targets, prepare_points, Batch, HostInputs, LossValues, LossWeights, Outputs,
+};
 use super::params::{layer_specs, LayerSpec, Parameters};
 use crate::error::Result;
 use crate::ops::{ball_query, dropout, fps, group, interpolate, loss, mlp, pool, tensor};
@@ -47,8 +49,16 @@ struct Net<'a> {
 
 impl Net<'_> {
     fn range(&self, prefix: &str) -> std::ops::Range<usize> {
-        let first = self.specs.iter().position(|l| l.name.starts_with(prefix)).expect("stage");
-        let count = self.specs.iter().filter(|l| l.name.starts_with(prefix)).count();
+        let first = self
+            .specs
+            .iter()
+            .position(|l| l.name.starts_with(prefix))
+            .expect("stage");
+        let count = self
+            .specs
+            .iter()
+            .filter(|l| l.name.starts_with(prefix))
+            .count();
         first..first + count
     }
 
@@ -91,7 +101,15 @@ impl Net<'_> {
             let s = &self.specs[l];
             let input = if i == 0 { x } else { &outs[i - 1] };
             let (dx, dw, db) = mlp::cpu::linear_backward(
-                input, self.w(l), &outs[i], &d, batch, s.cin, s.cout, p, s.relu,
+                input,
+                self.w(l),
+                &outs[i],
+                &d,
+                batch,
+                s.cin,
+                s.cout,
+                p,
+                s.relu,
             );
             grads[2 * l] = dw;
             grads[2 * l + 1] = db;
@@ -133,14 +151,16 @@ impl Net<'_> {
 
         let nn2 = interpolate::cpu::three_nn(&c1, &c2, b, s1, s2);
         let mut cat2 = vec![0f32; b * (w.fp3 + w.sa1) * s1];
-        let up = interpolate::cpu::interpolate(fp3.last().expect("layer"), &nn2.0, &nn2.1, b, w.fp3, s2);
+        let up =
+            interpolate::cpu::interpolate(fp3.last().expect("layer"), &nn2.0, &nn2.1, b, w.fp3, s2);
         tensor::cpu::copy_channels(&up, w.fp3, 0, &mut cat2, w.fp3 + w.sa1, 0, w.fp3, b, s1);
         tensor::cpu::copy_channels(&f1, w.sa1, 0, &mut cat2, w.fp3 + w.sa1, w.fp3, w.sa1, b, s1);
         let fp2 = self.mlp(&cat2, b, s1, "fp2.");
 
         let nn1 = interpolate::cpu::three_nn(&inp.xyz, &c1, b, n, s1);
         let mut cat1 = vec![0f32; b * (w.fp2 + 4) * n];
-        let up = interpolate::cpu::interpolate(fp2.last().expect("layer"), &nn1.0, &nn1.1, b, w.fp2, s1);
+        let up =
+            interpolate::cpu::interpolate(fp2.last().expect("layer"), &nn1.0, &nn1.1, b, w.fp2, s1);
         tensor::cpu::copy_channels(&up, w.fp2, 0, &mut cat1, w.fp2 + 4, 0, w.fp2, b, n);
         tensor::cpu::copy_channels(&inp.l0, 4, 0, &mut cat1, w.fp2 + 4, w.fp2, 4, b, n);
         let fp1 = self.mlp(&cat1, b, n, "fp1.");
@@ -182,48 +202,130 @@ impl Net<'_> {
         }
     }
 
-    fn backward(&self, t: &Tape, labels: &[u32], targets: &[f32], weights: LossWeights, seed: u32) -> (f32, f32, Vec<Vec<f32>>) {
+    fn backward(
+        &self,
+        t: &Tape,
+        labels: &[u32],
+        targets: &[f32],
+        weights: LossWeights,
+        seed: u32,
+    ) -> (f32, f32, Vec<Vec<f32>>) {
         let c = self.config;
         let w = c.widths();
         let (b, n) = (t.batch, c.num_points);
         let (s1, k1, s2, k2) = (c.sa1.npoint, c.sa1.nsample, c.sa2.npoint, c.sa2.nsample);
         let mut grads = vec![Vec::new(); self.params.tensors.len()];
-        let (ce, d_logits) = loss::cpu::softmax_cross_entropy(&t.logits, labels, b, c.classes, n, weights.ce);
-        let (mse, d_pose) = loss::cpu::mean_squared_error(t.pose.last().expect("layer"), targets, weights.mse);
+        let (ce, d_logits) =
+            loss::cpu::softmax_cross_entropy(&t.logits, labels, b, c.classes, n, weights.ce);
+        let (mse, d_pose) =
+            loss::cpu::mean_squared_error(t.pose.last().expect("layer"), targets, weights.mse);
 
         let head = self.range("head.");
         let (h1, h0) = (head.start + 1, head.start);
         let (dx, dw, db) = mlp::cpu::linear_backward(
-            &t.hidden_dropped, self.w(h1), &t.logits, &d_logits, b, c.head_hidden, c.classes, n, false,
+            &t.hidden_dropped,
+            self.w(h1),
+            &t.logits,
+            &d_logits,
+            b,
+            c.head_hidden,
+            c.classes,
+            n,
+            false,
         );
         grads[2 * h1] = dw;
         grads[2 * h1 + 1] = db;
-        let d_hidden = if c.dropout > 0.0 { dropout::cpu::dropout(&dx, c.dropout, seed) } else { dx };
+        let d_hidden = if c.dropout > 0.0 {
+            dropout::cpu::dropout(&dx, c.dropout, seed)
+        } else {
+            dx
+        };
         let (d_u0, dw, db) = mlp::cpu::linear_backward(
-            t.fp1.last().expect("layer"), self.w(h0), &t.hidden, &d_hidden, b, w.fp1, c.head_hidden, n, true,
+            t.fp1.last().expect("layer"),
+            self.w(h0),
+            &t.hidden,
+            &d_hidden,
+            b,
+            w.fp1,
+            c.head_hidden,
+            n,
+            true,
         );
         grads[2 * h0] = dw;
         grads[2 * h0 + 1] = db;
 
         let d_cat1 = self.mlp_backward(&t.cat1, &t.fp1, b, n, "fp1.", d_u0, &mut grads);
-        let d_fp2 = interpolate::cpu::interpolate_backward(&d_cat1, w.fp2 + 4, 0, w.fp2, &t.nn1.0, &t.nn1.1, b, s1);
+        let d_fp2 = interpolate::cpu::interpolate_backward(
+            &d_cat1,
+            w.fp2 + 4,
+            0,
+            w.fp2,
+            &t.nn1.0,
+            &t.nn1.1,
+            b,
+            s1,
+        );
         let d_cat2 = self.mlp_backward(&t.cat2, &t.fp2, b, s1, "fp2.", d_fp2, &mut grads);
-        let d_fp3 = interpolate::cpu::interpolate_backward(&d_cat2, w.fp3 + w.sa1, 0, w.fp3, &t.nn2.0, &t.nn2.1, b, s2);
+        let d_fp3 = interpolate::cpu::interpolate_backward(
+            &d_cat2,
+            w.fp3 + w.sa1,
+            0,
+            w.fp3,
+            &t.nn2.0,
+            &t.nn2.1,
+            b,
+            s2,
+        );
         let mut d_f1 = vec![0f32; b * w.sa1 * s1];
-        tensor::cpu::copy_channels(&d_cat2, w.fp3 + w.sa1, w.fp3, &mut d_f1, w.sa1, 0, w.sa1, b, s1);
+        tensor::cpu::copy_channels(
+            &d_cat2,
+            w.fp3 + w.sa1,
+            w.fp3,
+            &mut d_f1,
+            w.sa1,
+            0,
+            w.sa1,
+            b,
+            s1,
+        );
         let d_cat3 = self.mlp_backward(&t.cat3, &t.fp3, b, s2, "fp3.", d_fp3, &mut grads);
-        let mut d_f3 = interpolate::cpu::interpolate_backward(&d_cat3, w.sa3 + w.sa2, 0, w.sa3, &t.nn3.0, &t.nn3.1, b, 1);
+        let mut d_f3 = interpolate::cpu::interpolate_backward(
+            &d_cat3,
+            w.sa3 + w.sa2,
+            0,
+            w.sa3,
+            &t.nn3.0,
+            &t.nn3.1,
+            b,
+            1,
+        );
         let mut d_f2 = vec![0f32; b * w.sa2 * s2];
-        tensor::cpu::copy_channels(&d_cat3, w.sa3 + w.sa2, w.sa3, &mut d_f2, w.sa2, 0, w.sa2, b, s2);
+        tensor::cpu::copy_channels(
+            &d_cat3,
+            w.sa3 + w.sa2,
+            w.sa3,
+            &mut d_f2,
+            w.sa2,
+            0,
+            w.sa2,
+            b,
+            s2,
+        );
         let d_f3_pose = self.mlp_backward(&t.f3, &t.pose, b, 1, "pose.", d_pose, &mut grads);
         add_assign(&mut d_f3, &d_f3_pose);
 
         let d = pool::cpu::max_pool_backward(&d_f3, &t.argmax3, s2);
         let d_g3 = self.mlp_backward(&t.g3, &t.sa3, b, s2, "sa3.", d, &mut grads);
-        add_assign(&mut d_f2, &group::cpu::group_all_backward(&d_g3, b, s2, w.sa2));
+        add_assign(
+            &mut d_f2,
+            &group::cpu::group_all_backward(&d_g3, b, s2, w.sa2),
+        );
         let d = pool::cpu::max_pool_backward(&d_f2, &t.argmax2, k2);
         let d_g2 = self.mlp_backward(&t.g2, &t.sa2, b, s2 * k2, "sa2.", d, &mut grads);
-        add_assign(&mut d_f1, &group::cpu::group_points_backward(&d_g2, &t.nb2, b, s1, s2 * k2, w.sa1));
+        add_assign(
+            &mut d_f1,
+            &group::cpu::group_points_backward(&d_g2, &t.nb2, b, s1, s2 * k2, w.sa1),
+        );
         let d = pool::cpu::max_pool_backward(&d_f1, &t.argmax1, k1);
         self.mlp_backward(&t.g1, &t.sa1, b, s1 * k1, "sa1.", d, &mut grads);
         (ce, mse, grads)
@@ -241,7 +343,12 @@ fn net<'a>(config: &'a ModelConfig, params: &'a Parameters) -> Result<Net<'a>> {
 }
 
 /// CPU twin of `Model::forward`.
-pub fn forward(config: &ModelConfig, params: &Parameters, points: &[f32], batch: usize) -> Result<Outputs> {
+pub fn forward(
+    config: &ModelConfig,
+    params: &Parameters,
+    points: &[f32],
+    batch: usize,
+) -> Result<Outputs> {
     let net = net(config, params)?;
     let inp = prepare_points(config, points, batch)?;
     let t = net.forward(&inp, None);
@@ -271,7 +378,8 @@ pub fn loss_and_gradients(
     let inp = prepare_points(config, batch.points, batch.batch)?;
     check_targets(config, batch)?;
     let t = net.forward(&inp, Some(dropout_seed));
-    let (ce, mse, grads) = net.backward(&t, batch.labels, batch.pose_targets, weights, dropout_seed);
+    let (ce, mse, grads) =
+        net.backward(&t, batch.labels, batch.pose_targets, weights, dropout_seed);
     let (ce, mse) = (ce as f64, mse as f64);
     Ok((
         LossValues {

@@ -21,7 +21,10 @@ pub fn add_assign(stream: &mut Stream, acc: &Tensor, x: &Tensor) -> Result<()> {
         return Err(shape_error(OP, format!("'{}' must be f32", acc.name)));
     }
     if std::sync::Arc::ptr_eq(&acc.buffer, &x.buffer) {
-        return Err(shape_error(OP, format!("'{}' is added to itself", acc.name)));
+        return Err(shape_error(
+            OP,
+            format!("'{}' is added to itself", acc.name),
+        ));
     }
     if acc.len() > u32::MAX as usize {
         return Err(shape_error(OP, format!("{:?} is too large", acc.shape)));

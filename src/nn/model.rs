@@ -123,7 +123,9 @@ pub(crate) fn prepare_points(
 ) -> Result<HostInputs> {
     let n = config.num_points;
     if batch == 0 {
-        return Err(Error::Invalid("points: batch size must be at least 1".into()));
+        return Err(Error::Invalid(
+            "points: batch size must be at least 1".into(),
+        ));
     }
     if points.len() != batch * n * 4 {
         return Err(Error::Invalid(format!(
@@ -199,6 +201,9 @@ pub(crate) fn check_targets(config: &ModelConfig, batch: &Batch) -> Result<()> {
 pub fn chunk_dropout_seed(seed: u32, first: usize) -> u32 {
     seed.wrapping_add((first as u32).wrapping_mul(0x9E37_79B9))
 }
+
+/// Wall milliseconds per stage, in first-seen order.
+pub type StageTimes = Vec<(String, f64)>;
 
 /// Records streams, optionally cutting them at stage boundaries to time each stage.
 pub(crate) struct Recorder<'g> {
@@ -368,7 +373,10 @@ impl Model {
             (c.sa2.npoint, widths(w.sa3 + w.sa2, &c.fp3).collect()),
             (c.sa1.npoint, widths(w.fp3 + w.sa1, &c.fp2).collect()),
             (c.num_points, widths(w.fp2 + 4, &c.fp1).collect()),
-            (c.num_points, vec![w.fp1, c.head_hidden, c.head_hidden, c.classes]),
+            (
+                c.num_points,
+                vec![w.fp1, c.head_hidden, c.head_hidden, c.classes],
+            ),
         ];
         let largest = levels
             .iter()
@@ -620,7 +628,7 @@ impl Model {
         weights: LossWeights,
         dropout_seed: u32,
         profile: bool,
-    ) -> Result<(LossValues, Vec<Tensor>, Vec<(String, f64)>)> {
+    ) -> Result<(LossValues, Vec<Tensor>, StageTimes)> {
         for (what, v) in [("ce", weights.ce), ("mse", weights.mse)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(Error::Invalid(format!(
@@ -649,8 +657,9 @@ impl Model {
             )?;
             let seed = chunk_dropout_seed(dropout_seed, range.start);
             let tape = self.record_forward(&mut rec, gpu, &part, Some(seed))?;
-            let (ce, mse, grads) =
-                self.record_backward(&mut rec, gpu, &tape, &labels, &targets, weights, share, seed)?;
+            let (ce, mse, grads) = self.record_backward(
+                &mut rec, gpu, &tape, &labels, &targets, weights, share, seed,
+            )?;
             match acc.as_mut() {
                 None => acc = Some(grads),
                 Some(acc) => {
@@ -732,7 +741,15 @@ impl Model {
         rec.mark("backward head")?;
         // FP1.
         let s = rec.s();
-        let d_cat1 = self.mlp_backward(s, &t.cat1, &t.fp1, self.stages.fp1.clone(), g.dx, true, &mut grads)?;
+        let d_cat1 = self.mlp_backward(
+            s,
+            &t.cat1,
+            &t.fp1,
+            self.stages.fp1.clone(),
+            g.dx,
+            true,
+            &mut grads,
+        )?;
         let d_fp2 = interpolate::interpolate_backward(
             s,
             &d_cat1,
@@ -745,7 +762,15 @@ impl Model {
         rec.mark("backward fp1")?;
         // FP2.
         let s = rec.s();
-        let d_cat2 = self.mlp_backward(s, &t.cat2, &t.fp2, self.stages.fp2.clone(), d_fp2, true, &mut grads)?;
+        let d_cat2 = self.mlp_backward(
+            s,
+            &t.cat2,
+            &t.fp2,
+            self.stages.fp2.clone(),
+            d_fp2,
+            true,
+            &mut grads,
+        )?;
         let d_fp3 = interpolate::interpolate_backward(
             s,
             &d_cat2,
@@ -761,27 +786,59 @@ impl Model {
         rec.mark("backward fp2")?;
         // FP3.
         let s = rec.s();
-        let d_cat3 = self.mlp_backward(s, &t.cat3, &t.fp3, self.stages.fp3.clone(), d_fp3, true, &mut grads)?;
+        let d_cat3 = self.mlp_backward(
+            s,
+            &t.cat3,
+            &t.fp3,
+            self.stages.fp3.clone(),
+            d_fp3,
+            true,
+            &mut grads,
+        )?;
         let d_f3 = interpolate::interpolate_backward(s, &d_cat3, 0, w.sa3, &t.nn3.0, &t.nn3.1, 1)?;
         let d_f2 = gpu.output("grad.sa2_features", &[b, w.sa2, c.sa2.npoint], DType::F32)?;
         copy_channels(s, &d_cat3, w.sa3, &d_f2, 0, w.sa2)?;
         rec.mark("backward fp3")?;
         // Pose head; its gradient joins FP3's at the global feature.
         let s = rec.s();
-        let d_f3_pose = self.mlp_backward(s, &t.f3, &t.pose, self.stages.pose.clone(), mse.grad, true, &mut grads)?;
+        let d_f3_pose = self.mlp_backward(
+            s,
+            &t.f3,
+            &t.pose,
+            self.stages.pose.clone(),
+            mse.grad,
+            true,
+            &mut grads,
+        )?;
         add_assign(s, &d_f3, &d_f3_pose)?;
         rec.mark("backward pose")?;
         // SA3.
         let s = rec.s();
         let d = pool::max_pool_backward(s, &d_f3, &t.argmax3, c.sa2.npoint)?;
-        let d_g3 = self.mlp_backward(s, &t.g3, &t.sa3, self.stages.sa3.clone(), d, true, &mut grads)?;
+        let d_g3 = self.mlp_backward(
+            s,
+            &t.g3,
+            &t.sa3,
+            self.stages.sa3.clone(),
+            d,
+            true,
+            &mut grads,
+        )?;
         let d_f2_sa3 = group::group_all_backward(s, &d_g3, w.sa2)?;
         add_assign(s, &d_f2, &d_f2_sa3)?;
         rec.mark("backward sa3")?;
         // SA2.
         let s = rec.s();
         let d = pool::max_pool_backward(s, &d_f2, &t.argmax2, c.sa2.nsample)?;
-        let d_g2 = self.mlp_backward(s, &t.g2, &t.sa2, self.stages.sa2.clone(), d, true, &mut grads)?;
+        let d_g2 = self.mlp_backward(
+            s,
+            &t.g2,
+            &t.sa2,
+            self.stages.sa2.clone(),
+            d,
+            true,
+            &mut grads,
+        )?;
         let inverse = inverse_index::build(s, &t.nb2, c.sa1.npoint)?;
         let d_f1_sa2 = group::group_points_backward(s, &d_g2, &inverse, w.sa1)?;
         add_assign(s, &d_f1, &d_f1_sa2)?;
@@ -789,7 +846,15 @@ impl Model {
         // SA1: no gradient w.r.t. the input.
         let s = rec.s();
         let d = pool::max_pool_backward(s, &d_f1, &t.argmax1, c.sa1.nsample)?;
-        self.mlp_backward(s, &t.g1, &t.sa1, self.stages.sa1.clone(), d, false, &mut grads)?;
+        self.mlp_backward(
+            s,
+            &t.g1,
+            &t.sa1,
+            self.stages.sa1.clone(),
+            d,
+            false,
+            &mut grads,
+        )?;
         rec.mark("backward sa1")?;
         let grads = grads
             .into_iter()

@@ -40,7 +40,13 @@ pub struct LayerSpec {
 }
 
 /// Layers of one stage (names `{stage}.{kind}.{i}`) from `cin` through `widths`.
-fn stage(out: &mut Vec<LayerSpec>, prefix: &str, mut cin: usize, widths: &[usize], last_linear: bool) {
+fn stage(
+    out: &mut Vec<LayerSpec>,
+    prefix: &str,
+    mut cin: usize,
+    widths: &[usize],
+    last_linear: bool,
+) {
     for (i, &cout) in widths.iter().enumerate() {
         let linear = last_linear && i + 1 == widths.len();
         out.push(LayerSpec {

@@ -53,9 +53,10 @@ impl TrainState {
                 values.mse
             )));
         }
-        let step = self.step.checked_add(1).ok_or_else(|| {
-            Error::Invalid("training step counter overflow".into())
-        })?;
+        let step = self
+            .step
+            .checked_add(1)
+            .ok_or_else(|| Error::Invalid("training step counter overflow".into()))?;
         let mut s = Stream::new(gpu);
         for ((p, g), state) in self.model.params.iter().zip(&grads).zip(&self.adam) {
             adam_step(&mut s, p, g, state, step, lr, &self.adam_config)?;
@@ -72,7 +73,10 @@ impl TrainState {
     /// Adam moments as `adam.m.{parameter}` and `adam.v.{parameter}`, in parameter order.
     pub fn adam_moments_to_host(&self, gpu: &Gpu) -> Result<Vec<NamedTensor>> {
         let mut out = Vec::with_capacity(2 * self.adam.len());
-        for ((name, shape), state) in parameter_shapes(&self.model.config).into_iter().zip(&self.adam) {
+        for ((name, shape), state) in parameter_shapes(&self.model.config)
+            .into_iter()
+            .zip(&self.adam)
+        {
             out.push(NamedTensor {
                 name: format!("adam.m.{name}"),
                 shape: shape.clone(),
