@@ -48,6 +48,19 @@ fn bench_json_reports_every_kernel_on_a_tiny_batch() {
         .filter(|c| c["kernel"] == "mlp_forward")
         .all(|c| c["gflops"].as_f64().unwrap() > 0.0));
     assert!(report["mlp_forward_gflops"].as_f64().unwrap() > 0.0);
+    // The whole network: training steps of both presets and paper inference, with throughput.
+    for (kernel, shape) in [
+        ("train_step", "paper"),
+        ("train_step", "lite"),
+        ("inference", "paper"),
+    ] {
+        let case = cases
+            .iter()
+            .find(|c| c["kernel"] == kernel && c["shape"].as_str().unwrap().starts_with(shape));
+        let case = case.unwrap_or_else(|| panic!("no {kernel} {shape} case"));
+        assert!(case["samples_per_s"].as_f64().unwrap() > 0.0, "{case}");
+    }
+    assert!(cases.iter().any(|c| c["kernel"] == "train_step.stage"));
 }
 
 #[test]
