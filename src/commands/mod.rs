@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod generate;
 pub mod preview;
+pub mod bench_network;
 pub mod sample;
 pub mod synthetic;
 
