@@ -348,8 +348,14 @@ fn bad_input_skips_nan_points_and_rejects_bad_sizes() {
     bad.xyz.push([0.0, 0.0, -2.0]); // behind the camera
     bad.colours.extend([[255, 0, 0]; 3]);
     bad.objects.extend([0; 3]);
+    // Just outside the image: the disc (radius 1) misses it entirely.
+    let (u, _, _) = camera.project(Vec3::new(0.0, 0.0, 0.0)).unwrap();
+    let px_per_m = camera.fx / camera.translation.z;
+    bad.xyz.push([(16.0 + 1.5 - u) / px_per_m, 0.0, 0.0]);
+    bad.colours.push([255, 0, 0]);
+    bad.objects.push(0);
     let splats = splat::prepare(&bad.cloud(), &camera, &opts).unwrap();
-    assert_eq!(splats.stats.skipped, 3);
+    assert_eq!(splats.stats.skipped, 4);
     assert_eq!(splats.stats.drawn, 25);
     let with_nan = splat::render(gpu, &bad.cloud(), &camera, &opts).unwrap();
     let without = splat::render(gpu, &good.cloud(), &camera, &opts).unwrap();
@@ -584,6 +590,18 @@ fn line_plot_puts_a_constant_series_on_its_row() {
     let ramp_colour = plot::SERIES_COLOURS[0];
     assert_eq!(image.get_pixel(left, top + ph - 1).0, ramp_colour);
     assert_eq!(image.get_pixel(left + pw - 1, top).0, ramp_colour);
+}
+
+#[test]
+fn lines_between_integer_points_have_no_gaps() {
+    let mut image = RgbaImage::from_pixel(300, 300, image::Rgba(BACKGROUND));
+    for k in 0..300 {
+        draw::line_2d(&mut image, (0.0, k as f32), (299.0, k as f32), 1, AXIS_X);
+    }
+    assert_eq!(count_colour(&image, AXIS_X), 300 * 300);
+    let mut image = RgbaImage::from_pixel(300, 300, image::Rgba(BACKGROUND));
+    draw::line_2d(&mut image, (0.0, 0.0), (299.0, 299.0), 1, AXIS_Y);
+    assert!((0..300).all(|i| image.get_pixel(i, i).0 == AXIS_Y));
 }
 
 #[test]

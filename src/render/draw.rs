@@ -90,11 +90,20 @@ pub fn line_2d(
         .ceil()
         .clamp(1.0, 1e5) as usize;
     let half = (thickness.max(1) as f64 - 1.0) * 0.5;
+    // Multiply before dividing and floor with a small bias, so a line between
+    // integer coordinates hits every integer in between exactly (no gaps).
+    const BIAS: f64 = 1e-6;
+    let n = steps as f64;
     for s in 0..=steps {
-        let t = s as f64 / steps as f64;
-        let x = a.0 + t * (b.0 - a.0) - half;
-        let y = a.1 + t * (b.1 - a.1) - half;
-        stamp(image, x.floor() as i64, y.floor() as i64, thickness, colour);
+        let x = a.0 + (s as f64 * (b.0 - a.0)) / n - half;
+        let y = a.1 + (s as f64 * (b.1 - a.1)) / n - half;
+        stamp(
+            image,
+            (x + BIAS).floor() as i64,
+            (y + BIAS).floor() as i64,
+            thickness,
+            colour,
+        );
     }
 }
 

@@ -7,7 +7,7 @@ use glam::Vec3;
 use image::Rgba;
 
 use super::draw;
-use super::splat::{self, Cloud, RenderOptions};
+use super::splat::{self, Cloud, OwnedCloud, RenderOptions};
 use super::{check_image_size, function_colour, Camera, RgbaImage, ViewDirection};
 use crate::data::Function;
 use crate::error::{Error, Result};
@@ -38,7 +38,7 @@ const LEGEND_HEIGHT: u32 = 16;
 pub const MAX_TILE: u32 = 2048;
 
 /// The point colours and object ids of a scene, validated.
-fn scene_cloud(index: usize, scene: &SceneView) -> Result<(Vec<[f32; 3]>, Vec<[u8; 3]>, Vec<u32>)> {
+fn scene_cloud(index: usize, scene: &SceneView) -> Result<OwnedCloud> {
     if scene.labels.len() != scene.points.len() {
         return Err(Error::Invalid(format!(
             "scene {index}: {} points but {} labels",
@@ -61,7 +61,11 @@ fn scene_cloud(index: usize, scene: &SceneView) -> Result<(Vec<[f32; 3]>, Vec<[u
         .iter()
         .map(|p| u32::from(p[3] >= 0.5))
         .collect();
-    Ok((xyz, colours, objects))
+    Ok(OwnedCloud {
+        xyz,
+        colours,
+        objects,
+    })
 }
 
 /// Renders one scene into a `tile x tile` image with `render` (GPU or CPU splatting).
@@ -72,15 +76,11 @@ pub fn render_scene(
     render: &mut dyn FnMut(&Cloud, &Camera, &RenderOptions) -> Result<RgbaImage>,
 ) -> Result<RgbaImage> {
     check_image_size(tile, tile)?;
-    let (xyz, colours, objects) = scene_cloud(index, scene)?;
+    let owned = scene_cloud(index, scene)?;
+    let xyz = &owned.xyz;
     let camera = Camera::frame(xyz.iter().copied(), &ViewDirection::default(), tile, tile)?;
     let opts = RenderOptions::new(tile, tile, (tile / 100).clamp(1, 4));
-    let cloud = Cloud {
-        xyz: &xyz,
-        colours: &colours,
-        objects: &objects,
-    };
-    let mut image = render(&cloud, &camera, &opts)?;
+    let mut image = render(&owned.as_cloud(), &camera, &opts)?;
     let finite: Vec<Vec3> = xyz
         .iter()
         .map(|p| Vec3::from(*p))

@@ -38,6 +38,24 @@ pub struct Cloud<'a> {
     pub objects: &'a [u32],
 }
 
+/// A [`Cloud`] that owns its arrays.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct OwnedCloud {
+    pub xyz: Vec<[f32; 3]>,
+    pub colours: Vec<[u8; 3]>,
+    pub objects: Vec<u32>,
+}
+
+impl OwnedCloud {
+    pub fn as_cloud(&self) -> Cloud<'_> {
+        Cloud {
+            xyz: &self.xyz,
+            colours: &self.colours,
+            objects: &self.objects,
+        }
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RenderOptions {
     pub width: u32,
@@ -123,7 +141,8 @@ pub fn prepare(cloud: &Cloud, camera: &Camera, opts: &RenderOptions) -> Result<S
             continue;
         };
         let (x, y) = (u.floor(), v.floor());
-        if x < -r - 1.0 || y < -r - 1.0 || x > w + r || y > h + r {
+        // The disc covers x - r ..= x + r: skip it when that misses every column (row).
+        if x + r < 0.0 || y + r < 0.0 || x - r > w - 1.0 || y - r > h - 1.0 {
             continue;
         }
         kept.push((i, x as i32, y as i32, depth));
