@@ -436,6 +436,19 @@ fn contact_sheet_gpu_matches_cpu_and_png_round_trips() {
     assert!(count_colour(&g, OUTLINE) > 0);
     assert!(count_colour(&g, AXIS_X) > 0 && count_colour(&g, AXIS_Z) > 0);
 
+    // A single scene image is the sheet's tile.
+    let single = render::scene_image(gpu, &scenes[1], 64).unwrap();
+    assert_eq!(
+        first_difference(&single, &sheet::cpu::scene_image(&scenes[1], 64).unwrap()),
+        None
+    );
+    let tile = image::imageops::crop_imm(&g, 2 + 66, 2, 64, 64).to_image();
+    assert_eq!(first_difference(&single, &tile), None);
+    assert!(
+        count_colour(&single, sheet::PATH_COLOUR) > 0,
+        "the path is drawn"
+    );
+
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("sheet.png");
     render::save_png_atomic(&g, &path).unwrap();

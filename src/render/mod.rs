@@ -18,7 +18,7 @@ pub use image::RgbaImage;
 use crate::data::Function;
 use crate::error::{Error, Result};
 
-pub use sheet::{contact_sheet, SceneView};
+pub use sheet::{contact_sheet, scene_image, SceneView};
 pub use splat::{render, Cloud, RenderOptions};
 
 /// Largest image side we render (keeps `width * height` and pixel indices far inside u32).

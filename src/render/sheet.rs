@@ -30,7 +30,8 @@ pub struct SceneView {
 
 /// Grey between tiles.
 const GAP_COLOUR: [u8; 4] = [200, 200, 200, 255];
-const PATH_COLOUR: [u8; 4] = [190, 0, 190, 255];
+/// Colour of `SceneView::path`.
+pub const PATH_COLOUR: [u8; 4] = [190, 0, 190, 255];
 const TEXT_COLOUR: [u8; 4] = [40, 40, 40, 255];
 const GAP: u32 = 2;
 const LEGEND_HEIGHT: u32 = 16;
@@ -170,6 +171,14 @@ fn draw_legend(sheet: &mut RgbaImage, top: u32) {
     }
 }
 
+/// One scene as a `size x size` image on the GPU (e.g. the inference result
+/// with its planned path), without the sheet's gaps and legend.
+pub fn scene_image(gpu: &Gpu, scene: &SceneView, size: u32) -> Result<RgbaImage> {
+    render_scene(0, scene, size, &mut |c, cam, o| {
+        splat::render(gpu, c, cam, o)
+    })
+}
+
 /// A contact sheet rendered on the GPU.
 pub fn contact_sheet(
     gpu: &Gpu,
@@ -184,6 +193,13 @@ pub fn contact_sheet(
 
 pub mod cpu {
     use super::*;
+
+    /// CPU twin of [`super::scene_image`].
+    pub fn scene_image(scene: &SceneView, size: u32) -> Result<RgbaImage> {
+        render_scene(0, scene, size, &mut |c, cam, o| {
+            splat::cpu::render(c, cam, o)
+        })
+    }
 
     /// CPU twin of [`super::contact_sheet`].
     pub fn contact_sheet(
