@@ -386,6 +386,10 @@ fn bad_input_skips_nan_points_and_rejects_bad_sizes() {
     };
     let err = splat::render(gpu, &mismatched, &camera, &opts).unwrap_err();
     assert!(err.to_string().contains("3 colours"), "{err}");
+    let mut short = splat::prepare(&good.cloud(), &camera, &opts).unwrap();
+    short.colours.pop();
+    assert!(splat::render_splats(gpu, &short, &opts).is_err());
+    assert!(cpu::render_splats(&short, &opts).is_err());
     let mut broken = camera;
     broken.fx = f32::NAN;
     assert!(cpu::render(&good.cloud(), &broken, &opts).is_err());

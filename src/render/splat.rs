@@ -100,20 +100,40 @@ pub struct Splats {
     pub stats: SplatStats,
 }
 
+impl Splats {
+    /// `Err` unless there is one colour per splat (the shader indexes both by the same id).
+    pub fn validate(&self) -> Result<()> {
+        if self.colours.len() != self.splats.len() || self.splats.len() >= NONE as usize {
+            return Err(Error::Invalid(format!(
+                "render: {} splats but {} colours",
+                self.splats.len(),
+                self.colours.len()
+            )));
+        }
+        Ok(())
+    }
+}
+
 pub fn pack_rgba(c: [u8; 4]) -> u32 {
     u32::from_le_bytes(c)
 }
 
-/// Validates the input and projects the points into splats (shared by GPU and CPU).
-pub fn prepare(cloud: &Cloud, camera: &Camera, opts: &RenderOptions) -> Result<Splats> {
+/// `Err` for a zero or oversized image or a radius above [`MAX_SPLAT_RADIUS`].
+pub fn check_options(opts: &RenderOptions) -> Result<()> {
     check_image_size(opts.width, opts.height)?;
-    camera.validate()?;
     if opts.splat_radius > MAX_SPLAT_RADIUS {
         return Err(Error::Invalid(format!(
             "splat radius {} px exceeds {MAX_SPLAT_RADIUS} px",
             opts.splat_radius
         )));
     }
+    Ok(())
+}
+
+/// Validates the input and projects the points into splats (shared by GPU and CPU).
+pub fn prepare(cloud: &Cloud, camera: &Camera, opts: &RenderOptions) -> Result<Splats> {
+    check_options(opts)?;
+    camera.validate()?;
     if !(0.0..=1.0).contains(&opts.depth_shading) {
         return Err(Error::Invalid(format!(
             "depth shading {} must be in 0..=1",
@@ -199,7 +219,8 @@ pub fn render(
 
 /// The GPU passes over already prepared splats.
 pub fn render_splats(gpu: &Gpu, splats: &Splats, opts: &RenderOptions) -> Result<RgbaImage> {
-    check_image_size(opts.width, opts.height)?;
+    check_options(opts)?;
+    splats.validate()?;
     let n = splats.splats.len();
     let pixels = opts.width as usize * opts.height as usize;
     // An empty cloud still binds one (never read) splat: bindings need 16 bytes.
@@ -294,7 +315,8 @@ pub mod cpu {
     }
 
     pub fn render_splats(splats: &Splats, opts: &RenderOptions) -> Result<RgbaImage> {
-        check_image_size(opts.width, opts.height)?;
+        check_options(opts)?;
+        splats.validate()?;
         let winner = winners(splats, opts);
         let (w, h) = (opts.width as usize, opts.height as usize);
         let object = |p: usize| match winner[p] {
