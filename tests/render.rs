@@ -348,8 +348,14 @@ fn bad_input_skips_nan_points_and_rejects_bad_sizes() {
     bad.xyz.push([0.0, 0.0, -2.0]); // behind the camera
     bad.colours.extend([[255, 0, 0]; 3]);
     bad.objects.extend([0; 3]);
+    // Just outside the image: the disc (radius 1) misses it entirely.
+    let (u, _, _) = camera.project(Vec3::new(0.0, 0.0, 0.0)).unwrap();
+    let px_per_m = camera.fx / camera.translation.z;
+    bad.xyz.push([(16.0 + 1.5 - u) / px_per_m, 0.0, 0.0]);
+    bad.colours.push([255, 0, 0]);
+    bad.objects.push(0);
     let splats = splat::prepare(&bad.cloud(), &camera, &opts).unwrap();
-    assert_eq!(splats.stats.skipped, 3);
+    assert_eq!(splats.stats.skipped, 4);
     assert_eq!(splats.stats.drawn, 25);
     let with_nan = splat::render(gpu, &bad.cloud(), &camera, &opts).unwrap();
     let without = splat::render(gpu, &good.cloud(), &camera, &opts).unwrap();
@@ -380,6 +386,10 @@ fn bad_input_skips_nan_points_and_rejects_bad_sizes() {
     };
     let err = splat::render(gpu, &mismatched, &camera, &opts).unwrap_err();
     assert!(err.to_string().contains("3 colours"), "{err}");
+    let mut short = splat::prepare(&good.cloud(), &camera, &opts).unwrap();
+    short.colours.pop();
+    assert!(splat::render_splats(gpu, &short, &opts).is_err());
+    assert!(cpu::render_splats(&short, &opts).is_err());
     let mut broken = camera;
     broken.fx = f32::NAN;
     assert!(cpu::render(&good.cloud(), &broken, &opts).is_err());
@@ -429,6 +439,19 @@ fn contact_sheet_gpu_matches_cpu_and_png_round_trips() {
     }
     assert!(count_colour(&g, OUTLINE) > 0);
     assert!(count_colour(&g, AXIS_X) > 0 && count_colour(&g, AXIS_Z) > 0);
+
+    // A single scene image is the sheet's tile.
+    let single = render::scene_image(gpu, &scenes[1], 64).unwrap();
+    assert_eq!(
+        first_difference(&single, &sheet::cpu::scene_image(&scenes[1], 64).unwrap()),
+        None
+    );
+    let tile = image::imageops::crop_imm(&g, 2 + 66, 2, 64, 64).to_image();
+    assert_eq!(first_difference(&single, &tile), None);
+    assert!(
+        count_colour(&single, sheet::PATH_COLOUR) > 0,
+        "the path is drawn"
+    );
 
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("sheet.png");
@@ -584,6 +607,18 @@ fn line_plot_puts_a_constant_series_on_its_row() {
     let ramp_colour = plot::SERIES_COLOURS[0];
     assert_eq!(image.get_pixel(left, top + ph - 1).0, ramp_colour);
     assert_eq!(image.get_pixel(left + pw - 1, top).0, ramp_colour);
+}
+
+#[test]
+fn lines_between_integer_points_have_no_gaps() {
+    let mut image = RgbaImage::from_pixel(300, 300, image::Rgba(BACKGROUND));
+    for k in 0..300 {
+        draw::line_2d(&mut image, (0.0, k as f32), (299.0, k as f32), 1, AXIS_X);
+    }
+    assert_eq!(count_colour(&image, AXIS_X), 300 * 300);
+    let mut image = RgbaImage::from_pixel(300, 300, image::Rgba(BACKGROUND));
+    draw::line_2d(&mut image, (0.0, 0.0), (299.0, 299.0), 1, AXIS_Y);
+    assert!((0..300).all(|i| image.get_pixel(i, i).0 == AXIS_Y));
 }
 
 #[test]

@@ -7,7 +7,7 @@ use glam::Vec3;
 use image::Rgba;
 
 use super::draw;
-use super::splat::{self, Cloud, RenderOptions};
+use super::splat::{self, Cloud, OwnedCloud, RenderOptions};
 use super::{check_image_size, function_colour, Camera, RgbaImage, ViewDirection};
 use crate::data::Function;
 use crate::error::{Error, Result};
@@ -30,7 +30,8 @@ pub struct SceneView {
 
 /// Grey between tiles.
 const GAP_COLOUR: [u8; 4] = [200, 200, 200, 255];
-const PATH_COLOUR: [u8; 4] = [190, 0, 190, 255];
+/// Colour of `SceneView::path`.
+pub const PATH_COLOUR: [u8; 4] = [190, 0, 190, 255];
 const TEXT_COLOUR: [u8; 4] = [40, 40, 40, 255];
 const GAP: u32 = 2;
 const LEGEND_HEIGHT: u32 = 16;
@@ -38,7 +39,7 @@ const LEGEND_HEIGHT: u32 = 16;
 pub const MAX_TILE: u32 = 2048;
 
 /// The point colours and object ids of a scene, validated.
-fn scene_cloud(index: usize, scene: &SceneView) -> Result<(Vec<[f32; 3]>, Vec<[u8; 3]>, Vec<u32>)> {
+fn scene_cloud(index: usize, scene: &SceneView) -> Result<OwnedCloud> {
     if scene.labels.len() != scene.points.len() {
         return Err(Error::Invalid(format!(
             "scene {index}: {} points but {} labels",
@@ -61,7 +62,11 @@ fn scene_cloud(index: usize, scene: &SceneView) -> Result<(Vec<[f32; 3]>, Vec<[u
         .iter()
         .map(|p| u32::from(p[3] >= 0.5))
         .collect();
-    Ok((xyz, colours, objects))
+    Ok(OwnedCloud {
+        xyz,
+        colours,
+        objects,
+    })
 }
 
 /// Renders one scene into a `tile x tile` image with `render` (GPU or CPU splatting).
@@ -72,15 +77,11 @@ pub fn render_scene(
     render: &mut dyn FnMut(&Cloud, &Camera, &RenderOptions) -> Result<RgbaImage>,
 ) -> Result<RgbaImage> {
     check_image_size(tile, tile)?;
-    let (xyz, colours, objects) = scene_cloud(index, scene)?;
+    let owned = scene_cloud(index, scene)?;
+    let xyz = &owned.xyz;
     let camera = Camera::frame(xyz.iter().copied(), &ViewDirection::default(), tile, tile)?;
     let opts = RenderOptions::new(tile, tile, (tile / 100).clamp(1, 4));
-    let cloud = Cloud {
-        xyz: &xyz,
-        colours: &colours,
-        objects: &objects,
-    };
-    let mut image = render(&cloud, &camera, &opts)?;
+    let mut image = render(&owned.as_cloud(), &camera, &opts)?;
     let finite: Vec<Vec3> = xyz
         .iter()
         .map(|p| Vec3::from(*p))
@@ -170,6 +171,14 @@ fn draw_legend(sheet: &mut RgbaImage, top: u32) {
     }
 }
 
+/// One scene as a `size x size` image on the GPU (e.g. the inference result
+/// with its planned path), without the sheet's gaps and legend.
+pub fn scene_image(gpu: &Gpu, scene: &SceneView, size: u32) -> Result<RgbaImage> {
+    render_scene(0, scene, size, &mut |c, cam, o| {
+        splat::render(gpu, c, cam, o)
+    })
+}
+
 /// A contact sheet rendered on the GPU.
 pub fn contact_sheet(
     gpu: &Gpu,
@@ -184,6 +193,13 @@ pub fn contact_sheet(
 
 pub mod cpu {
     use super::*;
+
+    /// CPU twin of [`super::scene_image`].
+    pub fn scene_image(scene: &SceneView, size: u32) -> Result<RgbaImage> {
+        render_scene(0, scene, size, &mut |c, cam, o| {
+            splat::cpu::render(c, cam, o)
+        })
+    }
 
     /// CPU twin of [`super::contact_sheet`].
     pub fn contact_sheet(
