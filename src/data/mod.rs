@@ -8,8 +8,10 @@ pub mod catalogue;
 pub mod import;
 pub mod mesh;
 pub mod resample;
+pub mod rules;
 pub mod shard;
 pub mod surface;
+pub mod validate;
 pub mod views;
 
 pub use mesh::{Category, Function, LabelledCloud, Mesh, Part};

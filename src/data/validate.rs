@@ -1,0 +1,154 @@
+//! Mesh checks shared by the catalogue and the importers.
+//!
+//! `validate_mesh` rejects what would make sampling, rendering or labelling silently
+//! wrong: no geometry, non-finite vertices, out-of-range indices, degenerate triangles,
+//! non-manifold edges and sizes that are implausible in metres (usually a file in
+//! millimetres or kilometres loaded with the wrong `--scale`). It does not require a
+//! closed surface, since many real meshes are open; `is_watertight` checks that.
+
+use std::collections::HashMap;
+
+use super::Mesh;
+use crate::{Error, Result};
+
+/// Largest bounding-box side accepted as a real object, in metres.
+pub const MAX_OBJECT_SIZE: f64 = 3.0;
+/// Smallest accepted largest bounding-box side, in metres.
+pub const MIN_OBJECT_SIZE: f64 = 0.005;
+
+/// Checks that `mesh` is usable; the error names the mesh and the bad element.
+pub fn validate_mesh(mesh: &Mesh) -> Result<()> {
+    let name = &mesh.name;
+    let bad = |msg: String| Err(Error::Invalid(format!("mesh '{name}': {msg}")));
+    if mesh.positions.is_empty() || mesh.triangles.is_empty() {
+        return bad(format!(
+            "empty mesh ({} vertices, {} triangles)",
+            mesh.positions.len(),
+            mesh.triangles.len()
+        ));
+    }
+    if mesh.triangle_parts.len() != mesh.triangles.len() {
+        return bad(format!(
+            "{} part labels for {} triangles",
+            mesh.triangle_parts.len(),
+            mesh.triangles.len()
+        ));
+    }
+    if let Some((i, p)) = mesh
+        .positions
+        .iter()
+        .enumerate()
+        .find(|(_, p)| p.iter().any(|v| !v.is_finite()))
+    {
+        return bad(format!("vertex {i} has a non-finite coordinate {p:?}"));
+    }
+    let n = mesh.positions.len();
+    let (lo, hi) = bounds(mesh);
+    let size = (0..3).map(|k| hi[k] - lo[k]).fold(0.0f64, f64::max);
+    let diagonal2: f64 = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum();
+    // Relative to the object so that a tiny but real triangle is not called degenerate.
+    let min_area = 1e-14 * diagonal2;
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        if let Some(&i) = tri.iter().find(|&&i| i as usize >= n) {
+            return bad(format!(
+                "triangle {t} references vertex {i} but there are {n} vertices"
+            ));
+        }
+        if tri[0] == tri[1] || tri[1] == tri[2] || tri[0] == tri[2] {
+            return bad(format!(
+                "triangle {t} is degenerate: repeated vertex in {tri:?}"
+            ));
+        }
+        let area = triangle_area(mesh, tri);
+        if area.is_nan() || area <= min_area {
+            return bad(format!(
+                "triangle {t} is degenerate: zero area (vertices {tri:?})"
+            ));
+        }
+    }
+    if let Some(((a, b), count)) = edge_uses(mesh).into_iter().find(|(_, c)| c.0 + c.1 > 2) {
+        return bad(format!(
+            "non-manifold edge between vertices {a} and {b}: used by {} triangles",
+            count.0 + count.1
+        ));
+    }
+    if size > MAX_OBJECT_SIZE {
+        return bad(format!(
+            "largest side is {size:.4} m, more than {MAX_OBJECT_SIZE} m: are the units millimetres? \
+             pass a --scale factor to convert to metres (e.g. 0.001 for mm, 0.01 for cm)"
+        ));
+    }
+    if size < MIN_OBJECT_SIZE {
+        return bad(format!(
+            "largest side is {size:.6} m, less than {MIN_OBJECT_SIZE} m: are the units kilometres \
+             or is the model normalised? pass a --scale factor to convert to metres \
+             (e.g. 1000 for km, or the object's real size divided by the model's size)"
+        ));
+    }
+    Ok(())
+}
+
+/// True when every edge is shared by exactly two triangles that traverse it in
+/// opposite directions (a closed, consistently oriented surface).
+pub fn is_watertight(mesh: &Mesh) -> bool {
+    if mesh.triangles.is_empty() {
+        return false;
+    }
+    let n = mesh.positions.len() as u32;
+    if mesh.triangles.iter().flatten().any(|&i| i >= n) {
+        return false;
+    }
+    edge_uses(mesh)
+        .values()
+        .all(|&(forward, backward)| forward == 1 && backward == 1)
+}
+
+/// Per undirected edge (low, high): how often it is traversed low->high and high->low.
+fn edge_uses(mesh: &Mesh) -> HashMap<(u32, u32), (u32, u32)> {
+    let mut uses: HashMap<(u32, u32), (u32, u32)> =
+        HashMap::with_capacity(mesh.triangles.len() * 3 / 2);
+    for tri in &mesh.triangles {
+        for k in 0..3 {
+            let (a, b) = (tri[k], tri[(k + 1) % 3]);
+            let entry = uses.entry((a.min(b), a.max(b))).or_default();
+            if a < b {
+                entry.0 += 1;
+            } else {
+                entry.1 += 1;
+            }
+        }
+    }
+    uses
+}
+
+fn triangle_area(mesh: &Mesh, tri: &[u32; 3]) -> f64 {
+    let [a, b, c] = tri.map(|i| glam::DVec3::from(mesh.positions[i as usize].map(f64::from)));
+    0.5 * (b - a).cross(c - a).length()
+}
+
+/// Axis-aligned bounds (min, max) of the vertices; zeros for an empty mesh.
+pub fn bounds(mesh: &Mesh) -> ([f64; 3], [f64; 3]) {
+    if mesh.positions.is_empty() {
+        return ([0.0; 3], [0.0; 3]);
+    }
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in &mesh.positions {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k] as f64);
+            hi[k] = hi[k].max(p[k] as f64);
+        }
+    }
+    (lo, hi)
+}
+
+/// Signed volume enclosed by the mesh (positive when normals point outward).
+pub fn signed_volume(mesh: &Mesh) -> f64 {
+    mesh.triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| glam::DVec3::from(mesh.positions[i as usize].map(f64::from)));
+            a.dot(b.cross(c)) / 6.0
+        })
+        .sum()
+}
