@@ -454,6 +454,8 @@ fn hammer(f: &Facets) -> Vec<Part> {
 }
 
 /// Unit eigenvector of the largest eigenvalue of a symmetric 3x3 matrix (Jacobi).
+// Index loops mirror the textbook rotation formulas, which name rows and columns.
+#[allow(clippy::needless_range_loop)]
 fn principal_axis(mut a: [[f64; 3]; 3]) -> DVec3 {
     let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
     for _ in 0..50 {
