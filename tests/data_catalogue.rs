@@ -249,3 +249,54 @@ fn rules_recover_catalogue_labels() {
     eprintln!("{}", report.join("\n"));
     assert!(worst.is_empty(), "below {MIN_IOU}: {worst:?}");
 }
+
+/// A handle fused to the wall (one connected component) is found by the radial
+/// test alone. The handle is joined by sharing one vertex with the wall (the closest
+/// pair), which moves a few of its triangles by at most that distance.
+#[test]
+fn rules_find_a_fused_cup_handle() {
+    let mut report = Vec::new();
+    for index in [0, 1, 2, 4, 5, 6] {
+        let mut mesh = instance(Category::Cup, index, 11).unwrap();
+        let handle_vertex: Vec<bool> = {
+            let mut v = vec![false; mesh.positions.len()];
+            for (t, p) in mesh.triangles.iter().zip(&mesh.triangle_parts) {
+                if *p == Part::Handle {
+                    t.iter().for_each(|&i| v[i as usize] = true);
+                }
+            }
+            v
+        };
+        let dist = |a: usize, b: usize| {
+            let (p, q) = (mesh.positions[a], mesh.positions[b]);
+            (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f32>()
+        };
+        let mut best = (f32::INFINITY, 0, 0);
+        for h in (0..mesh.positions.len()).filter(|&i| handle_vertex[i]) {
+            for c in (0..mesh.positions.len()).filter(|&i| !handle_vertex[i]) {
+                let d = dist(h, c);
+                if d < best.0 {
+                    best = (d, h, c);
+                }
+            }
+        }
+        let (_, h, c) = best;
+        for t in &mut mesh.triangles {
+            for i in t.iter_mut() {
+                if *i as usize == h {
+                    *i = c as u32;
+                }
+            }
+        }
+        let truth = mesh.triangle_parts.clone();
+        label_parts(&mut mesh).unwrap();
+        let v = iou(&mesh, &truth, Part::Handle);
+        report.push(format!(
+            "{}: {v:.3} (joined at {:.1} mm)",
+            mesh.name,
+            best.0.sqrt() * 1000.0
+        ));
+        assert!(v >= 0.8, "{}: fused handle IoU {v}", mesh.name);
+    }
+    eprintln!("fused handle IoU: {}", report.join(", "));
+}

@@ -142,13 +142,17 @@ pub fn bounds(mesh: &Mesh) -> ([f64; 3], [f64; 3]) {
     (lo, hi)
 }
 
-/// Signed volume enclosed by the mesh (positive when normals point outward).
+/// Signed volume enclosed by the mesh (positive when normals point outward);
+/// triangles with an out-of-range index are skipped (validate first).
 pub fn signed_volume(mesh: &Mesh) -> f64 {
+    let vertex = |i: u32| {
+        mesh.positions
+            .get(i as usize)
+            .map(|p| glam::DVec3::from(p.map(f64::from)))
+    };
     mesh.triangles
         .iter()
-        .map(|t| {
-            let [a, b, c] = t.map(|i| glam::DVec3::from(mesh.positions[i as usize].map(f64::from)));
-            a.dot(b.cross(c)) / 6.0
-        })
+        .filter_map(|t| Some((vertex(t[0])?, vertex(t[1])?, vertex(t[2])?)))
+        .map(|(a, b, c)| a.dot(b.cross(c)) / 6.0)
         .sum()
 }
