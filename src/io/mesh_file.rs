@@ -35,7 +35,8 @@ pub(crate) fn shorten(s: &str) -> String {
     }
 }
 
-/// Parses a finite f32 coordinate token.
+/// Parses an f32 coordinate token; `nan`/`inf` parse too and are rejected by
+/// mesh validation, which names the vertex.
 pub(crate) fn coordinate(tok: &str) -> Option<f32> {
     tok.parse::<f32>().ok()
 }
