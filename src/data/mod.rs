@@ -13,9 +13,11 @@ pub mod pairs;
 pub mod resample;
 pub mod scene;
 pub mod scan;
+pub mod rules;
 pub mod shard;
 pub mod states;
 pub mod surface;
+pub mod validate;
 pub mod views;
 
 pub use mesh::{Category, Function, LabelledCloud, Mesh, Part};
