@@ -37,4 +37,5 @@ shaders! {
     DROPOUT = "dropout";
     LOSS = "loss";
     ADAM = "adam";
+    ZBUFFER = "zbuffer";
 }

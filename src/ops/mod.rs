@@ -16,3 +16,4 @@ pub mod loss;
 pub mod mlp;
 pub mod pool;
 pub mod tensor;
+pub mod zbuffer;
