@@ -97,5 +97,20 @@ fn kernels(c: &mut Criterion) {
     group_.finish();
 }
 
-criterion_group!(benches, kernels);
+/// Issue 3 target: 10 partial views of a 100,000-point instance in <= 0.6 s.
+fn views(c: &mut Criterion) {
+    use mechknow::data::views::{fixtures, partial_views, ViewConfig};
+    let gpu = Gpu::from_env().expect("benches need an adapter");
+    let mesh = fixtures::uv_sphere("bench_sphere", 0.1, 70, 72);
+    let cloud = mechknow::data::surface::sample_surface(&mesh, 100_000, 0).unwrap();
+    let config = ViewConfig::default();
+    let mut group = c.benchmark_group("views");
+    group.sample_size(10);
+    group.bench_function("10 views, 100k points, 9936-triangle sphere", |b| {
+        b.iter(|| partial_views(&gpu, &mesh, &cloud, &config, 0).unwrap())
+    });
+    group.finish();
+}
+
+criterion_group!(benches, kernels, views);
 criterion_main!(benches);

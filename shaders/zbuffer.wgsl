@@ -7,7 +7,11 @@
 // a point at (u, v) falls in pixel (floor(u + 0.5), floor(v + 0.5)).
 //
 // Entry points:
-// - zb_clear:      fills a depth or id buffer with EMPTY.
+// - zb_clear:      fills each view's rectangle `rects[view]` (x0, y0, w, h) of a
+//                  depth or id buffer with EMPTY. Only the rectangle is ever
+//                  written or read: for meshes it bounds the triangles' jobs, so
+//                  the (slow on lavapipe) clear touches the object's pixels only;
+//                  pixels outside it read as EMPTY.
 // - zb_raster:     one invocation per raster job = one triangle restricted to a
 //                  tile of at most TILE x TILE pixels. Triangle setup (near-plane
 //                  and guard-band clipping, fixed-point snapping, plane of 1/z)
@@ -23,9 +27,10 @@
 // - zb_resolve:    the same jobs again: where a job's depth equals the buffer's,
 //                  atomicMin of its plane index into the id buffer (ties: the
 //                  smallest index), so each pixel knows its front triangle.
-// - zb_splat:      one invocation per (view, point): the point's camera-z into
-//                  every pixel whose centre lies within r = max(splat_m * fx / z, 1)
-//                  pixels (at most MAX_SPLAT_PX) of its projection.
+// - zb_splat:      one invocation per (view, point): the point's camera-z plus
+//                  twice the disc radius in metres (2 r z / fx) into every pixel
+//                  whose centre lies within r = max(splat_m * fx / z, 1) pixels
+//                  (at most MAX_SPLAT_PX) of its projection.
 // - zb_visibility: one invocation per (view, 32 points): bit i of the output word
 //                  is set when point 32 * word + i projects into the image in
 //                  front of the near plane and its camera-z is <= buffer + tolerance
@@ -91,6 +96,8 @@ const MAX_SPLAT_PX: f32 = 8.0;
 @group(0) @binding(9) var<storage, read> ids_plain: array<u32>;
 // 1/z = a u + b v + c of each (view, triangle) plane: (a, b, c, unused).
 @group(0) @binding(10) var<storage, read> planes: array<vec4<f32>>;
+// Per view: the rectangle (x0, y0, w, h) of the buffers that is cleared and used.
+@group(0) @binding(11) var<storage, read> rects: array<vec4<u32>>;
 
 fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
     return (wid.y * nwg.x + wid.x) * WG + lid;
@@ -102,10 +109,18 @@ fn zb_clear(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = linear_id(wid, nwg, lid);
-    if (i < params.count) {
-        fill[i] = EMPTY;
+    let rect = rects[wid.y];
+    let area = rect.z * rect.w;
+    let base = wid.y * params.width * params.height;
+    // Grid-stride over the rectangle: nwg.x is capped on the host.
+    for (var i = wid.x * WG + lid; i < area; i += nwg.x * WG) {
+        fill[base + (rect.y + i / rect.z) * params.width + rect.x + i % rect.z] = EMPTY;
     }
+}
+
+// Pixel p of a view is inside its cleared rectangle.
+fn in_rect(rect: vec4<u32>, p: vec2<u32>) -> bool {
+    return p.x >= rect.x && p.y >= rect.y && p.x - rect.x < rect.z && p.y - rect.y < rect.w;
 }
 
 @compute @workgroup_size(WG)
@@ -210,7 +225,9 @@ fn zb_splat(
     if (lo.x > hi.x || lo.y > hi.y) {
         return;
     }
-    let bits = bitcast<u32>(q.z);
+    // Visibility splatting: the disc is pushed back by twice its radius in metres,
+    // so neighbours on a surface sloped up to ~75 degrees do not hide the point.
+    let bits = bitcast<u32>(q.z + 2.0 * (r * q.z / c.intr.x));
     let base = view * params.width * params.height;
     let r2 = r * r;
     for (var py = u32(lo.y); py <= u32(hi.y); py++) {
@@ -247,7 +264,10 @@ fn zb_visibility(
                            c.intr.y * (q.y / q.z) + c.intr.w);
         let pix = floor(uv + 0.5);
         if (q.z >= params.near && all(pix >= vec2<f32>(0.0)) && all(pix < size)) {
-            let d = depth_plain[base + u32(pix.y) * params.width + u32(pix.x)];
+            var d = EMPTY;
+            if (in_rect(rects[view], vec2<u32>(pix))) {
+                d = depth_plain[base + u32(pix.y) * params.width + u32(pix.x)];
+            }
             if (d == EMPTY || q.z <= bitcast<f32>(d) + params.tolerance) {
                 bits |= 1u << k;
             }
@@ -263,13 +283,14 @@ fn zb_visibility(
 // within the tolerance of at least one candidate (its own surface is usually
 // among them; on surfaces seen at more than ~85 degrees it may cover no pixel
 // centre, which is why views rasterize supersampled).
-fn mesh_visible(base: u32, uv: vec2<f32>, z: f32) -> bool {
+fn mesh_visible(base: u32, rect: vec4<u32>, uv: vec2<f32>, z: f32) -> bool {
     let lo = floor(uv);
     var any_valid = false;
     var visible = false;
     for (var k = 0u; k < 4u; k++) {
         let p = lo + vec2<f32>(f32(k & 1u), f32(k >> 1u));
-        if (all(p >= vec2<f32>(0.0)) && p.x < f32(params.width) && p.y < f32(params.height)) {
+        if (all(p >= vec2<f32>(0.0)) && p.x < f32(params.width) && p.y < f32(params.height)
+            && in_rect(rect, vec2<u32>(p))) {
             let id = ids_plain[base + u32(p.y) * params.width + u32(p.x)];
             if (id != EMPTY) {
                 let pl = planes[id];
@@ -307,7 +328,7 @@ fn zb_visibility_mesh(
                            c.intr.y * (q.y / q.z) + c.intr.w);
         let pix = floor(uv + 0.5);
         if (q.z >= params.near && all(pix >= vec2<f32>(0.0)) && all(pix < size)
-            && mesh_visible(base, uv, q.z)) {
+            && mesh_visible(base, rects[view], uv, q.z)) {
             bits |= 1u << k;
         }
     }

@@ -32,6 +32,7 @@ fn bench_json_reports_every_kernel_on_a_tiny_batch() {
         "max_pool",
         "interpolate",
         "interpolate_backward",
+        "views",
         "mlp_forward",
         "mlp_backward",
     ] {

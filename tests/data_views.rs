@@ -71,6 +71,22 @@ fn raster(config: &ViewConfig) -> Raster {
     config.raster()
 }
 
+/// Per pixel of a `[V, H, W]` buffer: inside its view's rectangle.
+fn inside_rects(rects: &[[u32; 4]], r: Raster) -> Vec<bool> {
+    let (w, h) = (r.width, r.height);
+    let mut out = Vec::with_capacity(rects.len() * (w * h) as usize);
+    for rect in rects {
+        for y in 0..h {
+            for x in 0..w {
+                out.push(
+                    x >= rect[0] && y >= rect[1] && x < rect[0] + rect[2] && y < rect[1] + rect[3],
+                );
+            }
+        }
+    }
+    out
+}
+
 /// Distance in units in the last place between two depth bit patterns.
 fn ulps(a: u32, b: u32) -> u32 {
     if a == zbuffer::EMPTY || b == zbuffer::EMPTY {
@@ -97,14 +113,32 @@ fn gpu_depth_buffers_and_masks_equal_the_cpu_twin() {
         let jobs_t = zbuffer::upload_jobs(g, jobs).unwrap();
         let planes_t = zbuffer::upload_planes(g, &setup.planes).unwrap();
         let pts = zbuffer::upload_points(g, &cloud.points).unwrap();
+        let rects = zbuffer::upload_rects(g, &setup.rects).unwrap();
         let mut s = Stream::new(g);
-        let depth = zbuffer::rasterize(&mut s, &cams_t, &jobs_t, jobs.len(), r).unwrap();
-        let ids = zbuffer::resolve(&mut s, &jobs_t, jobs.len(), &depth, r).unwrap();
+        let depth = zbuffer::rasterize(&mut s, &cams_t, &jobs_t, jobs.len(), &rects, r).unwrap();
+        let ids = zbuffer::resolve(&mut s, &jobs_t, jobs.len(), &depth, &rects, r).unwrap();
         let mask =
-            zbuffer::visibility_mesh(&mut s, &cams_t, &pts, &ids, &planes_t, 0.004, r).unwrap();
+            zbuffer::visibility_mesh(&mut s, &cams_t, &pts, &ids, &planes_t, &rects, 0.004, r)
+                .unwrap();
         s.submit().unwrap();
-        let gpu_depth = g.read_u32(&depth).unwrap();
-        let cpu_depth = zbuffer::cpu::rasterize(&jobs, cams.len(), r);
+        let cpu_depth = zbuffer::cpu::rasterize(jobs, cams.len(), r);
+        // Only each view's rectangle is cleared and used; the CPU twin is EMPTY outside it.
+        let in_rect = inside_rects(&setup.rects, r);
+        assert!(
+            cpu_depth
+                .iter()
+                .zip(&in_rect)
+                .all(|(&d, &inside)| inside || d == zbuffer::EMPTY),
+            "{}: a pixel outside the rectangles was drawn",
+            mesh.name
+        );
+        let keep = |buf: Vec<u32>| -> Vec<u32> {
+            buf.into_iter()
+                .zip(&in_rect)
+                .map(|(d, &inside)| if inside { d } else { zbuffer::EMPTY })
+                .collect()
+        };
+        let gpu_depth = keep(g.read_u32(&depth).unwrap());
         let drawn = cpu_depth.iter().filter(|&&d| d != zbuffer::EMPTY).count();
         assert!(drawn > 100, "{}: only {drawn} pixels drawn", mesh.name);
         let worst = gpu_depth
@@ -126,7 +160,7 @@ fn gpu_depth_buffers_and_masks_equal_the_cpu_twin() {
         assert_eq!(worst, 0, "{}: depth buffers differ", mesh.name);
         let cpu_ids = zbuffer::cpu::resolve(jobs, &cpu_depth, r);
         assert_eq!(
-            g.read_u32(&ids).unwrap(),
+            keep(g.read_u32(&ids).unwrap()),
             cpu_ids,
             "{}: front triangles",
             mesh.name
@@ -158,9 +192,10 @@ fn splatting_matches_its_cpu_twin() {
     let r = raster(&config);
     let cams_t = zbuffer::upload_cameras(g, &cams).unwrap();
     let pts = zbuffer::upload_points(g, &cloud.points).unwrap();
+    let rects = zbuffer::upload_rects(g, &zbuffer::full_rects(cams.len(), r)).unwrap();
     let mut s = Stream::new(g);
-    let depth = zbuffer::splat(&mut s, &cams_t, &pts, 0.003, r).unwrap();
-    let mask = zbuffer::visibility(&mut s, &cams_t, &pts, &depth, 0.004, r).unwrap();
+    let depth = zbuffer::splat(&mut s, &cams_t, &pts, 0.003, &rects, r).unwrap();
+    let mask = zbuffer::visibility(&mut s, &cams_t, &pts, &depth, &rects, 0.004, r).unwrap();
     s.submit().unwrap();
     let cpu_depth = zbuffer::cpu::splat(&cams, &cloud.points, 0.003, r);
     assert_eq!(g.read_u32(&depth).unwrap(), cpu_depth);
@@ -240,9 +275,10 @@ fn point_splatting_agrees_with_ray_casting() {
     let rays = cpu::ray_cast_visibility(&mesh, &cloud.points, &poses, &config).unwrap();
     let a = agreement(cloud.len(), &sets, &rays);
     eprintln!("sphere: splatting vs ray casting agreement {a:.4}");
-    // Splats are flat discs: on surfaces seen at grazing angles a neighbour's disc
-    // lies more than the tolerance in front of a point (measured 0.79).
-    assert!(a >= 0.75, "agreement {a}");
+    // Splats are discs at one depth (pushed back by twice their radius): on
+    // surfaces seen at grazing angles a neighbour's disc still lies more than the
+    // tolerance in front of a point (measured 0.908 here).
+    assert!(a >= 0.88, "agreement {a}");
 }
 
 #[test]

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use mechknow::commands::{bench, sample};
+use mechknow::commands::{bench, sample, views};
 use mechknow::gpu::{AdapterChoice, AdapterClass, Gpu};
 use mechknow::io::ply::Format;
 
@@ -75,6 +75,30 @@ enum Command {
         /// Also time the kernel variants meant for the other adapter class.
         #[arg(long)]
         all_variants: bool,
+    },
+    /// Partial views of a mesh from seeded virtual cameras: PLY clouds (x, y, z, part)
+    /// plus JSON sidecars with the camera pose (camera -> mesh, OpenCV) and intrinsics.
+    Views {
+        /// Mesh file (OBJ, STL, OFF or PLY).
+        mesh: PathBuf,
+        /// Object category (bottle, bowl, cup, plate, hammer, food): selects the part rules.
+        #[arg(long)]
+        category: String,
+        /// Number of views.
+        #[arg(long, default_value_t = 10)]
+        views: usize,
+        /// Points sampled uniformly on the surface before the visibility test.
+        #[arg(long, default_value_t = 100_000)]
+        points: usize,
+        /// File units -> metres.
+        #[arg(long, default_value_t = 1.0)]
+        scale: f32,
+        /// Seed of the surface sampling and the cameras.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output directory (created if missing).
+        #[arg(long)]
+        out: PathBuf,
     },
     /// List the adapters wgpu can see, best first.
     Adapters,
@@ -159,6 +183,35 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             } else {
                 print!("{}", bench::to_markdown(&report));
             }
+        }
+        Command::Views {
+            mesh,
+            category,
+            views: count,
+            points,
+            scale,
+            seed,
+            out,
+        } => {
+            let category: mechknow::data::Category = category.parse()?;
+            let gpu = open_gpu(&cli.gpu)?;
+            let started = std::time::Instant::now();
+            let loaded = mechknow::data::import::load_mesh(&mesh, category, scale)?;
+            let cloud = mechknow::data::surface::sample_surface(&loaded, points, seed)?;
+            let config = mechknow::data::views::ViewConfig {
+                views: count,
+                ..Default::default()
+            };
+            let written = views::write_views(&gpu, &loaded, &cloud, &config, seed, &out)?;
+            eprintln!(
+                "wrote {} views of '{}' ({} triangles, {} sampled points) to {} in {:.2} s",
+                written.len() / 2,
+                loaded.name,
+                loaded.triangles.len(),
+                cloud.len(),
+                out.display(),
+                started.elapsed().as_secs_f64()
+            );
         }
         Command::Adapters => {
             let backends = cli

@@ -348,6 +348,25 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
             }
         }
     }
+    // Partial views (issue 3 target: <= 0.6 s on lavapipe): 10 views of a
+    // 100,000-point cloud of a ~10k-triangle sphere, cameras to masks to indices.
+    if r.wanted("views") {
+        let mesh = crate::data::views::fixtures::uv_sphere("bench_sphere", 0.1, 70, 72);
+        let cloud = crate::data::surface::sample_surface(&mesh, 100_000, 0)?;
+        let config = crate::data::views::ViewConfig::default();
+        let shape = format!(
+            "{} views, {} points, {} triangles, {}x{} x{} supersampled",
+            config.views,
+            cloud.len(),
+            mesh.triangles.len(),
+            config.intrinsics.width,
+            config.intrinsics.height,
+            config.supersampling
+        );
+        r.case("views", shape, "default", None, |_| {
+            crate::data::views::partial_views(gpu, &mesh, &cloud, &config, 0).map(drop)
+        })?;
+    }
     let rate = |(flops, ms): (f64, f64)| {
         if ms > 0.0 {
             flops / (ms * 1e-3) / 1e9

@@ -3,3 +3,4 @@
 pub mod bench;
 pub mod sample;
 pub mod synthetic;
+pub mod views;

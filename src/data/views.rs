@@ -459,16 +459,18 @@ pub fn zbuffer_masks(
     let jobs = zbuffer::upload_jobs(gpu, &setup.jobs)?;
     let planes = zbuffer::upload_planes(gpu, &setup.planes)?;
     let pts = zbuffer::upload_points(gpu, points)?;
+    let rects = zbuffer::upload_rects(gpu, &setup.rects)?;
     let mut stream = Stream::new(gpu);
     let n_jobs = setup.jobs.len();
-    let depth = zbuffer::rasterize(&mut stream, &cams, &jobs, n_jobs, raster)?;
-    let ids = zbuffer::resolve(&mut stream, &jobs, n_jobs, &depth, raster)?;
+    let depth = zbuffer::rasterize(&mut stream, &cams, &jobs, n_jobs, &rects, raster)?;
+    let ids = zbuffer::resolve(&mut stream, &jobs, n_jobs, &depth, &rects, raster)?;
     let mask = zbuffer::visibility_mesh(
         &mut stream,
         &cams,
         &pts,
         &ids,
         &planes,
+        &rects,
         config.depth_tolerance_m,
         raster,
     )?;
@@ -494,12 +496,21 @@ pub fn partial_views_of_points(
     let cams = zbuffer::upload_cameras(gpu, &cameras)?;
     let pts = zbuffer::upload_points(gpu, &cloud.points)?;
     let mut stream = Stream::new(gpu);
-    let depth = zbuffer::splat(&mut stream, &cams, &pts, config.splat_radius_m, raster)?;
+    let rects = zbuffer::upload_rects(gpu, &zbuffer::full_rects(cameras.len(), raster))?;
+    let depth = zbuffer::splat(
+        &mut stream,
+        &cams,
+        &pts,
+        config.splat_radius_m,
+        &rects,
+        raster,
+    )?;
     let mask = zbuffer::visibility(
         &mut stream,
         &cams,
         &pts,
         &depth,
+        &rects,
         config.depth_tolerance_m,
         raster,
     )?;

@@ -86,6 +86,14 @@ impl RasterJob {
 pub struct RasterSetup {
     pub jobs: Vec<RasterJob>,
     pub planes: Vec<[f32; 4]>,
+    /// Per view, the pixel rectangle `(x0, y0, w, h)` that bounds its jobs
+    /// (all zero for a view without jobs): the part of the buffers that is used.
+    pub rects: Vec<[u32; 4]>,
+}
+
+/// Rectangles covering the whole image, one per view (point splatting).
+pub fn full_rects(views: usize, raster: Raster) -> Vec<[u32; 4]> {
+    vec![[0, 0, raster.width, raster.height]; views]
 }
 
 /// Image size and the near plane shared by every view of a batch.
@@ -226,7 +234,33 @@ pub fn setup_jobs(
             }
         }
     }
-    Ok(RasterSetup { jobs, planes })
+    let mut bounds = vec![[u32::MAX, u32::MAX, 0, 0]; cameras.len()];
+    for job in &jobs {
+        let (tw, th, view) = job.tile();
+        let (ox, oy) = (job.e0[3] as u32 & 0xFFFF, job.e0[3] as u32 >> 16);
+        let b = &mut bounds[view];
+        *b = [
+            b[0].min(ox),
+            b[1].min(oy),
+            b[2].max(ox + tw),
+            b[3].max(oy + th),
+        ];
+    }
+    let rects = bounds
+        .iter()
+        .map(|b| {
+            if b[0] == u32::MAX {
+                [0; 4]
+            } else {
+                [b[0], b[1], b[2] - b[0], b[3] - b[1]]
+            }
+        })
+        .collect();
+    Ok(RasterSetup {
+        jobs,
+        planes,
+        rects,
+    })
 }
 
 /// Jobs of one snapped screen triangle: every TILE x TILE piece of its clamped
@@ -344,31 +378,41 @@ fn check_points(op: &'static str, points: &Tensor) -> Result<usize> {
     Ok(n)
 }
 
-/// A `[V, H, W]` buffer filled with [`EMPTY`].
-pub fn cleared(stream: &mut Stream, name: &str, views: usize, raster: Raster) -> Result<Tensor> {
+/// A `[V, H, W]` buffer whose rectangles `rects` (`[V, 4]` u32) hold [`EMPTY`];
+/// the rest is unspecified and never read by the kernels.
+pub fn cleared(stream: &mut Stream, name: &str, rects: &Tensor, raster: Raster) -> Result<Tensor> {
     const OP: &str = "zbuffer::clear";
+    let [views, four] = rects.dims::<2>(OP, DType::U32)?;
+    if four != 4 || views == 0 {
+        return Err(shape_error(
+            OP,
+            format!("rects must be [V >= 1, 4], got {:?}", rects.shape),
+        ));
+    }
     let gpu = stream.gpu();
     let (w, h) = (raster.width as usize, raster.height as usize);
     let buffer = gpu.output(name, &[views, h, w], DType::U32)?;
-    let params = Params {
-        width: raster.width,
-        height: raster.height,
-        views: views as u32,
-        count: (views * h * w) as u32,
-        near: raster.near,
-        tolerance: 0.0,
-        splat_m: 0.0,
-        words: 0,
-    };
+    let params = job_params(views, 0, raster);
     let pipeline = gpu.pipeline(&shaders::ZBUFFER, "zb_clear", &[])?;
+    // Enough groups for the largest rectangle, capped (the kernel strides).
+    let groups = (w * h).div_ceil(WG as usize).clamp(1, 1024) as u32;
     stream.dispatch(
         OP,
         pipeline,
         bytemuck::bytes_of(&params),
-        &[(6, &buffer)],
-        grid_1d(views * h * w, WG),
+        &[(6, &buffer), (11, rects)],
+        [groups, views as u32, 1],
     )?;
     Ok(buffer)
+}
+
+/// Uploads per-view rectangles as `[V, 4]` u32.
+pub fn upload_rects(gpu: &Gpu, rects: &[[u32; 4]]) -> Result<Tensor> {
+    gpu.upload_u32(
+        "zbuffer.rects",
+        bytemuck::cast_slice(rects),
+        &[rects.len(), 4],
+    )
 }
 
 fn job_params(views: usize, job_count: usize, raster: Raster) -> Params {
@@ -391,6 +435,7 @@ pub fn resolve(
     jobs: &Tensor,
     job_count: usize,
     depth: &Tensor,
+    rects: &Tensor,
     raster: Raster,
 ) -> Result<Tensor> {
     const OP: &str = "zbuffer::resolve";
@@ -404,7 +449,8 @@ pub fn resolve(
             ),
         ));
     }
-    let ids = cleared(stream, "zbuffer.ids", v, raster)?;
+    rects.expect(OP, &[v, 4], DType::U32)?;
+    let ids = cleared(stream, "zbuffer.ids", rects, raster)?;
     if job_count == 0 {
         return Ok(ids);
     }
@@ -422,17 +468,19 @@ pub fn resolve(
 }
 
 /// Records the rasterization of `jobs` (from [`setup_jobs`], uploaded as `[J, 16]` u32)
-/// into a fresh depth buffer of `views` images.
+/// into a fresh depth buffer, cleared inside `rects` (`[V, 4]`, from the setup).
 pub fn rasterize(
     stream: &mut Stream,
     cameras: &Tensor,
     jobs: &Tensor,
     job_count: usize,
+    rects: &Tensor,
     raster: Raster,
 ) -> Result<Tensor> {
     const OP: &str = "zbuffer::rasterize";
     let v = check_cameras(OP, cameras)?;
-    let depth = cleared(stream, "zbuffer.depth", v, raster)?;
+    rects.expect(OP, &[v, 4], DType::U32)?;
+    let depth = cleared(stream, "zbuffer.depth", rects, raster)?;
     if job_count == 0 {
         return Ok(depth);
     }
@@ -450,18 +498,21 @@ pub fn rasterize(
     Ok(depth)
 }
 
-/// Records point splatting of `points` `[N, 4]` into a fresh depth buffer.
+/// Records point splatting of `points` `[N, 4]` into a fresh depth buffer
+/// (`rects`: whole images, [`full_rects`]).
 pub fn splat(
     stream: &mut Stream,
     cameras: &Tensor,
     points: &Tensor,
     splat_m: f32,
+    rects: &Tensor,
     raster: Raster,
 ) -> Result<Tensor> {
     const OP: &str = "zbuffer::splat";
     let v = check_cameras(OP, cameras)?;
     let n = check_points(OP, points)?;
-    let depth = cleared(stream, "zbuffer.depth", v, raster)?;
+    rects.expect(OP, &[v, 4], DType::U32)?;
+    let depth = cleared(stream, "zbuffer.depth", rects, raster)?;
     let params = Params {
         width: raster.width,
         height: raster.height,
@@ -491,6 +542,7 @@ pub fn visibility(
     cameras: &Tensor,
     points: &Tensor,
     depth: &Tensor,
+    rects: &Tensor,
     tolerance: f32,
     raster: Raster,
 ) -> Result<Tensor> {
@@ -498,7 +550,7 @@ pub fn visibility(
         stream,
         cameras,
         points,
-        &[(7, depth)],
+        &[(7, depth), (11, rects)],
         "zb_visibility",
         tolerance,
         raster,
@@ -514,6 +566,7 @@ pub fn visibility_mesh(
     points: &Tensor,
     ids: &Tensor,
     planes: &Tensor,
+    rects: &Tensor,
     tolerance: f32,
     raster: Raster,
 ) -> Result<Tensor> {
@@ -528,7 +581,7 @@ pub fn visibility_mesh(
         stream,
         cameras,
         points,
-        &[(9, ids), (10, planes)],
+        &[(9, ids), (10, planes), (11, rects)],
         "zb_visibility_mesh",
         tolerance,
         raster,
@@ -552,6 +605,9 @@ fn visibility_pass(
         &[v, raster.height as usize, raster.width as usize],
         DType::U32,
     )?;
+    buffers[buffers.len() - 1]
+        .1
+        .expect(OP, &[v, 4], DType::U32)?;
     let words = n.div_ceil(32);
     let mask = stream
         .gpu()
@@ -771,12 +827,13 @@ pub mod cpu {
                     continue;
                 }
                 let base = view * w * h;
+                let pushed = q[2] + 2.0 * (r * q[2] / fx);
                 for py in lo[1] as usize..=hi[1] as usize {
                     let dv = py as f32 - v;
                     for px in lo[0] as usize..=hi[0] as usize {
                         let du = px as f32 - u;
                         if du * du + dv * dv <= r * r {
-                            atomic_min(&mut depth[base + py * w + px], q[2].to_bits());
+                            atomic_min(&mut depth[base + py * w + px], pushed.to_bits());
                         }
                     }
                 }
