@@ -6,6 +6,7 @@ pub mod preview;
 pub mod bench_network;
 pub mod sample;
 pub mod synthetic;
+pub mod views;
 
 use crate::gpu::{AdapterChoice, AdapterClass, Gpu};
 

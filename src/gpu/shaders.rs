@@ -39,4 +39,5 @@ shaders! {
     ADAM = "adam";
     NN = "nn";
     SPLAT_RENDER = "splat_render";
+    ZBUFFER = "zbuffer";
 }
