@@ -347,9 +347,9 @@ fn camera_convention_is_opencv_looking_at_the_origin() {
         // The matrix is camera -> object: it maps the camera origin to the position
         // and the optical axis towards the object origin.
         let m = pose.matrix();
-        for i in 0..3 {
-            assert_eq!(m[i][3], pose.position[i]);
-            let ahead = m[i][2] * dist + m[i][3];
+        for (i, (row, position)) in m.iter().zip(pose.position).enumerate() {
+            assert_eq!(row[3], position);
+            let ahead = row[2] * dist + row[3];
             assert!(ahead.abs() < 1e-5, "row {i}: {ahead}");
         }
         let q = pose.rotation;

@@ -46,7 +46,7 @@ impl Camera {
         [row(0), row(1), row(2)]
     }
 
-    fn to_camera_f64(&self, p: [f32; 3]) -> [f64; 3] {
+    fn to_camera_f64(self, p: [f32; 3]) -> [f64; 3] {
         let r = &self.rows;
         let row = |k: usize| {
             r[k][0] as f64 * p[0] as f64
@@ -560,6 +560,7 @@ pub fn visibility(
 /// Records the mesh visibility test: like [`visibility`], with the depth of each
 /// pixel's front-triangle plane (`ids` from [`resolve`], `planes` `[T, 4]`) at the
 /// point's exact projection.
+#[allow(clippy::too_many_arguments)] // the kernel's bindings, spelled out at each call
 pub fn visibility_mesh(
     stream: &mut Stream,
     cameras: &Tensor,
@@ -812,7 +813,7 @@ pub mod cpu {
             let [fx, fy, cx, cy] = cam.intrinsics;
             for &p in points {
                 let q = cam.to_camera(p);
-                if !(q[2] >= raster.near) {
+                if q[2].is_nan() || q[2] < raster.near {
                     continue;
                 }
                 let u = fx * (q[0] / q[2]) + cx;
