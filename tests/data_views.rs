@@ -327,6 +327,26 @@ fn a_view_that_sees_nothing_is_an_error_naming_mesh_and_view() {
 }
 
 #[test]
+fn a_camera_inside_the_object_is_an_error_naming_mesh_and_view() {
+    let g = gpu();
+    let big = fixtures::voxel_mesh("big_box", &[[0, 0, 0]], 4.0, [-2.0, -2.0, -2.0]);
+    let cloud = sample_surface(&big, 1000, 0).unwrap();
+    let err = partial_views(g, &big, &cloud, &ViewConfig::default(), 0)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("'big_box'") && err.contains("view 0") && err.contains("inside"),
+        "{err}"
+    );
+    assert!(views::is_inside(&big, [0.5, 0.2, 0.1]));
+    assert!(!views::is_inside(&big, [2.5, 0.2, 0.1]));
+    // Outside an open box, and inside its cavity (which is outside the solid).
+    assert!(!views::is_inside(&open_box(), [0.0, 0.0, 0.3]));
+    assert!(!views::is_inside(&open_box(), [0.0, 0.0, 0.0]));
+    assert!(views::is_inside(&cube(), [0.01, 0.02, -0.03]));
+}
+
+#[test]
 fn camera_convention_is_opencv_looking_at_the_origin() {
     let config = ViewConfig::default();
     let k = config.intrinsics;

@@ -427,7 +427,45 @@ fn compact(
         .collect()
 }
 
+/// Whether `origin` lies inside the closed surface of `mesh`: three rays in
+/// fixed generic directions all cross the surface an odd number of times (one
+/// odd ray alone can be an open mesh or a ray through an edge).
+pub fn is_inside(mesh: &Mesh, origin: [f32; 3]) -> bool {
+    let o = glam::DVec3::from(origin.map(f64::from));
+    let directions = [
+        glam::DVec3::new(0.5731, 0.3127, 0.7574),
+        glam::DVec3::new(-0.6211, 0.7011, -0.3502),
+        glam::DVec3::new(0.2083, -0.8839, -0.4188),
+    ];
+    let vertex = |i: u32| glam::DVec3::from(mesh.positions[i as usize].map(f64::from));
+    directions.iter().all(|&d| {
+        let crossings = mesh
+            .triangles
+            .iter()
+            .filter(|t| {
+                // Moller-Trumbore, hits at t > 0 only.
+                let (a, b, c) = (vertex(t[0]), vertex(t[1]), vertex(t[2]));
+                let (e1, e2) = (b - a, c - a);
+                let h = d.cross(e2);
+                let det = e1.dot(h);
+                if det.abs() < 1e-18 {
+                    return false;
+                }
+                let s = o - a;
+                let u = s.dot(h) / det;
+                let q = s.cross(e1);
+                let v = d.dot(q) / det;
+                (0.0..=1.0).contains(&u) && v >= 0.0 && u + v <= 1.0 && e2.dot(q) / det > 0.0
+            })
+            .count();
+        crossings % 2 == 1
+    })
+}
+
 /// `config.views` seeded cameras; visibility by the GPU z-buffer of the mesh triangles.
+///
+/// Errors name the mesh and the view when a camera lies inside the (closed) mesh
+/// or a view sees no point.
 pub fn partial_views(
     gpu: &Gpu,
     mesh: &Mesh,
@@ -439,6 +477,16 @@ pub fn partial_views(
     check_mesh(mesh)?;
     check_cloud(&what, cloud)?;
     let poses = sample_cameras(config, seed).map_err(|e| Error::Invalid(format!("{what}: {e}")))?;
+    if let Some((v, pose)) = poses
+        .iter()
+        .enumerate()
+        .find(|(_, p)| is_inside(mesh, p.position))
+    {
+        return Err(Error::Invalid(format!(
+            "{what}: the camera of view {v} at {:?} is inside the object (distance_m {:?} is too small for it)",
+            pose.position, config.distance_m
+        )));
+    }
     let masks = zbuffer_masks(gpu, mesh, &cloud.points, &poses, config)?;
     compact(&what, &masks, cloud.len(), &poses, config)
 }
