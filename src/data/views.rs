@@ -499,6 +499,8 @@ pub fn zbuffer_masks(
     poses: &[CameraPose],
     config: &ViewConfig,
 ) -> Result<Vec<u32>> {
+    check_mesh(mesh)?;
+    config.validate()?;
     let raster = config.raster();
     let k = config.raster_intrinsics();
     let cameras: Vec<Camera> = poses.iter().map(|p| p.zbuffer_camera(&k)).collect();
