@@ -1,9 +1,9 @@
 //! The work behind the CLI subcommands, as library calls (tested directly).
 
 pub mod bench;
+pub mod bench_network;
 pub mod generate;
 pub mod preview;
-pub mod bench_network;
 pub mod sample;
 pub mod synthetic;
 pub mod views;

@@ -163,4 +163,3 @@ fn colour_byte(ty: ply::PropertyType, v: f64) -> Option<u8> {
         (0.0..=1.0).contains(&v).then(|| (v * 255.0).round() as u8)
     }
 }
-
