@@ -141,6 +141,22 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Write the objects of one dataset scene as PLY clouds in the HSR head camera frame
+    /// (neutral head pose), plus a JSON file with its true function and states: input for
+    /// `mechknow infer --cloud ...`.
+    ExportScene {
+        /// Dataset directory (the shards written by `mechknow generate`).
+        data: PathBuf,
+        /// Split to take the scene from.
+        #[arg(long, value_enum, default_value_t = SplitArg::Val)]
+        split: SplitArg,
+        /// Scene index within the split.
+        #[arg(long, default_value_t = 0)]
+        index: usize,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// List the adapters wgpu can see, best first.
     Adapters,
     /// Generate the training data (object-pair scenes with labels and states) as safetensors shards.
@@ -362,6 +378,31 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 out.display(),
                 started.elapsed().as_secs_f64()
             );
+        }
+        Command::ExportScene {
+            data,
+            split,
+            index,
+            out,
+        } => {
+            let camera = mechknow::infer::neutral_camera_pose();
+            let e = mechknow::commands::export::export_from_dataset(
+                &data,
+                split.into(),
+                index,
+                &camera,
+                &out,
+            )?;
+            eprintln!(
+                "scene {} of {} ({}, {}):",
+                e.index,
+                e.split.name(),
+                e.instances,
+                e.function
+            );
+            for c in &e.clouds {
+                println!("{}", c.display());
+            }
         }
         Command::Adapters => {
             let backends = cli

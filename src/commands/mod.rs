@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod bench_network;
+pub mod export;
 pub mod generate;
 pub mod preview;
 pub mod sample;
