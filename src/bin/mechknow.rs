@@ -4,10 +4,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use mechknow::commands::{bench, generate, preview, sample};
+use mechknow::commands::{bench, generate, infer, preview, sample};
 use mechknow::data::generate::{summary_table, Job, Progress};
 use mechknow::data::shard::Split;
 use mechknow::gpu::{AdapterClass, Gpu};
+use mechknow::infer::input::SceneInput;
 use mechknow::io::ply::Format;
 
 #[derive(Parser)]
@@ -117,6 +118,25 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run a trained model on a segmented scene: every ordered object pair and each object
+    /// alone, the best feasible pair by function point count, its grasp pose from a second
+    /// pass and the hand_palm_link path, as JSON (schema in the README).
+    Infer {
+        /// Checkpoint written by gpu-train.
+        #[arg(long, value_name = "CKPT")]
+        model: PathBuf,
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Head camera pose in base_footprint, x,y,z,qx,qy,qz,qw (default: HSR neutral head).
+        #[arg(long, value_name = "POSE", allow_hyphen_values = true)]
+        camera_pose: Option<String>,
+        /// Write the JSON here (atomically) instead of stdout.
+        #[arg(long, value_name = "FILE.json")]
+        out: Option<PathBuf>,
+        /// Also render the scene: function points coloured, states as axes, the path drawn.
+        #[arg(long, value_name = "FILE.png")]
+        png: Option<PathBuf>,
+    },
     /// List the adapters wgpu can see, best first.
     Adapters,
     /// Generate the training data (object-pair scenes with labels and states) as safetensors shards.
@@ -138,6 +158,43 @@ enum Command {
         #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out"])]
         merge: Option<PathBuf>,
     },
+}
+
+/// Scene input of `infer`: exactly one of clouds, an instance cloud, or depth + masks.
+#[derive(Args)]
+#[group(required = true, multiple = true)]
+struct SceneArgs {
+    /// One PLY/PCD per segmented object, camera frame (repeatable).
+    #[arg(long = "cloud", value_name = "FILE", conflicts_with_all = ["instance_cloud", "depth"])]
+    clouds: Vec<PathBuf>,
+    /// One cloud with an integer label/instance/part/class property (ids > 0 = objects).
+    #[arg(long, value_name = "FILE", conflicts_with = "depth")]
+    instance_cloud: Option<PathBuf>,
+    /// 16-bit depth PNG in millimetres (with --mask).
+    #[arg(long, value_name = "D.png", requires = "masks")]
+    depth: Option<PathBuf>,
+    /// One mask PNG per object (nonzero = object), same size as the depth (repeatable).
+    #[arg(long = "mask", value_name = "M.png", requires = "depth")]
+    masks: Vec<PathBuf>,
+    /// Pinhole intrinsics fx,fy,cx,cy in pixels (default: HSR head camera, 640x480).
+    #[arg(long, value_name = "FX,FY,CX,CY", requires = "depth")]
+    intrinsics: Option<String>,
+}
+
+impl SceneArgs {
+    fn into_input(self) -> mechknow::Result<SceneInput> {
+        Ok(if let Some(depth) = self.depth {
+            SceneInput::Rgbd {
+                depth,
+                masks: self.masks,
+                intrinsics: self.intrinsics.as_deref().map(str::parse).transpose()?,
+            }
+        } else if let Some(path) = self.instance_cloud {
+            SceneInput::InstanceCloud(path)
+        } else {
+            SceneInput::Clouds(self.clouds)
+        })
+    }
 }
 
 impl From<SplitArg> for Split {
@@ -309,6 +366,50 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 }
             };
             print!("{}", summary_table(&manifest));
+        }
+        Command::Infer {
+            model,
+            scene,
+            camera_pose,
+            out,
+            png,
+        } => {
+            let request = infer::InferRequest {
+                model,
+                input: scene.into_input()?,
+                camera_in_base: camera_pose
+                    .as_deref()
+                    .map(infer::parse_camera_pose)
+                    .transpose()?,
+                out,
+                png,
+            };
+            let gpu = open_gpu(&cli.gpu)?;
+            let (result, json) = infer::infer(&gpu, &request)?;
+            if request.out.is_none() {
+                println!("{json}");
+            }
+            eprintln!(
+                "{:?}{} ({} candidates, {} path poses){}{}",
+                result.plan.function,
+                result
+                    .moving
+                    .as_ref()
+                    .map(|m| format!(", moving '{}'", m.name))
+                    .unwrap_or_default(),
+                result.candidates.len(),
+                result.plan.base.dense_path.len(),
+                request
+                    .out
+                    .as_ref()
+                    .map(|p| format!(" -> {}", p.display()))
+                    .unwrap_or_default(),
+                request
+                    .png
+                    .as_ref()
+                    .map(|p| format!(", {}", p.display()))
+                    .unwrap_or_default(),
+            );
         }
         Command::Adapters => {
             let backends = cli

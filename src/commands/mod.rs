@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod generate;
+pub mod infer;
 pub mod preview;
 pub mod sample;
 pub mod synthetic;

@@ -10,9 +10,12 @@
 //! - a [`Pose`] is the pose of a child frame in a reference frame: `position` is the
 //!   child origin in reference coordinates, `orientation` the unit quaternion rotating
 //!   child axes into reference axes (serialised as `[x, y, z, w]`);
-//! - network outputs live in the head camera's optical frame [`CAMERA_FRAME`]
-//!   (z forward, x right, y down); [`trajectory`] also reports everything in
-//!   [`BASE_FRAME`].
+//! - fusion is frame-agnostic: its poses are in the frame of the network input. The
+//!   scenes are loaded in the head camera's optical frame [`CAMERA_FRAME`] (z forward,
+//!   x right, y down); [`run`] maps them into the gravity-aligned [`BASE_FRAME`] (the
+//!   frame of the training scenes) before the network, and [`trajectory::plan_in`]
+//!   takes that frame as a parameter and reports everything in both frames
+//!   ([`trajectory::plan`] and [`plan`] assume camera-frame outputs).
 //!
 //! Inputs: [`input::load_scene`] (clouds per object, an instance-labelled cloud, or an
 //! RGB-D frame with masks) and [`candidates::pair_input`] (the resampled network input
@@ -20,11 +23,14 @@
 //!
 //! Entry points: [`fusion::fuse`] (pair or single-object pass), [`fusion::grasp_pose`]
 //! (second pass on the moving object alone), [`trajectory::plan`] (hand waypoints and the
-//! dense path), [`plan`] (both steps in one call).
+//! dense path), [`plan`] (both steps in one call), and the whole pipeline with a
+//! trained network: [`run::Inference`] / [`run()`] (candidates, ranking, second
+//! grasp pass, plan).
 
 pub mod candidates;
 pub mod fusion;
 pub mod input;
+pub mod run;
 pub mod trajectory;
 
 use glam::{Quat, Vec3};
@@ -32,9 +38,10 @@ use serde::{Deserialize, Serialize};
 
 pub use fusion::{fuse, grasp_pose, ClassCounts, FusionConfig, FusionOutcome, ObjectRole};
 pub use trajectory::{
-    camera_pose_in_base, neutral_camera_pose, FramedPose, PlanResult, PosesInFrame, StepLimits,
-    TrajectoryConfig,
+    camera_pose_in_base, neutral_camera_pose, FramedPose, PlanFrame, PlanResult, PosesInFrame,
+    StepLimits, TrajectoryConfig,
 };
+pub use run::{run, InferOptions, Inference, InferenceResult};
 
 /// The HSR head RGB-D camera, optical convention (z forward, x right, y down).
 /// Network inputs and outputs are expressed in this frame.
@@ -91,6 +98,8 @@ impl Function {
 }
 
 /// Raw outputs of one forward pass of the two-branch network for one input cloud.
+/// Frames are written as [`CAMERA_FRAME`] below; any frame works as long as points and
+/// offsets share it (see the module docs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NetworkOutput {
     /// Input points in [`CAMERA_FRAME`], metres: `[x, y, z, activated]`, where

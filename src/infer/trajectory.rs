@@ -262,7 +262,29 @@ impl PlanResult {
     }
 }
 
-/// Hand waypoints and the dense path for a fusion outcome (camera-frame inputs).
+/// The frame a fusion outcome and its grasp pose are expressed in: the frame of the
+/// network input they were computed from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanFrame {
+    /// [`CAMERA_FRAME`] (points as loaded).
+    Camera,
+    /// [`BASE_FRAME`] (points mapped through `camera_in_base`, gravity-aligned).
+    Base,
+}
+
+impl PlanFrame {
+    /// The frame's name ([`CAMERA_FRAME`] or [`BASE_FRAME`]).
+    pub fn name(self) -> &'static str {
+        match self {
+            PlanFrame::Camera => CAMERA_FRAME,
+            PlanFrame::Base => BASE_FRAME,
+        }
+    }
+}
+
+/// Hand waypoints and the dense path for a fusion outcome (camera-frame inputs);
+/// [`plan_in`] with [`PlanFrame::Camera`].
 ///
 /// - pour / pound / support: `grasp_in_camera` (from [`super::fusion::grasp_pose`]) is
 ///   required; waypoints are [`hand_waypoints`] over the states.
@@ -272,6 +294,18 @@ impl PlanResult {
 pub fn plan(
     outcome: &FusionOutcome,
     grasp_in_camera: Option<&Pose>,
+    config: &TrajectoryConfig,
+) -> InferResult<PlanResult> {
+    plan_in(outcome, grasp_in_camera, PlanFrame::Camera, config)
+}
+
+/// As [`plan`], for an outcome and grasp pose expressed in `frame`. Waypoints and the
+/// path are computed in `frame` (rigid maps commute with lerp and slerp) and reported
+/// in both frames through `config.camera_in_base`.
+pub fn plan_in(
+    outcome: &FusionOutcome,
+    grasp: Option<&Pose>,
+    frame: PlanFrame,
     config: &TrajectoryConfig,
 ) -> InferResult<PlanResult> {
     config.step.validate()?;
@@ -284,7 +318,7 @@ pub fn plan(
         Function::NoFunction => None,
         Function::Grasp => outcome.states.first().copied(),
         f => {
-            let g = grasp_in_camera.ok_or(InferError::MissingGraspPose { function: f })?;
+            let g = grasp.ok_or(InferError::MissingGraspPose { function: f })?;
             Some(Pose::new(g.position, g.orientation, "grasp pose")?)
         }
     };
@@ -294,28 +328,28 @@ pub fn plan(
         (None, _) => Vec::new(),
     };
     let path = interpolate(&waypoints, &config.step)?;
-    let camera = PosesInFrame::build(
-        CAMERA_FRAME,
-        |p| *p,
-        &outcome.states,
-        grasp.as_ref(),
-        &waypoints,
-        &path,
-    );
-    let base = PosesInFrame::build(
-        BASE_FRAME,
-        |p| camera_in_base * *p,
-        &outcome.states,
-        grasp.as_ref(),
-        &waypoints,
-        &path,
-    );
+    let (to_camera, to_base) = match frame {
+        PlanFrame::Camera => (Pose::IDENTITY, camera_in_base),
+        PlanFrame::Base => (camera_in_base.inverse(), Pose::IDENTITY),
+    };
+    let build = |name: &str, map: Pose| {
+        // The identity keeps the input poses bit for bit.
+        let is_identity = map == Pose::IDENTITY;
+        PosesInFrame::build(
+            name,
+            |p| if is_identity { *p } else { map * *p },
+            &outcome.states,
+            grasp.as_ref(),
+            &waypoints,
+            &path,
+        )
+    };
     Ok(PlanResult {
         function: outcome.function,
         counts: outcome.counts,
         moving_object: outcome.moving_object,
         camera_in_base: FramedPose::new(BASE_FRAME, camera_in_base),
-        camera,
-        base,
+        camera: build(CAMERA_FRAME, to_camera),
+        base: build(BASE_FRAME, to_base),
     })
 }

@@ -1,0 +1,119 @@
+//! `mechknow infer`: a checkpoint and a segmented scene in, the inference JSON out
+//! (to a file, atomically, or stdout), optionally a PNG of the scene with the chosen
+//! pair's predicted function points, the state poses and the dense hand path.
+
+use std::path::PathBuf;
+
+use glam::{Quat, Vec3};
+
+use crate::gpu::Gpu;
+use crate::infer::input::{load_scene, SceneInput};
+use crate::infer::run::{InferOptions, Inference, InferenceResult};
+use crate::infer::Pose;
+use crate::render::{self, SceneView};
+use crate::{Error, Result};
+
+/// Side of the rendered scene image, pixels.
+pub const PNG_SIZE: u32 = 512;
+
+/// What `mechknow infer` was asked to do.
+#[derive(Debug, Clone)]
+pub struct InferRequest {
+    pub model: PathBuf,
+    pub input: SceneInput,
+    /// Camera pose in `base_footprint`; `None`: the HSR neutral head.
+    pub camera_in_base: Option<Pose>,
+    pub out: Option<PathBuf>,
+    pub png: Option<PathBuf>,
+}
+
+/// Parses `x,y,z,qx,qy,qz,qw` (metres, quaternion normalised; zero or non-finite is an error).
+pub fn parse_camera_pose(text: &str) -> Result<Pose> {
+    let bad = |why: String| {
+        Error::Invalid(format!(
+            "camera pose {text:?}: {why}; expected x,y,z,qx,qy,qz,qw (metres, quaternion)"
+        ))
+    };
+    let v: Vec<f32> = text
+        .split(',')
+        .map(|t| t.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| bad("not a number".into()))?;
+    let [x, y, z, qx, qy, qz, qw] = v[..] else {
+        return Err(bad(format!("{} values", v.len())));
+    };
+    Pose::new(
+        Vec3::new(x, y, z),
+        Quat::from_xyzw(qx, qy, qz, qw),
+        "camera pose",
+    )
+    .map_err(|e| bad(e.to_string()))
+}
+
+/// Loads the model and the scene, runs inference, writes the JSON (`out`, or returns it
+/// for stdout) and the PNG. Returns the result and its JSON text.
+pub fn infer(gpu: &Gpu, request: &InferRequest) -> Result<(InferenceResult, String)> {
+    // The scene first: bad input fails before the (slower) model load.
+    let objects = load_scene(&request.input)?;
+    let inference = Inference::load(gpu, &request.model)?;
+    let mut options = InferOptions::default();
+    if let Some(pose) = request.camera_in_base {
+        options.camera_in_base = pose;
+    }
+    let result = inference.run(gpu, &objects, &options)?;
+    let json = result.to_json_pretty()?;
+    if let Some(path) = &request.out {
+        crate::io::atomic::write_bytes(path, format!("{json}\n").as_bytes())?;
+    }
+    if let Some(path) = &request.png {
+        let image = render_result(gpu, &result, PNG_SIZE)?;
+        render::save_png_atomic(&image, path)?;
+    }
+    Ok((result, json))
+}
+
+/// The scene as the head camera sees it (camera frame): the chosen candidate's points
+/// coloured by predicted function, the object states as axis markers and the dense hand
+/// path as a polyline.
+pub fn render_result(gpu: &Gpu, result: &InferenceResult, size: u32) -> Result<render::RgbaImage> {
+    let to_camera = result.plan.camera_in_base.pose.inverse();
+    let points = result
+        .chosen_points
+        .iter()
+        .map(|p| {
+            let c = to_camera.transform_point(Vec3::new(p[0], p[1], p[2]));
+            [c.x, c.y, c.z, p[3]]
+        })
+        .collect();
+    let states: Vec<[f32; 7]> = result
+        .plan
+        .camera
+        .object_states
+        .iter()
+        .map(|s| s.pose.to_array7())
+        .collect();
+    // The view draws three markers; a grasp has one state, repeated.
+    let states = match states.as_slice() {
+        [] => None,
+        [a] => Some([*a, *a, *a]),
+        [a, b] => Some([*a, *b, *b]),
+        [a, b, c, ..] => Some([*a, *b, *c]),
+    };
+    let path: Vec<[f32; 3]> = result
+        .plan
+        .camera
+        .dense_path
+        .iter()
+        .map(|p| p.pose.position.to_array())
+        .collect();
+    let view = SceneView {
+        points,
+        labels: result.chosen_labels.clone(),
+        states,
+        path: (!path.is_empty()).then_some(path),
+        number: None,
+    };
+    render::sheet::render_scene(0, &view, size, &mut |c, cam, o| {
+        render::splat::render(gpu, c, cam, o)
+    })
+}

@@ -1,0 +1,442 @@
+//! The whole inference pipeline with a trained network (issue 5): segmented objects in,
+//! a ranked function decision and a `hand_palm_link` path out.
+//!
+//! 1. The objects (camera frame as loaded) are mapped into [`BASE_FRAME`] with the head
+//!    camera's pose: the training scenes are gravity-aligned (z up), and so are the
+//!    network's inputs and outputs here.
+//! 2. Every candidate of [`candidates::candidates`] (ordered pairs, then each object
+//!    alone) is resampled with [`candidates::pair_input`] and all of them go through the
+//!    network in one batched forward pass.
+//! 3. Each candidate is fused ([`fusion::fuse`]). A pair is feasible when its function
+//!    moves an object (pour, pound, support) and fusion found its anchors; feasible pairs
+//!    are ranked by the point count of their function class (ties: candidate order).
+//! 4. Second pass: the moving object of the best pair alone (flag 1) gives the grasp pose
+//!    ([`fusion::grasp_pose`]). With all candidates evaluated this input is one of the
+//!    singles of step 2, whose output is reused; with [`InferOptions::only_pair`] it is a
+//!    second forward pass.
+//! 5. [`trajectory::plan_in`] (base frame) gives states, hand waypoints and the dense path
+//!    in both frames.
+//!
+//! With one object the result is its grasp. With several objects and no feasible pair
+//! the result is `no_function` (for the pair with the most function points), with an
+//! empty plan; every candidate is listed either way.
+//!
+//! [`Inference`] holds the uploaded model; it is made once per process and compiles the
+//! pipelines on creation (one warm-up pass), so [`Inference::run`] is steady-state work.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::candidates::{self, Candidate};
+use super::fusion::{self, ClassCounts, FusionConfig, FusionOutcome, ObjectRole};
+use super::input::SceneObjects;
+use super::trajectory::{self, PlanFrame, PlanResult, StepLimits, TrajectoryConfig};
+use super::{neutral_camera_pose, Function, NetworkOutput, Pose, BASE_FRAME, NUM_CLASSES};
+use crate::data::resample::Padding;
+use crate::gpu::Gpu;
+use crate::nn::{Model, ModelConfig};
+use crate::train::checkpoint::Checkpoint;
+use crate::{Error, Result};
+
+/// Default resampling seed: fixed so that a scene always gives the same result.
+pub const DEFAULT_SEED: u64 = 0x5EED;
+
+/// Options of one inference call.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InferOptions {
+    /// Pose of the camera ([`super::CAMERA_FRAME`]) in [`BASE_FRAME`].
+    pub camera_in_base: Pose,
+    /// Dense-path step (default 1 cm / 2 degrees).
+    pub step: StepLimits,
+    /// Fewer points of the winning class means "no function"; `None`: the model's
+    /// own threshold ([`Inference::min_function_points`]).
+    pub min_function_points: Option<usize>,
+    /// How objects with fewer points than the model's count are filled.
+    pub padding: Padding,
+    /// Resampling seed (the same for every candidate).
+    pub seed: u64,
+    /// Evaluate only this ordered pair `(activated, associated)` (object indices) and run
+    /// the grasp pass separately, instead of every candidate.
+    pub only_pair: Option<(usize, usize)>,
+}
+
+impl Default for InferOptions {
+    fn default() -> Self {
+        InferOptions {
+            camera_in_base: neutral_camera_pose(),
+            step: StepLimits::default(),
+            min_function_points: None,
+            padding: Padding::default(),
+            seed: DEFAULT_SEED,
+            only_pair: None,
+        }
+    }
+}
+
+/// An object of the scene, by index and name.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ObjectRef {
+    pub index: usize,
+    pub name: String,
+}
+
+/// One evaluated candidate.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CandidateResult {
+    pub activated: ObjectRef,
+    /// `None`: the object alone (grasp pass).
+    pub associated: Option<ObjectRef>,
+    /// Fused function (`None` when fusion failed, see `error`).
+    pub function: Option<Function>,
+    /// Predicted points per class.
+    pub counts: ClassCounts,
+    /// Points of the fused function's class (0 for no function / failed fusion).
+    pub function_points: usize,
+    /// A pair whose function moves an object and whose anchors were found.
+    pub feasible: bool,
+    /// 1 = best among the feasible pairs; `None` for infeasible pairs and singles.
+    pub rank: Option<usize>,
+    /// Why fusion failed, if it did.
+    pub error: Option<String>,
+}
+
+/// The result of [`Inference::run`]; serialises to the JSON of the README.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InferenceResult {
+    /// The chosen candidate's decision and every pose in both frames (`counts` is the
+    /// confidence: predicted points per class).
+    #[serde(flatten)]
+    pub plan: PlanResult,
+    /// The object the robot moves (`None` for no function).
+    pub moving: Option<ObjectRef>,
+    /// The chosen candidate's activated and associated objects.
+    pub activated: Option<ObjectRef>,
+    pub associated: Option<ObjectRef>,
+    /// Frame of the network's inputs and outputs.
+    pub network_frame: &'static str,
+    /// Every candidate, in [`candidates::candidates`] order.
+    pub candidates: Vec<CandidateResult>,
+    /// The chosen candidate's network input `[x, y, z, activated]` in
+    /// `network_frame` and its predicted labels (for drawing; not serialised).
+    #[serde(skip)]
+    pub chosen_points: Vec<[f32; 4]>,
+    #[serde(skip)]
+    pub chosen_labels: Vec<u8>,
+}
+
+impl InferenceResult {
+    /// Pretty-printed JSON.
+    pub fn to_json_pretty(&self) -> Result<String> {
+        serde_json::to_string_pretty(self)
+            .map_err(|e| Error::Invalid(format!("inference result to JSON: {e}")))
+    }
+}
+
+/// A loaded network, ready for repeated inference.
+pub struct Inference {
+    pub model: Model,
+    pub config: ModelConfig,
+    /// Decision threshold used when [`InferOptions::min_function_points`] is `None`:
+    /// the checkpoint's training config value, or the paper's 100 for [`Inference::new`].
+    pub min_function_points: usize,
+}
+
+impl Inference {
+    /// Wraps an uploaded model and compiles its pipelines with one warm-up pass.
+    /// The model must have the five function classes and three states of the paper.
+    pub fn new(gpu: &Gpu, model: Model) -> Result<Inference> {
+        let config = model.config.clone();
+        if config.classes != NUM_CLASSES || config.states != 3 {
+            return Err(Error::Invalid(format!(
+                "inference needs a model with {NUM_CLASSES} function classes and 3 states, this one has {} classes and {} states",
+                config.classes, config.states
+            )));
+        }
+        let n = config.num_points;
+        // A spread-out cloud (a helix) so that sampling and grouping do real work.
+        let warm: Vec<f32> = (0..n)
+            .flat_map(|i| {
+                let t = i as f32 / n as f32;
+                let a = t * 40.0;
+                [0.1 * a.cos(), 0.1 * a.sin(), t, f32::from(u8::from(i < n / 2))]
+            })
+            .collect();
+        model.forward(gpu, &warm, 1)?;
+        Ok(Inference {
+            model,
+            config,
+            min_function_points: FusionConfig::default().min_function_points,
+        })
+    }
+
+    /// Loads a checkpoint (its model config and parameters) and uploads it. A file of
+    /// another architecture or a corrupted file is an error naming the file.
+    pub fn load(gpu: &Gpu, checkpoint: &Path) -> Result<Inference> {
+        let ckpt = Checkpoint::load(checkpoint)?;
+        let model = Model::new(gpu, &ckpt.config.model, &ckpt.params)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", checkpoint.display())))?;
+        let mut inference = Inference::new(gpu, model)?;
+        inference.min_function_points = ckpt.config.min_function_points;
+        Ok(inference)
+    }
+
+    /// Network outputs of `cands` on `scene` (already in the network frame), one
+    /// batched forward pass.
+    pub fn evaluate(
+        &self,
+        gpu: &Gpu,
+        scene: &SceneObjects,
+        cands: &[Candidate],
+        options: &InferOptions,
+    ) -> Result<Vec<NetworkOutput>> {
+        let n = self.config.num_points;
+        let mut inputs = Vec::with_capacity(cands.len());
+        for c in cands {
+            inputs.push(candidates::pair_input(
+                scene,
+                c.activated,
+                c.associated,
+                n,
+                options.padding,
+                options.seed,
+            )?);
+        }
+        let flat: Vec<f32> = inputs.iter().flatten().flatten().copied().collect();
+        let out = self.model.forward(gpu, &flat, cands.len())?;
+        let (k, states) = (self.config.classes, self.config.states);
+        inputs
+            .into_iter()
+            .enumerate()
+            .map(|(b, points)| {
+                let logits = &out.logits[b * n * k..(b + 1) * n * k];
+                let labels = argmax_labels(logits, k).map_err(|point| {
+                    Error::Invalid(format!(
+                        "network output of candidate {b}: non-finite logits at point {point}"
+                    ))
+                })?;
+                let pose = &out.poses[b * states * 7..(b + 1) * states * 7];
+                let mut offsets = [[0f32; 7]; 3];
+                for (s, o) in offsets.iter_mut().enumerate() {
+                    o.copy_from_slice(&pose[s * 7..(s + 1) * 7]);
+                }
+                Ok(NetworkOutput {
+                    points,
+                    labels,
+                    offsets,
+                })
+            })
+            .collect()
+    }
+
+    /// The pipeline of the module docs on one scene.
+    pub fn run(
+        &self,
+        gpu: &Gpu,
+        objects: &SceneObjects,
+        options: &InferOptions,
+    ) -> Result<InferenceResult> {
+        let k = objects.objects.len();
+        if k == 0 {
+            return Err(Error::Invalid("inference: the scene has no object".into()));
+        }
+        let camera_in_base = Pose::new(
+            options.camera_in_base.position,
+            options.camera_in_base.orientation,
+            "camera pose in base_footprint",
+        )?;
+        let scene = if objects.frame == BASE_FRAME {
+            objects.clone()
+        } else {
+            objects.transformed(&camera_in_base, BASE_FRAME)
+        };
+        let fusion_config = FusionConfig {
+            min_function_points: options
+                .min_function_points
+                .unwrap_or(self.min_function_points),
+        };
+        let cands = match options.only_pair {
+            Some((a, b)) => {
+                if a >= k || b >= k || a == b {
+                    return Err(Error::Invalid(format!(
+                        "pair ({a}, {b}): needs two different object indices below {k}"
+                    )));
+                }
+                vec![Candidate {
+                    activated: a,
+                    associated: Some(b),
+                }]
+            }
+            None => candidates::candidates(k),
+        };
+        let outputs = self.evaluate(gpu, &scene, &cands, options)?;
+        let object_ref = |i: usize| ObjectRef {
+            index: i,
+            name: scene.objects[i].name.clone(),
+        };
+
+        let fused: Vec<std::result::Result<FusionOutcome, String>> = outputs
+            .iter()
+            .map(|o| fusion::fuse(o, &fusion_config).map_err(|e| e.to_string()))
+            .collect();
+        let mut results: Vec<CandidateResult> = cands
+            .iter()
+            .zip(&outputs)
+            .zip(&fused)
+            .map(|((c, out), f)| {
+                let (function, error) = match f {
+                    Ok(o) => (Some(o.function), None),
+                    Err(e) => (None, Some(e.clone())),
+                };
+                let counts = count_labels(out);
+                let feasible = c.associated.is_some()
+                    && matches!(
+                        function,
+                        Some(Function::Pour | Function::Pound | Function::Support)
+                    );
+                CandidateResult {
+                    activated: object_ref(c.activated),
+                    associated: c.associated.map(object_ref),
+                    function,
+                    function_points: match function {
+                        Some(f) if f != Function::NoFunction => counts.get(f),
+                        _ => 0,
+                    },
+                    counts,
+                    feasible,
+                    rank: None,
+                    error,
+                }
+            })
+            .collect();
+        let mut ranked: Vec<usize> = (0..results.len())
+            .filter(|&i| results[i].feasible)
+            .collect();
+        // Stable sort: equal counts keep candidate order.
+        ranked.sort_by_key(|&i| std::cmp::Reverse(results[i].function_points));
+        for (r, &i) in ranked.iter().enumerate() {
+            results[i].rank = Some(r + 1);
+        }
+
+        let trajectory_config = TrajectoryConfig {
+            step: options.step,
+            camera_in_base,
+        };
+        let (chosen, outcome, grasp) = if let Some(&best) = ranked.first() {
+            let outcome = fused[best].clone().map_err(Error::Invalid)?;
+            let c = cands[best];
+            let moving = match outcome.moving_object {
+                Some(ObjectRole::Associated) => c.associated.unwrap_or(c.activated),
+                _ => c.activated,
+            };
+            let single = cands
+                .iter()
+                .position(|s| s.associated.is_none() && s.activated == moving);
+            let single_output = match single {
+                Some(s) => outputs[s].clone(),
+                None => {
+                    let alone = [Candidate {
+                        activated: moving,
+                        associated: None,
+                    }];
+                    self.evaluate(gpu, &scene, &alone, options)?.remove(0)
+                }
+            };
+            let grasp = fusion::grasp_pose(&single_output).map_err(|e| {
+                Error::Invalid(format!(
+                    "grasp pass on '{}': {e}",
+                    scene.objects[moving].name
+                ))
+            })?;
+            (best, outcome, Some(grasp))
+        } else if k == 1 {
+            // One object: its grasp (the single candidate).
+            let outcome = fused[0].clone().map_err(|e| {
+                Error::Invalid(format!("grasp of '{}': {e}", scene.objects[0].name))
+            })?;
+            (0, outcome, None)
+        } else {
+            let pair = (0..results.len())
+                .filter(|&i| cands[i].associated.is_some())
+                .max_by_key(|&i| {
+                    (
+                        results[i].counts.function_points(),
+                        std::cmp::Reverse(i),
+                    )
+                })
+                .unwrap_or(0);
+            let outcome = FusionOutcome {
+                function: Function::NoFunction,
+                counts: results[pair].counts,
+                moving_object: None,
+                states: Vec::new(),
+                ignored_points: 0,
+            };
+            (pair, outcome, None)
+        };
+        let plan = trajectory::plan_in(&outcome, grasp.as_ref(), PlanFrame::Base, &trajectory_config)?;
+        let c = cands[chosen];
+        let moving = outcome.moving_object.map(|role| match (role, c.associated) {
+            (ObjectRole::Associated, Some(j)) => object_ref(j),
+            _ => object_ref(c.activated),
+        });
+        Ok(InferenceResult {
+            plan,
+            moving,
+            activated: Some(object_ref(c.activated)),
+            associated: c.associated.map(object_ref),
+            network_frame: BASE_FRAME,
+            candidates: results,
+            chosen_points: outputs[chosen].points.clone(),
+            chosen_labels: outputs[chosen].labels.clone(),
+        })
+    }
+}
+
+/// Loads `checkpoint` and runs it once on `objects`: the convenience for a single scene.
+/// Processes that infer repeatedly should keep an [`Inference`] instead.
+pub fn run(
+    gpu: &Gpu,
+    checkpoint: &Path,
+    objects: &SceneObjects,
+    options: &InferOptions,
+) -> Result<InferenceResult> {
+    Inference::load(gpu, checkpoint)?.run(gpu, objects, options)
+}
+
+/// Per-point argmax over `[N, k]` logits (ties: the lower class); `Err(point)` for a
+/// non-finite logit.
+pub fn argmax_labels(logits: &[f32], k: usize) -> std::result::Result<Vec<u8>, usize> {
+    logits
+        .chunks_exact(k)
+        .enumerate()
+        .map(|(i, row)| {
+            let mut best = 0usize;
+            for (c, &v) in row.iter().enumerate() {
+                if !v.is_finite() {
+                    return Err(i);
+                }
+                if v > row[best] {
+                    best = c;
+                }
+            }
+            Ok(best as u8)
+        })
+        .collect()
+}
+
+/// Points per predicted class (the input points are finite by construction).
+fn count_labels(output: &NetworkOutput) -> ClassCounts {
+    let mut c = ClassCounts::default();
+    for &l in &output.labels {
+        match Function::from_class_id(l) {
+            Some(Function::NoFunction) => c.no_function += 1,
+            Some(Function::Grasp) => c.grasp += 1,
+            Some(Function::Pour) => c.pour += 1,
+            Some(Function::Pound) => c.pound += 1,
+            Some(Function::Support) => c.support += 1,
+            None => {}
+        }
+    }
+    c
+}
