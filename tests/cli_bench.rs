@@ -34,6 +34,7 @@ fn bench_json_reports_every_kernel_on_a_tiny_batch() {
         "interpolate_backward",
         "mlp_forward",
         "mlp_backward",
+        "infer",
     ] {
         assert!(
             cases.iter().any(|c| c["kernel"] == kernel),

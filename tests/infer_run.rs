@@ -172,7 +172,8 @@ fn pose_of(v: &Value) -> Pose {
 
 fn assert_pose_close(what: &str, a: &Pose, b: &Pose, tol: f32) {
     assert!(
-        a.position.distance(b.position) <= tol && a.orientation.dot(b.orientation).abs() >= 1.0 - tol,
+        a.position.distance(b.position) <= tol
+            && a.orientation.dot(b.orientation).abs() >= 1.0 - tol,
         "{what}: {a:?} vs {b:?}"
     );
 }
@@ -221,7 +222,10 @@ fn check_json(json: &Value, objects: usize) {
             assert!(c["rank"].is_null() && c["feasible"] == false, "{c}");
         }
         if c["feasible"] == true {
-            ranked.push((c["rank"].as_u64().unwrap(), c["function_points"].as_u64().unwrap()));
+            ranked.push((
+                c["rank"].as_u64().unwrap(),
+                c["function_points"].as_u64().unwrap(),
+            ));
         } else {
             assert!(c["rank"].is_null(), "{c}");
         }
@@ -254,10 +258,20 @@ fn trained_model_end_to_end() {
     // The scene is a clear pour: some pair is feasible and it was chosen.
     let plan = &result.plan;
     assert!(
-        matches!(plan.function, Function::Pour | Function::Pound | Function::Support),
+        matches!(
+            plan.function,
+            Function::Pour | Function::Pound | Function::Support
+        ),
         "{text}"
     );
-    assert_eq!(result.candidates.iter().filter(|c| c.rank == Some(1)).count(), 1);
+    assert_eq!(
+        result
+            .candidates
+            .iter()
+            .filter(|c| c.rank == Some(1))
+            .count(),
+        1
+    );
     let moving = result.moving.as_ref().expect("a moving object");
     assert!(["bottle.ply", "cup.ply"].contains(&moving.name.as_str()));
     assert_eq!(json["moving"]["name"], moving.name.as_str());
@@ -267,12 +281,25 @@ fn trained_model_end_to_end() {
     // The path starts at the grasp pose and passes every waypoint.
     for poses in [&plan.base, &plan.camera] {
         let grasp = poses.grasp.as_ref().unwrap().pose;
-        assert_pose_close("path start = grasp", &poses.dense_path[0].pose, &grasp, 1e-5);
-        assert_pose_close("first waypoint = grasp", &poses.hand_waypoints[0].pose, &grasp, 1e-5);
+        assert_pose_close(
+            "path start = grasp",
+            &poses.dense_path[0].pose,
+            &grasp,
+            1e-5,
+        );
+        assert_pose_close(
+            "first waypoint = grasp",
+            &poses.hand_waypoints[0].pose,
+            &grasp,
+            1e-5,
+        );
         for w in &poses.hand_waypoints {
             assert!(poses.dense_path.iter().any(|p| p.pose == w.pose));
         }
-        assert_eq!(poses.dense_path.last().unwrap().pose, poses.hand_waypoints[2].pose);
+        assert_eq!(
+            poses.dense_path.last().unwrap().pose,
+            poses.hand_waypoints[2].pose
+        );
     }
     assert!(plan.base.dense_path.len() > 3);
     // Default steps: at most 1 cm and 2 degrees between path poses (plus rounding).
@@ -312,7 +339,10 @@ fn trained_model_end_to_end() {
     assert_eq!(again.to_json_pretty().unwrap(), text);
     // The network input is the chosen pair, in the base frame (z up: on the table).
     assert_eq!(result.chosen_points.len(), 64);
-    assert!(result.chosen_points.iter().all(|p| (0.6..1.0).contains(&p[2])));
+    assert!(result
+        .chosen_points
+        .iter()
+        .all(|p| (0.6..1.0).contains(&p[2])));
 }
 
 #[test]
@@ -425,7 +455,9 @@ fn cli_end_to_end_with_png() {
     let json: Value = serde_json::from_str(&text).unwrap();
     check_json(&json, 2);
     // The same pipeline as the library call, byte for byte.
-    let lib = inference().run(gpu(), &scene, &InferOptions::default()).unwrap();
+    let lib = inference()
+        .run(gpu(), &scene, &InferOptions::default())
+        .unwrap();
     assert!(
         text.trim_end() == lib.to_json_pretty().unwrap(),
         "the CLI and the library call disagree"
@@ -438,7 +470,10 @@ fn cli_end_to_end_with_png() {
         .into_iter()
         .find(|f| f.name() == json["function"].as_str().unwrap())
         .unwrap();
-    assert!(has(mechknow::render::function_colour(function)), "function points drawn");
+    assert!(
+        has(mechknow::render::function_colour(function)),
+        "function points drawn"
+    );
     assert!(has([190, 0, 190]), "the hand path is drawn");
 
     // Without --out the JSON goes to stdout; an explicit camera pose is parsed and used.
@@ -496,18 +531,44 @@ fn cli_bad_inputs_are_clear_errors() {
 
     let intr = "100,100,4,3";
     let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
-        (vec!["--cloud".into(), d("empty.ply")], vec!["empty.ply", "no points"]),
-        (vec!["--cloud".into(), d("nan.pcd")], vec!["nan.pcd", "non-finite"]),
-        (vec!["--cloud".into(), d("one.ply"), "--cloud".into(), d("a.ply")], vec!["one.ply", "1 finite point"]),
         (
-            vec!["--depth".into(), d("depth.png"), "--mask".into(), d("left.png"), "--intrinsics".into(), intr.into()],
+            vec!["--cloud".into(), d("empty.ply")],
+            vec!["empty.ply", "no points"],
+        ),
+        (
+            vec!["--cloud".into(), d("nan.pcd")],
+            vec!["nan.pcd", "non-finite"],
+        ),
+        (
+            vec!["--cloud".into(), d("one.ply"), "--cloud".into(), d("a.ply")],
+            vec!["one.ply", "1 finite point"],
+        ),
+        (
+            vec![
+                "--depth".into(),
+                d("depth.png"),
+                "--mask".into(),
+                d("left.png"),
+                "--intrinsics".into(),
+                intr.into(),
+            ],
             vec!["left.png", "depth"],
         ),
         (
-            vec!["--depth".into(), d("depth.png"), "--mask".into(), d("small.png"), "--intrinsics".into(), intr.into()],
+            vec![
+                "--depth".into(),
+                d("depth.png"),
+                "--mask".into(),
+                d("small.png"),
+                "--intrinsics".into(),
+                intr.into(),
+            ],
             vec!["small.png", "4x3", "8x6"],
         ),
-        (vec!["--cloud".into(), d("missing.ply")], vec!["missing.ply"]),
+        (
+            vec!["--cloud".into(), d("missing.ply")],
+            vec!["missing.ply"],
+        ),
     ];
     for (scene_args, expect) in cases {
         let mut args: Vec<String> = vec!["infer".into(), "--model".into(), model.clone()];
@@ -515,7 +576,10 @@ fn cli_bad_inputs_are_clear_errors() {
         let refs: Vec<&str> = args.iter().map(String::as_str).collect();
         let (code, _, stderr) = mechknow(&refs);
         assert_eq!(code, 1, "{args:?}: {stderr}");
-        assert!(stderr.contains("error:") && !stderr.contains("panicked"), "{stderr}");
+        assert!(
+            stderr.contains("error:") && !stderr.contains("panicked"),
+            "{stderr}"
+        );
         for e in expect {
             assert!(stderr.contains(e), "{args:?}: expected {e:?} in {stderr}");
         }
@@ -526,19 +590,44 @@ fn cli_bad_inputs_are_clear_errors() {
         (d("missing.safetensors"), "missing.safetensors"),
     ] {
         let (code, _, stderr) = mechknow(&[
-            "infer", "--model", &ckpt, "--cloud", &d("a.ply"), "--cloud", &d("b.ply"),
+            "infer",
+            "--model",
+            &ckpt,
+            "--cloud",
+            &d("a.ply"),
+            "--cloud",
+            &d("b.ply"),
         ]);
         assert_eq!(code, 1, "{stderr}");
-        assert!(stderr.contains(expect) && !stderr.contains("panicked"), "{stderr}");
+        assert!(
+            stderr.contains(expect) && !stderr.contains("panicked"),
+            "{stderr}"
+        );
     }
     // Bad camera pose and usage errors (clap exits 2).
     let (code, _, stderr) = mechknow(&[
-        "infer", "--model", &model, "--cloud", &d("a.ply"), "--camera-pose", "0,0,1,0,0,0,0",
+        "infer",
+        "--model",
+        &model,
+        "--cloud",
+        &d("a.ply"),
+        "--camera-pose",
+        "0,0,1,0,0,0,0",
     ]);
     assert_eq!(code, 1, "{stderr}");
     assert!(stderr.contains("camera pose"), "{stderr}");
     let (code, _, _) = mechknow(&["infer", "--model", &model]);
     assert_eq!(code, 2);
-    let (code, _, _) = mechknow(&["infer", "--model", &model, "--cloud", &d("a.ply"), "--depth", &d("depth.png"), "--mask", &d("left.png")]);
+    let (code, _, _) = mechknow(&[
+        "infer",
+        "--model",
+        &model,
+        "--cloud",
+        &d("a.ply"),
+        "--depth",
+        &d("depth.png"),
+        "--mask",
+        &d("left.png"),
+    ]);
     assert_eq!(code, 2);
 }

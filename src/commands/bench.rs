@@ -159,6 +159,9 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
         filter: options.filter.clone(),
         cases: Vec::new(),
     };
+    if r.wanted("infer") {
+        infer_cases(&mut r)?;
+    }
     let (xyz_host, flag_host) = synthetic_scene(b, n, 1);
     let xyz = gpu.upload_f32("bench.xyz", &xyz_host, &[b, n, 3])?;
     let flag = gpu.upload_f32("bench.flag", &flag_host, &[b, 1, n])?;
@@ -364,6 +367,86 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
         mlp_forward_gflops: rate(totals[0]),
         mlp_backward_gflops: rate(totals[1]),
     })
+}
+
+/// Two box-shaped objects (3000 points each) about 0.8 m in front of the head camera,
+/// camera frame: a tall one (activated) and a short one beside it.
+pub fn bench_objects() -> crate::infer::input::SceneObjects {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+    let mut block = |name: &str, lo: [f32; 3], hi: [f32; 3]| crate::infer::input::ObjectCloud {
+        name: name.to_string(),
+        points: (0..3000)
+            .map(|_| std::array::from_fn(|k| rng.random_range(lo[k]..hi[k])))
+            .collect(),
+    };
+    // Camera optical frame: x right, y down, z forward.
+    let objects = vec![
+        block("bottle", [-0.15, -0.05, 0.75], [-0.08, 0.20, 0.82]),
+        block("cup", [0.05, 0.10, 0.75], [0.13, 0.20, 0.83]),
+    ];
+    crate::infer::input::SceneObjects {
+        objects,
+        frame: crate::infer::CAMERA_FRAME,
+    }
+}
+
+/// `infer`: the whole inference of [`crate::infer::run`] with the paper preset, model
+/// uploaded and pipelines compiled once (not timed), then the steady state: one ordered
+/// pair plus the second grasp pass (two forward passes), and all four candidates of a
+/// two-object scene in one batch. The weights are random except for a function-head
+/// bias towards pour, so that every pair is feasible and the grasp pass and the path
+/// always run.
+fn infer_cases(r: &mut Runner) -> Result<()> {
+    use crate::infer::run::{InferOptions, Inference};
+    let config = crate::nn::ModelConfig::preset("paper")?;
+    let mut params = crate::nn::Parameters::init(&config, 1);
+    let bias = "head.conv.1.bias";
+    let head = params
+        .tensors
+        .iter_mut()
+        .find(|t| t.name == bias)
+        .ok_or_else(|| crate::Error::Invalid(format!("bench: no parameter {bias}")))?;
+    head.data[crate::infer::Function::Pour.class_id() as usize] = 10.0;
+    let inference = Inference::new(r.gpu, crate::nn::Model::new(r.gpu, &config, &params)?)?;
+    let objects = bench_objects();
+    for (shape, only_pair) in [
+        (
+            "paper, 1 pair (2 x 3000 -> 2400 pts) + grasp pass",
+            Some((0, 1)),
+        ),
+        ("paper, all 4 candidates of 2 objects, one batch", None),
+    ] {
+        let options = InferOptions {
+            only_pair,
+            ..InferOptions::default()
+        };
+        let mut times = Vec::with_capacity(r.iterations);
+        for i in 0..=r.iterations {
+            let started = Instant::now();
+            let result = inference.run(r.gpu, &objects, &options)?;
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            if result.plan.base.grasp.is_none() || result.plan.base.dense_path.is_empty() {
+                return Err(crate::Error::Invalid(format!(
+                    "bench infer: expected a pair plan, got {:?}",
+                    result.plan.function
+                )));
+            }
+            if i > 0 {
+                times.push(ms);
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        r.cases.push(BenchCase {
+            kernel: "infer".into(),
+            shape: shape.into(),
+            variant: "default".into(),
+            median_ms: times[times.len() / 2],
+            min_ms: times[0],
+            gflops: None,
+        });
+    }
+    Ok(())
 }
 
 /// Markdown table of a report.

@@ -37,11 +37,11 @@ use glam::{Quat, Vec3};
 use serde::{Deserialize, Serialize};
 
 pub use fusion::{fuse, grasp_pose, ClassCounts, FusionConfig, FusionOutcome, ObjectRole};
+pub use run::{run, InferOptions, Inference, InferenceResult};
 pub use trajectory::{
     camera_pose_in_base, neutral_camera_pose, FramedPose, PlanFrame, PlanResult, PosesInFrame,
     StepLimits, TrajectoryConfig,
 };
-pub use run::{run, InferOptions, Inference, InferenceResult};
 
 /// The HSR head RGB-D camera, optical convention (z forward, x right, y down).
 /// Network inputs and outputs are expressed in this frame.

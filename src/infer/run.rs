@@ -159,7 +159,12 @@ impl Inference {
             .flat_map(|i| {
                 let t = i as f32 / n as f32;
                 let a = t * 40.0;
-                [0.1 * a.cos(), 0.1 * a.sin(), t, f32::from(u8::from(i < n / 2))]
+                [
+                    0.1 * a.cos(),
+                    0.1 * a.sin(),
+                    t,
+                    f32::from(u8::from(i < n / 2)),
+                ]
             })
             .collect();
         model.forward(gpu, &warm, 1)?;
@@ -358,12 +363,7 @@ impl Inference {
         } else {
             let pair = (0..results.len())
                 .filter(|&i| cands[i].associated.is_some())
-                .max_by_key(|&i| {
-                    (
-                        results[i].counts.function_points(),
-                        std::cmp::Reverse(i),
-                    )
-                })
+                .max_by_key(|&i| (results[i].counts.function_points(), std::cmp::Reverse(i)))
                 .unwrap_or(0);
             let outcome = FusionOutcome {
                 function: Function::NoFunction,
@@ -374,12 +374,19 @@ impl Inference {
             };
             (pair, outcome, None)
         };
-        let plan = trajectory::plan_in(&outcome, grasp.as_ref(), PlanFrame::Base, &trajectory_config)?;
+        let plan = trajectory::plan_in(
+            &outcome,
+            grasp.as_ref(),
+            PlanFrame::Base,
+            &trajectory_config,
+        )?;
         let c = cands[chosen];
-        let moving = outcome.moving_object.map(|role| match (role, c.associated) {
-            (ObjectRole::Associated, Some(j)) => object_ref(j),
-            _ => object_ref(c.activated),
-        });
+        let moving = outcome
+            .moving_object
+            .map(|role| match (role, c.associated) {
+                (ObjectRole::Associated, Some(j)) => object_ref(j),
+                _ => object_ref(c.activated),
+            });
         Ok(InferenceResult {
             plan,
             moving,
