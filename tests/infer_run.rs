@@ -98,7 +98,11 @@ fn training_set(count: usize, seed: u64) -> SceneSet {
 fn checkpoint() -> &'static Path {
     static CKPT: OnceLock<PathBuf> = OnceLock::new();
     CKPT.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap().keep();
+        // Cargo's scratch directory for integration tests: reused, not leaked per run.
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("infer_run_model");
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
         let overrides: Vec<String> = [
             "epochs=6",
             "batch=4",
@@ -630,4 +634,61 @@ fn cli_bad_inputs_are_clear_errors() {
         &d("left.png"),
     ]);
     assert_eq!(code, 2);
+}
+
+#[test]
+fn plan_in_base_frame_matches_the_camera_frame_plan() {
+    use mechknow::infer::fusion::{ClassCounts, FusionOutcome, ObjectRole};
+    use mechknow::infer::trajectory::{plan, plan_in, PlanFrame, TrajectoryConfig};
+    let cam = neutral_camera_pose();
+    let pose = |p: [f32; 3], deg: f32| Pose {
+        position: Vec3::from(p),
+        orientation: Quat::from_rotation_x(deg.to_radians()),
+    };
+    let states = vec![
+        pose([0.6, 0.15, 0.9], 0.0),
+        pose([0.6, -0.05, 0.95], 45.0),
+        pose([0.6, -0.1, 0.9], 100.0),
+    ];
+    let grasp = pose([0.62, 0.2, 0.8], 30.0);
+    let outcome = |states: Vec<Pose>| FusionOutcome {
+        function: Function::Pour,
+        counts: ClassCounts::default(),
+        moving_object: Some(ObjectRole::Activated),
+        states,
+        ignored_points: 0,
+    };
+    let config = TrajectoryConfig::default();
+    let in_base = plan_in(
+        &outcome(states.clone()),
+        Some(&grasp),
+        PlanFrame::Base,
+        &config,
+    )
+    .unwrap();
+    let to_camera = cam.inverse();
+    let camera_states = states.iter().map(|s| to_camera * *s).collect();
+    let in_camera = plan(&outcome(camera_states), Some(&(to_camera * grasp)), &config).unwrap();
+    // Base-frame inputs are reported unchanged in base_footprint.
+    assert_eq!(in_base.base.object_states[1].pose, states[1]);
+    assert_eq!(in_base.base.grasp.as_ref().unwrap().pose, grasp);
+    for (a, b) in [
+        (&in_base.base, &in_camera.base),
+        (&in_base.camera, &in_camera.camera),
+    ] {
+        assert_eq!(a.dense_path.len(), b.dense_path.len());
+        for (p, q) in a.dense_path.iter().zip(&b.dense_path) {
+            assert_eq!(p.frame, q.frame);
+            assert_pose_close("same path from either frame", &p.pose, &q.pose, 1e-4);
+        }
+    }
+}
+
+#[test]
+fn argmax_prefers_the_lower_class_and_rejects_nan() {
+    use mechknow::infer::run::argmax_labels;
+    let logits = [0.0, 2.0, 2.0, 1.0, 0.0, /**/ 5.0, 0.0, 0.0, 0.0, 5.0];
+    assert_eq!(argmax_labels(&logits, 5).unwrap(), vec![1, 0]);
+    let bad = [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, f32::NAN, 0.0, 0.0, 0.0];
+    assert_eq!(argmax_labels(&bad, 5).unwrap_err(), 1);
 }
