@@ -319,7 +319,7 @@ fn trained_model_end_to_end() {
     }
 
     // The grasp pose comes from the second pass on the moving object alone: the same
-    // as running only the chosen pair (separate grasp forward pass).
+    // when only the chosen pair is evaluated (other batch, maybe a separate pass).
     let chosen = (
         result.activated.as_ref().unwrap().index,
         result.associated.as_ref().unwrap().index,
@@ -329,7 +329,8 @@ fn trained_model_end_to_end() {
         ..InferOptions::default()
     };
     let alone = inf.run(gpu, &scene, &only).unwrap();
-    assert_eq!(alone.candidates.len(), 1);
+    assert_eq!(alone.candidates.len(), 2, "the pair and its activated object alone");
+    assert!(alone.candidates[1].associated.is_none());
     assert_eq!(alone.plan.function, plan.function);
     assert_pose_close(
         "grasp from a separate pass",

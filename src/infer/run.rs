@@ -11,9 +11,9 @@
 //!    moves an object (pour, pound, support) and fusion found its anchors; feasible pairs
 //!    are ranked by the point count of their function class (ties: candidate order).
 //! 4. Second pass: the moving object of the best pair alone (flag 1) gives the grasp pose
-//!    ([`fusion::grasp_pose`]). With all candidates evaluated this input is one of the
-//!    singles of step 2, whose output is reused; with [`InferOptions::only_pair`] it is a
-//!    second forward pass.
+//!    ([`fusion::grasp_pose`]). This input is one of the singles of step 2, whose output
+//!    is reused; with [`InferOptions::only_pair`] only the activated object's single is
+//!    batched with the pair, and a support pair takes a second forward pass.
 //! 5. [`trajectory::plan_in`] (base frame) gives states, hand waypoints and the dense path
 //!    in both frames.
 //!
@@ -56,8 +56,9 @@ pub struct InferOptions {
     pub padding: Padding,
     /// Resampling seed (the same for every candidate).
     pub seed: u64,
-    /// Evaluate only this ordered pair `(activated, associated)` (object indices) and run
-    /// the grasp pass separately, instead of every candidate.
+    /// Evaluate only this ordered pair `(activated, associated)` (object indices), with
+    /// the activated object alone in the same batch (the grasp pass when it moves; a
+    /// second pass on the associated object for support), instead of every candidate.
     pub only_pair: Option<(usize, usize)>,
 }
 
@@ -267,10 +268,18 @@ impl Inference {
                         "pair ({a}, {b}): needs two different object indices below {k}"
                     )));
                 }
-                vec![Candidate {
-                    activated: a,
-                    associated: Some(b),
-                }]
+                // The activated object alone rides along in the same batch: it is the
+                // grasp pass for pour and pound (support needs one more pass).
+                vec![
+                    Candidate {
+                        activated: a,
+                        associated: Some(b),
+                    },
+                    Candidate {
+                        activated: a,
+                        associated: None,
+                    },
+                ]
             }
             None => candidates::candidates(k),
         };
