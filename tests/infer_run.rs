@@ -329,7 +329,11 @@ fn trained_model_end_to_end() {
         ..InferOptions::default()
     };
     let alone = inf.run(gpu, &scene, &only).unwrap();
-    assert_eq!(alone.candidates.len(), 2, "the pair and its activated object alone");
+    assert_eq!(
+        alone.candidates.len(),
+        2,
+        "the pair and its activated object alone"
+    );
     assert!(alone.candidates[1].associated.is_none());
     assert_eq!(alone.plan.function, plan.function);
     assert_pose_close(
