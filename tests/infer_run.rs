@@ -613,6 +613,31 @@ fn cli_bad_inputs_are_clear_errors() {
             "{stderr}"
         );
     }
+    // The RGB-D input works end to end: two masks on the valid right half.
+    image::GrayImage::from_fn(8, 6, |u, v| image::Luma([u8::from(u >= 4 && v < 3) * 255]))
+        .save(d("top.png"))
+        .unwrap();
+    image::GrayImage::from_fn(8, 6, |u, v| image::Luma([u8::from(u >= 4 && v >= 3) * 255]))
+        .save(d("bottom.png"))
+        .unwrap();
+    let (code, stdout, stderr) = mechknow(&[
+        "infer",
+        "--model",
+        &model,
+        "--depth",
+        &d("depth.png"),
+        "--mask",
+        &d("top.png"),
+        "--mask",
+        &d("bottom.png"),
+        "--intrinsics",
+        intr,
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let json: Value = serde_json::from_str(&stdout).unwrap();
+    check_json(&json, 2);
+    assert_eq!(json["candidates"][0]["activated"]["name"], "top.png");
+
     // Bad camera pose and usage errors (clap exits 2).
     let (code, _, stderr) = mechknow(&[
         "infer",
