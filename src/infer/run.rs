@@ -235,7 +235,9 @@ impl Inference {
             .collect()
     }
 
-    /// The pipeline of the module docs on one scene.
+    /// The pipeline of the module docs on one scene. Objects in [`super::CAMERA_FRAME`]
+    /// are mapped by `options.camera_in_base`; objects already in [`BASE_FRAME`] are used
+    /// as they are.
     pub fn run(
         &self,
         gpu: &Gpu,
