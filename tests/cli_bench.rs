@@ -35,6 +35,7 @@ fn bench_json_reports_every_kernel_on_a_tiny_batch() {
         "views",
         "mlp_forward",
         "mlp_backward",
+        "infer",
     ] {
         assert!(
             cases.iter().any(|c| c["kernel"] == kernel),

@@ -4,6 +4,7 @@ pub mod bench;
 pub mod bench_network;
 pub mod export;
 pub mod generate;
+pub mod infer;
 pub mod preview;
 pub mod sample;
 pub mod synthetic;
