@@ -314,11 +314,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             };
             let report = bench::run(&gpu, &options)?;
             if json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&report)
-                        .map_err(|e| mechknow::Error::Invalid(e.to_string()))?
-                );
+                print_json(&report)?;
             } else {
                 print!("{}", bench::to_markdown(&report));
             }
@@ -358,11 +354,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             let gpu = open_gpu(&cli.gpu)?;
             let report = mechknow::train::eval::run(&gpu, &models, &data, split.into())?;
             if json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&report)
-                        .map_err(|e| mechknow::Error::Invalid(e.to_string()))?
-                );
+                print_json(&report)?;
             } else {
                 print!("{}", mechknow::train::eval::markdown(&report));
             }
@@ -520,6 +512,13 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+fn print_json(value: &impl serde::Serialize) -> mechknow::Result<()> {
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| mechknow::Error::Invalid(format!("JSON output: {e}")))?;
+    println!("{text}");
     Ok(())
 }
 

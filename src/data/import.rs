@@ -211,32 +211,5 @@ pub fn encode_mesh(mesh: &Mesh, format: MeshFormat) -> Vec<u8> {
 
 /// Writes `mesh` atomically (temp file in the same directory, then rename).
 pub fn save_mesh(mesh: &Mesh, format: MeshFormat, path: &Path) -> Result<()> {
-    let bytes = encode_mesh(mesh, format);
-    let io = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source| Error::Io { path, source }
-    };
-    let file_name = path
-        .file_name()
-        .ok_or_else(|| Error::Invalid(format!("output path {}: no file name", path.display())))?;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    // Unique per process and call, so concurrent writers never share a temp file.
-    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let tmp = dir.join(format!(
-        ".{}.{}.{}.tmp",
-        file_name.to_string_lossy(),
-        std::process::id(),
-        COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-    ));
-    std::fs::write(&tmp, &bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::Io {
-            path: path.to_path_buf(),
-            source: e,
-        }
-    })
+    crate::io::atomic::write_bytes(path, &encode_mesh(mesh, format))
 }
