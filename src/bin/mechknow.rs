@@ -476,8 +476,8 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 println!("{json}");
             }
             eprintln!(
-                "{:?}{} ({} candidates, {} path poses){}{}",
-                result.plan.function,
+                "function: {}{} ({} candidates, {} path poses){}{}",
+                result.plan.function.name(),
                 result
                     .moving
                     .as_ref()
