@@ -17,5 +17,5 @@ cargo test --locked
 MECHKNOW_SHADER_CHECKS=1 MECHKNOW_POISON_OUTPUTS=1 cargo test --locked --test 'ops_*' --test chain_gradient
 gl_adapters=$(./target/debug/mechknow adapters --backend gl 2>/dev/null || true)
 if [ -z "$fallback" ] && [[ "$gl_adapters" == *"(Gl,"* ]]; then
-  WGPU_BACKEND=gl cargo test --locked --test 'ops_*' --test chain_gradient
+  WGPU_BACKEND=gl cargo test --locked --test 'ops_*' --test chain_gradient --test nn_model --test data_views --test render
 fi
