@@ -688,53 +688,47 @@ pub mod cpu {
         *slot = (*slot).min(bits);
     }
 
+    /// Calls `visit(pixel, depth_bits)` for every pixel of `job`'s tile that the
+    /// triangle covers in front of the camera, in the shaders' traversal order.
+    fn covered_pixels(job: &RasterJob, raster: Raster, mut visit: impl FnMut(usize, u32)) {
+        let (w, h) = (raster.width as usize, raster.height as usize);
+        let ox = (job.e0[3] as u32 & 0xFFFF) as usize;
+        let oy = (job.e0[3] as u32 >> 16) as usize;
+        let (tw, th, view) = job.tile();
+        let base = view * w * h;
+        for dy in 0..th {
+            let inv_row = job.plane[0] + job.plane[2] * dy as f32;
+            let row = base + (oy + dy as usize) * w + ox;
+            for dx in 0..tw {
+                let covered = (0..3)
+                    .all(|k| job.e0[k] + job.ey[k] * dy as i32 + job.ex[k] * dx as i32 >= 0);
+                let inv_z = inv_row + job.plane[1] * dx as f32;
+                if covered && inv_z > 0.0 {
+                    visit(row + dx as usize, (1.0 / inv_z).to_bits());
+                }
+            }
+        }
+    }
+
     /// Twin of `zb_raster` (after `zb_clear`): `[V, H, W]` depth bits.
     pub fn rasterize(jobs: &[RasterJob], views: usize, raster: Raster) -> Vec<u32> {
         let (w, h) = (raster.width as usize, raster.height as usize);
         let mut depth = vec![EMPTY; views * w * h];
         for job in jobs {
-            let ox = (job.e0[3] as u32 & 0xFFFF) as usize;
-            let oy = (job.e0[3] as u32 >> 16) as usize;
-            let (tw, th, view) = job.tile();
-            let base = view * w * h;
-            for dy in 0..th {
-                let inv_row = job.plane[0] + job.plane[2] * dy as f32;
-                let row = base + (oy + dy as usize) * w + ox;
-                for dx in 0..tw {
-                    let covered = (0..3)
-                        .all(|k| job.e0[k] + job.ey[k] * dy as i32 + job.ex[k] * dx as i32 >= 0);
-                    let inv_z = inv_row + job.plane[1] * dx as f32;
-                    if covered && inv_z > 0.0 {
-                        atomic_min(&mut depth[row + dx as usize], (1.0 / inv_z).to_bits());
-                    }
-                }
-            }
+            covered_pixels(job, raster, |pixel, bits| atomic_min(&mut depth[pixel], bits));
         }
         depth
     }
 
     /// Twin of `zb_resolve`: `[V, H, W]` front-triangle plane indices.
     pub fn resolve(jobs: &[RasterJob], depth: &[u32], raster: Raster) -> Vec<u32> {
-        let (w, h) = (raster.width as usize, raster.height as usize);
         let mut ids = vec![EMPTY; depth.len()];
         for job in jobs {
-            let ox = (job.e0[3] as u32 & 0xFFFF) as usize;
-            let oy = (job.e0[3] as u32 >> 16) as usize;
-            let (tw, th, view) = job.tile();
-            let base = view * w * h;
-            for dy in 0..th {
-                let inv_row = job.plane[0] + job.plane[2] * dy as f32;
-                let row = base + (oy + dy as usize) * w + ox;
-                for dx in 0..tw {
-                    let covered = (0..3)
-                        .all(|k| job.e0[k] + job.ey[k] * dy as i32 + job.ex[k] * dx as i32 >= 0);
-                    let inv_z = inv_row + job.plane[1] * dx as f32;
-                    let pixel = row + dx as usize;
-                    if covered && inv_z > 0.0 && (1.0 / inv_z).to_bits() == depth[pixel] {
-                        atomic_min(&mut ids[pixel], job.ey[3] as u32);
-                    }
+            covered_pixels(job, raster, |pixel, bits| {
+                if bits == depth[pixel] {
+                    atomic_min(&mut ids[pixel], job.ey[3] as u32);
                 }
-            }
+            });
         }
         ids
     }
