@@ -475,3 +475,28 @@ fn bad_meshes_are_clear_errors() {
     let err = views::check_mesh(&mesh).unwrap_err();
     assert!(err.to_string().contains("triangle 5"), "{err}");
 }
+
+/// The check on the real inputs: one catalogue instance per category,
+/// GPU z-buffer visibility vs parry3d ray casting, never empty or total.
+#[test]
+fn catalogue_views_agree_with_ray_casting() {
+    let g = gpu();
+    let config = ViewConfig {
+        views: 3,
+        ..ViewConfig::default()
+    };
+    for (k, category) in mechknow::data::Category::ALL.into_iter().enumerate() {
+        let mesh = mechknow::data::catalogue::instance(category, 1, 3).unwrap();
+        let cloud = sample_surface(&mesh, 8_000, k as u64).unwrap();
+        let views = partial_views(g, &mesh, &cloud, &config, k as u64).unwrap();
+        let poses: Vec<CameraPose> = views.iter().map(|v| v.camera).collect();
+        let gpu_sets: Vec<Vec<u32>> = views.iter().map(|v| v.visible.clone()).collect();
+        for s in &gpu_sets {
+            assert!(!s.is_empty() && s.len() < cloud.len(), "{}: empty or total view", mesh.name);
+        }
+        let rays = cpu::ray_cast_visibility(&mesh, &cloud.points, &poses, &config).unwrap();
+        let a = agreement(cloud.len(), &gpu_sets, &rays);
+        eprintln!("{}: z-buffer vs ray casting agreement {a:.4}", mesh.name);
+        assert!(a >= 0.99, "{}: agreement {a}", mesh.name);
+    }
+}

@@ -99,7 +99,7 @@ impl Default for ViewConfig {
             intrinsics: Intrinsics::default(),
             near_m: 0.05,
             splat_radius_m: 0.003,
-            supersampling: 2,
+            supersampling: 3,
         }
     }
 }
