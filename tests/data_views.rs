@@ -492,7 +492,11 @@ fn catalogue_views_agree_with_ray_casting() {
         let poses: Vec<CameraPose> = views.iter().map(|v| v.camera).collect();
         let gpu_sets: Vec<Vec<u32>> = views.iter().map(|v| v.visible.clone()).collect();
         for s in &gpu_sets {
-            assert!(!s.is_empty() && s.len() < cloud.len(), "{}: empty or total view", mesh.name);
+            assert!(
+                !s.is_empty() && s.len() < cloud.len(),
+                "{}: empty or total view",
+                mesh.name
+            );
         }
         let rays = cpu::ray_cast_visibility(&mesh, &cloud.points, &poses, &config).unwrap();
         let a = agreement(cloud.len(), &gpu_sets, &rays);

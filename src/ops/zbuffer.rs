@@ -700,8 +700,8 @@ pub mod cpu {
             let inv_row = job.plane[0] + job.plane[2] * dy as f32;
             let row = base + (oy + dy as usize) * w + ox;
             for dx in 0..tw {
-                let covered = (0..3)
-                    .all(|k| job.e0[k] + job.ey[k] * dy as i32 + job.ex[k] * dx as i32 >= 0);
+                let covered =
+                    (0..3).all(|k| job.e0[k] + job.ey[k] * dy as i32 + job.ex[k] * dx as i32 >= 0);
                 let inv_z = inv_row + job.plane[1] * dx as f32;
                 if covered && inv_z > 0.0 {
                     visit(row + dx as usize, (1.0 / inv_z).to_bits());
@@ -715,7 +715,9 @@ pub mod cpu {
         let (w, h) = (raster.width as usize, raster.height as usize);
         let mut depth = vec![EMPTY; views * w * h];
         for job in jobs {
-            covered_pixels(job, raster, |pixel, bits| atomic_min(&mut depth[pixel], bits));
+            covered_pixels(job, raster, |pixel, bits| {
+                atomic_min(&mut depth[pixel], bits)
+            });
         }
         depth
     }

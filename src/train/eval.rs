@@ -65,11 +65,18 @@ fn label(m: &ModelEval) -> String {
         PoseTarget::Offsets => "offset",
         PoseTarget::Original => "origin",
     };
+    // The run directory tells runs apart; every run has a checkpoint-best file.
     let name = m
         .checkpoint
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
+        .iter()
+        .rev()
+        .take(2)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+        .map(|c| c.to_string_lossy())
+        .collect::<Vec<_>>()
+        .join("/");
     format!("{name} ({target}, epoch {})", m.epoch)
 }
 
