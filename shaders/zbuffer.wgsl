@@ -200,6 +200,11 @@ fn to_camera(c: Camera, p: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(x, y, z);
 }
 
+// Pixel coordinates of a camera-frame point (pinhole, no distortion).
+fn image_uv(c: Camera, q: vec3<f32>) -> vec2<f32> {
+    return vec2<f32>(c.intr.x * (q.x / q.z) + c.intr.z, c.intr.y * (q.y / q.z) + c.intr.w);
+}
+
 @compute @workgroup_size(WG)
 fn zb_splat(
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -260,8 +265,7 @@ fn zb_visibility(
     var bits = 0u;
     for (var k = 0u; k < n; k++) {
         let q = to_camera(c, points[first + k].xyz);
-        let uv = vec2<f32>(c.intr.x * (q.x / q.z) + c.intr.z,
-                           c.intr.y * (q.y / q.z) + c.intr.w);
+        let uv = image_uv(c, q);
         let pix = floor(uv + 0.5);
         if (q.z >= params.near && all(pix >= vec2<f32>(0.0)) && all(pix < size)) {
             var d = EMPTY;
@@ -324,8 +328,7 @@ fn zb_visibility_mesh(
     var bits = 0u;
     for (var k = 0u; k < n; k++) {
         let q = to_camera(c, points[first + k].xyz);
-        let uv = vec2<f32>(c.intr.x * (q.x / q.z) + c.intr.z,
-                           c.intr.y * (q.y / q.z) + c.intr.w);
+        let uv = image_uv(c, q);
         let pix = floor(uv + 0.5);
         if (q.z >= params.near && all(pix >= vec2<f32>(0.0)) && all(pix < size)
             && mesh_visible(base, rects[view], uv, q.z)) {

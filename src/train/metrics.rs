@@ -9,51 +9,23 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::data::scene::{anchor, anchor_centroid};
 use crate::data::Function;
 use crate::infer::NUM_CLASSES;
 
 pub const STATES: usize = 3;
 pub const POSE: usize = 7;
 
-/// Which object anchors each state, per function (the table of `infer::fusion`):
-/// `Some(true)` = the activated object, `Some(false)` = the associated object.
-fn anchor_roles(function: Function) -> Option<[bool; STATES]> {
-    match function {
-        Function::NoFunction => None,
-        Function::Grasp => Some([true; 3]),
-        Function::Pour | Function::Pound => Some([true, false, false]),
-        Function::Support => Some([false, true, true]),
-    }
-}
-
-/// Centroid of the anchoring part of each state: for grasp all points of the single
-/// (activated) object; otherwise the points of the anchoring object labelled
-/// `function`. `None` where that set is empty or for no function.
+/// Centroid of the anchoring part of each state (`data::scene::anchor`, the table
+/// `infer::fusion` uses): for grasp all points of the single (activated) object;
+/// otherwise the anchoring object's points labelled `function`. `None` where that
+/// set is empty, and for no function.
 pub fn state_anchors(points: &[f32], labels: &[u8], function: Function) -> [Option<[f32; 3]>; 3] {
-    let Some(roles) = anchor_roles(function) else {
-        return [None; 3];
-    };
-    let centroid = |activated: bool| {
-        let mut sum = [0f64; 3];
-        let mut n = 0usize;
-        for (p, &l) in points.chunks_exact(4).zip(labels) {
-            let is_activated = p[3] >= 0.5;
-            if is_activated != activated {
-                continue;
-            }
-            if function != Function::Grasp && l != function.class_id() {
-                continue;
-            }
-            for k in 0..3 {
-                sum[k] += f64::from(p[k]);
-            }
-            n += 1;
-        }
-        (n > 0).then(|| sum.map(|s| (s / n as f64) as f32))
-    };
-    let activated = centroid(true);
-    let associated = centroid(false);
-    roles.map(|a| if a { activated } else { associated })
+    let points: &[[f32; 4]] = bytemuck::cast_slice(points);
+    std::array::from_fn(|state| {
+        anchor(function, state)
+            .and_then(|(role, class)| anchor_centroid(points, labels, role, class))
+    })
 }
 
 /// The paper's decision rule: the function class (not "no function") with the most
