@@ -30,6 +30,7 @@ fn bench_json_reports_every_kernel_on_a_tiny_batch() {
         "group",
         "group_backward",
         "max_pool",
+        "pooled_linear_backward",
         "interpolate",
         "interpolate_backward",
         "views",

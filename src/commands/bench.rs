@@ -10,7 +10,7 @@ use serde::Serialize;
 pub use super::synthetic::synthetic_scene;
 use crate::error::Result;
 use crate::gpu::{DType, Gpu, GpuInfo, Stream};
-use crate::ops::{ball_query, fps, group, interpolate, inverse_index, mlp, pool};
+use crate::ops::{ball_query, fps, group, interpolate, inverse_index, mlp, pool, pooled_linear};
 
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchCase {
@@ -355,6 +355,7 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
             }
         }
     }
+    pooled_cases(&mut r, b, all)?;
     let wanted = |name: &str| r.wanted(name);
     let network = super::bench_network::cases(gpu, b, n, r.iterations, wanted)?;
     r.cases.extend(network);
@@ -393,6 +394,80 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
         mlp_forward_gflops: rate(totals[0]),
         mlp_backward_gflops: rate(totals[1]),
     })
+}
+
+/// The last layer + max-pool backward of each set abstraction of the paper
+/// network (sa1.2, sa2.2, sa3.2), sparse kernel vs the dense pair.
+fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<()> {
+    if !r.wanted("pooled_linear_backward") {
+        return Ok(());
+    }
+    let gpu = r.gpu;
+    for (layer, cin, cout, s, k) in [
+        ("sa1.2", 32, 64, 512, 32),
+        ("sa2.2", 64, 128, 256, 64),
+        ("sa3.2", 256, 512, 1, 256),
+    ] {
+        let (cb, chunks) = batch_chunks(gpu, b, cin.max(cout) * s * k * 4);
+        // Varied inputs, so that the arg-max spreads over the neighbours.
+        let xs: Vec<f32> = (0..cb * cin * s * k)
+            .map(|i| ((i * 7919) % 1013) as f32 / 1013.0 - 0.5)
+            .collect();
+        let ws: Vec<f32> = (0..cout * cin)
+            .map(|i| ((i * 104_729) % 997) as f32 / 997.0 - 0.5)
+            .collect();
+        let x = gpu.upload_f32("bench.x", &xs, &[cb, cin, s * k])?;
+        let w = gpu.upload_f32("bench.w", &ws, &[cout, cin])?;
+        let bias = gpu.zeros("bench.b", &[cout], DType::F32)?;
+        let grad = gpu.upload_f32("bench.grad", &vec![0.01; cb * cout * s], &[cb, cout, s])?;
+        let mut st = Stream::new(gpu);
+        let y = mlp::linear_forward(&mut st, &x, &w, &bias, true)?;
+        let (pooled, argmax) = pool::max_pool(&mut st, &y, k)?;
+        st.submit()?;
+        let layer_ref = pooled_linear::PooledLayer {
+            x: &x,
+            w: &w,
+            y: &y,
+            pooled: &pooled,
+            argmax: &argmax,
+            nsample: k,
+            relu: true,
+        };
+        let default = pooled_linear::default_variant(&Stream::new(gpu), k);
+        let chunked = if chunks > 1 {
+            format!(" ({chunks} chunks of {cb})")
+        } else {
+            String::new()
+        };
+        for (name, variant) in [
+            ("sparse", pooled_linear::PooledVariant::Sparse),
+            ("dense", pooled_linear::PooledVariant::Dense),
+        ] {
+            if !all && variant != default && variant != pooled_linear::PooledVariant::Dense {
+                continue;
+            }
+            if variant == pooled_linear::PooledVariant::Sparse
+                && !pooled_linear::sparse_supported(&Stream::new(gpu), k)
+            {
+                continue;
+            }
+            r.case(
+                "pooled_linear_backward",
+                format!("{layer}: {b}x{cin}x{s}x{k} -> {cout}{chunked}"),
+                &mark(name, variant == default),
+                None,
+                |st| {
+                    (0..chunks).try_for_each(|_| {
+                        pooled_linear::pooled_linear_backward_with(
+                            st, &layer_ref, &grad, true, variant,
+                        )
+                        .map(drop)
+                    })
+                },
+            )?;
+        }
+    }
+    Ok(())
 }
 
 /// Two box-shaped objects (3000 points each) about 0.8 m in front of the head camera,

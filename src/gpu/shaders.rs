@@ -33,6 +33,7 @@ shaders! {
     MLP_TILED = "mlp_tiled";
     MLP_BACKWARD = "mlp_backward";
     POOL = "pool";
+    POOLED_LINEAR = "pooled_linear", subgroups;
     INTERPOLATE = "interpolate";
     DROPOUT = "dropout";
     LOSS = "loss";

@@ -24,6 +24,7 @@ use super::elementwise::add_assign;
 use super::params::{layer_specs, LayerSpec, NamedTensor, Parameters};
 use crate::error::{Error, Result};
 use crate::gpu::{DType, Gpu, Stream, Tensor};
+use crate::ops::pooled_linear::{pooled_linear_backward, PooledLayer};
 use crate::ops::{ball_query, dropout, fps, group, interpolate, inverse_index, loss, mlp, pool};
 use crate::ops::{loss::check_labels, tensor::copy_channels};
 
@@ -264,10 +265,13 @@ impl<'g> Recorder<'g> {
 struct Tape {
     g1: Tensor,
     sa1: Vec<Tensor>,
+    /// Pooled SA1 features `[B, C1, S1]` and their arg-max.
+    f1: Tensor,
     argmax1: Tensor,
     nb2: Tensor,
     g2: Tensor,
     sa2: Vec<Tensor>,
+    f2: Tensor,
     argmax2: Tensor,
     g3: Tensor,
     sa3: Vec<Tensor>,
@@ -471,6 +475,50 @@ impl Model {
         Ok(d)
     }
 
+    /// Backward of a set abstraction's shared MLP and max-pool: the last layer
+    /// and the pool together by the sparse kernel (only arg-max columns carry
+    /// gradient), the others by [`Self::mlp_backward`]. `pooled` is (pooled
+    /// output, arg-max, neighbours per group); returns the gradient w.r.t. `x`.
+    #[allow(clippy::too_many_arguments)]
+    fn set_abstraction_backward(
+        &self,
+        s: &mut Stream,
+        x: &Tensor,
+        outs: &[Tensor],
+        pooled: (&Tensor, &Tensor, usize),
+        layers: std::ops::Range<usize>,
+        d_pooled: &Tensor,
+        need_dx: bool,
+        grads: &mut [Option<Tensor>],
+    ) -> Result<Tensor> {
+        let last = layers.end - 1;
+        let n = outs.len();
+        let layer = PooledLayer {
+            x: if n > 1 { &outs[n - 2] } else { x },
+            w: self.wb(last).0,
+            y: &outs[n - 1],
+            pooled: pooled.0,
+            argmax: pooled.1,
+            nsample: pooled.2,
+            relu: self.specs[last].relu,
+        };
+        let g = pooled_linear_backward(s, &layer, d_pooled, need_dx || n > 1)?;
+        grads[2 * last] = Some(g.dw);
+        grads[2 * last + 1] = Some(g.db);
+        if n == 1 {
+            return Ok(g.dx);
+        }
+        self.mlp_backward(
+            s,
+            x,
+            &outs[..n - 1],
+            layers.start..last,
+            g.dx,
+            need_dx,
+            grads,
+        )
+    }
+
     /// Records the forward pass of one micro-batch; `dropout_seed` enables dropout.
     fn record_forward(
         &self,
@@ -554,10 +602,12 @@ impl Model {
         Ok(Tape {
             g1,
             sa1,
+            f1,
             argmax1,
             nb2,
             g2,
             sa2,
+            f2,
             argmax2,
             g3,
             sa3,
@@ -814,13 +864,13 @@ impl Model {
         rec.mark("backward pose")?;
         // SA3.
         let s = rec.s();
-        let d = pool::max_pool_backward(s, &d_f3, &t.argmax3, c.sa2.npoint)?;
-        let d_g3 = self.mlp_backward(
+        let d_g3 = self.set_abstraction_backward(
             s,
             &t.g3,
             &t.sa3,
+            (&t.f3, &t.argmax3, c.sa2.npoint),
             self.stages.sa3.clone(),
-            d,
+            &d_f3,
             true,
             &mut grads,
         )?;
@@ -829,13 +879,13 @@ impl Model {
         rec.mark("backward sa3")?;
         // SA2.
         let s = rec.s();
-        let d = pool::max_pool_backward(s, &d_f2, &t.argmax2, c.sa2.nsample)?;
-        let d_g2 = self.mlp_backward(
+        let d_g2 = self.set_abstraction_backward(
             s,
             &t.g2,
             &t.sa2,
+            (&t.f2, &t.argmax2, c.sa2.nsample),
             self.stages.sa2.clone(),
-            d,
+            &d_f2,
             true,
             &mut grads,
         )?;
@@ -845,13 +895,13 @@ impl Model {
         rec.mark("backward sa2")?;
         // SA1: no gradient w.r.t. the input.
         let s = rec.s();
-        let d = pool::max_pool_backward(s, &d_f1, &t.argmax1, c.sa1.nsample)?;
-        self.mlp_backward(
+        self.set_abstraction_backward(
             s,
             &t.g1,
             &t.sa1,
+            (&t.f1, &t.argmax1, c.sa1.nsample),
             self.stages.sa1.clone(),
-            d,
+            &d_f1,
             false,
             &mut grads,
         )?;

@@ -586,13 +586,27 @@ fn weight_grads(
             )?;
         }
     }
-    let dw = gpu.zeros("mlp.dw", &[d.cout, d.cin], DType::F32)?;
-    let db = gpu.zeros("mlp.db", &[d.cout], DType::F32)?;
-    let total = d.cout * (d.cin + 1);
+    reduce_weight_partials(stream, &part, splits, d.cout, d.cin)
+}
+
+/// `(dW [cout, cin], db [cout])` from split-K partials `part [splits, cout, cin + 1]`
+/// (column `cin` holds db), summed in split order: bit-reproducible.
+pub(crate) fn reduce_weight_partials(
+    stream: &mut Stream,
+    part: &Tensor,
+    splits: usize,
+    cout: usize,
+    cin: usize,
+) -> Result<(Tensor, Tensor)> {
+    part.expect(OP, &[splits, cout, cin + 1], DType::F32)?;
+    let gpu = stream.gpu();
+    let dw = gpu.zeros("mlp.dw", &[cout, cin], DType::F32)?;
+    let db = gpu.zeros("mlp.db", &[cout], DType::F32)?;
+    let total = cout * (cin + 1);
     let params = RedParams {
-        n: u32_of(d.cout, "Cout")?,
-        k: u32_of(d.cin, "Cin")?,
-        splits: splits as u32,
+        n: u32_of(cout, "Cout")?,
+        k: u32_of(cin, "Cin")?,
+        splits: u32_of(splits, "splits")?,
         total: u32_of(total, "dW size")?,
     };
     let pipeline = gpu.pipeline(&shaders::MLP_BACKWARD, "mlp_reduce", &[])?;
@@ -600,7 +614,7 @@ fn weight_grads(
         "mlp_reduce",
         pipeline,
         bytemuck::bytes_of(&params),
-        &[(1, &part), (5, &dw), (6, &db)],
+        &[(1, part), (5, &dw), (6, &db)],
         grid_1d(total, 64),
     )?;
     Ok((dw, db))

@@ -15,5 +15,6 @@ pub mod inverse_index;
 pub mod loss;
 pub mod mlp;
 pub mod pool;
+pub mod pooled_linear;
 pub mod tensor;
 pub mod zbuffer;

@@ -1,0 +1,260 @@
+//! Backward of a shared-MLP layer followed by max-pooling over the neighbours
+//! of each group, `F = max_k act(W X + b)`: the last layer of every set
+//! abstraction. Only the arg-max neighbour of each (sample, channel, group)
+//! gets gradient, so the dense backward (`pool::max_pool_backward` then
+//! `mlp::linear_backward`) spends K-1 of every K multiply-adds on zeros. The
+//! sparse kernel (shaders/pooled_linear.wgsl) does `Cout * Cin` per group
+//! instead of `K * Cout * Cin`; the results are the same gradients up to
+//! float summation order. See the shader for the layout.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::mlp::{self, LinearGrads};
+use super::pool;
+use crate::error::{shape_error, Result};
+use crate::gpu::{shaders, AdapterClass, DType, Stream, Tensor};
+
+const OP: &str = "pooled_linear_backward";
+
+/// Workgroup-memory floats per lane for one input-channel block (`PER` in the shader).
+const PER: usize = 512;
+/// Lanes per workgroup (`WG` in the shader).
+const WG: usize = 8;
+
+/// Kernel variants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PooledVariant {
+    /// The sparse kernel: subgroups, `K % 4 == 0`, `K <= 512`.
+    Sparse,
+    /// `pool::max_pool_backward` + `mlp::linear_backward` on the full layer output.
+    Dense,
+}
+
+/// Whether [`PooledVariant::Sparse`] can run these shapes on this adapter.
+pub fn sparse_supported(stream: &Stream, nsample: usize) -> bool {
+    let gpu = stream.gpu();
+    gpu.info.subgroups
+        && gpu.limits.max_compute_workgroup_storage_size as usize >= 2 * WG * PER * 4
+        && nsample.is_multiple_of(4)
+        && (4..=PER).contains(&nsample)
+}
+
+/// Sparse on software adapters, where it measured 3-10x faster than the dense
+/// pair at the paper's shapes (`mechknow bench --filter pooled`); dense on
+/// hardware GPUs (unmeasured), whose tiled GEMMs do not mind the zeros and
+/// whose occupancy would suffer from 32 KiB of workgroup memory per 8 lanes.
+pub fn default_variant(stream: &Stream, nsample: usize) -> PooledVariant {
+    if stream.gpu().info.class == AdapterClass::Software && sparse_supported(stream, nsample) {
+        PooledVariant::Sparse
+    } else {
+        PooledVariant::Dense
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    groups: u32,
+    s: u32,
+    cin: u32,
+    cout: u32,
+    flags: u32,
+    k: u32,
+    ib: u32,
+    _pad: u32,
+}
+
+/// The layer and its pooling, as recorded by the forward pass.
+pub struct PooledLayer<'a> {
+    /// Layer input `[B, Cin, S * K]`.
+    pub x: &'a Tensor,
+    /// `[Cout, Cin]`.
+    pub w: &'a Tensor,
+    /// Layer output `[B, Cout, S * K]` (read by the dense variant only).
+    pub y: &'a Tensor,
+    /// Pooled output `[B, Cout, S]` and its arg-max (`k`, u32).
+    pub pooled: &'a Tensor,
+    pub argmax: &'a Tensor,
+    pub nsample: usize,
+    pub relu: bool,
+}
+
+/// Gradients of the layer for `grad_pooled` `[B, Cout, S]`, the gradient of
+/// the pooled output. Without `need_dx`, `dx` is a 1-element dummy.
+pub fn pooled_linear_backward(
+    stream: &mut Stream,
+    layer: &PooledLayer,
+    grad_pooled: &Tensor,
+    need_dx: bool,
+) -> Result<LinearGrads> {
+    let variant = default_variant(stream, layer.nsample);
+    pooled_linear_backward_with(stream, layer, grad_pooled, need_dx, variant)
+}
+
+pub fn pooled_linear_backward_with(
+    stream: &mut Stream,
+    layer: &PooledLayer,
+    grad_pooled: &Tensor,
+    need_dx: bool,
+    variant: PooledVariant,
+) -> Result<LinearGrads> {
+    let k = layer.nsample;
+    if k == 0 {
+        return Err(shape_error(OP, "nsample must be at least 1"));
+    }
+    let [b, cin, cols] = layer.x.dims::<3>(OP, DType::F32)?;
+    let [cout, wcin] = layer.w.dims::<2>(OP, DType::F32)?;
+    if wcin != cin || b == 0 || cin == 0 || cout == 0 || cols == 0 || !cols.is_multiple_of(k) {
+        return Err(shape_error(
+            OP,
+            format!(
+                "X must be [B, Cin, S*K] with K = {k} and W [Cout, Cin]; got X {:?}, W {:?}",
+                layer.x.shape, layer.w.shape
+            ),
+        ));
+    }
+    let s = cols / k;
+    layer.y.expect(OP, &[b, cout, cols], DType::F32)?;
+    layer.pooled.expect(OP, &[b, cout, s], DType::F32)?;
+    layer.argmax.expect(OP, &[b, cout, s], DType::U32)?;
+    grad_pooled.expect(OP, &[b, cout, s], DType::F32)?;
+    if layer.x.len().max(layer.y.len()) > u32::MAX as usize {
+        return Err(shape_error(OP, "tensors of more than 2^32 elements"));
+    }
+    match variant {
+        PooledVariant::Dense => {
+            let dy = pool::max_pool_backward(stream, grad_pooled, layer.argmax, k)?;
+            mlp::linear_backward(stream, layer.x, layer.w, layer.y, &dy, layer.relu, need_dx)
+        }
+        PooledVariant::Sparse => {
+            if !sparse_supported(stream, k) {
+                return Err(shape_error(
+                    OP,
+                    format!(
+                        "the sparse kernel needs subgroups, 32 KiB of workgroup memory and K % 4 == 0, K <= {PER}; adapter '{}', K = {k}",
+                        stream.gpu().info.name
+                    ),
+                ));
+            }
+            sparse(stream, layer, grad_pooled, need_dx, [b, cin, cout, s])
+        }
+    }
+}
+
+fn sparse(
+    stream: &mut Stream,
+    layer: &PooledLayer,
+    grad_pooled: &Tensor,
+    need_dx: bool,
+    [b, cin, cout, s]: [usize; 4],
+) -> Result<LinearGrads> {
+    let gpu = stream.gpu();
+    let k = layer.nsample;
+    let groups = b * s;
+    let ib = cin.min(PER / k);
+    let blocks = cin.div_ceil(ib);
+    let workgroups = groups.div_ceil(WG);
+    // One partial row per subgroup; rows of missing subgroups stay zero.
+    let splits = workgroups * WG.div_ceil(gpu.info.subgroup_size.max(1) as usize);
+    let part = gpu.zeros(
+        "pooled_linear.partials",
+        &[splits, cout, cin + 1],
+        DType::F32,
+    )?;
+    let dx = if need_dx {
+        gpu.output("pooled_linear.dx", &[b, cin, s * k], DType::F32)?
+    } else {
+        gpu.zeros("pooled_linear.dx (not needed)", &[4], DType::F32)?
+    };
+    let params = Params {
+        groups: groups as u32,
+        s: s as u32,
+        cin: cin as u32,
+        cout: cout as u32,
+        flags: layer.relu as u32 | (need_dx as u32) << 1,
+        k: k as u32,
+        ib: ib as u32,
+        _pad: 0,
+    };
+    let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, "pooled_linear_backward", &[])?;
+    stream.dispatch(
+        OP,
+        pipeline,
+        bytemuck::bytes_of(&params),
+        &[
+            (1, layer.x),
+            (2, layer.w),
+            (3, layer.pooled),
+            (4, layer.argmax),
+            (5, grad_pooled),
+            (6, &dx),
+            (7, &part),
+        ],
+        [workgroups as u32, blocks as u32, 1],
+    )?;
+    let (dw, db) = mlp::reduce_weight_partials(stream, &part, splits, cout, cin)?;
+    let dx = if need_dx {
+        dx
+    } else {
+        gpu.zeros("mlp.dx (not needed)", &[1], DType::F32)?
+    };
+    Ok(LinearGrads { dx, dw, db })
+}
+
+pub mod cpu {
+    //! CPU twin of the sparse backward, same semantics.
+
+    /// `(dx [B, Cin, S*K], dw [Cout, Cin], db [Cout])` of `F = max_k act(W X + b)`
+    /// from the pooled output `pooled`, its arg-max and `grad` (all `[B, Cout, S]`):
+    /// dz = grad * (pooled > 0 under ReLU); dX sums over o ascending in f32
+    /// (like the kernel), dW and db in f64.
+    #[allow(clippy::too_many_arguments)]
+    pub fn pooled_linear_backward(
+        x: &[f32],
+        w: &[f32],
+        pooled: &[f32],
+        argmax: &[u32],
+        grad: &[f32],
+        batch: usize,
+        cin: usize,
+        cout: usize,
+        s: usize,
+        k: usize,
+        relu: bool,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let cols = s * k;
+        assert_eq!(x.len(), batch * cin * cols);
+        assert_eq!(w.len(), cout * cin);
+        for t in [pooled.len(), argmax.len(), grad.len()] {
+            assert_eq!(t, batch * cout * s);
+        }
+        let mut dx = vec![0f32; batch * cin * cols];
+        let mut dw = vec![0f64; cout * cin];
+        let mut db = vec![0f64; cout];
+        for b in 0..batch {
+            for q in 0..s {
+                for o in 0..cout {
+                    let idx = (b * cout + o) * s + q;
+                    let a = (argmax[idx] as usize).min(k - 1);
+                    let dz = if relu && pooled[idx] <= 0.0 {
+                        0.0
+                    } else {
+                        grad[idx]
+                    };
+                    db[o] += dz as f64;
+                    let col = q * k + a;
+                    for i in 0..cin {
+                        let e = (b * cin + i) * cols + col;
+                        dw[o * cin + i] += dz as f64 * x[e] as f64;
+                        dx[e] += w[o * cin + i] * dz;
+                    }
+                }
+            }
+        }
+        (
+            dx,
+            dw.into_iter().map(|v| v as f32).collect(),
+            db.into_iter().map(|v| v as f32).collect(),
+        )
+    }
+}

@@ -1,0 +1,277 @@
+//! The sparse backward of "shared-MLP layer then max-pool" against its CPU
+//! twin, the dense pair it replaces, and finite differences.
+
+mod common;
+
+use common::{assert_close, finite_difference_check, gpu, Rng};
+use mechknow::gpu::{Stream, Tensor};
+use mechknow::ops::pooled_linear::{self, cpu, PooledLayer, PooledVariant};
+use mechknow::ops::{mlp, pool};
+
+const REL: f32 = 1e-5;
+const FLOOR: f32 = 0.1;
+/// Sparse vs dense: two f32 summation orders of dW (each within REL of its f64 twin).
+const REL_DENSE: f32 = 1e-4;
+
+struct Case {
+    b: usize,
+    cin: usize,
+    cout: usize,
+    s: usize,
+    k: usize,
+    x: Vec<f32>,
+    w: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+impl Case {
+    fn new(seed: u64, b: usize, cin: usize, cout: usize, s: usize, k: usize) -> Case {
+        let mut rng = Rng::new(seed);
+        Case {
+            b,
+            cin,
+            cout,
+            s,
+            k,
+            x: rng.vec(b * cin * s * k, -1.0, 1.0),
+            w: rng.vec(cout * cin, -0.5, 0.5),
+            bias: rng.vec(cout, -0.2, 0.2),
+        }
+    }
+}
+
+/// GPU forward (layer + pool) and the gradients by `variant`: (y, pooled, argmax, dx, dw, db).
+#[allow(clippy::type_complexity)]
+fn run(
+    c: &Case,
+    grad: &[f32],
+    relu: bool,
+    need_dx: bool,
+    variant: PooledVariant,
+) -> (Vec<f32>, Vec<f32>, Vec<u32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    let g = gpu();
+    let x = g.upload_f32("x", &c.x, &[c.b, c.cin, c.s * c.k]).unwrap();
+    let w = g.upload_f32("w", &c.w, &[c.cout, c.cin]).unwrap();
+    let bias = g.upload_f32("b", &c.bias, &[c.cout]).unwrap();
+    let dp = g.upload_f32("grad", grad, &[c.b, c.cout, c.s]).unwrap();
+    let mut st = Stream::new(g);
+    let y = mlp::linear_forward(&mut st, &x, &w, &bias, relu).unwrap();
+    let (pooled, argmax) = pool::max_pool(&mut st, &y, c.k).unwrap();
+    let layer = PooledLayer {
+        x: &x,
+        w: &w,
+        y: &y,
+        pooled: &pooled,
+        argmax: &argmax,
+        nsample: c.k,
+        relu,
+    };
+    let grads =
+        pooled_linear::pooled_linear_backward_with(&mut st, &layer, &dp, need_dx, variant).unwrap();
+    st.submit().unwrap();
+    let read = |t: &Tensor| g.read_f32(t).unwrap();
+    (
+        read(&y),
+        read(&pooled),
+        g.read_u32(&argmax).unwrap(),
+        read(&grads.dx),
+        read(&grads.dw),
+        read(&grads.db),
+    )
+}
+
+/// (B, Cin, Cout, S, K): SA1-, SA2- and SA3-like shapes, small; tails of the
+/// 64-lane workgroups, several input-channel blocks (K * Cin > 4096), K = 4.
+const SHAPES: &[(usize, usize, usize, usize, usize)] = &[
+    (2, 8, 12, 37, 8),
+    (3, 16, 24, 5, 64),
+    (2, 40, 20, 1, 256),
+    (1, 3, 5, 70, 4),
+    (2, 33, 9, 3, 128),
+];
+
+#[test]
+fn sparse_matches_cpu_twin_and_dense_pair() {
+    let mut masked = 0;
+    for (seed, &(b, cin, cout, s, k)) in SHAPES.iter().enumerate() {
+        let c = Case::new(seed as u64 + 1, b, cin, cout, s, k);
+        let grad = Rng::new(seed as u64 + 50).vec(b * cout * s, -1.0, 1.0);
+        for (relu, need_dx) in [(true, true), (false, true), (true, false)] {
+            let what = format!("B={b} {cin}->{cout} S={s} K={k} relu={relu} dx={need_dx}");
+            let (_, pooled, argmax, dx, dw, db) =
+                run(&c, &grad, relu, need_dx, PooledVariant::Sparse);
+            let (wdx, wdw, wdb) = cpu::pooled_linear_backward(
+                &c.x, &c.w, &pooled, &argmax, &grad, b, cin, cout, s, k, relu,
+            );
+            if need_dx {
+                assert_close(&format!("dx {what}"), &dx, &wdx, REL, FLOOR);
+            }
+            assert_close(&format!("dw {what}"), &dw, &wdw, REL, FLOOR);
+            assert_close(&format!("db {what}"), &db, &wdb, REL, FLOOR);
+            if relu {
+                masked += pooled.iter().filter(|&&v| v <= 0.0).count();
+            }
+            let (_, _, _, ddx, ddw, ddb) = run(&c, &grad, relu, need_dx, PooledVariant::Dense);
+            if need_dx {
+                assert_close(&format!("dense dx {what}"), &dx, &ddx, REL_DENSE, FLOOR);
+            }
+            assert_close(&format!("dense dw {what}"), &dw, &ddw, REL_DENSE, FLOOR);
+            assert_close(&format!("dense db {what}"), &db, &ddb, REL_DENSE, FLOOR);
+        }
+    }
+    assert!(masked > 0, "the ReLU mask should matter somewhere");
+}
+
+/// f64 forward: L = sum over (b, o, s) of R * max_k act(W X + b).
+fn loss(c: &Case, x: &[f32], w: &[f32], bias: &[f32], r: &[f32]) -> f64 {
+    let cols = c.s * c.k;
+    let mut total = 0.0;
+    for b in 0..c.b {
+        for o in 0..c.cout {
+            for q in 0..c.s {
+                let mut best = f64::NEG_INFINITY;
+                for k in 0..c.k {
+                    let mut z = bias[o] as f64;
+                    for i in 0..c.cin {
+                        z += w[o * c.cin + i] as f64
+                            * x[(b * c.cin + i) * cols + q * c.k + k] as f64;
+                    }
+                    best = best.max(z.max(0.0));
+                }
+                total += best * r[(b * c.cout + o) * c.s + q] as f64;
+            }
+        }
+    }
+    total
+}
+
+#[test]
+fn gradients_match_finite_differences() {
+    const EPS: f32 = 1e-3;
+    // A case whose pre-activations keep clear of the ReLU kink and whose pooled
+    // maxima keep clear of the runner-up, so no step changes the arg-max.
+    let cols = |c: &Case| c.s * c.k;
+    let margin_ok = |c: &Case| {
+        let z = mlp::cpu::linear_forward(&c.x, &c.w, &c.bias, c.b, c.cin, c.cout, cols(c), false);
+        if z.iter().any(|v| v.abs() < 4.0 * EPS * c.cin as f32) {
+            return false;
+        }
+        z.chunks(c.k).all(|g| {
+            let mut v: Vec<f32> = g.iter().map(|z| z.max(0.0)).collect();
+            v.sort_by(|a, b| b.total_cmp(a));
+            v[0] == 0.0 || v[0] - v[1] > 8.0 * EPS * c.cin as f32
+        })
+    };
+    let c = (0..2000)
+        .map(|seed| Case::new(900 + seed, 2, 3, 4, 3, 4))
+        .find(margin_ok)
+        .expect("a seed without near-ties");
+    let r = Rng::new(5).vec(c.b * c.cout * c.s, -1.0, 1.0);
+    let (_, pooled, _, dx, dw, db) = run(&c, &r, true, true, PooledVariant::Sparse);
+    assert!(pooled.contains(&0.0), "ReLU must mask something");
+    assert!(pooled.iter().any(|&v| v > 0.0));
+    finite_difference_check(
+        "dx",
+        &c.x,
+        &dx,
+        |x| loss(&c, x, &c.w, &c.bias, &r),
+        EPS,
+        1e-4,
+        1e-3,
+        72,
+    );
+    finite_difference_check(
+        "dw",
+        &c.w,
+        &dw,
+        |w| loss(&c, &c.x, w, &c.bias, &r),
+        EPS,
+        1e-4,
+        1e-3,
+        12,
+    );
+    finite_difference_check(
+        "db",
+        &c.bias,
+        &db,
+        |b| loss(&c, &c.x, &c.w, b, &r),
+        EPS,
+        1e-4,
+        1e-3,
+        4,
+    );
+}
+
+#[test]
+fn results_are_bit_identical_across_runs() {
+    let c = Case::new(77, 3, 16, 24, 9, 32);
+    let grad = Rng::new(78).vec(c.b * c.cout * c.s, -1.0, 1.0);
+    let first = run(&c, &grad, true, true, PooledVariant::Sparse);
+    let second = run(&c, &grad, true, true, PooledVariant::Sparse);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&first.3), bits(&second.3), "dx");
+    assert_eq!(bits(&first.4), bits(&second.4), "dw");
+    assert_eq!(bits(&first.5), bits(&second.5), "db");
+}
+
+#[test]
+fn bad_shapes_are_named() {
+    let g = gpu();
+    let t = |shape: &[usize]| g.zeros("t", shape, mechknow::gpu::DType::F32).unwrap();
+    let u = |shape: &[usize]| g.zeros("a", shape, mechknow::gpu::DType::U32).unwrap();
+    let (x, w, y) = (t(&[2, 8, 5 * 4]), t(&[6, 8]), t(&[2, 6, 5 * 4]));
+    let (p, a, dp) = (t(&[2, 6, 5]), u(&[2, 6, 5]), t(&[2, 6, 5]));
+    let err = |layer: PooledLayer, dp: &Tensor, variant| {
+        let mut st = Stream::new(g);
+        match pooled_linear::pooled_linear_backward_with(&mut st, &layer, dp, true, variant) {
+            Ok(_) => panic!("accepted a bad shape"),
+            Err(e) => e.to_string(),
+        }
+    };
+    let layer = |x, w, nsample| PooledLayer {
+        x,
+        w,
+        y: &y,
+        pooled: &p,
+        argmax: &a,
+        nsample,
+        relu: true,
+    };
+    let w7 = t(&[6, 7]);
+    for variant in [PooledVariant::Sparse, PooledVariant::Dense] {
+        let e = err(layer(&x, &w7, 4), &dp, variant);
+        assert!(e.contains("[6, 7]"), "{e}");
+        let e = err(layer(&x, &w, 3), &dp, variant);
+        assert!(e.contains("K = 3"), "{e}");
+        let e = err(layer(&x, &w, 0), &dp, variant);
+        assert!(e.contains("nsample"), "{e}");
+        let e = err(layer(&x, &w, 4), &t(&[2, 6, 4]), variant);
+        assert!(e.contains("[2, 6, 4]"), "{e}");
+    }
+    // K not a multiple of 4: only the dense variant.
+    let (x6, y6) = (t(&[2, 8, 5 * 6]), t(&[2, 6, 5 * 6]));
+    let l6 = PooledLayer {
+        x: &x6,
+        w: &w,
+        y: &y6,
+        pooled: &p,
+        argmax: &a,
+        nsample: 6,
+        relu: true,
+    };
+    let e = err(l6, &dp, PooledVariant::Sparse);
+    assert!(e.contains("K % 4"), "{e}");
+}
+
+#[test]
+fn software_adapters_default_to_sparse() {
+    let g = gpu();
+    let st = Stream::new(g);
+    let want = if g.info.class == mechknow::gpu::AdapterClass::Software && g.info.subgroups {
+        PooledVariant::Sparse
+    } else {
+        PooledVariant::Dense
+    };
+    assert_eq!(pooled_linear::default_variant(&st, 64), want);
+    assert_eq!(pooled_linear::default_variant(&st, 6), PooledVariant::Dense);
+}
