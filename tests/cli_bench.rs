@@ -29,6 +29,8 @@ fn bench_json_reports_every_kernel_on_a_tiny_batch() {
         "ball_query",
         "group",
         "group_backward",
+        "grouped_linear",
+        "grouped_linear_backward",
         "max_pool",
         "interpolate",
         "interpolate_backward",

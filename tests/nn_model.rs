@@ -81,9 +81,13 @@ fn gpu_forward_matches_cpu_reference() {
     let reference = cpu::forward(&config, &p, &d.points, B).unwrap();
     assert_eq!(out.logits.len(), B * config.num_points * config.classes);
     assert_eq!(out.poses.len(), B * 21);
-    // Same float operations up to summation order in the kernels: 1e-4 relative.
-    assert_close("logits", &out.logits, &reference.logits, 1e-4, 1e-4);
-    assert_close("poses", &out.poses, &reference.poses, 1e-4, 1e-4);
+    // Same float operations up to summation order in the kernels: 1e-4
+    // relative. SA2's first layer adds its terms in another order than the
+    // dense reference (ops::grouped_linear: features and bias first), so
+    // outputs that cancel to near zero carry rounding of the order of the
+    // terms (~1e-7 here, outputs ~1): a floor of 1e-2, i.e. 1e-6 absolute.
+    assert_close("logits", &out.logits, &reference.logits, 1e-4, 1e-2);
+    assert_close("poses", &out.poses, &reference.poses, 1e-4, 1e-2);
 }
 
 #[test]

@@ -10,6 +10,8 @@ use serde::Serialize;
 pub use super::synthetic::synthetic_scene;
 use crate::error::Result;
 use crate::gpu::{DType, Gpu, GpuInfo, Stream};
+use crate::nn::elementwise::relu_mask;
+use crate::ops::grouped_linear::{self, GroupedLinearVariant};
 use crate::ops::{ball_query, fps, group, interpolate, inverse_index, mlp, pool};
 
 #[derive(Debug, Clone, Serialize)]
@@ -269,6 +271,51 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
             })
         },
     )?;
+
+    // SA2's first layer without the grouped tensor (the network's path): compare
+    // with `group` 3+64 plus `mlp_forward` sa2.0, and backward with
+    // `group_backward` plus `mlp_backward` sa2.0.
+    let w20 = gpu.upload_f32("bench.w_sa2", &vec![0.01; 64 * 67], &[64, 67])?;
+    let b20 = gpu.upload_f32("bench.b_sa2", &vec![0.01; 64], &[64])?;
+    let gl_default = grouped_linear::default_variant(&Stream::new(gpu), s1);
+    let gl_shape = format!("sa2.0: {b}x(3+64)x{} -> 64{chunked}", s2 * 64);
+    for (name, variant) in [
+        ("uniform-h", GroupedLinearVariant::UniformH),
+        ("storage-h", GroupedLinearVariant::StorageH),
+    ] {
+        let runs = variant == GroupedLinearVariant::StorageH
+            || grouped_linear::uniform_h_supported(gpu, s1);
+        if !runs || (!all && variant != gl_default) {
+            continue;
+        }
+        r.case(
+            "grouped_linear",
+            gl_shape.clone(),
+            &mark(name, variant == gl_default),
+            None,
+            |s| {
+                (0..chunks).try_for_each(|_| {
+                    let rel = group::group_points(s, &c1_chunk, &c2_chunk, None, &idx2)?;
+                    let w = grouped_linear::split_weight(s, &w20)?;
+                    let h = mlp::linear_forward(s, &feat2, &w.features, &b20, false)?;
+                    grouped_linear::grouped_linear_with(s, &h, &idx2, &rel, &w.xyz, true, variant)
+                        .map(drop)
+                })
+            },
+        )?;
+    }
+    let mut stream = Stream::new(gpu);
+    let rel2 = group::group_points(&mut stream, &c1_chunk, &c2_chunk, None, &idx2)?;
+    let w2 = grouped_linear::split_weight(&mut stream, &w20)?;
+    let y2 = grouped_linear::forward(&mut stream, &feat2, &idx2, &rel2, &w2, &b20, true)?;
+    stream.submit()?;
+    r.case("grouped_linear_backward", gl_shape, "default", None, |s| {
+        (0..chunks).try_for_each(|_| {
+            let dz = relu_mask(s, &y2, &y2)?;
+            let inv = inverse_index::build(s, &idx2, s1)?;
+            grouped_linear::backward(s, &feat2, &rel2, &inv, &w2, &dz, true).map(drop)
+        })
+    })?;
 
     let pooled_in = gpu.zeros("bench.pool_in", &[b, 64, s1 * 32], DType::F32)?;
     r.case(

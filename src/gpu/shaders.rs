@@ -27,6 +27,7 @@ shaders! {
     FPS_SUBGROUP = "fps_subgroup", subgroups;
     BALL_QUERY = "ball_query";
     GROUP = "group";
+    GROUPED_LINEAR = "grouped_linear";
     INVERSE_INDEX = "inverse_index";
     TENSOR = "tensor";
     MLP = "mlp", subgroups;

@@ -1,5 +1,6 @@
-//! `acc += x` on the GPU: the sums of the network's backward pass (a feature
-//! used by two branches) and of micro-batch gradients.
+//! Elementwise kernels of the network: `acc += x` (the sums of the backward
+//! pass, a feature used by two branches, and of micro-batch gradients) and
+//! the ReLU mask `dz = dy * (y > 0)`.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -51,6 +52,41 @@ pub fn add_assign(stream: &mut Stream, acc: &Tensor, x: &Tensor) -> Result<()> {
     )
 }
 
+/// Records `dz[i] = dy[i]` where `y[i] > 0`, else 0: the gradient through a
+/// ReLU with output `y` (same shape, f32), for ops that need dz itself.
+pub fn relu_mask(stream: &mut Stream, dy: &Tensor, y: &Tensor) -> Result<Tensor> {
+    const OP: &str = "relu_mask";
+    if dy.dtype != DType::F32 {
+        return Err(shape_error(OP, format!("'{}' must be f32", dy.name)));
+    }
+    y.expect(OP, &dy.shape, DType::F32)?;
+    if dy.len() > u32::MAX as usize {
+        return Err(shape_error(OP, format!("{:?} is too large", dy.shape)));
+    }
+    let gpu = stream.gpu();
+    let dz = gpu.output("relu_mask.dz", &dy.shape, DType::F32)?;
+    if dy.is_empty() {
+        return Ok(dz);
+    }
+    let (entry, bindings, invocations) = if dy.len().is_multiple_of(4) {
+        ("relu_mask_vec4", [(4, dy), (5, y), (3, &dz)], dy.len() / 4)
+    } else {
+        ("relu_mask", [(2, dy), (6, y), (1, &dz)], dy.len())
+    };
+    let params = Params {
+        len: invocations as u32,
+        _pad: [0; 3],
+    };
+    stream.dispatch(
+        OP,
+        gpu.pipeline(&shaders::NN, entry, &[])?,
+        bytemuck::bytes_of(&params),
+        &bindings,
+        grid_1d(invocations, 64),
+    )?;
+    Ok(dz)
+}
+
 pub mod cpu {
     /// CPU twin of `add_assign`: one f32 add per element.
     pub fn add_assign(acc: &mut [f32], x: &[f32]) {
@@ -58,5 +94,14 @@ pub mod cpu {
         for (a, &v) in acc.iter_mut().zip(x) {
             *a += v;
         }
+    }
+
+    /// CPU twin of `relu_mask`.
+    pub fn relu_mask(dy: &[f32], y: &[f32]) -> Vec<f32> {
+        assert_eq!(dy.len(), y.len());
+        dy.iter()
+            .zip(y)
+            .map(|(&g, &v)| if v > 0.0 { g } else { 0.0 })
+            .collect()
     }
 }

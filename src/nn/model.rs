@@ -4,7 +4,8 @@
 //!
 //! Data flow (channel-major features `[B, C, points]`):
 //! - SA1: FPS(xyz) -> ball query -> group `[xyz_rel, flag]` -> shared MLP -> max-pool;
-//! - SA2: the same on the SA1 centres with the SA1 features;
+//! - SA2: the same on the SA1 centres with the SA1 features (its first layer
+//!   through `ops::grouped_linear`, without the grouped tensor);
 //! - SA3: group_all -> shared MLP -> max over all points: the global feature `[B, C3, 1]`;
 //! - FP3 / FP2 / FP1: 3-NN interpolation, concat `[interpolated, skip]`, shared MLP
 //!   (FP1's skip is `[xyz, flag]`);
@@ -20,10 +21,11 @@
 use std::time::Instant;
 
 use super::config::ModelConfig;
-use super::elementwise::add_assign;
+use super::elementwise::{add_assign, relu_mask};
 use super::params::{layer_specs, LayerSpec, NamedTensor, Parameters};
 use crate::error::{Error, Result};
 use crate::gpu::{DType, Gpu, Stream, Tensor};
+use crate::ops::grouped_linear::{self, SplitWeight};
 use crate::ops::{ball_query, dropout, fps, group, interpolate, inverse_index, loss, mlp, pool};
 use crate::ops::{loss::check_labels, tensor::copy_channels};
 
@@ -265,8 +267,12 @@ struct Tape {
     g1: Tensor,
     sa1: Vec<Tensor>,
     argmax1: Tensor,
+    /// SA2's first layer: SA1 features `[B, C1, N1]`, its groups, their
+    /// `xyz - centre` `[B, 3, S2 * K2]` and the split weight.
+    f1: Tensor,
     nb2: Tensor,
-    g2: Tensor,
+    rel2: Tensor,
+    w2: SplitWeight,
     sa2: Vec<Tensor>,
     argmax2: Tensor,
     g3: Tensor,
@@ -471,6 +477,52 @@ impl Model {
         Ok(d)
     }
 
+    /// SA2's shared MLP on the groups `nb2` of the SA1 points (features `f1`,
+    /// `rel2` = their `xyz - centre`): the split first-layer weight and the
+    /// output of every layer. The first layer goes through `grouped_linear`,
+    /// which multiplies the SA1 features once per SA1 point instead of once per
+    /// group member (~32x fewer products in the paper network): an
+    /// implementation deviation (README, operators) with the dense layer's
+    /// math up to float summation order; the CPU reference (`nn::cpu`) keeps
+    /// the dense formulation.
+    fn sa2_mlp_forward(
+        &self,
+        s: &mut Stream,
+        f1: &Tensor,
+        nb2: &Tensor,
+        rel2: &Tensor,
+    ) -> Result<(SplitWeight, Vec<Tensor>)> {
+        let layers = self.stages.sa2.clone();
+        let (w, b) = self.wb(layers.start);
+        let split = grouped_linear::split_weight(s, w)?;
+        let relu = self.specs[layers.start].relu;
+        let y0 = grouped_linear::forward(s, f1, nb2, rel2, &split, b, relu)?;
+        let rest = self.mlp_forward(s, &y0, layers.start + 1..layers.end)?;
+        Ok((split, std::iter::once(y0).chain(rest).collect()))
+    }
+
+    /// Backward of SA2's first layer from the gradient w.r.t. its output:
+    /// stores its (dW, db) and returns the gradient w.r.t. the SA1 features.
+    fn sa2_first_layer_backward(
+        &self,
+        s: &mut Stream,
+        t: &Tape,
+        d_y0: Tensor,
+        grads: &mut [Option<Tensor>],
+    ) -> Result<Tensor> {
+        let first = self.stages.sa2.start;
+        let dz = if self.specs[first].relu {
+            relu_mask(s, &d_y0, &t.sa2[0])?
+        } else {
+            d_y0
+        };
+        let inverse = inverse_index::build(s, &t.nb2, self.config.sa1.npoint)?;
+        let g = grouped_linear::backward(s, &t.f1, &t.rel2, &inverse, &t.w2, &dz, true)?;
+        grads[2 * first] = Some(g.dw);
+        grads[2 * first + 1] = Some(g.db);
+        Ok(g.dx)
+    }
+
     /// Records the forward pass of one micro-batch; `dropout_seed` enables dropout.
     fn record_forward(
         &self,
@@ -500,8 +552,8 @@ impl Model {
         let i2 = fps::farthest_point_sampling(s, &c1, c.sa2.npoint)?;
         let c2 = group::gather_points(s, &c1, &i2)?;
         let nb2 = ball_query::ball_query(s, &c1, &c2, c.sa2.radius, c.sa2.nsample)?;
-        let g2 = group::group_points(s, &c1, &c2, Some(&f1), &nb2)?;
-        let sa2 = self.mlp_forward(s, &g2, self.stages.sa2.clone())?;
+        let rel2 = group::group_points(s, &c1, &c2, None, &nb2)?;
+        let (w2, sa2) = self.sa2_mlp_forward(s, &f1, &nb2, &rel2)?;
         let (f2, argmax2) = pool::max_pool(s, sa2.last().expect("non-empty"), c.sa2.nsample)?;
         rec.mark("forward sa2")?;
         // SA3: one group of all SA2 points.
@@ -555,8 +607,10 @@ impl Model {
             g1,
             sa1,
             argmax1,
+            f1,
             nb2,
-            g2,
+            rel2,
+            w2,
             sa2,
             argmax2,
             g3,
@@ -830,17 +884,17 @@ impl Model {
         // SA2.
         let s = rec.s();
         let d = pool::max_pool_backward(s, &d_f2, &t.argmax2, c.sa2.nsample)?;
-        let d_g2 = self.mlp_backward(
+        let sa2 = self.stages.sa2.clone();
+        let d_y0 = self.mlp_backward(
             s,
-            &t.g2,
-            &t.sa2,
-            self.stages.sa2.clone(),
+            &t.sa2[0],
+            &t.sa2[1..],
+            sa2.start + 1..sa2.end,
             d,
             true,
             &mut grads,
         )?;
-        let inverse = inverse_index::build(s, &t.nb2, c.sa1.npoint)?;
-        let d_f1_sa2 = group::group_points_backward(s, &d_g2, &inverse, w.sa1)?;
+        let d_f1_sa2 = self.sa2_first_layer_backward(s, t, d_y0, &mut grads)?;
         add_assign(s, &d_f1, &d_f1_sa2)?;
         rec.mark("backward sa2")?;
         // SA1: no gradient w.r.t. the input.

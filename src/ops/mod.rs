@@ -10,6 +10,7 @@ pub mod ball_query;
 pub mod dropout;
 pub mod fps;
 pub mod group;
+pub mod grouped_linear;
 pub mod interpolate;
 pub mod inverse_index;
 pub mod loss;

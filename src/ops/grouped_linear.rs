@@ -1,0 +1,543 @@
+//! The first shared-MLP layer of a set-abstraction stage, applied to grouped
+//! features without materialising the grouped tensor.
+//!
+//! `group_points` followed by `linear_forward` computes, per column
+//! `col = s * K + k` gathering source point `j = nb[b, col]`,
+//! `z = W [xyz_j - centre_s; F[:, j]] + b`. With `W = [Wxyz | Wf]` (its first 3
+//! and last C columns) that is exactly
+//! `z[b, o, col] = Wxyz[o, :] . rel[b, :, col] + H[b, o, j]`, `H = Wf F + b`,
+//! where `rel [B, 3, S * K]` is `group_points` without features. Each source
+//! point appears in about `S * K / N` groups (SA2 of the paper network: 32), so
+//! computing `Wf F` once per source point instead of once per column removes
+//! that redundancy; only the 3 relative coordinates are multiplied per column.
+//!
+//! Backward, for `dz = dy * act'(z)` (the caller applies the ReLU mask):
+//! `dWxyz = sum_col dz rel^T`, `dH[b, :, m] = sum of dz over the columns that
+//! gathered m` (the inverse index, as `group_points_backward` does), and
+//! `(dF, dWf, db)` = the backward of `H = Wf F + b` for `dH`. The math equals
+//! the dense formulation up to float summation order; the parameter keeps its
+//! `[Cout, 3 + C]` shape.
+//!
+//! Indices `>= N` are clamped to `N - 1` in the forward pass (as
+//! `group_points` does) and skipped by the inverse index in the backward pass.
+
+use std::sync::Arc;
+
+use bytemuck::{Pod, Zeroable};
+
+use super::inverse_index::{self, InverseIndex};
+use super::mlp::{self, LinearGrads};
+use super::tensor::{copy_channels_with, CopyVariant};
+use crate::error::{shape_error, Result};
+use crate::gpu::{grid_1d, shaders, AdapterClass, DType, Gpu, Stream, Tensor};
+
+const OP: &str = "grouped_linear";
+const WG: u32 = 64;
+/// vec4s of the kernel's `hu` (64 KiB) and `wu` (3 rows of CH_MAX / 4) uniforms.
+const HU_VEC4: usize = 4096;
+const WU_VEC4: usize = 768;
+/// Output channels per dispatch at most (one chunk's Wxyz fills `wu`).
+const CH_MAX: usize = 1024;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    b0: u32,
+    batches: u32,
+    n: u32,
+    cols: u32,
+    cout: u32,
+    chunks: u32,
+    ch: u32,
+    chunk: u32,
+    relu: u32,
+    total: u32,
+    _pad: [u32; 2],
+}
+
+/// Where the fused kernel gathers H from (identical results).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GroupedLinearVariant {
+    /// One batch's chunk of H in a 64 KiB uniform buffer, one dispatch per
+    /// batch and chunk: software adapters, where uniform gathers are ~10x
+    /// cheaper than storage ones. Needs 64 KiB uniform bindings and N <= 4096.
+    UniformH,
+    /// H gathered from a storage buffer, one dispatch per chunk: hardware
+    /// GPUs (divergent uniform reads serialise there) and the fallback.
+    StorageH,
+}
+
+/// Whether [`GroupedLinearVariant::UniformH`] can run with `n` source points.
+pub fn uniform_h_supported(gpu: &Gpu, n: usize) -> bool {
+    (1..=HU_VEC4).contains(&n)
+        && gpu.limits.max_uniform_buffer_binding_size as usize >= HU_VEC4 * 16
+}
+
+pub fn default_variant(stream: &Stream, n: usize) -> GroupedLinearVariant {
+    let gpu = stream.gpu();
+    if gpu.info.class == AdapterClass::Software && uniform_h_supported(gpu, n) {
+        GroupedLinearVariant::UniformH
+    } else {
+        GroupedLinearVariant::StorageH
+    }
+}
+
+/// A `[Cout, 3 + C]` weight split by columns.
+#[derive(Clone, Debug)]
+pub struct SplitWeight {
+    /// `[Cout, 3]`: the columns of the relative coordinates.
+    pub xyz: Tensor,
+    /// `[Cout, C]`: the columns of the features.
+    pub features: Tensor,
+}
+
+/// `[rows, cols]` seen as `[rows, cols, 1]`, so that `copy_channels` moves
+/// column blocks (the same buffer, no copy).
+fn as_channels(t: &Tensor) -> Tensor {
+    Tensor {
+        shape: vec![t.shape[0], t.shape[1], 1],
+        ..t.clone()
+    }
+}
+
+/// Records the split of `w` `[Cout, 3 + C]` (C >= 1) into `[Cout, 3]` and `[Cout, C]`.
+pub fn split_weight(stream: &mut Stream, w: &Tensor) -> Result<SplitWeight> {
+    let [cout, cin] = w.dims::<2>(OP, DType::F32)?;
+    if cout == 0 || cin <= 3 {
+        return Err(shape_error(
+            OP,
+            format!("weight {:?} must be [Cout > 0, 3 + C] with C > 0", w.shape),
+        ));
+    }
+    let c = cin - 3;
+    let gpu = stream.gpu();
+    let xyz = gpu.output("grouped_linear.w_xyz", &[cout, 3], DType::F32)?;
+    let features = gpu.output("grouped_linear.w_features", &[cout, c], DType::F32)?;
+    // One dispatch each; `Copies` would be one copy per row.
+    let src = as_channels(w);
+    copy_channels_with(
+        stream,
+        &src,
+        0,
+        &as_channels(&xyz),
+        0,
+        3,
+        CopyVariant::Kernel,
+    )?;
+    copy_channels_with(
+        stream,
+        &src,
+        3,
+        &as_channels(&features),
+        0,
+        c,
+        CopyVariant::Kernel,
+    )?;
+    Ok(SplitWeight { xyz, features })
+}
+
+/// Records `[dw_xyz | dw_features]`: `[Cout, 3]` and `[Cout, C]` -> `[Cout, 3 + C]`.
+pub fn merge_weight_grads(
+    stream: &mut Stream,
+    dw_xyz: &Tensor,
+    dw_features: &Tensor,
+) -> Result<Tensor> {
+    let [cout, three] = dw_xyz.dims::<2>(OP, DType::F32)?;
+    let [fcout, c] = dw_features.dims::<2>(OP, DType::F32)?;
+    if three != 3 || fcout != cout || cout == 0 || c == 0 {
+        return Err(shape_error(
+            OP,
+            format!(
+                "weight gradients {:?} and {:?} must be [Cout, 3] and [Cout, C > 0]",
+                dw_xyz.shape, dw_features.shape
+            ),
+        ));
+    }
+    let dw = stream
+        .gpu()
+        .output("grouped_linear.dw", &[cout, 3 + c], DType::F32)?;
+    let dst = as_channels(&dw);
+    copy_channels_with(
+        stream,
+        &as_channels(dw_xyz),
+        0,
+        &dst,
+        0,
+        3,
+        CopyVariant::Kernel,
+    )?;
+    copy_channels_with(
+        stream,
+        &as_channels(dw_features),
+        0,
+        &dst,
+        3,
+        c,
+        CopyVariant::Kernel,
+    )?;
+    Ok(dw)
+}
+
+/// Shapes of the fused kernel's inputs.
+#[derive(Debug, Clone, Copy)]
+struct Dims {
+    batch: usize,
+    n: usize,
+    cols: usize,
+    cout: usize,
+}
+
+fn validate(h: &Tensor, idx: &Tensor, rel: &Tensor, w_xyz: &Tensor) -> Result<Dims> {
+    let [batch, cout, n] = h.dims::<3>(OP, DType::F32)?;
+    let [ib, s, k] = idx.dims::<3>(OP, DType::U32)?;
+    let cols = s * k;
+    if batch == 0 || cout == 0 || n == 0 || cols == 0 {
+        return Err(shape_error(
+            OP,
+            format!(
+                "empty layer: H is {:?} [B, Cout, N], indices {:?} [B, S, K]",
+                h.shape, idx.shape
+            ),
+        ));
+    }
+    if ib != batch {
+        return Err(shape_error(
+            OP,
+            format!("indices {:?} and H {:?} differ in B", idx.shape, h.shape),
+        ));
+    }
+    rel.expect(OP, &[batch, 3, cols], DType::F32)?;
+    w_xyz.expect(OP, &[cout, 3], DType::F32)?;
+    Ok(Dims {
+        batch,
+        n,
+        cols,
+        cout,
+    })
+}
+
+fn uniform(gpu: &Gpu, name: &str, vec4s: usize) -> Tensor {
+    let buffer = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some(name),
+        size: (vec4s * 16) as u64,
+        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    Tensor {
+        buffer: Arc::new(buffer),
+        shape: vec![vec4s * 4],
+        dtype: DType::F32,
+        name: name.into(),
+    }
+}
+
+/// Records `y[b, o, col] = act(H[b, o, idx[b, col]] + sum_d w_xyz[o, d] rel[b, d, col])`
+/// for `h [B, Cout, N]`, `idx [B, S, K]` u32, `rel [B, 3, S * K]`,
+/// `w_xyz [Cout, 3]` -> `[B, Cout, S * K]`, with the adapter's default variant.
+pub fn grouped_linear(
+    stream: &mut Stream,
+    h: &Tensor,
+    idx: &Tensor,
+    rel: &Tensor,
+    w_xyz: &Tensor,
+    relu: bool,
+) -> Result<Tensor> {
+    let n = h.shape.get(2).copied().unwrap_or(0);
+    let variant = default_variant(stream, n);
+    grouped_linear_with(stream, h, idx, rel, w_xyz, relu, variant)
+}
+
+pub fn grouped_linear_with(
+    stream: &mut Stream,
+    h: &Tensor,
+    idx: &Tensor,
+    rel: &Tensor,
+    w_xyz: &Tensor,
+    relu: bool,
+    variant: GroupedLinearVariant,
+) -> Result<Tensor> {
+    let d = validate(h, idx, rel, w_xyz)?;
+    let gpu = stream.gpu();
+    let uniform_h = variant == GroupedLinearVariant::UniformH;
+    if uniform_h && !uniform_h_supported(gpu, d.n) {
+        return Err(shape_error(
+            OP,
+            format!(
+                "the UniformH variant needs N <= {HU_VEC4} (got {}) and 64 KiB uniform bindings (adapter '{}' has {} bytes)",
+                d.n, gpu.info.name, gpu.limits.max_uniform_buffer_binding_size
+            ),
+        ));
+    }
+    // Channels per chunk: a multiple of 4 whose Wxyz fits `wu` and, for
+    // UniformH, whose H quads of all N points fit `hu`.
+    let mut ch = d.cout.div_ceil(4).min(CH_MAX / 4);
+    if uniform_h {
+        ch = ch.min(HU_VEC4 / d.n);
+    }
+    let ch = 4 * ch;
+    let chunks = d.cout.div_ceil(ch);
+    let params = |b0: usize, batches: usize, chunk: usize, total: usize| Params {
+        b0: b0 as u32,
+        batches: batches as u32,
+        n: d.n as u32,
+        cols: d.cols as u32,
+        cout: d.cout as u32,
+        chunks: chunks as u32,
+        ch: ch as u32,
+        chunk: chunk as u32,
+        relu: relu as u32,
+        total: total as u32,
+        _pad: [0; 2],
+    };
+    let pipe = |entry: &str, uniform: bool| {
+        gpu.pipeline(
+            &shaders::GROUPED_LINEAR,
+            entry,
+            &[("UNIFORM_H", uniform as u8 as f64)],
+        )
+    };
+
+    // Wxyz as [chunks, 3, CH], zero past Cout.
+    let w_chunks = gpu.output("grouped_linear.w_xyz_chunks", &[chunks, 3, ch], DType::F32)?;
+    let total = chunks * 3 * ch;
+    stream.dispatch(
+        "grouped_linear.prep_w",
+        pipe("prep_w", false)?,
+        bytemuck::bytes_of(&params(0, 0, 0, total)),
+        &[(12, w_xyz), (13, &w_chunks)],
+        grid_1d(total, WG),
+    )?;
+    // H as [B, chunks, N, CH] (point-major channel quads), zero past Cout.
+    let ht = gpu.output(
+        "grouped_linear.h_quads",
+        &[d.batch, chunks, d.n, ch],
+        DType::F32,
+    )?;
+    let total = d.batch * chunks * (ch / 4) * d.n;
+    stream.dispatch(
+        "grouped_linear.transpose_h",
+        pipe("transpose_h", false)?,
+        bytemuck::bytes_of(&params(0, 0, 0, total)),
+        &[(10, h), (11, &ht)],
+        grid_1d(total, WG),
+    )?;
+
+    let out = gpu.output("grouped_linear.y", &[d.batch, d.cout, d.cols], DType::F32)?;
+    let (entry, per_batch, bindings) = if d.cols.is_multiple_of(4) {
+        (
+            "grouped_linear4",
+            d.cols / 4,
+            [(4, idx), (5, rel), (6, &out)],
+        )
+    } else {
+        ("grouped_linear1", d.cols, [(1, idx), (2, rel), (3, &out)])
+    };
+    let pipeline = pipe(entry, uniform_h)?;
+    // Copies first, so that the dispatches share one compute pass.
+    let wus = (0..chunks)
+        .map(|j| {
+            let wu = uniform(gpu, "grouped_linear.w_uniform", WU_VEC4);
+            stream.copy(&w_chunks, j * 3 * ch, &wu, 0, 3 * ch)?;
+            Ok(wu)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    if uniform_h {
+        let mut hus = Vec::with_capacity(d.batch * chunks);
+        for b in 0..d.batch {
+            for j in 0..chunks {
+                let hu = uniform(gpu, "grouped_linear.h_uniform", HU_VEC4);
+                stream.copy(&ht, (b * chunks + j) * d.n * ch, &hu, 0, d.n * ch)?;
+                hus.push(hu);
+            }
+        }
+        for b in 0..d.batch {
+            for (j, wu) in wus.iter().enumerate() {
+                let hu = &hus[b * chunks + j];
+                let mut bind = bindings.to_vec();
+                bind.extend([(7, &ht), (8, hu), (9, wu)]);
+                stream.dispatch(
+                    OP,
+                    pipeline.clone(),
+                    bytemuck::bytes_of(&params(b, 1, j, per_batch)),
+                    &bind,
+                    grid_1d(per_batch, WG),
+                )?;
+            }
+        }
+    } else {
+        // The kernel never reads `hu` here, but the layout has the slot.
+        let dummy = uniform(gpu, "grouped_linear.h_uniform (unused)", HU_VEC4);
+        let total = d.batch * per_batch;
+        for (j, wu) in wus.iter().enumerate() {
+            let mut bind = bindings.to_vec();
+            bind.extend([(7, &ht), (8, &dummy), (9, wu)]);
+            stream.dispatch(
+                OP,
+                pipeline.clone(),
+                bytemuck::bytes_of(&params(0, d.batch, j, total)),
+                &bind,
+                grid_1d(total, WG),
+            )?;
+        }
+    }
+    Ok(out)
+}
+
+/// Records the whole layer: `H = w.features F + bias` at the source points,
+/// then [`grouped_linear`]. `features [B, C, N]`, `idx [B, S, K]`,
+/// `rel [B, 3, S * K]` -> `[B, Cout, S * K]`.
+pub fn forward(
+    stream: &mut Stream,
+    features: &Tensor,
+    idx: &Tensor,
+    rel: &Tensor,
+    w: &SplitWeight,
+    bias: &Tensor,
+    relu: bool,
+) -> Result<Tensor> {
+    let h = mlp::linear_forward(stream, features, &w.features, bias, false)?;
+    grouped_linear(stream, &h, idx, rel, &w.xyz, relu)
+}
+
+/// Records the gradients of [`forward`] for `dz` `[B, Cout, S * K]`, the
+/// gradient w.r.t. the pre-activation (`dy * (y > 0)` after a ReLU).
+/// `inverse` = `inverse_index::build(idx, N)`. Returns `dx` = dF `[B, C, N]`
+/// (a dummy without `need_dx`), `dw` `[Cout, 3 + C]` and `db` `[Cout]`.
+pub fn backward(
+    stream: &mut Stream,
+    features: &Tensor,
+    rel: &Tensor,
+    inverse: &InverseIndex,
+    w: &SplitWeight,
+    dz: &Tensor,
+    need_dx: bool,
+) -> Result<LinearGrads> {
+    let [b, _, n] = features.dims::<3>(OP, DType::F32)?;
+    let [cout, _] = w.features.dims::<2>(OP, DType::F32)?;
+    let [_, _, cols] = rel.dims::<3>(OP, DType::F32)?;
+    dz.expect(OP, &[b, cout, cols], DType::F32)?;
+    if inverse.batch != b || inverse.targets != n || inverse.entries_per_batch != cols {
+        return Err(shape_error(
+            OP,
+            format!(
+                "inverse index of [{}, {}] entries over {} targets does not match B = {b}, S * K = {cols}, N = {n}",
+                inverse.batch, inverse.entries_per_batch, inverse.targets
+            ),
+        ));
+    }
+    // dWxyz = dz rel^T: the dW of a [Cout, 3] layer on rel (its db, the same
+    // sum as below, is dropped).
+    let g_xyz = mlp::linear_backward(stream, rel, &w.xyz, dz, dz, false, false)?;
+    let dh = inverse_index::gather_sum(stream, dz, 0, cout, inverse, None, 1)?;
+    let g = mlp::linear_backward(stream, features, &w.features, &dh, &dh, false, need_dx)?;
+    let dw = merge_weight_grads(stream, &g_xyz.dw, &g.dw)?;
+    Ok(LinearGrads {
+        dx: g.dx,
+        dw,
+        db: g.db,
+    })
+}
+
+pub mod cpu {
+    //! CPU twins, same semantics and (the fused kernel) summation order.
+
+    use crate::ops::{inverse_index, mlp, tensor};
+
+    /// CPU twin of `grouped_linear`: `h [B, Cout, N]`, `idx [B, cols]`,
+    /// `rel [B, 3, cols]`, `w_xyz [Cout, 3]` -> `[B, Cout, cols]`, each value
+    /// `act(((h + wx rx) + wy ry) + wz rz)` in f32.
+    #[allow(clippy::too_many_arguments)]
+    pub fn grouped_linear(
+        h: &[f32],
+        idx: &[u32],
+        rel: &[f32],
+        w_xyz: &[f32],
+        batch: usize,
+        n: usize,
+        cols: usize,
+        cout: usize,
+        relu: bool,
+    ) -> Vec<f32> {
+        assert_eq!(h.len(), batch * cout * n);
+        assert_eq!(idx.len(), batch * cols);
+        assert_eq!(rel.len(), batch * 3 * cols);
+        assert_eq!(w_xyz.len(), cout * 3);
+        let mut y = vec![0f32; batch * cout * cols];
+        for b in 0..batch {
+            let r = &rel[b * 3 * cols..][..3 * cols];
+            for o in 0..cout {
+                let w = &w_xyz[3 * o..3 * o + 3];
+                let hrow = &h[(b * cout + o) * n..][..n];
+                let yrow = &mut y[(b * cout + o) * cols..][..cols];
+                for (col, out) in yrow.iter_mut().enumerate() {
+                    let j = (idx[b * cols + col] as usize).min(n - 1);
+                    let z =
+                        hrow[j] + w[0] * r[col] + w[1] * r[cols + col] + w[2] * r[2 * cols + col];
+                    *out = if relu { z.max(0.0) } else { z };
+                }
+            }
+        }
+        y
+    }
+
+    /// CPU twin of `split_weight`: `[Cout, 3 + C]` -> (`[Cout, 3]`, `[Cout, C]`).
+    pub fn split_weight(w: &[f32], cout: usize, c: usize) -> (Vec<f32>, Vec<f32>) {
+        let mut xyz = vec![0f32; cout * 3];
+        let mut f = vec![0f32; cout * c];
+        tensor::cpu::copy_channels(w, 3 + c, 0, &mut xyz, 3, 0, 3, cout, 1);
+        tensor::cpu::copy_channels(w, 3 + c, 3, &mut f, c, 0, c, cout, 1);
+        (xyz, f)
+    }
+
+    /// CPU twin of `merge_weight_grads`.
+    pub fn merge_weight_grads(dw_xyz: &[f32], dw_f: &[f32], cout: usize, c: usize) -> Vec<f32> {
+        let mut dw = vec![0f32; cout * (3 + c)];
+        tensor::cpu::copy_channels(dw_xyz, 3, 0, &mut dw, 3 + c, 0, 3, cout, 1);
+        tensor::cpu::copy_channels(dw_f, c, 0, &mut dw, 3 + c, 3, c, cout, 1);
+        dw
+    }
+
+    /// CPU twin of `forward`: `features [B, C, N]`, `w [Cout, 3 + C]`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        features: &[f32],
+        idx: &[u32],
+        rel: &[f32],
+        w: &[f32],
+        bias: &[f32],
+        batch: usize,
+        n: usize,
+        cols: usize,
+        c: usize,
+        cout: usize,
+        relu: bool,
+    ) -> Vec<f32> {
+        let (w_xyz, w_f) = split_weight(w, cout, c);
+        let h = mlp::cpu::linear_forward(features, &w_f, bias, batch, c, cout, n, false);
+        grouped_linear(&h, idx, rel, &w_xyz, batch, n, cols, cout, relu)
+    }
+
+    /// CPU twin of `backward`: (dF `[B, C, N]`, dW `[Cout, 3 + C]`, db `[Cout]`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward(
+        features: &[f32],
+        idx: &[u32],
+        rel: &[f32],
+        w: &[f32],
+        dz: &[f32],
+        batch: usize,
+        n: usize,
+        cols: usize,
+        c: usize,
+        cout: usize,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let (w_xyz, w_f) = split_weight(w, cout, c);
+        let (_, dw_xyz, _) =
+            mlp::cpu::linear_backward(rel, &w_xyz, dz, dz, batch, 3, cout, cols, false);
+        let inv = inverse_index::cpu::build(idx, batch, cols, n);
+        let dh = inverse_index::cpu::gather_sum(dz, batch, cout, cols, 0, cout, &inv, None, 1);
+        let (df, dw_f, db) =
+            mlp::cpu::linear_backward(features, &w_f, &dh, &dh, batch, c, cout, n, false);
+        (df, merge_weight_grads(&dw_xyz, &dw_f, cout, c), db)
+    }
+}
