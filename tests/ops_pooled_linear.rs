@@ -98,28 +98,57 @@ fn sparse_matches_cpu_twin_and_dense_pair() {
         let grad = Rng::new(seed as u64 + 50).vec(b * cout * s, -1.0, 1.0);
         for (relu, need_dx) in [(true, true), (false, true), (true, false)] {
             let what = format!("B={b} {cin}->{cout} S={s} K={k} relu={relu} dx={need_dx}");
-            let (_, pooled, argmax, dx, dw, db) =
-                run(&c, &grad, relu, need_dx, PooledVariant::Sparse);
-            let (wdx, wdw, wdb) = cpu::pooled_linear_backward(
-                &c.x, &c.w, &pooled, &argmax, &grad, b, cin, cout, s, k, relu,
-            );
-            if need_dx {
-                assert_close(&format!("dx {what}"), &dx, &wdx, REL, FLOOR);
+            // The twin takes the GPU's pooled output and arg-max (same in both variants).
+            let mut first: Option<(Vec<f32>, Vec<f32>, Vec<f32>)> = None;
+            for variant in variants(k) {
+                let (_, pooled, argmax, dx, dw, db) = run(&c, &grad, relu, need_dx, variant);
+                let (wdx, wdw, wdb) = cpu::pooled_linear_backward(
+                    &c.x, &c.w, &pooled, &argmax, &grad, b, cin, cout, s, k, relu,
+                );
+                let what = format!("{variant:?} {what}");
+                // Dense sums dW in another f32 order than the twin's f64.
+                let rel = if variant == PooledVariant::Dense {
+                    REL_DENSE
+                } else {
+                    REL
+                };
+                if need_dx {
+                    assert_close(&format!("dx {what}"), &dx, &wdx, REL, FLOOR);
+                }
+                assert_close(&format!("dw {what}"), &dw, &wdw, rel, FLOOR);
+                assert_close(&format!("db {what}"), &db, &wdb, rel, FLOOR);
+                if relu {
+                    masked += pooled.iter().filter(|&&v| v <= 0.0).count();
+                }
+                match &first {
+                    None => first = Some((dx, dw, db)),
+                    Some((sdx, sdw, sdb)) => {
+                        if need_dx {
+                            assert_close(
+                                &format!("vs sparse dx {what}"),
+                                &dx,
+                                sdx,
+                                REL_DENSE,
+                                FLOOR,
+                            );
+                        }
+                        assert_close(&format!("vs sparse dw {what}"), &dw, sdw, REL_DENSE, FLOOR);
+                        assert_close(&format!("vs sparse db {what}"), &db, sdb, REL_DENSE, FLOOR);
+                    }
+                }
             }
-            assert_close(&format!("dw {what}"), &dw, &wdw, REL, FLOOR);
-            assert_close(&format!("db {what}"), &db, &wdb, REL, FLOOR);
-            if relu {
-                masked += pooled.iter().filter(|&&v| v <= 0.0).count();
-            }
-            let (_, _, _, ddx, ddw, ddb) = run(&c, &grad, relu, need_dx, PooledVariant::Dense);
-            if need_dx {
-                assert_close(&format!("dense dx {what}"), &dx, &ddx, REL_DENSE, FLOOR);
-            }
-            assert_close(&format!("dense dw {what}"), &dw, &ddw, REL_DENSE, FLOOR);
-            assert_close(&format!("dense db {what}"), &db, &ddb, REL_DENSE, FLOOR);
         }
     }
     assert!(masked > 0, "the ReLU mask should matter somewhere");
+}
+
+/// Both variants where the adapter runs the sparse one (not on GL: no subgroups).
+fn variants(k: usize) -> Vec<PooledVariant> {
+    let mut v = vec![PooledVariant::Dense];
+    if pooled_linear::sparse_supported(&Stream::new(gpu()), k) {
+        v.insert(0, PooledVariant::Sparse);
+    }
+    v
 }
 
 /// f64 forward: L = sum over (b, o, s) of R * max_k act(W X + b).
@@ -167,7 +196,8 @@ fn gradients_match_finite_differences() {
         .find(margin_ok)
         .expect("a seed without near-ties");
     let r = Rng::new(5).vec(c.b * c.cout * c.s, -1.0, 1.0);
-    let (_, pooled, _, dx, dw, db) = run(&c, &r, true, true, PooledVariant::Sparse);
+    let variant = variants(c.k)[0];
+    let (_, pooled, _, dx, dw, db) = run(&c, &r, true, true, variant);
     assert!(pooled.contains(&0.0), "ReLU must mask something");
     assert!(pooled.iter().any(|&v| v > 0.0));
     finite_difference_check(
@@ -206,8 +236,9 @@ fn gradients_match_finite_differences() {
 fn results_are_bit_identical_across_runs() {
     let c = Case::new(77, 3, 16, 24, 9, 32);
     let grad = Rng::new(78).vec(c.b * c.cout * c.s, -1.0, 1.0);
-    let first = run(&c, &grad, true, true, PooledVariant::Sparse);
-    let second = run(&c, &grad, true, true, PooledVariant::Sparse);
+    let variant = variants(c.k)[0];
+    let first = run(&c, &grad, true, true, variant);
+    let second = run(&c, &grad, true, true, variant);
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&first.3), bits(&second.3), "dx");
     assert_eq!(bits(&first.4), bits(&second.4), "dw");
@@ -239,6 +270,7 @@ fn bad_shapes_are_named() {
     };
     let w7 = t(&[6, 7]);
     for variant in [PooledVariant::Sparse, PooledVariant::Dense] {
+        // Shape errors come first, whatever the adapter supports.
         let e = err(layer(&x, &w7, 4), &dp, variant);
         assert!(e.contains("[6, 7]"), "{e}");
         let e = err(layer(&x, &w, 3), &dp, variant);
@@ -260,7 +292,7 @@ fn bad_shapes_are_named() {
         relu: true,
     };
     let e = err(l6, &dp, PooledVariant::Sparse);
-    assert!(e.contains("K % 4"), "{e}");
+    assert!(e.contains("K % 4") || e.contains("subgroups"), "{e}");
 }
 
 #[test]
