@@ -3,33 +3,13 @@
 //! determinism and parameter errors.
 mod common;
 
-use common::{assert_close, finite_difference_check, gpu, Rng};
+use common::{assert_close, finite_difference_check, gpu, read, run, up, up_u32, Rng};
 use mechknow::gpu::{DType, Stream, Tensor};
 use mechknow::ops::ball_query::BallQueryVariant;
 use mechknow::ops::inverse_index::{BuildVariant, InverseIndex};
 use mechknow::ops::tensor::CopyVariant;
 use mechknow::ops::{ball_query, fps, group, inverse_index, tensor};
 use mechknow::Result;
-
-/// Records with `f` on a fresh stream and submits.
-fn run<T>(f: impl FnOnce(&mut Stream) -> Result<T>) -> T {
-    let mut s = Stream::new(gpu());
-    let out = f(&mut s).unwrap();
-    s.submit().unwrap();
-    out
-}
-
-fn up(data: &[f32], shape: &[usize]) -> Tensor {
-    gpu().upload_f32("test.f32", data, shape).unwrap()
-}
-
-fn up_u32(data: &[u32], shape: &[usize]) -> Tensor {
-    gpu().upload_u32("test.u32", data, shape).unwrap()
-}
-
-fn read(t: &Tensor) -> Vec<f32> {
-    gpu().read_f32(t).unwrap()
-}
 
 fn read_u32(t: &Tensor) -> Vec<u32> {
     gpu().read_u32(t).unwrap()

@@ -4,32 +4,12 @@
 //! differences, determinism and shape errors.
 mod common;
 
-use common::{assert_close, finite_difference_check, gpu, Rng};
+use common::{assert_close, finite_difference_check, gpu, read, run, up, up_u32, Rng};
 use mechknow::gpu::{Stream, Tensor};
 use mechknow::nn::elementwise::relu_mask;
 use mechknow::ops::grouped_linear::{self, cpu, GroupedLinearVariant};
 use mechknow::ops::{ball_query, fps, group, inverse_index, mlp};
 use mechknow::Result;
-
-/// Records with `f` on a fresh stream and submits.
-fn run<T>(f: impl FnOnce(&mut Stream) -> Result<T>) -> T {
-    let mut s = Stream::new(gpu());
-    let out = f(&mut s).unwrap();
-    s.submit().unwrap();
-    out
-}
-
-fn up(data: &[f32], shape: &[usize]) -> Tensor {
-    gpu().upload_f32("test.f32", data, shape).unwrap()
-}
-
-fn up_u32(data: &[u32], shape: &[usize]) -> Tensor {
-    gpu().upload_u32("test.u32", data, shape).unwrap()
-}
-
-fn read(t: &Tensor) -> Vec<f32> {
-    gpu().read_f32(t).unwrap()
-}
 
 fn err_text<T: std::fmt::Debug>(r: Result<T>) -> String {
     r.unwrap_err().to_string()

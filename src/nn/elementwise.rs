@@ -38,16 +38,27 @@ pub fn add_assign(stream: &mut Stream, acc: &Tensor, x: &Tensor) -> Result<()> {
     } else {
         ("add_assign", [(1, acc), (2, x)], acc.len())
     };
+    dispatch(stream, OP, entry, &bindings, invocations)
+}
+
+/// One nn.wgsl elementwise kernel over `invocations` lanes.
+fn dispatch(
+    stream: &mut Stream,
+    op: &'static str,
+    entry: &str,
+    bindings: &[(u32, &Tensor)],
+    invocations: usize,
+) -> Result<()> {
     let params = Params {
         len: invocations as u32,
         _pad: [0; 3],
     };
     let gpu = stream.gpu();
     stream.dispatch(
-        OP,
+        op,
         gpu.pipeline(&shaders::NN, entry, &[])?,
         bytemuck::bytes_of(&params),
-        &bindings,
+        bindings,
         grid_1d(invocations, 64),
     )
 }
@@ -73,17 +84,7 @@ pub fn relu_mask(stream: &mut Stream, dy: &Tensor, y: &Tensor) -> Result<Tensor>
     } else {
         ("relu_mask", [(2, dy), (6, y), (1, &dz)], dy.len())
     };
-    let params = Params {
-        len: invocations as u32,
-        _pad: [0; 3],
-    };
-    stream.dispatch(
-        OP,
-        gpu.pipeline(&shaders::NN, entry, &[])?,
-        bytemuck::bytes_of(&params),
-        &bindings,
-        grid_1d(invocations, 64),
-    )?;
+    dispatch(stream, OP, entry, &bindings, invocations)?;
     Ok(dz)
 }
 

@@ -3,7 +3,7 @@
 
 use std::sync::OnceLock;
 
-use mechknow::gpu::Gpu;
+use mechknow::gpu::{Gpu, Stream, Tensor};
 
 /// The process-wide GPU (software adapter in CI). Tests share it, as the
 /// CLI does, so pipelines are compiled once per test binary.
@@ -91,4 +91,24 @@ pub fn finite_difference_check(
         nonzero > 0,
         "{what}: every checked gradient is zero, the check proves nothing"
     );
+}
+
+/// Records with `f` on a fresh stream and submits.
+pub fn run<T>(f: impl FnOnce(&mut Stream) -> mechknow::Result<T>) -> T {
+    let mut s = Stream::new(gpu());
+    let out = f(&mut s).unwrap();
+    s.submit().unwrap();
+    out
+}
+
+pub fn up(data: &[f32], shape: &[usize]) -> Tensor {
+    gpu().upload_f32("test.f32", data, shape).unwrap()
+}
+
+pub fn up_u32(data: &[u32], shape: &[usize]) -> Tensor {
+    gpu().upload_u32("test.u32", data, shape).unwrap()
+}
+
+pub fn read(t: &Tensor) -> Vec<f32> {
+    gpu().read_f32(t).unwrap()
 }
