@@ -39,7 +39,7 @@ pub fn sparse_supported(stream: &Stream, nsample: usize) -> bool {
         && (4..=PER).contains(&nsample)
 }
 
-/// Sparse on software adapters, where it measured 3-10x faster than the dense
+/// Sparse on software adapters, where it measured 1.3-4.7x faster than the dense
 /// pair at the paper's shapes (`mechknow bench --filter pooled`); dense on
 /// hardware GPUs (unmeasured), whose tiled GEMMs do not mind the zeros and
 /// whose occupancy would suffer from 32 KiB of workgroup memory per 8 lanes.
