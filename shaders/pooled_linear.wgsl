@@ -14,8 +14,8 @@
 // the SIMD lanes), gathers X[i][A] for dW and scatters W[o, i] dz into its dX
 // block, which it finally stores as vec4 rows. Lanes never touch each other's
 // slices, so there are no barriers. (Private arrays would be the natural home,
-// but lavapipe compiles indirectly indexed private arrays into if-ladders: a
-// 4096-float one took more than ten minutes to compile.) dW: each subgroup
+// but on lavapipe a shader with an indirectly indexed 4096-float private array
+// did not finish compiling in ten minutes.) dW: each subgroup
 // sums its lanes' contributions with subgroupAdd and writes one split-K row of
 // partials [split, Cout, Cin + 1] (column Cin = db), reduced in split order by
 // mlp_reduce: deterministic, no atomics.
