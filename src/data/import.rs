@@ -88,6 +88,9 @@ pub fn decode_mesh(
             p[k] -= c[k];
         }
     }
+    // Centring rounds: a mesh exactly at a limit (e.g. a 3 m side) can cross
+    // it, and the mesh returned is the one that must be valid (fuzz_obj found it).
+    validate_mesh(&mesh)?;
     match labels {
         Some(VertexLabels::Parts(ids)) => {
             let mut parts = Vec::with_capacity(ids.len());
