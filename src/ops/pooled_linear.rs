@@ -80,7 +80,8 @@ pub struct PooledLayer<'a> {
 }
 
 /// Gradients of the layer for `grad_pooled` `[B, Cout, S]`, the gradient of
-/// the pooled output. Without `need_dx`, `dx` is a 1-element dummy.
+/// the pooled output. Without `need_dx`, `dx` is a dummy (1 element dense,
+/// 4 sparse).
 pub fn pooled_linear_backward(
     stream: &mut Stream,
     layer: &PooledLayer,
@@ -164,6 +165,7 @@ fn sparse(
     let dx = if need_dx {
         gpu.output("pooled_linear.dx", &[b, cin, s * k], DType::F32)?
     } else {
+        // One vec4 for the binding, never written; returned as the dummy.
         gpu.zeros("pooled_linear.dx (not needed)", &[4], DType::F32)?
     };
     let params = Params {
@@ -193,11 +195,6 @@ fn sparse(
         [workgroups as u32, blocks as u32, 1],
     )?;
     let (dw, db) = mlp::reduce_weight_partials(stream, &part, splits, cout, cin)?;
-    let dx = if need_dx {
-        dx
-    } else {
-        gpu.zeros("mlp.dx (not needed)", &[1], DType::F32)?
-    };
     Ok(LinearGrads { dx, dw, db })
 }
 
