@@ -481,6 +481,7 @@ fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<()> {
             relu: true,
         };
         let default = pooled_linear::default_variant(&Stream::new(gpu), k);
+        let sparse_supported = pooled_linear::sparse_supported(&Stream::new(gpu), k);
         let chunked = if chunks > 1 {
             format!(" ({chunks} chunks of {cb})")
         } else {
@@ -490,12 +491,10 @@ fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<()> {
             ("sparse", pooled_linear::PooledVariant::Sparse),
             ("dense", pooled_linear::PooledVariant::Dense),
         ] {
-            if !all && variant != default && variant != pooled_linear::PooledVariant::Dense {
-                continue;
-            }
-            if variant == pooled_linear::PooledVariant::Sparse
-                && !pooled_linear::sparse_supported(&Stream::new(gpu), k)
-            {
+            // Dense is the baseline, always timed; sparse where it runs and is
+            // the default (or with --all-variants).
+            let sparse_runs = sparse_supported && (all || default == variant);
+            if variant == pooled_linear::PooledVariant::Sparse && !sparse_runs {
                 continue;
             }
             r.case(
