@@ -29,9 +29,9 @@ struct Params {
     flags: u32, // bit 0: ReLU on the output, bit 1: add bias
     o_base: u32, // first output row of this dispatch (row 0 of wu)
     o_end: u32,  // end of this dispatch's rows (<= n)
+    groups: u32, // mlp_max_pool: groups per cloud (S); p = S * nsample
+    nsample: u32, // mlp_max_pool: columns per group (K), a multiple of 4
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -43,6 +43,7 @@ struct Params {
 @group(0) @binding(4) var<storage, read> mask1: array<f32>;
 @group(0) @binding(5) var<storage, read_write> y4: array<vec4<f32>>; // [B, N, P/4]
 @group(0) @binding(5) var<storage, read_write> y1: array<f32>;       // [B, N, P]
+@group(0) @binding(6) var<storage, read_write> argmax: array<u32>;   // mlp_max_pool: [B, N, S]
 
 // Output blocks of 8 channels per invocation (1..8), set per layer by the host.
 override NB: u32 = 4u;
@@ -266,6 +267,147 @@ fn mlp_v1(
         if (NB > 5u) { store8_v1(a.b5, o0 + 40u, b, q); }
         if (NB > 6u) { store8_v1(a.b6, o0 + 48u, b, q); }
         if (NB > 7u) { store8_v1(a.b7, o0 + 56u, b, q); }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The last layer of a set abstraction fused with its max-pool:
+// pooled[b, o, g] = max over the K columns of group g of act(W X + b), and the
+// arg-max k (ties: first, like pool.wgsl's strict '>', so NaN at column 0
+// wins and NaN elsewhere loses). The [B, N, S*K] layer output is never
+// stored: on lavapipe its stores cost 35-50% of the unfused layer.
+//
+// A lane owns one group (columns g*K .. g*K+K-1, K/4 vec4 chunks in turn) and
+// 8 * NB output rows; W is shared by subgroupBroadcast exactly as in mlp_v4,
+// and each row's sums run in the same order (bias, then k ascending), so the
+// values are bit-identical to mlp_v4's output. Grid: x = ceil(B*S / 64),
+// y = ceil((o_end - o_base) / (8 NB)). Lanes past B*S compute a clamped
+// group (their broadcasts feed the others) and store nothing.
+
+struct Best {
+    m: f32,
+    a: u32,
+}
+
+fn best_of(cur: Best, v: vec4<f32>, col: u32, first: bool) -> Best {
+    var r = cur;
+    let t0 = first || v.x > r.m;
+    r.m = select(r.m, v.x, t0);
+    r.a = select(r.a, col, t0);
+    let t1 = v.y > r.m;
+    r.m = select(r.m, v.y, t1);
+    r.a = select(r.a, col + 1u, t1);
+    let t2 = v.z > r.m;
+    r.m = select(r.m, v.z, t2);
+    r.a = select(r.a, col + 2u, t2);
+    let t3 = v.w > r.m;
+    r.m = select(r.m, v.w, t3);
+    r.a = select(r.a, col + 3u, t3);
+    return r;
+}
+
+struct Best8 {
+    r0: Best,
+    r1: Best,
+    r2: Best,
+    r3: Best,
+    r4: Best,
+    r5: Best,
+    r6: Best,
+    r7: Best,
+}
+
+fn best8(cur: Best8, a: Acc8, col: u32, first: bool) -> Best8 {
+    var r = cur;
+    r.r0 = best_of(r.r0, act(a.a0), col, first);
+    r.r1 = best_of(r.r1, act(a.a1), col, first);
+    r.r2 = best_of(r.r2, act(a.a2), col, first);
+    r.r3 = best_of(r.r3, act(a.a3), col, first);
+    r.r4 = best_of(r.r4, act(a.a4), col, first);
+    r.r5 = best_of(r.r5, act(a.a5), col, first);
+    r.r6 = best_of(r.r6, act(a.a6), col, first);
+    r.r7 = best_of(r.r7, act(a.a7), col, first);
+    return r;
+}
+
+struct Bests {
+    c0: Best8,
+    c1: Best8,
+    c2: Best8,
+    c3: Best8,
+    c4: Best8,
+    c5: Best8,
+    c6: Best8,
+    c7: Best8,
+}
+
+fn best_all(cur: Bests, a: Accs, col: u32, first: bool) -> Bests {
+    var r = cur;
+    r.c0 = best8(r.c0, a.b0, col, first);
+    if (NB > 1u) { r.c1 = best8(r.c1, a.b1, col, first); }
+    if (NB > 2u) { r.c2 = best8(r.c2, a.b2, col, first); }
+    if (NB > 3u) { r.c3 = best8(r.c3, a.b3, col, first); }
+    if (NB > 4u) { r.c4 = best8(r.c4, a.b4, col, first); }
+    if (NB > 5u) { r.c5 = best8(r.c5, a.b5, col, first); }
+    if (NB > 6u) { r.c6 = best8(r.c6, a.b6, col, first); }
+    if (NB > 7u) { r.c7 = best8(r.c7, a.b7, col, first); }
+    return r;
+}
+
+fn store_best(i: u32, o: u32, r: Best) {
+    if (o < params.o_end) {
+        y1[i] = r.m;
+        argmax[i] = r.a;
+    }
+}
+
+// Rows o0 .. o0 + 7 of group q of cloud b.
+fn store_best8(r: Best8, o0: u32, b: u32, q: u32) {
+    let s = params.groups;
+    let i = (b * params.n + o0) * s + q;
+    store_best(i, o0, r.r0);
+    store_best(i + s, o0 + 1u, r.r1);
+    store_best(i + 2u * s, o0 + 2u, r.r2);
+    store_best(i + 3u * s, o0 + 3u, r.r3);
+    store_best(i + 4u * s, o0 + 4u, r.r4);
+    store_best(i + 5u * s, o0 + 5u, r.r5);
+    store_best(i + 6u * s, o0 + 6u, r.r6);
+    store_best(i + 7u * s, o0 + 7u, r.r7);
+}
+
+@compute @workgroup_size(64)
+fn mlp_max_pool(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(subgroup_invocation_id) sid: u32,
+) {
+    let lane = sid % 8u;
+    let total = params.batch * params.groups;
+    let g = min(gid.x, total - 1u);
+    let b = g / params.groups;
+    let q = g - b * params.groups;
+    let chunks = params.nsample / 4u;
+    let o0 = params.o_base + wid.y * 8u * NB;
+    let start = init_all(o0, lane);
+    var best: Bests;
+    for (var t = 0u; t < chunks; t++) {
+        let p = q * chunks + t;
+        var a = start;
+        for (var c = 0u; c < params.k4; c++) {
+            let i0 = 4u * c;
+            a = kstep(a, o0, lane, c, load_x4(b, i0, p), load_x4(b, i0 + 1u, p), load_x4(b, i0 + 2u, p), load_x4(b, i0 + 3u, p));
+        }
+        best = best_all(best, a, 4u * t, t == 0u);
+    }
+    if (gid.x < total) {
+        store_best8(best.c0, o0, b, q);
+        if (NB > 1u) { store_best8(best.c1, o0 + 8u, b, q); }
+        if (NB > 2u) { store_best8(best.c2, o0 + 16u, b, q); }
+        if (NB > 3u) { store_best8(best.c3, o0 + 24u, b, q); }
+        if (NB > 4u) { store_best8(best.c4, o0 + 32u, b, q); }
+        if (NB > 5u) { store_best8(best.c5, o0 + 40u, b, q); }
+        if (NB > 6u) { store_best8(best.c6, o0 + 48u, b, q); }
+        if (NB > 7u) { store_best8(best.c7, o0 + 56u, b, q); }
     }
 }
 

@@ -1,5 +1,6 @@
-//! The sparse backward of "shared-MLP layer then max-pool" against its CPU
-//! twin, the dense pair it replaces, and finite differences.
+//! "Shared-MLP layer then max-pool": the fused forward and the sparse
+//! backward against their CPU twins, the dense pair they replace, and finite
+//! differences.
 
 mod common;
 
@@ -60,7 +61,7 @@ fn run(
     let layer = PooledLayer {
         x: &x,
         w: &w,
-        y: &y,
+        y: Some(&y),
         pooled: &pooled,
         argmax: &argmax,
         nsample: c.k,
@@ -140,6 +141,111 @@ fn sparse_matches_cpu_twin_and_dense_pair() {
         }
     }
     assert!(masked > 0, "the ReLU mask should matter somewhere");
+}
+
+/// GPU forward by `variant`: (pooled, argmax).
+fn forward(c: &Case, relu: bool, variant: PooledVariant) -> (Vec<f32>, Vec<u32>) {
+    let g = gpu();
+    let x = g.upload_f32("x", &c.x, &[c.b, c.cin, c.s * c.k]).unwrap();
+    let w = g.upload_f32("w", &c.w, &[c.cout, c.cin]).unwrap();
+    let bias = g.upload_f32("b", &c.bias, &[c.cout]).unwrap();
+    let mut st = Stream::new(g);
+    let out = pooled_linear::pooled_linear_forward_with(&mut st, &x, &w, &bias, c.k, relu, variant)
+        .unwrap();
+    assert_eq!(
+        out.y.is_some(),
+        variant == PooledVariant::Dense,
+        "which variant keeps Y"
+    );
+    st.submit().unwrap();
+    (
+        g.read_f32(&out.pooled).unwrap(),
+        g.read_u32(&out.argmax).unwrap(),
+    )
+}
+
+fn fused_runs(c: &Case) -> bool {
+    pooled_linear::fused_forward_supported(&Stream::new(gpu()), c.k, c.cin)
+}
+
+#[test]
+fn fused_forward_matches_cpu_twin_and_dense_pair() {
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    // Plus several uniform blocks of W rows (Cout = 400 > 384 rows of K = 40).
+    let shapes = SHAPES.iter().copied().chain([(1, 40, 400, 3, 4)]);
+    let (mut near_ties, mut total) = (0, 0);
+    for (seed, (b, cin, cout, s, k)) in shapes.enumerate() {
+        let c = Case::new(seed as u64 + 200, b, cin, cout, s, k);
+        for relu in [true, false] {
+            let what = format!("B={b} {cin}->{cout} S={s} K={k} relu={relu}");
+            let (pooled, argmax) = forward(&c, relu, PooledVariant::Dense);
+            let (want, want_arg) =
+                cpu::pooled_linear_forward(&c.x, &c.w, &c.bias, b, cin, cout, s, k, relu);
+            assert_close(&format!("pooled {what}"), &pooled, &want, REL, FLOOR);
+            // The twin sums without FMA: an arg-max may differ only where the
+            // twin's own values at both indices tie within REL.
+            let y = mlp::cpu::linear_forward(&c.x, &c.w, &c.bias, b, cin, cout, s * k, relu);
+            for (i, (&a, &wa)) in argmax.iter().zip(&want_arg).enumerate() {
+                total += 1;
+                if a != wa {
+                    let (va, vw) = (y[i * k + a as usize], y[i * k + wa as usize]);
+                    assert!(
+                        (va - vw).abs() <= REL * vw.abs().max(FLOOR),
+                        "argmax {what} at {i}: GPU {a} ({va}), twin {wa} ({vw})"
+                    );
+                    near_ties += 1;
+                }
+            }
+            if fused_runs(&c) {
+                let (fp, fa) = forward(&c, relu, PooledVariant::Sparse);
+                // Same sums in the same order as the dense layer: identical bits.
+                assert_eq!(bits(&fp), bits(&pooled), "fused pooled {what}");
+                assert_eq!(fa, argmax, "fused argmax {what}");
+            }
+        }
+    }
+    assert!(
+        near_ties * 100 <= total,
+        "{near_ties} of {total} arg-max near-ties"
+    );
+}
+
+#[test]
+fn fused_forward_is_bit_identical_across_runs_and_checks_shapes() {
+    let c = Case::new(91, 3, 16, 24, 9, 32);
+    if fused_runs(&c) {
+        let first = forward(&c, true, PooledVariant::Sparse);
+        let second = forward(&c, true, PooledVariant::Sparse);
+        assert_eq!(first.1, second.1);
+        assert!(first
+            .0
+            .iter()
+            .zip(&second.0)
+            .all(|(a, b)| a.to_bits() == b.to_bits()));
+    }
+    let g = gpu();
+    let t = |shape: &[usize]| g.zeros("t", shape, mechknow::gpu::DType::F32).unwrap();
+    let (x, w, bias) = (t(&[2, 8, 5 * 6]), t(&[6, 8]), t(&[6]));
+    for (variant, k, want) in [
+        (PooledVariant::Sparse, 6, "K = 6"),
+        (PooledVariant::Dense, 7, "K = 7"),
+        (PooledVariant::Sparse, 0, "K = 0"),
+    ] {
+        let mut st = Stream::new(g);
+        match pooled_linear::pooled_linear_forward_with(&mut st, &x, &w, &bias, k, true, variant) {
+            Ok(_) => panic!("accepted K = {k} for {variant:?}"),
+            Err(e) => assert!(e.to_string().contains(want), "{e}"),
+        }
+    }
+    // A channel mismatch is the layer's error, named by either variant.
+    let w7 = t(&[6, 7]);
+    for variant in [PooledVariant::Sparse, PooledVariant::Dense] {
+        let mut st = Stream::new(g);
+        match pooled_linear::pooled_linear_forward_with(&mut st, &x, &w7, &bias, 5, true, variant) {
+            Ok(_) => panic!("accepted W [6, 7] for X with 8 channels"),
+            Err(e) => assert!(e.to_string().contains("[6, 7]"), "{e}"),
+        }
+    }
 }
 
 /// Both variants where the adapter runs the sparse one (not on GL: no subgroups).
@@ -262,7 +368,7 @@ fn bad_shapes_are_named() {
     let layer = |x, w, nsample| PooledLayer {
         x,
         w,
-        y: &y,
+        y: Some(&y),
         pooled: &p,
         argmax: &a,
         nsample,
@@ -285,7 +391,7 @@ fn bad_shapes_are_named() {
     let l6 = PooledLayer {
         x: &x6,
         w: &w,
-        y: &y6,
+        y: Some(&y6),
         pooled: &p,
         argmax: &a,
         nsample: 6,

@@ -38,6 +38,10 @@ pub struct BenchReport {
     /// Whole paper network's shared-MLP layers, forward: total FLOP / total median time.
     pub mlp_forward_gflops: f64,
     pub mlp_backward_gflops: f64,
+    /// The same forward as the network runs it: the last layers of SA1 and
+    /// SA2 by the fused layer + max-pool kernel where that is the default
+    /// (same FLOP, the pool comes free); 0 when not measured.
+    pub mlp_forward_network_gflops: f64,
 }
 
 pub struct BenchOptions {
@@ -356,6 +360,8 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
     // Shared MLP: every layer of the paper network, both variants.
     let default_variant = mlp::default_variant(&Stream::new(gpu));
     let mut totals = [(0.0f64, 0.0f64); 2];
+    // Default-variant forward per layer: (layer, FLOP, ms).
+    let mut forward_ms: Vec<(&str, f64, f64)> = Vec::new();
     for (name, variant) in [
         ("register-blocked", mlp::MlpVariant::RegisterBlocked),
         ("tiled", mlp::MlpVariant::Tiled),
@@ -388,6 +394,7 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
             if let Some(ms) = ms {
                 totals[0].0 += flops;
                 totals[0].1 += ms;
+                forward_ms.push((layer, flops, ms));
             }
             let mut s = Stream::new(gpu);
             let y = mlp::linear_forward(&mut s, &x, &w, &bias, true)?;
@@ -402,7 +409,21 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
             }
         }
     }
-    pooled_cases(&mut r, b, all)?;
+    let fused = pooled_cases(&mut r, b, all)?;
+    // Swap in the fused kernel's time for the layers the network fuses.
+    let complete =
+        forward_ms.len() == paper_mlp_layers().len() && r.wanted("pooled_linear_forward");
+    let network_forward = complete.then(|| {
+        forward_ms
+            .iter()
+            .fold((0.0, 0.0), |(f, t), &(layer, flops, ms)| {
+                let ms = fused
+                    .iter()
+                    .find(|(l, _)| *l == layer)
+                    .map_or(ms, |&(_, fused_ms)| fused_ms);
+                (f + flops, t + ms)
+            })
+    });
     let wanted = |name: &str| r.wanted(name);
     let network = super::bench_network::cases(gpu, b, n, r.iterations, wanted)?;
     r.cases.extend(network);
@@ -440,14 +461,22 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
         cases: r.cases,
         mlp_forward_gflops: rate(totals[0]),
         mlp_backward_gflops: rate(totals[1]),
+        mlp_forward_network_gflops: network_forward.map_or(0.0, rate),
     })
 }
 
-/// The last layer + max-pool backward of each set abstraction of the paper
-/// network (sa1.2, sa2.2, sa3.2), sparse kernel vs the dense pair.
-fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<()> {
-    if !r.wanted("pooled_linear_backward") {
-        return Ok(());
+/// The last layer + max-pool of each set abstraction of the paper network
+/// (sa1.2, sa2.2, sa3.2), forward and backward: the sparse variant (fused
+/// forward kernel, sparse backward kernel) vs the dense pair. Returns the
+/// median ms of the layers whose default forward is the fused kernel.
+fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<Vec<(&'static str, f64)>> {
+    let mut fused = Vec::new();
+    let (fwd, bwd) = (
+        r.wanted("pooled_linear_forward"),
+        r.wanted("pooled_linear_backward"),
+    );
+    if !fwd && !bwd {
+        return Ok(fused);
     }
     let gpu = r.gpu;
     for (layer, cin, cout, s, k) in [
@@ -474,7 +503,7 @@ fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<()> {
         let layer_ref = pooled_linear::PooledLayer {
             x: &x,
             w: &w,
-            y: &y,
+            y: Some(&y),
             pooled: &pooled,
             argmax: &argmax,
             nsample: k,
@@ -497,6 +526,39 @@ fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<()> {
             if variant == pooled_linear::PooledVariant::Sparse && !sparse_runs {
                 continue;
             }
+            let fused_runs = variant == pooled_linear::PooledVariant::Dense
+                || pooled_linear::fused_forward_supported(&Stream::new(gpu), k, cin);
+            if fwd && fused_runs {
+                let default_fwd = if default == pooled_linear::PooledVariant::Sparse
+                    && pooled_linear::fuses_groups(s)
+                {
+                    default
+                } else {
+                    pooled_linear::PooledVariant::Dense
+                };
+                let ms = r.case(
+                    "pooled_linear_forward",
+                    format!("{layer}: {b}x{cin}x{s}x{k} -> {cout}{chunked}"),
+                    &mark(name, variant == default_fwd),
+                    Some(mlp::flops_forward(b, cin, cout, s * k)),
+                    |st| {
+                        (0..chunks).try_for_each(|_| {
+                            pooled_linear::pooled_linear_forward_with(
+                                st, &x, &w, &bias, k, true, variant,
+                            )
+                            .map(drop)
+                        })
+                    },
+                )?;
+                if let Some(ms) = ms.filter(|_| {
+                    variant == default_fwd && variant == pooled_linear::PooledVariant::Sparse
+                }) {
+                    fused.push((layer, ms));
+                }
+            }
+            if !bwd {
+                continue;
+            }
             r.case(
                 "pooled_linear_backward",
                 format!("{layer}: {b}x{cin}x{s}x{k} -> {cout}{chunked}"),
@@ -513,7 +575,7 @@ fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<()> {
             )?;
         }
     }
-    Ok(())
+    Ok(fused)
 }
 
 /// Two box-shaped objects (3000 points each) about 0.8 m in front of the head camera,
@@ -630,6 +692,10 @@ pub fn to_markdown(report: &BenchReport) -> String {
         "\nshared-MLP, whole paper network (default variant): forward {}, backward {}\n",
         rate(report.mlp_forward_gflops),
         rate(report.mlp_backward_gflops)
+    );
+    out += &format!(
+        "shared-MLP forward as the network runs it (SA1/SA2 last layers fused with their max-pool where that is the default): {}\n",
+        rate(report.mlp_forward_network_gflops)
     );
     out
 }

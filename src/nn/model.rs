@@ -26,7 +26,7 @@ use super::params::{layer_specs, LayerSpec, NamedTensor, Parameters};
 use crate::error::{Error, Result};
 use crate::gpu::{DType, Gpu, Stream, Tensor};
 use crate::ops::grouped_linear::{self, SplitWeight};
-use crate::ops::pooled_linear::{pooled_linear_backward, PooledLayer};
+use crate::ops::pooled_linear::{pooled_linear_backward, pooled_linear_forward, PooledLayer};
 use crate::ops::{ball_query, dropout, fps, group, interpolate, inverse_index, loss, mlp, pool};
 use crate::ops::{loss::check_labels, tensor::copy_channels};
 
@@ -266,7 +266,10 @@ impl<'g> Recorder<'g> {
 /// Forward tensors kept for the backward pass.
 struct Tape {
     g1: Tensor,
+    /// Each set abstraction's layer outputs but the last, and the last one
+    /// where the forward kept it (the dense pooled_linear variant).
     sa1: Vec<Tensor>,
+    sa1_last: Option<Tensor>,
     /// Pooled SA1 features `[B, C1, S1]` and their arg-max.
     f1: Tensor,
     argmax1: Tensor,
@@ -276,10 +279,12 @@ struct Tape {
     rel2: Tensor,
     w2: SplitWeight,
     sa2: Vec<Tensor>,
+    sa2_last: Option<Tensor>,
     f2: Tensor,
     argmax2: Tensor,
     g3: Tensor,
     sa3: Vec<Tensor>,
+    sa3_last: Option<Tensor>,
     argmax3: Tensor,
     /// Global feature `[B, C3, 1]`.
     f3: Tensor,
@@ -297,6 +302,14 @@ struct Tape {
     hidden_dropped: Tensor,
     logits: Tensor,
     pose: Vec<Tensor>,
+}
+
+/// A set abstraction's forward outputs (see `Model::set_abstraction_forward`).
+struct SaOutputs {
+    hidden: Vec<Tensor>,
+    last: Option<Tensor>,
+    pooled: Tensor,
+    argmax: Tensor,
 }
 
 /// The network: its configuration and the parameters on the GPU.
@@ -447,6 +460,31 @@ impl Model {
         Ok(outs)
     }
 
+    /// A set abstraction's shared MLP over `layers` and its max-pool over
+    /// groups of `nsample` columns: the outputs of the layers but the last,
+    /// the last one where kept, and (pooled, arg-max). The last layer and the
+    /// pool go through `pooled_linear`, which on software adapters never
+    /// stores the full last-layer output.
+    fn set_abstraction_forward(
+        &self,
+        s: &mut Stream,
+        x: &Tensor,
+        layers: std::ops::Range<usize>,
+        nsample: usize,
+    ) -> Result<SaOutputs> {
+        let last = layers.end - 1;
+        let hidden = self.mlp_forward(s, x, layers.start..last)?;
+        let (w, b) = self.wb(last);
+        let input = hidden.last().unwrap_or(x);
+        let out = pooled_linear_forward(s, input, w, b, nsample, self.specs[last].relu)?;
+        Ok(SaOutputs {
+            hidden,
+            last: out.y,
+            pooled: out.pooled,
+            argmax: out.argmax,
+        })
+    }
+
     /// Backward of [`Self::mlp_forward`]: gradient w.r.t. `x` (a dummy
     /// without `need_dx`) and stores each layer's (dW, db) in `grads`.
     #[allow(clippy::too_many_arguments)]
@@ -489,7 +527,7 @@ impl Model {
         &self,
         s: &mut Stream,
         x: &Tensor,
-        outs: &[Tensor],
+        (outs, last_out): (&[Tensor], Option<&Tensor>),
         pooled: (&Tensor, &Tensor, usize),
         layers: std::ops::Range<usize>,
         d_pooled: &Tensor,
@@ -497,11 +535,12 @@ impl Model {
         grads: &mut [Option<Tensor>],
     ) -> Result<Tensor> {
         let last = layers.end - 1;
-        let n = outs.len();
+        // Layers of the stage; `outs` holds all outputs but the last.
+        let n = outs.len() + 1;
         let layer = PooledLayer {
-            x: if n > 1 { &outs[n - 2] } else { x },
+            x: outs.last().unwrap_or(x),
             w: self.wb(last).0,
-            y: &outs[n - 1],
+            y: last_out,
             pooled: pooled.0,
             argmax: pooled.1,
             nsample: pooled.2,
@@ -513,15 +552,7 @@ impl Model {
         if n == 1 {
             return Ok(g.dx);
         }
-        self.mlp_backward(
-            s,
-            x,
-            &outs[..n - 1],
-            layers.start..last,
-            g.dx,
-            need_dx,
-            grads,
-        )
+        self.mlp_backward(s, x, outs, layers.start..last, g.dx, need_dx, grads)
     }
 
     /// SA2's shared MLP on the groups `nb2` of the SA1 points (features `f1`,
@@ -532,20 +563,37 @@ impl Model {
     /// implementation deviation (README, operators) with the dense layer's
     /// math up to float summation order; the CPU reference (`nn::cpu`) keeps
     /// the dense formulation.
-    fn sa2_mlp_forward(
+    fn sa2_forward(
         &self,
         s: &mut Stream,
         f1: &Tensor,
         nb2: &Tensor,
         rel2: &Tensor,
-    ) -> Result<(SplitWeight, Vec<Tensor>)> {
+    ) -> Result<(SplitWeight, SaOutputs)> {
         let layers = self.stages.sa2.clone();
         let (w, b) = self.wb(layers.start);
         let split = grouped_linear::split_weight(s, w)?;
         let relu = self.specs[layers.start].relu;
         let y0 = grouped_linear::forward(s, f1, nb2, rel2, &split, b, relu)?;
-        let rest = self.mlp_forward(s, &y0, layers.start + 1..layers.end)?;
-        Ok((split, std::iter::once(y0).chain(rest).collect()))
+        let nsample = self.config.sa2.nsample;
+        if layers.len() == 1 {
+            // The first layer is the last: the plain pool (its backward too).
+            let (pooled, argmax) = pool::max_pool(s, &y0, nsample)?;
+            let hidden = vec![y0];
+            return Ok((
+                split,
+                SaOutputs {
+                    hidden,
+                    last: None,
+                    pooled,
+                    argmax,
+                },
+            ));
+        }
+        let mut rest =
+            self.set_abstraction_forward(s, &y0, layers.start + 1..layers.end, nsample)?;
+        rest.hidden.insert(0, y0);
+        Ok((split, rest))
     }
 
     /// Backward of SA2's first layer from the gradient w.r.t. its output:
@@ -591,8 +639,8 @@ impl Model {
         let c1 = group::gather_points(s, &xyz, &i1)?;
         let nb1 = ball_query::ball_query(s, &xyz, &c1, c.sa1.radius, c.sa1.nsample)?;
         let g1 = group::group_points(s, &xyz, &c1, Some(&flag), &nb1)?;
-        let sa1 = self.mlp_forward(s, &g1, self.stages.sa1.clone())?;
-        let (f1, argmax1) = pool::max_pool(s, sa1.last().expect("non-empty"), c.sa1.nsample)?;
+        let sa1 = self.set_abstraction_forward(s, &g1, self.stages.sa1.clone(), c.sa1.nsample)?;
+        let f1 = sa1.pooled;
         rec.mark("forward sa1")?;
         // SA2.
         let s = rec.s();
@@ -600,14 +648,14 @@ impl Model {
         let c2 = group::gather_points(s, &c1, &i2)?;
         let nb2 = ball_query::ball_query(s, &c1, &c2, c.sa2.radius, c.sa2.nsample)?;
         let rel2 = group::group_points(s, &c1, &c2, None, &nb2)?;
-        let (w2, sa2) = self.sa2_mlp_forward(s, &f1, &nb2, &rel2)?;
-        let (f2, argmax2) = pool::max_pool(s, sa2.last().expect("non-empty"), c.sa2.nsample)?;
+        let (w2, sa2) = self.sa2_forward(s, &f1, &nb2, &rel2)?;
+        let f2 = sa2.pooled;
         rec.mark("forward sa2")?;
         // SA3: one group of all SA2 points.
         let s = rec.s();
         let g3 = group::group_all(s, &c2, Some(&f2))?;
-        let sa3 = self.mlp_forward(s, &g3, self.stages.sa3.clone())?;
-        let (f3, argmax3) = pool::max_pool(s, sa3.last().expect("non-empty"), c.sa2.npoint)?;
+        let sa3 = self.set_abstraction_forward(s, &g3, self.stages.sa3.clone(), c.sa2.npoint)?;
+        let f3 = sa3.pooled;
         rec.mark("forward sa3")?;
         // FP3: the single global point (at the origin) spreads to every SA2 point.
         let s = rec.s();
@@ -652,18 +700,21 @@ impl Model {
         rec.mark("forward pose")?;
         Ok(Tape {
             g1,
-            sa1,
+            sa1: sa1.hidden,
+            sa1_last: sa1.last,
             f1,
-            argmax1,
+            argmax1: sa1.argmax,
             nb2,
             rel2,
             w2,
-            sa2,
+            sa2: sa2.hidden,
+            sa2_last: sa2.last,
             f2,
-            argmax2,
+            argmax2: sa2.argmax,
             g3,
-            sa3,
-            argmax3,
+            sa3: sa3.hidden,
+            sa3_last: sa3.last,
+            argmax3: sa3.argmax,
             f3,
             nn3,
             cat3,
@@ -919,7 +970,7 @@ impl Model {
         let d_g3 = self.set_abstraction_backward(
             s,
             &t.g3,
-            &t.sa3,
+            (&t.sa3, t.sa3_last.as_ref()),
             (&t.f3, &t.argmax3, c.sa2.npoint),
             self.stages.sa3.clone(),
             &d_f3,
@@ -938,7 +989,7 @@ impl Model {
             self.set_abstraction_backward(
                 s,
                 &t.sa2[0],
-                &t.sa2[1..],
+                (&t.sa2[1..], t.sa2_last.as_ref()),
                 (&t.f2, &t.argmax2, c.sa2.nsample),
                 sa2.start + 1..sa2.end,
                 &d_f2,
@@ -956,7 +1007,7 @@ impl Model {
         self.set_abstraction_backward(
             s,
             &t.g1,
-            &t.sa1,
+            (&t.sa1, t.sa1_last.as_ref()),
             (&t.f1, &t.argmax1, c.sa1.nsample),
             self.stages.sa1.clone(),
             &d_f1,

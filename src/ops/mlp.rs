@@ -250,7 +250,9 @@ struct BlockedParams {
     flags: u32,
     o_base: u32,
     o_end: u32,
-    _pad: [u32; 3],
+    groups: u32,
+    nsample: u32,
+    _pad: u32,
 }
 
 #[repr(C)]
@@ -306,6 +308,9 @@ const FLAG_TRANS: u32 = 4;
 /// (256 accumulators per lane, spilled) load X once for layers up to 64
 /// outputs; measured ~5% faster than 32 at 32->64 and 64->128.
 const NB_MAX: usize = 8;
+/// mlp_max_pool: output channel blocks of 8 per invocation (8 measured
+/// 1.1-1.8x faster than 4 and 2 at sa1.2 and sa2.2).
+const FUSED_NB_MAX: usize = 8;
 /// RegisterBlocked dW: output and input row blocks of 8 per subgroup (2 x 4
 /// measured fastest of {1, 2, 4} x {2, 4} at 32->64).
 const NBO_MAX: usize = 2;
@@ -358,6 +363,119 @@ fn gemm(stream: &mut Stream, g: &Gemm, variant: MlpVariant, name: &str) -> Resul
     Ok(out)
 }
 
+/// Records a RegisterBlocked kernel (`entry` of shaders/mlp.wgsl) over the
+/// rows of W in 64 KiB uniform blocks, one dispatch per block: at most
+/// `nb_max` blocks of 8 rows per invocation, `extra` = the params' (groups,
+/// nsample), `bindings` = every binding but the params (0) and W (2), `grid`
+/// = the workgroups for (rows of the block, NB).
+fn register_blocked(
+    stream: &mut Stream,
+    g: &Gemm,
+    entry: &str,
+    nb_max: usize,
+    extra: (u32, u32),
+    bindings: &[(u32, &Tensor)],
+    grid: impl Fn(usize, usize) -> Result<[u32; 3]>,
+) -> Result<()> {
+    let gpu = stream.gpu();
+    if !register_blocked_supported(gpu) {
+        return Err(unsupported(gpu));
+    }
+    let flags = if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
+    let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
+    let k4 = g.k.div_ceil(4);
+    // The kernel reads W rows as vec4s: pad K to a multiple of 4 (and transpose).
+    let w4 = if g.transposed || !g.k.is_multiple_of(4) {
+        prep_weights(stream, g.w, g.n, g.k, g.transposed)?
+    } else {
+        g.w.clone()
+    };
+    // Rows of W per 64 KiB uniform block, in whole invocation blocks of 8 NB.
+    let nb = g.n.div_ceil(8).min(nb_max).min(UBO_VEC4 / (8 * k4));
+    let rows = (UBO_VEC4 / k4) / (8 * nb) * (8 * nb);
+    let pipeline = gpu.pipeline(
+        &shaders::MLP,
+        entry,
+        &[("NB", nb as f64), ("MASK", mask_const)],
+    )?;
+    for o_base in (0..g.n).step_by(rows) {
+        let o_end = (o_base + rows).min(g.n);
+        let wu = uniform_block(gpu)?;
+        stream.copy(&w4, o_base * k4 * 4, &wu, 0, (o_end - o_base) * k4 * 4)?;
+        let params = BlockedParams {
+            batch: u32_of(g.batch, "B")?,
+            k: u32_of(g.k, "K")?,
+            n: u32_of(g.n, "N")?,
+            p: u32_of(g.p, "P")?,
+            p4: u32_of(g.p.div_ceil(4), "P/4")?,
+            k4: u32_of(k4, "K/4")?,
+            flags,
+            o_base: o_base as u32,
+            o_end: o_end as u32,
+            groups: extra.0,
+            nsample: extra.1,
+            _pad: 0,
+        };
+        let mut all: Vec<(u32, &Tensor)> = vec![(2, &wu)];
+        all.extend_from_slice(bindings);
+        stream.dispatch(
+            "mlp",
+            pipeline.clone(),
+            bytemuck::bytes_of(&params),
+            &all,
+            grid(o_end - o_base, nb)?,
+        )?;
+    }
+    Ok(())
+}
+
+/// `pooled[B, Cout, S], argmax[B, Cout, S] = max_pool(act(W X + b), K)` for
+/// X `[B, Cin, S*K]` without storing the layer output (shaders/mlp.wgsl
+/// `mlp_max_pool`; RegisterBlocked adapters, `K % 4 == 0`). The values are
+/// bit-identical to [`linear_forward_with`] (RegisterBlocked) followed by
+/// `pool::max_pool`.
+pub(crate) fn linear_max_pool(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    relu: bool,
+    nsample: usize,
+) -> Result<(Tensor, Tensor)> {
+    let g = forward_gemm(x, w, b, relu)?;
+    if nsample == 0 || !nsample.is_multiple_of(4) || !g.p.is_multiple_of(nsample) {
+        return Err(shape_error(
+            OP,
+            format!(
+                "fused max-pool needs K % 4 == 0 columns per group and P = S * K; got K = {nsample}, P = {}",
+                g.p
+            ),
+        ));
+    }
+    let s = g.p / nsample;
+    let gpu = stream.gpu();
+    let pooled = gpu.output("mlp.pooled", &[g.batch, g.n, s], DType::F32)?;
+    let argmax = gpu.output("mlp.argmax", &[g.batch, g.n, s], DType::U32)?;
+    let groups = u32_of(g.batch * s, "B*S")?;
+    let bindings = [(1, x), (3, b), (4, x), (5, &pooled), (6, &argmax)];
+    register_blocked(
+        stream,
+        &g,
+        "mlp_max_pool",
+        FUSED_NB_MAX,
+        (u32_of(s, "S")?, u32_of(nsample, "K")?),
+        &bindings,
+        |rows, nb| {
+            Ok([
+                groups.div_ceil(64),
+                u32_of(rows.div_ceil(8 * nb), "N/8")?,
+                1,
+            ])
+        },
+    )?;
+    Ok((pooled, argmax))
+}
+
 fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -> Result<()> {
     let gpu = stream.gpu();
     if variant == MlpVariant::RegisterBlocked && 8 * g.k.div_ceil(4) > UBO_VEC4 {
@@ -371,59 +489,20 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
     let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
     match variant {
         MlpVariant::RegisterBlocked => {
-            if !register_blocked_supported(gpu) {
-                return Err(unsupported(gpu));
-            }
-            let k4 = g.k.div_ceil(4);
-            // The kernel reads W rows as vec4s: pad K to a multiple of 4 (and transpose).
-            let w4 = if g.transposed || !g.k.is_multiple_of(4) {
-                prep_weights(stream, g.w, g.n, g.k, g.transposed)?
-            } else {
-                g.w.clone()
-            };
-            // Rows of W per 64 KiB uniform block, in whole invocation blocks of 8 NB.
-            let nb = g.n.div_ceil(8).min(NB_MAX).min(UBO_VEC4 / (8 * k4));
-            let rows = (UBO_VEC4 / k4) / (8 * nb) * (8 * nb);
-            let p4 = g.p.div_ceil(4);
             let entry = if g.p.is_multiple_of(4) {
                 "mlp_v4"
             } else {
                 "mlp_v1"
             };
-            let pipeline = gpu.pipeline(
-                &shaders::MLP,
-                entry,
-                &[("NB", nb as f64), ("MASK", mask_const)],
-            )?;
-            for o_base in (0..g.n).step_by(rows) {
-                let o_end = (o_base + rows).min(g.n);
-                let wu = uniform_block(gpu)?;
-                stream.copy(&w4, o_base * k4 * 4, &wu, 0, (o_end - o_base) * k4 * 4)?;
-                let params = BlockedParams {
-                    batch: u32_of(g.batch, "B")?,
-                    k: u32_of(g.k, "K")?,
-                    n: u32_of(g.n, "N")?,
-                    p: u32_of(g.p, "P")?,
-                    p4: u32_of(p4, "P/4")?,
-                    k4: u32_of(k4, "K/4")?,
-                    flags,
-                    o_base: o_base as u32,
-                    o_end: o_end as u32,
-                    _pad: [0; 3],
-                };
-                let groups = [
+            let p4 = g.p.div_ceil(4);
+            let bindings = [(1, g.input), (3, bias), (4, mask), (5, out)];
+            register_blocked(stream, g, entry, NB_MAX, (0, 0), &bindings, |rows, nb| {
+                Ok([
                     u32_of(p4.div_ceil(64), "P/256")?,
-                    u32_of((o_end - o_base).div_ceil(8 * nb), "N/8")?,
+                    u32_of(rows.div_ceil(8 * nb), "N/8")?,
                     u32_of(g.batch, "B")?,
-                ];
-                stream.dispatch(
-                    "mlp",
-                    pipeline.clone(),
-                    bytemuck::bytes_of(&params),
-                    &[(1, g.input), (2, &wu), (3, bias), (4, mask), (5, out)],
-                    groups,
-                )?;
-            }
+                ])
+            })?;
         }
         MlpVariant::Tiled => {
             let params = TiledParams {

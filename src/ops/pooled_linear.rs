@@ -1,6 +1,13 @@
-//! Backward of a shared-MLP layer followed by max-pooling over the neighbours
-//! of each group, `F = max_k act(W X + b)`: the last layer of every set
-//! abstraction. Only the arg-max neighbour of each (sample, channel, group)
+//! A shared-MLP layer followed by max-pooling over the neighbours of each
+//! group, `F = max_k act(W X + b)`: the last layer of every set abstraction.
+//!
+//! Forward (sparse variant): `mlp_max_pool` in shaders/mlp.wgsl computes the
+//! layer group by group and keeps only the running maximum, so the
+//! `[B, Cout, S*K]` output is never stored (on lavapipe those stores are
+//! 35-50% of the layer) nor read again by `pool::max_pool`; the values are
+//! bit-identical to the unfused pair.
+//!
+//! Backward: only the arg-max neighbour of each (sample, channel, group)
 //! gets gradient, so the dense backward (`pool::max_pool_backward` then
 //! `mlp::linear_backward`) spends K-1 of every K multiply-adds on zeros. The
 //! sparse kernel (shaders/pooled_linear.wgsl) does `Cout * Cin` per group
@@ -51,6 +58,122 @@ pub fn default_variant(stream: &Stream, nsample: usize) -> PooledVariant {
     }
 }
 
+/// Whether the sparse variant's fused forward can run: the RegisterBlocked
+/// MLP kernels and `Cin <= 2048` (8 rows of W per 64 KiB uniform block).
+pub fn fused_forward_supported(stream: &Stream, nsample: usize, cin: usize) -> bool {
+    sparse_supported(stream, nsample)
+        && mlp::register_blocked_supported(stream.gpu())
+        && cin <= 2048
+}
+
+/// Whether the default forward fuses a layer with `groups` groups per cloud.
+/// The fused kernel runs one lane per group, so a `group_all` stage (one
+/// group of all points per cloud) leaves it a lane per cloud looping over
+/// every point: the paper's SA3 (32 groups of 256) measured 3x slower fused
+/// than the dense pair (538 vs 176 ms per batch of 32, lavapipe).
+pub fn fuses_groups(groups: usize) -> bool {
+    groups > 1
+}
+
+/// Output of [`pooled_linear_forward`].
+pub struct PooledForward {
+    /// `[B, Cout, S]` and the arg-max `k` of each (u32).
+    pub pooled: Tensor,
+    pub argmax: Tensor,
+    /// The full layer output `[B, Cout, S*K]`: only the dense variant
+    /// computes it (its backward reads it).
+    pub y: Option<Tensor>,
+}
+
+/// `F = max_k act(W X + b)` for X `[B, Cin, S*K]` with K = `nsample`, with
+/// the adapter's default variant (see [`default_variant`]); where the fused
+/// kernel cannot run, the dense forward, whose output either backward accepts.
+pub fn pooled_linear_forward(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    nsample: usize,
+    relu: bool,
+) -> Result<PooledForward> {
+    let (batch, cin, cols) = match x.shape[..] {
+        [b, cin, cols] => (b, cin, cols),
+        _ => (0, 0, 0),
+    };
+    let groups = cols / nsample.max(1);
+    let variant = match default_variant(stream, nsample) {
+        PooledVariant::Sparse
+            if batch > 0
+                && fuses_groups(groups)
+                && fused_forward_supported(stream, nsample, cin) =>
+        {
+            PooledVariant::Sparse
+        }
+        _ => PooledVariant::Dense,
+    };
+    pooled_linear_forward_with(stream, x, w, b, nsample, relu, variant)
+}
+
+pub fn pooled_linear_forward_with(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    nsample: usize,
+    relu: bool,
+    variant: PooledVariant,
+) -> Result<PooledForward> {
+    const OP_FWD: &str = "pooled_linear_forward";
+    let [_, cin, cols] = x.dims::<3>(OP_FWD, DType::F32)?;
+    let [cout, wcin] = w.dims::<2>(OP_FWD, DType::F32)?;
+    if wcin != cin || b.shape != [cout] {
+        return Err(shape_error(
+            OP_FWD,
+            format!(
+                "X {:?} [B, Cin, S*K] needs W [Cout, Cin] and bias [Cout]; got W {:?}, bias {:?}",
+                x.shape, w.shape, b.shape
+            ),
+        ));
+    }
+    if nsample == 0 || !cols.is_multiple_of(nsample) {
+        return Err(shape_error(
+            OP_FWD,
+            format!(
+                "X {:?} must have S * K columns with K = {nsample} >= 1",
+                x.shape
+            ),
+        ));
+    }
+    match variant {
+        PooledVariant::Dense => {
+            let y = mlp::linear_forward(stream, x, w, b, relu)?;
+            let (pooled, argmax) = pool::max_pool(stream, &y, nsample)?;
+            Ok(PooledForward {
+                pooled,
+                argmax,
+                y: Some(y),
+            })
+        }
+        PooledVariant::Sparse => {
+            if !fused_forward_supported(stream, nsample, cin) {
+                return Err(shape_error(
+                    OP_FWD,
+                    format!(
+                        "the fused kernel needs the RegisterBlocked MLP kernels, K % 4 == 0, K <= {PER} and Cin <= 2048; adapter '{}', K = {nsample}, Cin = {cin}",
+                        stream.gpu().info.name
+                    ),
+                ));
+            }
+            let (pooled, argmax) = mlp::linear_max_pool(stream, x, w, b, relu, nsample)?;
+            Ok(PooledForward {
+                pooled,
+                argmax,
+                y: None,
+            })
+        }
+    }
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct Params {
@@ -70,8 +193,8 @@ pub struct PooledLayer<'a> {
     pub x: &'a Tensor,
     /// `[Cout, Cin]`.
     pub w: &'a Tensor,
-    /// Layer output `[B, Cout, S * K]` (read by the dense variant only).
-    pub y: &'a Tensor,
+    /// Layer output `[B, Cout, S * K]`: needed by the dense variant only.
+    pub y: Option<&'a Tensor>,
     /// Pooled output `[B, Cout, S]` and its arg-max (`k`, u32).
     pub pooled: &'a Tensor,
     pub argmax: &'a Tensor,
@@ -115,17 +238,22 @@ pub fn pooled_linear_backward_with(
         ));
     }
     let s = cols / k;
-    layer.y.expect(OP, &[b, cout, cols], DType::F32)?;
+    if let Some(y) = layer.y {
+        y.expect(OP, &[b, cout, cols], DType::F32)?;
+    }
     layer.pooled.expect(OP, &[b, cout, s], DType::F32)?;
     layer.argmax.expect(OP, &[b, cout, s], DType::U32)?;
     grad_pooled.expect(OP, &[b, cout, s], DType::F32)?;
-    if layer.x.len().max(layer.y.len()) > u32::MAX as usize {
+    if layer.x.len().max(b * cout * cols) > u32::MAX as usize {
         return Err(shape_error(OP, "tensors of more than 2^32 elements"));
     }
     match variant {
         PooledVariant::Dense => {
+            let y = layer.y.ok_or_else(|| {
+                shape_error(OP, "the dense variant needs the layer output (a sparse-variant forward does not keep it)")
+            })?;
             let dy = pool::max_pool_backward(stream, grad_pooled, layer.argmax, k)?;
-            mlp::linear_backward(stream, layer.x, layer.w, layer.y, &dy, layer.relu, need_dx)
+            mlp::linear_backward(stream, layer.x, layer.w, y, &dy, layer.relu, need_dx)
         }
         PooledVariant::Sparse => {
             if !sparse_supported(stream, k) {
@@ -199,7 +327,25 @@ fn sparse(
 }
 
 pub mod cpu {
-    //! CPU twin of the sparse backward, same semantics.
+    //! CPU twins of the fused forward and the sparse backward, same semantics.
+
+    /// `(pooled, argmax)`, `[B, Cout, S]` each, of `max_k act(W X + b)` for
+    /// X `[B, Cin, S*K]`: the layer's twin then the pool's (ties: first k).
+    #[allow(clippy::too_many_arguments)]
+    pub fn pooled_linear_forward(
+        x: &[f32],
+        w: &[f32],
+        bias: &[f32],
+        batch: usize,
+        cin: usize,
+        cout: usize,
+        s: usize,
+        k: usize,
+        relu: bool,
+    ) -> (Vec<f32>, Vec<u32>) {
+        let y = crate::ops::mlp::cpu::linear_forward(x, w, bias, batch, cin, cout, s * k, relu);
+        crate::ops::pool::cpu::max_pool(&y, k)
+    }
 
     /// `(dx [B, Cin, S*K], dw [Cout, Cin], db [Cout])` of `F = max_k act(W X + b)`
     /// from the pooled output `pooled`, its arg-max and `grad` (all `[B, Cout, S]`):
