@@ -7,32 +7,35 @@
 //   dX[b, i, s*K + k] = sum_{o : A[b,o,s] = k} W[o, i] dz[b,o,s]   (o ascending).
 // That is Cout*Cin multiply-adds per group instead of the dense K*Cout*Cin.
 //
-// Layout: one lane per group (b, s) and per block of IB input channels (grid
-// y); a workgroup is one subgroup of 8 lanes. A lane copies its group's X block
-// [IB, K] into its own slice of workgroup memory once (vec4 loads), then walks
-// o: per o it loads A and dF (on lavapipe every storage load costs a loop over
-// the SIMD lanes), gathers X[i][A] for dW and scatters W[o, i] dz into its dX
-// block, which it finally stores as vec4 rows. Lanes never touch each other's
-// slices, so there are no barriers. (Private arrays would be the natural home,
-// but on lavapipe a shader with an indirectly indexed 4096-float private array
-// did not finish compiling in ten minutes.) dW: each subgroup
-// sums its lanes' contributions with subgroupAdd and writes one split-K row of
-// partials [split, Cout, Cin + 1] (column Cin = db), reduced in split order by
-// mlp_reduce: deterministic, no atomics.
+// Two kernels, neither with subgroup operations or barriers:
+// - pooled_linear_dw: lane = output channel o, 32 input channels per lane,
+//   a contiguous range of groups per workgroup (a split). Per group the lane
+//   loads its dz and arg-max and gathers the 32 X values of that column into
+//   its accumulators; one partial row per split [split, Cout, Cin + 1]
+//   (column Cin = db), reduced in split order by mlp_reduce: deterministic,
+//   no atomics.
+// - pooled_linear_dx: one lane per group and per block of IB input channels;
+//   it zeroes its own slice of workgroup memory (its dX block [IB, K]), walks
+//   o adding W[o, i] dz at the arg-max column, then stores the block as vec4
+//   rows. It never reads X. (Private arrays would be the natural home for the
+//   block, but on lavapipe a shader with an indirectly indexed 4096-float
+//   private array did not finish compiling in ten minutes.)
+// The first version did both in one kernel (X block in workgroup memory, dW
+// by subgroupAdd and one partial row per 8 groups); splitting measured
+// 1.2-1.3x faster on lavapipe (README, "Measured speed").
 
 struct Params {
     groups: u32, // B * S
     s: u32,      // groups per batch
     cin: u32,
     cout: u32,
-    flags: u32,  // bit 0: ReLU mask, bit 1: compute dX
+    flags: u32,  // bit 0: ReLU mask
     k: u32,      // neighbours per group, a multiple of 4
     ib: u32,     // input channels per lane; ib * k <= PER
     _pad0: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x4: array<vec4<f32>>;       // [B, Cin, S*K/4]
 @group(0) @binding(2) var<storage, read> w: array<f32>;              // [Cout, Cin]
 @group(0) @binding(3) var<storage, read> pooled: array<f32>;         // [B, Cout, S]
 @group(0) @binding(4) var<storage, read> argmax: array<u32>;         // [B, Cout, S]
@@ -43,19 +46,100 @@ struct Params {
 // K and IB are runtime values, not pipeline constants, on purpose: with
 // constants lavapipe unrolls the loops and LLVM spent minutes compiling.
 const WG: u32 = 8u;
-// Floats of workgroup memory per lane and array: 2 * 8 * 512 * 4 bytes = 32 KiB.
+// Floats of workgroup memory per lane: 8 * 512 * 4 bytes = 16 KiB.
 const PER: u32 = 512u;
 
-var<workgroup> xs: array<f32, 4096>;
 var<workgroup> dxs: array<f32, 4096>;
 
+// ---------------------------------------------------------------------------
+// pooled_linear_dw: 8 output channels per workgroup (grid y), 32 input
+// channels per lane (grid z), `steps` groups per workgroup (grid x = splits):
+//   part[split, o, i] = sum over the split's groups, in order, of dz X[i, col],
+//   part[split, o, Cin] = sum of dz (grid z == 0 only).
+
+@group(0) @binding(1) var<storage, read> x1: array<f32>;             // [B, Cin, S*K]
+
+struct DwParams {
+    groups: u32,
+    s: u32,
+    cin: u32,
+    cout: u32,
+    flags: u32, // bit 0: ReLU mask
+    k: u32,
+    steps: u32, // groups per split
+    _pad0: u32,
+}
+
+@group(0) @binding(0) var<uniform> dwp: DwParams;
+
+fn gather4(base: u32, stride: u32, i: u32) -> vec4<f32> {
+    let c = min(vec4(i) + vec4(0u, 1u, 2u, 3u), vec4(dwp.cin - 1u));
+    let v = vec4(x1[base + c.x * stride], x1[base + c.y * stride], x1[base + c.z * stride], x1[base + c.w * stride]);
+    return select(vec4(0.0), v, vec4(i) + vec4(0u, 1u, 2u, 3u) < vec4(dwp.cin));
+}
+
 @compute @workgroup_size(8)
-fn pooled_linear_backward(
+fn pooled_linear_dw(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lane: u32) {
+    let cin = dwp.cin;
+    let cout = dwp.cout;
+    let o = min(wid.y * 8u + lane, cout - 1u);
+    let i0 = wid.z * 32u;
+    let relu = (dwp.flags & 1u) != 0u;
+    let cols = dwp.s * dwp.k;
+    let g0 = wid.x * dwp.steps;
+    let g1 = min(g0 + dwp.steps, dwp.groups);
+    var a0 = vec4(0.0);
+    var a1 = vec4(0.0);
+    var a2 = vec4(0.0);
+    var a3 = vec4(0.0);
+    var a4 = vec4(0.0);
+    var a5 = vec4(0.0);
+    var a6 = vec4(0.0);
+    var a7 = vec4(0.0);
+    var db = 0.0;
+    for (var g = g0; g < g1; g++) {
+        let b = g / dwp.s;
+        let q = g - b * dwp.s;
+        let idx = (b * cout + o) * dwp.s + q;
+        var dz = grad[idx];
+        if (relu) {
+            dz = select(0.0, dz, pooled[idx] > 0.0);
+        }
+        db += dz;
+        let base = b * cin * cols + q * dwp.k + min(argmax[idx], dwp.k - 1u);
+        let d = vec4(dz);
+        a0 = fma(d, gather4(base, cols, i0), a0);
+        a1 = fma(d, gather4(base, cols, i0 + 4u), a1);
+        a2 = fma(d, gather4(base, cols, i0 + 8u), a2);
+        a3 = fma(d, gather4(base, cols, i0 + 12u), a3);
+        a4 = fma(d, gather4(base, cols, i0 + 16u), a4);
+        a5 = fma(d, gather4(base, cols, i0 + 20u), a5);
+        a6 = fma(d, gather4(base, cols, i0 + 24u), a6);
+        a7 = fma(d, gather4(base, cols, i0 + 28u), a7);
+    }
+    if (wid.y * 8u + lane >= cout) {
+        return;
+    }
+    let row = (wid.x * cout + o) * (cin + 1u);
+    if (wid.z == 0u) {
+        part[row + cin] = db;
+    }
+    var acc = array<vec4<f32>, 8>(a0, a1, a2, a3, a4, a5, a6, a7);
+    for (var r = 0u; r < 8u; r++) {
+        for (var c = 0u; c < 4u; c++) {
+            let i = i0 + 4u * r + c;
+            if (i < cin) {
+                part[row + i] = acc[r][c];
+            }
+        }
+    }
+}
+
+// pooled_linear_dx: see the top of the file.
+@compute @workgroup_size(8)
+fn pooled_linear_dx(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
-    @builtin(subgroup_invocation_id) lane: u32,
-    @builtin(subgroup_id) sub: u32,
-    @builtin(num_subgroups) subs: u32,
 ) {
     let cin = params.cin;
     let cout = params.cout;
@@ -63,34 +147,17 @@ fn pooled_linear_backward(
     let IB = params.ib;
     let k4 = K / 4u;
     let gq = wid.x * WG + lid;
-    // Lanes past the last group take part in the subgroup sums with zeros.
-    let valid = gq < params.groups;
-    let g = min(gq, params.groups - 1u);
-    let b = g / params.s;
-    let q = g - b * params.s;
-    let i0 = wid.y * IB;
-    let split = wid.x * subs + sub;
-    let relu = (params.flags & 1u) != 0u;
-    let need_dx = (params.flags & 2u) != 0u;
-    let base = lid * PER;
-
-    for (var i = 0u; i < IB; i++) {
-        let ch = min(i0 + i, cin - 1u);
-        let row = ((b * cin + ch) * params.s + q) * k4;
-        for (var j = 0u; j < k4; j++) {
-            let v = x4[row + j];
-            let e = base + i * K + 4u * j;
-            xs[e] = v.x;
-            xs[e + 1u] = v.y;
-            xs[e + 2u] = v.z;
-            xs[e + 3u] = v.w;
-            dxs[e] = 0.0;
-            dxs[e + 1u] = 0.0;
-            dxs[e + 2u] = 0.0;
-            dxs[e + 3u] = 0.0;
-        }
+    if (gq >= params.groups) {
+        return;
     }
-
+    let b = gq / params.s;
+    let q = gq - b * params.s;
+    let i0 = wid.y * IB;
+    let relu = (params.flags & 1u) != 0u;
+    let base = lid * PER;
+    for (var e = 0u; e < IB * K; e++) {
+        dxs[base + e] = 0.0;
+    }
     for (var o = 0u; o < cout; o++) {
         let idx = (b * cout + o) * params.s + q;
         let a = base + min(argmax[idx], K - 1u);
@@ -98,28 +165,9 @@ fn pooled_linear_backward(
         if (relu) {
             dz = select(0.0, dz, pooled[idx] > 0.0);
         }
-        dz = select(0.0, dz, valid);
-        let prow = (split * cout + o) * (cin + 1u);
-        if (wid.y == 0u) {
-            let db = subgroupAdd(dz);
-            if (lane == 0u) {
-                part[prow + cin] = db;
-            }
-        }
         for (var i = 0u; i < IB; i++) {
-            let ch = i0 + i;
-            let dw = subgroupAdd(dz * xs[a + i * K]);
-            if (lane == 0u && ch < cin) {
-                part[prow + ch] = dw;
-            }
-            if (need_dx) {
-                dxs[a + i * K] += w[o * cin + min(ch, cin - 1u)] * dz;
-            }
+            dxs[a + i * K] += w[o * cin + min(i0 + i, cin - 1u)] * dz;
         }
-    }
-
-    if (!(valid && need_dx)) {
-        return;
     }
     for (var i = 0u; i < IB; i++) {
         let ch = i0 + i;

@@ -248,7 +248,7 @@ fn fused_forward_is_bit_identical_across_runs_and_checks_shapes() {
     }
 }
 
-/// Both variants where the adapter runs the sparse one (not on GL: no subgroups).
+/// Both variants where the adapter runs the sparse one.
 fn variants(k: usize) -> Vec<PooledVariant> {
     let mut v = vec![PooledVariant::Dense];
     if pooled_linear::sparse_supported(&Stream::new(gpu()), k) {
@@ -405,7 +405,7 @@ fn bad_shapes_are_named() {
 fn software_adapters_default_to_sparse() {
     let g = gpu();
     let st = Stream::new(g);
-    let want = if g.info.class == mechknow::gpu::AdapterClass::Software && g.info.subgroups {
+    let want = if g.info.class == mechknow::gpu::AdapterClass::Software {
         PooledVariant::Sparse
     } else {
         PooledVariant::Dense

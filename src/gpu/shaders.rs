@@ -34,7 +34,7 @@ shaders! {
     MLP_TILED = "mlp_tiled";
     MLP_BACKWARD = "mlp_backward";
     POOL = "pool";
-    POOLED_LINEAR = "pooled_linear", subgroups;
+    POOLED_LINEAR = "pooled_linear";
     INTERPOLATE = "interpolate";
     DROPOUT = "dropout";
     LOSS = "loss";

@@ -10,7 +10,7 @@
 //! Backward: only the arg-max neighbour of each (sample, channel, group)
 //! gets gradient, so the dense backward (`pool::max_pool_backward` then
 //! `mlp::linear_backward`) spends K-1 of every K multiply-adds on zeros. The
-//! sparse kernel (shaders/pooled_linear.wgsl) does `Cout * Cin` per group
+//! sparse kernels (shaders/pooled_linear.wgsl) do `Cout * Cin` per group
 //! instead of `K * Cout * Cin`; the results are the same gradients up to
 //! float summation order. See the shader for the layout.
 
@@ -31,7 +31,9 @@ const WG: usize = 8;
 /// Kernel variants.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PooledVariant {
-    /// The sparse kernel: subgroups, `K % 4 == 0`, `K <= 512`.
+    /// The sparse kernels (backward) and the fused forward: `K % 4 == 0`,
+    /// `K <= 512`; the fused forward also needs the RegisterBlocked MLP
+    /// kernels (subgroups).
     Sparse,
     /// `pool::max_pool_backward` + `mlp::linear_backward` on the full layer output.
     Dense,
@@ -40,16 +42,17 @@ pub enum PooledVariant {
 /// Whether [`PooledVariant::Sparse`] can run these shapes on this adapter.
 pub fn sparse_supported(stream: &Stream, nsample: usize) -> bool {
     let gpu = stream.gpu();
-    gpu.info.subgroups
-        && gpu.limits.max_compute_workgroup_storage_size as usize >= 2 * WG * PER * 4
+    gpu.limits.max_compute_workgroup_storage_size as usize >= WG * PER * 4
         && nsample.is_multiple_of(4)
         && (4..=PER).contains(&nsample)
 }
 
-/// Sparse on software adapters, where it measured 1.3-4.7x faster than the dense
-/// pair at the paper's shapes (`mechknow bench --filter pooled`); dense on
+/// Sparse on software adapters, where its first (single-kernel) version
+/// measured 1.3-4.7x faster than the dense pair at the paper's shapes and the
+/// current two kernels 1.1-1.34x faster again (`mechknow bench --filter
+/// pooled`); dense on
 /// hardware GPUs (unmeasured), whose tiled GEMMs do not mind the zeros and
-/// whose occupancy would suffer from 32 KiB of workgroup memory per 8 lanes.
+/// whose occupancy would suffer from 16 KiB of workgroup memory per 8 lanes.
 pub fn default_variant(stream: &Stream, nsample: usize) -> PooledVariant {
     if stream.gpu().info.class == AdapterClass::Software && sparse_supported(stream, nsample) {
         PooledVariant::Sparse
@@ -260,7 +263,7 @@ pub fn pooled_linear_backward_with(
                 return Err(shape_error(
                     OP,
                     format!(
-                        "the sparse kernel needs subgroups, 32 KiB of workgroup memory and K % 4 == 0, K <= {PER}; adapter '{}', K = {k}",
+                        "the sparse kernels need 16 KiB of workgroup memory and K % 4 == 0, K <= {PER}; adapter '{}', K = {k}",
                         stream.gpu().info.name
                     ),
                 ));
@@ -270,6 +273,21 @@ pub fn pooled_linear_backward_with(
     }
 }
 
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct DwParams {
+    groups: u32,
+    s: u32,
+    cin: u32,
+    cout: u32,
+    flags: u32,
+    k: u32,
+    steps: u32,
+    _pad: u32,
+}
+
+/// The two sparse kernels: dW/db partials per split of groups, then dX
+/// (when needed) per group and block of input channels.
 fn sparse(
     stream: &mut Stream,
     layer: &PooledLayer,
@@ -278,50 +296,75 @@ fn sparse(
     [b, cin, cout, s]: [usize; 4],
 ) -> Result<LinearGrads> {
     let gpu = stream.gpu();
-    let k = layer.nsample;
     let groups = b * s;
-    let ib = cin.min(PER / k);
-    let blocks = cin.div_ceil(ib);
-    let workgroups = groups.div_ceil(WG);
-    // One partial row per subgroup; rows of missing subgroups stay zero.
-    let splits = workgroups * WG.div_ceil(gpu.info.subgroup_size.max(1) as usize);
-    let part = gpu.zeros(
+    let steps = groups.div_ceil(64).max(16);
+    let splits = groups.div_ceil(steps);
+    let part = gpu.output(
         "pooled_linear.partials",
         &[splits, cout, cin + 1],
         DType::F32,
     )?;
-    let dx = if need_dx {
-        gpu.output("pooled_linear.dx", &[b, cin, s * k], DType::F32)?
-    } else {
-        // One vec4 for the binding, never written; returned as the dummy.
-        gpu.zeros("pooled_linear.dx (not needed)", &[4], DType::F32)?
-    };
-    let params = Params {
+    let dwp = DwParams {
         groups: groups as u32,
         s: s as u32,
         cin: cin as u32,
         cout: cout as u32,
-        flags: layer.relu as u32 | (need_dx as u32) << 1,
-        k: k as u32,
-        ib: ib as u32,
+        flags: layer.relu as u32,
+        k: layer.nsample as u32,
+        steps: steps as u32,
         _pad: 0,
     };
-    let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, "pooled_linear_backward", &[])?;
+    let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, "pooled_linear_dw", &[])?;
     stream.dispatch(
         OP,
         pipeline,
-        bytemuck::bytes_of(&params),
+        bytemuck::bytes_of(&dwp),
         &[
             (1, layer.x),
-            (2, layer.w),
             (3, layer.pooled),
             (4, layer.argmax),
             (5, grad_pooled),
-            (6, &dx),
             (7, &part),
         ],
-        [workgroups as u32, blocks as u32, 1],
+        [
+            splits as u32,
+            cout.div_ceil(8) as u32,
+            cin.div_ceil(32) as u32,
+        ],
     )?;
+    let k = layer.nsample;
+    let dx = if need_dx {
+        let dx = gpu.output("pooled_linear.dx", &[b, cin, s * k], DType::F32)?;
+        let ib = cin.min(PER / k);
+        let params = Params {
+            groups: groups as u32,
+            s: s as u32,
+            cin: cin as u32,
+            cout: cout as u32,
+            flags: layer.relu as u32,
+            k: k as u32,
+            ib: ib as u32,
+            _pad: 0,
+        };
+        let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, "pooled_linear_dx", &[])?;
+        stream.dispatch(
+            OP,
+            pipeline,
+            bytemuck::bytes_of(&params),
+            &[
+                (2, layer.w),
+                (3, layer.pooled),
+                (4, layer.argmax),
+                (5, grad_pooled),
+                (6, &dx),
+            ],
+            [groups.div_ceil(WG) as u32, cin.div_ceil(ib) as u32, 1],
+        )?;
+        dx
+    } else {
+        // One vec4, never written; returned as the dummy.
+        gpu.zeros("pooled_linear.dx (not needed)", &[4], DType::F32)?
+    };
     let (dw, db) = mlp::reduce_weight_partials(stream, &part, splits, cout, cin)?;
     Ok(LinearGrads { dx, dw, db })
 }
