@@ -31,8 +31,8 @@ struct Params {
     cout: u32,
     flags: u32,  // bit 0: ReLU mask
     k: u32,      // neighbours per group, a multiple of 4
-    ib: u32,     // input channels per lane; ib * k <= PER
-    _pad0: u32,
+    ib: u32,     // pooled_linear_dx: input channels per lane; ib * k <= PER
+    steps: u32,  // pooled_linear_dw: groups per split
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -59,35 +59,22 @@ var<workgroup> dxs: array<f32, 4096>;
 
 @group(0) @binding(1) var<storage, read> x1: array<f32>;             // [B, Cin, S*K]
 
-struct DwParams {
-    groups: u32,
-    s: u32,
-    cin: u32,
-    cout: u32,
-    flags: u32, // bit 0: ReLU mask
-    k: u32,
-    steps: u32, // groups per split
-    _pad0: u32,
-}
-
-@group(0) @binding(0) var<uniform> dwp: DwParams;
-
 fn gather4(base: u32, stride: u32, i: u32) -> vec4<f32> {
-    let c = min(vec4(i) + vec4(0u, 1u, 2u, 3u), vec4(dwp.cin - 1u));
+    let c = min(vec4(i) + vec4(0u, 1u, 2u, 3u), vec4(params.cin - 1u));
     let v = vec4(x1[base + c.x * stride], x1[base + c.y * stride], x1[base + c.z * stride], x1[base + c.w * stride]);
-    return select(vec4(0.0), v, vec4(i) + vec4(0u, 1u, 2u, 3u) < vec4(dwp.cin));
+    return select(vec4(0.0), v, vec4(i) + vec4(0u, 1u, 2u, 3u) < vec4(params.cin));
 }
 
 @compute @workgroup_size(8)
 fn pooled_linear_dw(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lane: u32) {
-    let cin = dwp.cin;
-    let cout = dwp.cout;
+    let cin = params.cin;
+    let cout = params.cout;
     let o = min(wid.y * 8u + lane, cout - 1u);
     let i0 = wid.z * 32u;
-    let relu = (dwp.flags & 1u) != 0u;
-    let cols = dwp.s * dwp.k;
-    let g0 = wid.x * dwp.steps;
-    let g1 = min(g0 + dwp.steps, dwp.groups);
+    let relu = (params.flags & 1u) != 0u;
+    let cols = params.s * params.k;
+    let g0 = wid.x * params.steps;
+    let g1 = min(g0 + params.steps, params.groups);
     var a0 = vec4(0.0);
     var a1 = vec4(0.0);
     var a2 = vec4(0.0);
@@ -98,15 +85,15 @@ fn pooled_linear_dw(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoca
     var a7 = vec4(0.0);
     var db = 0.0;
     for (var g = g0; g < g1; g++) {
-        let b = g / dwp.s;
-        let q = g - b * dwp.s;
-        let idx = (b * cout + o) * dwp.s + q;
+        let b = g / params.s;
+        let q = g - b * params.s;
+        let idx = (b * cout + o) * params.s + q;
         var dz = grad[idx];
         if (relu) {
             dz = select(0.0, dz, pooled[idx] > 0.0);
         }
         db += dz;
-        let base = b * cin * cols + q * dwp.k + min(argmax[idx], dwp.k - 1u);
+        let base = b * cin * cols + q * params.k + min(argmax[idx], params.k - 1u);
         let d = vec4(dz);
         a0 = fma(d, gather4(base, cols, i0), a0);
         a1 = fma(d, gather4(base, cols, i0 + 4u), a1);

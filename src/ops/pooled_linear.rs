@@ -187,7 +187,7 @@ struct Params {
     flags: u32,
     k: u32,
     ib: u32,
-    _pad: u32,
+    steps: u32,
 }
 
 /// The layer and its pooling, as recorded by the forward pass.
@@ -273,19 +273,6 @@ pub fn pooled_linear_backward_with(
     }
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
-struct DwParams {
-    groups: u32,
-    s: u32,
-    cin: u32,
-    cout: u32,
-    flags: u32,
-    k: u32,
-    steps: u32,
-    _pad: u32,
-}
-
 /// The two sparse kernels: dW/db partials per split of groups, then dX
 /// (when needed) per group and block of input channels.
 fn sparse(
@@ -297,6 +284,8 @@ fn sparse(
 ) -> Result<LinearGrads> {
     let gpu = stream.gpu();
     let groups = b * s;
+    // About 64 splits: workgroups enough for every core (x Cout/8 x Cin/32),
+    // and a partial buffer of only 64 rows to reduce.
     let steps = groups.div_ceil(64).max(16);
     let splits = groups.div_ceil(steps);
     let part = gpu.output(
@@ -304,21 +293,23 @@ fn sparse(
         &[splits, cout, cin + 1],
         DType::F32,
     )?;
-    let dwp = DwParams {
+    let k = layer.nsample;
+    let ib = cin.min(PER / k);
+    let params = Params {
         groups: groups as u32,
         s: s as u32,
         cin: cin as u32,
         cout: cout as u32,
         flags: layer.relu as u32,
-        k: layer.nsample as u32,
+        k: k as u32,
+        ib: ib as u32,
         steps: steps as u32,
-        _pad: 0,
     };
     let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, "pooled_linear_dw", &[])?;
     stream.dispatch(
         OP,
         pipeline,
-        bytemuck::bytes_of(&dwp),
+        bytemuck::bytes_of(&params),
         &[
             (1, layer.x),
             (3, layer.pooled),
@@ -332,20 +323,8 @@ fn sparse(
             cin.div_ceil(32) as u32,
         ],
     )?;
-    let k = layer.nsample;
     let dx = if need_dx {
         let dx = gpu.output("pooled_linear.dx", &[b, cin, s * k], DType::F32)?;
-        let ib = cin.min(PER / k);
-        let params = Params {
-            groups: groups as u32,
-            s: s as u32,
-            cin: cin as u32,
-            cout: cout as u32,
-            flags: layer.relu as u32,
-            k: k as u32,
-            ib: ib as u32,
-            _pad: 0,
-        };
         let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, "pooled_linear_dx", &[])?;
         stream.dispatch(
             OP,
