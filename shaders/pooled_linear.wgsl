@@ -22,7 +22,7 @@
 //   private array did not finish compiling in ten minutes.)
 // The first version did both in one kernel (X block in workgroup memory, dW
 // by subgroupAdd and one partial row per 8 groups); splitting measured
-// 1.2-1.3x faster on lavapipe (README, "Measured speed").
+// 1.1-1.34x faster on lavapipe (README, kernel variants table).
 
 struct Params {
     groups: u32, // B * S
