@@ -51,6 +51,11 @@ const PER: u32 = 512u;
 
 var<workgroup> dxs: array<f32, 4096>;
 
+// dz of pooled output `idx`: its gradient, zero where ReLU clipped it.
+fn masked_grad(idx: u32, relu: bool) -> f32 {
+    return select(grad[idx], select(0.0, grad[idx], pooled[idx] > 0.0), relu);
+}
+
 // ---------------------------------------------------------------------------
 // pooled_linear_dw: 8 output channels per workgroup (grid y), 32 input
 // channels per lane (grid z), `steps` groups per workgroup (grid x = splits):
@@ -88,10 +93,7 @@ fn pooled_linear_dw(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoca
         let b = g / params.s;
         let q = g - b * params.s;
         let idx = (b * cout + o) * params.s + q;
-        var dz = grad[idx];
-        if (relu) {
-            dz = select(0.0, dz, pooled[idx] > 0.0);
-        }
+        let dz = masked_grad(idx, relu);
         db += dz;
         let base = b * cin * cols + q * params.k + min(argmax[idx], params.k - 1u);
         let d = vec4(dz);
@@ -148,10 +150,7 @@ fn pooled_linear_dx(
     for (var o = 0u; o < cout; o++) {
         let idx = (b * cout + o) * params.s + q;
         let a = base + min(argmax[idx], K - 1u);
-        var dz = grad[idx];
-        if (relu) {
-            dz = select(0.0, dz, pooled[idx] > 0.0);
-        }
+        let dz = masked_grad(idx, relu);
         for (var i = 0u; i < IB; i++) {
             dxs[a + i * K] += w[o * cin + min(i0 + i, cin - 1u)] * dz;
         }

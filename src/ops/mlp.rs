@@ -482,11 +482,9 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
         // K > 2048: not even 8 rows of W fit one uniform block.
         return gemm_into(stream, g, MlpVariant::Tiled, out);
     }
-    let flags = if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
     // Unused bindings still need a buffer; the kernels never read them.
     let bias = g.bias.unwrap_or(g.w);
     let mask = g.mask.unwrap_or(g.input);
-    let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
     match variant {
         MlpVariant::RegisterBlocked => {
             let entry = if g.p.is_multiple_of(4) {
@@ -505,6 +503,9 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
             })?;
         }
         MlpVariant::Tiled => {
+            let flags =
+                if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
+            let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
             let params = TiledParams {
                 batch: u32_of(g.batch, "B")?,
                 k: u32_of(g.k, "K")?,
