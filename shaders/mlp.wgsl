@@ -44,11 +44,17 @@ struct Params {
 @group(0) @binding(5) var<storage, read_write> y4: array<vec4<f32>>; // [B, N, P/4]
 @group(0) @binding(5) var<storage, read_write> y1: array<f32>;       // [B, N, P]
 @group(0) @binding(6) var<storage, read_write> argmax: array<u32>;   // mlp_max_pool: [B, N, S]
+@group(0) @binding(7) var<storage, read> omask4: array<vec4<f32>>;   // [B, N, P/4], OUT_MASK only
+@group(0) @binding(7) var<storage, read> omask1: array<f32>;
 
 // Output blocks of 8 channels per invocation (1..8), set per layer by the host.
 override NB: u32 = 4u;
 // Input is X * (mask > 0): the ReLU backward applied to dY while computing dX.
 override MASK: bool = false;
+// Output is Y * (omask > 0): dX leaves already multiplied by the ReLU
+// derivative of the layer below, so that layer's kernels read no mask and
+// no separate masking pass runs (a store and two loads of [B, N, P] saved).
+override OUT_MASK: bool = false;
 
 struct Acc8 {
     a0: vec4<f32>,
@@ -122,7 +128,11 @@ fn load_x1(b: u32, ci: u32, q: u32) -> vec4<f32> {
 
 fn store4(yb: u32, o: u32, v: vec4<f32>) {
     if (o < params.o_end) {
-        y4[yb] = act(v);
+        var r = act(v);
+        if (OUT_MASK) {
+            r = select(vec4(0.0), r, omask4[yb] > vec4(0.0));
+        }
+        y4[yb] = r;
     }
 }
 
@@ -139,20 +149,27 @@ fn store8_v4(a: Acc8, o0: u32, b: u32, q: u32) {
     store4(yb + 7u * p4, o0 + 7u, a.a7);
 }
 
+fn masked1(i: u32, v: f32) -> f32 {
+    if (OUT_MASK) {
+        return select(0.0, v, omask1[i] > 0.0);
+    }
+    return v;
+}
+
 fn store1(row: u32, o: u32, q: u32, v: vec4<f32>) {
     if (o < params.o_end) {
         let r = act(v);
         let p0 = 4u * q;
         let i = row * params.p + p0;
-        y1[i] = r.x;
+        y1[i] = masked1(i, r.x);
         if (p0 + 1u < params.p) {
-            y1[i + 1u] = r.y;
+            y1[i + 1u] = masked1(i + 1u, r.y);
         }
         if (p0 + 2u < params.p) {
-            y1[i + 2u] = r.z;
+            y1[i + 2u] = masked1(i + 2u, r.z);
         }
         if (p0 + 3u < params.p) {
-            y1[i + 3u] = r.w;
+            y1[i + 3u] = masked1(i + 3u, r.w);
         }
     }
 }

@@ -20,9 +20,12 @@ struct Params {
 @group(0) @binding(3) var<storage, read> bias: array<f32>;         // [N], or a dummy
 @group(0) @binding(4) var<storage, read> mask: array<f32>;         // [B, K, P], MASK only
 @group(0) @binding(5) var<storage, read_write> y: array<f32>;      // [B, N, P]
+@group(0) @binding(7) var<storage, read> omask: array<f32>;        // [B, N, P], OUT_MASK only
 
 // Input is X * (mask > 0): the ReLU backward applied to dY while computing dX.
 override MASK: bool = false;
+// Output is Y * (omask > 0) (see mlp.wgsl).
+override OUT_MASK: bool = false;
 
 const T: u32 = 64u;  // output tile edge (channels and points)
 const TK: u32 = 16u; // reduction tile depth
@@ -103,7 +106,12 @@ fn mlp_tiled(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id
             for (var c = 0u; c < 4u; c++) {
                 let p = p0 + tx + 16u * c;
                 if (p < params.p) {
-                    y[(b * params.n + o) * params.p + p] = act(acc[r][c]);
+                    let i = (b * params.n + o) * params.p + p;
+                    var v = act(acc[r][c]);
+                    if (OUT_MASK && !(omask[i] > 0.0)) {
+                        v = 0.0;
+                    }
+                    y[i] = v;
                 }
             }
         }

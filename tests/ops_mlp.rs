@@ -276,6 +276,86 @@ fn results_are_bit_identical_across_runs() {
     }
 }
 
+/// Two layers `A: cin -> hidden (ReLU)`, `B: hidden -> cout`: B's dX stored
+/// with A's ReLU mask, then A's backward on that ready dZ (relu = false), must
+/// equal B's plain dX masked afterwards and A's backward masking on load,
+/// bit for bit (both are the same select of the same sums).
+#[test]
+fn masked_dx_is_bit_identical_to_masking_afterwards() {
+    let g = gpu();
+    let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+    // vec4 path (P % 4 == 0) and scalar path, channels off the block sizes.
+    for (seed, &(b, cin, hidden, cout, p)) in
+        [(2, 6, 20, 12, 36), (2, 5, 13, 9, 37)].iter().enumerate()
+    {
+        let a = Layer::new(600 + seed as u64, b, cin, hidden, p);
+        let lb = Layer::new(700 + seed as u64, b, hidden, cout, p);
+        let dy = Rng::new(800 + seed as u64).vec(b * cout * p, -1.0, 1.0);
+        for variant in variants() {
+            let what = format!("{variant:?} B={b} {cin}->{hidden}->{cout} P={p}");
+            let (xa, wa, ba) = a.upload();
+            let (_, wb, bb) = lb.upload();
+            let dyt = g.upload_f32("dy", &dy, &[b, cout, p]).unwrap();
+            let mut s = Stream::new(g);
+            let ya = mlp::linear_forward_with(&mut s, &xa, &wa, &ba, true, variant).unwrap();
+            let yb = mlp::linear_forward_with(&mut s, &ya, &wb, &bb, false, variant).unwrap();
+            let plain_b =
+                mlp::linear_backward_with(&mut s, &ya, &wb, &yb, &dyt, false, true, variant)
+                    .unwrap();
+            let plain_a =
+                mlp::linear_backward_with(&mut s, &xa, &wa, &ya, &plain_b.dx, true, true, variant)
+                    .unwrap();
+            let masked_b =
+                mlp::linear_backward_masking_dx(&mut s, &ya, &wb, &yb, &dyt, false, &ya, variant)
+                    .unwrap();
+            let ready_a = mlp::linear_backward_with(
+                &mut s,
+                &xa,
+                &wa,
+                &ya,
+                &masked_b.dx,
+                false,
+                true,
+                variant,
+            )
+            .unwrap();
+            s.submit().unwrap();
+            let read = |t: &Tensor| g.read_f32(t).unwrap();
+            let mask = read(&ya);
+            assert!(
+                mask.iter().any(|&v| v > 0.0) && mask.iter().any(|&v| v <= 0.0),
+                "{what}: the ReLU must mask some but not all"
+            );
+            let want: Vec<f32> = read(&plain_b.dx)
+                .iter()
+                .zip(&mask)
+                .map(|(&d, &m)| if m > 0.0 { d } else { 0.0 })
+                .collect();
+            assert!(
+                bits(&read(&masked_b.dx)) == bits(&want),
+                "{what}: masked dX"
+            );
+            for (name, x, y) in [
+                ("B dW", &masked_b.dw, &plain_b.dw),
+                ("B db", &masked_b.db, &plain_b.db),
+                ("A dX", &ready_a.dx, &plain_a.dx),
+                ("A dW", &ready_a.dw, &plain_a.dw),
+                ("A db", &ready_a.db, &plain_a.db),
+            ] {
+                assert!(bits(&read(x)) == bits(&read(y)), "{what}: {name}");
+            }
+            // The mask must have dX's shape.
+            let mut s = Stream::new(g);
+            let e =
+                mlp::linear_backward_masking_dx(&mut s, &ya, &wb, &yb, &dyt, false, &yb, variant)
+                    .map(|_| ())
+                    .unwrap_err()
+                    .to_string();
+            assert!(e.contains(&format!("[{b}, {hidden}, {p}]")), "{e}");
+        }
+    }
+}
+
 #[test]
 fn bad_shapes_are_named() {
     let g = gpu();

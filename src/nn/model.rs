@@ -305,6 +305,17 @@ struct Tape {
 }
 
 /// A set abstraction's forward outputs (see `Model::set_abstraction_forward`).
+/// The gradient a stage's backward returns w.r.t. its input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum InputGrad {
+    /// None (the network input).
+    Skip,
+    Plain,
+    /// The input is a ReLU output: its gradient leaves multiplied by
+    /// `(input > 0)`, ready as the dZ of the layer that produced it.
+    ReluMasked,
+}
+
 struct SaOutputs {
     hidden: Vec<Tensor>,
     last: Option<Tensor>,
@@ -485,8 +496,12 @@ impl Model {
         })
     }
 
-    /// Backward of [`Self::mlp_forward`]: gradient w.r.t. `x` (a dummy
-    /// without `need_dx`) and stores each layer's (dW, db) in `grads`.
+    /// Backward of [`Self::mlp_forward`]: stores each layer's (dW, db) in
+    /// `grads` and returns the gradient w.r.t. `x` as `input` asks. `dy` is the
+    /// gradient w.r.t. the last output, with that layer's ReLU derivative
+    /// already applied when `dy_masked`. Each dX leaves multiplied by the ReLU
+    /// derivative of the layer below (`linear_backward_masking_dx`), so no
+    /// layer reads its mask twice.
     #[allow(clippy::too_many_arguments)]
     fn mlp_backward(
         &self,
@@ -494,26 +509,30 @@ impl Model {
         x: &Tensor,
         outs: &[Tensor],
         layers: std::ops::Range<usize>,
-        dy: Tensor,
-        need_dx: bool,
+        (dy, dy_masked): (Tensor, bool),
+        input: InputGrad,
         grads: &mut [Option<Tensor>],
     ) -> Result<Tensor> {
-        let mut d = dy;
+        let variant = mlp::default_variant(s);
+        let (mut d, mut d_masked) = (dy, dy_masked);
         for (i, l) in layers.clone().enumerate().rev() {
-            let input = if i == 0 { x } else { &outs[i - 1] };
+            let below = if i == 0 { x } else { &outs[i - 1] };
             let (w, _) = self.wb(l);
-            let g = mlp::linear_backward(
-                s,
-                input,
-                w,
-                &outs[i],
-                &d,
-                self.specs[l].relu,
-                need_dx || i > 0,
-            )?;
+            let relu = self.specs[l].relu && !d_masked;
+            let mask_below = if i == 0 {
+                input == InputGrad::ReluMasked
+            } else {
+                self.specs[l - 1].relu
+            };
+            let g = if mask_below {
+                mlp::linear_backward_masking_dx(s, below, w, &outs[i], &d, relu, below, variant)?
+            } else {
+                let need_dx = i > 0 || input != InputGrad::Skip;
+                mlp::linear_backward_with(s, below, w, &outs[i], &d, relu, need_dx, variant)?
+            };
             grads[2 * l] = Some(g.dw);
             grads[2 * l + 1] = Some(g.db);
-            d = g.dx;
+            (d, d_masked) = (g.dx, mask_below);
         }
         Ok(d)
     }
@@ -521,7 +540,8 @@ impl Model {
     /// Backward of a set abstraction's shared MLP and max-pool: the last layer
     /// and the pool together by the sparse kernel (only arg-max columns carry
     /// gradient), the others by [`Self::mlp_backward`]. `pooled` is (pooled
-    /// output, arg-max, neighbours per group); returns the gradient w.r.t. `x`.
+    /// output, arg-max, neighbours per group); returns the gradient w.r.t. `x`
+    /// as `input` asks.
     #[allow(clippy::too_many_arguments)]
     fn set_abstraction_backward(
         &self,
@@ -531,7 +551,7 @@ impl Model {
         pooled: (&Tensor, &Tensor, usize),
         layers: std::ops::Range<usize>,
         d_pooled: &Tensor,
-        need_dx: bool,
+        input: InputGrad,
         grads: &mut [Option<Tensor>],
     ) -> Result<Tensor> {
         let last = layers.end - 1;
@@ -546,13 +566,16 @@ impl Model {
             nsample: pooled.2,
             relu: self.specs[last].relu,
         };
-        let g = pooled_linear_backward(s, &layer, d_pooled, need_dx || n > 1)?;
+        let g = pooled_linear_backward(s, &layer, d_pooled, input != InputGrad::Skip || n > 1)?;
         grads[2 * last] = Some(g.dw);
         grads[2 * last + 1] = Some(g.db);
         if n == 1 {
-            return Ok(g.dx);
+            return match input {
+                InputGrad::ReluMasked => relu_mask(s, &g.dx, x),
+                _ => Ok(g.dx),
+            };
         }
-        self.mlp_backward(s, x, outs, layers.start..last, g.dx, need_dx, grads)
+        self.mlp_backward(s, x, outs, layers.start..last, (g.dx, false), input, grads)
     }
 
     /// SA2's shared MLP on the groups `nb2` of the SA1 points (features `f1`,
@@ -596,21 +619,17 @@ impl Model {
         Ok((split, rest))
     }
 
-    /// Backward of SA2's first layer from the gradient w.r.t. its output:
-    /// stores its (dW, db) and returns the gradient w.r.t. the SA1 features.
+    /// Backward of SA2's first layer from the gradient w.r.t. its output, with
+    /// the layer's ReLU derivative already applied when it has one: stores its
+    /// (dW, db) and returns the gradient w.r.t. the SA1 features.
     fn sa2_first_layer_backward(
         &self,
         s: &mut Stream,
         t: &Tape,
-        d_y0: Tensor,
+        dz: Tensor,
         grads: &mut [Option<Tensor>],
     ) -> Result<Tensor> {
         let first = self.stages.sa2.start;
-        let dz = if self.specs[first].relu {
-            relu_mask(s, &d_y0, &t.sa2[0])?
-        } else {
-            d_y0
-        };
         let inverse = inverse_index::build(s, &t.nb2, self.config.sa1.npoint)?;
         let g = grouped_linear::backward(s, &t.f1, &t.rel2, &inverse, &t.w2, &dz, true)?;
         grads[2 * first] = Some(g.dw);
@@ -880,15 +899,18 @@ impl Model {
             g.dx
         };
         let fp1_out = t.fp1.last().expect("non-empty");
-        let g = mlp::linear_backward(
-            s,
-            fp1_out,
-            self.wb(head.start).0,
-            &t.hidden,
-            &d_hidden,
-            true,
-            true,
-        )?;
+        let w0 = self.wb(head.start).0;
+        // FP1's last layer takes its ReLU derivative from head.0's dX store.
+        let fp1_relu = self.specs[self.stages.fp1.end - 1].relu;
+        let variant = mlp::default_variant(s);
+        let g = if fp1_relu {
+            let hidden = &t.hidden;
+            mlp::linear_backward_masking_dx(
+                s, fp1_out, w0, hidden, &d_hidden, true, fp1_out, variant,
+            )?
+        } else {
+            mlp::linear_backward_with(s, fp1_out, w0, &t.hidden, &d_hidden, true, true, variant)?
+        };
         grads[2 * head.start] = Some(g.dw);
         grads[2 * head.start + 1] = Some(g.db);
         rec.mark("backward head")?;
@@ -899,8 +921,8 @@ impl Model {
             &t.cat1,
             &t.fp1,
             self.stages.fp1.clone(),
-            g.dx,
-            true,
+            (g.dx, fp1_relu),
+            InputGrad::Plain,
             &mut grads,
         )?;
         let d_fp2 = interpolate::interpolate_backward(
@@ -920,8 +942,8 @@ impl Model {
             &t.cat2,
             &t.fp2,
             self.stages.fp2.clone(),
-            d_fp2,
-            true,
+            (d_fp2, false),
+            InputGrad::Plain,
             &mut grads,
         )?;
         let d_fp3 = interpolate::interpolate_backward(
@@ -944,8 +966,8 @@ impl Model {
             &t.cat3,
             &t.fp3,
             self.stages.fp3.clone(),
-            d_fp3,
-            true,
+            (d_fp3, false),
+            InputGrad::Plain,
             &mut grads,
         )?;
         let d_f3 = interpolate::interpolate_backward(s, &d_cat3, 0, w.sa3, &t.nn3.0, &t.nn3.1, 1)?;
@@ -959,8 +981,8 @@ impl Model {
             &t.f3,
             &t.pose,
             self.stages.pose.clone(),
-            mse.grad,
-            true,
+            (mse.grad, false),
+            InputGrad::Plain,
             &mut grads,
         )?;
         add_assign(s, &d_f3, &d_f3_pose)?;
@@ -974,7 +996,7 @@ impl Model {
             (&t.f3, &t.argmax3, c.sa2.npoint),
             self.stages.sa3.clone(),
             &d_f3,
-            true,
+            InputGrad::Plain,
             &mut grads,
         )?;
         let d_f2_sa3 = group::group_all_backward(s, &d_g3, w.sa2)?;
@@ -984,8 +1006,16 @@ impl Model {
         let s = rec.s();
         let sa2 = self.stages.sa2.clone();
         // The last layer goes with the pool (sparse), the first through
-        // grouped_linear; a one-layer SA2 takes the dense pool backward.
-        let d_y0 = if sa2.len() > 1 {
+        // grouped_linear; a one-layer SA2 takes the dense pool backward. The
+        // gradient w.r.t. the first layer's output comes with its ReLU
+        // derivative applied.
+        let sa2_relu = self.specs[sa2.start].relu;
+        let dz0 = if sa2.len() > 1 {
+            let input = if sa2_relu {
+                InputGrad::ReluMasked
+            } else {
+                InputGrad::Plain
+            };
             self.set_abstraction_backward(
                 s,
                 &t.sa2[0],
@@ -993,13 +1023,18 @@ impl Model {
                 (&t.f2, &t.argmax2, c.sa2.nsample),
                 sa2.start + 1..sa2.end,
                 &d_f2,
-                true,
+                input,
                 &mut grads,
             )?
         } else {
-            pool::max_pool_backward(s, &d_f2, &t.argmax2, c.sa2.nsample)?
+            let d_y0 = pool::max_pool_backward(s, &d_f2, &t.argmax2, c.sa2.nsample)?;
+            if sa2_relu {
+                relu_mask(s, &d_y0, &t.sa2[0])?
+            } else {
+                d_y0
+            }
         };
-        let d_f1_sa2 = self.sa2_first_layer_backward(s, t, d_y0, &mut grads)?;
+        let d_f1_sa2 = self.sa2_first_layer_backward(s, t, dz0, &mut grads)?;
         add_assign(s, &d_f1, &d_f1_sa2)?;
         rec.mark("backward sa2")?;
         // SA1: no gradient w.r.t. the input.
@@ -1011,7 +1046,7 @@ impl Model {
             (&t.f1, &t.argmax1, c.sa1.nsample),
             self.stages.sa1.clone(),
             &d_f1,
-            false,
+            InputGrad::Skip,
             &mut grads,
         )?;
         rec.mark("backward sa1")?;

@@ -142,6 +142,7 @@ fn forward_gemm<'a>(x: &'a Tensor, w: &'a Tensor, b: &'a Tensor, relu: bool) -> 
         transposed: false,
         bias: Some(b),
         relu,
+        out_mask: None,
         batch: d.batch,
         k: d.cin,
         n: d.cout,
@@ -194,11 +195,59 @@ pub fn linear_backward_with(
     need_dx: bool,
     variant: MlpVariant,
 ) -> Result<LinearGrads> {
+    let dx = if need_dx { Dx::Plain } else { Dx::Skip };
+    backward(stream, x, w, y, dy, relu, dx, variant)
+}
+
+/// [`linear_backward`] whose dX leaves multiplied by `(dx_mask > 0)`, with
+/// `dx_mask` `[B, Cin, P]` the ReLU output of the layer below: that layer's
+/// backward then takes the result as a ready dZ (`relu = false`), which is
+/// bit-identical to masking on load, and reads no mask. Saves one load of
+/// the mask per layer, and the whole `relu_mask` pass where a layer's input
+/// gradient would otherwise be masked separately (SA2's first layer).
+#[allow(clippy::too_many_arguments)]
+pub fn linear_backward_masking_dx(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    y: &Tensor,
+    dy: &Tensor,
+    relu: bool,
+    dx_mask: &Tensor,
+    variant: MlpVariant,
+) -> Result<LinearGrads> {
+    backward(stream, x, w, y, dy, relu, Dx::Masked(dx_mask), variant)
+}
+
+/// Which input gradient a backward pass computes.
+#[derive(Clone, Copy)]
+enum Dx<'a> {
+    /// None (the first layer): a 1-element dummy.
+    Skip,
+    Plain,
+    /// Multiplied by `(mask > 0)` as it is stored.
+    Masked(&'a Tensor),
+}
+
+#[allow(clippy::too_many_arguments)]
+fn backward(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    y: &Tensor,
+    dy: &Tensor,
+    relu: bool,
+    dx: Dx,
+    variant: MlpVariant,
+) -> Result<LinearGrads> {
     let d = validate(x, w, None)?;
     y.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
     dy.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
+    if let Dx::Masked(m) = dx {
+        m.expect(OP, &[d.batch, d.cin, d.p], DType::F32)?;
+    }
     let mask = relu.then_some(y);
-    let dx = if need_dx {
+    let dx = if let Dx::Plain | Dx::Masked(_) = dx {
         // dX = W^T dZ: the forward GEMM with K = Cout, N = Cin.
         let g = Gemm {
             input: dy,
@@ -207,6 +256,10 @@ pub fn linear_backward_with(
             transposed: true,
             bias: None,
             relu: false,
+            out_mask: match dx {
+                Dx::Masked(m) => Some(m),
+                _ => None,
+            },
             batch: d.batch,
             k: d.cout,
             n: d.cin,
@@ -232,6 +285,8 @@ struct Gemm<'a> {
     transposed: bool,
     bias: Option<&'a Tensor>,
     relu: bool,
+    /// `[B, N, P]`: the output is multiplied by `(out_mask > 0)` as it is stored.
+    out_mask: Option<&'a Tensor>,
     batch: usize,
     k: usize,
     n: usize,
@@ -396,7 +451,11 @@ fn register_blocked(
     let pipeline = gpu.pipeline(
         &shaders::MLP,
         entry,
-        &[("NB", nb as f64), ("MASK", mask_const)],
+        &[
+            ("NB", nb as f64),
+            ("MASK", mask_const),
+            ("OUT_MASK", g.out_mask.is_some() as u8 as f64),
+        ],
     )?;
     for o_base in (0..g.n).step_by(rows) {
         let o_end = (o_base + rows).min(g.n);
@@ -485,6 +544,8 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
     // Unused bindings still need a buffer; the kernels never read them.
     let bias = g.bias.unwrap_or(g.w);
     let mask = g.mask.unwrap_or(g.input);
+    let out_mask = g.out_mask.unwrap_or(g.input);
+    let out_mask_const = g.out_mask.is_some() as u8 as f64;
     match variant {
         MlpVariant::RegisterBlocked => {
             let entry = if g.p.is_multiple_of(4) {
@@ -493,7 +554,7 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
                 "mlp_v1"
             };
             let p4 = g.p.div_ceil(4);
-            let bindings = [(1, g.input), (3, bias), (4, mask), (5, out)];
+            let bindings = [(1, g.input), (3, bias), (4, mask), (5, out), (7, out_mask)];
             register_blocked(stream, g, entry, NB_MAX, (0, 0), &bindings, |rows, nb| {
                 Ok([
                     u32_of(p4.div_ceil(64), "P/256")?,
@@ -514,8 +575,11 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
                 flags: flags | if g.transposed { FLAG_TRANS } else { 0 },
                 _pad: [0; 3],
             };
-            let pipeline =
-                gpu.pipeline(&shaders::MLP_TILED, "mlp_tiled", &[("MASK", mask_const)])?;
+            let pipeline = gpu.pipeline(
+                &shaders::MLP_TILED,
+                "mlp_tiled",
+                &[("MASK", mask_const), ("OUT_MASK", out_mask_const)],
+            )?;
             let groups = [
                 u32_of(g.p.div_ceil(TILE), "P/64")?,
                 u32_of(g.n.div_ceil(TILE), "N/64")?,
@@ -525,7 +589,14 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
                 "mlp_tiled",
                 pipeline,
                 bytemuck::bytes_of(&params),
-                &[(1, g.input), (2, g.w), (3, bias), (4, mask), (5, out)],
+                &[
+                    (1, g.input),
+                    (2, g.w),
+                    (3, bias),
+                    (4, mask),
+                    (5, out),
+                    (7, out_mask),
+                ],
                 groups,
             )?;
         }
