@@ -1,5 +1,5 @@
-// Inverted dropout with a counter-based mask: element i of a call with `seed`
-// is kept iff hash(seed, i) >= threshold, hash(seed, i) = pcg(i ^ pcg(seed)),
+// Inverted dropout with a counter-based mask (dropout_mask.wgsl, prepended):
+// element i of a call with `seed` is kept iff pcg(i ^ pcg(seed)) >= threshold,
 // threshold = floor(rate * 2^32); kept elements are scaled by 1 / (1 - rate).
 // The backward pass is the same kernel on the gradient: the mask is regenerated,
 // never stored. The CPU twin (ops::dropout::cpu) reproduces it bit for bit.
@@ -20,19 +20,6 @@ struct Params {
 
 const WG: u32 = 64u;
 
-// PCG-RXS-M-XS hash (Jarzynski & Olano 2020, "Hash Functions for GPU Rendering").
-fn pcg(v: u32) -> u32 {
-    let state = v * 747796405u + 2891336453u;
-    let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
-    return (word >> 22u) ^ word;
-}
-
-fn pcg4(v: vec4<u32>) -> vec4<u32> {
-    let state = v * 747796405u + 2891336453u;
-    let word = ((state >> ((state >> vec4<u32>(28u)) + 4u)) ^ state) * 277803737u;
-    return (word >> vec4<u32>(22u)) ^ word;
-}
-
 @compute @workgroup_size(WG)
 fn dropout(
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -43,7 +30,7 @@ fn dropout(
     if (i >= params.len) {
         return;
     }
-    let keep = pcg(i ^ params.seed_key) >= params.threshold;
+    let keep = dropout_keep(i, params.seed_key, params.threshold);
     y[i] = select(0.0, x[i] * params.scale, keep);
 }
 
@@ -58,6 +45,6 @@ fn dropout_vec4(
         return;
     }
     let i = vec4<u32>(4u * i4) + vec4<u32>(0u, 1u, 2u, 3u);
-    let keep = pcg4(i ^ vec4<u32>(params.seed_key)) >= vec4<u32>(params.threshold);
+    let keep = dropout_keep4(i, params.seed_key, params.threshold);
     y4[i4] = select(vec4<f32>(0.0), x4[i4] * params.scale, keep);
 }

@@ -31,7 +31,12 @@ struct Params {
     o_end: u32,  // end of this dispatch's rows (<= n)
     groups: u32, // mlp_max_pool: groups per cloud (S); p = S * nsample
     nsample: u32, // mlp_max_pool: columns per group (K), a multiple of 4
+    drop_key: u32,       // DROPOUT: pcg(seed)
+    drop_threshold: u32, // DROPOUT: floor(rate * 2^32)
+    drop_scale: f32,     // DROPOUT: 1 / (1 - rate)
     _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -55,6 +60,10 @@ override MASK: bool = false;
 // derivative of the layer below, so that layer's kernels read no mask and
 // no separate masking pass runs (a store and two loads of [B, N, P] saved).
 override OUT_MASK: bool = false;
+// Output is dropout(act(W X + b)) with dropout_mask.wgsl's mask over the flat
+// index of Y, exactly as dropout.wgsl would apply it after this kernel: the
+// separate pass (a load and a store of Y) disappears.
+override DROPOUT: bool = false;
 
 struct Acc8 {
     a0: vec4<f32>,
@@ -129,6 +138,10 @@ fn load_x1(b: u32, ci: u32, q: u32) -> vec4<f32> {
 fn store4(yb: u32, o: u32, v: vec4<f32>) {
     if (o < params.o_end) {
         var r = act(v);
+        if (DROPOUT) {
+            let e = vec4(4u * yb) + vec4(0u, 1u, 2u, 3u);
+            r = select(vec4(0.0), r * params.drop_scale, dropout_keep4(e, params.drop_key, params.drop_threshold));
+        }
         if (OUT_MASK) {
             r = select(vec4(0.0), r, omask4[yb] > vec4(0.0));
         }
@@ -149,11 +162,16 @@ fn store8_v4(a: Acc8, o0: u32, b: u32, q: u32) {
     store4(yb + 7u * p4, o0 + 7u, a.a7);
 }
 
-fn masked1(i: u32, v: f32) -> f32 {
-    if (OUT_MASK) {
-        return select(0.0, v, omask1[i] > 0.0);
+// store4's dropout and output mask for element i.
+fn epilogue1(i: u32, v: f32) -> f32 {
+    var r = v;
+    if (DROPOUT) {
+        r = select(0.0, r * params.drop_scale, dropout_keep(i, params.drop_key, params.drop_threshold));
     }
-    return v;
+    if (OUT_MASK) {
+        r = select(0.0, r, omask1[i] > 0.0);
+    }
+    return r;
 }
 
 fn store1(row: u32, o: u32, q: u32, v: vec4<f32>) {
@@ -161,15 +179,15 @@ fn store1(row: u32, o: u32, q: u32, v: vec4<f32>) {
         let r = act(v);
         let p0 = 4u * q;
         let i = row * params.p + p0;
-        y1[i] = masked1(i, r.x);
+        y1[i] = epilogue1(i, r.x);
         if (p0 + 1u < params.p) {
-            y1[i + 1u] = masked1(i + 1u, r.y);
+            y1[i + 1u] = epilogue1(i + 1u, r.y);
         }
         if (p0 + 2u < params.p) {
-            y1[i + 2u] = masked1(i + 2u, r.z);
+            y1[i + 2u] = epilogue1(i + 2u, r.z);
         }
         if (p0 + 3u < params.p) {
-            y1[i + 3u] = masked1(i + 3u, r.w);
+            y1[i + 3u] = epilogue1(i + 3u, r.w);
         }
     }
 }

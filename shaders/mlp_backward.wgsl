@@ -8,7 +8,7 @@ struct PrepParams {
     cols4: u32,  // output row length (cols rounded up to a multiple of 4)
     trans: u32,  // 1: out[r, c] = src[c, r] (src is [cols, rows]); 0: src[r, c]
     total: u32,  // rows * cols4
-    _pad0: u32,
+    scale: f32,  // every value is multiplied by this
     _pad1: u32,
     _pad2: u32,
 }
@@ -19,8 +19,8 @@ struct PrepParams {
 
 const WG: u32 = 64u;
 
-// W padded to rows of a multiple of 4 (zeros), optionally transposed: the
-// register-blocked kernels read W rows as vec4s. Grid: grid_1d(total, 64).
+// W padded to rows of a multiple of 4 (zeros), optionally transposed and
+// scaled: the register-blocked kernels read W rows as vec4s. Grid: grid_1d(total, 64).
 @compute @workgroup_size(64)
 fn mlp_prep_w(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
               @builtin(local_invocation_index) lid: u32) {
@@ -32,7 +32,7 @@ fn mlp_prep_w(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     let c = e - r * pp.cols4;
     var v = 0.0;
     if (c < pp.cols) {
-        v = select(src[r * pp.cols + c], src[c * pp.rows + r], pp.trans != 0u);
+        v = pp.scale * select(src[r * pp.cols + c], src[c * pp.rows + r], pp.trans != 0u);
     }
     dst[e] = v;
 }

@@ -9,6 +9,10 @@ struct Params {
     n: u32,     // output channels
     p: u32,     // points
     flags: u32, // bit 0: ReLU, bit 1: add bias, bit 2: W is given transposed ([K, N])
+    drop_key: u32,       // DROPOUT (see mlp.wgsl)
+    drop_threshold: u32,
+    drop_scale: f32,
+    w_scale: f32,        // W is multiplied by this as it is loaded
     _pad0: u32,
     _pad1: u32,
     _pad2: u32,
@@ -26,6 +30,8 @@ struct Params {
 override MASK: bool = false;
 // Output is Y * (omask > 0) (see mlp.wgsl).
 override OUT_MASK: bool = false;
+// Output is dropout(act(W X + b)) (see mlp.wgsl).
+override DROPOUT: bool = false;
 
 const T: u32 = 64u;  // output tile edge (channels and points)
 const TK: u32 = 16u; // reduction tile depth
@@ -38,9 +44,9 @@ fn weight(o: u32, k: u32) -> f32 {
         return 0.0;
     }
     if ((params.flags & 4u) != 0u) {
-        return w[k * params.n + o];
+        return params.w_scale * w[k * params.n + o];
     }
-    return w[o * params.k + k];
+    return params.w_scale * w[o * params.k + k];
 }
 
 fn input(b: u32, k: u32, p: u32) -> f32 {
@@ -108,6 +114,9 @@ fn mlp_tiled(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id
                 if (p < params.p) {
                     let i = (b * params.n + o) * params.p + p;
                     var v = act(acc[r][c]);
+                    if (DROPOUT) {
+                        v = select(0.0, v * params.drop_scale, dropout_keep(i, params.drop_key, params.drop_threshold));
+                    }
                     if (OUT_MASK && !(omask[i] > 0.0)) {
                         v = 0.0;
                     }

@@ -2,6 +2,7 @@ mod common;
 
 use common::{assert_close, finite_difference_check, gpu, Rng};
 use mechknow::gpu::{DType, Stream, Tensor};
+use mechknow::ops::dropout;
 use mechknow::ops::mlp::{self, cpu, MlpVariant};
 
 fn variants() -> Vec<MlpVariant> {
@@ -305,9 +306,17 @@ fn masked_dx_is_bit_identical_to_masking_afterwards() {
             let plain_a =
                 mlp::linear_backward_with(&mut s, &xa, &wa, &ya, &plain_b.dx, true, true, variant)
                     .unwrap();
-            let masked_b =
-                mlp::linear_backward_masking_dx(&mut s, &ya, &wb, &yb, &dyt, false, &ya, variant)
-                    .unwrap();
+            let masked_b = mlp::linear_backward_masking_dx(
+                &mut s,
+                &ya,
+                &wb,
+                &yb,
+                &dyt,
+                false,
+                (&ya, 1.0),
+                variant,
+            )
+            .unwrap();
             let ready_a = mlp::linear_backward_with(
                 &mut s,
                 &xa,
@@ -346,12 +355,156 @@ fn masked_dx_is_bit_identical_to_masking_afterwards() {
             }
             // The mask must have dX's shape.
             let mut s = Stream::new(g);
+            let e = mlp::linear_backward_masking_dx(
+                &mut s,
+                &ya,
+                &wb,
+                &yb,
+                &dyt,
+                false,
+                (&yb, 1.0),
+                variant,
+            )
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains(&format!("[{b}, {hidden}, {p}]")), "{e}");
+        }
+    }
+}
+
+/// The forward with dropout on its stores equals the layer followed by the
+/// dropout kernel bit for bit (and the CPU twins within tolerance); rate 0
+/// is the plain layer; a bad rate is an error.
+#[test]
+fn forward_dropout_is_bit_identical_to_forward_then_dropout() {
+    let g = gpu();
+    let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+    for (seed, &(b, cin, cout, p)) in [(2, 8, 20, 36), (2, 7, 13, 37)].iter().enumerate() {
+        let l = Layer::new(900 + seed as u64, b, cin, cout, p);
+        let (x, w, bias) = l.upload();
+        for variant in variants() {
+            for (rate, dseed) in [(0.5, 3), (0.3, 11), (0.0, 5)] {
+                let what = format!("{variant:?} rate={rate} B={b} {cin}->{cout} P={p}");
+                let mut s = Stream::new(g);
+                let fused = mlp::linear_forward_dropout_with(
+                    &mut s,
+                    &x,
+                    &w,
+                    &bias,
+                    true,
+                    (rate, dseed),
+                    variant,
+                )
+                .unwrap();
+                let y = mlp::linear_forward_with(&mut s, &x, &w, &bias, true, variant).unwrap();
+                let two = dropout::dropout(&mut s, &y, rate, dseed).unwrap();
+                s.submit().unwrap();
+                let fused = g.read_f32(&fused).unwrap();
+                assert!(bits(&fused) == bits(&g.read_f32(&two).unwrap()), "{what}");
+                let want = dropout::cpu::dropout(&l.cpu_forward(true), rate, dseed);
+                assert_close(&what, &fused, &want, REL, FLOOR);
+                if rate > 0.0 {
+                    let zeros = fused.iter().filter(|&&v| v == 0.0).count();
+                    let relu_zeros = want.iter().filter(|&&v| v == 0.0).count();
+                    assert!(zeros == relu_zeros && zeros < fused.len(), "{what}: mask");
+                }
+            }
+            let mut s = Stream::new(g);
             let e =
-                mlp::linear_backward_masking_dx(&mut s, &ya, &wb, &yb, &dyt, false, &yb, variant)
+                mlp::linear_forward_dropout_with(&mut s, &x, &w, &bias, true, (1.0, 1), variant)
                     .map(|_| ())
                     .unwrap_err()
                     .to_string();
-            assert!(e.contains(&format!("[{b}, {hidden}, {p}]")), "{e}");
+            assert!(e.contains("rate = 1"), "{e}");
+        }
+    }
+}
+
+/// `A: ReLU -> dropout -> B`. B's dX with the dropout scale and masked by the
+/// dropout output, then A's backward on that ready dZ, must equal B's plain
+/// dX through `dropout_backward` and A masking on load: bit for bit at rate
+/// 0.5 (scale 2, exact), within rounding at rate 0.3.
+#[test]
+fn dropout_scale_on_dx_matches_dropout_backward() {
+    let g = gpu();
+    let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+    let (b, cin, hidden, cout, p) = (2, 6, 24, 5, 40);
+    let a = Layer::new(1000, b, cin, hidden, p);
+    let lb = Layer::new(1001, b, hidden, cout, p);
+    let dy = Rng::new(1002).vec(b * cout * p, -1.0, 1.0);
+    for variant in variants() {
+        for (rate, dseed) in [(0.5f32, 7u32), (0.3, 8)] {
+            let what = format!("{variant:?} rate={rate}");
+            let scale = dropout::mask_params("dropout", rate).unwrap().1;
+            let (xa, wa, ba) = a.upload();
+            let (_, wb, bb) = lb.upload();
+            let dyt = g.upload_f32("dy", &dy, &[b, cout, p]).unwrap();
+            let mut s = Stream::new(g);
+            // Reference: separate kernels.
+            let ya = mlp::linear_forward_with(&mut s, &xa, &wa, &ba, true, variant).unwrap();
+            let hd = dropout::dropout(&mut s, &ya, rate, dseed).unwrap();
+            let yb = mlp::linear_forward_with(&mut s, &hd, &wb, &bb, false, variant).unwrap();
+            let gb = mlp::linear_backward_with(&mut s, &hd, &wb, &yb, &dyt, false, true, variant)
+                .unwrap();
+            let dh = dropout::dropout_backward(&mut s, &gb.dx, rate, dseed).unwrap();
+            let ga =
+                mlp::linear_backward_with(&mut s, &xa, &wa, &ya, &dh, true, true, variant).unwrap();
+            // Folded.
+            let hd2 = mlp::linear_forward_dropout_with(
+                &mut s,
+                &xa,
+                &wa,
+                &ba,
+                true,
+                (rate, dseed),
+                variant,
+            )
+            .unwrap();
+            let gb2 = mlp::linear_backward_masking_dx(
+                &mut s,
+                &hd2,
+                &wb,
+                &yb,
+                &dyt,
+                false,
+                (&hd2, scale),
+                variant,
+            )
+            .unwrap();
+            let ga2 =
+                mlp::linear_backward_with(&mut s, &xa, &wa, &hd2, &gb2.dx, false, true, variant)
+                    .unwrap();
+            s.submit().unwrap();
+            let read = |t: &Tensor| g.read_f32(t).unwrap();
+            let alive = |v: Vec<f32>| v.iter().filter(|&&v| v > 0.0).count();
+            let (kept, relu_kept) = (alive(read(&hd)), alive(read(&ya)));
+            assert!(
+                0 < kept && kept < relu_kept,
+                "{what}: dropout must drop some of the ReLU's survivors"
+            );
+            // The reference applies A's ReLU derivative on load.
+            let dz: Vec<f32> = read(&dh)
+                .iter()
+                .zip(read(&ya))
+                .map(|(&d, y)| if y > 0.0 { d } else { 0.0 })
+                .collect();
+            let hidden_dz = g.upload_f32("dz", &dz, &[b, hidden, p]).unwrap();
+            for (name, x, y) in [
+                ("B dW", &gb2.dw, &gb.dw),
+                ("B db", &gb2.db, &gb.db),
+                ("hidden dZ", &gb2.dx, &hidden_dz),
+                ("A dX", &ga2.dx, &ga.dx),
+                ("A dW", &ga2.dw, &ga.dw),
+                ("A db", &ga2.db, &ga.db),
+            ] {
+                let (x, y) = (read(x), read(y));
+                if rate == 0.5 {
+                    assert!(bits(&x) == bits(&y), "{what}: {name}");
+                } else {
+                    assert_close(&format!("{what}: {name}"), &x, &y, REL, FLOOR);
+                }
+            }
         }
     }
 }

@@ -1,20 +1,30 @@
 //! Every WGSL file parses and validates with naga.
-use mechknow::gpu::shaders::ALL;
+use mechknow::gpu::shaders::{ALL, PRELUDES};
+
+fn validate(name: &str, source: &str) -> naga::Module {
+    let module = naga::front::wgsl::parse_str(source)
+        .unwrap_or_else(|e| panic!("{name}.wgsl: {}", e.emit_to_string(source)));
+    naga::valid::Validator::new(
+        naga::valid::ValidationFlags::all(),
+        naga::valid::Capabilities::all(),
+    )
+    .validate(&module)
+    .unwrap_or_else(|e| panic!("{name}.wgsl: {}", e.emit_to_string(source)));
+    module
+}
 
 #[test]
 fn every_shader_validates_with_naga() {
     assert!(ALL.len() >= 2);
-    for shader in ALL {
-        let module = naga::front::wgsl::parse_str(shader.source).unwrap_or_else(|e| {
-            panic!("{}.wgsl: {}", shader.name, e.emit_to_string(shader.source))
-        });
-        let mut validator = naga::valid::Validator::new(
-            naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::all(),
+    for (name, source) in PRELUDES {
+        validate(name, source);
+        assert!(
+            ALL.iter().any(|s| s.source.starts_with(source)),
+            "prelude {name} is used by no shader"
         );
-        validator.validate(&module).unwrap_or_else(|e| {
-            panic!("{}.wgsl: {}", shader.name, e.emit_to_string(shader.source))
-        });
+    }
+    for shader in ALL {
+        let module = validate(shader.name, shader.source);
         assert!(
             !module.entry_points.is_empty(),
             "{} has no entry point",
@@ -31,7 +41,7 @@ fn every_shader_file_is_registered() {
         if path.extension().is_some_and(|e| e == "wgsl") {
             let stem = path.file_stem().unwrap().to_str().unwrap().to_string();
             assert!(
-                ALL.iter().any(|s| s.name == stem),
+                ALL.iter().any(|s| s.name == stem) || PRELUDES.iter().any(|p| p.0 == stem),
                 "{stem}.wgsl is not in gpu::shaders::ALL"
             );
         }

@@ -8,11 +8,16 @@ pub struct Shader {
     pub needs_subgroups: bool,
 }
 
+// `NAME = "file" (+ "prelude")*`: the preludes' sources come first (WGSL has
+// no includes).
 macro_rules! shaders {
-    ($($ident:ident = $file:literal $(, $sub:ident)?;)*) => {
+    ($($ident:ident = $file:literal $(+ $pre:literal)* $(, $sub:ident)?;)*) => {
         $(pub const $ident: Shader = Shader {
             name: $file,
-            source: include_str!(concat!("../../shaders/", $file, ".wgsl")),
+            source: concat!(
+                $(include_str!(concat!("../../shaders/", $pre, ".wgsl")), "\n",)*
+                include_str!(concat!("../../shaders/", $file, ".wgsl"))
+            ),
             needs_subgroups: shaders!(@sub $($sub)?),
         };)*
         /// All shaders, for validation.
@@ -30,16 +35,23 @@ shaders! {
     GROUPED_LINEAR = "grouped_linear";
     INVERSE_INDEX = "inverse_index";
     TENSOR = "tensor";
-    MLP = "mlp", subgroups;
-    MLP_TILED = "mlp_tiled";
+    MLP = "mlp" + "dropout_mask", subgroups;
+    MLP_TILED = "mlp_tiled" + "dropout_mask";
     MLP_BACKWARD = "mlp_backward";
     POOL = "pool";
     POOLED_LINEAR = "pooled_linear";
     INTERPOLATE = "interpolate";
-    DROPOUT = "dropout";
+    DROPOUT = "dropout" + "dropout_mask";
     LOSS = "loss";
     ADAM = "adam";
     NN = "nn";
     SPLAT_RENDER = "splat_render";
     ZBUFFER = "zbuffer";
 }
+
+/// WGSL files of functions only, prepended to the shaders that use them
+/// (`"file" + "prelude"` above): (name, source). Validated on their own too.
+pub const PRELUDES: &[(&str, &str)] = &[(
+    "dropout_mask",
+    include_str!("../../shaders/dropout_mask.wgsl"),
+)];

@@ -297,9 +297,8 @@ struct Tape {
     nn1: (Tensor, Tensor),
     cat1: Tensor,
     fp1: Vec<Tensor>,
-    /// Head hidden layer before and after dropout (the same tensor without dropout).
-    hidden: Tensor,
-    hidden_dropped: Tensor,
+    /// Head hidden layer after ReLU and dropout (training) or ReLU alone.
+    head_hidden: Tensor,
     logits: Tensor,
     pose: Vec<Tensor>,
 }
@@ -525,7 +524,16 @@ impl Model {
                 self.specs[l - 1].relu
             };
             let g = if mask_below {
-                mlp::linear_backward_masking_dx(s, below, w, &outs[i], &d, relu, below, variant)?
+                mlp::linear_backward_masking_dx(
+                    s,
+                    below,
+                    w,
+                    &outs[i],
+                    &d,
+                    relu,
+                    (below, 1.0),
+                    variant,
+                )?
             } else {
                 let need_dx = i > 0 || input != InputGrad::Skip;
                 mlp::linear_backward_with(s, below, w, &outs[i], &d, relu, need_dx, variant)?
@@ -705,13 +713,19 @@ impl Model {
         let s = rec.s();
         let head = self.stages.head.clone();
         let (w0, b0) = self.wb(head.start);
-        let hidden = mlp::linear_forward(s, fp1.last().expect("non-empty"), w0, b0, true)?;
-        let hidden_dropped = match dropout_seed {
-            Some(seed) if c.dropout > 0.0 => dropout::dropout(s, &hidden, c.dropout, seed)?,
-            _ => hidden.clone(),
+        let fp1_out = fp1.last().expect("non-empty");
+        // Dropout rides on head.0's output stores (bit-identical to the
+        // separate kernel, one pass over the hidden layer fewer).
+        let head_hidden = match dropout_seed {
+            Some(seed) if c.dropout > 0.0 => {
+                let variant = mlp::default_variant(s);
+                let rate = (c.dropout, seed);
+                mlp::linear_forward_dropout_with(s, fp1_out, w0, b0, true, rate, variant)?
+            }
+            _ => mlp::linear_forward(s, fp1_out, w0, b0, true)?,
         };
         let (w1, b1) = self.wb(head.start + 1);
-        let logits = mlp::linear_forward(s, &hidden_dropped, w1, b1, false)?;
+        let logits = mlp::linear_forward(s, &head_hidden, w1, b1, false)?;
         rec.mark("forward head")?;
         // Pose head on the global feature (P = 1).
         let s = rec.s();
@@ -744,8 +758,7 @@ impl Model {
             nn1,
             cat1,
             fp1,
-            hidden,
-            hidden_dropped,
+            head_hidden,
             logits,
             pose,
         })
@@ -829,9 +842,8 @@ impl Model {
             )?;
             let seed = chunk_dropout_seed(dropout_seed, range.start);
             let tape = self.record_forward(&mut rec, gpu, &part, Some(seed))?;
-            let (ce, mse, grads) = self.record_backward(
-                &mut rec, gpu, &tape, &labels, &targets, weights, share, seed,
-            )?;
+            let (ce, mse, grads) =
+                self.record_backward(&mut rec, gpu, &tape, &labels, &targets, weights, share)?;
             match acc.as_mut() {
                 None => acc = Some(grads),
                 Some(acc) => {
@@ -869,7 +881,6 @@ impl Model {
         targets: &Tensor,
         weights: LossWeights,
         share: f32,
-        seed: u32,
     ) -> Result<(Tensor, Tensor, Vec<Tensor>)> {
         let c = &self.config;
         let w = c.widths();
@@ -882,34 +893,31 @@ impl Model {
         // Function head.
         let s = rec.s();
         let head = self.stages.head.clone();
-        let g = mlp::linear_backward(
-            s,
-            &t.hidden_dropped,
-            self.wb(head.start + 1).0,
-            &t.logits,
-            &ce.grad,
-            false,
-            true,
+        let variant = mlp::default_variant(s);
+        // head.1's dX leaves with the dropout scale and times
+        // (head_hidden > 0), which is head.0's ReLU derivative and the dropout
+        // mask at once: no dropout_backward pass, and head.0 reads a ready dZ.
+        let dropout_scale = if c.dropout > 0.0 {
+            dropout::mask_params("dropout", c.dropout)?.1
+        } else {
+            1.0
+        };
+        let hh = &t.head_hidden;
+        let (w1, w0) = (self.wb(head.start + 1).0, self.wb(head.start).0);
+        let dx_mask = (hh, dropout_scale);
+        let g = mlp::linear_backward_masking_dx(
+            s, hh, w1, &t.logits, &ce.grad, false, dx_mask, variant,
         )?;
         grads[2 * (head.start + 1)] = Some(g.dw);
         grads[2 * (head.start + 1) + 1] = Some(g.db);
-        let d_hidden = if c.dropout > 0.0 {
-            dropout::dropout_backward(s, &g.dx, c.dropout, seed)?
-        } else {
-            g.dx
-        };
         let fp1_out = t.fp1.last().expect("non-empty");
-        let w0 = self.wb(head.start).0;
         // FP1's last layer takes its ReLU derivative from head.0's dX store.
         let fp1_relu = self.specs[self.stages.fp1.end - 1].relu;
-        let variant = mlp::default_variant(s);
         let g = if fp1_relu {
-            let hidden = &t.hidden;
-            mlp::linear_backward_masking_dx(
-                s, fp1_out, w0, hidden, &d_hidden, true, fp1_out, variant,
-            )?
+            let dx_mask = (fp1_out, 1.0);
+            mlp::linear_backward_masking_dx(s, fp1_out, w0, hh, &g.dx, false, dx_mask, variant)?
         } else {
-            mlp::linear_backward_with(s, fp1_out, w0, &t.hidden, &d_hidden, true, true, variant)?
+            mlp::linear_backward_with(s, fp1_out, w0, hh, &g.dx, false, true, variant)?
         };
         grads[2 * head.start] = Some(g.dw);
         grads[2 * head.start + 1] = Some(g.db);

@@ -33,6 +33,26 @@ pub fn mask_params(op: &'static str, rate: f32) -> Result<(u32, f32)> {
     Ok((threshold, scale))
 }
 
+/// A dropout call's mask constants, as the kernels take them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Mask {
+    /// `pcg(seed)`.
+    pub key: u32,
+    pub threshold: u32,
+    pub scale: f32,
+}
+
+impl Mask {
+    pub(crate) fn new(op: &'static str, rate: f32, seed: u32) -> Result<Mask> {
+        let (threshold, scale) = mask_params(op, rate)?;
+        Ok(Mask {
+            key: cpu::pcg(seed),
+            threshold,
+            scale,
+        })
+    }
+}
+
 fn apply(
     op: &'static str,
     stream: &mut Stream,
@@ -40,7 +60,7 @@ fn apply(
     rate: f32,
     seed: u32,
 ) -> Result<Tensor> {
-    let (threshold, scale) = mask_params(op, rate)?;
+    let mask = Mask::new(op, rate, seed)?;
     if x.dtype != DType::F32 {
         return Err(shape_error(op, format!("tensor '{}' must be f32", x.name)));
     }
@@ -62,9 +82,9 @@ fn apply(
     }
     let params = Params {
         len: x.len() as u32,
-        seed_key: cpu::pcg(seed),
-        threshold,
-        scale,
+        seed_key: mask.key,
+        threshold: mask.threshold,
+        scale: mask.scale,
     };
     // vec4 accesses where the length allows: 4x fewer storage accesses (what costs on lavapipe).
     let (entry, bindings, invocations) = if x.len().is_multiple_of(4) {

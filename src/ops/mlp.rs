@@ -9,6 +9,7 @@
 
 use bytemuck::{Pod, Zeroable};
 
+use super::dropout::Mask;
 use crate::error::{shape_error, Error, Result};
 use crate::gpu::{grid_1d, shaders, AdapterClass, DType, Gpu, Stream, Tensor};
 
@@ -142,7 +143,9 @@ fn forward_gemm<'a>(x: &'a Tensor, w: &'a Tensor, b: &'a Tensor, relu: bool) -> 
         transposed: false,
         bias: Some(b),
         relu,
+        dropout: None,
         out_mask: None,
+        w_scale: 1.0,
         batch: d.batch,
         k: d.cin,
         n: d.cout,
@@ -166,6 +169,26 @@ pub fn linear_forward_into(
     let g = forward_gemm(x, w, b, relu)?;
     out.expect(OP, &[g.batch, g.n, g.p], DType::F32)?;
     gemm_into(stream, &g, variant, out)
+}
+
+/// `dropout::dropout(act(W X + b), rate, seed)` in one pass: the mask is
+/// applied as the outputs are stored, bit-identical to the two kernels (and
+/// a load and a store of Y cheaper). `rate` in `[0, 1)`.
+#[allow(clippy::too_many_arguments)]
+pub fn linear_forward_dropout_with(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    relu: bool,
+    (rate, seed): (f32, u32),
+    variant: MlpVariant,
+) -> Result<Tensor> {
+    let mut g = forward_gemm(x, w, b, relu)?;
+    // Validates the rate; rate 0 is the identity (no epilogue).
+    let mask = Mask::new(OP, rate, seed)?;
+    g.dropout = (rate > 0.0).then_some(mask);
+    gemm(stream, &g, variant, "mlp.y_dropped")
 }
 
 /// Records the gradients of `Y = act(W X + b)`: `y` is the forward output (the
@@ -199,12 +222,15 @@ pub fn linear_backward_with(
     backward(stream, x, w, y, dy, relu, dx, variant)
 }
 
-/// [`linear_backward`] whose dX leaves multiplied by `(dx_mask > 0)`, with
-/// `dx_mask` `[B, Cin, P]` the ReLU output of the layer below: that layer's
-/// backward then takes the result as a ready dZ (`relu = false`), which is
-/// bit-identical to masking on load, and reads no mask. Saves one load of
-/// the mask per layer, and the whole `relu_mask` pass where a layer's input
-/// gradient would otherwise be masked separately (SA2's first layer).
+/// [`linear_backward`] whose dX is `dx_scale * W^T dZ` and leaves multiplied
+/// by `(dx_mask > 0)`, with `dx_mask` `[B, Cin, P]` the ReLU output of the
+/// layer below: that layer's backward then takes the result as a ready dZ
+/// (`relu = false`), which is bit-identical to masking on load, and reads no
+/// mask. Saves one load of the mask per layer, and the whole `relu_mask`
+/// pass where a layer's input gradient would otherwise be masked separately
+/// (SA2's first layer). With a dropout between the layers (`dx_mask` its
+/// output, `dx_scale` its `1 / (1 - rate)`) it also replaces
+/// `dropout_backward`: bit-identical where the scale is a power of two.
 #[allow(clippy::too_many_arguments)]
 pub fn linear_backward_masking_dx(
     stream: &mut Stream,
@@ -213,10 +239,19 @@ pub fn linear_backward_masking_dx(
     y: &Tensor,
     dy: &Tensor,
     relu: bool,
-    dx_mask: &Tensor,
+    (dx_mask, dx_scale): (&Tensor, f32),
     variant: MlpVariant,
 ) -> Result<LinearGrads> {
-    backward(stream, x, w, y, dy, relu, Dx::Masked(dx_mask), variant)
+    backward(
+        stream,
+        x,
+        w,
+        y,
+        dy,
+        relu,
+        Dx::Masked(dx_mask, dx_scale),
+        variant,
+    )
 }
 
 /// Which input gradient a backward pass computes.
@@ -225,8 +260,8 @@ enum Dx<'a> {
     /// None (the first layer): a 1-element dummy.
     Skip,
     Plain,
-    /// Multiplied by `(mask > 0)` as it is stored.
-    Masked(&'a Tensor),
+    /// Multiplied by a scale, and by `(mask > 0)` as it is stored.
+    Masked(&'a Tensor, f32),
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -243,11 +278,14 @@ fn backward(
     let d = validate(x, w, None)?;
     y.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
     dy.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
-    if let Dx::Masked(m) = dx {
+    if let Dx::Masked(m, scale) = dx {
         m.expect(OP, &[d.batch, d.cin, d.p], DType::F32)?;
+        if !scale.is_finite() {
+            return Err(shape_error(OP, format!("dX scale {scale} is not finite")));
+        }
     }
     let mask = relu.then_some(y);
-    let dx = if let Dx::Plain | Dx::Masked(_) = dx {
+    let dx = if let Dx::Plain | Dx::Masked(..) = dx {
         // dX = W^T dZ: the forward GEMM with K = Cout, N = Cin.
         let g = Gemm {
             input: dy,
@@ -256,9 +294,14 @@ fn backward(
             transposed: true,
             bias: None,
             relu: false,
+            dropout: None,
             out_mask: match dx {
-                Dx::Masked(m) => Some(m),
+                Dx::Masked(m, _) => Some(m),
                 _ => None,
+            },
+            w_scale: match dx {
+                Dx::Masked(_, scale) => scale,
+                _ => 1.0,
             },
             batch: d.batch,
             k: d.cout,
@@ -285,8 +328,12 @@ struct Gemm<'a> {
     transposed: bool,
     bias: Option<&'a Tensor>,
     relu: bool,
+    /// Dropout applied to the output as it is stored (after the activation).
+    dropout: Option<Mask>,
     /// `[B, N, P]`: the output is multiplied by `(out_mask > 0)` as it is stored.
     out_mask: Option<&'a Tensor>,
+    /// W is multiplied by this (1 but where a dropout's scale rides on dX).
+    w_scale: f32,
     batch: usize,
     k: usize,
     n: usize,
@@ -307,7 +354,10 @@ struct BlockedParams {
     o_end: u32,
     groups: u32,
     nsample: u32,
-    _pad: u32,
+    drop_key: u32,
+    drop_threshold: u32,
+    drop_scale: f32,
+    _pad: [u32; 3],
 }
 
 #[repr(C)]
@@ -318,6 +368,10 @@ struct TiledParams {
     n: u32,
     p: u32,
     flags: u32,
+    drop_key: u32,
+    drop_threshold: u32,
+    drop_scale: f32,
+    w_scale: f32,
     _pad: [u32; 3],
 }
 
@@ -329,7 +383,8 @@ struct PrepParams {
     cols4: u32,
     trans: u32,
     total: u32,
-    _pad: [u32; 3],
+    scale: f32,
+    _pad: [u32; 2],
 }
 
 #[repr(C)]
@@ -354,6 +409,13 @@ struct RedParams {
     splits: u32,
     total: u32,
 }
+
+/// The params of a kernel without dropout.
+const NO_DROPOUT: Mask = Mask {
+    key: 0,
+    threshold: 0,
+    scale: 1.0,
+};
 
 const FLAG_RELU: u32 = 1;
 const FLAG_BIAS: u32 = 2;
@@ -438,10 +500,11 @@ fn register_blocked(
     }
     let flags = if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
     let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
+    let drop = g.dropout.unwrap_or(NO_DROPOUT);
     let k4 = g.k.div_ceil(4);
     // The kernel reads W rows as vec4s: pad K to a multiple of 4 (and transpose).
-    let w4 = if g.transposed || !g.k.is_multiple_of(4) {
-        prep_weights(stream, g.w, g.n, g.k, g.transposed)?
+    let w4 = if g.transposed || !g.k.is_multiple_of(4) || g.w_scale != 1.0 {
+        prep_weights(stream, g.w, (g.n, g.k), g.transposed, g.w_scale)?
     } else {
         g.w.clone()
     };
@@ -455,6 +518,7 @@ fn register_blocked(
             ("NB", nb as f64),
             ("MASK", mask_const),
             ("OUT_MASK", g.out_mask.is_some() as u8 as f64),
+            ("DROPOUT", g.dropout.is_some() as u8 as f64),
         ],
     )?;
     for o_base in (0..g.n).step_by(rows) {
@@ -473,7 +537,10 @@ fn register_blocked(
             o_end: o_end as u32,
             groups: extra.0,
             nsample: extra.1,
-            _pad: 0,
+            drop_key: drop.key,
+            drop_threshold: drop.threshold,
+            drop_scale: drop.scale,
+            _pad: [0; 3],
         };
         let mut all: Vec<(u32, &Tensor)> = vec![(2, &wu)];
         all.extend_from_slice(bindings);
@@ -567,18 +634,27 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
             let flags =
                 if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
             let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
+            let drop = g.dropout.unwrap_or(NO_DROPOUT);
             let params = TiledParams {
                 batch: u32_of(g.batch, "B")?,
                 k: u32_of(g.k, "K")?,
                 n: u32_of(g.n, "N")?,
                 p: u32_of(g.p, "P")?,
                 flags: flags | if g.transposed { FLAG_TRANS } else { 0 },
+                drop_key: drop.key,
+                drop_threshold: drop.threshold,
+                drop_scale: drop.scale,
+                w_scale: g.w_scale,
                 _pad: [0; 3],
             };
             let pipeline = gpu.pipeline(
                 &shaders::MLP_TILED,
                 "mlp_tiled",
-                &[("MASK", mask_const), ("OUT_MASK", out_mask_const)],
+                &[
+                    ("MASK", mask_const),
+                    ("OUT_MASK", out_mask_const),
+                    ("DROPOUT", g.dropout.is_some() as u8 as f64),
+                ],
             )?;
             let groups = [
                 u32_of(g.p.div_ceil(TILE), "P/64")?,
@@ -604,14 +680,14 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
     Ok(())
 }
 
-/// `[rows, cols4 * 4]` copy of `w` (`[rows, cols]`, or `[cols, rows]` when
-/// `transposed`) with zero padding columns.
+/// `[rows, cols4 * 4]` copy of `scale * w` (`[rows, cols]`, or `[cols, rows]`
+/// when `transposed`) with zero padding columns.
 fn prep_weights(
     stream: &mut Stream,
     w: &Tensor,
-    rows: usize,
-    cols: usize,
+    (rows, cols): (usize, usize),
     transposed: bool,
+    scale: f32,
 ) -> Result<Tensor> {
     let gpu = stream.gpu();
     let cols4 = cols.div_ceil(4) * 4;
@@ -623,7 +699,8 @@ fn prep_weights(
         cols4: u32_of(cols4, "cols")?,
         trans: transposed as u32,
         total: u32_of(total, "W size")?,
-        _pad: [0; 3],
+        scale,
+        _pad: [0; 2],
     };
     let pipeline = gpu.pipeline(&shaders::MLP_BACKWARD, "mlp_prep_w", &[])?;
     stream.dispatch(
