@@ -54,6 +54,12 @@ struct Params {
 
 // Output blocks of 8 channels per invocation (1..8), set per layer by the host.
 override NB: u32 = 4u;
+// Lanes per workgroup of mlp_v4 / mlp_v1 (8..64, a multiple of the subgroup
+// size), set by the host to cover P/4 with little waste: lanes past P/4 run
+// the whole reduction for nothing (their broadcasts feed the others), which
+// halved the throughput of P = 128 layers at 64 lanes, and FC layers (P = 1)
+// ran 64 lanes for one.
+override WG: u32 = 64u;
 // Input is X * (mask > 0): the ReLU backward applied to dY while computing dX.
 override MASK: bool = false;
 // Output is Y * (omask > 0): dX leaves already multiplied by the ReLU
@@ -249,8 +255,8 @@ fn kstep(acc: Accs, o0: u32, lane: u32, c: u32, x0: vec4<f32>, x1: vec4<f32>, x2
     return a;
 }
 
-// Grid: x = ceil(P4 / 64), y = ceil((o_end - o_base) / (8 NB)), z = B.
-@compute @workgroup_size(64)
+// Grid: x = ceil(P4 / WG), y = ceil((o_end - o_base) / (8 NB)), z = B.
+@compute @workgroup_size(WG)
 fn mlp_v4(
     @builtin(global_invocation_id) gid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -278,7 +284,7 @@ fn mlp_v4(
 }
 
 // Any P: the same with 4 points per lane gathered by scalar loads.
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn mlp_v1(
     @builtin(global_invocation_id) gid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,

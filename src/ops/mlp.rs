@@ -483,14 +483,17 @@ fn gemm(stream: &mut Stream, g: &Gemm, variant: MlpVariant, name: &str) -> Resul
 /// Records a RegisterBlocked kernel (`entry` of shaders/mlp.wgsl) over the
 /// rows of W in 64 KiB uniform blocks, one dispatch per block: at most
 /// `nb_max` blocks of 8 rows per invocation, `extra` = the params' (groups,
-/// nsample), `bindings` = every binding but the params (0) and W (2), `grid`
-/// = the workgroups for (rows of the block, NB).
+/// nsample), `lanes` = the WG pipeline constant, `bindings` = every binding
+/// but the params (0) and W (2), `grid` = the workgroups for (rows of the
+/// block, NB).
+#[allow(clippy::too_many_arguments)]
 fn register_blocked(
     stream: &mut Stream,
     g: &Gemm,
     entry: &str,
     nb_max: usize,
     extra: (u32, u32),
+    lanes: usize,
     bindings: &[(u32, &Tensor)],
     grid: impl Fn(usize, usize) -> Result<[u32; 3]>,
 ) -> Result<()> {
@@ -519,6 +522,7 @@ fn register_blocked(
             ("MASK", mask_const),
             ("OUT_MASK", g.out_mask.is_some() as u8 as f64),
             ("DROPOUT", g.dropout.is_some() as u8 as f64),
+            ("WG", lanes as f64),
         ],
     )?;
     for o_base in (0..g.n).step_by(rows) {
@@ -590,6 +594,7 @@ pub(crate) fn linear_max_pool(
         "mlp_max_pool",
         FUSED_NB_MAX,
         (u32_of(s, "S")?, u32_of(nsample, "K")?),
+        64,
         &bindings,
         |rows, nb| {
             Ok([
@@ -600,6 +605,14 @@ pub(crate) fn linear_max_pool(
         },
     )?;
     Ok((pooled, argmax))
+}
+
+/// Lanes per mlp_v4 / mlp_v1 workgroup for `p4` vec4s of points: the
+/// smallest power of two >= p4 in 8..=64 and not below the subgroup size, so
+/// that subgroups stay full and few lanes compute past the last point.
+fn lanes_for(gpu: &Gpu, p4: usize) -> usize {
+    let sg = (gpu.info.subgroup_size as usize).clamp(8, 64);
+    p4.next_power_of_two().clamp(sg, 64)
 }
 
 fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -> Result<()> {
@@ -621,10 +634,12 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
                 "mlp_v1"
             };
             let p4 = g.p.div_ceil(4);
+            let lanes = lanes_for(gpu, p4);
             let bindings = [(1, g.input), (3, bias), (4, mask), (5, out), (7, out_mask)];
-            register_blocked(stream, g, entry, NB_MAX, (0, 0), &bindings, |rows, nb| {
+            let (nb, extra) = (NB_MAX, (0, 0));
+            register_blocked(stream, g, entry, nb, extra, lanes, &bindings, |rows, nb| {
                 Ok([
-                    u32_of(p4.div_ceil(64), "P/256")?,
+                    u32_of(p4.div_ceil(lanes), "P/4 / lanes")?,
                     u32_of(rows.div_ceil(8 * nb), "N/8")?,
                     u32_of(g.batch, "B")?,
                 ])
