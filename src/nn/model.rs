@@ -303,7 +303,6 @@ struct Tape {
     pose: Vec<Tensor>,
 }
 
-/// A set abstraction's forward outputs (see `Model::set_abstraction_forward`).
 /// The gradient a stage's backward returns w.r.t. its input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum InputGrad {
@@ -315,6 +314,7 @@ enum InputGrad {
     ReluMasked,
 }
 
+/// A set abstraction's forward outputs (see `Model::set_abstraction_forward`).
 struct SaOutputs {
     hidden: Vec<Tensor>,
     last: Option<Tensor>,
