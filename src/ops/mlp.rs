@@ -340,6 +340,16 @@ struct Gemm<'a> {
     p: usize,
 }
 
+impl Gemm<'_> {
+    /// The OUT_MASK and DROPOUT pipeline constants of both MLP shaders.
+    fn epilogue_constants(&self) -> [(&'static str, f64); 2] {
+        [
+            ("OUT_MASK", self.out_mask.is_some() as u8 as f64),
+            ("DROPOUT", self.dropout.is_some() as u8 as f64),
+        ]
+    }
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct BlockedParams {
@@ -503,6 +513,7 @@ fn register_blocked(
     }
     let flags = if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
     let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
+    let [out_mask, dropout] = g.epilogue_constants();
     let drop = g.dropout.unwrap_or(NO_DROPOUT);
     let k4 = g.k.div_ceil(4);
     // The kernel reads W rows as vec4s: pad K to a multiple of 4 (and transpose).
@@ -520,8 +531,8 @@ fn register_blocked(
         &[
             ("NB", nb as f64),
             ("MASK", mask_const),
-            ("OUT_MASK", g.out_mask.is_some() as u8 as f64),
-            ("DROPOUT", g.dropout.is_some() as u8 as f64),
+            out_mask,
+            dropout,
             ("WG", lanes as f64),
         ],
     )?;
@@ -625,7 +636,6 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
     let bias = g.bias.unwrap_or(g.w);
     let mask = g.mask.unwrap_or(g.input);
     let out_mask = g.out_mask.unwrap_or(g.input);
-    let out_mask_const = g.out_mask.is_some() as u8 as f64;
     match variant {
         MlpVariant::RegisterBlocked => {
             let entry = if g.p.is_multiple_of(4) {
@@ -646,6 +656,7 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
             })?;
         }
         MlpVariant::Tiled => {
+            let [out_mask_c, dropout] = g.epilogue_constants();
             let flags =
                 if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
             let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
@@ -665,11 +676,7 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
             let pipeline = gpu.pipeline(
                 &shaders::MLP_TILED,
                 "mlp_tiled",
-                &[
-                    ("MASK", mask_const),
-                    ("OUT_MASK", out_mask_const),
-                    ("DROPOUT", g.dropout.is_some() as u8 as f64),
-                ],
+                &[("MASK", mask_const), out_mask_c, dropout],
             )?;
             let groups = [
                 u32_of(g.p.div_ceil(TILE), "P/64")?,
