@@ -20,6 +20,13 @@
 //   rows. It never reads X. (Private arrays would be the natural home for the
 //   block, but on lavapipe a shader with an indirectly indexed 4096-float
 //   private array did not finish compiling in ten minutes.)
+// - pooled_linear_dx4: the same as vec4s, where the block rows are whole
+//   vec4s (IB % 4 == 0) and W fits a 64 KiB uniform block: the block is laid
+//   out [K][IB] (channels fastest), so the update of one o is IB / 4 vec4
+//   read-modify-writes instead of IB scalar ones, W[o, i..i+4] is one
+//   uniform load (the same in every lane, so no per-lane storage loop), and
+//   the block leaves by 4 x 4 transposes. Same sums in the same order as
+//   pooled_linear_dx, hence the same values.
 // The first version did both in one kernel (X block in workgroup memory, dW
 // by subgroupAdd and one partial row per 8 groups); splitting measured
 // 1.1-1.34x faster on lavapipe (README, kernel variants table).
@@ -50,6 +57,7 @@ const WG: u32 = 8u;
 const PER: u32 = 512u;
 
 var<workgroup> dxs: array<f32, 4096>;
+var<workgroup> dxs4: array<vec4<f32>, 1024>;
 
 // dz of pooled output `idx`: its gradient, zero where ReLU clipped it.
 fn masked_grad(idx: u32, relu: bool) -> f32 {
@@ -164,6 +172,73 @@ fn pooled_linear_dx(
         for (var j = 0u; j < k4; j++) {
             let e = base + i * K + 4u * j;
             dx4[row + j] = vec4(dxs[e], dxs[e + 1u], dxs[e + 2u], dxs[e + 3u]);
+        }
+    }
+}
+
+// W [Cout, Cin4] (rows padded to whole vec4s with zeros), pooled_linear_dx4 only.
+@group(0) @binding(8) var<uniform> wu: array<vec4<f32>, 4096>;
+
+// pooled_linear_dx4: see the top of the file. Lane block: K rows of IB / 4
+// vec4s at lid * PER / 4.
+@compute @workgroup_size(8)
+fn pooled_linear_dx4(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let cin = params.cin;
+    let cout = params.cout;
+    let K = params.k;
+    let ib4 = params.ib / 4u;
+    let k4 = K / 4u;
+    let cin4 = (cin + 3u) / 4u;
+    let gq = wid.x * WG + lid;
+    if (gq >= params.groups) {
+        return;
+    }
+    let b = gq / params.s;
+    let q = gq - b * params.s;
+    let c0 = wid.y * ib4;
+    let relu = (params.flags & 1u) != 0u;
+    let base = lid * (PER / 4u);
+    for (var e = 0u; e < K * ib4; e++) {
+        dxs4[base + e] = vec4(0.0);
+    }
+    for (var o = 0u; o < cout; o++) {
+        let idx = (b * cout + o) * params.s + q;
+        let row = base + min(argmax[idx], K - 1u) * ib4;
+        let dz = masked_grad(idx, relu);
+        // Channel vec4s past Cin4 (the last block) are never stored.
+        let wrow = o * cin4;
+        for (var j = 0u; j < ib4; j++) {
+            dxs4[row + j] += wu[wrow + min(c0 + j, cin4 - 1u)] * dz;
+        }
+    }
+    for (var j = 0u; j < ib4; j++) {
+        let ch = 4u * (c0 + j);
+        if (ch >= cin) {
+            break;
+        }
+        // Rows of channels ch .. ch + 3 of group q (columns as vec4s).
+        let r0 = ((b * cin + ch) * params.s + q) * k4;
+        let rs = params.s * k4;
+        for (var c = 0u; c < k4; c++) {
+            let e = base + 4u * c * ib4 + j;
+            // Columns 4c .. 4c + 3, each holding channels ch .. ch + 3.
+            let v0 = dxs4[e];
+            let v1 = dxs4[e + ib4];
+            let v2 = dxs4[e + 2u * ib4];
+            let v3 = dxs4[e + 3u * ib4];
+            dx4[r0 + c] = vec4(v0.x, v1.x, v2.x, v3.x);
+            if (ch + 1u < cin) {
+                dx4[r0 + rs + c] = vec4(v0.y, v1.y, v2.y, v3.y);
+            }
+            if (ch + 2u < cin) {
+                dx4[r0 + 2u * rs + c] = vec4(v0.z, v1.z, v2.z, v3.z);
+            }
+            if (ch + 3u < cin) {
+                dx4[r0 + 3u * rs + c] = vec4(v0.w, v1.w, v2.w, v3.w);
+            }
         }
     }
 }

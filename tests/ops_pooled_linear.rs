@@ -83,12 +83,15 @@ fn run(
 
 /// (B, Cin, Cout, S, K): SA1-, SA2- and SA3-like shapes, small; tails of the
 /// 64-lane workgroups, several input-channel blocks (K * Cin > 4096), K = 4.
+/// The vec4 dX kernel runs all but two: K = 256 (blocks of 2 channels) and
+/// a W too large for one uniform block (300 x 64) take the scalar one.
 const SHAPES: &[(usize, usize, usize, usize, usize)] = &[
     (2, 8, 12, 37, 8),
     (3, 16, 24, 5, 64),
     (2, 40, 20, 1, 256),
     (1, 3, 5, 70, 4),
     (2, 33, 9, 3, 128),
+    (1, 64, 300, 2, 8),
 ];
 
 #[test]

@@ -735,6 +735,27 @@ fn prep_weights(
     Ok(out)
 }
 
+/// W `[rows, cols]` with its rows padded to whole vec4s, in a 64 KiB
+/// uniform block (the layout of the kernels' `wu`), or `None` when it does
+/// not fit one. Kernels whose W index is the same in every lane read it from
+/// there as one scalar load: a storage load costs a loop over the lanes on
+/// lavapipe.
+pub(crate) fn weights_uniform(stream: &mut Stream, w: &Tensor) -> Result<Option<Tensor>> {
+    let [rows, cols] = w.dims::<2>(OP, DType::F32)?;
+    let cols4 = cols.div_ceil(4);
+    if rows * cols4 > UBO_VEC4 {
+        return Ok(None);
+    }
+    let padded = if cols.is_multiple_of(4) {
+        w.clone()
+    } else {
+        prep_weights(stream, w, (rows, cols), false, 1.0)?
+    };
+    let wu = uniform_block(stream.gpu())?;
+    stream.copy(&padded, 0, &wu, 0, rows * cols4 * 4)?;
+    Ok(Some(wu))
+}
+
 /// Number of split-K partial sums for dW: a function of the shape (and the
 /// binding limit) only, so results are reproducible.
 fn dw_splits(gpu: &Gpu, d: Dims) -> usize {

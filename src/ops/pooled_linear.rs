@@ -273,8 +273,8 @@ pub fn pooled_linear_backward_with(
     }
 }
 
-/// The two sparse kernels: dW/db partials per split of groups, then dX
-/// (when needed) per group and block of input channels.
+/// The sparse kernels: dW/db partials per split of groups, then dX (when
+/// needed) per group and block of input channels.
 fn sparse(
     stream: &mut Stream,
     layer: &PooledLayer,
@@ -294,7 +294,16 @@ fn sparse(
         DType::F32,
     )?;
     let k = layer.nsample;
-    let ib = cin.min(PER / k);
+    // dX by the vec4 kernel (2.3x faster at sa2.2 on lavapipe) where its
+    // block rows can be whole vec4s and W fits one uniform block, else by
+    // the scalar one; `ib` = input channels per lane.
+    let ib4 = cin.div_ceil(4).min(PER / k / 4) * 4;
+    let wu = if need_dx && ib4 > 0 {
+        mlp::weights_uniform(stream, layer.w)?
+    } else {
+        None
+    };
+    let ib = if wu.is_some() { ib4 } else { cin.min(PER / k) };
     let params = Params {
         groups: groups as u32,
         s: s as u32,
@@ -325,13 +334,17 @@ fn sparse(
     )?;
     let dx = if need_dx {
         let dx = gpu.output("pooled_linear.dx", &[b, cin, s * k], DType::F32)?;
-        let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, "pooled_linear_dx", &[])?;
+        let (entry, w) = match &wu {
+            Some(wu) => ("pooled_linear_dx4", (8, wu)),
+            None => ("pooled_linear_dx", (2, layer.w)),
+        };
+        let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, entry, &[])?;
         stream.dispatch(
             OP,
             pipeline,
             bytemuck::bytes_of(&params),
             &[
-                (2, layer.w),
+                w,
                 (3, layer.pooled),
                 (4, layer.argmax),
                 (5, grad_pooled),
