@@ -56,6 +56,19 @@ const WG: u32 = 8u;
 // Floats of workgroup memory per lane: 8 * 512 * 4 bytes = 16 KiB.
 const PER: u32 = 512u;
 
+// dX leaves multiplied by (omask > 0): the ReLU derivative of the layer
+// below, which then reads no mask (see OUT_MASK in mlp.wgsl).
+override OUT_MASK: bool = false;
+@group(0) @binding(9) var<storage, read> omask4: array<vec4<f32>>;  // [B, Cin, S*K/4], OUT_MASK only
+
+fn store_dx(i: u32, v: vec4<f32>) {
+    if (OUT_MASK) {
+        dx4[i] = select(vec4(0.0), v, omask4[i] > vec4(0.0));
+    } else {
+        dx4[i] = v;
+    }
+}
+
 var<workgroup> dxs: array<f32, 4096>;
 var<workgroup> dxs4: array<vec4<f32>, 1024>;
 
@@ -171,7 +184,7 @@ fn pooled_linear_dx(
         let row = ((b * cin + ch) * params.s + q) * k4;
         for (var j = 0u; j < k4; j++) {
             let e = base + i * K + 4u * j;
-            dx4[row + j] = vec4(dxs[e], dxs[e + 1u], dxs[e + 2u], dxs[e + 3u]);
+            store_dx(row + j, vec4(dxs[e], dxs[e + 1u], dxs[e + 2u], dxs[e + 3u]));
         }
     }
 }
@@ -229,15 +242,15 @@ fn pooled_linear_dx4(
             let v1 = dxs4[e + ib4];
             let v2 = dxs4[e + 2u * ib4];
             let v3 = dxs4[e + 3u * ib4];
-            dx4[r0 + c] = vec4(v0.x, v1.x, v2.x, v3.x);
+            store_dx(r0 + c, vec4(v0.x, v1.x, v2.x, v3.x));
             if (ch + 1u < cin) {
-                dx4[r0 + rs + c] = vec4(v0.y, v1.y, v2.y, v3.y);
+                store_dx(r0 + rs + c, vec4(v0.y, v1.y, v2.y, v3.y));
             }
             if (ch + 2u < cin) {
-                dx4[r0 + 2u * rs + c] = vec4(v0.z, v1.z, v2.z, v3.z);
+                store_dx(r0 + 2u * rs + c, vec4(v0.z, v1.z, v2.z, v3.z));
             }
             if (ch + 3u < cin) {
-                dx4[r0 + 3u * rs + c] = vec4(v0.w, v1.w, v2.w, v3.w);
+                store_dx(r0 + 3u * rs + c, vec4(v0.w, v1.w, v2.w, v3.w));
             }
         }
     }

@@ -50,6 +50,18 @@ fn run(
     need_dx: bool,
     variant: PooledVariant,
 ) -> (Vec<f32>, Vec<f32>, Vec<u32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+    run_masking(c, grad, relu, (need_dx, None), variant)
+}
+
+/// [`run`], with dX masked as it is stored by `(dx_mask > 0)` when given.
+#[allow(clippy::type_complexity)]
+fn run_masking(
+    c: &Case,
+    grad: &[f32],
+    relu: bool,
+    (need_dx, dx_mask): (bool, Option<&[f32]>),
+    variant: PooledVariant,
+) -> (Vec<f32>, Vec<f32>, Vec<u32>, Vec<f32>, Vec<f32>, Vec<f32>) {
     let g = gpu();
     let x = g.upload_f32("x", &c.x, &[c.b, c.cin, c.s * c.k]).unwrap();
     let w = g.upload_f32("w", &c.w, &[c.cout, c.cin]).unwrap();
@@ -67,8 +79,16 @@ fn run(
         nsample: c.k,
         relu,
     };
-    let grads =
-        pooled_linear::pooled_linear_backward_with(&mut st, &layer, &dp, need_dx, variant).unwrap();
+    let grads = match dx_mask {
+        Some(m) => {
+            let m = g
+                .upload_f32("dx_mask", m, &[c.b, c.cin, c.s * c.k])
+                .unwrap();
+            pooled_linear::pooled_linear_backward_masking_dx(&mut st, &layer, &dp, &m, variant)
+        }
+        None => pooled_linear::pooled_linear_backward_with(&mut st, &layer, &dp, need_dx, variant),
+    }
+    .unwrap();
     st.submit().unwrap();
     let read = |t: &Tensor| g.read_f32(t).unwrap();
     (
@@ -339,6 +359,69 @@ fn gradients_match_finite_differences() {
         1e-3,
         4,
     );
+}
+
+#[test]
+fn masked_dx_is_bit_identical_to_masking_afterwards() {
+    // The vec4 dX kernel (with a channel tail), the scalar one (K = 256) and
+    // the scalar one for a W past one uniform block, each variant.
+    for (seed, (b, cin, cout, s, k)) in [
+        (3, 16, 24, 5, 64),
+        (2, 33, 9, 3, 128),
+        (2, 40, 20, 1, 256),
+        (1, 64, 300, 2, 8),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let c = Case::new(seed as u64 + 300, b, cin, cout, s, k);
+        let grad = Rng::new(seed as u64 + 310).vec(b * cout * s, -1.0, 1.0);
+        let mask = Rng::new(seed as u64 + 320).vec(b * cin * s * k, -1.0, 1.0);
+        for variant in variants(k) {
+            let what = format!("{variant:?} B={b} {cin}->{cout} S={s} K={k}");
+            let plain = run(&c, &grad, true, true, variant);
+            let masked = run_masking(&c, &grad, true, (true, Some(&mask)), variant);
+            let want: Vec<u32> = plain
+                .3
+                .iter()
+                .zip(&mask)
+                .map(|(&d, &m)| if m > 0.0 { d } else { 0.0 }.to_bits())
+                .collect();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&masked.3), want, "dx {what}");
+            assert!(want.iter().any(|&v| v != 0), "dx {what} is all zero");
+            assert_eq!(bits(&masked.4), bits(&plain.4), "dw {what}");
+            assert_eq!(bits(&masked.5), bits(&plain.5), "db {what}");
+        }
+    }
+    // A mask of the wrong shape is named.
+    let g = gpu();
+    let c = Case::new(330, 2, 8, 12, 3, 8);
+    let x = g.upload_f32("x", &c.x, &[2, 8, 24]).unwrap();
+    let w = g.upload_f32("w", &c.w, &[12, 8]).unwrap();
+    let t = |shape: &[usize]| g.zeros("t", shape, mechknow::gpu::DType::F32).unwrap();
+    let (y, p, dp) = (t(&[2, 12, 24]), t(&[2, 12, 3]), t(&[2, 12, 3]));
+    let a = g
+        .zeros("a", &[2, 12, 3], mechknow::gpu::DType::U32)
+        .unwrap();
+    let layer = PooledLayer {
+        x: &x,
+        w: &w,
+        y: Some(&y),
+        pooled: &p,
+        argmax: &a,
+        nsample: 8,
+        relu: true,
+    };
+    for variant in [PooledVariant::Sparse, PooledVariant::Dense] {
+        let mut st = Stream::new(g);
+        let bad = t(&[2, 8, 23]);
+        match pooled_linear::pooled_linear_backward_masking_dx(&mut st, &layer, &dp, &bad, variant)
+        {
+            Ok(_) => panic!("{variant:?} accepted a mask of the wrong shape"),
+            Err(e) => assert!(e.to_string().contains("[2, 8, 23]"), "{e}"),
+        }
+    }
 }
 
 #[test]

@@ -26,7 +26,10 @@ use super::params::{layer_specs, LayerSpec, NamedTensor, Parameters};
 use crate::error::{Error, Result};
 use crate::gpu::{DType, Gpu, Stream, Tensor};
 use crate::ops::grouped_linear::{self, SplitWeight};
-use crate::ops::pooled_linear::{pooled_linear_backward, pooled_linear_forward, PooledLayer};
+use crate::ops::pooled_linear::{
+    self, pooled_linear_backward_masking_dx, pooled_linear_backward_with, pooled_linear_forward,
+    PooledLayer,
+};
 use crate::ops::{ball_query, dropout, fps, group, interpolate, inverse_index, loss, mlp, pool};
 use crate::ops::{loss::check_labels, tensor::copy_channels};
 
@@ -574,16 +577,27 @@ impl Model {
             nsample: pooled.2,
             relu: self.specs[last].relu,
         };
-        let g = pooled_linear_backward(s, &layer, d_pooled, input != InputGrad::Skip || n > 1)?;
+        // dX leaves with the ReLU derivative of the layer below (or of the
+        // stage input) applied, as in `mlp_backward`.
+        let mask_below = if n > 1 {
+            self.specs[last - 1].relu
+        } else {
+            input == InputGrad::ReluMasked
+        };
+        let variant = pooled_linear::default_variant(s, layer.nsample);
+        let g = if mask_below {
+            pooled_linear_backward_masking_dx(s, &layer, d_pooled, layer.x, variant)?
+        } else {
+            let need_dx = input != InputGrad::Skip || n > 1;
+            pooled_linear_backward_with(s, &layer, d_pooled, need_dx, variant)?
+        };
         grads[2 * last] = Some(g.dw);
         grads[2 * last + 1] = Some(g.db);
         if n == 1 {
-            return match input {
-                InputGrad::ReluMasked => relu_mask(s, &g.dx, x),
-                _ => Ok(g.dx),
-            };
+            return Ok(g.dx);
         }
-        self.mlp_backward(s, x, outs, layers.start..last, (g.dx, false), input, grads)
+        let dy = (g.dx, mask_below);
+        self.mlp_backward(s, x, outs, layers.start..last, dy, input, grads)
     }
 
     /// SA2's shared MLP on the groups `nb2` of the SA1 points (features `f1`,

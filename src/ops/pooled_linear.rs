@@ -225,6 +225,42 @@ pub fn pooled_linear_backward_with(
     need_dx: bool,
     variant: PooledVariant,
 ) -> Result<LinearGrads> {
+    let dx = if need_dx { Dx::Plain } else { Dx::Skip };
+    backward(stream, layer, grad_pooled, dx, variant)
+}
+
+/// [`pooled_linear_backward_with`] whose dX leaves multiplied by
+/// `(dx_mask > 0)`, with `dx_mask` `[B, Cin, S*K]` the ReLU output of the
+/// layer below (the layer's input X, in a network): that layer's backward
+/// then takes the result as a ready dZ and reads no mask, bit-identical to
+/// masking on load (see `mlp::linear_backward_masking_dx`).
+pub fn pooled_linear_backward_masking_dx(
+    stream: &mut Stream,
+    layer: &PooledLayer,
+    grad_pooled: &Tensor,
+    dx_mask: &Tensor,
+    variant: PooledVariant,
+) -> Result<LinearGrads> {
+    backward(stream, layer, grad_pooled, Dx::Masked(dx_mask), variant)
+}
+
+/// Which input gradient a backward pass computes.
+#[derive(Clone, Copy)]
+enum Dx<'a> {
+    /// None: a dummy.
+    Skip,
+    Plain,
+    /// Multiplied by `(mask > 0)` as it is stored.
+    Masked(&'a Tensor),
+}
+
+fn backward(
+    stream: &mut Stream,
+    layer: &PooledLayer,
+    grad_pooled: &Tensor,
+    dx: Dx,
+    variant: PooledVariant,
+) -> Result<LinearGrads> {
     let k = layer.nsample;
     if k == 0 {
         return Err(shape_error(OP, "nsample must be at least 1"));
@@ -244,6 +280,9 @@ pub fn pooled_linear_backward_with(
     if let Some(y) = layer.y {
         y.expect(OP, &[b, cout, cols], DType::F32)?;
     }
+    if let Dx::Masked(m) = dx {
+        m.expect(OP, &[b, cin, cols], DType::F32)?;
+    }
     layer.pooled.expect(OP, &[b, cout, s], DType::F32)?;
     layer.argmax.expect(OP, &[b, cout, s], DType::U32)?;
     grad_pooled.expect(OP, &[b, cout, s], DType::F32)?;
@@ -256,7 +295,24 @@ pub fn pooled_linear_backward_with(
                 shape_error(OP, "the dense variant needs the layer output (a sparse-variant forward does not keep it)")
             })?;
             let dy = pool::max_pool_backward(stream, grad_pooled, layer.argmax, k)?;
-            mlp::linear_backward(stream, layer.x, layer.w, y, &dy, layer.relu, need_dx)
+            let (x, w, relu) = (layer.x, layer.w, layer.relu);
+            let mlp_variant = mlp::default_variant(stream);
+            match dx {
+                Dx::Masked(m) => mlp::linear_backward_masking_dx(
+                    stream,
+                    x,
+                    w,
+                    y,
+                    &dy,
+                    relu,
+                    (m, 1.0),
+                    mlp_variant,
+                ),
+                _ => {
+                    let need_dx = matches!(dx, Dx::Plain);
+                    mlp::linear_backward_with(stream, x, w, y, &dy, relu, need_dx, mlp_variant)
+                }
+            }
         }
         PooledVariant::Sparse => {
             if !sparse_supported(stream, k) {
@@ -268,7 +324,7 @@ pub fn pooled_linear_backward_with(
                     ),
                 ));
             }
-            sparse(stream, layer, grad_pooled, need_dx, [b, cin, cout, s])
+            sparse(stream, layer, grad_pooled, dx, [b, cin, cout, s])
         }
     }
 }
@@ -279,9 +335,10 @@ fn sparse(
     stream: &mut Stream,
     layer: &PooledLayer,
     grad_pooled: &Tensor,
-    need_dx: bool,
+    dx: Dx,
     [b, cin, cout, s]: [usize; 4],
 ) -> Result<LinearGrads> {
+    let need_dx = !matches!(dx, Dx::Skip);
     let gpu = stream.gpu();
     let groups = b * s;
     // About 64 splits: workgroups enough for every core (x Cout/8 x Cin/32),
@@ -333,12 +390,17 @@ fn sparse(
         ],
     )?;
     let dx = if need_dx {
-        let dx = gpu.output("pooled_linear.dx", &[b, cin, s * k], DType::F32)?;
+        let out = gpu.output("pooled_linear.dx", &[b, cin, s * k], DType::F32)?;
         let (entry, w) = match &wu {
             Some(wu) => ("pooled_linear_dx4", (8, wu)),
             None => ("pooled_linear_dx", (2, layer.w)),
         };
-        let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, entry, &[])?;
+        let (out_mask, omask) = match dx {
+            Dx::Masked(m) => (1.0, m),
+            // Never read: any buffer of at least a vec4 fills the binding.
+            _ => (0.0, layer.x),
+        };
+        let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, entry, &[("OUT_MASK", out_mask)])?;
         stream.dispatch(
             OP,
             pipeline,
@@ -348,11 +410,12 @@ fn sparse(
                 (3, layer.pooled),
                 (4, layer.argmax),
                 (5, grad_pooled),
-                (6, &dx),
+                (6, &out),
+                (9, omask),
             ],
             [groups.div_ceil(WG) as u32, cin.div_ceil(ib) as u32, 1],
         )?;
-        dx
+        out
     } else {
         // One vec4, never written; returned as the dummy.
         gpu.zeros("pooled_linear.dx (not needed)", &[4], DType::F32)?
