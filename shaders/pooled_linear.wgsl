@@ -24,8 +24,9 @@
 //   vec4s (IB % 4 == 0) and W fits a 64 KiB uniform block: the block is laid
 //   out [K][IB] (channels fastest), so the update of one o is IB / 4 vec4
 //   read-modify-writes instead of IB scalar ones, W[o, i..i+4] is one
-//   uniform load (the same in every lane, so no per-lane storage loop), and
-//   the block leaves by 4 x 4 transposes. Same sums in the same order as
+//   uniform-block load (straight-line gathers on lavapipe, where a storage
+//   load runs a loop over the lanes), and the block leaves by 4 x 4
+//   transposes. Same sums in the same order as
 //   pooled_linear_dx, hence the same values.
 // The first version did both in one kernel (X block in workgroup memory, dW
 // by subgroupAdd and one partial row per 8 groups); splitting measured

@@ -737,9 +737,8 @@ fn prep_weights(
 
 /// W `[rows, cols]` with its rows padded to whole vec4s, in a 64 KiB
 /// uniform block (the layout of the kernels' `wu`), or `None` when it does
-/// not fit one. Kernels whose W index is the same in every lane read it from
-/// there as one scalar load: a storage load costs a loop over the lanes on
-/// lavapipe.
+/// not fit one. lavapipe compiles uniform-block loads to straight-line
+/// gathers, where a storage load runs a branchy loop over the SIMD lanes.
 pub(crate) fn weights_uniform(stream: &mut Stream, w: &Tensor) -> Result<Option<Tensor>> {
     let [rows, cols] = w.dims::<2>(OP, DType::F32)?;
     let cols4 = cols.div_ceil(4);
