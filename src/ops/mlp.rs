@@ -341,12 +341,19 @@ struct Gemm<'a> {
 }
 
 impl Gemm<'_> {
-    /// The OUT_MASK and DROPOUT pipeline constants of both MLP shaders.
-    fn epilogue_constants(&self) -> [(&'static str, f64); 2] {
+    /// The MASK, OUT_MASK and DROPOUT pipeline constants of both MLP shaders.
+    fn pipeline_constants(&self) -> [(&'static str, f64); 3] {
         [
+            ("MASK", self.mask.is_some() as u8 as f64),
             ("OUT_MASK", self.out_mask.is_some() as u8 as f64),
             ("DROPOUT", self.dropout.is_some() as u8 as f64),
         ]
+    }
+
+    /// The params' flags of both MLP shaders (ReLU, bias).
+    fn flags(&self) -> u32 {
+        let relu = if self.relu { FLAG_RELU } else { 0 };
+        relu | if self.bias.is_some() { FLAG_BIAS } else { 0 }
     }
 }
 
@@ -511,9 +518,8 @@ fn register_blocked(
     if !register_blocked_supported(gpu) {
         return Err(unsupported(gpu));
     }
-    let flags = if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
-    let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
-    let [out_mask, dropout] = g.epilogue_constants();
+    let flags = g.flags();
+    let [mask, out_mask, dropout] = g.pipeline_constants();
     let drop = g.dropout.unwrap_or(NO_DROPOUT);
     let k4 = g.k.div_ceil(4);
     // The kernel reads W rows as vec4s: pad K to a multiple of 4 (and transpose).
@@ -530,7 +536,7 @@ fn register_blocked(
         entry,
         &[
             ("NB", nb as f64),
-            ("MASK", mask_const),
+            mask,
             out_mask,
             dropout,
             ("WG", lanes as f64),
@@ -656,10 +662,8 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
             })?;
         }
         MlpVariant::Tiled => {
-            let [out_mask_c, dropout] = g.epilogue_constants();
-            let flags =
-                if g.relu { FLAG_RELU } else { 0 } | if g.bias.is_some() { FLAG_BIAS } else { 0 };
-            let mask_const = if g.mask.is_some() { 1.0 } else { 0.0 };
+            let constants = g.pipeline_constants();
+            let flags = g.flags();
             let drop = g.dropout.unwrap_or(NO_DROPOUT);
             let params = TiledParams {
                 batch: u32_of(g.batch, "B")?,
@@ -673,11 +677,7 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
                 w_scale: g.w_scale,
                 _pad: [0; 3],
             };
-            let pipeline = gpu.pipeline(
-                &shaders::MLP_TILED,
-                "mlp_tiled",
-                &[("MASK", mask_const), out_mask_c, dropout],
-            )?;
+            let pipeline = gpu.pipeline(&shaders::MLP_TILED, "mlp_tiled", &constants)?;
             let groups = [
                 u32_of(g.p.div_ceil(TILE), "P/64")?,
                 u32_of(g.n.div_ceil(TILE), "N/64")?,
