@@ -463,7 +463,9 @@ fn mlp_max_pool(
 // lanes). Lane l owns output rows o0 + l + 8j (j < NBO) and all 8 * NBI input
 // rows i0 + 8m + kk: each lane loads one X row chunk per block and the
 // subgroup shares them by subgroupBroadcast. Grid: x = splits, y = output
-// blocks of 8 NBO rows, z = input blocks of 8 NBI rows.
+// blocks of 8 NBO rows, z = input blocks of 8 NBI rows. NBO and NBI go up to
+// 8 (64 x 64 per subgroup, 512 accumulators per lane, spilled): each
+// broadcast then feeds 8 rows, which measured faster than smaller blocks.
 
 struct DwParams {
     batch: u32,
@@ -513,21 +515,41 @@ fn dstep(acc: Dot8, dz: vec4<f32>, xv: vec4<f32>) -> Dot8 {
     return r;
 }
 
+// This lane's chunk of each of the NBI input blocks.
+struct XBlock {
+    x0: vec4<f32>,
+    x1: vec4<f32>,
+    x2: vec4<f32>,
+    x3: vec4<f32>,
+    x4: vec4<f32>,
+    x5: vec4<f32>,
+    x6: vec4<f32>,
+    x7: vec4<f32>,
+}
+
 // One output row against the NBI input blocks, plus its db sum.
 struct DRow {
     m0: Dot8,
     m1: Dot8,
     m2: Dot8,
     m3: Dot8,
+    m4: Dot8,
+    m5: Dot8,
+    m6: Dot8,
+    m7: Dot8,
     bsum: vec4<f32>,
 }
 
-fn drow_step(acc: DRow, dz: vec4<f32>, x0: vec4<f32>, x1: vec4<f32>, x2: vec4<f32>, x3: vec4<f32>) -> DRow {
+fn drow_step(acc: DRow, dz: vec4<f32>, x: XBlock) -> DRow {
     var r = acc;
-    r.m0 = dstep(r.m0, dz, x0);
-    if (NBI > 1u) { r.m1 = dstep(r.m1, dz, x1); }
-    if (NBI > 2u) { r.m2 = dstep(r.m2, dz, x2); }
-    if (NBI > 3u) { r.m3 = dstep(r.m3, dz, x3); }
+    r.m0 = dstep(r.m0, dz, x.x0);
+    if (NBI > 1u) { r.m1 = dstep(r.m1, dz, x.x1); }
+    if (NBI > 2u) { r.m2 = dstep(r.m2, dz, x.x2); }
+    if (NBI > 3u) { r.m3 = dstep(r.m3, dz, x.x3); }
+    if (NBI > 4u) { r.m4 = dstep(r.m4, dz, x.x4); }
+    if (NBI > 5u) { r.m5 = dstep(r.m5, dz, x.x5); }
+    if (NBI > 6u) { r.m6 = dstep(r.m6, dz, x.x6); }
+    if (NBI > 7u) { r.m7 = dstep(r.m7, dz, x.x7); }
     r.bsum += dz;
     return r;
 }
@@ -551,6 +573,10 @@ fn drow_store(r: DRow, s: u32, o: u32, i0: u32, first_block: bool) {
         if (NBI > 1u) { dw_store8(r.m1, base, i0 + 8u); }
         if (NBI > 2u) { dw_store8(r.m2, base, i0 + 16u); }
         if (NBI > 3u) { dw_store8(r.m3, base, i0 + 24u); }
+        if (NBI > 4u) { dw_store8(r.m4, base, i0 + 32u); }
+        if (NBI > 5u) { dw_store8(r.m5, base, i0 + 40u); }
+        if (NBI > 6u) { dw_store8(r.m6, base, i0 + 48u); }
+        if (NBI > 7u) { dw_store8(r.m7, base, i0 + 56u); }
         if (first_block) {
             part[base + dwp.k] = (r.bsum.x + r.bsum.y) + (r.bsum.z + r.bsum.w);
         }
@@ -599,6 +625,10 @@ struct DAcc {
     r1: DRow,
     r2: DRow,
     r3: DRow,
+    r4: DRow,
+    r5: DRow,
+    r6: DRow,
+    r7: DRow,
 }
 
 fn dw_store_all(a: DAcc, wid: vec3<u32>, o0: u32, i0: u32) {
@@ -607,6 +637,10 @@ fn dw_store_all(a: DAcc, wid: vec3<u32>, o0: u32, i0: u32) {
     if (NBO > 1u) { drow_store(a.r1, wid.x, o0 + 8u, i0, first); }
     if (NBO > 2u) { drow_store(a.r2, wid.x, o0 + 16u, i0, first); }
     if (NBO > 3u) { drow_store(a.r3, wid.x, o0 + 24u, i0, first); }
+    if (NBO > 4u) { drow_store(a.r4, wid.x, o0 + 32u, i0, first); }
+    if (NBO > 5u) { drow_store(a.r5, wid.x, o0 + 40u, i0, first); }
+    if (NBO > 6u) { drow_store(a.r6, wid.x, o0 + 48u, i0, first); }
+    if (NBO > 7u) { drow_store(a.r7, wid.x, o0 + 56u, i0, first); }
 }
 
 @compute @workgroup_size(8)
@@ -620,17 +654,23 @@ fn mlp_dw_v4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation
     for (var t = t0; t < t1; t++) {
         let b = t / dwp.p4;
         let q = t - b * dwp.p4;
-        let x0 = dx_v4(b, i0 + lane, q);
-        var x1v: vec4<f32>;
-        var x2: vec4<f32>;
-        var x3: vec4<f32>;
-        if (NBI > 1u) { x1v = dx_v4(b, i0 + 8u + lane, q); }
-        if (NBI > 2u) { x2 = dx_v4(b, i0 + 16u + lane, q); }
-        if (NBI > 3u) { x3 = dx_v4(b, i0 + 24u + lane, q); }
-        a.r0 = drow_step(a.r0, dz_v4(b, o0, q), x0, x1v, x2, x3);
-        if (NBO > 1u) { a.r1 = drow_step(a.r1, dz_v4(b, o0 + 8u, q), x0, x1v, x2, x3); }
-        if (NBO > 2u) { a.r2 = drow_step(a.r2, dz_v4(b, o0 + 16u, q), x0, x1v, x2, x3); }
-        if (NBO > 3u) { a.r3 = drow_step(a.r3, dz_v4(b, o0 + 24u, q), x0, x1v, x2, x3); }
+        var x: XBlock;
+        x.x0 = dx_v4(b, i0 + lane, q);
+        if (NBI > 1u) { x.x1 = dx_v4(b, i0 + 8u + lane, q); }
+        if (NBI > 2u) { x.x2 = dx_v4(b, i0 + 16u + lane, q); }
+        if (NBI > 3u) { x.x3 = dx_v4(b, i0 + 24u + lane, q); }
+        if (NBI > 4u) { x.x4 = dx_v4(b, i0 + 32u + lane, q); }
+        if (NBI > 5u) { x.x5 = dx_v4(b, i0 + 40u + lane, q); }
+        if (NBI > 6u) { x.x6 = dx_v4(b, i0 + 48u + lane, q); }
+        if (NBI > 7u) { x.x7 = dx_v4(b, i0 + 56u + lane, q); }
+        a.r0 = drow_step(a.r0, dz_v4(b, o0, q), x);
+        if (NBO > 1u) { a.r1 = drow_step(a.r1, dz_v4(b, o0 + 8u, q), x); }
+        if (NBO > 2u) { a.r2 = drow_step(a.r2, dz_v4(b, o0 + 16u, q), x); }
+        if (NBO > 3u) { a.r3 = drow_step(a.r3, dz_v4(b, o0 + 24u, q), x); }
+        if (NBO > 4u) { a.r4 = drow_step(a.r4, dz_v4(b, o0 + 32u, q), x); }
+        if (NBO > 5u) { a.r5 = drow_step(a.r5, dz_v4(b, o0 + 40u, q), x); }
+        if (NBO > 6u) { a.r6 = drow_step(a.r6, dz_v4(b, o0 + 48u, q), x); }
+        if (NBO > 7u) { a.r7 = drow_step(a.r7, dz_v4(b, o0 + 56u, q), x); }
     }
     dw_store_all(a, wid, o0, i0);
 }
@@ -646,17 +686,23 @@ fn mlp_dw_v1(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation
     for (var t = t0; t < t1; t++) {
         let b = t / dwp.p4;
         let q = t - b * dwp.p4;
-        let x0 = dx_v1(b, i0 + lane, q);
-        var x1v: vec4<f32>;
-        var x2: vec4<f32>;
-        var x3: vec4<f32>;
-        if (NBI > 1u) { x1v = dx_v1(b, i0 + 8u + lane, q); }
-        if (NBI > 2u) { x2 = dx_v1(b, i0 + 16u + lane, q); }
-        if (NBI > 3u) { x3 = dx_v1(b, i0 + 24u + lane, q); }
-        a.r0 = drow_step(a.r0, dz_v1(b, o0, q), x0, x1v, x2, x3);
-        if (NBO > 1u) { a.r1 = drow_step(a.r1, dz_v1(b, o0 + 8u, q), x0, x1v, x2, x3); }
-        if (NBO > 2u) { a.r2 = drow_step(a.r2, dz_v1(b, o0 + 16u, q), x0, x1v, x2, x3); }
-        if (NBO > 3u) { a.r3 = drow_step(a.r3, dz_v1(b, o0 + 24u, q), x0, x1v, x2, x3); }
+        var x: XBlock;
+        x.x0 = dx_v1(b, i0 + lane, q);
+        if (NBI > 1u) { x.x1 = dx_v1(b, i0 + 8u + lane, q); }
+        if (NBI > 2u) { x.x2 = dx_v1(b, i0 + 16u + lane, q); }
+        if (NBI > 3u) { x.x3 = dx_v1(b, i0 + 24u + lane, q); }
+        if (NBI > 4u) { x.x4 = dx_v1(b, i0 + 32u + lane, q); }
+        if (NBI > 5u) { x.x5 = dx_v1(b, i0 + 40u + lane, q); }
+        if (NBI > 6u) { x.x6 = dx_v1(b, i0 + 48u + lane, q); }
+        if (NBI > 7u) { x.x7 = dx_v1(b, i0 + 56u + lane, q); }
+        a.r0 = drow_step(a.r0, dz_v1(b, o0, q), x);
+        if (NBO > 1u) { a.r1 = drow_step(a.r1, dz_v1(b, o0 + 8u, q), x); }
+        if (NBO > 2u) { a.r2 = drow_step(a.r2, dz_v1(b, o0 + 16u, q), x); }
+        if (NBO > 3u) { a.r3 = drow_step(a.r3, dz_v1(b, o0 + 24u, q), x); }
+        if (NBO > 4u) { a.r4 = drow_step(a.r4, dz_v1(b, o0 + 32u, q), x); }
+        if (NBO > 5u) { a.r5 = drow_step(a.r5, dz_v1(b, o0 + 40u, q), x); }
+        if (NBO > 6u) { a.r6 = drow_step(a.r6, dz_v1(b, o0 + 48u, q), x); }
+        if (NBO > 7u) { a.r7 = drow_step(a.r7, dz_v1(b, o0 + 56u, q), x); }
     }
     dw_store_all(a, wid, o0, i0);
 }

@@ -154,12 +154,16 @@ fn forward_into_reuses_the_output() {
 
 #[test]
 fn backward_matches_cpu_twin() {
-    // vec4 path with ReLU, scalar path with ReLU, identity, first layer.
+    // vec4 path with ReLU, scalar path with ReLU, identity, first layer;
+    // dW blocks of up to 64 x 64 channels with partial last blocks (130 rows:
+    // 3 blocks of 48, 70 columns: 2 blocks of 40), on both paths.
     let cases = [
         (2, 12, 20, 36, true, true),
         (2, 67, 21, 37, true, true),
         (3, 9, 6, 16, false, true),
         (2, 4, 32, 24, true, false),
+        (1, 70, 130, 24, true, true),
+        (2, 70, 130, 13, true, false),
     ];
     for (seed, &(b, cin, cout, p, relu, need_dx)) in cases.iter().enumerate() {
         let l = Layer::new(100 + seed as u64, b, cin, cout, p);

@@ -445,10 +445,23 @@ const NB_MAX: usize = 8;
 /// mlp_max_pool: output channel blocks of 8 per invocation (8 measured
 /// 1.1-1.8x faster than 4 and 2 at sa1.2 and sa2.2).
 const FUSED_NB_MAX: usize = 8;
-/// RegisterBlocked dW: output and input row blocks of 8 per subgroup (2 x 4
-/// measured fastest of {1, 2, 4} x {2, 4} at 32->64).
-const NBO_MAX: usize = 2;
-const NBI_MAX: usize = 4;
+/// RegisterBlocked dW: most blocks of 8 channels per lane, for both the rows
+/// (NBO) and the columns (NBI) of dW. (2 x 4, once measured fastest of
+/// {1, 2, 4} x {2, 4} at 32 -> 64, is 1.3-1.8x slower than 8 x 8 with today's
+/// kernel.)
+const DW_BLOCKS_MAX: usize = 8;
+
+/// NBO (or NBI) for `channels` rows (columns) of dW: as many blocks as the
+/// kernel holds, balanced so that the last workgroup's block is not mostly
+/// empty (130 rows: 3 x 48, not 2 x 64 + 1 x 2). Every X chunk a lane
+/// broadcasts feeds NBO rows and every dZ chunk 8 NBI columns, so larger
+/// blocks do more multiply-adds per load and broadcast: on lavapipe 8 x 8
+/// measured 1.3-1.8x faster than 2 x 4 (paper sa2.1 189 -> 129 ms, head.0
+/// 120 -> 67 ms), the whole training step 1.08x.
+fn dw_blocks(channels: usize) -> usize {
+    let groups = channels.div_ceil(8);
+    groups.div_ceil(groups.div_ceil(DW_BLOCKS_MAX))
+}
 /// Tiled kernels: 64 x 64 tiles.
 const TILE: usize = 64;
 
@@ -798,8 +811,7 @@ fn weight_grads(
                 c: u32_of(total, "B*P/4")?,
                 _pad: 0,
             };
-            let nbo = d.cout.div_ceil(8).clamp(1, NBO_MAX);
-            let nbi = d.cin.div_ceil(8).clamp(1, NBI_MAX);
+            let (nbo, nbi) = (dw_blocks(d.cout), dw_blocks(d.cin));
             let entry = if d.p.is_multiple_of(4) {
                 "mlp_dw_v4"
             } else {
