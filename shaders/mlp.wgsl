@@ -34,7 +34,7 @@ struct Params {
     drop_key: u32,       // DROPOUT: pcg(seed)
     drop_threshold: u32, // DROPOUT: floor(rate * 2^32)
     drop_scale: f32,     // DROPOUT: 1 / (1 - rate)
-    _pad0: u32,
+    classes: u32,        // mlp_v4_logits: C, the rows of G (<= 8)
     _pad1: u32,
     _pad2: u32,
 }
@@ -51,6 +51,8 @@ struct Params {
 @group(0) @binding(6) var<storage, read_write> argmax: array<u32>;   // mlp_max_pool: [B, N, S]
 @group(0) @binding(7) var<storage, read> omask4: array<vec4<f32>>;   // [B, N, P/4], OUT_MASK only
 @group(0) @binding(7) var<storage, read> omask1: array<f32>;
+@group(0) @binding(8) var<storage, read> glog4: array<vec4<f32>>;   // [B, C, P/4], *_logits only
+@group(0) @binding(10) var<uniform> w1u: array<vec4<f32>, 4096>;    // [K][2], *_logits only
 
 // Output blocks of 8 channels per invocation (1..8), set per layer by the host.
 override NB: u32 = 4u;
@@ -70,6 +72,16 @@ override OUT_MASK: bool = false;
 // index of Y, exactly as dropout.wgsl would apply it after this kernel: the
 // separate pass (a load and a store of Y) disappears.
 override DROPOUT: bool = false;
+// mlp_v4_logits and mlp_dw_v4_logits (the dX and dW of a function head's
+// hidden layer) are mlp_v4 and mlp_dw_v4 whose input dZ is not read from
+// memory but computed on load as (mask > 0) * (V G), with G [B, C, P] the
+// logits' gradient (binding 8) and V [K, 8] (binding 10; C <= 8,
+// zero-padded) the output layer's transposed and scaled weights: the
+// multiply-adds of mlp_v4 computing V G, in the same order, so the values
+// equal those of storing dZ and loading it, bit for bit. The [B, K, P] dZ
+// (K = 128 hidden channels at 2400 points) is never stored, nor read back
+// twice. Separate entry points, not an override: a branch on one in the
+// shared kernels doubled their compile times on lavapipe.
 
 struct Acc8 {
     a0: vec4<f32>,
@@ -255,6 +267,70 @@ fn kstep(acc: Accs, o0: u32, lane: u32, c: u32, x0: vec4<f32>, x1: vec4<f32>, x2
     return a;
 }
 
+// *_logits: G's C rows at points 4q .. 4q + 3 of cloud b; rows past C are
+// zero, as load_x4 reads channels past K.
+struct Logits {
+    g0: vec4<f32>,
+    g1: vec4<f32>,
+    g2: vec4<f32>,
+    g3: vec4<f32>,
+    g4: vec4<f32>,
+    g5: vec4<f32>,
+    g6: vec4<f32>,
+    g7: vec4<f32>,
+}
+
+fn load_logits(b: u32, q: u32, p4: u32, c: u32) -> Logits {
+    let base = b * c * p4 + q;
+    var l: Logits;
+    l.g0 = glog4[base];
+    if (c > 1u) { l.g1 = glog4[base + p4]; }
+    if (c > 2u) { l.g2 = glog4[base + 2u * p4]; }
+    if (c > 3u) { l.g3 = glog4[base + 3u * p4]; }
+    if (c > 4u) { l.g4 = glog4[base + 4u * p4]; }
+    if (c > 5u) { l.g5 = glog4[base + 5u * p4]; }
+    if (c > 6u) { l.g6 = glog4[base + 6u * p4]; }
+    if (c > 7u) { l.g7 = glog4[base + 7u * p4]; }
+    return l;
+}
+
+// Row r of V G at the lane's 4 points from V[r] = (lo, hi): fma4 of init8's
+// zero over the k-steps of C <= 4 or C <= 8 classes, as mlp_v4 computes it.
+fn logit_row(l: Logits, lo: vec4<f32>, hi: vec4<f32>, classes: u32) -> vec4<f32> {
+    var a = fma4(lo, l.g0, l.g1, l.g2, l.g3, vec4(0.0));
+    if (classes > 4u) {
+        a = fma4(hi, l.g4, l.g5, l.g6, l.g7, a);
+    }
+    return a;
+}
+
+// mlp_v4_logits: the 4 dZ channels 4c .. 4c + 3 of mlp_v4's k-step c, masked like
+// load_x4. Lane j holds the j-th vec4 of V rows 4c.. (2 per row).
+struct Dz4 {
+    x0: vec4<f32>,
+    x1: vec4<f32>,
+    x2: vec4<f32>,
+    x3: vec4<f32>,
+}
+
+fn masked_dz(b: u32, ci: u32, q: u32, dz: vec4<f32>) -> vec4<f32> {
+    let i = (b * params.k + min(ci, params.k - 1u)) * params.p4 + q;
+    let v = select(vec4(0.0), dz, mask4[i] > vec4(0.0));
+    return select(vec4(0.0), v, ci < params.k);
+}
+
+fn logits_step(l: Logits, b: u32, step: u32, q: u32, lane: u32) -> Dz4 {
+    let i0 = 4u * step;
+    let vl = w1u[min(2u * i0 + lane, 2u * params.k - 1u)];
+    let c = params.classes;
+    var d: Dz4;
+    d.x0 = masked_dz(b, i0, q, logit_row(l, subgroupBroadcast(vl, 0u), subgroupBroadcast(vl, 1u), c));
+    d.x1 = masked_dz(b, i0 + 1u, q, logit_row(l, subgroupBroadcast(vl, 2u), subgroupBroadcast(vl, 3u), c));
+    d.x2 = masked_dz(b, i0 + 2u, q, logit_row(l, subgroupBroadcast(vl, 4u), subgroupBroadcast(vl, 5u), c));
+    d.x3 = masked_dz(b, i0 + 3u, q, logit_row(l, subgroupBroadcast(vl, 6u), subgroupBroadcast(vl, 7u), c));
+    return d;
+}
+
 // Grid: x = ceil(P4 / WG), y = ceil((o_end - o_base) / (8 NB)), z = B.
 @compute @workgroup_size(WG)
 fn mlp_v4(
@@ -271,7 +347,31 @@ fn mlp_v4(
         let i0 = 4u * c;
         a = kstep(a, o0, lane, c, load_x4(b, i0, q), load_x4(b, i0 + 1u, q), load_x4(b, i0 + 2u, q), load_x4(b, i0 + 3u, q));
     }
-    if (gid.x < params.p4) {
+    store_all_v4(a, o0, b, q, gid.x < params.p4);
+}
+
+// mlp_v4 whose input is a head's dZ computed on load (see the top).
+@compute @workgroup_size(WG)
+fn mlp_v4_logits(
+    @builtin(global_invocation_id) gid: vec3<u32>,
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(subgroup_invocation_id) sid: u32,
+) {
+    let lane = sid % 8u;
+    let q = min(gid.x, params.p4 - 1u);
+    let b = wid.z;
+    let o0 = params.o_base + wid.y * 8u * NB;
+    var a = init_all(o0, lane);
+    let l = load_logits(b, q, params.p4, params.classes);
+    for (var c = 0u; c < params.k4; c++) {
+        let d = logits_step(l, b, c, q, lane);
+        a = kstep(a, o0, lane, c, d.x0, d.x1, d.x2, d.x3);
+    }
+    store_all_v4(a, o0, b, q, gid.x < params.p4);
+}
+
+fn store_all_v4(a: Accs, o0: u32, b: u32, q: u32, live: bool) {
+    if (live) {
         store8_v4(a.b0, o0, b, q);
         if (NB > 1u) { store8_v4(a.b1, o0 + 8u, b, q); }
         if (NB > 2u) { store8_v4(a.b2, o0 + 16u, b, q); }
@@ -475,7 +575,7 @@ struct DwParams {
     p4: u32,
     steps: u32, // vec4 steps per split
     total: u32, // B * P4
-    _pad: u32,
+    classes: u32, // mlp_dw_v4_logits: C
 }
 
 @group(0) @binding(0) var<uniform> dwp: DwParams;
@@ -592,6 +692,13 @@ fn dz_v4(b: u32, o: u32, q: u32) -> vec4<f32> {
     return v;
 }
 
+// mlp_dw_v4_logits: dZ row o from V[o] = (lo, hi), masked like dz_v4.
+fn dz_logits(b: u32, o: u32, q: u32, l: Logits, lo: vec4<f32>, hi: vec4<f32>) -> vec4<f32> {
+    let i = (b * dwp.n + min(o, dwp.n - 1u)) * dwp.p4 + q;
+    let v = logit_row(l, lo, hi, dwp.classes);
+    return select(vec4(0.0), v, mask4[i] > vec4(0.0));
+}
+
 fn dx_v4(b: u32, i: u32, q: u32) -> vec4<f32> {
     return x4[(b * dwp.k + min(i, dwp.k - 1u)) * dwp.p4 + q];
 }
@@ -643,6 +750,20 @@ fn dw_store_all(a: DAcc, wid: vec3<u32>, o0: u32, i0: u32) {
     if (NBO > 7u) { drow_store(a.r7, wid.x, o0 + 56u, i0, first); }
 }
 
+// This lane's chunk of the X blocks at vec4 q of cloud b.
+fn load_xblock(b: u32, i0: u32, lane: u32, q: u32) -> XBlock {
+    var x: XBlock;
+    x.x0 = dx_v4(b, i0 + lane, q);
+    if (NBI > 1u) { x.x1 = dx_v4(b, i0 + 8u + lane, q); }
+    if (NBI > 2u) { x.x2 = dx_v4(b, i0 + 16u + lane, q); }
+    if (NBI > 3u) { x.x3 = dx_v4(b, i0 + 24u + lane, q); }
+    if (NBI > 4u) { x.x4 = dx_v4(b, i0 + 32u + lane, q); }
+    if (NBI > 5u) { x.x5 = dx_v4(b, i0 + 40u + lane, q); }
+    if (NBI > 6u) { x.x6 = dx_v4(b, i0 + 48u + lane, q); }
+    if (NBI > 7u) { x.x7 = dx_v4(b, i0 + 56u + lane, q); }
+    return x;
+}
+
 @compute @workgroup_size(8)
 fn mlp_dw_v4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation_id) sid: u32) {
     let lane = sid % 8u;
@@ -654,15 +775,7 @@ fn mlp_dw_v4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation
     for (var t = t0; t < t1; t++) {
         let b = t / dwp.p4;
         let q = t - b * dwp.p4;
-        var x: XBlock;
-        x.x0 = dx_v4(b, i0 + lane, q);
-        if (NBI > 1u) { x.x1 = dx_v4(b, i0 + 8u + lane, q); }
-        if (NBI > 2u) { x.x2 = dx_v4(b, i0 + 16u + lane, q); }
-        if (NBI > 3u) { x.x3 = dx_v4(b, i0 + 24u + lane, q); }
-        if (NBI > 4u) { x.x4 = dx_v4(b, i0 + 32u + lane, q); }
-        if (NBI > 5u) { x.x5 = dx_v4(b, i0 + 40u + lane, q); }
-        if (NBI > 6u) { x.x6 = dx_v4(b, i0 + 48u + lane, q); }
-        if (NBI > 7u) { x.x7 = dx_v4(b, i0 + 56u + lane, q); }
+        let x = load_xblock(b, i0, lane, q);
         a.r0 = drow_step(a.r0, dz_v4(b, o0, q), x);
         if (NBO > 1u) { a.r1 = drow_step(a.r1, dz_v4(b, o0 + 8u, q), x); }
         if (NBO > 2u) { a.r2 = drow_step(a.r2, dz_v4(b, o0 + 16u, q), x); }
@@ -671,6 +784,44 @@ fn mlp_dw_v4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation
         if (NBO > 5u) { a.r5 = drow_step(a.r5, dz_v4(b, o0 + 40u, q), x); }
         if (NBO > 6u) { a.r6 = drow_step(a.r6, dz_v4(b, o0 + 48u, q), x); }
         if (NBO > 7u) { a.r7 = drow_step(a.r7, dz_v4(b, o0 + 56u, q), x); }
+    }
+    dw_store_all(a, wid, o0, i0);
+}
+
+// mlp_dw_v4 whose dZ is a head's, computed on load (see the top).
+@compute @workgroup_size(8)
+fn mlp_dw_v4_logits(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation_id) sid: u32) {
+    let lane = sid % 8u;
+    let o0 = wid.y * 8u * NBO + lane;
+    let i0 = wid.z * 8u * NBI;
+    var a: DAcc;
+    let t0 = wid.x * dwp.steps;
+    let t1 = min(t0 + dwp.steps, dwp.total);
+    // V rows of this lane's output rows, (lo, hi) each.
+    var v: array<vec4<f32>, 16>;
+    let last = dwp.n - 1u;
+    v[0] = w1u[2u * min(o0, last)];
+    v[1] = w1u[2u * min(o0, last) + 1u];
+    if (NBO > 1u) { v[2] = w1u[2u * min(o0 + 8u, last)]; v[3] = w1u[2u * min(o0 + 8u, last) + 1u]; }
+    if (NBO > 2u) { v[4] = w1u[2u * min(o0 + 16u, last)]; v[5] = w1u[2u * min(o0 + 16u, last) + 1u]; }
+    if (NBO > 3u) { v[6] = w1u[2u * min(o0 + 24u, last)]; v[7] = w1u[2u * min(o0 + 24u, last) + 1u]; }
+    if (NBO > 4u) { v[8] = w1u[2u * min(o0 + 32u, last)]; v[9] = w1u[2u * min(o0 + 32u, last) + 1u]; }
+    if (NBO > 5u) { v[10] = w1u[2u * min(o0 + 40u, last)]; v[11] = w1u[2u * min(o0 + 40u, last) + 1u]; }
+    if (NBO > 6u) { v[12] = w1u[2u * min(o0 + 48u, last)]; v[13] = w1u[2u * min(o0 + 48u, last) + 1u]; }
+    if (NBO > 7u) { v[14] = w1u[2u * min(o0 + 56u, last)]; v[15] = w1u[2u * min(o0 + 56u, last) + 1u]; }
+    for (var t = t0; t < t1; t++) {
+        let b = t / dwp.p4;
+        let q = t - b * dwp.p4;
+        let x = load_xblock(b, i0, lane, q);
+        let l = load_logits(b, q, dwp.p4, dwp.classes);
+        a.r0 = drow_step(a.r0, dz_logits(b, o0, q, l, v[0], v[1]), x);
+        if (NBO > 1u) { a.r1 = drow_step(a.r1, dz_logits(b, o0 + 8u, q, l, v[2], v[3]), x); }
+        if (NBO > 2u) { a.r2 = drow_step(a.r2, dz_logits(b, o0 + 16u, q, l, v[4], v[5]), x); }
+        if (NBO > 3u) { a.r3 = drow_step(a.r3, dz_logits(b, o0 + 24u, q, l, v[6], v[7]), x); }
+        if (NBO > 4u) { a.r4 = drow_step(a.r4, dz_logits(b, o0 + 32u, q, l, v[8], v[9]), x); }
+        if (NBO > 5u) { a.r5 = drow_step(a.r5, dz_logits(b, o0 + 40u, q, l, v[10], v[11]), x); }
+        if (NBO > 6u) { a.r6 = drow_step(a.r6, dz_logits(b, o0 + 48u, q, l, v[12], v[13]), x); }
+        if (NBO > 7u) { a.r7 = drow_step(a.r7, dz_logits(b, o0 + 56u, q, l, v[14], v[15]), x); }
     }
     dw_store_all(a, wid, o0, i0);
 }

@@ -584,3 +584,144 @@ fn software_adapters_default_to_register_blocked() {
         2.0 * 32.0 * 32.0 * 64.0 * 16384.0
     );
 }
+
+/// `head_backward` (the hidden layer's dZ computed on load, never stored)
+/// against the two layers' backward through a stored dZ: bit for bit, and
+/// against the CPU twin. Shapes: 5 classes (two vec4 steps) with a dropout
+/// scale and the layer below's mask; 3 classes (one step) without either;
+/// 8 classes with 130 hidden channels (a channel tail, dW blocks of 48);
+/// P % 4 != 0 (the composed path).
+#[test]
+fn head_backward_matches_the_stored_dz_path() {
+    let g = gpu();
+    let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+    let cases = [
+        (2, 6, 24, 5, 40, 2.0f32, true),
+        (1, 9, 20, 3, 16, 1.0, false),
+        (2, 4, 130, 8, 12, 2.0, true),
+        (2, 5, 12, 5, 13, 2.0, true),
+    ];
+    for (seed, &(b, cin, hidden, classes, p, scale, masked)) in cases.iter().enumerate() {
+        let mut rng = Rng::new(1100 + seed as u64);
+        let x = rng.vec(b * cin * p, -1.0, 1.0);
+        let w0 = rng.vec(hidden * cin, -1.0, 1.0);
+        let w1 = rng.vec(classes * hidden, -1.0, 1.0);
+        // A dropped-out ReLU output: about half the values zero.
+        let h: Vec<f32> = rng
+            .vec(b * hidden * p, -1.0, 1.0)
+            .iter()
+            .map(|&v| v.max(0.0) * scale)
+            .collect();
+        let dl = rng.vec(b * classes * p, -1.0, 1.0);
+        let below = rng.vec(b * cin * p, -1.0, 1.0);
+        let up = |v: &[f32], shape: &[usize]| g.upload_f32("t", v, shape).unwrap();
+        let (xt, w0t, w1t) = (
+            up(&x, &[b, cin, p]),
+            up(&w0, &[hidden, cin]),
+            up(&w1, &[classes, hidden]),
+        );
+        let (ht, dlt, bt) = (
+            up(&h, &[b, hidden, p]),
+            up(&dl, &[b, classes, p]),
+            up(&below, &[b, cin, p]),
+        );
+        let mask = masked.then_some(&bt);
+        for variant in variants() {
+            let what = format!("{variant:?} B={b} {cin}->{hidden}->{classes} P={p}");
+            let mut s = Stream::new(g);
+            let (f1, f0) =
+                mlp::head_backward(&mut s, &xt, &w0t, &ht, &w1t, &dlt, scale, mask, variant)
+                    .unwrap();
+            let r1 = mlp::linear_backward_masking_dx(
+                &mut s,
+                &ht,
+                &w1t,
+                &dlt,
+                &dlt,
+                false,
+                (&ht, scale),
+                variant,
+            )
+            .unwrap();
+            let r0 = match mask {
+                Some(m) => mlp::linear_backward_masking_dx(
+                    &mut s,
+                    &xt,
+                    &w0t,
+                    &ht,
+                    &r1.dx,
+                    false,
+                    (m, 1.0),
+                    variant,
+                ),
+                None => {
+                    mlp::linear_backward_with(&mut s, &xt, &w0t, &ht, &r1.dx, false, true, variant)
+                }
+            }
+            .unwrap();
+            s.submit().unwrap();
+            let read = |t: &Tensor| g.read_f32(t).unwrap();
+            for (name, a, r) in [
+                ("dW1", &f1.dw, &r1.dw),
+                ("db1", &f1.db, &r1.db),
+                ("dX0", &f0.dx, &r0.dx),
+                ("dW0", &f0.dw, &r0.dw),
+                ("db0", &f0.db, &r0.db),
+            ] {
+                assert!(
+                    bits(&read(a)) == bits(&read(r)),
+                    "{what}: {name} differs from the stored-dZ path"
+                );
+            }
+            // CPU twin: dZ1 = scale * W1^T dl * (h > 0), then layer 0's backward.
+            let (dh, dw1, db1) =
+                cpu::linear_backward(&h, &w1, &dl, &dl, b, hidden, classes, p, false);
+            let dz: Vec<f32> = dh
+                .iter()
+                .zip(&h)
+                .map(|(&d, &hv)| if hv > 0.0 { scale * d } else { 0.0 })
+                .collect();
+            let (mut dx0, dw0, db0) =
+                cpu::linear_backward(&x, &w0, &h, &dz, b, cin, hidden, p, false);
+            if masked {
+                for (d, &m) in dx0.iter_mut().zip(&below) {
+                    if m <= 0.0 {
+                        *d = 0.0;
+                    }
+                }
+            }
+            for (name, gpu_v, cpu_v) in [
+                ("dW1", read(&f1.dw), dw1),
+                ("db1", read(&f1.db), db1),
+                ("dX0", read(&f0.dx), dx0),
+                ("dW0", read(&f0.dw), dw0),
+                ("db0", read(&f0.db), db0),
+            ] {
+                assert_close(
+                    &format!("{what}: {name} vs CPU"),
+                    &gpu_v,
+                    &cpu_v,
+                    REL,
+                    FLOOR * hidden as f32,
+                );
+            }
+        }
+    }
+    // Wrong shapes are named.
+    let t = |shape: &[usize]| g.zeros("t", shape, DType::F32).unwrap();
+    let mut s = Stream::new(g);
+    let v = MlpVariant::RegisterBlocked;
+    let (x, w0, h, w1) = (t(&[2, 3, 8]), t(&[6, 3]), t(&[2, 6, 8]), t(&[5, 6]));
+    let mut err = |hidden: &Tensor, dlogits: &Tensor, scale: f32| match mlp::head_backward(
+        &mut s, &x, &w0, hidden, &w1, dlogits, scale, None, v,
+    ) {
+        Ok(_) => panic!("bad head_backward input accepted"),
+        Err(e) => e.to_string(),
+    };
+    let e = err(&h, &t(&[2, 4, 8]), 2.0);
+    assert!(e.contains("[2, 5, 8]"), "{e}");
+    let e = err(&t(&[2, 7, 8]), &t(&[2, 5, 8]), 2.0);
+    assert!(e.contains("linear"), "{e}");
+    let e = err(&h, &t(&[2, 5, 8]), f32::NAN);
+    assert!(e.contains("not finite"), "{e}");
+}

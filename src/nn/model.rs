@@ -908,9 +908,10 @@ impl Model {
         let s = rec.s();
         let head = self.stages.head.clone();
         let variant = mlp::default_variant(s);
-        // head.1's dX leaves with the dropout scale and times
-        // (head_hidden > 0), which is head.0's ReLU derivative and the dropout
-        // mask at once: no dropout_backward pass, and head.0 reads a ready dZ.
+        // head.0's dZ is the dropout scale times (head_hidden > 0) times
+        // W1^T dlogits: head.0's ReLU derivative and the dropout mask at once
+        // (no dropout_backward pass), computed where head.0's kernels load it
+        // instead of being stored (mlp::head_backward).
         let dropout_scale = if c.dropout > 0.0 {
             dropout::mask_params("dropout", c.dropout)?.1
         } else {
@@ -918,23 +919,25 @@ impl Model {
         };
         let hh = &t.head_hidden;
         let (w1, w0) = (self.wb(head.start + 1).0, self.wb(head.start).0);
-        let dx_mask = (hh, dropout_scale);
-        let g = mlp::linear_backward_masking_dx(
-            s, hh, w1, &t.logits, &ce.grad, false, dx_mask, variant,
-        )?;
-        grads[2 * (head.start + 1)] = Some(g.dw);
-        grads[2 * (head.start + 1) + 1] = Some(g.db);
         let fp1_out = t.fp1.last().expect("non-empty");
         // FP1's last layer takes its ReLU derivative from head.0's dX store.
         let fp1_relu = self.specs[self.stages.fp1.end - 1].relu;
-        let g = if fp1_relu {
-            let dx_mask = (fp1_out, 1.0);
-            mlp::linear_backward_masking_dx(s, fp1_out, w0, hh, &g.dx, false, dx_mask, variant)?
-        } else {
-            mlp::linear_backward_with(s, fp1_out, w0, hh, &g.dx, false, true, variant)?
-        };
-        grads[2 * head.start] = Some(g.dw);
-        grads[2 * head.start + 1] = Some(g.db);
+        let dx_mask = fp1_relu.then_some(fp1_out);
+        let (g1, g0) = mlp::head_backward(
+            s,
+            fp1_out,
+            w0,
+            hh,
+            w1,
+            &ce.grad,
+            dropout_scale,
+            dx_mask,
+            variant,
+        )?;
+        grads[2 * (head.start + 1)] = Some(g1.dw);
+        grads[2 * (head.start + 1) + 1] = Some(g1.db);
+        grads[2 * head.start] = Some(g0.dw);
+        grads[2 * head.start + 1] = Some(g0.db);
         rec.mark("backward head")?;
         // FP1.
         let s = rec.s();
@@ -943,7 +946,7 @@ impl Model {
             &t.cat1,
             &t.fp1,
             self.stages.fp1.clone(),
-            (g.dx, fp1_relu),
+            (g0.dx, fp1_relu),
             InputGrad::Plain,
             &mut grads,
         )?;

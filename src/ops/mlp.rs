@@ -146,6 +146,7 @@ fn forward_gemm<'a>(x: &'a Tensor, w: &'a Tensor, b: &'a Tensor, relu: bool) -> 
         dropout: None,
         out_mask: None,
         w_scale: 1.0,
+        logits: None,
         batch: d.batch,
         k: d.cin,
         n: d.cout,
@@ -303,6 +304,7 @@ fn backward(
                 Dx::Masked(_, scale) => scale,
                 _ => 1.0,
             },
+            logits: None,
             batch: d.batch,
             k: d.cout,
             n: d.cin,
@@ -314,8 +316,123 @@ fn backward(
             .gpu()
             .zeros("mlp.dx (not needed)", &[1], DType::F32)?
     };
-    let (dw, db) = weight_grads(stream, x, dy, mask, d, variant)?;
+    let (dw, db) = weight_grads(stream, x, dy, mask, d, variant, None)?;
     Ok(LinearGrads { dx, dw, db })
+}
+
+/// Most classes of [`head_backward`]'s fused path (V rows of 8 values).
+const HEAD_CLASSES_MAX: usize = 8;
+
+/// The backward of a function head `logits = W1 h + b1` (`W1` `[C, H]`) on
+/// a hidden layer `h = D(relu(W0 X + b0))` `[B, H, P]`, D a dropout whose
+/// kept values are scaled by `dropout_scale` (1 without dropout), given
+/// `dlogits` `[B, C, P]`. Returns the output layer's gradients (dX not
+/// computed: a 1-element dummy) and the hidden layer's, whose dX leaves
+/// multiplied by `(dx_mask > 0)` where given (the ReLU of the layer below).
+///
+/// The hidden layer's dZ = `dropout_scale * (h > 0) * W1^T dlogits` is the
+/// size of h (128 channels at every point); rather than storing it and
+/// reading it back in the hidden layer's dX and dW kernels, those kernels
+/// compute it as they load it (the `*_logits` entry points of
+/// shaders/mlp.wgsl) from the C rows
+/// of `dlogits`, with the same operations in the same order, so the results
+/// are bit-identical to [`linear_backward_masking_dx`] of both layers. Where
+/// that path cannot run (Tiled variant, P % 4 != 0, C > 8, H > 2048) it is
+/// that composition.
+#[allow(clippy::too_many_arguments)]
+pub fn head_backward(
+    stream: &mut Stream,
+    x: &Tensor,
+    w0: &Tensor,
+    hidden: &Tensor,
+    w1: &Tensor,
+    dlogits: &Tensor,
+    dropout_scale: f32,
+    dx_mask: Option<&Tensor>,
+    variant: MlpVariant,
+) -> Result<(LinearGrads, LinearGrads)> {
+    let d1 = validate(hidden, w1, None)?;
+    let d0 = validate(x, w0, None)?;
+    hidden.expect(OP, &[d0.batch, d0.cout, d0.p], DType::F32)?;
+    dlogits.expect(OP, &[d1.batch, d1.cout, d1.p], DType::F32)?;
+    if let Some(m) = dx_mask {
+        m.expect(OP, &[d0.batch, d0.cin, d0.p], DType::F32)?;
+    }
+    if !dropout_scale.is_finite() {
+        return Err(shape_error(
+            OP,
+            format!("dX scale {dropout_scale} is not finite"),
+        ));
+    }
+    let fused = variant == MlpVariant::RegisterBlocked
+        && register_blocked_supported(stream.gpu())
+        && d0.p.is_multiple_of(4)
+        && d1.cout <= HEAD_CLASSES_MAX
+        && 2 * d1.cin <= UBO_VEC4
+        && 8 * d1.cin.div_ceil(4) <= UBO_VEC4;
+    if !fused {
+        let dx1 = (hidden, dropout_scale);
+        let g1 =
+            linear_backward_masking_dx(stream, hidden, w1, dlogits, dlogits, false, dx1, variant)?;
+        let g0 = match dx_mask {
+            Some(m) => {
+                linear_backward_masking_dx(stream, x, w0, hidden, &g1.dx, false, (m, 1.0), variant)?
+            }
+            None => linear_backward_with(stream, x, w0, hidden, &g1.dx, false, true, variant)?,
+        };
+        return Ok((g1, g0));
+    }
+    let gpu = stream.gpu();
+    let (dw1, db1) = weight_grads(stream, hidden, dlogits, None, d1, variant, None)?;
+    // V = scale * W1^T, rows of 8 (classes zero-padded), in a uniform block.
+    let v = prep_weights_to(stream, w1, (d1.cin, d1.cout), true, dropout_scale, 8)?;
+    let vu = uniform_block(gpu)?;
+    stream.copy(&v, 0, &vu, 0, d1.cin * 8)?;
+    let logits = Logits {
+        grad: dlogits,
+        v: &vu,
+        classes: d1.cout,
+    };
+    let g = Gemm {
+        input: hidden,
+        mask: None,
+        w: w0,
+        transposed: true,
+        bias: None,
+        relu: false,
+        dropout: None,
+        out_mask: dx_mask,
+        w_scale: 1.0,
+        logits: Some(logits),
+        batch: d0.batch,
+        k: d0.cout,
+        n: d0.cin,
+        p: d0.p,
+    };
+    let dx0 = gemm(stream, &g, variant, "mlp.dx")?;
+    let (dw0, db0) = weight_grads(stream, x, hidden, None, d0, variant, Some(&logits))?;
+    let dummy = gpu.zeros("mlp.dx (not needed)", &[1], DType::F32)?;
+    Ok((
+        LinearGrads {
+            dx: dummy,
+            dw: dw1,
+            db: db1,
+        },
+        LinearGrads {
+            dx: dx0,
+            dw: dw0,
+            db: db0,
+        },
+    ))
+}
+
+/// A head's dZ computed on load: the logits' gradient `[B, C, P]`
+/// and V `[H, 8]` (scaled W1^T) in a uniform block.
+#[derive(Clone, Copy)]
+struct Logits<'a> {
+    grad: &'a Tensor,
+    v: &'a Tensor,
+    classes: usize,
 }
 
 /// One `out[B, N, P] = act(W' in[B, K, P] + bias)` with `W'` = W or W^T and
@@ -334,6 +451,8 @@ struct Gemm<'a> {
     out_mask: Option<&'a Tensor>,
     /// W is multiplied by this (1 but where a dropout's scale rides on dX).
     w_scale: f32,
+    /// The input is a head's dZ, computed on load (mlp_v4 only).
+    logits: Option<Logits<'a>>,
     batch: usize,
     k: usize,
     n: usize,
@@ -374,7 +493,8 @@ struct BlockedParams {
     drop_key: u32,
     drop_threshold: u32,
     drop_scale: f32,
-    _pad: [u32; 3],
+    classes: u32,
+    _pad: [u32; 2],
 }
 
 #[repr(C)]
@@ -415,7 +535,8 @@ struct DwParams {
     a: u32,
     b: u32,
     c: u32,
-    _pad: u32,
+    /// mlp_dw_v4_logits: the head's classes.
+    classes: u32,
 }
 
 #[repr(C)]
@@ -574,10 +695,17 @@ fn register_blocked(
             drop_key: drop.key,
             drop_threshold: drop.threshold,
             drop_scale: drop.scale,
-            _pad: [0; 3],
+            classes: g.logits.map_or(0, |l| l.classes as u32),
+            _pad: [0; 2],
         };
         let mut all: Vec<(u32, &Tensor)> = vec![(2, &wu)];
         all.extend_from_slice(bindings);
+        if let Some(l) = g.logits {
+            // mlp_v4_logits computes its input: no binding 1.
+            all.retain(|&(slot, _)| slot != 1);
+            all.push((8, l.grad));
+            all.push((10, l.v));
+        }
         stream.dispatch(
             "mlp",
             pipeline.clone(),
@@ -657,10 +785,13 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
     let out_mask = g.out_mask.unwrap_or(g.input);
     match variant {
         MlpVariant::RegisterBlocked => {
-            let entry = if g.p.is_multiple_of(4) {
-                "mlp_v4"
-            } else {
-                "mlp_v1"
+            let entry = match (g.logits, g.p.is_multiple_of(4)) {
+                (Some(_), true) => "mlp_v4_logits",
+                (None, true) => "mlp_v4",
+                (None, false) => "mlp_v1",
+                (Some(_), false) => {
+                    return Err(shape_error(OP, "a head's dZ on load needs P % 4 == 0"));
+                }
             };
             let p4 = g.p.div_ceil(4);
             let lanes = lanes_for(gpu, p4);
@@ -724,8 +855,26 @@ fn prep_weights(
     transposed: bool,
     scale: f32,
 ) -> Result<Tensor> {
+    prep_weights_to(
+        stream,
+        w,
+        (rows, cols),
+        transposed,
+        scale,
+        cols.div_ceil(4) * 4,
+    )
+}
+
+/// [`prep_weights`] with rows of `cols4` values (>= cols, a multiple of 4).
+fn prep_weights_to(
+    stream: &mut Stream,
+    w: &Tensor,
+    (rows, cols): (usize, usize),
+    transposed: bool,
+    scale: f32,
+    cols4: usize,
+) -> Result<Tensor> {
     let gpu = stream.gpu();
-    let cols4 = cols.div_ceil(4) * 4;
     let out = gpu.zeros("mlp.w_padded", &[rows, cols4], DType::F32)?;
     let total = rows * cols4;
     let params = PrepParams {
@@ -787,6 +936,7 @@ fn weight_grads(
     mask: Option<&Tensor>,
     d: Dims,
     variant: MlpVariant,
+    logits: Option<&Logits>,
 ) -> Result<(Tensor, Tensor)> {
     let gpu = stream.gpu();
     let splits = dw_splits(gpu, d);
@@ -809,13 +959,16 @@ fn weight_grads(
                 a: u32_of(p4, "P/4")?,
                 b: u32_of(steps, "steps")?,
                 c: u32_of(total, "B*P/4")?,
-                _pad: 0,
+                classes: logits.map_or(0, |l| l.classes as u32),
             };
             let (nbo, nbi) = (dw_blocks(d.cout), dw_blocks(d.cin));
-            let entry = if d.p.is_multiple_of(4) {
-                "mlp_dw_v4"
-            } else {
-                "mlp_dw_v1"
+            let entry = match (logits, d.p.is_multiple_of(4)) {
+                (Some(_), true) => "mlp_dw_v4_logits",
+                (None, true) => "mlp_dw_v4",
+                (None, false) => "mlp_dw_v1",
+                (Some(_), false) => {
+                    return Err(shape_error(OP, "a head's dZ on load needs P % 4 == 0"));
+                }
             };
             let pipeline = gpu.pipeline(
                 &shaders::MLP,
@@ -831,11 +984,18 @@ fn weight_grads(
                 u32_of(d.cout.div_ceil(8 * nbo), "Cout/8")?,
                 u32_of(d.cin.div_ceil(8 * nbi), "Cin/8")?,
             ];
+            let mut bindings = vec![(1, x), (2, dy), (4, mask_t), (5, &part)];
+            if let Some(l) = logits {
+                // mlp_dw_v4_logits computes dZ: no binding 2.
+                bindings.retain(|&(slot, _)| slot != 2);
+                bindings.push((8, l.grad));
+                bindings.push((10, l.v));
+            }
             stream.dispatch(
                 "mlp_dw",
                 pipeline,
                 bytemuck::bytes_of(&params),
-                &[(1, x), (2, dy), (4, mask_t), (5, &part)],
+                &bindings,
                 groups,
             )?;
         }
@@ -850,7 +1010,7 @@ fn weight_grads(
                 a: u32_of(steps, "steps")?,
                 b: u32_of(total, "B*P")?,
                 c: 0,
-                _pad: 0,
+                classes: 0,
             };
             let pipeline =
                 gpu.pipeline(&shaders::MLP_TILED, "mlp_dw_tiled", &[("MASK", mask_const)])?;
