@@ -334,11 +334,10 @@ const HEAD_CLASSES_MAX: usize = 8;
 /// size of h (128 channels at every point); rather than storing it and
 /// reading it back in the hidden layer's dX and dW kernels, those kernels
 /// compute it as they load it (the `*_logits` entry points of
-/// shaders/mlp.wgsl) from the C rows
-/// of `dlogits`, with the same operations in the same order, so the results
-/// are bit-identical to [`linear_backward_masking_dx`] of both layers. Where
-/// that path cannot run (Tiled variant, P % 4 != 0, C > 8, H > 2048) it is
-/// that composition.
+/// shaders/mlp.wgsl) from the C rows of `dlogits`, with the same operations
+/// in the same order, so the results are bit-identical to
+/// [`linear_backward_masking_dx`] of both layers. Where that path cannot run
+/// (Tiled variant, P % 4 != 0, C > 8, H > 2048) it is that composition.
 #[allow(clippy::too_many_arguments)]
 pub fn head_backward(
     stream: &mut Stream,
@@ -806,6 +805,9 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
             })?;
         }
         MlpVariant::Tiled => {
+            if g.logits.is_some() {
+                return Err(shape_error(OP, "a head's dZ on load needs RegisterBlocked"));
+            }
             let constants = g.pipeline_constants();
             let flags = g.flags();
             let drop = g.dropout.unwrap_or(NO_DROPOUT);
@@ -1000,6 +1002,9 @@ fn weight_grads(
             )?;
         }
         MlpVariant::Tiled => {
+            if logits.is_some() {
+                return Err(shape_error(OP, "a head's dZ on load needs RegisterBlocked"));
+            }
             let total = d.batch * d.p;
             let steps = total.div_ceil(splits);
             let params = DwParams {
