@@ -367,8 +367,9 @@ pub fn head_backward(
         && register_blocked_supported(stream.gpu())
         && d0.p.is_multiple_of(4)
         && d1.cout <= HEAD_CLASSES_MAX
-        && 2 * d1.cin <= UBO_VEC4
-        && 8 * d1.cin.div_ceil(4) <= UBO_VEC4;
+        // V (2 vec4 per hidden channel) fits one uniform block; then so do 8
+        // rows of head.0's W^T, as the register-blocked dX needs.
+        && 2 * d1.cin <= UBO_VEC4;
     if !fused {
         let dx1 = (hidden, dropout_scale);
         let g1 =
