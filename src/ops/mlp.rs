@@ -385,9 +385,8 @@ pub fn head_backward(
     let gpu = stream.gpu();
     let (dw1, db1) = weight_grads(stream, hidden, dlogits, None, d1, variant, None)?;
     // V = scale * W1^T, rows of 8 (classes zero-padded), in a uniform block.
-    let v = prep_weights_to(stream, w1, (d1.cin, d1.cout), true, dropout_scale, 8)?;
-    let vu = uniform_block(gpu)?;
-    stream.copy(&v, 0, &vu, 0, d1.cin * 8)?;
+    let vu = prepped_uniform(stream, w1, (d1.cin, d1.cout), true, dropout_scale, 8)?
+        .ok_or_else(|| shape_error(OP, "the head's W1^T does not fit a uniform block"))?;
     let logits = Logits {
         grad: dlogits,
         v: &vu,
@@ -700,12 +699,6 @@ fn register_blocked(
         };
         let mut all: Vec<(u32, &Tensor)> = vec![(2, &wu)];
         all.extend_from_slice(bindings);
-        if let Some(l) = g.logits {
-            // mlp_v4_logits computes its input: no binding 1.
-            all.retain(|&(slot, _)| slot != 1);
-            all.push((8, l.grad));
-            all.push((10, l.v));
-        }
         stream.dispatch(
             "mlp",
             pipeline.clone(),
@@ -795,7 +788,12 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
             };
             let p4 = g.p.div_ceil(4);
             let lanes = lanes_for(gpu, p4);
-            let bindings = [(1, g.input), (3, bias), (4, mask), (5, out), (7, out_mask)];
+            let mut bindings = vec![(3, bias), (4, mask), (5, out), (7, out_mask)];
+            match g.logits {
+                // mlp_v4_logits computes its input from these (no binding 1).
+                Some(l) => bindings.extend([(8, l.grad), (10, l.v)]),
+                None => bindings.push((1, g.input)),
+            }
             let (nb, extra) = (NB_MAX, (0, 0));
             register_blocked(stream, g, entry, nb, extra, lanes, &bindings, |rows, nb| {
                 Ok([
@@ -906,17 +904,30 @@ fn prep_weights_to(
 /// gathers, where a storage load runs a branchy loop over the SIMD lanes.
 pub(crate) fn weights_uniform(stream: &mut Stream, w: &Tensor) -> Result<Option<Tensor>> {
     let [rows, cols] = w.dims::<2>(OP, DType::F32)?;
-    let cols4 = cols.div_ceil(4);
-    if rows * cols4 > UBO_VEC4 {
+    prepped_uniform(stream, w, (rows, cols), false, 1.0, cols.div_ceil(4) * 4)
+}
+
+/// [`prep_weights_to`]'s `[rows, cols4]` in a 64 KiB uniform block, or
+/// `None` when it does not fit one (no prep pass where W already has that
+/// layout).
+fn prepped_uniform(
+    stream: &mut Stream,
+    w: &Tensor,
+    (rows, cols): (usize, usize),
+    transposed: bool,
+    scale: f32,
+    cols4: usize,
+) -> Result<Option<Tensor>> {
+    if rows * cols4 > UBO_VEC4 * 4 {
         return Ok(None);
     }
-    let padded = if cols.is_multiple_of(4) {
+    let padded = if !transposed && scale == 1.0 && cols4 == cols {
         w.clone()
     } else {
-        prep_weights(stream, w, (rows, cols), false, 1.0)?
+        prep_weights_to(stream, w, (rows, cols), transposed, scale, cols4)?
     };
     let wu = uniform_block(stream.gpu())?;
-    stream.copy(&padded, 0, &wu, 0, rows * cols4 * 4)?;
+    stream.copy(&padded, 0, &wu, 0, rows * cols4)?;
     Ok(Some(wu))
 }
 
@@ -987,12 +998,11 @@ fn weight_grads(
                 u32_of(d.cout.div_ceil(8 * nbo), "Cout/8")?,
                 u32_of(d.cin.div_ceil(8 * nbi), "Cin/8")?,
             ];
-            let mut bindings = vec![(1, x), (2, dy), (4, mask_t), (5, &part)];
-            if let Some(l) = logits {
-                // mlp_dw_v4_logits computes dZ: no binding 2.
-                bindings.retain(|&(slot, _)| slot != 2);
-                bindings.push((8, l.grad));
-                bindings.push((10, l.v));
+            let mut bindings = vec![(1, x), (4, mask_t), (5, &part)];
+            match logits {
+                // mlp_dw_v4_logits computes dZ from these (no binding 2).
+                Some(l) => bindings.extend([(8, l.grad), (10, l.v)]),
+                None => bindings.push((2, dy)),
             }
             stream.dispatch(
                 "mlp_dw",
