@@ -7,7 +7,15 @@ struct Params {
     batch: u32,
     n: u32,
     npoint: u32,
-    _pad: u32,
+    // Steps s_begin .. s_end of this dispatch (src/ops/fps.rs splits the
+    // steps where lavapipe's per-invocation loop budget would cut them);
+    // s_begin == 1 starts the cloud, a later chunk resumes from min_dist and
+    // the last pick.
+    s_begin: u32,
+    s_end: u32,
+    _p0: u32,
+    _p1: u32,
+    _p2: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -28,14 +36,17 @@ fn fps_workgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocatio
     let cloud = wid.x;
     let n = params.n;
     let base = cloud * n;
-    for (var i = lid; i < n; i += WG) {
-        min_dist[base + i] = 1e10;
+    let first = params.s_begin == 1u;
+    if (first) {
+        for (var i = lid; i < n; i += WG) {
+            min_dist[base + i] = 1e10;
+        }
+        if (lid == 0u) {
+            picked[cloud * params.npoint] = 0u;
+        }
     }
-    if (lid == 0u) {
-        picked[cloud * params.npoint] = 0u;
-    }
-    var last = 0u;
-    for (var s = 1u; s < params.npoint; s++) {
+    var last = select(picked[cloud * params.npoint + params.s_begin - 1u], 0u, first);
+    for (var s = params.s_begin; s < params.s_end; s++) {
         let c = point(base + last);
         var bd = -1.0;
         var bi = 0u;

@@ -99,3 +99,35 @@ fn fps_large_clouds_use_the_global_path_and_still_match() {
         assert_eq!(g.read_u32(&idx).unwrap(), want, "{variant:?}");
     }
 }
+
+#[test]
+fn fps_at_the_network_shapes_and_past_the_software_loop_budget() {
+    // lavapipe and llvmpipe end a shader invocation's loops after 65535
+    // iterations in all: one subgroup per cloud of 2400 points (300 per lane)
+    // ran out after 217 steps and then picked index 0 over and over. The
+    // paper's SA1 (2400 -> 512), the lite one (2400 -> 256) and a cloud of
+    // 30000 points (about 16 steps per dispatch in the subgroup variant)
+    // must all match the twin, with every pick distinct.
+    let g = gpu();
+    for (b, n, npoint) in [(2, 2400, 512), (1, 2400, 256), (1, 30_000, 600)] {
+        let xyz = Rng::new(n as u64).vec(b * n * 3, -1.0, 1.0);
+        let want = fps::cpu::farthest_point_sampling(&xyz, b, n, npoint);
+        for cloud in want.chunks(npoint) {
+            let mut distinct = cloud.to_vec();
+            distinct.sort_unstable();
+            distinct.dedup();
+            assert_eq!(distinct.len(), npoint);
+        }
+        let t = g.upload_f32("xyz", &xyz, &[b, n, 3]).unwrap();
+        for variant in variants() {
+            let mut s = Stream::new(g);
+            let idx = fps::farthest_point_sampling_with(&mut s, &t, npoint, variant).unwrap();
+            s.submit().unwrap();
+            assert_eq!(
+                g.read_u32(&idx).unwrap(),
+                want,
+                "{variant:?} N {n} -> {npoint}"
+            );
+        }
+    }
+}

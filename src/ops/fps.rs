@@ -11,7 +11,76 @@ struct Params {
     batch: u32,
     n: u32,
     npoint: u32,
-    _pad: u32,
+    s_begin: u32,
+    s_end: u32,
+    _pad: [u32; 3],
+}
+
+/// Loop iterations one invocation may run on software adapters. llvmpipe
+/// and lavapipe (gallivm) end every loop of a shader invocation once all its
+/// loops together have run 65535 iterations (`LP_MAX_TGSI_LOOP_ITERATIONS`,
+/// "shared between every loop"), silently: one subgroup per cloud of 2400
+/// points stopped picking after 217 of 512 steps. The FPS steps are split
+/// over dispatches that each stay under this budget (with a margin).
+pub const SOFTWARE_LOOP_BUDGET: usize = 60_000;
+
+/// Lanes that share one cloud's points in each variant (the workgroup
+/// variant's WG, one subgroup otherwise).
+fn lanes(variant: FpsVariant, subgroup: usize) -> usize {
+    match variant {
+        FpsVariant::Workgroup => 256,
+        FpsVariant::Subgroup => subgroup,
+    }
+}
+
+/// Loop iterations of one FPS step per invocation: the step, its points and
+/// (workgroup variant) the 8 levels of the tree reduction.
+fn step_iterations(variant: FpsVariant, n: usize, subgroup: usize) -> usize {
+    let reduction = if variant == FpsVariant::Workgroup {
+        8
+    } else {
+        0
+    };
+    1 + n.div_ceil(lanes(variant, subgroup)) + reduction
+}
+
+/// Loop iterations of `fps_subgroup_private` (all steps in one dispatch, four
+/// points per iteration): the load, then per step the step and its quads.
+fn private_iterations(n: usize, npoint: usize, subgroup: usize) -> usize {
+    let quads = n.div_ceil(subgroup).div_ceil(4);
+    4 * quads + npoint.saturating_sub(1) * (1 + quads)
+}
+
+/// The step ranges of the dispatches: `1..npoint` in one where loops are
+/// unbounded (hardware), else chunks within [`SOFTWARE_LOOP_BUDGET`] (the
+/// first also initialises the cloud). Err where a single step exceeds it.
+fn step_chunks(
+    variant: FpsVariant,
+    n: usize,
+    npoint: usize,
+    subgroup: usize,
+    software: bool,
+) -> Option<Vec<(usize, usize)>> {
+    if !software {
+        return Some(vec![(1, npoint.max(1))]);
+    }
+    let per_step = step_iterations(variant, n, subgroup);
+    let init = n.div_ceil(lanes(variant, subgroup));
+    if per_step + init > SOFTWARE_LOOP_BUDGET {
+        return None;
+    }
+    let mut chunks = Vec::new();
+    let mut s = 1;
+    while s < npoint || chunks.is_empty() {
+        let budget = SOFTWARE_LOOP_BUDGET - if s == 1 { init } else { 0 };
+        let end = (s + budget / per_step).min(npoint).max(s);
+        chunks.push((s, end));
+        s = end;
+        if s >= npoint {
+            break;
+        }
+    }
+    Some(chunks)
 }
 
 /// `LANE_POINTS` of fps_subgroup.wgsl.
@@ -63,7 +132,16 @@ pub fn validate(op: &'static str, xyz: &Tensor, npoint: usize) -> Result<(usize,
 
 /// Records FPS with the adapter's default variant.
 pub fn farthest_point_sampling(stream: &mut Stream, xyz: &Tensor, npoint: usize) -> Result<Tensor> {
-    let variant = default_variant(stream);
+    let mut variant = default_variant(stream);
+    let gpu = stream.gpu();
+    let n = xyz.shape.get(1).copied().unwrap_or(0);
+    let sg = gpu.info.subgroup_size as usize;
+    let software = gpu.info.class == AdapterClass::Software;
+    if step_chunks(variant, n, npoint, sg, software).is_none() {
+        // One subgroup cannot run a step of this many points within the
+        // loop budget; 256 lanes can.
+        variant = FpsVariant::Workgroup;
+    }
     farthest_point_sampling_with(stream, xyz, npoint, variant)
 }
 
@@ -77,15 +155,30 @@ pub fn farthest_point_sampling_with(
     let (b, n) = validate(OP, xyz, npoint)?;
     let gpu = stream.gpu();
     let picked = gpu.zeros("fps.indices", &[b, npoint], DType::U32)?;
-    let params = Params {
+    let params = |s_begin: usize, s_end: usize| Params {
         batch: b as u32,
         n: n as u32,
         npoint: npoint as u32,
-        _pad: 0,
+        s_begin: s_begin as u32,
+        s_end: s_end as u32,
+        _pad: [0; 3],
     };
     let sg = gpu.info.subgroup_size as usize;
-    // Clouds that fit the per-lane arrays keep them in registers (no scratch binding).
-    let in_registers = variant == FpsVariant::Subgroup && n <= SUBGROUP_LANE_POINTS * sg;
+    let software = gpu.info.class == AdapterClass::Software;
+    let chunks = step_chunks(variant, n, npoint, sg, software).ok_or_else(|| {
+        shape_error(
+            OP,
+            format!(
+                "{n} points per cloud need more loop iterations per FPS step than adapter '{}' runs per invocation ({SOFTWARE_LOOP_BUDGET}); use the workgroup variant or fewer points",
+                gpu.info.name
+            ),
+        )
+    })?;
+    // Clouds that fit the per-lane arrays keep them in registers (no scratch
+    // binding) and run every step in one dispatch, where that fits the budget.
+    let in_registers = variant == FpsVariant::Subgroup
+        && n <= SUBGROUP_LANE_POINTS * sg
+        && (!software || private_iterations(n, npoint, sg) <= SOFTWARE_LOOP_BUDGET);
     let pipeline = match variant {
         FpsVariant::Workgroup => gpu.pipeline(&shaders::FPS, "fps_workgroup", &[])?,
         FpsVariant::Subgroup => {
@@ -97,24 +190,25 @@ pub fn farthest_point_sampling_with(
             gpu.pipeline(&shaders::FPS_SUBGROUP, entry, &[("SG", sg as f64)])?
         }
     };
-    let params = bytemuck::bytes_of(&params);
     if in_registers {
         stream.dispatch(
             OP,
             pipeline,
-            params,
+            bytemuck::bytes_of(&params(1, npoint)),
             &[(1, xyz), (3, &picked)],
             [b as u32, 1, 1],
         )?;
     } else {
         let min_dist = gpu.zeros("fps.min_dist", &[b, n], DType::F32)?;
-        stream.dispatch(
-            OP,
-            pipeline,
-            params,
-            &[(1, xyz), (2, &min_dist), (3, &picked)],
-            [b as u32, 1, 1],
-        )?;
+        for (s_begin, s_end) in chunks {
+            stream.dispatch(
+                OP,
+                pipeline.clone(),
+                bytemuck::bytes_of(&params(s_begin, s_end)),
+                &[(1, xyz), (2, &min_dist), (3, &picked)],
+                [b as u32, 1, 1],
+            )?;
+        }
     }
     Ok(picked)
 }
