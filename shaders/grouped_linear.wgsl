@@ -25,8 +25,8 @@ struct Params {
     chunk: u32,  // this dispatch's chunk
     relu: u32,   // 1: ReLU on the output
     total: u32,  // invocations of this dispatch
-    _p0: u32,
-    _p1: u32,
+    q0: u32,     // grouped_linear4_flat: first entry of flat_quads of this dispatch
+    pq: u32,     // grouped_linear4_flat: quads per channel row of the flat output
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -47,6 +47,10 @@ struct Params {
 @group(0) @binding(11) var<storage, read_write> ht_out: array<vec4<f32>>;
 @group(0) @binding(12) var<storage, read> w_xyz: array<f32>;
 @group(0) @binding(13) var<storage, read_write> w_out: array<f32>;
+// grouped_linear4_flat (a compacted stage, src/ops/compact.rs): the flat
+// quads to compute, cloud by cloud, and flat column -> padded column b * S * K + col.
+@group(0) @binding(14) var<storage, read> flat_quads: array<u32>;
+@group(0) @binding(15) var<storage, read> flat_map: array<u32>;
 
 // H quads from the uniform block (one dispatch per batch and chunk).
 override UNIFORM_H: bool = false;
@@ -148,13 +152,42 @@ fn grouped_linear4(
     let quads = params.cols / 4u;
     let b = params.b0 + id / quads;
     let col4 = id % quads;
+    let c0 = params.chunk * params.ch;
+    quad(b, col4, (b * params.cout + c0) * quads + col4, quads);
+}
+
+// grouped_linear4 into a compacted stage's flat [1, Cout, P] output: flat
+// quad f = flat_quads[q0 + id] holds padded quad flat_map[4f] / 4 (groups
+// keep whole quads), so it computes that quad and stores it at column 4f.
+@compute @workgroup_size(WG)
+fn grouped_linear4_flat(
+    @builtin(workgroup_id) wid: vec3<u32>,
+    @builtin(num_workgroups) nwg: vec3<u32>,
+    @builtin(local_invocation_index) lid: u32,
+) {
+    let id = linear_id(wid, nwg, lid);
+    if (id >= params.total) {
+        return;
+    }
+    let f = flat_quads[params.q0 + id];
+    let m = flat_map[4u * f];
+    let b = m / params.cols;
+    let col4 = (m - b * params.cols) / 4u;
+    let c0 = params.chunk * params.ch;
+    quad(b, col4, c0 * params.pq + f, params.pq);
+}
+
+// Channels c0 .. of this chunk at padded quad col4 of cloud b, stored as
+// vec4s from y4[o], `stride` vec4s per channel.
+fn quad(b: u32, col4: u32, o_first: u32, stride: u32) {
+    let quads = params.cols / 4u;
     let j = min(idx4[b * quads + col4], vec4<u32>(params.n - 1u));
     let r0 = rel4[(3u * b) * quads + col4];
     let r1 = rel4[(3u * b + 1u) * quads + col4];
     let r2 = rel4[(3u * b + 2u) * quads + col4];
     let chq = params.ch / 4u;
     let c0 = params.chunk * params.ch;
-    var o = (b * params.cout + c0) * quads + col4;
+    var o = o_first;
     for (var q = 0u; q < chq; q++) {
         let h0 = h_quad(b, j.x, q);
         let h1 = h_quad(b, j.y, q);
@@ -169,16 +202,16 @@ fn grouped_linear4(
         if (left == 1u) {
             return;
         }
-        y4[o + quads] = act(vec4<f32>(h0.y, h1.y, h2.y, h3.y) + wx.y * r0 + wy.y * r1 + wz.y * r2);
+        y4[o + stride] = act(vec4<f32>(h0.y, h1.y, h2.y, h3.y) + wx.y * r0 + wy.y * r1 + wz.y * r2);
         if (left == 2u) {
             return;
         }
-        y4[o + 2u * quads] = act(vec4<f32>(h0.z, h1.z, h2.z, h3.z) + wx.z * r0 + wy.z * r1 + wz.z * r2);
+        y4[o + 2u * stride] = act(vec4<f32>(h0.z, h1.z, h2.z, h3.z) + wx.z * r0 + wy.z * r1 + wz.z * r2);
         if (left == 3u) {
             return;
         }
-        y4[o + 3u * quads] = act(vec4<f32>(h0.w, h1.w, h2.w, h3.w) + wx.w * r0 + wy.w * r1 + wz.w * r2);
-        o += 4u * quads;
+        y4[o + 3u * stride] = act(vec4<f32>(h0.w, h1.w, h2.w, h3.w) + wx.w * r0 + wy.w * r1 + wz.w * r2);
+        o += 4u * stride;
     }
 }
 

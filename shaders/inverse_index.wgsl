@@ -44,6 +44,11 @@ const SMALL_BUCKET: u32 = 32u;
 
 override EPC: u32 = 1u;        // gather_sum: entries per grad column (e / EPC)
 override WEIGHTED: bool = false;
+// gather_sum of a compacted stage's flat grad [1, Ctot, Q] (src/ops/compact.rs):
+// entry e of batch b reads flat column colmap[b * E + e], none where that is
+// NONE (a dropped copy, whose gradient is zero).
+override MAPPED: bool = false;
+@group(0) @binding(11) var<storage, read> colmap: array<u32>;             // [B, E], MAPPED only
 const CB: u32 = 8u;            // gather_sum: channels per invocation
 
 fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
@@ -264,14 +269,21 @@ fn gather_sum(
     let c0 = blk * CB;
     let last = params.channels - 1u;
     // Row starts of the CB channels; past the last channel they repeat it (never written).
-    let row = b * params.ctot + params.c_off;
+    let row = select(b, 0u, MAPPED) * params.ctot + params.c_off;
     let ra = (vec4<u32>(row) + min(vec4<u32>(c0) + vec4<u32>(0u, 1u, 2u, 3u), vec4<u32>(last))) * q;
     let rb = (vec4<u32>(row) + min(vec4<u32>(c0) + vec4<u32>(4u, 5u, 6u, 7u), vec4<u32>(last))) * q;
     var acc_a = vec4<f32>(0.0);
     var acc_b = vec4<f32>(0.0);
     for (var p = lo; p < hi; p++) {
         let en = min(entries_in[b * e + p], e - 1u);
-        let col = en / EPC;
+        var col = en / EPC;
+        if (MAPPED) {
+            let f = colmap[b * e + en];
+            if (f == 0xffffffffu) {
+                continue;
+            }
+            col = min(f, q - 1u);
+        }
         let ga = vec4<f32>(grad[ra.x + col], grad[ra.y + col], grad[ra.z + col], grad[ra.w + col]);
         let gb = vec4<f32>(grad[rb.x + col], grad[rb.y + col], grad[rb.z + col], grad[rb.w + col]);
         if (WEIGHTED) {

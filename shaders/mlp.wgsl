@@ -35,6 +35,12 @@ struct Params {
     drop_threshold: u32, // DROPOUT: floor(rate * 2^32)
     drop_scale: f32,     // DROPOUT: 1 / (1 - rate)
     classes: u32,        // mlp_v4_logits: C, the rows of G (<= 8)
+    // mlp_max_pool on a range of a compacted stage (src/ops/compact.rs):
+    // group q is columns p_base + q * K / 4 .. (vec4s) and pools into
+    // element (b * n + o) * g_stride + g_base + q. Whole stage: 0, S, 0.
+    g_base: u32,
+    g_stride: u32,
+    p_base: u32,
     _pad1: u32,
     _pad2: u32,
 }
@@ -504,8 +510,8 @@ fn store_best(i: u32, o: u32, r: Best) {
 
 // Rows o0 .. o0 + 7 of group q of cloud b.
 fn store_best8(r: Best8, o0: u32, b: u32, q: u32) {
-    let s = params.groups;
-    let i = (b * params.n + o0) * s + q;
+    let s = params.g_stride;
+    let i = (b * params.n + o0) * s + params.g_base + q;
     store_best(i, o0, r.r0);
     store_best(i + s, o0 + 1u, r.r1);
     store_best(i + 2u * s, o0 + 2u, r.r2);
@@ -532,7 +538,7 @@ fn mlp_max_pool(
     let start = init_all(o0, lane);
     var best: Bests;
     for (var t = 0u; t < chunks; t++) {
-        let p = q * chunks + t;
+        let p = params.p_base + q * chunks + t;
         var a = start;
         for (var c = 0u; c < params.k4; c++) {
             let i0 = 4u * c;

@@ -41,6 +41,26 @@ struct Params {
     k: u32,      // neighbours per group, a multiple of 4
     ib: u32,     // pooled_linear_dx: input channels per lane; ib * k <= PER
     steps: u32,  // pooled_linear_dw: groups per split
+    // A range of groups of a flat compacted stage (src/ops/compact.rs), or
+    // the whole padded stage: col0 = 0, stride = S * K, g0 = 0, gstride = S.
+    col0: u32,    // first column of the range, a multiple of 4
+    stride: u32,  // columns per channel row of X and dX, a multiple of 4
+    g0: u32,      // first group of the range in the pooled rows
+    gstride: u32, // groups per channel row of pooled, argmax and grad
+    split0: u32,  // pooled_linear_dw: first partial row of this dispatch
+    _p0: u32,
+    _p1: u32,
+    _p2: u32,
+}
+
+// Pooled element (b, o, q): q is the group within this range.
+fn pooled_index(b: u32, o: u32, q: u32) -> u32 {
+    return (b * params.cout + o) * params.gstride + params.g0 + q;
+}
+
+// vec4 index of dX row (b, ch) at column 0 of group q.
+fn dx_row4(b: u32, ch: u32, q: u32) -> u32 {
+    return ((b * params.cin + ch) * params.stride + params.col0 + q * params.k) / 4u;
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -99,7 +119,7 @@ fn pooled_linear_dw(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoca
     let o = min(wid.y * 8u + lane, cout - 1u);
     let i0 = wid.z * 32u;
     let relu = (params.flags & 1u) != 0u;
-    let cols = params.s * params.k;
+    let cols = params.stride;
     let g0 = wid.x * params.steps;
     let g1 = min(g0 + params.steps, params.groups);
     var a0 = vec4(0.0);
@@ -114,10 +134,10 @@ fn pooled_linear_dw(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoca
     for (var g = g0; g < g1; g++) {
         let b = g / params.s;
         let q = g - b * params.s;
-        let idx = (b * cout + o) * params.s + q;
+        let idx = pooled_index(b, o, q);
         let dz = masked_grad(idx, relu);
         db += dz;
-        let base = b * cin * cols + q * params.k + min(argmax[idx], params.k - 1u);
+        let base = b * cin * cols + params.col0 + q * params.k + min(argmax[idx], params.k - 1u);
         let d = vec4(dz);
         a0 = fma(d, gather4(base, cols, i0), a0);
         a1 = fma(d, gather4(base, cols, i0 + 4u), a1);
@@ -131,7 +151,7 @@ fn pooled_linear_dw(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoca
     if (wid.y * 8u + lane >= cout) {
         return;
     }
-    let row = (wid.x * cout + o) * (cin + 1u);
+    let row = ((params.split0 + wid.x) * cout + o) * (cin + 1u);
     if (wid.z == 0u) {
         part[row + cin] = db;
     }
@@ -170,7 +190,7 @@ fn pooled_linear_dx(
         dxs[base + e] = 0.0;
     }
     for (var o = 0u; o < cout; o++) {
-        let idx = (b * cout + o) * params.s + q;
+        let idx = pooled_index(b, o, q);
         let a = base + min(argmax[idx], K - 1u);
         let dz = masked_grad(idx, relu);
         for (var i = 0u; i < IB; i++) {
@@ -182,7 +202,7 @@ fn pooled_linear_dx(
         if (ch >= cin) {
             break;
         }
-        let row = ((b * cin + ch) * params.s + q) * k4;
+        let row = dx_row4(b, ch, q);
         for (var j = 0u; j < k4; j++) {
             let e = base + i * K + 4u * j;
             store_dx(row + j, vec4(dxs[e], dxs[e + 1u], dxs[e + 2u], dxs[e + 3u]));
@@ -219,7 +239,7 @@ fn pooled_linear_dx4(
         dxs4[base + e] = vec4(0.0);
     }
     for (var o = 0u; o < cout; o++) {
-        let idx = (b * cout + o) * params.s + q;
+        let idx = pooled_index(b, o, q);
         let row = base + min(argmax[idx], K - 1u) * ib4;
         let dz = masked_grad(idx, relu);
         // Channel vec4s past Cin4 (the last block) are never stored.
@@ -234,8 +254,8 @@ fn pooled_linear_dx4(
             break;
         }
         // Rows of channels ch .. ch + 3 of group q (columns as vec4s).
-        let r0 = ((b * cin + ch) * params.s + q) * k4;
-        let rs = params.s * k4;
+        let r0 = dx_row4(b, ch, q);
+        let rs = params.stride / 4u;
         for (var c = 0u; c < k4; c++) {
             let e = base + 4u * c * ib4 + j;
             // Columns 4c .. 4c + 3, each holding channels ch .. ch + 3.

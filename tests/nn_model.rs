@@ -8,7 +8,8 @@ use std::collections::HashMap;
 
 use common::{assert_close, finite_difference_check, gpu, Rng};
 use mechknow::nn::{
-    cpu, parameter_shapes, Batch, LossWeights, Model, ModelConfig, Parameters, TrainState,
+    cpu, parameter_shapes, Batch, GroupCompaction, LossWeights, Model, ModelConfig, Parameters,
+    TrainState,
 };
 use mechknow::ops::adam::AdamConfig;
 
@@ -471,4 +472,78 @@ fn add_assign_matches_cpu_twin() {
             "shape mismatch is refused"
         );
     }
+}
+
+/// The padded-group savings of SA1 and SA2 on `d` (CPU twins of FPS, ball
+/// query and the group lengths), so the compaction test knows it drops
+/// columns, in two classes per stage.
+fn compaction_savings(config: &ModelConfig, d: &Data, b: usize) -> (f64, f64) {
+    use mechknow::ops::{ball_query, compact, fps};
+    let n = config.num_points;
+    let xyz: Vec<f32> = d
+        .points
+        .chunks_exact(4)
+        .flat_map(|p| p[..3].to_vec())
+        .collect();
+    let (s1, s2) = (&config.sa1, &config.sa2);
+    let i1 = fps::cpu::farthest_point_sampling(&xyz, b, n, s1.npoint);
+    let gather = |pts: &[f32], idx: &[u32], m: usize, s: usize| -> Vec<f32> {
+        (0..idx.len())
+            .flat_map(|i| {
+                let at = ((i / s) * m + idx[i] as usize) * 3;
+                pts[at..at + 3].to_vec()
+            })
+            .collect()
+    };
+    let c1 = gather(&xyz, &i1, n, s1.npoint);
+    let nb1 = ball_query::cpu::ball_query(&xyz, &c1, b, n, s1.npoint, s1.radius, s1.nsample);
+    let i2 = fps::cpu::farthest_point_sampling(&c1, b, s1.npoint, s2.npoint);
+    let c2 = gather(&c1, &i2, s1.npoint, s2.npoint);
+    let nb2 = ball_query::cpu::ball_query(&c1, &c2, b, s1.npoint, s2.npoint, s2.radius, s2.nsample);
+    let saving = |nb: &[u32], s: usize, k: usize| {
+        let lengths = compact::cpu::group_lengths(nb, k);
+        let unit = compact::unit_for(k).unwrap();
+        let plan = compact::CompactPlan::new(&lengths, b, s, k, unit).unwrap();
+        // Groups of both widths (4 and 8), so that a range starts past 0.
+        assert_eq!(plan.ranges.len(), 2, "{:?}", plan.ranges);
+        plan.saving()
+    };
+    (
+        saving(&nb1, s1.npoint, s1.nsample),
+        saving(&nb2, s2.npoint, s2.nsample),
+    )
+}
+
+#[test]
+fn group_compaction_matches_the_padded_stages() {
+    let mut config = tiny();
+    // Sparser balls than the preset's, so that both stages drop columns.
+    config.sa1.radius = 0.5;
+    config.sa2.radius = 1.1;
+    let p = params(&config);
+    let d = data(&config, 3, 5);
+    let (save1, save2) = compaction_savings(&config, &d, 3);
+    assert!(save1 > 0.1 && save2 > 0.1, "savings {save1} {save2}");
+    let weights = LossWeights::default();
+    let mut model = Model::new(gpu(), &config, &p).unwrap();
+    let mut run = |mode| {
+        model.compaction = mode;
+        let (loss, grads) = model
+            .loss_and_gradients(gpu(), &batch(&d, 3), weights, 3)
+            .unwrap();
+        let out = model.forward(gpu(), &d.points, 3).unwrap();
+        (loss, read_grads(&grads), out)
+    };
+    let (loss_p, g_p, out_p) = run(GroupCompaction::Never);
+    let (loss_c, g_c, out_c) = run(GroupCompaction::Always);
+    // Every column is computed alike and the dropped ones never win a pool:
+    // the same features, bit for bit.
+    assert_eq!(out_p, out_c, "compaction changed the forward pass");
+    assert_eq!(loss_p.total, loss_c.total);
+    // The weight gradients are the same sums in another order.
+    for ((a, b), (name, _)) in g_p.iter().zip(&g_c).zip(parameter_shapes(&config)) {
+        assert_close(&name, b, a, 1e-4, 1e-5);
+    }
+    // (Where the adapter cannot run the compacted kernels, the hardware
+    // GPUs' dense pooled variant or no subgroups, both runs are padded.)
 }

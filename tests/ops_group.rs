@@ -676,3 +676,76 @@ fn copy_channels_rejects_bad_ranges() {
     assert!(err_text(tensor::copy_channels(&mut s, &src, 0, &src, 2, 1)).contains("same buffer"));
     assert!(tensor::copy_channels(&mut s, &src, 4, &dst, 3, 0).is_ok());
 }
+
+#[test]
+fn group_compaction_kernels_match_cpu_twins() {
+    use mechknow::ops::compact::{self, CompactPlan, NONE};
+    let sc = scene(2, 96, 10, 41);
+    let (b, k) = (sc.b, 16);
+    for radius in [0.4f32, 0.6] {
+        let nb = ball_query::cpu::ball_query(&sc.xyz, &sc.centers, b, sc.n, sc.s, radius, k);
+        let lengths = compact::cpu::group_lengths(&nb, k);
+        let gpu_lengths = run(|s| compact::group_lengths(s, &up_u32(&nb, &[b, sc.s, k])));
+        assert_eq!(read_u32(&gpu_lengths), lengths, "radius {radius}");
+        // Every dropped column repeats the group's first.
+        for (g, &len) in lengths.iter().enumerate() {
+            let row = &nb[g * k..(g + 1) * k];
+            assert!(len >= 1 && row[len as usize..].iter().all(|&j| j == row[0]));
+        }
+        let plan = CompactPlan::new(&lengths, b, sc.s, k, 4).unwrap();
+        assert!(
+            plan.saving() > 0.0 && plan.ranges.len() > 1,
+            "{:?}",
+            plan.ranges
+        );
+        // The maps are inverse to each other and keep every group's first len columns.
+        for (flat, &padded) in plan.flat_from_padded.iter().enumerate() {
+            assert_eq!(plan.padded_from_flat[padded as usize], flat as u32);
+        }
+        for (padded, &flat) in plan.padded_from_flat.iter().enumerate() {
+            let keep = (padded % k) < lengths[padded / k] as usize;
+            assert!(!keep || flat != NONE, "column {padded} dropped");
+        }
+        for (g, &gp) in plan.groups_from_flat.iter().enumerate() {
+            assert_eq!(plan.flat_groups[gp as usize], g as u32);
+        }
+        // Padded [B, C, S*K] -> flat -> padded, by both kernels.
+        let c = 3;
+        let x = Rng::new(42).vec(b * c * sc.s * k, -1.0, 1.0);
+        let xt = up(&x, &[b, c, sc.s * k]);
+        let to_flat = up_u32(&plan.flat_from_padded, &[1, plan.columns]);
+        let to_padded = up_u32(&plan.padded_from_flat, &[b, sc.s * k]);
+        let want_flat =
+            compact::cpu::gather_columns(&x, c, sc.s * k, &plan.flat_from_padded, plan.columns);
+        let want_back = compact::cpu::gather_columns(
+            &want_flat,
+            c,
+            plan.columns,
+            &plan.padded_from_flat,
+            sc.s * k,
+        );
+        for quads in [false, true] {
+            let flat = run(|s| compact::gather_columns_with(s, &xt, &to_flat, quads));
+            assert_eq!(flat.shape, [1, c, plan.columns]);
+            assert_eq!(read(&flat), want_flat, "quads {quads}");
+            let back = run(|s| compact::gather_columns_with(s, &flat, &to_padded, quads));
+            assert_eq!(read(&back), want_back, "quads {quads}");
+        }
+        // The round trip keeps the kept columns and zeroes the dropped ones.
+        for (i, (&v, &orig)) in want_back.iter().zip(&x).enumerate() {
+            let col = i % (sc.s * k);
+            let kept = plan.padded_from_flat[(i / (c * sc.s * k)) * sc.s * k + col] != NONE;
+            assert_eq!(v, if kept { orig } else { 0.0 });
+        }
+    }
+    // Errors: wrong shapes and a plan whose unit is not a multiple of 4.
+    let mut s = Stream::new(gpu());
+    let bad = err_text(compact::group_lengths(&mut s, &up_u32(&[0; 4], &[4])));
+    assert!(bad.contains("group_lengths"), "{bad}");
+    let src = up(&[0.0; 24], &[1, 2, 12]);
+    let map = up_u32(&[0; 6], &[1, 6]);
+    let bad = err_text(compact::gather_columns_with(&mut s, &src, &map, true));
+    assert!(bad.contains("multiples of 4"), "{bad}");
+    assert!(CompactPlan::new(&[1, 2], 1, 2, 8, 6).is_err());
+    assert!(CompactPlan::new(&[1, 2, 3], 1, 2, 8, 4).is_err());
+}

@@ -214,14 +214,14 @@ fn decomposed(l: &Layer, t: &Gpu, dy: &Tensor, relu: bool) -> [Vec<f32>; 5] {
     let mut s = Stream::new(gpu());
     let rel = group::group_points(&mut s, &t.xyz, &t.centers, None, &t.idx).unwrap();
     let w = grouped_linear::split_weight(&mut s, &t.w).unwrap();
-    let y = grouped_linear::forward(&mut s, &t.f, &t.idx, &rel, &w, &t.bias, relu).unwrap();
+    let y = grouped_linear::forward(&mut s, &t.f, &t.idx, &rel, &w, &t.bias, relu, None).unwrap();
     let dz = if relu {
         relu_mask(&mut s, dy, &y).unwrap()
     } else {
         dy.clone()
     };
     let inv = inverse_index::build(&mut s, &t.idx, l.n).unwrap();
-    let g = grouped_linear::backward(&mut s, &t.f, &rel, &inv, &w, &dz, true).unwrap();
+    let g = grouped_linear::backward(&mut s, &t.f, &rel, &inv, &w, &dz, true, None).unwrap();
     s.submit().unwrap();
     assert_eq!(g.dx.shape, [l.b, l.c, l.n]);
     assert_eq!(g.dw.shape, [l.cout, 3 + l.c]);
@@ -360,15 +360,16 @@ fn grouped_linear_rejects_bad_shapes() {
     let inv = inverse_index::build(&mut s, &idx, n).unwrap();
     let dz = up(&vec![0.0; b * cout * cols], &[b, cout, cols]);
     let dz_bad = up(&vec![0.0; b * cout * (cols + 1)], &[b, cout, cols + 1]);
-    let e =
-        err_text(grouped_linear::backward(&mut s, &f, &rel, &inv, &split, &dz_bad, true).map(drop));
+    let e = err_text(
+        grouped_linear::backward(&mut s, &f, &rel, &inv, &split, &dz_bad, true, None).map(drop),
+    );
     assert!(e.contains("expected F32 [2, 4, 12]"), "{e}");
     let inv_small = inverse_index::build(&mut s, &idx, n - 1).unwrap();
     let e = err_text(
-        grouped_linear::backward(&mut s, &f, &rel, &inv_small, &split, &dz, true).map(drop),
+        grouped_linear::backward(&mut s, &f, &rel, &inv_small, &split, &dz, true, None).map(drop),
     );
     assert!(e.contains("inverse index"), "{e}");
-    assert!(grouped_linear::backward(&mut s, &f, &rel, &inv, &split, &dz, true).is_ok());
+    assert!(grouped_linear::backward(&mut s, &f, &rel, &inv, &split, &dz, true, None).is_ok());
 }
 
 #[test]

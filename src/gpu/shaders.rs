@@ -32,6 +32,7 @@ shaders! {
     FPS_SUBGROUP = "fps_subgroup", subgroups;
     BALL_QUERY = "ball_query";
     GROUP = "group";
+    COMPACT = "compact";
     GROUPED_LINEAR = "grouped_linear";
     INVERSE_INDEX = "inverse_index";
     TENSOR = "tensor";

@@ -89,11 +89,15 @@ fn element_count(name: &str, shape: &[usize]) -> Result<usize> {
 }
 
 impl Gpu {
-    fn check_size(&self, name: &str, bytes: u64) -> Result<()> {
-        // Kernels index with u32 arithmetic: never allow a binding past 4 GiB.
-        let limit = (u32::MAX as u64)
+    /// Largest storage binding: kernels index with u32 arithmetic, so never past 4 GiB.
+    fn binding_limit(&self) -> u64 {
+        (u32::MAX as u64)
             .min(self.limits.max_storage_buffer_binding_size)
-            .min(self.limits.max_buffer_size);
+            .min(self.limits.max_buffer_size)
+    }
+
+    fn check_size(&self, name: &str, bytes: u64) -> Result<()> {
+        let limit = self.binding_limit();
         if bytes > limit {
             return Err(Error::BufferTooLarge {
                 name: name.to_string(),
@@ -179,10 +183,16 @@ impl Gpu {
     /// are reused once no `Tensor` refers to them. Reuse is safe without any
     /// fence: the queue runs commands in recording order, so every command that
     /// used the old tensor runs before any command that writes the new one.
+    ///
+    /// Buffers come in size classes of 1/16 of a power of two (at most 12.5%
+    /// over the tensor, no kernel reads past its shape): compacted stages
+    /// (`ops::compact`) have a column count that changes from batch to batch,
+    /// and exact sizes would allocate their tensors afresh at every step.
     pub fn output(&self, name: &str, shape: &[usize], dtype: DType) -> Result<Tensor> {
         let len = element_count(name, shape)?;
         let bytes = (len.max(1) * dtype.size()) as u64;
         self.check_size(name, bytes)?;
+        let bytes = size_class(bytes).min(self.binding_limit()).max(bytes);
         let mut pool = self.output_pool.lock().unwrap_or_else(|p| p.into_inner());
         let idle = |b: &Arc<wgpu::Buffer>| Arc::strong_count(b) == 1;
         let buffer = match pool.iter().find(|b| b.size() == bytes && idle(b)) {
@@ -297,4 +307,10 @@ impl Gpu {
         }
         Ok(bytemuck::pod_collect_to_vec(&self.read_bytes(tensor)?))
     }
+}
+
+/// `bytes` rounded up to a multiple of 1/16 of the next power of two (and of 4).
+fn size_class(bytes: u64) -> u64 {
+    let step = (bytes.next_power_of_two() / 16).max(4);
+    bytes.div_ceil(step) * step
 }

@@ -11,6 +11,8 @@ pub mod params;
 pub mod train_step;
 
 pub use config::{GlobalSaConfig, ModelConfig, SaConfig};
-pub use model::{Batch, LossValues, LossWeights, Model, Outputs};
+pub use model::{
+    Batch, GroupCompaction, LossValues, LossWeights, Model, Outputs, COMPACTION_MIN_SAVING,
+};
 pub use params::{parameter_shapes, parameter_table, NamedTensor, Parameters};
 pub use train_step::TrainState;

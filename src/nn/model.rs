@@ -25,10 +25,11 @@ use super::elementwise::{add_assign, relu_mask};
 use super::params::{layer_specs, LayerSpec, NamedTensor, Parameters};
 use crate::error::{Error, Result};
 use crate::gpu::{DType, Gpu, Stream, Tensor};
+use crate::ops::compact::{self, gather_columns, gather_columns_with, CompactPlan, Compaction};
 use crate::ops::grouped_linear::{self, SplitWeight};
 use crate::ops::pooled_linear::{
-    self, pooled_linear_backward_masking_dx, pooled_linear_backward_with, pooled_linear_forward,
-    PooledLayer,
+    self, pooled_linear_backward_masking_dx, pooled_linear_backward_ranges,
+    pooled_linear_backward_with, pooled_linear_forward, pooled_linear_forward_ranges, PooledLayer,
 };
 use crate::ops::{ball_query, dropout, fps, group, interpolate, inverse_index, loss, mlp, pool};
 use crate::ops::{loss::check_labels, tensor::copy_channels};
@@ -36,6 +37,24 @@ use crate::ops::{loss::check_labels, tensor::copy_channels};
 /// Activation memory a micro-batch may hold (forward tape and gradients), so
 /// that paper-preset training stays well under 4 GB.
 const CHUNK_MEMORY_BUDGET: u64 = 2 << 30;
+
+/// Share of a stage's padded columns that group compaction must drop before
+/// [`GroupCompaction::Auto`] uses it: below it the read-back and the layout
+/// copies cost about what the dropped columns save (lavapipe, README).
+pub const COMPACTION_MIN_SAVING: f64 = 0.1;
+
+/// Whether SA1 and SA2 run without the ball query's padding copies
+/// (`ops::compact`): same pooled features, gradients up to summation order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum GroupCompaction {
+    /// Where the adapter runs the sparse pooled kernels (software adapters)
+    /// and the stage drops at least [`COMPACTION_MIN_SAVING`] of its columns.
+    #[default]
+    Auto,
+    /// Wherever the kernels allow (tests).
+    Always,
+    Never,
+}
 
 /// One training batch on the host.
 pub struct Batch<'a> {
@@ -276,6 +295,9 @@ struct Tape {
     /// Pooled SA1 features `[B, C1, S1]` and their arg-max.
     f1: Tensor,
     argmax1: Tensor,
+    /// SA1 and SA2 where they ran compacted (then `g1`, `sa*` and `argmax*`
+    /// are flat; SA2's first output `sa2[0]` too).
+    compact1: Option<CompactedStage>,
     /// SA2's first layer (the SA1 features `f1` are its input): its groups,
     /// their `xyz - centre` `[B, 3, S2 * K2]` and the split weight.
     nb2: Tensor,
@@ -285,6 +307,7 @@ struct Tape {
     sa2_last: Option<Tensor>,
     f2: Tensor,
     argmax2: Tensor,
+    compact2: Option<CompactedStage>,
     g3: Tensor,
     sa3: Vec<Tensor>,
     sa3_last: Option<Tensor>,
@@ -306,6 +329,13 @@ struct Tape {
     pose: Vec<Tensor>,
 }
 
+fn compacted(maps: Option<Compaction>, flat_pooled: Option<Tensor>) -> Option<CompactedStage> {
+    Some(CompactedStage {
+        maps: maps?,
+        flat_pooled: flat_pooled?,
+    })
+}
+
 /// The gradient a stage's backward returns w.r.t. its input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum InputGrad {
@@ -321,8 +351,18 @@ enum InputGrad {
 struct SaOutputs {
     hidden: Vec<Tensor>,
     last: Option<Tensor>,
+    /// `[B, C, S]` in every layout.
     pooled: Tensor,
+    /// Flat `[1, C, G]` in a compacted stage.
     argmax: Tensor,
+    /// A compacted stage's pooled output, flat `[1, C, G]`.
+    flat_pooled: Option<Tensor>,
+}
+
+/// A compacted stage as its backward needs it: the maps and the flat pooled output.
+struct CompactedStage {
+    maps: Compaction,
+    flat_pooled: Tensor,
 }
 
 /// The network: its configuration and the parameters on the GPU.
@@ -334,6 +374,7 @@ pub struct Model {
     pub params: Vec<Tensor>,
     /// Samples per micro-batch; `None`: the largest that [`Model::auto_micro_batch`] allows.
     pub micro_batch: Option<usize>,
+    pub compaction: GroupCompaction,
 }
 
 impl Model {
@@ -353,6 +394,7 @@ impl Model {
             specs,
             params: tensors,
             micro_batch: None,
+            compaction: GroupCompaction::default(),
         })
     }
 
@@ -478,24 +520,103 @@ impl Model {
     /// the last one where kept, and (pooled, arg-max). The last layer and the
     /// pool go through `pooled_linear`, which on software adapters never
     /// stores the full last-layer output.
+    ///
+    /// With `compact`, `x` is the stage's flat `[1, C, P]` input and the last
+    /// layer pools class by class; `pooled` comes back as `[B, C, S]`.
     fn set_abstraction_forward(
         &self,
         s: &mut Stream,
         x: &Tensor,
         layers: std::ops::Range<usize>,
         nsample: usize,
+        compact: Option<&Compaction>,
     ) -> Result<SaOutputs> {
         let last = layers.end - 1;
         let hidden = self.mlp_forward(s, x, layers.start..last)?;
         let (w, b) = self.wb(last);
         let input = hidden.last().unwrap_or(x);
-        let out = pooled_linear_forward(s, input, w, b, nsample, self.specs[last].relu)?;
+        let relu = self.specs[last].relu;
+        if let Some(k) = compact {
+            let groups = k.plan.batch * k.plan.groups;
+            let (flat, argmax) =
+                pooled_linear_forward_ranges(s, input, w, b, relu, &k.plan.ranges, groups)?;
+            let pooled = gather_columns(s, &flat, &k.groups_from_flat)?;
+            return Ok(SaOutputs {
+                hidden,
+                last: None,
+                pooled,
+                argmax,
+                flat_pooled: Some(flat),
+            });
+        }
+        let out = pooled_linear_forward(s, input, w, b, nsample, relu)?;
         Ok(SaOutputs {
             hidden,
             last: out.y,
             pooled: out.pooled,
             argmax: out.argmax,
+            flat_pooled: None,
         })
+    }
+
+    /// Whether a stage of `layers` (the last pooling `nsample` columns) may
+    /// run compacted here at all.
+    fn compaction_supported(
+        &self,
+        s: &Stream,
+        layers: &std::ops::Range<usize>,
+        nsample: usize,
+    ) -> bool {
+        let cin = self.specs[layers.end - 1].cin;
+        self.compaction != GroupCompaction::Never
+            && compact::unit_for(nsample).is_some()
+            && pooled_linear::default_variant(s, nsample) == pooled_linear::PooledVariant::Sparse
+            && pooled_linear::compact_supported(s, nsample, cin)
+    }
+
+    /// The compaction of each ball-query stage in `stages` (groups `nb`
+    /// `[B, S, K]`, layers, K) that may and should run compacted: one
+    /// read-back of the group lengths for all of them (it submits and waits
+    /// for what `rec` holds).
+    fn plan_compactions(
+        &self,
+        rec: &mut Recorder,
+        gpu: &Gpu,
+        stages: &[(&Tensor, std::ops::Range<usize>, usize)],
+    ) -> Result<Vec<Option<Compaction>>> {
+        let mut lengths = Vec::with_capacity(stages.len());
+        for (nb, layers, k) in stages {
+            let s = rec.s();
+            lengths.push(if self.compaction_supported(s, layers, *k) {
+                Some(compact::group_lengths(s, nb)?)
+            } else {
+                None
+            });
+        }
+        if lengths.iter().all(Option::is_none) {
+            return Ok(stages.iter().map(|_| None).collect());
+        }
+        rec.flush()?;
+        let mut out = Vec::with_capacity(stages.len());
+        for ((nb, _, k), len) in stages.iter().zip(lengths) {
+            let Some(len) = len else {
+                out.push(None);
+                continue;
+            };
+            let [b, groups, _] = nb.dims::<3>("plan_compactions", DType::U32)?;
+            let unit = compact::unit_for(*k).expect("checked by compaction_supported");
+            let plan = CompactPlan::new(&gpu.read_u32(&len)?, b, groups, *k, unit)?;
+            let worth = match self.compaction {
+                GroupCompaction::Always => true,
+                _ => plan.saving() >= COMPACTION_MIN_SAVING,
+            };
+            out.push(if worth {
+                Some(Compaction::upload(gpu, plan)?)
+            } else {
+                None
+            });
+        }
+        Ok(out)
     }
 
     /// Backward of [`Self::mlp_forward`]: stores each layer's (dW, db) in
@@ -552,7 +673,8 @@ impl Model {
     /// and the pool together by the sparse kernel (only arg-max columns carry
     /// gradient), the others by [`Self::mlp_backward`]. `pooled` is (pooled
     /// output, arg-max, neighbours per group); returns the gradient w.r.t. `x`
-    /// as `input` asks.
+    /// as `input` asks. A compacted stage (`compact`) takes `d_pooled`
+    /// `[B, C, S]` and works on and returns flat tensors.
     #[allow(clippy::too_many_arguments)]
     fn set_abstraction_backward(
         &self,
@@ -564,11 +686,12 @@ impl Model {
         d_pooled: &Tensor,
         input: InputGrad,
         grads: &mut [Option<Tensor>],
+        compact: Option<&CompactedStage>,
     ) -> Result<Tensor> {
         let last = layers.end - 1;
         // Layers of the stage; `outs` holds all outputs but the last.
         let n = outs.len() + 1;
-        let layer = PooledLayer {
+        let mut layer = PooledLayer {
             x: outs.last().unwrap_or(x),
             w: self.wb(last).0,
             y: last_out,
@@ -584,11 +707,17 @@ impl Model {
         } else {
             input == InputGrad::ReluMasked
         };
+        let need_dx = input != InputGrad::Skip || n > 1;
         let variant = pooled_linear::default_variant(s, layer.nsample);
-        let g = if mask_below {
+        let g = if let Some(c) = compact {
+            let d_flat = gather_columns(s, d_pooled, &c.maps.flat_groups)?;
+            layer.pooled = &c.flat_pooled;
+            let mask = mask_below.then_some(layer.x);
+            let ranges = &c.maps.plan.ranges;
+            pooled_linear_backward_ranges(s, &layer, &d_flat, ranges, mask, need_dx)?
+        } else if mask_below {
             pooled_linear_backward_masking_dx(s, &layer, d_pooled, layer.x, variant)?
         } else {
-            let need_dx = input != InputGrad::Skip || n > 1;
             pooled_linear_backward_with(s, &layer, d_pooled, need_dx, variant)?
         };
         grads[2 * last] = Some(g.dw);
@@ -608,18 +737,25 @@ impl Model {
     /// implementation deviation (README, operators) with the dense layer's
     /// math up to float summation order; the CPU reference (`nn::cpu`) keeps
     /// the dense formulation.
+    ///
+    /// With `compact`, the first layer's output is moved to the flat layout
+    /// (the layer itself runs on the padded groups: its kernels work cloud by
+    /// cloud) and the rest of the stage runs compacted.
     fn sa2_forward(
         &self,
         s: &mut Stream,
         f1: &Tensor,
         nb2: &Tensor,
         rel2: &Tensor,
+        compact: Option<&Compaction>,
     ) -> Result<(SplitWeight, SaOutputs)> {
         let layers = self.stages.sa2.clone();
         let (w, b) = self.wb(layers.start);
         let split = grouped_linear::split_weight(s, w)?;
         let relu = self.specs[layers.start].relu;
-        let y0 = grouped_linear::forward(s, f1, nb2, rel2, &split, b, relu)?;
+        // A one-layer SA2 is never compacted (see record_forward).
+        let flat = compact.filter(|_| layers.len() > 1);
+        let y0 = grouped_linear::forward(s, f1, nb2, rel2, &split, b, relu, flat)?;
         let nsample = self.config.sa2.nsample;
         if layers.len() == 1 {
             // The first layer is the last: the plain pool (its backward too).
@@ -632,11 +768,12 @@ impl Model {
                     last: None,
                     pooled,
                     argmax,
+                    flat_pooled: None,
                 },
             ));
         }
-        let mut rest =
-            self.set_abstraction_forward(s, &y0, layers.start + 1..layers.end, nsample)?;
+        let rest = layers.start + 1..layers.end;
+        let mut rest = self.set_abstraction_forward(s, &y0, rest, nsample, compact)?;
         rest.hidden.insert(0, y0);
         Ok((split, rest))
     }
@@ -653,7 +790,8 @@ impl Model {
     ) -> Result<Tensor> {
         let first = self.stages.sa2.start;
         let inverse = inverse_index::build(s, &t.nb2, self.config.sa1.npoint)?;
-        let g = grouped_linear::backward(s, &t.f1, &t.rel2, &inverse, &t.w2, &dz, true)?;
+        let compact = t.compact2.as_ref().map(|c| &c.maps);
+        let g = grouped_linear::backward(s, &t.f1, &t.rel2, &inverse, &t.w2, &dz, true, compact)?;
         grads[2 * first] = Some(g.dw);
         grads[2 * first + 1] = Some(g.db);
         Ok(g.dx)
@@ -674,28 +812,65 @@ impl Model {
         let flag = gpu.upload_f32("input.flag", &inp.flag, &[b, 1, n])?;
         let l0 = gpu.upload_f32("input.xyz_flag", &inp.l0, &[b, 4, n])?;
 
-        // SA1.
+        // Sampling and grouping of SA1 and SA2 (they depend on xyz only),
+        // then the stages' compaction plans.
         let s = rec.s();
         let i1 = fps::farthest_point_sampling(s, &xyz, c.sa1.npoint)?;
         let c1 = group::gather_points(s, &xyz, &i1)?;
         let nb1 = ball_query::ball_query(s, &xyz, &c1, c.sa1.radius, c.sa1.nsample)?;
+        let i2 = fps::farthest_point_sampling(s, &c1, c.sa2.npoint)?;
+        let c2 = group::gather_points(s, &c1, &i2)?;
+        let nb2 = ball_query::ball_query(s, &c1, &c2, c.sa2.radius, c.sa2.nsample)?;
+        // SA2's first layer runs padded; compacting a one-layer SA2 would save nothing.
+        let sa2_layers = self.stages.sa2.clone();
+        let sa2_compactable = if sa2_layers.len() > 1 {
+            sa2_layers.start + 1..sa2_layers.end
+        } else {
+            0..0
+        };
+        let mut plans = if sa2_compactable.is_empty() {
+            self.plan_compactions(rec, gpu, &[(&nb1, self.stages.sa1.clone(), c.sa1.nsample)])?
+        } else {
+            self.plan_compactions(
+                rec,
+                gpu,
+                &[
+                    (&nb1, self.stages.sa1.clone(), c.sa1.nsample),
+                    (&nb2, sa2_compactable, c.sa2.nsample),
+                ],
+            )?
+        };
+        plans.resize_with(2, || None);
+        let k2 = plans.pop().flatten();
+        let k1 = plans.pop().flatten();
+        rec.mark("forward sampling")?;
+        // SA1.
+        let s = rec.s();
         let g1 = group::group_points(s, &xyz, &c1, Some(&flag), &nb1)?;
-        let sa1 = self.set_abstraction_forward(s, &g1, self.stages.sa1.clone(), c.sa1.nsample)?;
+        let g1 = match &k1 {
+            Some(k) => gather_columns_with(s, &g1, &k.flat_from_padded, true)?,
+            None => g1,
+        };
+        let sa1 = self.set_abstraction_forward(
+            s,
+            &g1,
+            self.stages.sa1.clone(),
+            c.sa1.nsample,
+            k1.as_ref(),
+        )?;
         let f1 = sa1.pooled;
         rec.mark("forward sa1")?;
         // SA2.
         let s = rec.s();
-        let i2 = fps::farthest_point_sampling(s, &c1, c.sa2.npoint)?;
-        let c2 = group::gather_points(s, &c1, &i2)?;
-        let nb2 = ball_query::ball_query(s, &c1, &c2, c.sa2.radius, c.sa2.nsample)?;
         let rel2 = group::group_points(s, &c1, &c2, None, &nb2)?;
-        let (w2, sa2) = self.sa2_forward(s, &f1, &nb2, &rel2)?;
+        let (w2, sa2) = self.sa2_forward(s, &f1, &nb2, &rel2, k2.as_ref())?;
         let f2 = sa2.pooled;
         rec.mark("forward sa2")?;
         // SA3: one group of all SA2 points.
         let s = rec.s();
         let g3 = group::group_all(s, &c2, Some(&f2))?;
-        let sa3 = self.set_abstraction_forward(s, &g3, self.stages.sa3.clone(), c.sa2.npoint)?;
+        let sa3 =
+            self.set_abstraction_forward(s, &g3, self.stages.sa3.clone(), c.sa2.npoint, None)?;
         let f3 = sa3.pooled;
         rec.mark("forward sa3")?;
         // FP3: the single global point (at the origin) spreads to every SA2 point.
@@ -751,6 +926,7 @@ impl Model {
             sa1_last: sa1.last,
             f1,
             argmax1: sa1.argmax,
+            compact1: compacted(k1, sa1.flat_pooled),
             nb2,
             rel2,
             w2,
@@ -758,6 +934,7 @@ impl Model {
             sa2_last: sa2.last,
             f2,
             argmax2: sa2.argmax,
+            compact2: compacted(k2, sa2.flat_pooled),
             g3,
             sa3: sa3.hidden,
             sa3_last: sa3.last,
@@ -1023,6 +1200,7 @@ impl Model {
             &d_f3,
             InputGrad::Plain,
             &mut grads,
+            None,
         )?;
         let d_f2_sa3 = group::group_all_backward(s, &d_g3, w.sa2)?;
         add_assign(s, &d_f2, &d_f2_sa3)?;
@@ -1050,7 +1228,9 @@ impl Model {
                 &d_f2,
                 input,
                 &mut grads,
+                t.compact2.as_ref(),
             )?
+            // (Flat where SA2 is compacted: grouped_linear's backward reads it so.)
         } else {
             let d_y0 = pool::max_pool_backward(s, &d_f2, &t.argmax2, c.sa2.nsample)?;
             if sa2_relu {
@@ -1073,6 +1253,7 @@ impl Model {
             &d_f1,
             InputGrad::Skip,
             &mut grads,
+            t.compact1.as_ref(),
         )?;
         rec.mark("backward sa1")?;
         let grads = grads

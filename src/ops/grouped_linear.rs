@@ -25,6 +25,7 @@ use std::sync::Arc;
 
 use bytemuck::{Pod, Zeroable};
 
+use super::compact::{self, Compaction};
 use super::inverse_index::{self, InverseIndex};
 use super::mlp::{self, LinearGrads};
 use super::tensor::{copy_channels_with, CopyVariant};
@@ -52,7 +53,8 @@ struct Params {
     chunk: u32,
     relu: u32,
     total: u32,
-    _pad: [u32; 2],
+    q0: u32,
+    pq: u32,
 }
 
 /// Where the fused kernel gathers H from (identical results).
@@ -256,7 +258,52 @@ pub fn grouped_linear_with(
     relu: bool,
     variant: GroupedLinearVariant,
 ) -> Result<Tensor> {
+    record(stream, h, idx, rel, w_xyz, relu, variant, None)
+}
+
+/// [`grouped_linear`] of a compacted stage (`ops::compact`): the same
+/// values, at the kept columns only, in the flat `[1, Cout, P]` layout.
+pub fn grouped_linear_compacted(
+    stream: &mut Stream,
+    h: &Tensor,
+    idx: &Tensor,
+    rel: &Tensor,
+    w_xyz: &Tensor,
+    relu: bool,
+    compact: &Compaction,
+) -> Result<Tensor> {
+    let n = h.shape.get(2).copied().unwrap_or(0);
+    let variant = default_variant(stream, n);
+    record(stream, h, idx, rel, w_xyz, relu, variant, Some(compact))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn record(
+    stream: &mut Stream,
+    h: &Tensor,
+    idx: &Tensor,
+    rel: &Tensor,
+    w_xyz: &Tensor,
+    relu: bool,
+    variant: GroupedLinearVariant,
+    flat: Option<&Compaction>,
+) -> Result<Tensor> {
     let d = validate(h, idx, rel, w_xyz)?;
+    if let Some(k) = flat {
+        let p = &k.plan;
+        if p.batch != d.batch || p.groups * p.nsample != d.cols || !d.cols.is_multiple_of(4) {
+            return Err(shape_error(
+                OP,
+                format!(
+                    "a compaction of B = {}, S * K = {} does not fit indices {:?} (S * K % 4 == 0)",
+                    p.batch,
+                    p.groups * p.nsample,
+                    idx.shape
+                ),
+            ));
+        }
+    }
+    let flat_quads = flat.map_or(0, |k| k.plan.columns / 4);
     let gpu = stream.gpu();
     let uniform_h = variant == GroupedLinearVariant::UniformH;
     if uniform_h && !uniform_h_supported(gpu, d.n) {
@@ -287,7 +334,8 @@ pub fn grouped_linear_with(
         chunk: chunk as u32,
         relu: relu as u32,
         total: total as u32,
-        _pad: [0; 2],
+        q0: 0,
+        pq: flat_quads as u32,
     };
     let pipe = |entry: &str, uniform: bool| {
         gpu.pipeline(
@@ -322,15 +370,40 @@ pub fn grouped_linear_with(
         grid_1d(total, WG),
     )?;
 
-    let out = gpu.output("grouped_linear.y", &[d.batch, d.cout, d.cols], DType::F32)?;
-    let (entry, per_batch, bindings) = if d.cols.is_multiple_of(4) {
-        (
+    let out = match flat {
+        Some(k) => gpu.output("grouped_linear.y", &[1, d.cout, k.plan.columns], DType::F32)?,
+        None => gpu.output("grouped_linear.y", &[d.batch, d.cout, d.cols], DType::F32)?,
+    };
+    let (entry, per_batch, bindings) = match flat {
+        Some(k) => (
+            "grouped_linear4_flat",
+            0,
+            vec![
+                (4, idx),
+                (5, rel),
+                (6, &out),
+                (14, &k.cloud_quads),
+                (15, &k.flat_from_padded),
+            ],
+        ),
+        None if d.cols.is_multiple_of(4) => (
             "grouped_linear4",
             d.cols / 4,
-            [(4, idx), (5, rel), (6, &out)],
-        )
-    } else {
-        ("grouped_linear1", d.cols, [(1, idx), (2, rel), (3, &out)])
+            vec![(4, idx), (5, rel), (6, &out)],
+        ),
+        None => (
+            "grouped_linear1",
+            d.cols,
+            vec![(1, idx), (2, rel), (3, &out)],
+        ),
+    };
+    // Invocations and first flat quad of cloud b's dispatch.
+    let cloud = |b: usize| match flat {
+        Some(k) => {
+            let o = &k.plan.cloud_quad_offsets;
+            (o[b + 1] - o[b], o[b])
+        }
+        None => (per_batch, 0),
     };
     let pipeline = pipe(entry, uniform_h)?;
     // Copies first, so that the dispatches share one compute pass.
@@ -351,23 +424,35 @@ pub fn grouped_linear_with(
             }
         }
         for b in 0..d.batch {
+            let (count, q0) = cloud(b);
+            if count == 0 {
+                continue;
+            }
             for (j, wu) in wus.iter().enumerate() {
                 let hu = &hus[b * chunks + j];
                 let mut bind = bindings.to_vec();
                 bind.extend([(7, &ht), (8, hu), (9, wu)]);
+                let p = Params {
+                    q0: q0 as u32,
+                    ..params(b, 1, j, count)
+                };
                 stream.dispatch(
                     OP,
                     pipeline.clone(),
-                    bytemuck::bytes_of(&params(b, 1, j, per_batch)),
+                    bytemuck::bytes_of(&p),
                     &bind,
-                    grid_1d(per_batch, WG),
+                    grid_1d(count, WG),
                 )?;
             }
         }
     } else {
         // The kernel never reads `hu` here, but the layout has the slot.
         let dummy = uniform(gpu, "grouped_linear.h_uniform (unused)", HU_VEC4);
-        let total = d.batch * per_batch;
+        let total = if flat.is_some() {
+            flat_quads
+        } else {
+            d.batch * per_batch
+        };
         for (j, wu) in wus.iter().enumerate() {
             let mut bind = bindings.to_vec();
             bind.extend([(7, &ht), (8, &dummy), (9, wu)]);
@@ -386,6 +471,8 @@ pub fn grouped_linear_with(
 /// Records the whole layer: `H = w.features F + bias` at the source points,
 /// then [`grouped_linear`]. `features [B, C, N]`, `idx [B, S, K]`,
 /// `rel [B, 3, S * K]` -> `[B, Cout, S * K]`.
+/// With `compact`, the output is flat `[1, Cout, P]` (see [`grouped_linear_compacted`]).
+#[allow(clippy::too_many_arguments)]
 pub fn forward(
     stream: &mut Stream,
     features: &Tensor,
@@ -394,15 +481,23 @@ pub fn forward(
     w: &SplitWeight,
     bias: &Tensor,
     relu: bool,
+    compact: Option<&Compaction>,
 ) -> Result<Tensor> {
     let h = mlp::linear_forward(stream, features, &w.features, bias, false)?;
-    grouped_linear(stream, &h, idx, rel, &w.xyz, relu)
+    match compact {
+        Some(k) => grouped_linear_compacted(stream, &h, idx, rel, &w.xyz, relu, k),
+        None => grouped_linear(stream, &h, idx, rel, &w.xyz, relu),
+    }
 }
 
 /// Records the gradients of [`forward`] for `dz` `[B, Cout, S * K]`, the
 /// gradient w.r.t. the pre-activation (`dy * (y > 0)` after a ReLU).
 /// `inverse` = `inverse_index::build(idx, N)`. Returns `dx` = dF `[B, C, N]`
 /// (a dummy without `need_dx`), `dw` `[Cout, 3 + C]` and `db` `[Cout]`.
+///
+/// With `compact`, `dz` is the flat `[1, Cout, P]` of [`grouped_linear_compacted`]
+/// (the index and `rel` stay padded).
+#[allow(clippy::too_many_arguments)]
 pub fn backward(
     stream: &mut Stream,
     features: &Tensor,
@@ -411,11 +506,15 @@ pub fn backward(
     w: &SplitWeight,
     dz: &Tensor,
     need_dx: bool,
+    compact: Option<&Compaction>,
 ) -> Result<LinearGrads> {
     let [b, _, n] = features.dims::<3>(OP, DType::F32)?;
     let [cout, _] = w.features.dims::<2>(OP, DType::F32)?;
     let [_, _, cols] = rel.dims::<3>(OP, DType::F32)?;
-    dz.expect(OP, &[b, cout, cols], DType::F32)?;
+    match compact {
+        Some(k) => dz.expect(OP, &[1, cout, k.plan.columns], DType::F32)?,
+        None => dz.expect(OP, &[b, cout, cols], DType::F32)?,
+    }
     if inverse.batch != b || inverse.targets != n || inverse.entries_per_batch != cols {
         return Err(shape_error(
             OP,
@@ -427,8 +526,21 @@ pub fn backward(
     }
     // dWxyz = dz rel^T: the dW of a [Cout, 3] layer on rel (its db, the same
     // sum as below, is dropped).
-    let g_xyz = mlp::linear_backward(stream, rel, &w.xyz, dz, dz, false, false)?;
-    let dh = inverse_index::gather_sum(stream, dz, 0, cout, inverse, None, 1)?;
+    let (g_xyz, dh) = match compact {
+        Some(k) => {
+            let rel = compact::gather_columns_with(stream, rel, &k.flat_from_padded, true)?;
+            let g = mlp::linear_backward(stream, &rel, &w.xyz, dz, dz, false, false)?;
+            let map = &k.padded_from_flat;
+            (
+                g,
+                inverse_index::gather_sum_compacted(stream, dz, inverse, map)?,
+            )
+        }
+        None => (
+            mlp::linear_backward(stream, rel, &w.xyz, dz, dz, false, false)?,
+            inverse_index::gather_sum(stream, dz, 0, cout, inverse, None, 1)?,
+        ),
+    };
     let g = mlp::linear_backward(stream, features, &w.features, &dh, &dh, false, need_dx)?;
     let dw = merge_weight_grads(stream, &g_xyz.dw, &g.dw)?;
     Ok(LinearGrads {

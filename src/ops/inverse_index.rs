@@ -214,10 +214,70 @@ pub fn gather_sum(
     weights: Option<&Tensor>,
     entries_per_column: usize,
 ) -> Result<Tensor> {
+    record_gather_sum(
+        stream,
+        grad,
+        (channel_offset, channels),
+        inverse,
+        weights,
+        entries_per_column,
+        None,
+    )
+}
+
+/// [`gather_sum`] (unweighted, one entry per column, all channels) of a
+/// compacted stage's flat `grad [1, C, P]`: entry `e` of batch `b` reads
+/// flat column `column_map[b, e]` (`compact::NONE`: a dropped column,
+/// zero gradient, skipped). The sums are those of `gather_sum` on the
+/// padded gradient (zeros in the dropped columns), in the same order.
+pub fn gather_sum_compacted(
+    stream: &mut Stream,
+    grad: &Tensor,
+    inverse: &InverseIndex,
+    column_map: &Tensor,
+) -> Result<Tensor> {
+    const OP: &str = "gather_sum";
+    column_map.expect(OP, &[inverse.batch, inverse.entries_per_batch], DType::U32)?;
+    let channels = grad.shape.get(1).copied().unwrap_or(0);
+    record_gather_sum(
+        stream,
+        grad,
+        (0, channels),
+        inverse,
+        None,
+        1,
+        Some(column_map),
+    )
+}
+
+fn record_gather_sum(
+    stream: &mut Stream,
+    grad: &Tensor,
+    (channel_offset, channels): (usize, usize),
+    inverse: &InverseIndex,
+    weights: Option<&Tensor>,
+    entries_per_column: usize,
+    column_map: Option<&Tensor>,
+) -> Result<Tensor> {
     const OP: &str = "gather_sum";
     inverse.validate(OP)?;
-    let [b, ctot, q] = grad.dims::<3>(OP, DType::F32)?;
+    let [gb, ctot, q] = grad.dims::<3>(OP, DType::F32)?;
     let (e, m) = (inverse.entries_per_batch, inverse.targets);
+    // A mapped grad is one flat batch for all of the index's.
+    let b = if column_map.is_some() && gb == 1 {
+        inverse.batch
+    } else {
+        gb
+    };
+    if column_map.is_some() && (gb != 1 || q == 0) {
+        return Err(shape_error(
+            OP,
+            format!(
+                "a compacted grad must be [1, C, P > 0], got {:?}",
+                grad.shape
+            ),
+        ));
+    }
     if inverse.batch != b {
         return Err(shape_error(
             OP,
@@ -237,7 +297,7 @@ pub fn gather_sum(
             ),
         ));
     }
-    if entries_per_column == 0 || q * entries_per_column != e {
+    if column_map.is_none() && (entries_per_column == 0 || q * entries_per_column != e) {
         return Err(shape_error(
             OP,
             format!(
@@ -285,10 +345,13 @@ pub fn gather_sum(
         &[
             ("EPC", entries_per_column as f64),
             ("WEIGHTED", weights.is_some() as u8 as f64),
+            ("MAPPED", column_map.is_some() as u8 as f64),
         ],
     )?;
-    // Unweighted: the (unread) weight slot gets grad, also a read-only f32 buffer.
+    // Unweighted: the (unread) weight slot gets grad, also a read-only f32
+    // buffer; unmapped, the map slot gets the entries.
     let w = weights.unwrap_or(grad);
+    let map = column_map.unwrap_or(&inverse.entries);
     stream.dispatch(
         OP,
         pipeline,
@@ -299,6 +362,7 @@ pub fn gather_sum(
             (7, grad),
             (8, w),
             (9, &out),
+            (11, map),
         ],
         grid_1d(b * blocks * m, WG),
     )?;

@@ -10,6 +10,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::dropout::Mask;
+use super::pooled_linear::GroupRange;
 use crate::error::{shape_error, Error, Result};
 use crate::gpu::{grid_1d, shaders, AdapterClass, DType, Gpu, Stream, Tensor};
 
@@ -493,6 +494,9 @@ struct BlockedParams {
     drop_threshold: u32,
     drop_scale: f32,
     classes: u32,
+    g_base: u32,
+    g_stride: u32,
+    p_base: u32,
     _pad: [u32; 2],
 }
 
@@ -632,8 +636,8 @@ fn gemm(stream: &mut Stream, g: &Gemm, variant: MlpVariant, name: &str) -> Resul
 
 /// Records a RegisterBlocked kernel (`entry` of shaders/mlp.wgsl) over the
 /// rows of W in 64 KiB uniform blocks, one dispatch per block: at most
-/// `nb_max` blocks of 8 rows per invocation, `extra` = the params' (groups,
-/// nsample), `lanes` = the WG pipeline constant, `bindings` = every binding
+/// `nb_max` blocks of 8 rows per invocation, `pool` = mlp_max_pool's
+/// params (zeros otherwise), `lanes` = the WG pipeline constant, `bindings` = every binding
 /// but the params (0) and W (2), `grid` = the workgroups for (rows of the
 /// block, NB).
 #[allow(clippy::too_many_arguments)]
@@ -642,7 +646,7 @@ fn register_blocked(
     g: &Gemm,
     entry: &str,
     nb_max: usize,
-    extra: (u32, u32),
+    pool: PoolParams,
     lanes: usize,
     bindings: &[(u32, &Tensor)],
     grid: impl Fn(usize, usize) -> Result<[u32; 3]>,
@@ -689,12 +693,15 @@ fn register_blocked(
             flags,
             o_base: o_base as u32,
             o_end: o_end as u32,
-            groups: extra.0,
-            nsample: extra.1,
+            groups: pool.groups,
+            nsample: pool.nsample,
             drop_key: drop.key,
             drop_threshold: drop.threshold,
             drop_scale: drop.scale,
             classes: g.logits.map_or(0, |l| l.classes as u32),
+            g_base: pool.g_base,
+            g_stride: pool.g_stride,
+            p_base: pool.p_base,
             _pad: [0; 2],
         };
         let mut all: Vec<(u32, &Tensor)> = vec![(2, &wu)];
@@ -737,14 +744,106 @@ pub(crate) fn linear_max_pool(
     let gpu = stream.gpu();
     let pooled = gpu.output("mlp.pooled", &[g.batch, g.n, s], DType::F32)?;
     let argmax = gpu.output("mlp.argmax", &[g.batch, g.n, s], DType::U32)?;
-    let groups = u32_of(g.batch * s, "B*S")?;
-    let bindings = [(1, x), (3, b), (4, x), (5, &pooled), (6, &argmax)];
+    let pool = PoolParams {
+        groups: u32_of(s, "S")?,
+        nsample: u32_of(nsample, "K")?,
+        g_base: 0,
+        g_stride: u32_of(s, "S")?,
+        p_base: 0,
+    };
+    max_pool_dispatch(stream, &g, pool, x, b, (&pooled, &argmax))?;
+    Ok((pooled, argmax))
+}
+
+/// [`linear_max_pool`] on the ranges of a compacted stage (`ops::compact`):
+/// X `[1, Cin, P]`, each range pooling `groups` groups of its `nsample`
+/// columns from `col0` into groups `g0..` of the `[1, Cout, G]` outputs.
+pub(crate) fn linear_max_pool_ranges(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    relu: bool,
+    ranges: &[GroupRange],
+    total_groups: usize,
+) -> Result<(Tensor, Tensor)> {
+    let g = forward_gemm(x, w, b, relu)?;
+    check_ranges(OP, g.batch, g.p, ranges, total_groups)?;
+    let gpu = stream.gpu();
+    let pooled = gpu.output("mlp.pooled", &[1, g.n, total_groups], DType::F32)?;
+    let argmax = gpu.output("mlp.argmax", &[1, g.n, total_groups], DType::U32)?;
+    for r in ranges.iter().filter(|r| r.groups > 0) {
+        let pool = PoolParams {
+            groups: u32_of(r.groups, "groups")?,
+            nsample: u32_of(r.nsample, "K")?,
+            g_base: u32_of(r.g0, "g0")?,
+            g_stride: u32_of(total_groups, "G")?,
+            p_base: u32_of(r.col0 / 4, "col0")?,
+        };
+        max_pool_dispatch(stream, &g, pool, x, b, (&pooled, &argmax))?;
+    }
+    Ok((pooled, argmax))
+}
+
+/// Checks that `ranges` tile the `p` columns and `total_groups` groups of a
+/// batch-1 flat tensor in order, with widths K % 4 == 0.
+pub(crate) fn check_ranges(
+    op: &'static str,
+    batch: usize,
+    p: usize,
+    ranges: &[GroupRange],
+    total_groups: usize,
+) -> Result<()> {
+    let (mut col, mut grp) = (0, 0);
+    for r in ranges {
+        if r.col0 != col || r.g0 != grp || r.nsample == 0 || !r.nsample.is_multiple_of(4) {
+            return Err(shape_error(
+                op,
+                format!(
+                    "group range {r:?} does not follow column {col}, group {grp} with K % 4 == 0"
+                ),
+            ));
+        }
+        col += r.groups * r.nsample;
+        grp += r.groups;
+    }
+    if batch != 1 || col != p || grp != total_groups {
+        return Err(shape_error(
+            op,
+            format!(
+                "group ranges cover {col} columns and {grp} groups; the flat input has B = {batch} (needs 1), P = {p}, and G = {total_groups}"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// mlp_max_pool's share of [`BlockedParams`].
+#[derive(Debug, Clone, Copy, Default)]
+struct PoolParams {
+    groups: u32,
+    nsample: u32,
+    g_base: u32,
+    g_stride: u32,
+    p_base: u32,
+}
+
+fn max_pool_dispatch(
+    stream: &mut Stream,
+    g: &Gemm,
+    pool: PoolParams,
+    x: &Tensor,
+    b: &Tensor,
+    (pooled, argmax): (&Tensor, &Tensor),
+) -> Result<()> {
+    let groups = g.batch as u32 * pool.groups;
+    let bindings = [(1, x), (3, b), (4, x), (5, pooled), (6, argmax)];
     register_blocked(
         stream,
-        &g,
+        g,
         "mlp_max_pool",
         FUSED_NB_MAX,
-        (u32_of(s, "S")?, u32_of(nsample, "K")?),
+        pool,
         64,
         &bindings,
         |rows, nb| {
@@ -754,8 +853,7 @@ pub(crate) fn linear_max_pool(
                 1,
             ])
         },
-    )?;
-    Ok((pooled, argmax))
+    )
 }
 
 /// Lanes per mlp_v4 / mlp_v1 workgroup for `p4` vec4s of points: the
@@ -794,8 +892,8 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
                 Some(l) => bindings.extend([(8, l.grad), (10, l.v)]),
                 None => bindings.push((1, g.input)),
             }
-            let (nb, extra) = (NB_MAX, (0, 0));
-            register_blocked(stream, g, entry, nb, extra, lanes, &bindings, |rows, nb| {
+            let (nb, pool) = (NB_MAX, PoolParams::default());
+            register_blocked(stream, g, entry, nb, pool, lanes, &bindings, |rows, nb| {
                 Ok([
                     u32_of(p4.div_ceil(lanes), "P/4 / lanes")?,
                     u32_of(rows.div_ceil(8 * nb), "N/8")?,

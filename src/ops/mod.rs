@@ -7,6 +7,7 @@
 
 pub mod adam;
 pub mod ball_query;
+pub mod compact;
 pub mod dropout;
 pub mod fps;
 pub mod group;

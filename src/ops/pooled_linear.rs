@@ -188,6 +188,132 @@ struct Params {
     k: u32,
     ib: u32,
     steps: u32,
+    col0: u32,
+    stride: u32,
+    g0: u32,
+    gstride: u32,
+    split0: u32,
+    _pad: [u32; 3],
+}
+
+/// Groups of one class of a compacted stage (`ops::compact`): `groups`
+/// groups of `nsample` columns each from column `col0` of the flat
+/// `[1, C, P]` input, pooled into groups `g0 .. g0 + groups` of the flat
+/// `[1, Cout, G]` output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GroupRange {
+    pub col0: usize,
+    pub groups: usize,
+    pub nsample: usize,
+    pub g0: usize,
+}
+
+/// [`pooled_linear_forward`] of a compacted stage: X `[1, Cin, P]` whose
+/// `ranges` tile P -> (pooled, argmax) `[1, Cout, G]` (arg-max `k` within
+/// each group's range). The fused kernel only (see [`compact_supported`]).
+pub fn pooled_linear_forward_ranges(
+    stream: &mut Stream,
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    relu: bool,
+    ranges: &[GroupRange],
+    total_groups: usize,
+) -> Result<(Tensor, Tensor)> {
+    let cin = x.shape.get(1).copied().unwrap_or(0);
+    if let Some(r) = ranges
+        .iter()
+        .find(|r| !compact_supported(stream, r.nsample, cin))
+    {
+        return Err(shape_error(
+            "pooled_linear_forward",
+            format!(
+                "a compacted stage needs the fused and sparse kernels for K = {} and Cin = {cin} on adapter '{}'",
+                r.nsample,
+                stream.gpu().info.name
+            ),
+        ));
+    }
+    mlp::linear_max_pool_ranges(stream, x, w, b, relu, ranges, total_groups)
+}
+
+/// Whether a compacted stage's pooled layer (fused forward, sparse backward)
+/// can run groups of `nsample` columns and `cin` input channels here.
+pub fn compact_supported(stream: &Stream, nsample: usize, cin: usize) -> bool {
+    fused_forward_supported(stream, nsample, cin)
+}
+
+/// The backward of [`pooled_linear_forward_ranges`] by the sparse kernels:
+/// `layer.x` `[1, Cin, P]`, `layer.pooled` / `argmax` / `grad_pooled`
+/// `[1, Cout, G]` (`layer.nsample` and `layer.y` unused). dX `[1, Cin, P]`
+/// leaves multiplied by `(dx_mask > 0)` when given; dW and db sum over all
+/// ranges (one reduction).
+pub fn pooled_linear_backward_ranges(
+    stream: &mut Stream,
+    layer: &PooledLayer,
+    grad_pooled: &Tensor,
+    ranges: &[GroupRange],
+    dx_mask: Option<&Tensor>,
+    need_dx: bool,
+) -> Result<LinearGrads> {
+    let [_, cin, cols] = layer.x.dims::<3>(OP, DType::F32)?;
+    let [cout, wcin] = layer.w.dims::<2>(OP, DType::F32)?;
+    let total_groups = layer.pooled.shape.get(2).copied().unwrap_or(0);
+    mlp::check_ranges(OP, layer.x.shape[0], cols, ranges, total_groups)?;
+    if wcin != cin || cin == 0 || cout == 0 {
+        return Err(shape_error(
+            OP,
+            format!(
+                "X {:?} needs W [Cout, Cin]; got {:?}",
+                layer.x.shape, layer.w.shape
+            ),
+        ));
+    }
+    for t in [layer.pooled, grad_pooled] {
+        t.expect(OP, &[1, cout, total_groups], DType::F32)?;
+    }
+    layer
+        .argmax
+        .expect(OP, &[1, cout, total_groups], DType::U32)?;
+    if let Some(m) = dx_mask {
+        m.expect(OP, &[1, cin, cols], DType::F32)?;
+    }
+    if let Some(r) = ranges.iter().find(|r| !sparse_supported(stream, r.nsample)) {
+        return Err(shape_error(
+            OP,
+            format!("the sparse kernels cannot run K = {} here", r.nsample),
+        ));
+    }
+    if (cin * cols).max(cout * total_groups) > u32::MAX as usize {
+        return Err(shape_error(OP, "tensors of more than 2^32 elements"));
+    }
+    let dx = match (dx_mask, need_dx) {
+        (Some(m), _) => Dx::Masked(m),
+        (None, true) => Dx::Plain,
+        (None, false) => Dx::Skip,
+    };
+    let blocks: Vec<RangeDims> = ranges
+        .iter()
+        .filter(|r| r.groups > 0)
+        .map(|r| RangeDims {
+            batch: 1,
+            s: r.groups,
+            k: r.nsample,
+            col0: r.col0,
+            stride: cols,
+            g0: r.g0,
+            gstride: total_groups,
+        })
+        .collect();
+    sparse(
+        stream,
+        layer,
+        grad_pooled,
+        dx,
+        (cin, cout),
+        &blocks,
+        &[1, cin, cols],
+    )
 }
 
 /// The layer and its pooling, as recorded by the forward pass.
@@ -324,103 +450,164 @@ fn backward(
                     ),
                 ));
             }
-            sparse(stream, layer, grad_pooled, dx, [b, cin, cout, s])
+            let whole = RangeDims {
+                batch: b,
+                s,
+                k,
+                col0: 0,
+                stride: cols,
+                g0: 0,
+                gstride: s,
+            };
+            sparse(
+                stream,
+                layer,
+                grad_pooled,
+                dx,
+                (cin, cout),
+                &[whole],
+                &[b, cin, cols],
+            )
         }
     }
 }
 
-/// The sparse kernels: dW/db partials per split of groups, then dX (when
-/// needed) per group and block of input channels.
+/// Groups the sparse kernels run in one pair of dispatches: `batch` clouds
+/// of `s` groups of `k` columns from column `col0` (rows of `stride`
+/// columns), pooled at `g0` in rows of `gstride` groups.
+struct RangeDims {
+    batch: usize,
+    s: usize,
+    k: usize,
+    col0: usize,
+    stride: usize,
+    g0: usize,
+    gstride: usize,
+}
+
+/// The sparse kernels: dW/db partials per split of groups (all blocks into
+/// one partial buffer, one reduction), then dX (when needed) per group and
+/// block of input channels into one `dx_shape` output.
+#[allow(clippy::too_many_arguments)]
 fn sparse(
     stream: &mut Stream,
     layer: &PooledLayer,
     grad_pooled: &Tensor,
     dx: Dx,
-    [b, cin, cout, s]: [usize; 4],
+    (cin, cout): (usize, usize),
+    blocks: &[RangeDims],
+    dx_shape: &[usize],
 ) -> Result<LinearGrads> {
     let need_dx = !matches!(dx, Dx::Skip);
     let gpu = stream.gpu();
-    let groups = b * s;
-    // About 64 splits: workgroups enough for every core (x Cout/8 x Cin/32),
-    // and a partial buffer of only 64 rows to reduce.
-    let steps = groups.div_ceil(64).max(16);
-    let splits = groups.div_ceil(steps);
+    // About 64 splits per block: workgroups enough for every core (x Cout/8
+    // x Cin/32), and a partial buffer of only 64 rows to reduce.
+    let steps: Vec<usize> = blocks
+        .iter()
+        .map(|d| (d.batch * d.s).div_ceil(64).max(16))
+        .collect();
+    let splits: Vec<usize> = blocks
+        .iter()
+        .zip(&steps)
+        .map(|(d, st)| (d.batch * d.s).div_ceil(*st))
+        .collect();
+    let total_splits: usize = splits.iter().sum();
     let part = gpu.output(
         "pooled_linear.partials",
-        &[splits, cout, cin + 1],
+        &[total_splits, cout, cin + 1],
         DType::F32,
     )?;
-    let k = layer.nsample;
     // dX by the vec4 kernel (2.3x faster at sa2.2 on lavapipe) where its
     // block rows can be whole vec4s and W fits one uniform block, else by
     // the scalar one; `ib` = input channels per lane.
-    let ib4 = cin.div_ceil(4).min(PER / k / 4) * 4;
-    let wu = if need_dx && ib4 > 0 {
+    let ib4 = |k: usize| cin.div_ceil(4).min(PER / k / 4) * 4;
+    let wu = if need_dx && blocks.iter().any(|d| ib4(d.k) > 0) {
         mlp::weights_uniform(stream, layer.w)?
     } else {
         None
     };
-    let ib = if wu.is_some() { ib4 } else { cin.min(PER / k) };
-    let params = Params {
-        groups: groups as u32,
-        s: s as u32,
-        cin: cin as u32,
-        cout: cout as u32,
-        flags: layer.relu as u32,
-        k: k as u32,
-        ib: ib as u32,
-        steps: steps as u32,
+    let params_of = |d: &RangeDims, steps: usize, split0: usize| {
+        let ib = if wu.is_some() && ib4(d.k) > 0 {
+            ib4(d.k)
+        } else {
+            cin.min(PER / d.k)
+        };
+        Params {
+            groups: (d.batch * d.s) as u32,
+            s: d.s as u32,
+            cin: cin as u32,
+            cout: cout as u32,
+            flags: layer.relu as u32,
+            k: d.k as u32,
+            ib: ib as u32,
+            steps: steps as u32,
+            col0: d.col0 as u32,
+            stride: d.stride as u32,
+            g0: d.g0 as u32,
+            gstride: d.gstride as u32,
+            split0: split0 as u32,
+            _pad: [0; 3],
+        }
     };
     let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, "pooled_linear_dw", &[])?;
-    stream.dispatch(
-        OP,
-        pipeline,
-        bytemuck::bytes_of(&params),
-        &[
-            (1, layer.x),
-            (3, layer.pooled),
-            (4, layer.argmax),
-            (5, grad_pooled),
-            (7, &part),
-        ],
-        [
-            splits as u32,
-            cout.div_ceil(8) as u32,
-            cin.div_ceil(32) as u32,
-        ],
-    )?;
+    let mut split0 = 0;
+    for ((d, &st), &sp) in blocks.iter().zip(&steps).zip(&splits) {
+        let params = params_of(d, st, split0);
+        stream.dispatch(
+            OP,
+            pipeline.clone(),
+            bytemuck::bytes_of(&params),
+            &[
+                (1, layer.x),
+                (3, layer.pooled),
+                (4, layer.argmax),
+                (5, grad_pooled),
+                (7, &part),
+            ],
+            [sp as u32, cout.div_ceil(8) as u32, cin.div_ceil(32) as u32],
+        )?;
+        split0 += sp;
+    }
     let dx = if need_dx {
-        let out = gpu.output("pooled_linear.dx", &[b, cin, s * k], DType::F32)?;
-        let (entry, w) = match &wu {
-            Some(wu) => ("pooled_linear_dx4", (8, wu)),
-            None => ("pooled_linear_dx", (2, layer.w)),
-        };
+        let out = gpu.output("pooled_linear.dx", dx_shape, DType::F32)?;
         let (out_mask, omask) = match dx {
             Dx::Masked(m) => (1.0, m),
             // Never read: any buffer of at least a vec4 fills the binding.
             _ => (0.0, layer.x),
         };
-        let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, entry, &[("OUT_MASK", out_mask)])?;
-        stream.dispatch(
-            OP,
-            pipeline,
-            bytemuck::bytes_of(&params),
-            &[
-                w,
-                (3, layer.pooled),
-                (4, layer.argmax),
-                (5, grad_pooled),
-                (6, &out),
-                (9, omask),
-            ],
-            [groups.div_ceil(WG) as u32, cin.div_ceil(ib) as u32, 1],
-        )?;
+        for (d, &st) in blocks.iter().zip(&steps) {
+            let params = params_of(d, st, 0);
+            let (entry, w) = match &wu {
+                Some(wu) if ib4(d.k) > 0 => ("pooled_linear_dx4", (8, wu)),
+                _ => ("pooled_linear_dx", (2, layer.w)),
+            };
+            let pipeline =
+                gpu.pipeline(&shaders::POOLED_LINEAR, entry, &[("OUT_MASK", out_mask)])?;
+            stream.dispatch(
+                OP,
+                pipeline,
+                bytemuck::bytes_of(&params),
+                &[
+                    w,
+                    (3, layer.pooled),
+                    (4, layer.argmax),
+                    (5, grad_pooled),
+                    (6, &out),
+                    (9, omask),
+                ],
+                [
+                    (d.batch * d.s).div_ceil(WG) as u32,
+                    cin.div_ceil(params.ib as usize) as u32,
+                    1,
+                ],
+            )?;
+        }
         out
     } else {
         // One vec4, never written; returned as the dummy.
         gpu.zeros("pooled_linear.dx (not needed)", &[4], DType::F32)?
     };
-    let (dw, db) = mlp::reduce_weight_partials(stream, &part, splits, cout, cin)?;
+    let (dw, db) = mlp::reduce_weight_partials(stream, &part, total_splits, cout, cin)?;
     Ok(LinearGrads { dx, dw, db })
 }
 
