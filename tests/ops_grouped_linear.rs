@@ -394,3 +394,52 @@ fn relu_mask_matches_cpu_twin() {
         assert!(relu_mask(&mut s, &u, &yt).is_err(), "u32 gradient");
     }
 }
+
+/// A compacted stage (`ops::compact`): the layer stored straight into the
+/// flat layout equals the padded layer gathered there, bit for bit, and the
+/// backward from the flat gradient equals the padded backward from that
+/// gradient scattered back (zeros in the dropped columns).
+#[test]
+fn compacted_layer_equals_the_padded_one() {
+    use mechknow::ops::compact::{self, CompactPlan, Compaction};
+    let l = Layer::new(33, 24, 16);
+    let t = upload(&l);
+    let lengths = compact::cpu::group_lengths(&l.idx, l.k);
+    let plan = CompactPlan::new(&lengths, l.b, l.s, l.k, 4).unwrap();
+    assert!(
+        plan.saving() > 0.1 && plan.ranges.len() > 1,
+        "{:?}",
+        plan.ranges
+    );
+    let k = Compaction::upload(gpu(), plan).unwrap();
+    let p = k.plan.columns;
+    let dz_host = Rng::new(6).vec(l.cout * p, -1.0, 1.0);
+    let dz = up(&dz_host, &[1, l.cout, p]);
+    for variant in variants(l.n) {
+        let mut s = Stream::new(gpu());
+        let rel = group::group_points(&mut s, &t.xyz, &t.centers, None, &t.idx).unwrap();
+        let w = grouped_linear::split_weight(&mut s, &t.w).unwrap();
+        let h = mlp::linear_forward(&mut s, &t.f, &w.features, &t.bias, false).unwrap();
+        let y =
+            grouped_linear::grouped_linear_with(&mut s, &h, &t.idx, &rel, &w.xyz, true, variant)
+                .unwrap();
+        let want = compact::gather_columns_with(&mut s, &y, &k.flat_from_padded, true).unwrap();
+        let flat =
+            grouped_linear::grouped_linear_compacted(&mut s, &h, &t.idx, &rel, &w.xyz, true, &k)
+                .unwrap();
+        let inv = inverse_index::build(&mut s, &t.idx, l.n).unwrap();
+        let g =
+            grouped_linear::backward(&mut s, &t.f, &rel, &inv, &w, &dz, true, Some(&k)).unwrap();
+        let dz_padded =
+            compact::gather_columns_with(&mut s, &dz, &k.padded_from_flat, true).unwrap();
+        let gp =
+            grouped_linear::backward(&mut s, &t.f, &rel, &inv, &w, &dz_padded, true, None).unwrap();
+        s.submit().unwrap();
+        assert_eq!(flat.shape, [1, l.cout, p]);
+        assert_eq!(bits(&read(&flat)), bits(&read(&want)), "{variant:?}");
+        // dF: the same sums in the same order (dropped columns add zeros).
+        assert_eq!(bits(&read(&g.dx)), bits(&read(&gp.dx)), "dF {variant:?}");
+        assert_close("dW", &read(&g.dw), &read(&gp.dw), 1e-5, 0.1);
+        assert_close("db", &read(&g.db), &read(&gp.db), 1e-5, 0.1);
+    }
+}

@@ -499,3 +499,169 @@ fn software_adapters_default_to_sparse() {
     assert_eq!(pooled_linear::default_variant(&st, 64), want);
     assert_eq!(pooled_linear::default_variant(&st, 6), PooledVariant::Dense);
 }
+
+/// The class ranges of a compacted stage (`ops::compact`): three ranges of
+/// widths 4, 8 and 12 in one flat `[1, Cin, P]` tensor, against each range
+/// run as a whole stage of its own (bit for bit: the same kernels with
+/// offsets) and the CPU twin (dW and db summed over the ranges).
+#[test]
+fn group_ranges_match_whole_stages_and_the_twin() {
+    use pooled_linear::GroupRange;
+    let s0 = Stream::new(gpu());
+    if !(pooled_linear::compact_supported(&s0, 4, 24) && pooled_linear::sparse_supported(&s0, 12)) {
+        eprintln!(
+            "skipped: no fused / sparse kernels on '{}'",
+            gpu().info.name
+        );
+        return;
+    }
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let (cin, cout) = (24, 40);
+    let widths = [(3, 4), (2, 8), (5, 12)];
+    let mut ranges = Vec::new();
+    let (mut col, mut grp) = (0, 0);
+    for (groups, k) in widths {
+        ranges.push(GroupRange {
+            col0: col,
+            groups,
+            nsample: k,
+            g0: grp,
+        });
+        col += groups * k;
+        grp += groups;
+    }
+    let (p, g) = (col, grp);
+    let mut rng = Rng::new(77);
+    let x = rng.vec(cin * p, -1.0, 1.0);
+    let w = rng.vec(cout * cin, -0.5, 0.5);
+    let bias = rng.vec(cout, -0.2, 0.2);
+    let grad = rng.vec(cout * g, -1.0, 1.0);
+    let mask = rng.vec(cin * p, -1.0, 1.0);
+    let gpu = gpu();
+    let up = |v: &[f32], shape: &[usize]| gpu.upload_f32("t", v, shape).unwrap();
+    let (xt, wt, bt) = (
+        up(&x, &[1, cin, p]),
+        up(&w, &[cout, cin]),
+        up(&bias, &[cout]),
+    );
+    let (gt, mt) = (up(&grad, &[1, cout, g]), up(&mask, &[1, cin, p]));
+    // Columns [c0, c0 + n) of a [rows, total] matrix.
+    let cols = |v: &[f32], rows: usize, total: usize, c0: usize, n: usize| -> Vec<f32> {
+        (0..rows)
+            .flat_map(|r| v[r * total + c0..r * total + c0 + n].to_vec())
+            .collect()
+    };
+    for relu in [true, false] {
+        for masked in [false, true] {
+            let mut s = Stream::new(gpu);
+            let (pooled, argmax) = pooled_linear::pooled_linear_forward_ranges(
+                &mut s, &xt, &wt, &bt, relu, &ranges, g,
+            )
+            .unwrap();
+            let layer = PooledLayer {
+                x: &xt,
+                w: &wt,
+                y: None,
+                pooled: &pooled,
+                argmax: &argmax,
+                nsample: 0,
+                relu,
+            };
+            let m = masked.then_some(&mt);
+            let grads =
+                pooled_linear::pooled_linear_backward_ranges(&mut s, &layer, &gt, &ranges, m, true)
+                    .unwrap();
+            s.submit().unwrap();
+            let (pooled, argmax) = (
+                gpu.read_f32(&pooled).unwrap(),
+                gpu.read_u32(&argmax).unwrap(),
+            );
+            let dx = gpu.read_f32(&grads.dx).unwrap();
+            let (dw, db) = (
+                gpu.read_f32(&grads.dw).unwrap(),
+                gpu.read_f32(&grads.db).unwrap(),
+            );
+            let (mut want_dw, mut want_db) = (vec![0f32; cout * cin], vec![0f32; cout]);
+            for r in &ranges {
+                let what = format!("range {r:?} relu={relu} masked={masked}");
+                let n = r.groups * r.nsample;
+                let sub = cols(&x, cin, p, r.col0, n);
+                let sub_grad = cols(&grad, cout, g, r.g0, r.groups);
+                // The range as a whole stage on the GPU.
+                let mut s = Stream::new(gpu);
+                let st = up(&sub, &[1, cin, n]);
+                let f =
+                    pooled_linear::pooled_linear_forward(&mut s, &st, &wt, &bt, r.nsample, relu)
+                        .unwrap();
+                let whole = PooledLayer {
+                    x: &st,
+                    w: &wt,
+                    y: None,
+                    pooled: &f.pooled,
+                    argmax: &f.argmax,
+                    nsample: r.nsample,
+                    relu,
+                };
+                let sgt = up(&sub_grad, &[1, cout, r.groups]);
+                let sub_mask = up(&cols(&mask, cin, p, r.col0, n), &[1, cin, n]);
+                let wg = if masked {
+                    pooled_linear::pooled_linear_backward_masking_dx(
+                        &mut s,
+                        &whole,
+                        &sgt,
+                        &sub_mask,
+                        PooledVariant::Sparse,
+                    )
+                } else {
+                    pooled_linear::pooled_linear_backward_with(
+                        &mut s,
+                        &whole,
+                        &sgt,
+                        true,
+                        PooledVariant::Sparse,
+                    )
+                }
+                .unwrap();
+                s.submit().unwrap();
+                let wp = gpu.read_f32(&f.pooled).unwrap();
+                assert_eq!(
+                    bits(&cols(&pooled, cout, g, r.g0, r.groups)),
+                    bits(&wp),
+                    "pooled {what}"
+                );
+                let wa = gpu.read_u32(&f.argmax).unwrap();
+                let got_a: Vec<u32> = (0..cout)
+                    .flat_map(|o| argmax[o * g + r.g0..o * g + r.g0 + r.groups].to_vec())
+                    .collect();
+                assert_eq!(got_a, wa, "argmax {what}");
+                let wdx = gpu.read_f32(&wg.dx).unwrap();
+                assert_eq!(bits(&cols(&dx, cin, p, r.col0, n)), bits(&wdx), "dx {what}");
+                // The twin's dW and db of this range, summed over the ranges.
+                let (_, tdw, tdb) = cpu::pooled_linear_backward(
+                    &sub, &w, &wp, &wa, &sub_grad, 1, cin, cout, r.groups, r.nsample, relu,
+                );
+                for (a, v) in want_dw.iter_mut().zip(tdw) {
+                    *a += v;
+                }
+                for (a, v) in want_db.iter_mut().zip(tdb) {
+                    *a += v;
+                }
+            }
+            assert_close("ranges dw", &dw, &want_dw, REL_DENSE, FLOOR);
+            assert_close("ranges db", &db, &want_db, REL_DENSE, FLOOR);
+        }
+    }
+    // Ranges that do not tile the columns are an error naming them.
+    let mut s = Stream::new(gpu);
+    let bad = [GroupRange {
+        col0: 4,
+        groups: 1,
+        nsample: 4,
+        g0: 0,
+    }];
+    let e = pooled_linear::pooled_linear_forward_ranges(&mut s, &xt, &wt, &bt, true, &bad, 1)
+        .map(drop)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("group range"), "{e}");
+}
