@@ -39,8 +39,9 @@ use crate::ops::{loss::check_labels, tensor::copy_channels};
 const CHUNK_MEMORY_BUDGET: u64 = 2 << 30;
 
 /// Share of a stage's padded columns that group compaction must drop before
-/// [`GroupCompaction::Auto`] uses it: below it the read-back and the layout
-/// copies cost about what the dropped columns save (lavapipe, README).
+/// [`GroupCompaction::Auto`] uses it. Set, not tuned: lite's SA1 at 12-17%
+/// measured within the VM's noise of the padded stage (an A/B against a
+/// 20% threshold: 0.985x, 0.77-1.51), lite's SA2 at 33-43% 1.11x per step.
 pub const COMPACTION_MIN_SAVING: f64 = 0.1;
 
 /// Whether SA1 and SA2 run without the ball query's padding copies
@@ -604,7 +605,9 @@ impl Model {
                 continue;
             };
             let [b, groups, _] = nb.dims::<3>("plan_compactions", DType::U32)?;
-            let unit = compact::unit_for(*k).expect("checked by compaction_supported");
+            let unit = compact::unit_for(*k).ok_or_else(|| {
+                Error::Invalid(format!("internal: no compaction unit for K = {k}"))
+            })?;
             let plan = CompactPlan::new(&gpu.read_u32(&len)?, b, groups, *k, unit)?;
             let worth = match self.compaction {
                 GroupCompaction::Always => true,
@@ -738,9 +741,8 @@ impl Model {
     /// math up to float summation order; the CPU reference (`nn::cpu`) keeps
     /// the dense formulation.
     ///
-    /// With `compact`, the first layer's output is moved to the flat layout
-    /// (the layer itself runs on the padded groups: its kernels work cloud by
-    /// cloud) and the rest of the stage runs compacted.
+    /// With `compact`, the first layer stores its output in the flat layout
+    /// (`grouped_linear_compacted`) and the rest of the stage runs compacted.
     fn sa2_forward(
         &self,
         s: &mut Stream,
