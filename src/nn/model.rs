@@ -577,7 +577,7 @@ impl Model {
 
     /// The compaction of each ball-query stage in `stages` (groups `nb`
     /// `[B, S, K]`, layers, K) that may and should run compacted: one
-    /// read-back of the group lengths for all of them (it submits and waits
+    /// read-back of the group lengths of all of them (it submits and waits
     /// for what `rec` holds).
     fn plan_compactions(
         &self,
@@ -585,22 +585,36 @@ impl Model {
         gpu: &Gpu,
         stages: &[(&Tensor, std::ops::Range<usize>, usize)],
     ) -> Result<Vec<Option<Compaction>>> {
-        let mut lengths = Vec::with_capacity(stages.len());
+        // Every eligible stage's lengths go into one tensor: one read-back.
+        let mut at = Vec::with_capacity(stages.len());
+        let mut parts = Vec::new();
+        let mut total = 0;
         for (nb, layers, k) in stages {
             let s = rec.s();
-            lengths.push(if self.compaction_supported(s, layers, *k) {
-                Some(compact::group_lengths(s, nb)?)
+            if self.compaction_supported(s, layers, *k) {
+                let len = compact::group_lengths(s, nb)?;
+                at.push(Some(total));
+                total += len.len();
+                parts.push(len);
             } else {
-                None
-            });
+                at.push(None);
+            }
         }
-        if lengths.iter().all(Option::is_none) {
+        if parts.is_empty() {
             return Ok(stages.iter().map(|_| None).collect());
         }
+        let all = gpu.output("group_lengths.all", &[total], DType::U32)?;
+        let s = rec.s();
+        let mut offset = 0;
+        for len in &parts {
+            s.copy(len, 0, &all, offset, len.len())?;
+            offset += len.len();
+        }
         rec.flush()?;
+        let lengths = gpu.read_u32(&all)?;
         let mut out = Vec::with_capacity(stages.len());
-        for ((nb, _, k), len) in stages.iter().zip(lengths) {
-            let Some(len) = len else {
+        for ((nb, _, k), at) in stages.iter().zip(at) {
+            let Some(at) = at else {
                 out.push(None);
                 continue;
             };
@@ -608,7 +622,7 @@ impl Model {
             let unit = compact::unit_for(*k).ok_or_else(|| {
                 Error::Invalid(format!("internal: no compaction unit for K = {k}"))
             })?;
-            let plan = CompactPlan::new(&gpu.read_u32(&len)?, b, groups, *k, unit)?;
+            let plan = CompactPlan::new(&lengths[at..at + b * groups], b, groups, *k, unit)?;
             let worth = match self.compaction {
                 GroupCompaction::Always => true,
                 _ => plan.saving() >= COMPACTION_MIN_SAVING,
