@@ -1,7 +1,8 @@
 // Feature propagation. three_nn: for each fine point, the 3 nearest coarse
 // points by squared distance (ties: earlier index), weights 1/max(d^2, 1e-10)
 // normalised to sum 1; slots beyond M get index 0 and weight 0.
-// interpolate: out[b, off+c, n] = sum_t w[b,n,t] * F[b, c, idx[b,n,t]].
+// interpolate: out[b, off+c, n] = sum_t w[b,n,t] * F[b, c, idx[b,n,t]], or
+// with flags bit 0 out = act(out + that sum) (act: ReLU if bit 1).
 // Coordinates must be finite with squared distances below FAR.
 // Software adapters (lavapipe) run every storage access as a loop over the
 // SIMD lanes, whatever its width: the blocked kernels exist to do fewer,
@@ -14,7 +15,7 @@ struct Params {
     c: u32,        // channels interpolated
     ctot: u32,     // channels of `out`
     offset: u32,   // first output channel
-    _pad0: u32,
+    flags: u32,    // bit 0: accumulate into out; bit 1: ReLU after accumulating
     _pad1: u32,
 }
 
@@ -167,6 +168,20 @@ fn three_nn_blocked_vec4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_i
     store_block(k, b, n0);
 }
 
+// The accumulating store's activation (flags bit 1).
+fn store_act(v: f32) -> f32 {
+    return select(v, max(v, 0.0), (params.flags & 2u) != 0u);
+}
+
+fn store4(o: u32, v: vec4<f32>) {
+    if ((params.flags & 1u) != 0u) {
+        let sum = out4[o] + v;
+        out4[o] = select(sum, max(sum, vec4(0.0)), (params.flags & 2u) != 0u);
+    } else {
+        out4[o] = v;
+    }
+}
+
 // Channels per invocation: the three indices and weights are loaded once for CB channels.
 override CB: u32 = 4u;
 
@@ -190,7 +205,12 @@ fn interpolate(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_
     for (var c = wid.y * CB; c < c_end; c++) {
         let f = (b * params.c + c) * params.m;
         let v = w0 * features[f + i0] + w1 * features[f + i1] + w2 * features[f + i2];
-        out[(b * params.ctot + params.offset + c) * params.n + n] = v;
+        let o = (b * params.ctot + params.offset + c) * params.n + n;
+        if ((params.flags & 1u) != 0u) {
+            out[o] = store_act(out[o] + v);
+        } else {
+            out[o] = v;
+        }
     }
 }
 
@@ -248,9 +268,9 @@ fn interpolate_blocked(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_inv
         }
         // 4 points x 4 channels -> one vec4 along N per channel.
         let o = (b * params.ctot + params.offset + 4u * q) * stride + n4;
-        out4[o] = vec4<f32>(v[0].x, v[1].x, v[2].x, v[3].x);
-        out4[o + stride] = vec4<f32>(v[0].y, v[1].y, v[2].y, v[3].y);
-        out4[o + 2u * stride] = vec4<f32>(v[0].z, v[1].z, v[2].z, v[3].z);
-        out4[o + 3u * stride] = vec4<f32>(v[0].w, v[1].w, v[2].w, v[3].w);
+        store4(o, vec4<f32>(v[0].x, v[1].x, v[2].x, v[3].x));
+        store4(o + stride, vec4<f32>(v[0].y, v[1].y, v[2].y, v[3].y));
+        store4(o + 2u * stride, vec4<f32>(v[0].z, v[1].z, v[2].z, v[3].z));
+        store4(o + 3u * stride, vec4<f32>(v[0].w, v[1].w, v[2].w, v[3].w));
     }
 }

@@ -657,6 +657,37 @@ fn copy_channels_concat_and_slice() {
 }
 
 #[test]
+fn weight_columns_split_and_join_like_the_twins() {
+    let (rows, cols, at) = (7, 10, 3);
+    let w = Rng::new(64).vec(rows * cols, -1.0, 1.0);
+    let (want_l, want_r) = tensor::cpu::split_columns(&w, rows, at);
+    assert_eq!(want_l[..at], w[..at]);
+    assert_eq!(want_r[..cols - at], w[at..cols]);
+    assert_eq!(tensor::cpu::join_columns(&want_l, &want_r, rows), w);
+    let wt = up(&w, &[rows, cols]);
+    let mut s = Stream::new(gpu());
+    let (l, r) = tensor::split_columns(&mut s, &wt, at).unwrap();
+    let joined = tensor::join_columns(&mut s, &l, &r, "joined").unwrap();
+    s.submit().unwrap();
+    assert_eq!(
+        (l.shape.clone(), r.shape.clone()),
+        (vec![rows, at], vec![rows, cols - at])
+    );
+    assert_eq!(read(&l), want_l);
+    assert_eq!(read(&r), want_r);
+    assert_eq!(read(&joined), w);
+    // Split points outside the matrix, rank and row mismatches are errors.
+    let mut s = Stream::new(gpu());
+    for bad in [0, cols, cols + 1] {
+        assert!(err_text(tensor::split_columns(&mut s, &wt, bad)).contains("cannot split"));
+    }
+    let flat = up(&w, &[rows * cols]);
+    assert!(tensor::split_columns(&mut s, &flat, 1).is_err());
+    let short = up(&w[..(rows - 1) * 2], &[rows - 1, 2]);
+    assert!(err_text(tensor::join_columns(&mut s, &l, &short, "x")).contains("same rows"));
+}
+
+#[test]
 fn copy_channels_rejects_bad_ranges() {
     let mut s = Stream::new(gpu());
     let src = up(&[0.0; 2 * 4 * 5], &[2, 4, 5]);

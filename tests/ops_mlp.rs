@@ -125,6 +125,30 @@ fn forward_matches_cpu_twin() {
 }
 
 #[test]
+fn forward_without_bias_matches_the_twin_with_zero_bias() {
+    for (seed, &(b, cin, cout, p)) in SHAPES.iter().enumerate().take(4) {
+        let l = Layer::new(seed as u64 + 20, b, cin, cout, p);
+        let zero = vec![0.0; cout];
+        let want = cpu::linear_forward(&l.x, &l.w, &zero, b, cin, cout, p, false);
+        let (x, w, _) = l.upload();
+        let mut s = Stream::new(gpu());
+        let y = mlp::linear_forward_no_bias(&mut s, &x, &w).unwrap();
+        s.submit().unwrap();
+        assert_eq!(y.shape, vec![b, cout, p]);
+        let got = gpu().read_f32(&y).unwrap();
+        assert_close(
+            &format!("B={b} {cin}->{cout} P={p}"),
+            &got,
+            &want,
+            REL,
+            FLOOR,
+        );
+        // Negative outputs stay (no activation).
+        assert!(got.iter().any(|&v| v < 0.0));
+    }
+}
+
+#[test]
 fn forward_into_reuses_the_output() {
     let l = Layer::new(50, 2, 12, 20, 36);
     let want = l.cpu_forward(true);

@@ -357,7 +357,9 @@ fn interpolate_matches_cpu_twin_and_writes_only_its_channels() {
                 .upload_f32("wide", &vec![7.5; b * ctot * n], &[b, ctot, n])
                 .unwrap();
             let mut s = Stream::new(g);
-            interpolate::interpolate_with(&mut s, &f, &i, &w, &wide, offset, variant).unwrap();
+            let write = interpolate::Store::Write;
+            interpolate::interpolate_with(&mut s, &f, &i, &w, &wide, offset, write, variant)
+                .unwrap();
             s.submit().unwrap();
             let got = read_f32(&wide);
             for bi in 0..b {
@@ -373,6 +375,42 @@ fn interpolate_matches_cpu_twin_and_writes_only_its_channels() {
                         );
                     }
                 }
+            }
+        }
+    }
+}
+
+#[test]
+fn interpolate_accumulate_matches_cpu_twin() {
+    let g = gpu();
+    // Both variants (C and N multiples of 4), the Simple one alone, M = 1 (FP3).
+    for &(b, c, m, n) in &[(2, 8, 20, 152), (3, 5, 7, 70), (2, 12, 1, 36)] {
+        let case = interp_case(b, c, m, n, (7 * b + c + m) as u64);
+        let (f, i, w) = case.upload();
+        let base = Rng::new(n as u64).vec(b * c * n, -3.0, 3.0);
+        for relu in [false, true] {
+            let mut want = base.clone();
+            interpolate::cpu::interpolate_accumulate(
+                &mut want,
+                &case.features,
+                &case.idx,
+                &case.weight,
+                b,
+                m,
+                relu,
+            );
+            if relu {
+                // The clamp is exercised on both sides.
+                assert!(want.contains(&0.0) && want.iter().any(|&v| v > 0.0));
+            }
+            for variant in interp_variants(c, n) {
+                let out = g.upload_f32("out", &base, &[b, c, n]).unwrap();
+                let mut s = Stream::new(g);
+                let store = interpolate::Store::Accumulate { relu };
+                interpolate::interpolate_with(&mut s, &f, &i, &w, &out, 0, store, variant).unwrap();
+                s.submit().unwrap();
+                let name = format!("accumulate {variant:?} relu {relu} {b}x{c}x{n} from {m}");
+                assert_close(&name, &read_f32(&out), &want, 1e-5, 1e-6);
             }
         }
     }
@@ -430,7 +468,8 @@ fn interpolate_rejects_bad_shapes() {
     assert!(interpolate::three_nn(&mut s, &fine, &coarse5).is_ok());
     // Blocked needs C % 4 == 0 and N % 4 == 0 (here C = 3).
     let blocked = interpolate::InterpolateVariant::Blocked;
-    assert!(interpolate::interpolate_with(&mut s, &f, &i, &w, &out, 0, blocked).is_err());
+    let write = interpolate::Store::Write;
+    assert!(interpolate::interpolate_with(&mut s, &f, &i, &w, &out, 0, write, blocked).is_err());
     s.submit().unwrap();
 }
 
@@ -630,7 +669,17 @@ fn out_of_range_indices_contribute_nothing() {
     for variant in interp_variants(c, n) {
         let out = g.zeros("out", &[b, c, n], DType::F32).unwrap();
         let mut s = Stream::new(g);
-        interpolate::interpolate_with(&mut s, &f, &i, &w, &out, 0, variant).unwrap();
+        interpolate::interpolate_with(
+            &mut s,
+            &f,
+            &i,
+            &w,
+            &out,
+            0,
+            interpolate::Store::Write,
+            variant,
+        )
+        .unwrap();
         s.submit().unwrap();
         assert_close(
             &format!("forward {variant:?}"),

@@ -27,12 +27,13 @@ use crate::error::{Error, Result};
 use crate::gpu::{DType, Gpu, Stream, Tensor};
 use crate::ops::compact::{self, gather_columns, gather_columns_with, CompactPlan, Compaction};
 use crate::ops::grouped_linear::{self, SplitWeight};
+use crate::ops::loss::check_labels;
 use crate::ops::pooled_linear::{
     self, pooled_linear_backward_masking_dx, pooled_linear_backward_ranges,
     pooled_linear_backward_with, pooled_linear_forward, pooled_linear_forward_ranges, PooledLayer,
 };
+use crate::ops::tensor::{join_columns, split_columns};
 use crate::ops::{ball_query, dropout, fps, group, interpolate, inverse_index, loss, mlp, pool};
-use crate::ops::{loss::check_labels, tensor::copy_channels};
 
 /// Activation memory a micro-batch may hold (forward tape and gradients), so
 /// that paper-preset training stays well under 4 GB.
@@ -315,19 +316,34 @@ struct Tape {
     argmax3: Tensor,
     /// Global feature `[B, C3, 1]`.
     f3: Tensor,
-    nn3: (Tensor, Tensor),
-    cat3: Tensor,
-    fp3: Vec<Tensor>,
-    nn2: (Tensor, Tensor),
-    cat2: Tensor,
-    fp2: Vec<Tensor>,
-    nn1: (Tensor, Tensor),
-    cat1: Tensor,
-    fp1: Vec<Tensor>,
+    fp3: FpTape,
+    fp2: FpTape,
+    fp1: FpTape,
     /// Head hidden layer after ReLU and dropout (training) or ReLU alone.
     head_hidden: Tensor,
     logits: Tensor,
     pose: Vec<Tensor>,
+}
+
+/// What the backward of one feature propagation needs.
+struct FpTape {
+    /// The coarse features interpolated `[B, Ca, M]` and the skip features
+    /// `[B, Cb, N]` (the layer input is `[interpolated; skip]`).
+    coarse: Tensor,
+    skip: Tensor,
+    /// The first layer's weight split by columns: `[Cout, Ca]`, `[Cout, Cb]`.
+    w_coarse: Tensor,
+    w_skip: Tensor,
+    /// Three nearest coarse points of each fine point and their weights.
+    nn: (Tensor, Tensor),
+    /// Every layer's output.
+    outs: Vec<Tensor>,
+}
+
+impl FpTape {
+    fn last(&self) -> &Tensor {
+        self.outs.last().expect("a stage has at least one layer")
+    }
 }
 
 fn compacted(maps: Option<Compaction>, flat_pooled: Option<Tensor>) -> Option<CompactedStage> {
@@ -448,9 +464,10 @@ impl Model {
             (q1, widths(4, &c.sa1.mlp).collect::<Vec<_>>()),
             (q2, widths(3 + w.sa1, &c.sa2.mlp).collect()),
             (c.sa2.npoint, widths(3 + w.sa2, &c.sa3.mlp).collect()),
-            (c.sa2.npoint, widths(w.sa3 + w.sa2, &c.fp3).collect()),
-            (c.sa1.npoint, widths(w.fp3 + w.sa1, &c.fp2).collect()),
-            (c.num_points, widths(w.fp2 + 4, &c.fp1).collect()),
+            // FP stages store their layer outputs only (no concatenated input).
+            (c.sa2.npoint, c.fp3.clone()),
+            (c.sa1.npoint, c.fp2.clone()),
+            (c.num_points, c.fp1.clone()),
             (
                 c.num_points,
                 vec![w.fp1, c.head_hidden, c.head_hidden, c.classes],
@@ -813,6 +830,99 @@ impl Model {
         Ok(g.dx)
     }
 
+    /// A feature propagation over `layers`: the first layer's input is
+    /// `[interpolate(coarse); skip]`, computed as
+    /// `interpolate(W_coarse coarse) + W_skip skip + b` before its activation.
+    /// Interpolation is linear, so that is the same layer (up to float
+    /// rounding) with its interpolated part multiplied at the M coarse
+    /// points instead of the N fine ones, and no concatenated input is
+    /// stored: FP3's 512 global channels are multiplied once per cloud, not
+    /// at each of its 256 points (pointnet2-ops.md concatenates first).
+    fn feature_propagation_forward(
+        &self,
+        s: &mut Stream,
+        coarse: &Tensor,
+        skip: &Tensor,
+        nn: (Tensor, Tensor),
+        layers: std::ops::Range<usize>,
+    ) -> Result<FpTape> {
+        let first = layers.start;
+        let (w, b) = self.wb(first);
+        let [_, ca, _] = coarse.dims::<3>("feature_propagation", DType::F32)?;
+        let (w_coarse, w_skip) = split_columns(s, w, ca)?;
+        let z = mlp::linear_forward_no_bias(s, coarse, &w_coarse)?;
+        let y0 = mlp::linear_forward(s, skip, &w_skip, b, false)?;
+        let relu = self.specs[first].relu;
+        interpolate::interpolate_accumulate(s, &z, &nn.0, &nn.1, &y0, relu)?;
+        let rest = self.mlp_forward(s, &y0, first + 1..layers.end)?;
+        let mut outs = vec![y0];
+        outs.extend(rest);
+        Ok(FpTape {
+            coarse: coarse.clone(),
+            skip: skip.clone(),
+            w_coarse,
+            w_skip,
+            nn,
+            outs,
+        })
+    }
+
+    /// Backward of [`Self::feature_propagation_forward`] from `dy`, the
+    /// gradient w.r.t. the last output (its ReLU derivative applied when
+    /// `dy_masked`): stores the stage's (dW, db) and returns the gradient
+    /// w.r.t. the coarse features, multiplied by `(coarse > 0)` when
+    /// `mask_coarse`, and w.r.t. the skip features when `skip_grad`.
+    fn feature_propagation_backward(
+        &self,
+        s: &mut Stream,
+        t: &FpTape,
+        layers: std::ops::Range<usize>,
+        (dy, dy_masked): (Tensor, bool),
+        (mask_coarse, skip_grad): (bool, bool),
+        grads: &mut [Option<Tensor>],
+    ) -> Result<(Tensor, Option<Tensor>)> {
+        let first = layers.start;
+        let relu = self.specs[first].relu;
+        // dZ of the first layer: the gradient w.r.t. its output, masked.
+        let dz = if layers.len() > 1 {
+            let input = if relu {
+                InputGrad::ReluMasked
+            } else {
+                InputGrad::Plain
+            };
+            let rest = first + 1..layers.end;
+            let upper = (dy, dy_masked);
+            self.mlp_backward(s, &t.outs[0], &t.outs[1..], rest, upper, input, grads)?
+        } else if relu && !dy_masked {
+            relu_mask(s, &dy, &t.outs[0])?
+        } else {
+            dy
+        };
+        let variant = mlp::default_variant(s);
+        // The skip part at the fine points: dW_skip, db and d(skip).
+        let y0 = &t.outs[0];
+        let g_skip =
+            mlp::linear_backward_with(s, &t.skip, &t.w_skip, y0, &dz, false, skip_grad, variant)?;
+        // The interpolated part: dZ gathered back to the coarse points, then
+        // dW_coarse and d(coarse) there. Without a ReLU the `y` argument
+        // only gives the shape, which dz_coarse has.
+        let [_, cout, _] = dz.dims::<3>("feature_propagation", DType::F32)?;
+        let m = t.coarse.shape[2];
+        let (idx, weight) = (&t.nn.0, &t.nn.1);
+        let dz_coarse = interpolate::interpolate_backward(s, &dz, 0, cout, idx, weight, m)?;
+        let (x, w) = (&t.coarse, &t.w_coarse);
+        let g_coarse = if mask_coarse {
+            let mask = (x, 1.0);
+            mlp::linear_backward_masking_dx(s, x, w, &dz_coarse, &dz_coarse, false, mask, variant)?
+        } else {
+            mlp::linear_backward_with(s, x, w, &dz_coarse, &dz_coarse, false, true, variant)?
+        };
+        let name = format!("{}.grad", self.specs[first].name);
+        grads[2 * first] = Some(join_columns(s, &g_coarse.dw, &g_skip.dw, &name)?);
+        grads[2 * first + 1] = Some(g_skip.db);
+        Ok((g_coarse.dx, skip_grad.then_some(g_skip.dx)))
+    }
+
     /// Records the forward pass of one micro-batch; `dropout_seed` enables dropout.
     fn record_forward(
         &self,
@@ -822,7 +932,6 @@ impl Model {
         dropout_seed: Option<u32>,
     ) -> Result<Tape> {
         let c = &self.config;
-        let w = c.widths();
         let (b, n) = (inp.batch, c.num_points);
         let xyz = gpu.upload_f32("input.xyz", &inp.xyz, &[b, n, 3])?;
         let flag = gpu.upload_f32("input.flag", &inp.flag, &[b, 1, n])?;
@@ -893,32 +1002,25 @@ impl Model {
         let s = rec.s();
         let origin = gpu.zeros("sa3.centre", &[b, 1, 3], DType::F32)?;
         let nn3 = interpolate::three_nn(s, &c2, &origin)?;
-        let cat3 = gpu.output("fp3.cat", &[b, w.sa3 + w.sa2, c.sa2.npoint], DType::F32)?;
-        interpolate::interpolate(s, &f3, &nn3.0, &nn3.1, &cat3, 0)?;
-        copy_channels(s, &f2, 0, &cat3, w.sa3, w.sa2)?;
-        let fp3 = self.mlp_forward(s, &cat3, self.stages.fp3.clone())?;
+        let fp3 = self.feature_propagation_forward(s, &f3, &f2, nn3, self.stages.fp3.clone())?;
         rec.mark("forward fp3")?;
         // FP2.
         let s = rec.s();
         let nn2 = interpolate::three_nn(s, &c1, &c2)?;
-        let cat2 = gpu.output("fp2.cat", &[b, w.fp3 + w.sa1, c.sa1.npoint], DType::F32)?;
-        interpolate::interpolate(s, fp3.last().expect("non-empty"), &nn2.0, &nn2.1, &cat2, 0)?;
-        copy_channels(s, &f1, 0, &cat2, w.fp3, w.sa1)?;
-        let fp2 = self.mlp_forward(s, &cat2, self.stages.fp2.clone())?;
+        let fp2 =
+            self.feature_propagation_forward(s, fp3.last(), &f1, nn2, self.stages.fp2.clone())?;
         rec.mark("forward fp2")?;
         // FP1: skip features [xyz, flag].
         let s = rec.s();
         let nn1 = interpolate::three_nn(s, &xyz, &c1)?;
-        let cat1 = gpu.output("fp1.cat", &[b, w.fp2 + 4, n], DType::F32)?;
-        interpolate::interpolate(s, fp2.last().expect("non-empty"), &nn1.0, &nn1.1, &cat1, 0)?;
-        copy_channels(s, &l0, 0, &cat1, w.fp2, 4)?;
-        let fp1 = self.mlp_forward(s, &cat1, self.stages.fp1.clone())?;
+        let fp1 =
+            self.feature_propagation_forward(s, fp2.last(), &l0, nn1, self.stages.fp1.clone())?;
         rec.mark("forward fp1")?;
         // Function head.
         let s = rec.s();
         let head = self.stages.head.clone();
         let (w0, b0) = self.wb(head.start);
-        let fp1_out = fp1.last().expect("non-empty");
+        let fp1_out = fp1.last();
         // Dropout rides on head.0's output stores (bit-identical to the
         // separate kernel, one pass over the hidden layer fewer).
         let head_hidden = match dropout_seed {
@@ -956,14 +1058,8 @@ impl Model {
             sa3_last: sa3.last,
             argmax3: sa3.argmax,
             f3,
-            nn3,
-            cat3,
             fp3,
-            nn2,
-            cat2,
             fp2,
-            nn1,
-            cat1,
             fp1,
             head_hidden,
             logits,
@@ -1050,7 +1146,7 @@ impl Model {
             let seed = chunk_dropout_seed(dropout_seed, range.start);
             let tape = self.record_forward(&mut rec, gpu, &part, Some(seed))?;
             let (ce, mse, grads) =
-                self.record_backward(&mut rec, gpu, &tape, &labels, &targets, weights, share)?;
+                self.record_backward(&mut rec, &tape, &labels, &targets, weights, share)?;
             match acc.as_mut() {
                 None => acc = Some(grads),
                 Some(acc) => {
@@ -1082,7 +1178,6 @@ impl Model {
     fn record_backward(
         &self,
         rec: &mut Recorder,
-        gpu: &Gpu,
         t: &Tape,
         labels: &Tensor,
         targets: &Tensor,
@@ -1112,7 +1207,7 @@ impl Model {
         };
         let hh = &t.head_hidden;
         let (w1, w0) = (self.wb(head.start + 1).0, self.wb(head.start).0);
-        let fp1_out = t.fp1.last().expect("non-empty");
+        let fp1_out = t.fp1.last();
         // FP1's last layer takes its ReLU derivative from head.0's dX store.
         let fp1_relu = self.specs[self.stages.fp1.end - 1].relu;
         let dx_mask = fp1_relu.then_some(fp1_out);
@@ -1132,65 +1227,45 @@ impl Model {
         grads[2 * head.start] = Some(g0.dw);
         grads[2 * head.start + 1] = Some(g0.db);
         rec.mark("backward head")?;
-        // FP1.
+        // FP1 (no gradient w.r.t. its skip input, the network input). The
+        // gradients w.r.t. FP2's and FP3's outputs leave with those layers'
+        // ReLU derivative applied.
         let s = rec.s();
-        let d_cat1 = self.mlp_backward(
+        let fp2_relu = self.specs[self.stages.fp2.end - 1].relu;
+        let (d_fp2, _) = self.feature_propagation_backward(
             s,
-            &t.cat1,
             &t.fp1,
             self.stages.fp1.clone(),
             (g0.dx, fp1_relu),
-            InputGrad::Plain,
+            (fp2_relu, false),
             &mut grads,
-        )?;
-        let d_fp2 = interpolate::interpolate_backward(
-            s,
-            &d_cat1,
-            0,
-            w.fp2,
-            &t.nn1.0,
-            &t.nn1.1,
-            c.sa1.npoint,
         )?;
         rec.mark("backward fp1")?;
         // FP2.
         let s = rec.s();
-        let d_cat2 = self.mlp_backward(
+        let fp3_relu = self.specs[self.stages.fp3.end - 1].relu;
+        let (d_fp3, d_f1) = self.feature_propagation_backward(
             s,
-            &t.cat2,
             &t.fp2,
             self.stages.fp2.clone(),
-            (d_fp2, false),
-            InputGrad::Plain,
+            (d_fp2, fp2_relu),
+            (fp3_relu, true),
             &mut grads,
         )?;
-        let d_fp3 = interpolate::interpolate_backward(
-            s,
-            &d_cat2,
-            0,
-            w.fp3,
-            &t.nn2.0,
-            &t.nn2.1,
-            c.sa2.npoint,
-        )?;
-        let b = t.cat2.shape[0];
-        let d_f1 = gpu.output("grad.sa1_features", &[b, w.sa1, c.sa1.npoint], DType::F32)?;
-        copy_channels(s, &d_cat2, w.fp3, &d_f1, 0, w.sa1)?;
+        let d_f1 = d_f1.expect("asked for");
         rec.mark("backward fp2")?;
-        // FP3.
+        // FP3: the gradient w.r.t. the global feature stays unmasked, as the
+        // pose head's joins it.
         let s = rec.s();
-        let d_cat3 = self.mlp_backward(
+        let (d_f3, d_f2) = self.feature_propagation_backward(
             s,
-            &t.cat3,
             &t.fp3,
             self.stages.fp3.clone(),
-            (d_fp3, false),
-            InputGrad::Plain,
+            (d_fp3, fp3_relu),
+            (false, true),
             &mut grads,
         )?;
-        let d_f3 = interpolate::interpolate_backward(s, &d_cat3, 0, w.sa3, &t.nn3.0, &t.nn3.1, 1)?;
-        let d_f2 = gpu.output("grad.sa2_features", &[b, w.sa2, c.sa2.npoint], DType::F32)?;
-        copy_channels(s, &d_cat3, w.sa3, &d_f2, 0, w.sa2)?;
+        let d_f2 = d_f2.expect("asked for");
         rec.mark("backward fp3")?;
         // Pose head; its gradient joins FP3's at the global feature.
         let s = rec.s();

@@ -28,7 +28,7 @@ use bytemuck::{Pod, Zeroable};
 use super::compact::{self, Compaction};
 use super::inverse_index::{self, InverseIndex};
 use super::mlp::{self, LinearGrads};
-use super::tensor::{copy_channels_with, CopyVariant};
+use super::tensor::{join_columns, split_columns};
 use crate::error::{shape_error, Result};
 use crate::gpu::{grid_1d, shaders, AdapterClass, DType, Gpu, Stream, Tensor};
 
@@ -93,15 +93,6 @@ pub struct SplitWeight {
     pub features: Tensor,
 }
 
-/// `[rows, cols]` seen as `[rows, cols, 1]`, so that `copy_channels` moves
-/// column blocks (the same buffer, no copy).
-fn as_channels(t: &Tensor) -> Tensor {
-    Tensor {
-        shape: vec![t.shape[0], t.shape[1], 1],
-        ..t.clone()
-    }
-}
-
 /// Records the split of `w` `[Cout, 3 + C]` (C >= 1) into `[Cout, 3]` and `[Cout, C]`.
 pub fn split_weight(stream: &mut Stream, w: &Tensor) -> Result<SplitWeight> {
     let [cout, cin] = w.dims::<2>(OP, DType::F32)?;
@@ -111,30 +102,7 @@ pub fn split_weight(stream: &mut Stream, w: &Tensor) -> Result<SplitWeight> {
             format!("weight {:?} must be [Cout > 0, 3 + C] with C > 0", w.shape),
         ));
     }
-    let c = cin - 3;
-    let gpu = stream.gpu();
-    let xyz = gpu.output("grouped_linear.w_xyz", &[cout, 3], DType::F32)?;
-    let features = gpu.output("grouped_linear.w_features", &[cout, c], DType::F32)?;
-    // One dispatch each; `Copies` would be one copy per row.
-    let src = as_channels(w);
-    copy_channels_with(
-        stream,
-        &src,
-        0,
-        &as_channels(&xyz),
-        0,
-        3,
-        CopyVariant::Kernel,
-    )?;
-    copy_channels_with(
-        stream,
-        &src,
-        3,
-        &as_channels(&features),
-        0,
-        c,
-        CopyVariant::Kernel,
-    )?;
+    let (xyz, features) = split_columns(stream, w, 3)?;
     Ok(SplitWeight { xyz, features })
 }
 
@@ -155,29 +123,7 @@ pub fn merge_weight_grads(
             ),
         ));
     }
-    let dw = stream
-        .gpu()
-        .output("grouped_linear.dw", &[cout, 3 + c], DType::F32)?;
-    let dst = as_channels(&dw);
-    copy_channels_with(
-        stream,
-        &as_channels(dw_xyz),
-        0,
-        &dst,
-        0,
-        3,
-        CopyVariant::Kernel,
-    )?;
-    copy_channels_with(
-        stream,
-        &as_channels(dw_features),
-        0,
-        &dst,
-        3,
-        c,
-        CopyVariant::Kernel,
-    )?;
-    Ok(dw)
+    join_columns(stream, dw_xyz, dw_features, "grouped_linear.dw")
 }
 
 /// Shapes of the fused kernel's inputs.

@@ -19,7 +19,9 @@ struct Params {
     c: u32,
     ctot: u32,
     offset: u32,
-    _pad: [u32; 2],
+    /// bit 0: add to `out` instead of overwriting it; bit 1: ReLU after the add.
+    flags: u32,
+    _pad: u32,
 }
 
 /// Must match `WG` in interpolate.wgsl.
@@ -130,7 +132,8 @@ pub fn three_nn_with(
         c: 0,
         ctot: 0,
         offset: 0,
-        _pad: [0; 2],
+        flags: 0,
+        _pad: 0,
     };
     let (entry, coarse_slot, per) = match variant {
         ThreeNnVariant::Simple => ("three_nn", 2, 1),
@@ -185,6 +188,27 @@ pub fn default_interpolate_variant(c: usize, n: usize) -> InterpolateVariant {
 /// Channel quads per invocation of the blocked kernel (`CQ` in the shader).
 const CHANNEL_QUADS: usize = 4;
 
+/// What [`interpolate_with`] does with the interpolated value `v` at `out`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Store {
+    /// `out = v`.
+    Write,
+    /// `out = out + v`, then ReLU when `relu`: the first layer of a feature
+    /// propagation whose interpolated part was multiplied by its weight
+    /// columns before interpolating (see `nn::model`), `out` holding the
+    /// skip part `W_skip S + b`.
+    Accumulate { relu: bool },
+}
+
+impl Store {
+    fn flags(self) -> u32 {
+        match self {
+            Store::Write => 0,
+            Store::Accumulate { relu } => 1 | if relu { 2 } else { 0 },
+        }
+    }
+}
+
 /// Writes `sum_t weight[b,n,t] * features[b,c,idx[b,n,t]]` into channels
 /// `channel_offset .. channel_offset + C` of `out` `[B, Ctot, N]`, so that an
 /// FP layer can place `[interpolated, skip]` side by side without a copy.
@@ -201,9 +225,36 @@ pub fn interpolate(
     let [_, c, _] = features.dims::<3>("interpolate", DType::F32)?;
     let [_, n, _] = idx.dims::<3>("interpolate", DType::U32)?;
     let variant = default_interpolate_variant(c, n);
-    interpolate_with(stream, features, idx, weight, out, channel_offset, variant)
+    interpolate_with(
+        stream,
+        features,
+        idx,
+        weight,
+        out,
+        channel_offset,
+        Store::Write,
+        variant,
+    )
 }
 
+/// `out = act(out + interpolate(features))` in place, `out` `[B, C, N]`
+/// (see [`Store::Accumulate`]).
+pub fn interpolate_accumulate(
+    stream: &mut Stream,
+    features: &Tensor,
+    idx: &Tensor,
+    weight: &Tensor,
+    out: &Tensor,
+    relu: bool,
+) -> Result<()> {
+    let [_, c, _] = features.dims::<3>("interpolate", DType::F32)?;
+    let [_, n, _] = idx.dims::<3>("interpolate", DType::U32)?;
+    let variant = default_interpolate_variant(c, n);
+    let store = Store::Accumulate { relu };
+    interpolate_with(stream, features, idx, weight, out, 0, store, variant)
+}
+
+#[allow(clippy::too_many_arguments)]
 pub fn interpolate_with(
     stream: &mut Stream,
     features: &Tensor,
@@ -211,6 +262,7 @@ pub fn interpolate_with(
     weight: &Tensor,
     out: &Tensor,
     channel_offset: usize,
+    store: Store,
     variant: InterpolateVariant,
 ) -> Result<()> {
     const OP: &str = "interpolate";
@@ -265,7 +317,8 @@ pub fn interpolate_with(
         c: c as u32,
         ctot: ctot as u32,
         offset: channel_offset as u32,
-        _pad: [0; 2],
+        flags: store.flags(),
+        _pad: 0,
     };
     let params = bytemuck::bytes_of(&params);
     match variant {
@@ -454,6 +507,26 @@ pub mod cpu {
             }
         }
         out
+    }
+
+    /// CPU twin of `interpolate_accumulate`: `out` `[B, C, N]` becomes
+    /// `act(out + interpolate(features))`.
+    pub fn interpolate_accumulate(
+        out: &mut [f32],
+        features: &[f32],
+        idx: &[u32],
+        weight: &[f32],
+        batch: usize,
+        m: usize,
+        relu: bool,
+    ) {
+        let c = features.len() / (batch * m);
+        let v = interpolate(features, idx, weight, batch, c, m);
+        assert_eq!(out.len(), v.len());
+        for (o, v) in out.iter_mut().zip(v) {
+            let sum = *o + v;
+            *o = if relu { sum.max(0.0) } else { sum };
+        }
     }
 
     /// CPU twin of `interpolate_backward`: `grad` `[B, Ctot, N]`, channels

@@ -134,6 +134,30 @@ pub fn linear_forward_with(
     gemm(stream, &g, variant, "mlp.y")
 }
 
+/// Records `Y = W X` (no bias, no activation) with the adapter's default
+/// variant: a part of a layer whose bias and activation come later.
+pub fn linear_forward_no_bias(stream: &mut Stream, x: &Tensor, w: &Tensor) -> Result<Tensor> {
+    let d = validate(x, w, None)?;
+    let g = Gemm {
+        input: x,
+        mask: None,
+        w,
+        transposed: false,
+        bias: None,
+        relu: false,
+        dropout: None,
+        out_mask: None,
+        w_scale: 1.0,
+        logits: None,
+        batch: d.batch,
+        k: d.cin,
+        n: d.cout,
+        p: d.p,
+    };
+    let variant = default_variant(stream);
+    gemm(stream, &g, variant, "mlp.y")
+}
+
 /// The product of the forward pass, after validating the shapes.
 fn forward_gemm<'a>(x: &'a Tensor, w: &'a Tensor, b: &'a Tensor, relu: bool) -> Result<Gemm<'a>> {
     let d = validate(x, w, Some(b))?;

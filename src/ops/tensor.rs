@@ -1,10 +1,11 @@
-//! Channel-block copies between channel-major tensors `[B, C, N]`: the concat
-//! `[interpolated, skip]` of the FP layers and the slicing of its gradient.
+//! Channel-block copies between channel-major tensors `[B, C, N]`, and the
+//! column blocks of a weight matrix `[rows, cols]` (a layer whose input is a
+//! concatenation runs its parts separately; its gradient is joined back).
 
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::{shape_error, Result};
-use crate::gpu::{grid_1d, shaders, Stream, Tensor};
+use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -173,7 +174,127 @@ pub fn copy_channels_with(
     }
 }
 
+/// `[rows, cols]` seen as `[rows, cols, 1]`, so that `copy_channels` moves
+/// column blocks (the same buffer, no copy).
+fn as_channels(t: &Tensor) -> Tensor {
+    Tensor {
+        shape: vec![t.shape[0], t.shape[1], 1],
+        ..t.clone()
+    }
+}
+
+/// Records the split of `w` `[rows, cols]` at column `at` (0 < at < cols)
+/// into `[rows, at]` and `[rows, cols - at]`.
+pub fn split_columns(stream: &mut Stream, w: &Tensor, at: usize) -> Result<(Tensor, Tensor)> {
+    const OP: &str = "split_columns";
+    let [rows, cols] = w.dims::<2>(OP, DType::F32)?;
+    if rows == 0 || at == 0 || at >= cols {
+        return Err(shape_error(
+            OP,
+            format!("cannot split '{}' {:?} at column {at}", w.name, w.shape),
+        ));
+    }
+    let gpu = stream.gpu();
+    let left = gpu.output(&format!("{}[:, ..{at}]", w.name), &[rows, at], DType::F32)?;
+    let right = gpu.output(
+        &format!("{}[:, {at}..]", w.name),
+        &[rows, cols - at],
+        DType::F32,
+    )?;
+    // One dispatch each; `Copies` would be one copy per row.
+    let src = as_channels(w);
+    copy_channels_with(
+        stream,
+        &src,
+        0,
+        &as_channels(&left),
+        0,
+        at,
+        CopyVariant::Kernel,
+    )?;
+    let rest = cols - at;
+    copy_channels_with(
+        stream,
+        &src,
+        at,
+        &as_channels(&right),
+        0,
+        rest,
+        CopyVariant::Kernel,
+    )?;
+    Ok((left, right))
+}
+
+/// Records `[left | right]`: `[rows, a]` and `[rows, b]` -> `[rows, a + b]`.
+pub fn join_columns(
+    stream: &mut Stream,
+    left: &Tensor,
+    right: &Tensor,
+    name: &str,
+) -> Result<Tensor> {
+    const OP: &str = "join_columns";
+    let [rows, a] = left.dims::<2>(OP, DType::F32)?;
+    let [rrows, b] = right.dims::<2>(OP, DType::F32)?;
+    if rows != rrows || rows == 0 || a == 0 || b == 0 {
+        return Err(shape_error(
+            OP,
+            format!(
+                "'{}' {:?} and '{}' {:?} must be non-empty with the same rows",
+                left.name, left.shape, right.name, right.shape
+            ),
+        ));
+    }
+    let out = stream.gpu().output(name, &[rows, a + b], DType::F32)?;
+    let dst = as_channels(&out);
+    copy_channels_with(
+        stream,
+        &as_channels(left),
+        0,
+        &dst,
+        0,
+        a,
+        CopyVariant::Kernel,
+    )?;
+    copy_channels_with(
+        stream,
+        &as_channels(right),
+        0,
+        &dst,
+        a,
+        b,
+        CopyVariant::Kernel,
+    )?;
+    Ok(out)
+}
+
 pub mod cpu {
+    /// CPU twin of `split_columns` on a host matrix `[rows, cols]`.
+    pub fn split_columns(w: &[f32], rows: usize, at: usize) -> (Vec<f32>, Vec<f32>) {
+        assert!(rows > 0 && w.len().is_multiple_of(rows));
+        let cols = w.len() / rows;
+        assert!(at > 0 && at < cols);
+        let mut left = Vec::with_capacity(rows * at);
+        let mut right = Vec::with_capacity(rows * (cols - at));
+        for row in w.chunks_exact(cols) {
+            left.extend_from_slice(&row[..at]);
+            right.extend_from_slice(&row[at..]);
+        }
+        (left, right)
+    }
+
+    /// CPU twin of `join_columns`.
+    pub fn join_columns(left: &[f32], right: &[f32], rows: usize) -> Vec<f32> {
+        let (a, b) = (left.len() / rows, right.len() / rows);
+        assert_eq!(left.len(), rows * a);
+        assert_eq!(right.len(), rows * b);
+        let mut out = Vec::with_capacity(rows * (a + b));
+        for r in 0..rows {
+            out.extend_from_slice(&left[r * a..(r + 1) * a]);
+            out.extend_from_slice(&right[r * b..(r + 1) * b]);
+        }
+        out
+    }
+
     /// CPU twin of `copy_channels` on host slices `[B, Cs, N]` -> `[B, Cd, N]`.
     #[allow(clippy::too_many_arguments)]
     pub fn copy_channels<T: Copy>(
