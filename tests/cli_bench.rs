@@ -53,6 +53,10 @@ fn bench_json_reports_every_kernel_on_a_tiny_batch() {
         .filter(|c| c["kernel"] == "mlp_forward")
         .all(|c| c["gflops"].as_f64().unwrap() > 0.0));
     assert!(report["mlp_forward_gflops"].as_f64().unwrap() > 0.0);
+    let ceiling = report["fma_ceiling_gflops"]
+        .as_array()
+        .expect("the FMA ceiling");
+    assert!(ceiling.len() == 2 && ceiling.iter().all(|g| g.as_f64().unwrap() > 0.0));
     // The whole network: training steps of both presets and paper inference, with throughput.
     for (kernel, shape) in [
         ("train_step", "paper"),

@@ -2,7 +2,7 @@
 mod common;
 
 use common::gpu;
-use mechknow::gpu::{grid_1d, AdapterChoice, DType, Gpu, Stream};
+use mechknow::gpu::{ceiling, grid_1d, AdapterChoice, DType, Gpu, Stream};
 use mechknow::ops::fps;
 use mechknow::Error;
 
@@ -156,4 +156,32 @@ fn recycled_garbage_never_leaks_into_mlp_outputs() {
         1e-5,
         1e-1,
     );
+}
+
+#[test]
+fn fma_ceiling_kernel_matches_its_twin() {
+    let g = gpu();
+    let out = g.zeros("ceiling", &[128, 4], DType::F32).unwrap();
+    let mut s = Stream::new(g);
+    ceiling::record(&mut s, &out, 50).unwrap();
+    s.submit().unwrap();
+    let got = g.read_f32(&out).unwrap();
+    for i in [0u32, 1, 63, 64, 127] {
+        let want = ceiling::cpu::fma_chains(i, 50);
+        for (lane, (&a, &b)) in got[4 * i as usize..][..4].iter().zip(&want).enumerate() {
+            // 50 rounded steps of a contraction: fused or not, within 1e-5.
+            assert!(
+                (a - b).abs() <= 1e-5 * b.abs(),
+                "invocation {i} lane {lane}: {a} vs {b}"
+            );
+        }
+    }
+    // The chains moved (towards 1) and differ by invocation.
+    assert!(got[0] != ceiling::cpu::fma_chains(0, 0)[0] && got[0] != got[4]);
+    assert!(ceiling::measure(g, 1).unwrap() > 0.0);
+    let wrong = g.zeros("ceiling", &[100, 4], DType::F32).unwrap();
+    let e = ceiling::record(&mut Stream::new(g), &wrong, 1)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("[64 k, 4]"), "{e}");
 }

@@ -9,7 +9,7 @@ use serde::Serialize;
 
 pub use super::synthetic::synthetic_scene;
 use crate::error::Result;
-use crate::gpu::{DType, Gpu, GpuInfo, Stream};
+use crate::gpu::{ceiling, DType, Gpu, GpuInfo, Stream};
 use crate::nn::elementwise::relu_mask;
 use crate::ops::grouped_linear::{self, GroupedLinearVariant};
 use crate::ops::{ball_query, fps, group, interpolate, inverse_index, mlp, pool, pooled_linear};
@@ -42,6 +42,9 @@ pub struct BenchReport {
     /// SA2 by the fused layer + max-pool kernel where that is the default
     /// (same FLOP, the pool comes free); 0 when not measured.
     pub mlp_forward_network_gflops: f64,
+    /// The adapter's multiply-add ceiling (`gpu::ceiling`) before and after
+    /// the cases: the load of the machine in those minutes, in GFLOP/s.
+    pub fma_ceiling_gflops: [f64; 2],
 }
 
 pub struct BenchOptions {
@@ -162,6 +165,7 @@ fn mark(name: &str, default: bool) -> String {
 }
 
 pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
+    let ceiling_before = ceiling::measure(gpu, 5)?;
     let (b, n) = (options.batch, options.points);
     let mut r = Runner {
         gpu,
@@ -462,6 +466,7 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
         mlp_forward_gflops: rate(totals[0]),
         mlp_backward_gflops: rate(totals[1]),
         mlp_forward_network_gflops: network_forward.map_or(0.0, rate),
+        fma_ceiling_gflops: [ceiling_before, ceiling::measure(gpu, 5)?],
     })
 }
 
@@ -696,6 +701,10 @@ pub fn to_markdown(report: &BenchReport) -> String {
     out += &format!(
         "shared-MLP forward as the network runs it (SA1/SA2 last layers fused with their max-pool where that is the default): {}\n",
         rate(report.mlp_forward_network_gflops)
+    );
+    let [before, after] = report.fma_ceiling_gflops;
+    out += &format!(
+        "FMA ceiling of the adapter (shaders/fma_ceiling.wgsl): {before:.1} GFLOP/s before the cases, {after:.1} after\n"
     );
     out
 }

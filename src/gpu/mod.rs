@@ -1,6 +1,7 @@
 //! Headless GPU runtime: adapter selection, typed tensors, a pipeline cache,
 //! command recording and optional timestamp timing.
 
+pub mod ceiling;
 mod context;
 pub mod shaders;
 mod stream;

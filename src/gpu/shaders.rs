@@ -48,6 +48,7 @@ shaders! {
     NN = "nn";
     SPLAT_RENDER = "splat_render";
     ZBUFFER = "zbuffer";
+    FMA_CEILING = "fma_ceiling";
 }
 
 /// WGSL files of functions only, prepended to the shaders that use them
