@@ -44,23 +44,35 @@ fn centre(i: u32) -> vec3<f32> {
     return vec3<f32>(centers[3u * i], centers[3u * i + 1u], centers[3u * i + 2u]);
 }
 
+// The nearest point of centre c (ties: lowest index), by a scan of all N.
+fn nearest(base: u32, c: vec3<f32>) -> u32 {
+    var best = dist2(point(base), c);
+    var first = 0u;
+    for (var j = 1u; j < params.n; j++) {
+        let d = dist2(point(base + j), c);
+        if (d < best) {
+            best = d;
+            first = j;
+        }
+    }
+    return first;
+}
+
+// Pads slots count.. with `first`.
+fn pad(out: u32, count: u32, first: u32) {
+    for (var s = count; s < params.nsample; s++) {
+        idx[out + s] = first;
+    }
+}
+
 // Pads slots count.. with the first point found, or with the nearest point
 // if the ball is empty (a second scan; rare, as centres are cloud points).
 fn finish(out: u32, base: u32, c: vec3<f32>, count: u32, first_found: u32) {
     var first = first_found;
     if (count == 0u) {
-        var best = dist2(point(base), c);
-        for (var j = 1u; j < params.n; j++) {
-            let d = dist2(point(base + j), c);
-            if (d < best) {
-                best = d;
-                first = j;
-            }
-        }
+        first = nearest(base, c);
     }
-    for (var s = count; s < params.nsample; s++) {
-        idx[out + s] = first;
-    }
+    pad(out, count, first);
 }
 
 @compute @workgroup_size(WG)
@@ -161,15 +173,54 @@ fn full(f: Found) -> bool {
     return all(f.count >= vec4<u32>(params.nsample));
 }
 
-// Centre number `first` (within the batch) and the three after it.
-fn finish_quad(q: Quad, f: Found, b: u32, first: u32) {
-    let base = b * params.n;
+// Centre number `first` (within the batch) and the three after it; a centre
+// with an empty ball takes its entry of `nearest`.
+fn finish_quad(f: Found, b: u32, first: u32, nearest: vec4<u32>) {
     for (var i = 0u; i < 4u; i++) {
         if (first + i < params.s) {
             let out = (b * params.s + first + i) * params.nsample;
-            finish(out, base, vec3<f32>(q.x[i], q.y[i], q.z[i]), f.count[i], f.first[i]);
+            pad(out, f.count[i], select(f.first[i], nearest[i], f.count[i] == 0u));
         }
     }
+}
+
+// Running nearest point of the four centres of a quad.
+struct Best {
+    d: vec4<f32>,
+    i: vec4<u32>,
+}
+
+// Squared distances of p to the four centres (as `hits` and `dist2` round).
+fn dist_quad(q: Quad, p: vec3<f32>) -> vec4<f32> {
+    let dx = vec4<f32>(p.x) - q.x;
+    let dy = vec4<f32>(p.y) - q.y;
+    let dz = vec4<f32>(p.z) - q.z;
+    return dx * dx + dy * dy + dz * dz;
+}
+
+// Point p, number j, against a quad's running nearest: strict '<' in index
+// order keeps the lowest index on ties, as `nearest` does.
+fn closer(q: Quad, best: Best, p: vec3<f32>, j: u32) -> Best {
+    let d2 = dist_quad(q, p);
+    let c = d2 < best.d;
+    return Best(select(best.d, d2, c), select(best.i, vec4<u32>(j), c));
+}
+
+// Points j .. j + 3 (those below N) against a quad's running nearest;
+// written out, as a loop here would count 4 iterations per point quad
+// against lavapipe's budget (see the kernel).
+fn closer4(q: Quad, best: Best, p0: vec3<f32>, p1: vec3<f32>, p2: vec3<f32>, p3: vec3<f32>, j: u32) -> Best {
+    var r = closer(q, best, p0, j);
+    if (j + 1u < params.n) {
+        r = closer(q, r, p1, j + 1u);
+    }
+    if (j + 2u < params.n) {
+        r = closer(q, r, p2, j + 2u);
+    }
+    if (j + 3u < params.n) {
+        r = closer(q, r, p3, j + 3u);
+    }
+    return r;
 }
 
 // 32 centres (8 quads, written out: loops over arrays of quads measured 1.5x slower
@@ -257,12 +308,63 @@ fn ball_query_blocked(
             break;
         }
     }
-    finish_quad(q0, f0, b, first + 0u);
-    finish_quad(q1, f1, b, first + 4u);
-    finish_quad(q2, f2, b, first + 8u);
-    finish_quad(q3, f3, b, first + 12u);
-    finish_quad(q4, f4, b, first + 16u);
-    finish_quad(q5, f5, b, first + 20u);
-    finish_quad(q6, f6, b, first + 24u);
-    finish_quad(q7, f7, b, first + 28u);
+    // Empty balls (rare: the network's centres are cloud points) take their
+    // nearest point, found for all 32 centres in one scan that shares each
+    // load of 4 points: N / 4 loop iterations. lavapipe ends all loops of an
+    // invocation after 65535 iterations in total (README, "Operators"); a
+    // scan per empty centre passed that from N ~ 2000 with 32 empty balls.
+    var n0 = vec4<u32>(0u);
+    var n1 = vec4<u32>(0u);
+    var n2 = vec4<u32>(0u);
+    var n3 = vec4<u32>(0u);
+    var n4 = vec4<u32>(0u);
+    var n5 = vec4<u32>(0u);
+    var n6 = vec4<u32>(0u);
+    var n7 = vec4<u32>(0u);
+    let z = vec4<u32>(0u);
+    let empty_lo = any(f0.count == z) || any(f1.count == z) || any(f2.count == z) || any(f3.count == z);
+    if (empty_lo || any(f4.count == z) || any(f5.count == z) || any(f6.count == z) || any(f7.count == z)) {
+        // Start from point 0, as `nearest` does.
+        let p = xyz4[v0].xyz;
+        var b0 = Best(dist_quad(q0, p), z);
+        var b1 = Best(dist_quad(q1, p), z);
+        var b2 = Best(dist_quad(q2, p), z);
+        var b3 = Best(dist_quad(q3, p), z);
+        var b4 = Best(dist_quad(q4, p), z);
+        var b5 = Best(dist_quad(q5, p), z);
+        var b6 = Best(dist_quad(q6, p), z);
+        var b7 = Best(dist_quad(q7, p), z);
+        for (var j = 0u; j < n; j += 4u) {
+            let v = v0 + 3u * (j / 4u);
+            let a = xyz4[v];
+            let bq = xyz4[v + 1u];
+            let cq = xyz4[v + 2u];
+            let p1 = vec3<f32>(a.w, bq.x, bq.y);
+            let p2 = vec3<f32>(bq.z, bq.w, cq.x);
+            b0 = closer4(q0, b0, a.xyz, p1, p2, cq.yzw, j);
+            b1 = closer4(q1, b1, a.xyz, p1, p2, cq.yzw, j);
+            b2 = closer4(q2, b2, a.xyz, p1, p2, cq.yzw, j);
+            b3 = closer4(q3, b3, a.xyz, p1, p2, cq.yzw, j);
+            b4 = closer4(q4, b4, a.xyz, p1, p2, cq.yzw, j);
+            b5 = closer4(q5, b5, a.xyz, p1, p2, cq.yzw, j);
+            b6 = closer4(q6, b6, a.xyz, p1, p2, cq.yzw, j);
+            b7 = closer4(q7, b7, a.xyz, p1, p2, cq.yzw, j);
+        }
+        n0 = b0.i;
+        n1 = b1.i;
+        n2 = b2.i;
+        n3 = b3.i;
+        n4 = b4.i;
+        n5 = b5.i;
+        n6 = b6.i;
+        n7 = b7.i;
+    }
+    finish_quad(f0, b, first + 0u, n0);
+    finish_quad(f1, b, first + 4u, n1);
+    finish_quad(f2, b, first + 8u, n2);
+    finish_quad(f3, b, first + 12u, n3);
+    finish_quad(f4, b, first + 16u, n4);
+    finish_quad(f5, b, first + 20u, n5);
+    finish_quad(f6, b, first + 24u, n6);
+    finish_quad(f7, b, first + 28u, n7);
 }

@@ -127,6 +127,28 @@ fn ball_query_rounds_like_the_cpu_twin_at_the_boundary() {
 }
 
 #[test]
+fn empty_balls_of_large_clouds_find_their_nearest_points() {
+    // 3000 points and 70 centres far from all of them: every ball is empty.
+    // One scan per empty centre ran 32 x 3000 loop iterations in one
+    // invocation of the blocked kernel, past lavapipe's 65535 (after which
+    // every loop ends silently); the shared scan runs 750.
+    let (b, n, s) = (2, 3000, 70);
+    let xyz = Rng::new(71).vec(b * n * 3, -1.0, 1.0);
+    let centres = Rng::new(72).vec(b * s * 3, 4.0, 9.0);
+    let want = ball_query::cpu::ball_query(&xyz, &centres, b, n, s, 0.5, 16);
+    // All padded with one point, and not all the same one.
+    assert!(want.chunks(16).all(|g| g.iter().all(|&j| j == g[0])));
+    assert!(want.chunks(16).any(|g| g[0] != want[0]));
+    let (xt, ct) = (up(&xyz, &[b, n, 3]), up(&centres, &[b, s, 3]));
+    for variant in BALL_QUERY_VARIANTS {
+        let got = read_u32(&run(|st| {
+            ball_query::ball_query_with(st, &xt, &ct, 0.5, 16, variant)
+        }));
+        assert_eq!(got, want, "{variant:?}");
+    }
+}
+
+#[test]
 fn ball_query_edge_cases() {
     // Point 1 lies exactly on the sphere (d2 = 0.25 = r2 in f32): excluded.
     let pts: Vec<f32> = [

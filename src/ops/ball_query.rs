@@ -174,7 +174,7 @@ pub fn ball_query_with(
                 OP,
                 pipeline,
                 params,
-                &[(1, xyz), (2, centers), (3, &out), (4, &packed)],
+                &[(2, centers), (3, &out), (4, &packed)],
                 groups,
             )?;
         }
