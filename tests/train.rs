@@ -186,6 +186,16 @@ fn config_errors_name_the_problem() {
     let c = config(&["model.sa1.npoint=12", "pose_target=original"]);
     assert_eq!(c.model.sa1.npoint, 12);
     assert_eq!(c.pose_target, mechknow::train::PoseTarget::Original);
+    // Group compaction is a speed setting for A/B runs; a wrong value names the key's type.
+    use mechknow::nn::GroupCompaction;
+    assert_eq!(config(&[]).group_compaction, GroupCompaction::Auto);
+    assert_eq!(
+        config(&["group_compaction=never"]).group_compaction,
+        GroupCompaction::Never
+    );
+    let err = TrainConfig::from_toml_str(TINY, "tiny.toml", &["group_compaction=sometimes".into()])
+        .unwrap_err();
+    assert!(err.to_string().contains("sometimes"), "{err}");
     // Staircase decay with a floor.
     let c = config(&["decay_step_samples=10"]);
     assert_eq!(c.learning_rate_at(9), 1e-3);

@@ -47,7 +47,8 @@ pub const COMPACTION_MIN_SAVING: f64 = 0.1;
 
 /// Whether SA1 and SA2 run without the ball query's padding copies
 /// (`ops::compact`): same pooled features, gradients up to summation order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum GroupCompaction {
     /// Where the adapter runs the sparse pooled kernels (software adapters)
     /// and the stage drops at least [`COMPACTION_MIN_SAVING`] of its columns.

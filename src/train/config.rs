@@ -9,7 +9,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::nn::ModelConfig;
+use crate::nn::{GroupCompaction, ModelConfig};
 use crate::{Error, Result};
 
 /// What the pose head is trained to predict (the paper's Table II compares both).
@@ -64,6 +64,11 @@ pub struct TrainConfig {
     /// Validate on at most this many scenes (0: all).
     #[serde(default)]
     pub max_val_scenes: usize,
+    /// "auto", "always" or "never": whether SA1 and SA2 skip the ball
+    /// query's padding copies (`nn::GroupCompaction`; a speed setting, the
+    /// results differ only in float summation order). For A/B runs.
+    #[serde(default)]
+    pub group_compaction: GroupCompaction,
 }
 
 mod defaults {

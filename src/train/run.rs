@@ -221,6 +221,7 @@ pub fn train(
         let model = Model::init(gpu, &config.model, config.seed)?;
         (TrainingState::new(gpu, model, config)?, 0, 0, 0, None)
     };
+    state.set_compaction(config.group_compaction);
     crate::io::atomic::write_bytes(&run_dir.join(CONFIG_TOML), config.to_toml().as_bytes())?;
     truncate_logs(run_dir, epoch)?;
 

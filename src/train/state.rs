@@ -4,7 +4,7 @@
 use super::checkpoint::Checkpoint;
 use super::config::TrainConfig;
 use crate::gpu::Gpu;
-use crate::nn::{Batch, LossValues, LossWeights, Model, NamedTensor, TrainState};
+use crate::nn::{Batch, GroupCompaction, LossValues, LossWeights, Model, NamedTensor, TrainState};
 use crate::ops::adam::AdamConfig;
 use crate::{Error, Result};
 
@@ -91,6 +91,11 @@ impl TrainingState {
     ) -> Result<LossValues> {
         self.inner
             .step(gpu, &batch.as_batch(), weights, lr, dropout_seed)
+    }
+
+    /// Sets the model's group compaction (not stored in checkpoints).
+    pub fn set_compaction(&mut self, compaction: GroupCompaction) {
+        self.inner.model.compaction = compaction;
     }
 
     pub fn model(&self) -> &Model {
