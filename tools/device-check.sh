@@ -25,7 +25,7 @@ for t in ops_mlp ops_pooled_linear ops_fps ops_group ops_pool_interp nn_model; d
   echo "== $t"
   "$bin/$t" --skip toml_configs 2>&1
 done > "$out/tests.txt" 2>&1
-grep -E "^== |test result|FAILED|panicked" "$out/tests.txt"
+grep -E "^== |^test result:|FAILED|panicked" "$out/tests.txt"
 "$bin/mechknow" bench --iterations 5 2>&1 | tee "$out/bench.md"
 data=/tmp/mechknow-data
 "$bin/mechknow" generate --config assets/configs/data-small.toml --out "$data" > "$out/generate.txt" 2>&1
