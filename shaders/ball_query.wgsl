@@ -122,6 +122,21 @@ fn make_quad(i0: u32, last: u32) -> Quad {
     return Quad(vec4<f32>(a.x, b.x, c.x, d.x), vec4<f32>(a.y, b.y, c.y, d.y), vec4<f32>(a.z, b.z, c.z, d.z));
 }
 
+// Four consecutive points of `xyz4` from vec4 `v` (3 vec4s hold 4 points).
+struct Points4 {
+    p0: vec3<f32>,
+    p1: vec3<f32>,
+    p2: vec3<f32>,
+    p3: vec3<f32>,
+}
+
+fn load_points4(v: u32) -> Points4 {
+    let a = xyz4[v];
+    let b = xyz4[v + 1u];
+    let c = xyz4[v + 2u];
+    return Points4(a.xyz, vec3<f32>(a.w, b.x, b.y), vec3<f32>(b.z, b.w, c.x), c.yzw);
+}
+
 // Bit `bit` set for the centres whose ball holds p.
 fn hits(q: Quad, p: vec3<f32>, bit: u32) -> vec4<u32> {
     let dx = vec4<f32>(p.x) - q.x;
@@ -132,8 +147,8 @@ fn hits(q: Quad, p: vec3<f32>, bit: u32) -> vec4<u32> {
 }
 
 // Points bit .. bit + 3 against the four centres.
-fn hits4(q: Quad, p0: vec3<f32>, p1: vec3<f32>, p2: vec3<f32>, p3: vec3<f32>, bit: u32) -> vec4<u32> {
-    return hits(q, p0, bit) | hits(q, p1, bit + 1u) | hits(q, p2, bit + 2u) | hits(q, p3, bit + 3u);
+fn hits4(q: Quad, p: Points4, bit: u32) -> vec4<u32> {
+    return hits(q, p.p0, bit) | hits(q, p.p1, bit + 1u) | hits(q, p.p2, bit + 2u) | hits(q, p.p3, bit + 3u);
 }
 
 // Per centre of a quad: slots filled, first point found.
@@ -209,16 +224,16 @@ fn closer(q: Quad, best: Best, p: vec3<f32>, j: u32) -> Best {
 // Points j .. j + 3 (those below N) against a quad's running nearest;
 // written out, as a loop here would count 4 iterations per point quad
 // against lavapipe's budget (see the kernel).
-fn closer4(q: Quad, best: Best, p0: vec3<f32>, p1: vec3<f32>, p2: vec3<f32>, p3: vec3<f32>, j: u32) -> Best {
-    var r = closer(q, best, p0, j);
+fn closer4(q: Quad, best: Best, p: Points4, j: u32) -> Best {
+    var r = closer(q, best, p.p0, j);
     if (j + 1u < params.n) {
-        r = closer(q, r, p1, j + 1u);
+        r = closer(q, r, p.p1, j + 1u);
     }
     if (j + 2u < params.n) {
-        r = closer(q, r, p2, j + 2u);
+        r = closer(q, r, p.p2, j + 2u);
     }
     if (j + 3u < params.n) {
-        r = closer(q, r, p3, j + 3u);
+        r = closer(q, r, p.p3, j + 3u);
     }
     return r;
 }
@@ -277,21 +292,16 @@ fn ball_query_blocked(
         var m7 = vec4<u32>(0u);
         let end = min(c + 32u, n);
         for (var j = c; j < end; j += 4u) {
-            let v = v0 + 3u * (j / 4u);
-            let a = xyz4[v];
-            let bq = xyz4[v + 1u];
-            let cq = xyz4[v + 2u];
-            let p1 = vec3<f32>(a.w, bq.x, bq.y);
-            let p2 = vec3<f32>(bq.z, bq.w, cq.x);
+            let p = load_points4(v0 + 3u * (j / 4u));
             let bit = j - c;
-            m0 |= hits4(q0, a.xyz, p1, p2, cq.yzw, bit);
-            m1 |= hits4(q1, a.xyz, p1, p2, cq.yzw, bit);
-            m2 |= hits4(q2, a.xyz, p1, p2, cq.yzw, bit);
-            m3 |= hits4(q3, a.xyz, p1, p2, cq.yzw, bit);
-            m4 |= hits4(q4, a.xyz, p1, p2, cq.yzw, bit);
-            m5 |= hits4(q5, a.xyz, p1, p2, cq.yzw, bit);
-            m6 |= hits4(q6, a.xyz, p1, p2, cq.yzw, bit);
-            m7 |= hits4(q7, a.xyz, p1, p2, cq.yzw, bit);
+            m0 |= hits4(q0, p, bit);
+            m1 |= hits4(q1, p, bit);
+            m2 |= hits4(q2, p, bit);
+            m3 |= hits4(q3, p, bit);
+            m4 |= hits4(q4, p, bit);
+            m5 |= hits4(q5, p, bit);
+            m6 |= hits4(q6, p, bit);
+            m7 |= hits4(q7, p, bit);
         }
         // Padding points past N (N not a multiple of 4) are not points.
         let keep = vec4<u32>(select(0xffffffffu, (1u << (end - c)) - 1u, end - c < 32u));
@@ -335,20 +345,15 @@ fn ball_query_blocked(
         var b6 = Best(dist_quad(q6, p), z);
         var b7 = Best(dist_quad(q7, p), z);
         for (var j = 0u; j < n; j += 4u) {
-            let v = v0 + 3u * (j / 4u);
-            let a = xyz4[v];
-            let bq = xyz4[v + 1u];
-            let cq = xyz4[v + 2u];
-            let p1 = vec3<f32>(a.w, bq.x, bq.y);
-            let p2 = vec3<f32>(bq.z, bq.w, cq.x);
-            b0 = closer4(q0, b0, a.xyz, p1, p2, cq.yzw, j);
-            b1 = closer4(q1, b1, a.xyz, p1, p2, cq.yzw, j);
-            b2 = closer4(q2, b2, a.xyz, p1, p2, cq.yzw, j);
-            b3 = closer4(q3, b3, a.xyz, p1, p2, cq.yzw, j);
-            b4 = closer4(q4, b4, a.xyz, p1, p2, cq.yzw, j);
-            b5 = closer4(q5, b5, a.xyz, p1, p2, cq.yzw, j);
-            b6 = closer4(q6, b6, a.xyz, p1, p2, cq.yzw, j);
-            b7 = closer4(q7, b7, a.xyz, p1, p2, cq.yzw, j);
+            let p = load_points4(v0 + 3u * (j / 4u));
+            b0 = closer4(q0, b0, p, j);
+            b1 = closer4(q1, b1, p, j);
+            b2 = closer4(q2, b2, p, j);
+            b3 = closer4(q3, b3, p, j);
+            b4 = closer4(q4, b4, p, j);
+            b5 = closer4(q5, b5, p, j);
+            b6 = closer4(q6, b6, p, j);
+            b7 = closer4(q7, b7, p, j);
         }
         n0 = b0.i;
         n1 = b1.i;

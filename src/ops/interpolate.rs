@@ -222,9 +222,8 @@ pub fn interpolate(
     out: &Tensor,
     channel_offset: usize,
 ) -> Result<()> {
-    let [_, c, _] = features.dims::<3>("interpolate", DType::F32)?;
-    let [_, n, _] = idx.dims::<3>("interpolate", DType::U32)?;
-    let variant = default_interpolate_variant(c, n);
+    let variant = default_variant_for(features, idx)?;
+    let store = Store::Write;
     interpolate_with(
         stream,
         features,
@@ -232,9 +231,16 @@ pub fn interpolate(
         weight,
         out,
         channel_offset,
-        Store::Write,
+        store,
         variant,
     )
+}
+
+/// [`default_interpolate_variant`] for these features and neighbours.
+fn default_variant_for(features: &Tensor, idx: &Tensor) -> Result<InterpolateVariant> {
+    let [_, c, _] = features.dims::<3>("interpolate", DType::F32)?;
+    let [_, n, _] = idx.dims::<3>("interpolate", DType::U32)?;
+    Ok(default_interpolate_variant(c, n))
 }
 
 /// `out = act(out + interpolate(features))` in place, `out` `[B, C, N]`
@@ -247,9 +253,7 @@ pub fn interpolate_accumulate(
     out: &Tensor,
     relu: bool,
 ) -> Result<()> {
-    let [_, c, _] = features.dims::<3>("interpolate", DType::F32)?;
-    let [_, n, _] = idx.dims::<3>("interpolate", DType::U32)?;
-    let variant = default_interpolate_variant(c, n);
+    let variant = default_variant_for(features, idx)?;
     let store = Store::Accumulate { relu };
     interpolate_with(stream, features, idx, weight, out, 0, store, variant)
 }

@@ -130,43 +130,32 @@ pub fn linear_forward_with(
     relu: bool,
     variant: MlpVariant,
 ) -> Result<Tensor> {
-    let g = forward_gemm(x, w, b, relu)?;
+    let g = forward_gemm(x, w, Some(b), relu)?;
     gemm(stream, &g, variant, "mlp.y")
 }
 
 /// Records `Y = W X` (no bias, no activation) with the adapter's default
 /// variant: a part of a layer whose bias and activation come later.
 pub fn linear_forward_no_bias(stream: &mut Stream, x: &Tensor, w: &Tensor) -> Result<Tensor> {
-    let d = validate(x, w, None)?;
-    let g = Gemm {
-        input: x,
-        mask: None,
-        w,
-        transposed: false,
-        bias: None,
-        relu: false,
-        dropout: None,
-        out_mask: None,
-        w_scale: 1.0,
-        logits: None,
-        batch: d.batch,
-        k: d.cin,
-        n: d.cout,
-        p: d.p,
-    };
+    let g = forward_gemm(x, w, None, false)?;
     let variant = default_variant(stream);
     gemm(stream, &g, variant, "mlp.y")
 }
 
 /// The product of the forward pass, after validating the shapes.
-fn forward_gemm<'a>(x: &'a Tensor, w: &'a Tensor, b: &'a Tensor, relu: bool) -> Result<Gemm<'a>> {
-    let d = validate(x, w, Some(b))?;
+fn forward_gemm<'a>(
+    x: &'a Tensor,
+    w: &'a Tensor,
+    b: Option<&'a Tensor>,
+    relu: bool,
+) -> Result<Gemm<'a>> {
+    let d = validate(x, w, b)?;
     Ok(Gemm {
         input: x,
         mask: None,
         w,
         transposed: false,
-        bias: Some(b),
+        bias: b,
         relu,
         dropout: None,
         out_mask: None,
@@ -192,7 +181,7 @@ pub fn linear_forward_into(
     variant: MlpVariant,
     out: &Tensor,
 ) -> Result<()> {
-    let g = forward_gemm(x, w, b, relu)?;
+    let g = forward_gemm(x, w, Some(b), relu)?;
     out.expect(OP, &[g.batch, g.n, g.p], DType::F32)?;
     gemm_into(stream, &g, variant, out)
 }
@@ -210,7 +199,7 @@ pub fn linear_forward_dropout_with(
     (rate, seed): (f32, u32),
     variant: MlpVariant,
 ) -> Result<Tensor> {
-    let mut g = forward_gemm(x, w, b, relu)?;
+    let mut g = forward_gemm(x, w, Some(b), relu)?;
     // Validates the rate; rate 0 is the identity (no epilogue).
     let mask = Mask::new(OP, rate, seed)?;
     g.dropout = (rate > 0.0).then_some(mask);
@@ -754,7 +743,7 @@ pub(crate) fn linear_max_pool(
     relu: bool,
     nsample: usize,
 ) -> Result<(Tensor, Tensor)> {
-    let g = forward_gemm(x, w, b, relu)?;
+    let g = forward_gemm(x, w, Some(b), relu)?;
     if nsample == 0 || !nsample.is_multiple_of(4) || !g.p.is_multiple_of(nsample) {
         return Err(shape_error(
             OP,
@@ -791,7 +780,7 @@ pub(crate) fn linear_max_pool_ranges(
     ranges: &[GroupRange],
     total_groups: usize,
 ) -> Result<(Tensor, Tensor)> {
-    let g = forward_gemm(x, w, b, relu)?;
+    let g = forward_gemm(x, w, Some(b), relu)?;
     check_ranges(OP, g.batch, g.p, ranges, total_groups)?;
     let gpu = stream.gpu();
     let pooled = gpu.output("mlp.pooled", &[1, g.n, total_groups], DType::F32)?;
