@@ -7,8 +7,9 @@
 //! - SA2: the same on the SA1 centres with the SA1 features (its first layer
 //!   through `ops::grouped_linear`, without the grouped tensor);
 //! - SA3: group_all -> shared MLP -> max over all points: the global feature `[B, C3, 1]`;
-//! - FP3 / FP2 / FP1: 3-NN interpolation, concat `[interpolated, skip]`, shared MLP
-//!   (FP1's skip is `[xyz, flag]`);
+//! - FP3 / FP2 / FP1: a shared MLP on `[interpolated, skip]` (FP1's skip is
+//!   `[xyz, flag]`), its first layer computed without the concatenation as
+//!   `interp(W_coarse coarse) + W_skip skip + b` (see `feature_propagation_forward`);
 //! - function head: conv + ReLU, dropout (training), conv -> logits `[B, classes, N]`;
 //! - pose head from the global feature: FC + ReLU ..., FC -> `[B, states * 7]`.
 //!
