@@ -16,6 +16,8 @@ struct CeParams {
 @group(0) @binding(2) var<storage, read> labels: array<u32>;           // [B, N]
 @group(0) @binding(3) var<storage, read_write> point_loss: array<f32>; // [B, N]
 @group(0) @binding(4) var<storage, read_write> grad_logits: array<f32>; // [B, K, N]
+// Per-class factor of each point's term ([K]; all ones for the paper's loss).
+@group(0) @binding(11) var<storage, read> class_weights: array<f32>;
 
 @compute @workgroup_size(64)
 fn softmax_cross_entropy(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
@@ -37,11 +39,13 @@ fn softmax_cross_entropy(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_wor
         total += exp(logits[base + k * ce.n] - top);
     }
     let log_total = log(total);
-    point_loss[id] = log_total + top - logits[base + label * ce.n];
+    let w = class_weights[label];
+    point_loss[id] = w * (log_total + top - logits[base + label * ce.n]);
+    let scale = ce.grad_scale * w;
     for (var k = 0u; k < ce.classes; k++) {
         let p = exp(logits[base + k * ce.n] - top - log_total);
         let onehot = select(0.0, 1.0, k == label);
-        grad_logits[base + k * ce.n] = ce.grad_scale * (p - onehot);
+        grad_logits[base + k * ce.n] = scale * (p - onehot);
     }
 }
 

@@ -67,7 +67,7 @@ fn cpu_loss_with_flag(sc: &Scene, p: &[f32], flag: &[f32]) -> f64 {
     tensor::cpu::copy_channels(&interp, H, 0, &mut cat, H + 1, 0, H, B, N);
     tensor::cpu::copy_channels(flag, 1, 0, &mut cat, H + 1, H, 1, B, N);
     let logits = mlp::cpu::linear_forward(&cat, w2, b2, B, H + 1, CLASSES, N, false);
-    loss::cpu::softmax_cross_entropy(&logits, &sc.labels, B, CLASSES, N, 1.0).0 as f64
+    loss::cpu::softmax_cross_entropy(&logits, &sc.labels, &[], B, CLASSES, N, 1.0).0 as f64
 }
 
 struct GpuRun {
@@ -101,7 +101,7 @@ fn gpu_forward_backward(sc: &Scene, p: &[f32]) -> GpuRun {
     interpolate::interpolate(&mut s, &pooled, &nn_idx, &nn_w, &cat, 0).unwrap();
     tensor::copy_channels(&mut s, &flag, 0, &cat, H, 1).unwrap();
     let logits = mlp::linear_forward(&mut s, &cat, &w2, &b2, false).unwrap();
-    let ce = loss::softmax_cross_entropy(&mut s, &logits, &labels, 1.0).unwrap();
+    let ce = loss::softmax_cross_entropy(&mut s, &logits, &labels, &[], 1.0).unwrap();
     // Backward.
     let g2 = mlp::linear_backward(&mut s, &cat, &w2, &logits, &ce.grad, false, true).unwrap();
     let d_pooled =

@@ -97,12 +97,16 @@ fn gpu_gradients_match_cpu_reference() {
     let p = params(&config);
     let d = data(&config, B, 2);
     let model = Model::new(gpu(), &config, &p).unwrap();
-    let weights = LossWeights::default();
+    // Unequal class weights: the GPU and the twin must both apply them.
+    let weights = LossWeights {
+        class: vec![0.5, 1.0, 3.0, 2.0, 1.5],
+        ..LossWeights::default()
+    };
     let (loss, grads) = model
-        .loss_and_gradients(gpu(), &batch(&d, B), weights, 11)
+        .loss_and_gradients(gpu(), &batch(&d, B), &weights, 11)
         .unwrap();
     let (ref_loss, ref_grads) =
-        cpu::loss_and_gradients(&config, &p, &batch(&d, B), weights, 11).unwrap();
+        cpu::loss_and_gradients(&config, &p, &batch(&d, B), &weights, 11).unwrap();
     assert!(
         (loss.ce - ref_loss.ce).abs() <= 1e-5 * ref_loss.ce.abs().max(1.0),
         "{loss:?} vs {ref_loss:?}"
@@ -171,7 +175,7 @@ fn total_loss_gradient_matches_finite_differences_in_every_layer() {
     let seed = 5;
     let model = Model::new(gpu(), &config, &p).unwrap();
     let (_, grads) = model
-        .loss_and_gradients(gpu(), &batch(&d, B), weights, seed)
+        .loss_and_gradients(gpu(), &batch(&d, B), &weights, seed)
         .unwrap();
     let grads = read_grads(&grads);
     let mut nonzero_tensors = 0;
@@ -179,7 +183,7 @@ fn total_loss_gradient_matches_finite_differences_in_every_layer() {
         let loss = |x: &[f32]| {
             let mut q = p.clone();
             q.tensors[i].data = x.to_vec();
-            cpu::loss_and_gradients(&config, &q, &batch(&d, B), weights, seed)
+            cpu::loss_and_gradients(&config, &q, &batch(&d, B), &weights, seed)
                 .unwrap()
                 .0
                 .total
@@ -211,13 +215,13 @@ fn micro_batches_equal_the_full_batch() {
     let mut model = Model::new(gpu(), &config, &p).unwrap();
     let weights = LossWeights::default();
     let (full, g_full) = model
-        .loss_and_gradients(gpu(), &batch(&d, 3), weights, 1)
+        .loss_and_gradients(gpu(), &batch(&d, 3), &weights, 1)
         .unwrap();
     let out_full = model.forward(gpu(), &d.points, 3).unwrap();
     model.micro_batch = Some(2);
     assert_eq!(model.chunks(gpu(), 3).len(), 2);
     let (chunked, g_chunked) = model
-        .loss_and_gradients(gpu(), &batch(&d, 3), weights, 1)
+        .loss_and_gradients(gpu(), &batch(&d, 3), &weights, 1)
         .unwrap();
     let out_chunked = model.forward(gpu(), &d.points, 3).unwrap();
     assert!(
@@ -246,7 +250,7 @@ fn training_is_bit_deterministic() {
     model.micro_batch = Some(2);
     let run = || {
         let (l, g) = model
-            .loss_and_gradients(gpu(), &batch(&d, 3), LossWeights::default(), 9)
+            .loss_and_gradients(gpu(), &batch(&d, 3), &LossWeights::default(), 9)
             .unwrap();
         let bits: Vec<Vec<u32>> = read_grads(&g)
             .iter()
@@ -265,11 +269,11 @@ fn adam_steps_reduce_the_loss() {
     let mut state = TrainState::new(gpu(), model, AdamConfig::default()).unwrap();
     let b = batch(&d, B);
     let weights = LossWeights::default();
-    let first = state.step(gpu(), &b, weights, 3e-3, 1).unwrap();
+    let first = state.step(gpu(), &b, &weights, 3e-3, 1).unwrap();
     let mut last = first;
     for _ in 0..14 {
         // A fixed dropout seed makes the objective fixed.
-        last = state.step(gpu(), &b, weights, 3e-3, 1).unwrap();
+        last = state.step(gpu(), &b, &weights, 3e-3, 1).unwrap();
     }
     assert_eq!(state.step, 15);
     assert!(
@@ -286,8 +290,8 @@ fn adam_steps_reduce_the_loss() {
     let mut restored = TrainState::new(gpu(), model, AdamConfig::default()).unwrap();
     restored.adam_moments_from_host(gpu(), &moments).unwrap();
     restored.step = state.step;
-    let a = state.step(gpu(), &b, weights, 3e-3, 2).unwrap();
-    let r = restored.step(gpu(), &b, weights, 3e-3, 2).unwrap();
+    let a = state.step(gpu(), &b, &weights, 3e-3, 2).unwrap();
+    let r = restored.step(gpu(), &b, &weights, 3e-3, 2).unwrap();
     assert_eq!(a.total.to_bits(), r.total.to_bits());
     assert_eq!(
         state.params_to_host(gpu()).unwrap(),
@@ -352,7 +356,7 @@ fn bad_inputs_are_clear_errors() {
         ..batch(&d, B)
     };
     let err = model
-        .loss_and_gradients(gpu(), &b, LossWeights::default(), 0)
+        .loss_and_gradients(gpu(), &b, &LossWeights::default(), 0)
         .unwrap_err()
         .to_string();
     assert!(err.contains("label 9 at element 5"), "{err}");
@@ -361,7 +365,7 @@ fn bad_inputs_are_clear_errors() {
         ..batch(&d, B)
     };
     let err = model
-        .loss_and_gradients(gpu(), &b, LossWeights::default(), 0)
+        .loss_and_gradients(gpu(), &b, &LossWeights::default(), 0)
         .unwrap_err()
         .to_string();
     assert!(err.contains("pose_targets"), "{err}");
@@ -529,7 +533,7 @@ fn group_compaction_matches_the_padded_stages() {
     let mut run = |mode| {
         model.compaction = mode;
         let (loss, grads) = model
-            .loss_and_gradients(gpu(), &batch(&d, 3), weights, 3)
+            .loss_and_gradients(gpu(), &batch(&d, 3), &weights, 3)
             .unwrap();
         let out = model.forward(gpu(), &d.points, 3).unwrap();
         (loss, read_grads(&grads), out)

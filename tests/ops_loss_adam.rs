@@ -14,25 +14,50 @@ fn cross_entropy_matches_cpu_and_finite_differences() {
     let g = gpu();
     let lt = g.upload_f32("logits", &logits, &[b, k, n]).unwrap();
     let yt = g.upload_u32("labels", &labels, &[b, n]).unwrap();
-    let mut s = Stream::new(g);
-    let out = loss::softmax_cross_entropy(&mut s, &lt, &yt, 0.9).unwrap();
-    s.submit().unwrap();
-    let gl = g.read_f32(&out.loss).unwrap();
-    let gg = g.read_f32(&out.grad).unwrap();
-    let (cl, cg) = loss::cpu::softmax_cross_entropy(&logits, &labels, b, k, n, 0.9);
-    assert_close("ce loss", &gl, &[cl], 1e-5, 1e-6);
-    assert_close("ce grad", &gg, &cg, 1e-5, 1e-6);
-    // The gradient is that of 0.9 * mean loss.
-    finite_difference_check(
-        "ce",
-        &logits,
-        &gg,
-        |x| 0.9 * loss::cpu::softmax_cross_entropy(x, &labels, b, k, n, 0.9).0 as f64,
-        1e-2,
-        1e-5,
-        2e-2,
-        60,
-    );
+    let run = |class_weights: &[f32]| {
+        let mut s = Stream::new(g);
+        let out = loss::softmax_cross_entropy(&mut s, &lt, &yt, class_weights, 0.9).unwrap();
+        s.submit().unwrap();
+        (
+            g.read_f32(&out.loss).unwrap(),
+            g.read_f32(&out.grad).unwrap(),
+        )
+    };
+    // Unweighted, and weighted with a zero and unequal weights.
+    for class_weights in [&[][..], &[0.5, 1.0, 4.0, 2.0, 0.0][..]] {
+        let (gl, gg) = run(class_weights);
+        let (cl, cg) =
+            loss::cpu::softmax_cross_entropy(&logits, &labels, class_weights, b, k, n, 0.9);
+        assert_close("ce loss", &gl, &[cl], 1e-5, 1e-6);
+        assert_close("ce grad", &gg, &cg, 1e-5, 1e-6);
+        // The gradient is that of 0.9 * mean loss.
+        finite_difference_check(
+            "ce",
+            &logits,
+            &gg,
+            |x| {
+                0.9 * loss::cpu::softmax_cross_entropy(x, &labels, class_weights, b, k, n, 0.9).0
+                    as f64
+            },
+            1e-2,
+            1e-5,
+            2e-2,
+            60,
+        );
+    }
+    // Weights of 1 are the unweighted loss bit for bit.
+    let (ul, ug) = run(&[]);
+    let (ol, og) = run(&[1.0; 5]);
+    assert_eq!(ul[0].to_bits(), ol[0].to_bits());
+    assert!(ug.iter().zip(&og).all(|(a, b)| a.to_bits() == b.to_bits()));
+    // A class's weight scales exactly its points' terms.
+    let (wl, wg) = run(&[1.0, 1.0, 3.0, 1.0, 1.0]);
+    for (i, (a, b)) in ug.iter().zip(&wg).enumerate() {
+        let label = labels[(i / (k * n)) * n + i % n];
+        let want = if label == 2 { 3.0 * a } else { *a };
+        assert!((b - want).abs() <= 1e-7, "element {i}: {b} vs {want}");
+    }
+    assert!(wl[0] > ul[0]);
 }
 
 #[test]
@@ -92,11 +117,23 @@ fn losses_reject_bad_shapes() {
     let logits = g.zeros("logits", &[2, 5, 10], DType::F32).unwrap();
     let labels = g.zeros("labels", &[2, 11], DType::U32).unwrap();
     let mut s = Stream::new(g);
-    let err = loss::softmax_cross_entropy(&mut s, &logits, &labels, 1.0)
+    let err = loss::softmax_cross_entropy(&mut s, &logits, &labels, &[], 1.0)
         .err()
         .unwrap()
         .to_string();
     assert!(err.contains("labels"), "{err}");
+    let labels = g.zeros("labels", &[2, 10], DType::U32).unwrap();
+    for (class_weights, want) in [
+        (&[1.0; 4][..], "4 weights given for 5 classes"),
+        (&[1.0, 1.0, f32::NAN, 1.0, 1.0][..], "class 2"),
+        (&[1.0, -1.0, 1.0, 1.0, 1.0][..], "class 1"),
+    ] {
+        let err = loss::softmax_cross_entropy(&mut s, &logits, &labels, class_weights, 1.0)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(err.contains(want), "{err}");
+    }
     let a = g.zeros("a", &[2, 21], DType::F32).unwrap();
     let b = g.zeros("b", &[2, 20], DType::F32).unwrap();
     assert!(loss::mean_squared_error(&mut s, &a, &b, 1.0).is_err());

@@ -196,6 +196,19 @@ fn config_errors_name_the_problem() {
     let err = TrainConfig::from_toml_str(TINY, "tiny.toml", &["group_compaction=sometimes".into()])
         .unwrap_err();
     assert!(err.to_string().contains("sometimes"), "{err}");
+    // Class weights: empty by default (the paper's loss), one per class.
+    assert!(config(&[]).class_weights.is_empty());
+    assert_eq!(
+        config(&["class_weights=[1, 1, 4, 2, 1]"]).class_weights,
+        vec![1.0, 1.0, 4.0, 2.0, 1.0]
+    );
+    for (bad, want) in [
+        ("class_weights=[1, 2]", "2 weights given for 5 classes"),
+        ("class_weights=[1, 1, -1, 1, 1]", "class 2"),
+    ] {
+        let err = TrainConfig::from_toml_str(TINY, "tiny.toml", &[bad.into()]).unwrap_err();
+        assert!(err.to_string().contains(want), "{bad}: {err}");
+    }
     // Staircase decay with a floor.
     let c = config(&["decay_step_samples=10"]);
     assert_eq!(c.learning_rate_at(9), 1e-3);

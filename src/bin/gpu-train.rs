@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use mechknow::data::shard::{load_split, Split};
+use mechknow::data::Function;
 use mechknow::train::{run, TrainConfig, TrainOptions};
 
 #[derive(Parser)]
@@ -82,6 +83,16 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
         train_set.num_points,
         cli.data.display()
     );
+    // The class balance, to choose `class_weights` from (pour parts are small).
+    eprintln!(
+        "training points per class: {}; class weights: {}",
+        class_fractions(&train_set.labels),
+        if config.class_weights.is_empty() {
+            "none (the paper's loss)".to_string()
+        } else {
+            format!("{:?}", config.class_weights)
+        }
+    );
     let mut options = TrainOptions {
         resume: cli.resume,
         stop_after_epochs: cli.stop_after,
@@ -102,4 +113,24 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
         summary.run_dir.display()
     );
     Ok(())
+}
+
+/// "no_function 68.4%, grasp 11.3%, ...": each class's share of the labels.
+fn class_fractions(labels: &[u8]) -> String {
+    let mut counts = [0usize; 256];
+    for &l in labels {
+        counts[usize::from(l)] += 1;
+    }
+    let total = labels.len().max(1) as f64;
+    (0..=u8::MAX)
+        .filter(|&id| counts[usize::from(id)] > 0)
+        .map(|id| {
+            let name = Function::from_class_id(id).map_or("unknown", Function::name);
+            format!(
+                "{name} {:.1}%",
+                100.0 * counts[usize::from(id)] as f64 / total
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
 }

@@ -81,7 +81,7 @@ pub fn cases(
         // One warm-up step compiles the pipelines and fills the output pool.
         for i in 0..=iterations {
             let started = Instant::now();
-            state.step(gpu, &data, weights, 1e-3, i as u32)?;
+            state.step(gpu, &data, &weights, 1e-3, i as u32)?;
             gpu.wait()?;
             if i > 0 {
                 times.push(started.elapsed().as_secs_f64() * 1e3);
@@ -105,7 +105,7 @@ pub fn cases(
         // Time split: each stage submitted and waited for on its own (one run).
         let (_, _, profile) = state
             .model
-            .loss_and_gradients_profiled(gpu, &data, weights, 0, true)?;
+            .loss_and_gradients_profiled(gpu, &data, &weights, 0, true)?;
         let total: f64 = profile.iter().map(|(_, ms)| ms).sum();
         for (stage, ms) in profile {
             out.push(BenchCase {

@@ -207,7 +207,7 @@ impl Net<'_> {
         t: &Tape,
         labels: &[u32],
         targets: &[f32],
-        weights: LossWeights,
+        weights: &LossWeights,
         seed: u32,
     ) -> (f32, f32, Vec<Vec<f32>>) {
         let c = self.config;
@@ -215,8 +215,15 @@ impl Net<'_> {
         let (b, n) = (t.batch, c.num_points);
         let (s1, k1, s2, k2) = (c.sa1.npoint, c.sa1.nsample, c.sa2.npoint, c.sa2.nsample);
         let mut grads = vec![Vec::new(); self.params.tensors.len()];
-        let (ce, d_logits) =
-            loss::cpu::softmax_cross_entropy(&t.logits, labels, b, c.classes, n, weights.ce);
+        let (ce, d_logits) = loss::cpu::softmax_cross_entropy(
+            &t.logits,
+            labels,
+            &weights.class,
+            b,
+            c.classes,
+            n,
+            weights.ce,
+        );
         let (mse, d_pose) =
             loss::cpu::mean_squared_error(t.pose.last().expect("layer"), targets, weights.mse);
 
@@ -371,7 +378,7 @@ pub fn loss_and_gradients(
     config: &ModelConfig,
     params: &Parameters,
     batch: &Batch,
-    weights: LossWeights,
+    weights: &LossWeights,
     dropout_seed: u32,
 ) -> Result<(LossValues, Vec<Vec<f32>>)> {
     let net = net(config, params)?;

@@ -71,16 +71,23 @@ pub struct Batch<'a> {
     pub batch: usize,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct LossWeights {
     pub ce: f32,
     pub mse: f32,
+    /// Per-class factors of the cross-entropy's point terms (empty: the
+    /// paper's unweighted loss; see `ops::loss::softmax_cross_entropy`).
+    pub class: Vec<f32>,
 }
 
 impl Default for LossWeights {
-    /// The paper's 0.9 cross-entropy + 0.1 MSE.
+    /// The paper's 0.9 cross-entropy + 0.1 MSE, unweighted classes.
     fn default() -> Self {
-        LossWeights { ce: 0.9, mse: 0.1 }
+        LossWeights {
+            ce: 0.9,
+            mse: 0.1,
+            class: Vec::new(),
+        }
     }
 }
 
@@ -1102,7 +1109,7 @@ impl Model {
         &self,
         gpu: &Gpu,
         batch: &Batch,
-        weights: LossWeights,
+        weights: &LossWeights,
         dropout_seed: u32,
     ) -> Result<(LossValues, Vec<Tensor>)> {
         self.loss_and_gradients_profiled(gpu, batch, weights, dropout_seed, false)
@@ -1115,7 +1122,7 @@ impl Model {
         &self,
         gpu: &Gpu,
         batch: &Batch,
-        weights: LossWeights,
+        weights: &LossWeights,
         dropout_seed: u32,
         profile: bool,
     ) -> Result<(LossValues, Vec<Tensor>, StageTimes)> {
@@ -1126,6 +1133,7 @@ impl Model {
                 )));
             }
         }
+        loss::check_class_weights(&weights.class, self.config.classes)?;
         let inp = prepare_points(&self.config, batch.points, batch.batch)?;
         check_targets(&self.config, batch)?;
         let (n, k) = (self.config.num_points, self.config.pose_outputs());
@@ -1183,14 +1191,15 @@ impl Model {
         t: &Tape,
         labels: &Tensor,
         targets: &Tensor,
-        weights: LossWeights,
+        weights: &LossWeights,
         share: f32,
     ) -> Result<(Tensor, Tensor, Vec<Tensor>)> {
         let c = &self.config;
         let w = c.widths();
         let mut grads: Vec<Option<Tensor>> = vec![None; self.params.len()];
         let s = rec.s();
-        let ce = loss::softmax_cross_entropy(s, &t.logits, labels, weights.ce * share)?;
+        let ce =
+            loss::softmax_cross_entropy(s, &t.logits, labels, &weights.class, weights.ce * share)?;
         let pose_out = t.pose.last().expect("non-empty");
         let mse = loss::mean_squared_error(s, pose_out, targets, weights.mse * share)?;
         rec.mark("backward loss")?;

@@ -38,7 +38,7 @@ impl TrainState {
         &mut self,
         gpu: &Gpu,
         batch: &Batch,
-        weights: LossWeights,
+        weights: &LossWeights,
         lr: f32,
         dropout_seed: u32,
     ) -> Result<LossValues> {

@@ -87,10 +87,18 @@ pub fn reduce_sum(stream: &mut Stream, x: &Tensor, scale: f32) -> Result<Tensor>
 
 /// Mean sparse softmax cross-entropy of `logits [B, K, N]` against `labels [B, N]`
 /// (values < K; validate them on the host with [`check_labels`]). The gradient is scaled by `weight`.
+///
+/// `class_weights` (`[K]`, or empty for the paper's unweighted loss) multiplies
+/// each point's term by the weight of its label. The mean stays over all
+/// `B * N` points: PyTorch's weighted mean divides by the sum of the points'
+/// weights instead, which would make a micro-batch's share of the loss depend
+/// on its labels; this way micro-batches add up exactly and weights of 1 give
+/// the unweighted loss bit for bit.
 pub fn softmax_cross_entropy(
     stream: &mut Stream,
     logits: &Tensor,
     labels: &Tensor,
+    class_weights: &[f32],
     weight: f32,
 ) -> Result<LossOutput> {
     const OP: &str = "softmax_cross_entropy";
@@ -105,7 +113,16 @@ pub fn softmax_cross_entropy(
             ),
         ));
     }
+    check_class_weights(class_weights, k)?;
     let gpu = stream.gpu();
+    let ones;
+    let class_weights = if class_weights.is_empty() {
+        ones = vec![1f32; k];
+        &ones[..]
+    } else {
+        class_weights
+    };
+    let class_weights = gpu.upload_f32("ce.class_weights", class_weights, &[k])?;
     let point_loss = gpu.output("ce.point_loss", &[b, n], DType::F32)?;
     let grad = gpu.output("ce.grad_logits", &[b, k, n], DType::F32)?;
     let params = CeParams {
@@ -119,7 +136,13 @@ pub fn softmax_cross_entropy(
         OP,
         gpu.pipeline(&shaders::LOSS, OP, &[])?,
         bytemuck::bytes_of(&params),
-        &[(1, logits), (2, labels), (3, &point_loss), (4, &grad)],
+        &[
+            (1, logits),
+            (2, labels),
+            (3, &point_loss),
+            (4, &grad),
+            (11, &class_weights),
+        ],
         grid_1d(b * n, 64),
     )?;
     let loss = reduce_sum(stream, &point_loss, 1.0 / (b * n) as f32)?;
@@ -178,11 +201,40 @@ pub fn check_labels(labels: &[u32], classes: usize) -> Result<()> {
     }
 }
 
+/// `class_weights` is empty (unweighted) or one finite weight >= 0 per class.
+pub fn check_class_weights(class_weights: &[f32], classes: usize) -> Result<()> {
+    if class_weights.is_empty() {
+        return Ok(());
+    }
+    if class_weights.len() != classes {
+        return Err(shape_error(
+            "class_weights",
+            format!(
+                "{} weights given for {classes} classes",
+                class_weights.len()
+            ),
+        ));
+    }
+    if let Some((i, w)) = class_weights
+        .iter()
+        .enumerate()
+        .find(|(_, w)| !(w.is_finite() && **w >= 0.0))
+    {
+        return Err(shape_error(
+            "class_weights",
+            format!("weight {w} of class {i} must be finite and >= 0"),
+        ));
+    }
+    Ok(())
+}
+
 pub mod cpu {
-    /// (mean loss, gradient scaled by `weight`), accumulated in f64.
+    /// (mean loss, gradient scaled by `weight`), accumulated in f64;
+    /// `class_weights` as in [`super::softmax_cross_entropy`] (empty: all 1).
     pub fn softmax_cross_entropy(
         logits: &[f32],
         labels: &[u32],
+        class_weights: &[f32],
         b: usize,
         k: usize,
         n: usize,
@@ -195,15 +247,16 @@ pub mod cpu {
             for j in 0..n {
                 let at = |c: usize| bi * k * n + c * n + j;
                 let label = (labels[bi * n + j] as usize).min(k - 1);
+                let w = class_weights.get(label).copied().unwrap_or(1.0);
                 let top = (0..k)
                     .map(|c| logits[at(c)])
                     .fold(f32::NEG_INFINITY, f32::max);
                 let sum: f32 = (0..k).map(|c| (logits[at(c)] - top).exp()).sum();
                 let log_sum = sum.ln();
-                total += (log_sum + top - logits[at(label)]) as f64;
+                total += (w * (log_sum + top - logits[at(label)])) as f64;
                 for c in 0..k {
                     let p = (logits[at(c)] - top - log_sum).exp();
-                    grad[at(c)] = scale * (p - if c == label { 1.0 } else { 0.0 });
+                    grad[at(c)] = scale * w * (p - if c == label { 1.0 } else { 0.0 });
                 }
             }
         }

@@ -47,6 +47,11 @@ pub struct TrainConfig {
     pub ce_weight: f32,
     #[serde(default = "defaults::mse_weight")]
     pub mse_weight: f32,
+    /// Per-class factors of the cross-entropy's point terms, in class order
+    /// (no_function, grasp, pour, pound, support); empty (the default) is the
+    /// paper's unweighted loss. Validation loss uses the same weights.
+    #[serde(default)]
+    pub class_weights: Vec<f32>,
     #[serde(default)]
     pub pose_target: PoseTarget,
     #[serde(default = "defaults::beta1")]
@@ -176,6 +181,7 @@ impl TrainConfig {
                 return fail(format!("{name} must be >= 0, got {w}"));
             }
         }
+        crate::ops::loss::check_class_weights(&self.class_weights, self.model.classes)?;
         Ok(())
     }
 

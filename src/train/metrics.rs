@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::data::scene::{anchor, anchor_centroid};
 use crate::data::Function;
 use crate::infer::NUM_CLASSES;
+use crate::nn::LossWeights;
 
 pub const STATES: usize = 3;
 pub const POSE: usize = 7;
@@ -85,7 +86,9 @@ pub struct SceneEval<'a> {
 }
 
 impl MetricsAccumulator {
-    pub fn add(&mut self, scene: &SceneEval, ce_weight: f32, mse_weight: f32, min_points: usize) {
+    /// Adds one scene; the losses use the training loss's `weights` (class
+    /// weights included, so "best by validation loss" ranks what is trained).
+    pub fn add(&mut self, scene: &SceneEval, weights: &LossWeights, min_points: usize) {
         let classes = NUM_CLASSES;
         let n = scene.labels.len();
         let mut predicted = Vec::with_capacity(n);
@@ -93,7 +96,8 @@ impl MetricsAccumulator {
         for (row, &label) in scene.logits.chunks_exact(classes).zip(scene.labels) {
             let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
             let sum: f64 = row.iter().map(|&v| f64::from(v - max).exp()).sum();
-            ce += sum.ln() - f64::from(row[label as usize] - max);
+            let w = weights.class.get(label as usize).copied().unwrap_or(1.0);
+            ce += f64::from(w) * (sum.ln() - f64::from(row[label as usize] - max));
             let arg = row
                 .iter()
                 .enumerate()
@@ -111,8 +115,8 @@ impl MetricsAccumulator {
             .map(|(p, t)| f64::from(p - t).powi(2))
             .sum::<f64>()
             / scene.target.len().max(1) as f64;
-        self.loss_ce += f64::from(ce_weight) * ce / n.max(1) as f64;
-        self.loss_mse += f64::from(mse_weight) * mse;
+        self.loss_ce += f64::from(weights.ce) * ce / n.max(1) as f64;
+        self.loss_mse += f64::from(weights.mse) * mse;
 
         let truth = scene.function as usize;
         self.function_total[truth] += 1;
@@ -288,8 +292,7 @@ mod tests {
                 poses: &offsets,
                 offsets: true,
             },
-            0.9,
-            0.1,
+            &LossWeights::default(),
             2,
         );
         let m = acc.finish();
@@ -316,8 +319,7 @@ mod tests {
                 poses: &shifted,
                 offsets: true,
             },
-            0.9,
-            0.1,
+            &LossWeights::default(),
             1000,
         );
         let m = acc.finish();

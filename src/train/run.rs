@@ -164,13 +164,20 @@ pub fn evaluate(
                     poses: &out.poses[k * 21..(k + 1) * 21],
                     offsets: config.pose_target == PoseTarget::Offsets,
                 },
-                config.ce_weight,
-                config.mse_weight,
+                &loss_weights(config),
                 config.min_function_points,
             );
         }
     }
     Ok(acc.finish())
+}
+
+fn loss_weights(config: &TrainConfig) -> LossWeights {
+    LossWeights {
+        ce: config.ce_weight,
+        mse: config.mse_weight,
+        class: config.class_weights.clone(),
+    }
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
@@ -225,10 +232,7 @@ pub fn train(
     crate::io::atomic::write_bytes(&run_dir.join(CONFIG_TOML), config.to_toml().as_bytes())?;
     truncate_logs(run_dir, epoch)?;
 
-    let weights = LossWeights {
-        ce: config.ce_weight,
-        mse: config.mse_weight,
-    };
+    let weights = loss_weights(config);
     let steps_per_epoch = {
         let full = train_set.len().div_ceil(config.batch);
         if config.max_steps_per_epoch > 0 {
@@ -270,7 +274,7 @@ pub fn train(
                 ))
             };
             let loss = state
-                .step(gpu, &batch, weights, lr, dropout_seed(config.seed, step))
+                .step(gpu, &batch, &weights, lr, dropout_seed(config.seed, step))
                 .map_err(|e| stopped(e.to_string()))?;
             if !(loss.total.is_finite() && loss.ce.is_finite() && loss.mse.is_finite()) {
                 return Err(stopped(format!(

@@ -85,7 +85,7 @@ impl TrainingState {
         &mut self,
         gpu: &Gpu,
         batch: &HostBatch,
-        weights: LossWeights,
+        weights: &LossWeights,
         lr: f32,
         dropout_seed: u32,
     ) -> Result<LossValues> {
