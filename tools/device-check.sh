@@ -14,8 +14,10 @@ ldconfig 2>/dev/null || true
 icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
 if [ -e "$icd" ] && [ -z "${VK_DRIVER_FILES:-}" ]; then export VK_DRIVER_FILES=$icd; fi
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
-bin=/tmp/mechknow-bin
-rm -rf "$bin" && mkdir -p "$bin" && tar -C "$bin" -xJf .device/bin.tar.xz || exit 1
+# Binaries, dataset and run in one scratch directory of the machine's temp dir.
+work=$(mktemp -d) || exit 1
+bin=$work/bin
+mkdir -p "$bin" && tar -C "$bin" -xJf .device/bin.tar.xz || exit 1
 {
   nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv || true
   "$bin/mechknow" adapters
@@ -27,10 +29,10 @@ for t in ops_mlp ops_pooled_linear ops_fps ops_group ops_pool_interp nn_model; d
 done > "$out/tests.txt" 2>&1
 grep -E "^== |^test result:|FAILED|panicked" "$out/tests.txt"
 "$bin/mechknow" bench --iterations 5 2>&1 | tee "$out/bench.md"
-data=/tmp/mechknow-data
+data=$work/data
 "$bin/mechknow" generate --config assets/configs/data-small.toml --out "$data" > "$out/generate.txt" 2>&1
-"$bin/gpu-train" --config assets/configs/paper.toml --data "$data" --out /tmp/mechknow-paper \
+"$bin/gpu-train" --config assets/configs/paper.toml --data "$data" --out "$work/paper" \
   --epochs 3 --no-progress 2>&1 | tee "$out/train-paper.txt"
-cp /tmp/mechknow-paper/metrics.csv "$out/" 2>/dev/null || true
-"$bin/mechknow" eval --model /tmp/mechknow-paper/checkpoint-best.safetensors --data "$data" \
+cp "$work/paper/metrics.csv" "$out/" 2>/dev/null || true
+"$bin/mechknow" eval --model "$work/paper/checkpoint-best.safetensors" --data "$data" \
   --split val 2>&1 | tee "$out/eval-paper.md"

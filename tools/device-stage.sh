@@ -12,16 +12,17 @@ cargo build --release --locked --bins
 tests=(ops_mlp ops_pooled_linear ops_fps ops_group ops_pool_interp nn_model)
 args=()
 for t in "${tests[@]}"; do args+=(--test "$t"); done
-cargo test --release --locked --no-run "${args[@]}" 2>&1 | tee /tmp/device-stage.log >&2
+log=$(mktemp)
+cargo test --release --locked --no-run "${args[@]}" 2>&1 | tee "$log" >&2
 stage=$(mktemp -d)
 cp target/release/mechknow target/release/gpu-train "$stage/"
 for t in "${tests[@]}"; do
-  bin=$(grep -o "target/release/deps/$t-[0-9a-f]*" /tmp/device-stage.log | tail -1)
+  bin=$(grep -o "target/release/deps/$t-[0-9a-f]*" "$log" | tail -1)
   cp "$bin" "$stage/$t"
 done
 strip "$stage"/*
 rm -rf .device
 mkdir -p .device
 tar -C "$stage" -cJf .device/bin.tar.xz .
-rm -rf "$stage"
+rm -rf "$stage" "$log"
 du -sh .device/bin.tar.xz

@@ -142,6 +142,7 @@ pub fn evaluate(
     let n = set.num_points;
     let classes = config.model.classes;
     let mut acc = MetricsAccumulator::default();
+    let weights = loss_weights(config);
     let indices: Vec<usize> = (0..count).collect();
     for chunk in indices.chunks(config.batch) {
         let batch = make_batch(set, chunk, config.pose_target);
@@ -164,7 +165,7 @@ pub fn evaluate(
                     poses: &out.poses[k * 21..(k + 1) * 21],
                     offsets: config.pose_target == PoseTarget::Offsets,
                 },
-                &loss_weights(config),
+                &weights,
                 config.min_function_points,
             );
         }
