@@ -170,6 +170,47 @@ fn killed_run_resumes_bit_exact_and_eval_reports_tables() {
         .unwrap();
     let v: serde_json::Value = serde_json::from_slice(&json.stdout).unwrap();
     assert_eq!(v["split"], "test");
+    for f in ["no_function", "grasp", "pour", "pound", "support"] {
+        assert!(v["function_accuracy"].get(f).is_some(), "{v}");
+    }
+    for t in ["grasp", "pour", "pound", "support"] {
+        assert!(v["mae_cm"].get(t).is_some() && v["mae_cm_with_fallback"].get(t).is_some());
+    }
+    let function_scenes = v["function_scenes"].as_u64().unwrap();
+    assert!(function_scenes > 0);
+    assert!(v["misclassified_scenes"].as_u64().unwrap() <= function_scenes);
+    assert!(v["fallback_scenes"].as_u64().unwrap() <= function_scenes);
+    assert_eq!(v["models"][0]["function_accuracy"], v["function_accuracy"]);
+
+    // The same test split turned 90 degrees: same scenes, other numbers possible;
+    // a non-finite angle is refused before any work.
+    let turned = mechknow()
+        .args([
+            "eval",
+            "--json",
+            "--split",
+            "test",
+            "--rotate-deg",
+            "90",
+            "--model",
+        ])
+        .arg(straight.join("checkpoint-last.safetensors"))
+        .arg("--data")
+        .arg(&data)
+        .output()
+        .unwrap();
+    let t: serde_json::Value = serde_json::from_slice(&turned.stdout).unwrap();
+    assert_eq!(t["rotate_deg"], 90.0);
+    assert_eq!(t["scenes"], v["scenes"]);
+    let nan = mechknow()
+        .args(["eval", "--rotate-deg", "NaN", "--model"])
+        .arg(straight.join("checkpoint-last.safetensors"))
+        .arg("--data")
+        .arg(&data)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&nan.stderr);
+    assert!(!nan.status.success() && e.contains("rotate-deg"), "{e}");
 
     // Bad input: a config with an unknown key, missing data, a lite checkpoint claim.
     let bad = tmp.path().join("bad.toml");

@@ -1071,3 +1071,254 @@ mod corrupt {
         }
     }
 }
+
+fn varied_config() -> SceneConfig {
+    let mut cfg = scene_config(Padding::Repeat);
+    cfg.augmentation.yaw_deg = [0.0, 360.0];
+    cfg.augmentation.pour_approach = mechknow::data::config::PourApproach::Facing;
+    cfg.augmentation.jitter_m = 0.002;
+    cfg.augmentation.holes = 2;
+    cfg
+}
+
+/// Centroid of the scene points of `role` labelled `function`, as f32 xyz.
+fn labelled_centroid(
+    points: &[[f32; 4]],
+    labels: &[u8],
+    role: ObjectRole,
+    f: Function,
+) -> glam::Vec3 {
+    let mut sum = glam::DVec3::ZERO;
+    let mut n = 0;
+    for (p, &l) in points.iter().zip(labels) {
+        let activated = p[3] >= 0.5;
+        if activated == (role == ObjectRole::Activated) && l == f.class_id() {
+            sum += glam::Vec3::new(p[0], p[1], p[2]).as_dvec3();
+            n += 1;
+        }
+    }
+    assert!(n > 0, "no {f:?} points on the {role:?} object");
+    (sum / n as f64).as_vec3()
+}
+
+/// The relations the state rules promise, checked on a scene's own points: pour
+/// approaches the associated mouth from the activated mouth's side and tilts towards
+/// it; the pound goal is above the target within its footprint; the support goal is
+/// above the plate's support surface; offsets plus anchors give the states.
+fn check_state_relations(
+    name: &str,
+    points: &[[f32; 4]],
+    labels: &[u8],
+    function: Function,
+    states: &[[f32; 7]; 3],
+    offsets: &[[f32; 7]; 3],
+) {
+    use glam::{Quat, Vec3};
+    let pos = |s: &[f32; 7]| Vec3::new(s[0], s[1], s[2]);
+    let quat = |s: &[f32; 7]| Quat::from_xyzw(s[3], s[4], s[5], s[6]);
+    for k in 0..3 {
+        if let Some((role, class)) = anchor(function, k) {
+            let c = mechknow::data::scene::anchor_centroid(points, labels, role, class).unwrap();
+            for d in 0..3 {
+                assert!(
+                    (offsets[k][d] + c[d] - states[k][d]).abs() < 1e-4,
+                    "{name}: state {k} axis {d}: offset + anchor != state"
+                );
+            }
+        }
+    }
+    let bounds = |role: ObjectRole, f: Option<Function>| {
+        let (mut lo, mut hi) = (Vec3::splat(f32::MAX), Vec3::splat(f32::MIN));
+        for (p, &l) in points.iter().zip(labels) {
+            let activated = p[3] >= 0.5;
+            if activated == (role == ObjectRole::Activated) && f.is_none_or(|f| f.class_id() == l) {
+                lo = lo.min(Vec3::new(p[0], p[1], p[2]));
+                hi = hi.max(Vec3::new(p[0], p[1], p[2]));
+            }
+        }
+        (lo, hi)
+    };
+    match function {
+        Function::Pour => {
+            let a = labelled_centroid(points, labels, ObjectRole::Activated, Function::Pour);
+            let b = labelled_centroid(points, labels, ObjectRole::Associated, Function::Pour);
+            let toward = (b - a).truncate().normalize();
+            let lean = (quat(&states[2]) * Vec3::Z).truncate().normalize();
+            assert!(
+                lean.dot(toward) > 0.99,
+                "{name}: the goal tilts towards the associated mouth ({lean} vs {toward})"
+            );
+            let back = (pos(&states[1]) - b).truncate().normalize();
+            assert!(
+                back.dot(toward) < -0.9,
+                "{name}: the middle state is on the activated side ({back} vs {toward})"
+            );
+            assert!(
+                states[1][2] > states[2][2] && states[2][2] > b.z,
+                "{name}: heights"
+            );
+            assert!(
+                (pos(&states[0]) - a).length() < 0.03,
+                "{name}: the start is at the activated mouth"
+            );
+        }
+        Function::Pound => {
+            let (lo, hi) = bounds(ObjectRole::Associated, None);
+            let goal = pos(&states[2]);
+            assert!(
+                goal.x >= lo.x && goal.x <= hi.x && goal.y >= lo.y && goal.y <= hi.y,
+                "{name}: the strike lands within the target's footprint"
+            );
+            assert!(
+                goal.z > hi.z - 0.01,
+                "{name}: the head ends on top of the target"
+            );
+            let head = labelled_centroid(points, labels, ObjectRole::Activated, Function::Pound);
+            assert!(
+                (pos(&states[0]) - head).length() < 0.03,
+                "{name}: the start is at the head"
+            );
+        }
+        Function::Support => {
+            let (lo, hi) = bounds(ObjectRole::Activated, Some(Function::Support));
+            let goal = pos(&states[2]);
+            assert!(
+                goal.x >= lo.x - 0.01
+                    && goal.x <= hi.x + 0.01
+                    && goal.y >= lo.y - 0.01
+                    && goal.y <= hi.y + 0.01,
+                "{name}: the object lands over the support surface"
+            );
+            assert!(goal.z > hi.z, "{name}: above the surface");
+        }
+        _ => {}
+    }
+}
+
+#[test]
+fn pose_variety_turns_states_with_their_objects() {
+    let models = models(2);
+    let candidates = Candidates::from_models(&models);
+    let cfg = varied_config();
+    let mut yaw_quadrants = [0usize; 4];
+    let mut pour_quadrants = [0usize; 4];
+    for seed in 0..120u64 {
+        let pair = &PAIR_TYPES[4 + (seed as usize) % 20];
+        let scene = build_scene(pair, &candidates, &cfg, 1000 + seed).unwrap();
+        for p in &scene.placements {
+            assert!((0.0..=std::f32::consts::TAU).contains(&p.yaw));
+            yaw_quadrants[(p.yaw / std::f32::consts::FRAC_PI_2) as usize % 4] += 1;
+        }
+        let name = format!("{} seed {seed}", pair.name());
+        check_state_relations(
+            &name,
+            &scene.points,
+            &scene.labels,
+            pair.function,
+            &scene.states,
+            &scene.offsets,
+        );
+        if pair.function == Function::Pour {
+            let q = glam::Quat::from_xyzw(
+                scene.states[2][3],
+                scene.states[2][4],
+                scene.states[2][5],
+                scene.states[2][6],
+            );
+            let lean = q * glam::Vec3::Z;
+            let angle = lean.y.atan2(lean.x).rem_euclid(std::f32::consts::TAU);
+            pour_quadrants[(angle / std::f32::consts::FRAC_PI_2) as usize % 4] += 1;
+        }
+        // Turned about the vertical through any point, the relations still hold.
+        for degrees in [90.0f32, 180.0, 237.0] {
+            let (mut points, mut states, mut offsets) =
+                (scene.points.clone(), scene.states, scene.offsets);
+            mechknow::data::scene::rotate_about_vertical(
+                &mut points,
+                &mut states,
+                &mut offsets,
+                [0.3, -0.2],
+                degrees.to_radians(),
+            );
+            check_state_relations(
+                &format!("{name} turned {degrees}"),
+                &points,
+                &scene.labels,
+                pair.function,
+                &states,
+                &offsets,
+            );
+        }
+    }
+    assert!(
+        yaw_quadrants.iter().all(|&n| n > 10),
+        "yaws cover the circle: {yaw_quadrants:?}"
+    );
+    assert!(
+        pour_quadrants.iter().all(|&n| n > 0),
+        "pour comes from every quadrant: {pour_quadrants:?}"
+    );
+
+    // The paper's data is unchanged by the new keys at their defaults: no yaw, pour
+    // along x only.
+    let paper = scene_config(Padding::Repeat);
+    for seed in 0..30 {
+        let scene = build_scene(&PAIR_TYPES[4], &candidates, &paper, seed).unwrap();
+        assert!(scene.placements.iter().all(|p| p.yaw == 0.0));
+        let q = glam::Quat::from_xyzw(
+            scene.states[2][3],
+            scene.states[2][4],
+            scene.states[2][5],
+            scene.states[2][6],
+        );
+        assert!(
+            (q * glam::Vec3::Z).y.abs() < 1e-6,
+            "pour tilts about y only"
+        );
+    }
+}
+
+#[test]
+fn a_wrong_state_fails_the_relation_check() {
+    // The checks above can fail: a pour goal tilted away from the associated mouth,
+    // and a pound goal moved off the target, are both caught.
+    let models = models(2);
+    let candidates = Candidates::from_models(&models);
+    let cfg = varied_config();
+    let scene = build_scene(&PAIR_TYPES[4], &candidates, &cfg, 7).unwrap();
+    let mut states = scene.states;
+    let q = glam::Quat::from_xyzw(states[2][3], states[2][4], states[2][5], states[2][6]);
+    let flipped = glam::Quat::from_rotation_z(std::f32::consts::PI) * q;
+    states[2][3..].copy_from_slice(&flipped.to_array());
+    let r = std::panic::catch_unwind(|| {
+        check_state_relations(
+            "flipped",
+            &scene.points,
+            &scene.labels,
+            Function::Pour,
+            &states,
+            &scene.offsets,
+        )
+    });
+    assert!(r.is_err(), "a pour tilted away passes");
+    let pound = PAIR_TYPES
+        .iter()
+        .position(|p| p.function == Function::Pound)
+        .unwrap();
+    let scene = build_scene(&PAIR_TYPES[pound], &candidates, &cfg, 7).unwrap();
+    let mut states = scene.states;
+    let mut offsets = scene.offsets;
+    states[2][0] += 0.5;
+    offsets[2][0] += 0.5;
+    let r = std::panic::catch_unwind(|| {
+        check_state_relations(
+            "moved",
+            &scene.points,
+            &scene.labels,
+            Function::Pound,
+            &states,
+            &offsets,
+        )
+    });
+    assert!(r.is_err(), "a strike beside the target passes");
+}

@@ -105,8 +105,9 @@ enum Command {
     /// Table I layout) and state-position MAE in cm per task (Table II layout; give an
     /// offset-trained and an original-trained model to compare them).
     Eval {
-        /// Checkpoint written by gpu-train (repeatable).
-        #[arg(long = "model", value_name = "CKPT", required = true)]
+        /// Checkpoint written by gpu-train (repeatable; default: the shipped model,
+        /// assets/models/lite.safetensors, or MECHKNOW_MODEL).
+        #[arg(long = "model", value_name = "CKPT")]
         models: Vec<PathBuf>,
         /// Dataset directory (the shards written by `mechknow generate`).
         #[arg(long, value_name = "DIR")]
@@ -114,6 +115,15 @@ enum Command {
         /// Split to evaluate.
         #[arg(long, value_enum, default_value_t = SplitArg::Val)]
         split: SplitArg,
+        /// Turn every scene by this many degrees about the vertical axis through its
+        /// centre first (points, states and offsets together).
+        #[arg(
+            long,
+            value_name = "DEG",
+            default_value_t = 0.0,
+            allow_hyphen_values = true
+        )]
+        rotate_deg: f32,
         /// Print JSON instead of markdown tables.
         #[arg(long)]
         json: bool,
@@ -162,9 +172,10 @@ enum Command {
     /// alone, the best feasible pair by function point count, its grasp pose from a second
     /// pass and the hand_palm_link path, as JSON (schema in the README).
     Infer {
-        /// Checkpoint written by gpu-train.
+        /// Checkpoint written by gpu-train (default: the shipped model,
+        /// assets/models/lite.safetensors, or MECHKNOW_MODEL).
         #[arg(long, value_name = "CKPT")]
-        model: PathBuf,
+        model: Option<PathBuf>,
         #[command(flatten)]
         scene: SceneArgs,
         /// Head camera pose in base_footprint, x,y,z,qx,qy,qz,qw (default: HSR neutral head).
@@ -346,13 +357,21 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             );
         }
         Command::Eval {
-            models,
+            mut models,
             data,
             split,
+            rotate_deg,
             json,
         } => {
+            if models.is_empty() {
+                models.push(mechknow::commands::shipped_model()?);
+            }
             let gpu = open_gpu(&cli.gpu)?;
-            let report = mechknow::train::eval::run(&gpu, &models, &data, split.into())?;
+            let options = mechknow::train::eval::EvalOptions {
+                split: split.into(),
+                rotate_deg,
+            };
+            let report = mechknow::train::eval::run(&gpu, &models, &data, &options)?;
             if json {
                 print_json(&report)?;
             } else {
@@ -460,6 +479,10 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             out,
             png,
         } => {
+            let model = match model {
+                Some(m) => m,
+                None => mechknow::commands::shipped_model()?,
+            };
             let request = infer::InferRequest {
                 model,
                 input: scene.into_input()?,

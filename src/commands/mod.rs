@@ -34,3 +34,31 @@ pub fn open_gpu(
     eprintln!("adapter: {}", gpu.info);
     Ok(gpu)
 }
+
+/// Where the shipped model lives, relative to the repository root.
+pub const SHIPPED_MODEL: &str = "assets/models/lite.safetensors";
+
+/// The checkpoint `infer` and `eval` use without `--model`: `MECHKNOW_MODEL` if set,
+/// else the shipped model, looked up from the working directory and then from the
+/// source tree this binary was built from. Missing, it is an error that says how to
+/// train one.
+pub fn shipped_model() -> crate::Result<std::path::PathBuf> {
+    if let Some(p) = std::env::var_os("MECHKNOW_MODEL") {
+        return Ok(p.into());
+    }
+    let candidates = [
+        std::path::PathBuf::from(SHIPPED_MODEL),
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_MODEL),
+    ];
+    candidates
+        .iter()
+        .find(|p| p.is_file())
+        .cloned()
+        .ok_or_else(|| {
+            crate::Error::Invalid(format!(
+                "no --model given and the shipped model {SHIPPED_MODEL} is missing (looked in {} and {}); pass --model CKPT, set MECHKNOW_MODEL, or train one with the command in assets/models/README.md",
+                candidates[0].display(),
+                candidates[1].display()
+            ))
+        })
+}

@@ -71,6 +71,30 @@ pub struct Augmentation {
     pub min_centroid_distance_m: f32,
     /// Draws before giving up (placements per scene, and scenes with an empty anchor).
     pub max_attempts: usize,
+    /// Uniform yaw range about the vertical axis through each object's origin, degrees
+    /// (`[0, 0]`: not rotated, the paper's data).
+    pub yaw_deg: [f32; 2],
+    /// Where pour's middle and goal states come from (docs/state-labels.md).
+    pub pour_approach: PourApproach,
+    /// Standard deviation of Gaussian sensor noise added to every point per axis, metres.
+    pub jitter_m: f32,
+    /// Holes per object view: each drops the points within a random radius of a random
+    /// view point, as missing depth pixels do.
+    pub holes: usize,
+    /// Radius range of the holes, metres.
+    pub hole_radius_m: [f32; 2],
+}
+
+/// The direction pour's middle and goal states approach the associated mouth from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PourApproach {
+    /// Along scene x only, from the activated object's side (the paper's data).
+    #[default]
+    XSides,
+    /// Along the horizontal direction from the activated mouth to the associated mouth,
+    /// whatever its azimuth.
+    Facing,
 }
 
 impl Default for Augmentation {
@@ -80,6 +104,11 @@ impl Default for Augmentation {
             translation_m: [-1.0, 1.0],
             min_centroid_distance_m: 0.2,
             max_attempts: 1000,
+            yaw_deg: [0.0, 0.0],
+            pour_approach: PourApproach::XSides,
+            jitter_m: 0.0,
+            holes: 0,
+            hole_radius_m: [0.01, 0.03],
         }
     }
 }
@@ -177,6 +206,32 @@ impl GenerateConfig {
         }
         if a.max_attempts == 0 {
             return bad("augmentation.max_attempts must be at least 1".into());
+        }
+        let [y0, y1] = a.yaw_deg;
+        if !(y0.is_finite() && y1.is_finite() && y0 <= y1 && y1 - y0 <= 360.0) {
+            return bad(format!(
+                "augmentation.yaw_deg must be finite with lo <= hi and hi - lo <= 360, got {:?}",
+                a.yaw_deg
+            ));
+        }
+        if !(a.jitter_m.is_finite() && (0.0..=0.05).contains(&a.jitter_m)) {
+            return bad(format!(
+                "augmentation.jitter_m must be in [0, 0.05] m, got {}",
+                a.jitter_m
+            ));
+        }
+        let [h0, h1] = a.hole_radius_m;
+        if !(h0.is_finite() && h1.is_finite() && 0.0 < h0 && h0 <= h1 && h1 <= 0.2) {
+            return bad(format!(
+                "augmentation.hole_radius_m must be 0 < lo <= hi <= 0.2 m, got {:?}",
+                a.hole_radius_m
+            ));
+        }
+        if a.holes > 16 {
+            return bad(format!(
+                "augmentation.holes = {} is more than 16 per object view",
+                a.holes
+            ));
         }
         for category in Category::ALL {
             let have = self.catalogue.get(category);

@@ -3,9 +3,10 @@
 //!
 //! Scene frame: metres, gravity-aligned (+z up), the frame of the object views (which
 //! are in their object frame, +z up, origin at the object centroid) after each object's
-//! augmentation `p' = scale * p + t` (scale uniform in `augmentation.scale`, each axis
-//! of `t` uniform in `augmentation.translation_m`; objects are not rotated). The states
-//! are expressed in the same frame.
+//! augmentation `p' = R_z(yaw) (scale * p) + t` (scale uniform in `augmentation.scale`,
+//! yaw uniform in `augmentation.yaw_deg`, each axis of `t` uniform in
+//! `augmentation.translation_m`), then optional sensor noise (holes, Gaussian jitter) on
+//! the points only. The states are expressed in the same frame.
 //!
 //! Offsets follow `infer::fusion` exactly: each state's position minus the centroid
 //! (f64 sum of the f32 points, divided, rounded to f32) of its anchor set among the
@@ -187,6 +188,29 @@ fn uniform(rng: &mut Pcg64Mcg, [lo, hi]: [f32; 2]) -> f32 {
     }
 }
 
+/// A standard normal draw (Box-Muller).
+fn gaussian(rng: &mut Pcg64Mcg) -> f32 {
+    let u1: f32 = rng.random::<f32>().max(f32::MIN_POSITIVE);
+    let u2: f32 = rng.random::<f32>();
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}
+
+/// Which points of `view` survive `aug.holes` holes (all when there are none): each
+/// hole is a ball of radius uniform in `aug.hole_radius_m` about a random view point.
+fn hole_mask(view: &LabelledCloud, aug: &Augmentation, rng: &mut Pcg64Mcg) -> Vec<bool> {
+    let mut kept = vec![true; view.points.len()];
+    for _ in 0..aug.holes {
+        let centre = Vec3::from(view.points[rng.random_range(0..view.points.len())]);
+        let r = uniform(rng, aug.hole_radius_m);
+        for (k, p) in kept.iter_mut().zip(&view.points) {
+            if Vec3::from(*p).distance_squared(centre) <= r * r {
+                *k = false;
+            }
+        }
+    }
+    kept
+}
+
 fn view_centroid(view: &LabelledCloud) -> Vec3 {
     let mut sum = DVec3::ZERO;
     for p in &view.points {
@@ -222,6 +246,10 @@ pub fn build_scene(
             .iter()
             .map(|_| uniform(&mut rng, aug.scale))
             .collect();
+        let yaws: Vec<f32> = chosen
+            .iter()
+            .map(|_| uniform(&mut rng, aug.yaw_deg).to_radians())
+            .collect();
         let centroids: Vec<Vec3> = chosen
             .iter()
             .map(|(m, v)| view_centroid(&m.views[*v]))
@@ -230,8 +258,10 @@ pub fn build_scene(
         for _ in 0..aug.max_attempts {
             let candidate: Vec<Placement> = scales
                 .iter()
-                .map(|&scale| Placement {
+                .zip(&yaws)
+                .map(|(&scale, &yaw)| Placement {
                     scale,
+                    yaw,
                     translation: [0; 3].map(|_| uniform(&mut rng, aug.translation_m)),
                 })
                 .collect();
@@ -257,6 +287,7 @@ pub fn build_scene(
 
         let mut all_points = Vec::new();
         let mut all_labels = Vec::new();
+        let mut per_object = Vec::with_capacity(2);
         for (k, ((model, view), placement)) in chosen.iter().zip(&placements).enumerate() {
             let role = if k == 0 {
                 ObjectRole::Activated
@@ -265,13 +296,30 @@ pub fn build_scene(
             };
             let flag = if k == 0 { 1.0 } else { 0.0 };
             let cloud = &model.views[*view];
-            for (p, part) in cloud.points.iter().zip(&cloud.parts) {
-                let [x, y, z] = placement.apply(*p);
+            let kept = hole_mask(cloud, aug, &mut rng);
+            for ((p, part), _) in cloud
+                .points
+                .iter()
+                .zip(&cloud.parts)
+                .zip(&kept)
+                .filter(|(_, k)| **k)
+            {
+                let [mut x, mut y, mut z] = placement.apply(*p);
+                if aug.jitter_m > 0.0 {
+                    x += aug.jitter_m * gaussian(&mut rng);
+                    y += aug.jitter_m * gaussian(&mut rng);
+                    z += aug.jitter_m * gaussian(&mut rng);
+                }
                 all_points.push([x, y, z, flag]);
                 all_labels.push(
                     point_label(pair, role, model.category, *part, model.has_handle).class_id(),
                 );
             }
+            per_object.push(all_points.len() - per_object.iter().sum::<usize>());
+        }
+        // Holes may empty a view: re-draw rather than lose an object.
+        if per_object.contains(&0) {
+            continue;
         }
         let indices = resample_indices(
             all_points.len(),
@@ -298,7 +346,7 @@ pub fn build_scene(
                 placement: *p,
             })
             .collect();
-        let states = state_poses(pair, &placed).map_err(|e| {
+        let states = state_poses(pair, &placed, aug.pour_approach).map_err(|e| {
             let names: Vec<&str> = chosen.iter().map(|(m, _)| m.name.as_str()).collect();
             Error::Invalid(format!("{} ({}): {e}", pair.name(), names.join("+")))
         })?;
@@ -341,4 +389,51 @@ pub fn build_scene(
         pair.name(),
         aug.max_attempts
     )))
+}
+
+/// Turns a scene by `angle` radians about the vertical axis through `centre` (x, y):
+/// points (`[x, y, z, flag]`), state poses and offsets together, so the labels keep
+/// their relation to the parts. Offsets turn as vectors (their anchors turn with the
+/// points); quaternions are conjugated, since they are rotations relative to each
+/// object's placed pose expressed in the scene frame. All-zero states (no function)
+/// stay zero.
+pub fn rotate_about_vertical(
+    points: &mut [[f32; 4]],
+    states: &mut [[f32; 7]],
+    offsets: &mut [[f32; 7]],
+    centre: [f32; 2],
+    angle: f32,
+) {
+    let r = glam::Quat::from_rotation_z(angle);
+    let c = Vec3::new(centre[0], centre[1], 0.0);
+    for p in points.iter_mut() {
+        let q = r * (Vec3::new(p[0], p[1], p[2]) - c) + c;
+        p[..3].copy_from_slice(&q.to_array());
+    }
+    let turn_quaternion = |s: &mut [f32; 7]| {
+        let q = glam::Quat::from_xyzw(s[3], s[4], s[5], s[6]);
+        if q.length_squared() > 0.0 {
+            let mut t = (r * q * r.conjugate()).normalize();
+            if t.w < 0.0 {
+                t = -t;
+            }
+            s[3..].copy_from_slice(&t.to_array());
+        }
+    };
+    for s in states.iter_mut() {
+        if s.iter().all(|v| *v == 0.0) {
+            continue;
+        }
+        let q = r * (Vec3::new(s[0], s[1], s[2]) - c) + c;
+        s[..3].copy_from_slice(&q.to_array());
+        turn_quaternion(s);
+    }
+    for o in offsets.iter_mut() {
+        if o.iter().all(|v| *v == 0.0) {
+            continue;
+        }
+        let q = r * Vec3::new(o[0], o[1], o[2]);
+        o[..3].copy_from_slice(&q.to_array());
+        turn_quaternion(o);
+    }
 }

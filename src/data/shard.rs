@@ -96,6 +96,35 @@ impl SceneSet {
     pub fn is_empty(&self) -> bool {
         self.function.is_empty()
     }
+
+    /// Every scene turned by `degrees` about the vertical axis through its point
+    /// centroid, states and offsets with it (`scene::rotate_about_vertical`).
+    pub fn rotated(&self, degrees: f32) -> SceneSet {
+        let mut out = self.clone();
+        let n = self.num_points;
+        for s in 0..self.len() {
+            let points: &mut [[f32; 4]] =
+                bytemuck::cast_slice_mut(&mut out.points[s * n * 4..(s + 1) * n * 4]);
+            let mut sum = [0f64; 2];
+            for p in points.iter() {
+                sum[0] += f64::from(p[0]);
+                sum[1] += f64::from(p[1]);
+            }
+            let centre = sum.map(|v| (v / n.max(1) as f64) as f32);
+            let states: &mut [[f32; 7]] =
+                bytemuck::cast_slice_mut(&mut out.states[s * 21..(s + 1) * 21]);
+            let offsets: &mut [[f32; 7]] =
+                bytemuck::cast_slice_mut(&mut out.offsets[s * 21..(s + 1) * 21]);
+            super::scene::rotate_about_vertical(
+                points,
+                states,
+                offsets,
+                centre,
+                degrees.to_radians(),
+            );
+        }
+        out
+    }
 }
 
 /// Per-scene tensors of a shard that `SceneSet` does not hold.

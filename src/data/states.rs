@@ -9,6 +9,7 @@
 
 use glam::{Mat3, Quat, Vec3};
 
+use super::config::PourApproach;
 use super::pairs::{grasp_part, GraspPart, PairType};
 use super::{Function, LabelledCloud, Part};
 use crate::{Error, Result};
@@ -115,16 +116,28 @@ impl ObjectGeometry {
     }
 }
 
-/// Uniform scale about the object origin, then a translation: `p' = scale * p + t`.
+/// Uniform scale about the object origin, a yaw about the vertical axis through it,
+/// then a translation: `p' = R_z(yaw) (scale * p) + t`.
+///
+/// Only a yaw, so the part statistics the state rules use stay exact: heights and
+/// z extents are unchanged, centroids rotate, and horizontal radii are invariant.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Placement {
     pub scale: f32,
+    /// Radians, counter-clockwise seen from above.
+    pub yaw: f32,
     pub translation: [f32; 3],
 }
 
 impl Placement {
     pub fn apply(&self, p: [f32; 3]) -> [f32; 3] {
-        (Vec3::from(p) * self.scale + Vec3::from(self.translation)).to_array()
+        let scaled = Vec3::from(p) * self.scale;
+        let turned = if self.yaw == 0.0 {
+            scaled
+        } else {
+            Quat::from_rotation_z(self.yaw) * scaled
+        };
+        (turned + Vec3::from(self.translation)).to_array()
     }
     fn point(&self, p: [f32; 3]) -> Vec3 {
         Vec3::from(self.apply(p))
@@ -183,7 +196,11 @@ pub fn grasp_orientation(approach: Vec3) -> Quat {
 ///
 /// `objects[0]` is the activated object, `objects[1]` the associated one (absent for
 /// grasp scenes).
-pub fn state_poses(pair: &PairType, objects: &[PlacedObject<'_>]) -> Result<[[f32; 7]; 3]> {
+pub fn state_poses(
+    pair: &PairType,
+    objects: &[PlacedObject<'_>],
+    pour_approach: PourApproach,
+) -> Result<[[f32; 7]; 3]> {
     let need = if pair.associated.is_some() { 2 } else { 1 };
     if objects.len() != need {
         return Err(Error::Invalid(format!(
@@ -221,17 +238,32 @@ pub fn state_poses(pair: &PairType, objects: &[PlacedObject<'_>]) -> Result<[[f3
             let mouth_b_stats = b.part(Part::Mouth, "the pour middle and goal states")?;
             let mouth_b = b.centroid(mouth_b_stats);
             let radius_b = mouth_b_stats.mean_radius * b.placement.scale;
-            // +1: the associated object is on the +x side, so we pour "from the left"
-            // (tilting about +y turns the mouth towards +x); -1: "from the right".
-            let side = if mouth_b.x >= mouth_a.x { 1.0 } else { -1.0 };
-            let tilt = |deg: f32| Quat::from_rotation_y(side * deg.to_radians());
-            let middle = mouth_b
-                + Vec3::new(
-                    -side * (radius_b + POUR_MIDDLE_CLEARANCE_M),
-                    0.0,
-                    POUR_MIDDLE_HEIGHT_M,
-                );
-            let goal = mouth_b + Vec3::new(-side * 0.5 * radius_b, 0.0, POUR_GOAL_HEIGHT_M);
+            // The horizontal unit direction the pour goes towards: the activated
+            // object comes from -dir and tilts its mouth towards +dir.
+            let dir = match pour_approach {
+                // +x: the associated object is on the +x side ("from the left"),
+                // -x otherwise.
+                PourApproach::XSides => {
+                    if mouth_b.x >= mouth_a.x {
+                        Vec3::X
+                    } else {
+                        Vec3::NEG_X
+                    }
+                }
+                PourApproach::Facing => {
+                    let d = (mouth_b - mouth_a).truncate();
+                    if d.length() > 1e-6 {
+                        d.normalize().extend(0.0)
+                    } else {
+                        Vec3::X
+                    }
+                }
+            };
+            // Turning +z towards +dir: a rotation about z x dir (about +y for +x).
+            let tilt = |deg: f32| Quat::from_axis_angle(Vec3::Z.cross(dir), deg.to_radians());
+            let middle = mouth_b - dir * (radius_b + POUR_MIDDLE_CLEARANCE_M)
+                + Vec3::Z * POUR_MIDDLE_HEIGHT_M;
+            let goal = mouth_b - dir * (0.5 * radius_b) + Vec3::Z * POUR_GOAL_HEIGHT_M;
             [
                 pose(mouth_a, up),
                 pose(middle, tilt(POUR_MIDDLE_TILT_DEG)),

@@ -47,6 +47,11 @@ pub struct ModelConfig {
     pub classes: usize,
     /// Poses predicted per sample, 7 values each (x, y, z, qx, qy, qz, qw).
     pub states: usize,
+    /// Subtract each sample's point centroid from its coordinates before the network
+    /// (beyond the paper, which feeds raw coordinates). The pose outputs are offsets
+    /// from anchor-part centroids, so they need no correction afterwards.
+    #[serde(default)]
+    pub center_input: bool,
 }
 
 /// Values per predicted pose.
@@ -77,6 +82,7 @@ impl ModelConfig {
                 pose_hidden: vec![256, 128],
                 classes: 5,
                 states: 3,
+                center_input: false,
             },
             "lite" => ModelConfig {
                 num_points: 2400,
@@ -93,6 +99,7 @@ impl ModelConfig {
                 pose_hidden: vec![128, 64],
                 classes: 5,
                 states: 3,
+                center_input: false,
             },
             "tiny" => ModelConfig {
                 num_points: 64,
@@ -107,6 +114,7 @@ impl ModelConfig {
                 pose_hidden: vec![16, 16],
                 classes: 5,
                 states: 3,
+                center_input: false,
             },
             other => {
                 return Err(Error::Invalid(format!(

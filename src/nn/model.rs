@@ -183,11 +183,18 @@ pub(crate) fn prepare_points(
     let mut flag = Vec::with_capacity(batch * n);
     let mut l0 = vec![0f32; batch * 4 * n];
     for b in 0..batch {
+        let sample = &points[b * n * 4..][..n * 4];
+        let centre = if config.center_input {
+            input_centroid(sample)
+        } else {
+            [0.0; 3]
+        };
         for j in 0..n {
-            let p = &points[(b * n + j) * 4..][..4];
-            xyz.extend_from_slice(&p[..3]);
-            flag.push(p[3]);
-            for (c, &v) in p.iter().enumerate() {
+            let p = &sample[j * 4..][..4];
+            let q = [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2], p[3]];
+            xyz.extend_from_slice(&q[..3]);
+            flag.push(q[3]);
+            for (c, &v) in q.iter().enumerate() {
                 l0[(b * 4 + c) * n + j] = v;
             }
         }
@@ -198,6 +205,17 @@ pub(crate) fn prepare_points(
         flag,
         l0,
     })
+}
+
+/// Mean of one sample's `[x, y, z, flag]` coordinates (f64 sums), the centre that
+/// `ModelConfig::center_input` subtracts.
+pub fn input_centroid(sample: &[f32]) -> [f32; 3] {
+    let mut sum = [0f64; 3];
+    for p in sample.chunks_exact(4) {
+        (0..3).for_each(|d| sum[d] += f64::from(p[d]));
+    }
+    let n = (sample.len() / 4).max(1) as f64;
+    sum.map(|v| (v / n) as f32)
 }
 
 /// Checks labels and pose targets of a batch.

@@ -33,6 +33,9 @@ pub struct Checkpoint {
     pub samples_seen: u64,
     pub val_loss: Option<f64>,
     pub best_val_loss: Option<f64>,
+    /// Best validation function accuracy so far (files from before it was recorded:
+    /// none).
+    pub best_val_accuracy: Option<f64>,
 }
 
 fn view<'a>(shape: &[usize], data: &'a [f32]) -> Result<TensorView<'a>> {
@@ -60,6 +63,7 @@ impl Checkpoint {
             ("samples_seen", self.samples_seen.to_string()),
             ("val_loss", opt(self.val_loss)),
             ("best_val_loss", opt(self.best_val_loss)),
+            ("best_val_accuracy", opt(self.best_val_accuracy)),
         ]
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
@@ -189,6 +193,11 @@ impl Checkpoint {
             samples_seen: number("samples_seen")?,
             val_loss: float("val_loss")?,
             best_val_loss: float("best_val_loss")?,
+            best_val_accuracy: if meta.contains_key("best_val_accuracy") {
+                float("best_val_accuracy")?
+            } else {
+                None
+            },
         })
     }
 

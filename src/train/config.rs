@@ -23,6 +23,18 @@ pub enum PoseTarget {
     Original,
 }
 
+/// Which validation figure picks `checkpoint-best`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BestBy {
+    /// The lowest validation loss.
+    #[default]
+    Loss,
+    /// The highest validation function accuracy (the paper's decision rule over all
+    /// scenes); ties keep the earlier epoch.
+    FunctionAccuracy,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
@@ -74,6 +86,9 @@ pub struct TrainConfig {
     /// results differ only in float summation order). For A/B runs.
     #[serde(default)]
     pub group_compaction: GroupCompaction,
+    /// "loss" or "function_accuracy": what `checkpoint-best` is best at.
+    #[serde(default)]
+    pub best_by: BestBy,
 }
 
 mod defaults {

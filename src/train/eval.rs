@@ -2,6 +2,7 @@
 //! (state-position MAE in cm per task, offset- vs original-pose training) for one or
 //! more checkpoints on a split.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
@@ -16,39 +17,135 @@ use crate::gpu::Gpu;
 use crate::nn::Model;
 use crate::Result;
 
+/// The headline figures of one model, keyed by name.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    /// Function accuracy per class (Table I), keyed by function name.
+    pub function_accuracy: BTreeMap<&'static str, Option<f64>>,
+    /// State-position MAE in cm per task (keyed by function name) over the scenes
+    /// whose function was decided right and whose anchor parts were all found.
+    pub mae_cm: BTreeMap<&'static str, Option<f64>>,
+    /// The same over every function scene, the ground-truth anchor standing in where
+    /// the predicted one is empty.
+    pub mae_cm_with_fallback: BTreeMap<&'static str, Option<f64>>,
+    /// Function scenes with an empty predicted anchor part.
+    pub fallback_scenes: usize,
+    /// Function scenes whose decided function was wrong.
+    pub misclassified_scenes: usize,
+    /// Function scenes (not "no function") of the split.
+    pub function_scenes: u64,
+}
+
+impl Summary {
+    pub fn of(m: &Metrics) -> Summary {
+        let per_task = |v: &[Option<f64>; 5]| -> BTreeMap<&'static str, Option<f64>> {
+            TASKS
+                .iter()
+                .map(|(f, _)| (f.name(), v[*f as usize]))
+                .collect()
+        };
+        Summary {
+            function_accuracy: Function::ALL
+                .iter()
+                .map(|f| (f.name(), m.function_accuracy_per_class[*f as usize]))
+                .collect(),
+            mae_cm: per_task(&m.position_mae_cm_clean_per_class),
+            mae_cm_with_fallback: per_task(&m.position_mae_cm_per_class),
+            fallback_scenes: m.anchor_fallbacks,
+            misclassified_scenes: m.misclassified_scenes,
+            function_scenes: m.function_scenes_per_class[1..].iter().sum(),
+        }
+    }
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct ModelEval {
     pub checkpoint: PathBuf,
     pub epoch: usize,
     pub pose_target: PoseTarget,
+    #[serde(flatten)]
+    pub summary: Summary,
     pub metrics: Metrics,
 }
 
+/// The report; the first model's summary is repeated at the top level.
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
     pub split: Split,
     pub scenes: usize,
+    /// Degrees every scene was turned about the vertical axis through its centre.
+    pub rotate_deg: f32,
+    #[serde(flatten)]
+    pub summary: Option<Summary>,
     pub models: Vec<ModelEval>,
 }
 
-/// Evaluates every checkpoint on `split` of the dataset under `data`.
-pub fn run(gpu: &Gpu, checkpoints: &[PathBuf], data: &Path, split: Split) -> Result<EvalReport> {
-    let set = load_split(data, split)?;
+/// What `run` evaluates on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvalOptions {
+    pub split: Split,
+    /// Turn every scene (points, states, offsets) by this many degrees about the
+    /// vertical axis through its centre first (0: as generated).
+    pub rotate_deg: f32,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        EvalOptions {
+            split: Split::Val,
+            rotate_deg: 0.0,
+        }
+    }
+}
+
+/// Evaluates every checkpoint on a split of the dataset under `data`.
+pub fn run(
+    gpu: &Gpu,
+    checkpoints: &[PathBuf],
+    data: &Path,
+    options: &EvalOptions,
+) -> Result<EvalReport> {
+    if !options.rotate_deg.is_finite() {
+        return Err(crate::Error::Invalid(format!(
+            "--rotate-deg must be a finite number of degrees, got {}",
+            options.rotate_deg
+        )));
+    }
+    // Every checkpoint loads (and matches the data) before any scene is evaluated.
+    let ckpts = checkpoints
+        .iter()
+        .map(|p| Checkpoint::load(p).map(|c| (p, c)))
+        .collect::<Result<Vec<_>>>()?;
+    let mut set = load_split(data, options.split)?;
+    if options.rotate_deg != 0.0 {
+        set = set.rotated(options.rotate_deg);
+    }
     let mut models = Vec::new();
-    for path in checkpoints {
-        let ckpt = Checkpoint::load(path)?;
+    for (path, ckpt) in ckpts {
+        if ckpt.config.model.num_points != set.num_points {
+            return Err(crate::Error::Invalid(format!(
+                "{}: the model takes {} points per scene, the dataset {} has {}",
+                path.display(),
+                ckpt.config.model.num_points,
+                data.display(),
+                set.num_points
+            )));
+        }
         let model = Model::new(gpu, &ckpt.config.model, &ckpt.params)?;
         let metrics = evaluate(gpu, &model, &set, &ckpt.config, 0)?;
         models.push(ModelEval {
             checkpoint: path.clone(),
             epoch: ckpt.epoch,
             pose_target: ckpt.config.pose_target,
+            summary: Summary::of(&metrics),
             metrics,
         });
     }
     Ok(EvalReport {
-        split,
+        split: options.split,
         scenes: set.len(),
+        rotate_deg: options.rotate_deg,
+        summary: models.first().map(|m| m.summary.clone()),
         models,
     })
 }
@@ -89,9 +186,14 @@ pub fn markdown(report: &EvalReport) -> String {
     };
     let cm = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
     s.push_str(&format!(
-        "Split: {} ({} scenes)\n\n### Function classification accuracy (Table I layout)\n\n| function | scenes |",
+        "Split: {} ({} scenes{})\n\n### Function classification accuracy (Table I layout)\n\n| function | scenes |",
         report.split.name(),
-        report.scenes
+        report.scenes,
+        if report.rotate_deg != 0.0 {
+            format!(", each turned {} deg about the vertical", report.rotate_deg)
+        } else {
+            String::new()
+        }
     ));
     for m in &report.models {
         s.push_str(&format!(" {} |", label(m)));
@@ -119,18 +221,48 @@ pub fn markdown(report: &EvalReport) -> String {
     for m in &report.models {
         s.push_str(&format!(" {} |", pct(m.metrics.function_accuracy)));
     }
-    s.push_str("\n\n### Mean absolute error of state positions, cm (Table II layout)\n\n| task |");
-    for m in &report.models {
-        s.push_str(&format!(" {} |", label(m)));
+    for (title, clean) in [
+        ("scenes decided right with their anchor parts found", true),
+        (
+            "every function scene, ground-truth anchors where none was predicted",
+            false,
+        ),
+    ] {
+        s.push_str(&format!(
+            "\n\n### Mean absolute error of state positions, cm (Table II layout): {title}\n\n| task |"
+        ));
+        for m in &report.models {
+            s.push_str(&format!(" {} |", label(m)));
+        }
+        s.push_str(&format!("\n|---|{}\n", "---|".repeat(report.models.len())));
+        for (f, name) in TASKS {
+            s.push_str(&format!("| {name} |"));
+            for m in &report.models {
+                let v = if clean {
+                    m.metrics.position_mae_cm_clean_per_class[f as usize]
+                } else {
+                    m.metrics.position_mae_cm_per_class[f as usize]
+                };
+                s.push_str(&format!(" {} |", cm(v)));
+            }
+            s.push('\n');
+        }
+        s.pop();
     }
+    s.push_str("\n\n| scenes | ");
+    s.push_str(&"| ".repeat(report.models.len()));
     s.push_str(&format!("\n|---|{}\n", "---|".repeat(report.models.len())));
-    for (f, name) in TASKS {
+    for (name, get) in [
+        (
+            "function scenes",
+            (|m: &Summary| m.function_scenes as usize) as fn(&Summary) -> usize,
+        ),
+        ("misclassified", |m: &Summary| m.misclassified_scenes),
+        ("anchor fallback", |m: &Summary| m.fallback_scenes),
+    ] {
         s.push_str(&format!("| {name} |"));
         for m in &report.models {
-            s.push_str(&format!(
-                " {} |",
-                cm(m.metrics.position_mae_cm_per_class[f as usize])
-            ));
+            s.push_str(&format!(" {} |", get(&m.summary)));
         }
         s.push('\n');
     }

@@ -63,7 +63,13 @@ pub struct MetricsAccumulator {
     /// Sum of |error| over coordinates (m) and number of coordinates, per function.
     position_abs: [f64; 5],
     position_count: [u64; 5],
+    /// The same over scenes whose function was decided right and whose every state
+    /// anchor was found among the predicted points.
+    clean_abs: [f64; 5],
+    clean_count: [u64; 5],
     anchor_fallbacks: usize,
+    /// Function scenes (not "no function") whose decided function was wrong.
+    misclassified: usize,
 }
 
 /// One scene as the metrics see it.
@@ -120,15 +126,17 @@ impl MetricsAccumulator {
 
         let truth = scene.function as usize;
         self.function_total[truth] += 1;
-        if decide_function(&predicted, min_points) == scene.function {
+        let decided_right = decide_function(&predicted, min_points) == scene.function;
+        if decided_right {
             self.function_correct[truth] += 1;
         }
 
         if scene.function != Function::NoFunction {
+            self.misclassified += usize::from(!decided_right);
+            let mut fell_back = false;
             let anchors = if scene.offsets {
                 let predicted_anchors = state_anchors(scene.points, &predicted, scene.function);
                 let truth_anchors = state_anchors(scene.points, scene.labels, scene.function);
-                let mut fell_back = false;
                 let mut out = [[0f32; 3]; 3];
                 for s in 0..STATES {
                     out[s] = match (predicted_anchors[s], truth_anchors[s]) {
@@ -145,12 +153,18 @@ impl MetricsAccumulator {
             } else {
                 [[0f32; 3]; 3]
             };
+            let clean = decided_right && !fell_back;
             for (s, anchor) in anchors.iter().enumerate() {
                 for (k, a) in anchor.iter().enumerate() {
                     let predicted = scene.poses[s * POSE + k] + a;
                     let truth_value = scene.states[s * POSE + k];
-                    self.position_abs[truth] += f64::from((predicted - truth_value).abs());
+                    let err = f64::from((predicted - truth_value).abs());
+                    self.position_abs[truth] += err;
                     self.position_count[truth] += 1;
+                    if clean {
+                        self.clean_abs[truth] += err;
+                        self.clean_count[truth] += 1;
+                    }
                 }
             }
         }
@@ -191,7 +205,12 @@ impl MetricsAccumulator {
                 (self.position_count[c] > 0)
                     .then(|| 100.0 * self.position_abs[c] / self.position_count[c] as f64)
             }),
+            position_mae_cm_clean_per_class: std::array::from_fn(|c| {
+                (self.clean_count[c] > 0)
+                    .then(|| 100.0 * self.clean_abs[c] / self.clean_count[c] as f64)
+            }),
             anchor_fallbacks: self.anchor_fallbacks,
+            misclassified_scenes: self.misclassified,
         }
     }
 }
@@ -210,9 +229,18 @@ pub struct Metrics {
     pub function_accuracy_per_class: [Option<f64>; 5],
     pub function_scenes_per_class: [u64; 5],
     pub position_mae_cm: Option<f64>,
+    /// Over every function scene, the ground-truth anchor standing in where the
+    /// predicted one is empty.
     pub position_mae_cm_per_class: [Option<f64>; 5],
+    /// Over the scenes whose function was decided right and whose state anchors were
+    /// all found among the predicted points (the figure comparable to the paper's).
+    #[serde(default)]
+    pub position_mae_cm_clean_per_class: [Option<f64>; 5],
     /// Scenes whose predicted anchor part was empty (ground truth used instead).
     pub anchor_fallbacks: usize,
+    /// Function scenes whose decided function was wrong.
+    #[serde(default)]
+    pub misclassified_scenes: usize,
 }
 
 #[cfg(test)]
@@ -325,5 +353,39 @@ mod tests {
         let m = acc.finish();
         assert!((m.position_mae_cm.unwrap() - 1.0 / 3.0).abs() < 1e-3);
         assert_eq!(m.function_accuracy, Some(0.0), "5 points < 1000 -> none");
+        assert_eq!(m.misclassified_scenes, 1);
+        assert_eq!(
+            m.position_mae_cm_clean_per_class[2], None,
+            "a misclassified scene is not in the clean MAE"
+        );
+
+        // Decided right, and right again with "none" predicted everywhere: the second
+        // scene falls back to the ground-truth anchors and stays out of the clean MAE.
+        let none_logits: Vec<f32> = (0..labels.len() * 5)
+            .map(|i| if i % 5 == 0 { 30.0 } else { 0.0 })
+            .collect();
+        let mut acc = MetricsAccumulator::default();
+        for (logits, poses) in [(&logits, &shifted), (&none_logits, &offsets)] {
+            acc.add(
+                &SceneEval {
+                    points: &points,
+                    labels: &labels,
+                    function: Function::Pour,
+                    states: &states,
+                    target: &offsets,
+                    logits,
+                    poses,
+                    offsets: true,
+                },
+                &LossWeights::default(),
+                2,
+            );
+        }
+        let m = acc.finish();
+        assert_eq!((m.misclassified_scenes, m.anchor_fallbacks), (1, 1));
+        let clean = m.position_mae_cm_clean_per_class[2].unwrap();
+        assert!((clean - 1.0 / 3.0).abs() < 1e-3, "{clean}");
+        let all = m.position_mae_cm_per_class[2].unwrap();
+        assert!((all - 1.0 / 6.0).abs() < 1e-3, "{all}");
     }
 }

@@ -10,9 +10,9 @@ use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
 use super::checkpoint::Checkpoint;
-use super::config::{PoseTarget, TrainConfig};
+use super::config::{BestBy, PoseTarget, TrainConfig};
 use super::metrics::{Metrics, MetricsAccumulator, SceneEval};
-use super::state::{HostBatch, TrainingState};
+use super::state::{Best, HostBatch, TrainingState};
 use crate::data::shard::SceneSet;
 use crate::data::Function;
 use crate::gpu::Gpu;
@@ -217,7 +217,10 @@ pub fn train(
             ckpt.epoch,
             ckpt.step,
             ckpt.samples_seen,
-            ckpt.best_val_loss,
+            Best {
+                loss: ckpt.best_val_loss,
+                accuracy: ckpt.best_val_accuracy,
+            },
         )
     } else {
         if last_path.exists() {
@@ -227,7 +230,13 @@ pub fn train(
             )));
         }
         let model = Model::init(gpu, &config.model, config.seed)?;
-        (TrainingState::new(gpu, model, config)?, 0, 0, 0, None)
+        (
+            TrainingState::new(gpu, model, config)?,
+            0,
+            0,
+            0,
+            Best::default(),
+        )
     };
     state.set_compaction(config.group_compaction);
     crate::io::atomic::write_bytes(&run_dir.join(CONFIG_TOML), config.to_toml().as_bytes())?;
@@ -302,9 +311,16 @@ pub fn train(
         }
         epoch += 1;
         epochs_this_process += 1;
-        let improved = best.is_none_or(|b| val.loss < b);
-        if improved {
-            best = Some(val.loss);
+        let accuracy = val.function_accuracy.unwrap_or(0.0);
+        let improved = match config.best_by {
+            BestBy::Loss => best.loss.is_none_or(|b| val.loss < b),
+            BestBy::FunctionAccuracy => best.accuracy.is_none_or(|b| accuracy > b),
+        };
+        if best.loss.is_none_or(|b| val.loss < b) {
+            best.loss = Some(val.loss);
+        }
+        if best.accuracy.is_none_or(|b| accuracy > b) {
+            best.accuracy = Some(accuracy);
         }
         let ckpt =
             state.to_checkpoint(gpu, config, epoch, step, samples_seen, Some(val.loss), best)?;
@@ -333,7 +349,7 @@ pub fn train(
     Ok(TrainSummary {
         epochs_done: epoch,
         last: last_log,
-        best_val_loss: best,
+        best_val_loss: best.loss,
         run_dir: run_dir.to_path_buf(),
     })
 }

@@ -111,7 +111,7 @@ impl TrainingState {
         step: u64,
         samples_seen: u64,
         val_loss: Option<f64>,
-        best_val_loss: Option<f64>,
+        best: Best,
     ) -> Result<Checkpoint> {
         let params = self.inner.params_to_host(gpu)?;
         let moments = self.inner.adam_moments_to_host(gpu)?;
@@ -137,7 +137,15 @@ impl TrainingState {
             step,
             samples_seen,
             val_loss,
-            best_val_loss,
+            best_val_loss: best.loss,
+            best_val_accuracy: best.accuracy,
         })
     }
+}
+
+/// The best validation figures of a run so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Best {
+    pub loss: Option<f64>,
+    pub accuracy: Option<f64>,
 }
