@@ -9,9 +9,11 @@ pub mod error;
 pub mod gpu;
 pub mod infer;
 pub mod io;
+pub mod limits;
 pub mod nn;
 pub mod ops;
 pub mod render;
+pub mod sim;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -70,6 +70,14 @@ fn bench_json_reports_every_kernel_on_a_tiny_batch() {
         assert!(case["samples_per_s"].as_f64().unwrap() > 0.0, "{case}");
     }
     assert!(cases.iter().any(|c| c["kernel"] == "train_step.stage"));
+    // Whole inference for both presets, one pair and all candidates each.
+    for preset in ["paper", "lite"] {
+        let n = cases
+            .iter()
+            .filter(|c| c["kernel"] == "infer" && c["shape"].as_str().unwrap().starts_with(preset))
+            .count();
+        assert_eq!(n, 2, "{preset} infer cases");
+    }
 }
 
 #[test]

@@ -257,3 +257,366 @@ fn killed_run_resumes_bit_exact_and_eval_reports_tables() {
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && e.contains("bad.toml"), "{e}");
 }
+
+/// `generate` into `dir/data` with `config` text instead of the default.
+fn generate_with(dir: &Path, name: &str, config: &str, extra: &[&str]) -> std::process::Output {
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, config).unwrap();
+    mechknow()
+        .args(["generate", "--config"])
+        .arg(&path)
+        .arg("--out")
+        .arg(dir.join(name))
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+/// Runs `cmd`, failing the test if it is still running after `secs` (a hang).
+fn output_within(cmd: &mut Command, secs: u64) -> std::process::Output {
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > Duration::from_secs(secs) {
+            child.kill().unwrap();
+            panic!("still running after {secs} s: {cmd:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.wait_with_output().unwrap()
+}
+
+/// Fails, with `needles` in stderr and no panic.
+fn assert_refused(out: &std::process::Output, needles: &[&str]) {
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "succeeded: {e}");
+    assert!(
+        !e.contains("panicked") && !e.contains("memory allocation"),
+        "{e}"
+    );
+    for n in needles {
+        assert!(e.contains(n), "'{e}' should mention '{n}'");
+    }
+}
+
+fn train_tiny(data: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let tiny = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/configs/tiny.toml");
+    output_within(
+        gpu_train()
+            .arg("--config")
+            .arg(&tiny)
+            .arg("--data")
+            .arg(data)
+            .arg("--out")
+            .arg(out)
+            .arg("--no-progress")
+            .args(extra),
+        300,
+    )
+}
+
+/// The same training twice gives the same checkpoint files, byte for byte (the
+/// metadata used to come out in a HashMap's per-process order).
+#[test]
+fn identical_trainings_write_identical_checkpoint_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    generate(tmp.path());
+    let data = tmp.path().join("data");
+    let mut files = Vec::new();
+    for name in ["a", "b"] {
+        let out = train_tiny(
+            &data,
+            &tmp.path().join(name),
+            &["--epochs", "1", "--set", "max_steps_per_epoch=2"],
+        );
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        files.push(
+            ["checkpoint-last.safetensors", "checkpoint-best.safetensors"]
+                .map(|f| std::fs::read(tmp.path().join(name).join(f)).unwrap()),
+        );
+    }
+    assert!(files[0][0] == files[1][0], "checkpoint-last differs");
+    assert!(files[0][1] == files[1][1], "checkpoint-best differs");
+    // And it records the dataset it was trained on.
+    let c = Checkpoint::load(&tmp.path().join("a/checkpoint-last.safetensors")).unwrap();
+    assert_eq!(
+        c.dataset,
+        Some(mechknow::data::shard::dataset_identity(&data).unwrap())
+    );
+}
+
+/// Mixed, partial or altered datasets, config values that do not fit the data, and
+/// bad outputs are refused before any training step or any expensive work, with a
+/// message naming the key or file and the fix.
+#[test]
+fn bad_data_config_and_outputs_are_refused_up_front() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    generate(dir);
+    let data = dir.join("data");
+
+    // Config against data, and sizes: each refused at once (nsample used to hang).
+    for (set, needle) in [
+        ("model.classes=3", "model.classes = 3"),
+        ("model.states=2", "model.states = 2"),
+        ("adam_beta1=5", "adam_beta1 = 5 is outside [0, 1)"),
+        ("model.sa1.nsample=100000", "sa1.nsample = 100000"),
+        ("model.sa2.nsample=17", "sa1.npoint"),
+        ("model.num_points=4611686018427387904", "over the limit"),
+        ("batch=1025", "batch = 1025 is over the limit of 1024"),
+    ] {
+        let out = train_tiny(&data, &dir.join("never"), &["--set", set]);
+        assert_refused(&out, &[needle]);
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(!e.contains("AdamConfig") && !e.contains("step"), "{e}");
+        assert!(!dir.join("never/checkpoint-last.safetensors").exists());
+    }
+
+    // --resume without a checkpoint, also when config.toml is already there.
+    let fresh = dir.join("fresh");
+    std::fs::create_dir_all(&fresh).unwrap();
+    std::fs::write(fresh.join("config.toml"), "model = \"tiny\"\n").unwrap();
+    for run in [dir.join("none"), fresh] {
+        let out = output_within(
+            gpu_train()
+                .arg("--data")
+                .arg(&data)
+                .arg("--out")
+                .arg(&run)
+                .arg("--resume"),
+            60,
+        );
+        assert_refused(&out, &["there is no checkpoint yet in", "drop --resume"]);
+    }
+
+    // A 2-epoch run: --epochs below its progress is refused and config.toml kept.
+    let run = dir.join("run");
+    let out = train_tiny(
+        &data,
+        &run,
+        &["--epochs", "2", "--set", "max_steps_per_epoch=1"],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let config_before = std::fs::read(run.join("config.toml")).unwrap();
+    let resume = |data: &Path, extra: &[&str]| {
+        output_within(
+            gpu_train()
+                .arg("--data")
+                .arg(data)
+                .arg("--out")
+                .arg(&run)
+                .args(["--resume", "--no-progress"])
+                .args(extra),
+            300,
+        )
+    };
+    assert_refused(
+        &resume(&data, &["--epochs", "1"]),
+        &["has done 2 epochs", "--epochs 2 or more"],
+    );
+    assert_eq!(
+        std::fs::read(run.join("config.toml")).unwrap(),
+        config_before
+    );
+
+    // Resuming on another dataset needs --allow-other-data.
+    let other_config = DATA_CONFIG.replace("seed = 5", "seed = 6");
+    let out = generate_with(dir, "other", &other_config, &[]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let other = dir.join("other");
+    assert_refused(
+        &resume(&other, &["--epochs", "3"]),
+        &["another dataset", "--allow-other-data"],
+    );
+    let out = resume(&other, &["--epochs", "3", "--allow-other-data"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    // generate refuses a directory holding another dataset; --force replaces it,
+    // leaving none of the old shards (the old config had two val shards).
+    let two_val = DATA_CONFIG.replace(
+        "val = 1\ntest = 1\n[held_out]",
+        "val = 2\ntest = 1\n[held_out]",
+    );
+    assert!(generate_with(dir, "mixed", &two_val, &[]).status.success());
+    assert!(dir.join("mixed/val-00001.safetensors").exists());
+    let before = std::fs::read(dir.join("mixed/dataset.json")).unwrap();
+    let out = generate_with(dir, "mixed", DATA_CONFIG, &[]);
+    assert_refused(&out, &["holds another dataset", "--force"]);
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("instances:"));
+    assert_eq!(
+        std::fs::read(dir.join("mixed/dataset.json")).unwrap(),
+        before
+    );
+    let out = generate_with(dir, "mixed", DATA_CONFIG, &["--force"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!dir.join("mixed/val-00001.safetensors").exists());
+    let same = |name: &str| {
+        std::fs::read(dir.join("mixed").join(name)).unwrap()
+            == std::fs::read(data.join(name)).unwrap()
+    };
+    assert!(same("dataset.json") && same("val-00000.safetensors"));
+    // The same config again is no other dataset.
+    assert!(generate_with(dir, "mixed", DATA_CONFIG, &[])
+        .status
+        .success());
+    // --out naming a file fails before the instance stage.
+    let out = generate_with(dir, "data.toml", DATA_CONFIG, &[]);
+    assert_refused(&out, &["is not a directory"]);
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("instances:"));
+
+    // Partial, extra and altered shards and a missing manifest, for every reader.
+    let copy = |name: &str| {
+        let to = dir.join(name);
+        std::fs::create_dir_all(&to).unwrap();
+        for e in std::fs::read_dir(&data).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+        to
+    };
+    let partial = copy("partial");
+    std::fs::remove_file(partial.join("train-00001.safetensors")).unwrap();
+    let extra = copy("extra");
+    std::fs::copy(
+        extra.join("val-00000.safetensors"),
+        extra.join("val-00001.safetensors"),
+    )
+    .unwrap();
+    let altered = copy("altered");
+    std::fs::copy(
+        other.join("val-00000.safetensors"),
+        altered.join("val-00000.safetensors"),
+    )
+    .unwrap();
+    let unmerged = copy("unmerged");
+    std::fs::remove_file(unmerged.join("dataset.json")).unwrap();
+    let ckpt = run.join("checkpoint-last.safetensors");
+    for (set, needles) in [
+        (
+            &partial,
+            vec!["train-00001.safetensors", "missing", "--force"],
+        ),
+        (&extra, vec!["val-00001.safetensors", "not listed"]),
+        (&altered, vec!["val-00000.safetensors", "SHA-256"]),
+        (&unmerged, vec!["dataset.json is missing", "--merge"]),
+    ] {
+        assert_refused(&train_tiny(set, &dir.join("never"), &[]), &needles);
+        let eval = mechknow()
+            .args(["eval", "--model"])
+            .arg(&ckpt)
+            .arg("--data")
+            .arg(set)
+            .output()
+            .unwrap();
+        assert_refused(&eval, &needles);
+        let export = mechknow()
+            .arg("export-scene")
+            .arg(set)
+            .arg("--out")
+            .arg(dir.join("ex-bad"))
+            .output()
+            .unwrap();
+        assert_refused(&export, &needles);
+    }
+
+    // infer checks every output before it writes any.
+    let out = mechknow()
+        .arg("export-scene")
+        .arg(&data)
+        .arg("--out")
+        .arg(dir.join("ex"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json = dir.join("ok.json");
+    let out = mechknow()
+        .args(["infer", "--model"])
+        .arg(&ckpt)
+        .arg("--cloud")
+        .arg(dir.join("ex/scene0_activated.ply"))
+        .arg("--out")
+        .arg(&json)
+        .arg("--png")
+        .arg(dir.join("nonexistent/x.png"))
+        .output()
+        .unwrap();
+    assert_refused(&out, &["nonexistent", "does not exist"]);
+    assert!(!json.exists(), "the JSON was written before the PNG failed");
+
+    // Sizes on the command line.
+    let out = output_within(
+        mechknow()
+            .args([
+                "views",
+                "m.obj",
+                "--category",
+                "cup",
+                "--views",
+                "1",
+                "--points",
+                "100000000000",
+                "--out",
+            ])
+            .arg(dir.join("v")),
+        60,
+    );
+    assert_refused(
+        &out,
+        &["--points = 100000000000 is over the limit of 10000000"],
+    );
+    let out = output_within(mechknow().args(["bench", "--batch", "1025"]), 60);
+    assert_refused(&out, &["--batch = 1025 is over the limit of 1024"]);
+}
+
+/// With XDG_RUNTIME_DIR unset the Vulkan loader's "error: XDG_RUNTIME_DIR is
+/// invalid" lines are not printed: a private runtime directory is set instead.
+#[test]
+fn no_xdg_runtime_dir_error_when_it_is_unset() {
+    let out = Command::new(env!("CARGO_BIN_EXE_mechknow"))
+        .env_remove("XDG_RUNTIME_DIR")
+        .arg("adapters")
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{e}");
+    assert!(
+        !e.contains("XDG_RUNTIME_DIR") && !e.contains("error:"),
+        "{e}"
+    );
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::fs::{MetadataExt, PermissionsExt};
+        let uid = std::fs::metadata("/proc/self").unwrap().uid();
+        let dir = std::env::temp_dir().join(format!("mechknow-runtime-{uid}"));
+        let meta = std::fs::symlink_metadata(&dir).unwrap();
+        assert!(meta.is_dir() && meta.permissions().mode() & 0o777 == 0o700);
+    }
+}

@@ -101,3 +101,27 @@ fn views_command_reports_a_missing_mesh_and_a_bad_category() {
         "{stderr}"
     );
 }
+
+#[test]
+fn views_command_takes_a_mesh_with_defects_and_warns() {
+    // 64 box triangles, a fin on one edge, a zero-area sliver, a repeated corner.
+    let mesh = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/defects_potato.obj");
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mechknow"))
+        .args(["views", mesh, "--category", "food", "--views", "2"])
+        .args(["--points", "2000", "--out"])
+        .arg(dir.path().join("out"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    for needle in [
+        "defects_potato.obj: dropped 2 of 67 triangles as degenerate",
+        "dropped 1 vertex that no triangle uses",
+        "1 edge is shared by more than two triangles",
+    ] {
+        assert!(stderr.contains(needle), "'{needle}' not in: {stderr}");
+    }
+    let written = std::fs::read_dir(dir.path().join("out")).unwrap().count();
+    assert_eq!(written, 4, "two PLY views and two sidecars");
+}

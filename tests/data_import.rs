@@ -1,13 +1,16 @@
 //! Mesh importers: round trips through every format, the format quirks (OBJ
 //! negative indices, STL detection, ModelNet's OFF glitch, PLY labels and colours),
-//! bad meshes as clear errors, and no panic on mangled bytes (proptest).
+//! what real files bring (degenerate triangles dropped and counted, non-manifold edges
+//! counted, y-up files turned), bad meshes as clear errors, and no panic on mangled
+//! bytes (proptest).
 
 use mechknow::data::catalogue::instance;
 use mechknow::data::import::{
-    decode_mesh, encode_mesh, load_mesh, parse_mesh, save_mesh, MeshFormat,
+    decode_mesh, encode_mesh, import_mesh, import_mesh_bytes, load_mesh, parse_mesh, save_mesh,
+    ImportOptions, LabelSource, MeshFormat, UpAxis,
 };
 use mechknow::data::surface::triangle_areas;
-use mechknow::data::validate::{is_watertight, validate_mesh};
+use mechknow::data::validate::{self, is_watertight, validate_mesh};
 use mechknow::data::{Category, Mesh, Part};
 use mechknow::io::ply_mesh::{read_ply_mesh, write_ply_mesh, PlyMeshFormat};
 use mechknow::io::stl::{is_binary_stl, write_stl_binary};
@@ -269,30 +272,24 @@ fn bad_meshes_are_clear_errors() {
         1.0,
         &["vertex 1", "non-finite"],
     );
+    // Degenerate triangles are dropped; a mesh of nothing else is empty.
     expect_error(
         "v 0 0 0\nv 0.1 0 0\nv 0.2 0 0\nf 1 2 3\n",
         "obj",
         1.0,
-        &["triangle 0", "degenerate"],
+        &["all 1 triangles are degenerate"],
     );
     expect_error(
         "OFF\n3 1 0\n0 0 0\n0.1 0 0\n0 0.1 0\n3 0 0 1\n",
         "off",
         1.0,
-        &["triangle 0", "repeated"],
+        &["all 1 triangles are degenerate", "repeated corner"],
     );
     expect_error(
         "OFF\n3 1 0\n0 0 0\n0.1 0 0\n0 0.1 0\n3 0 1 7\n",
         "off",
         1.0,
         &["index 7 out of range"],
-    );
-    // Three triangles on one edge.
-    expect_error(
-        "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 -0.1 0\nv 0 0 0.1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n",
-        "obj",
-        1.0,
-        &["non-manifold edge", "3 triangles"],
     );
     // A 100 mm tetrahedron read as metres is fine; 100 *units* in mm is 100 m.
     let mm = TETRA_OBJ.replace("0.1", "1000");
@@ -310,6 +307,131 @@ fn bad_meshes_are_clear_errors() {
         .unwrap_err()
         .to_string()
         .contains("food_000"));
+}
+
+fn import(
+    text: &str,
+    ext: &str,
+    category: Category,
+    up: UpAxis,
+) -> mechknow::data::import::ImportedMesh {
+    import_mesh_bytes(
+        text.as_bytes(),
+        Some(ext),
+        "m",
+        category,
+        &ImportOptions { scale: 1.0, up },
+    )
+    .unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn real_mesh_defects_are_dropped_or_counted_not_errors() {
+    let clean = import(TETRA_OBJ, "obj", Category::Food, UpAxis::PlusZ);
+    assert_eq!(clean.report.degenerate_dropped, 0);
+    assert_eq!(clean.report.non_manifold_edges, 0);
+    assert!(clean.report.warnings().is_empty());
+    assert_eq!(clean.report.labels, LabelSource::Rules);
+    // One zero-area sliver (corners 1, 2 and the midpoint 5 of their edge), one
+    // repeated corner, and a vertex (6) nothing uses.
+    let text = format!("{TETRA_OBJ}v 0.05 0 0\nv 5 5 5\nf 1 5 2\nf 3 3 4\n");
+    let m = import(&text, "obj", Category::Food, UpAxis::PlusZ);
+    assert_eq!(m.mesh.triangles.len(), 4);
+    assert_eq!(m.mesh.triangle_parts.len(), 4);
+    assert_eq!(m.report.triangles_read, 6);
+    assert_eq!(m.report.degenerate_dropped, 2);
+    assert_eq!(
+        m.report.unused_vertices, 2,
+        "the midpoint and the stray vertex"
+    );
+    assert_eq!(m.mesh.positions.len(), 4);
+    assert!(is_watertight(&m.mesh));
+    validate_mesh(&m.mesh).unwrap();
+    let w = m.report.warnings().join("\n");
+    assert!(w.contains("dropped 2 of 6 triangles as degenerate"), "{w}");
+    assert!(w.contains("dropped 2 vertices"), "{w}");
+    // The stray vertex at 5 m would have failed the size check.
+    assert!(validate::bounds(&m.mesh).1.iter().all(|&h| h < 0.1));
+
+    // Three triangles on one edge: kept and counted.
+    let fin = "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 -0.1 0\nv 0 0 0.1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n";
+    let m = import(fin, "obj", Category::Food, UpAxis::PlusZ);
+    assert_eq!(m.mesh.triangles.len(), 3);
+    assert_eq!(m.report.non_manifold_edges, 1);
+    let w = m.report.warnings().join("\n");
+    assert!(
+        w.contains("1 edge is shared by more than two triangles"),
+        "{w}"
+    );
+    validate_mesh(&m.mesh).unwrap();
+    assert_eq!(validate::non_manifold_edges(&m.mesh), 1);
+
+    // `load_mesh` prints the same warnings; `import_mesh` names nothing but returns them.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("fin.obj");
+    std::fs::write(&path, fin).unwrap();
+    let m = import_mesh(&path, Category::Food, &ImportOptions::scale(1.0)).unwrap();
+    assert_eq!(m.report.non_manifold_edges, 1);
+    assert_eq!(load_mesh(&path, Category::Food, 1.0).unwrap(), m.mesh);
+}
+
+#[test]
+fn y_up_files_are_turned_to_z_up() {
+    // A 10 x 20 x 40 mm box whose 40 mm side is the file's y axis.
+    let mut text = String::new();
+    for &(x, y, z) in &[
+        (0.0, 0.0, 0.0),
+        (0.01, 0.0, 0.0),
+        (0.0, 0.04, 0.0),
+        (0.0, 0.0, 0.02),
+    ] {
+        text += &format!("v {x} {y} {z}\n");
+    }
+    text += "f 1 3 2\nf 1 2 4\nf 2 3 4\nf 1 4 3\n";
+    let extent = |m: &Mesh| {
+        let (lo, hi) = validate::bounds(m);
+        [0, 1, 2].map(|k| ((hi[k] - lo[k]) * 1000.0).round())
+    };
+    let z = import(&text, "obj", Category::Food, UpAxis::PlusZ);
+    assert_eq!(extent(&z.mesh), [10.0, 40.0, 20.0]);
+    let y = import(&text, "obj", Category::Food, UpAxis::PlusY);
+    assert_eq!(extent(&y.mesh), [10.0, 20.0, 40.0]);
+    // A rotation: the winding still encloses positive volume.
+    assert!(validate::signed_volume(&z.mesh) > 0.0);
+    assert!((validate::signed_volume(&y.mesh) - validate::signed_volume(&z.mesh)).abs() < 1e-12);
+    assert_eq!(UpAxis::PlusY.to_z_up([1.0, 2.0, 3.0]), [1.0, -3.0, 2.0]);
+    for bad in ["-z", "y", "+x", ""] {
+        let e = bad.parse::<UpAxis>().unwrap_err().to_string();
+        assert!(e.contains("\"+y\""), "{bad}: {e}");
+    }
+}
+
+#[test]
+fn colours_without_marks_leave_the_parts_to_the_rules() {
+    let cup = instance(Category::Cup, 0, 3).unwrap();
+    let mut text = String::from("ply\nformat ascii 1.0\n");
+    text += &format!(
+        "element vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n",
+        cup.positions.len()
+    );
+    text += &format!(
+        "element face {}\nproperty list uchar uint vertex_indices\nend_header\n",
+        cup.triangles.len()
+    );
+    for p in &cup.positions {
+        text += &format!("{} {} {} 90 90 200\n", p[0], p[1], p[2]);
+    }
+    for t in &cup.triangles {
+        text += &format!("3 {} {} {}\n", t[0], t[1], t[2]);
+    }
+    let m = import(&text, "ply", Category::Cup, UpAxis::PlusZ);
+    assert_eq!(m.report.labels, LabelSource::Rules);
+    assert!(m.mesh.triangle_parts.contains(&Part::Mouth));
+    // One marked vertex is a mask: it marks no whole triangle, so no mouth is left.
+    let marked = text.replacen(" 90 90 200\n", " 0 0 255\n", 1);
+    let m = import(&marked, "ply", Category::Cup, UpAxis::PlusZ);
+    assert_eq!(m.report.labels, LabelSource::ColourMask);
+    assert!(!m.mesh.triangle_parts.contains(&Part::Mouth));
 }
 
 /// Small valid files of every format, the seeds of the mutation tests.

@@ -671,7 +671,8 @@ fn shard_round_trip() {
     let scenes = sample_scenes(30);
     shard::write_shard(dir.path(), &scenes[..20], &info(Split::Val, 0, 0)).unwrap();
     shard::write_shard(dir.path(), &scenes[20..], &info(Split::Val, 1, 20)).unwrap();
-    let (set, extras) = shard::load_split_with_extras(dir.path(), Split::Val).unwrap();
+    // Shards written by hand have no manifest: the shard-level loader reads them.
+    let (set, extras) = shard::load_shards(dir.path(), Split::Val).unwrap();
     assert_eq!(set.len(), 30);
     assert_eq!(set.num_points, 64);
     let flat: Vec<f32> = scenes
@@ -719,13 +720,13 @@ fn shard_round_trip() {
         (0..30).map(|i| (i % 24) as u8).collect::<Vec<_>>()
     );
     assert_eq!(extras.objects[0], [Category::Bottle.id(), 255]);
-    assert_eq!(set, load_split(dir.path(), Split::Val).unwrap());
+    assert_eq!(set, shard::load_shards(dir.path(), Split::Val).unwrap().0);
     // No temp files left behind.
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
 }
 
 fn expect_error(dir: &Path, split: Split, needles: &[&str]) {
-    let err = load_split(dir, split).unwrap_err().to_string();
+    let err = shard::load_shards(dir, split).unwrap_err().to_string();
     for n in needles {
         assert!(err.contains(n), "'{err}' should mention '{n}'");
     }
@@ -930,7 +931,7 @@ fn sharded_generation_equals_one_job_bit_for_bit() {
         &Progress::quiet(),
     )
     .unwrap();
-    let again = load_split(other.path(), Split::Train).unwrap();
+    let again = shard::load_shards(other.path(), Split::Train).unwrap().0;
     assert_eq!(again.points, train.points);
     assert_eq!(again.offsets, train.offsets);
 }
@@ -1011,6 +1012,23 @@ fn config_files_and_errors() {
     let small = GenerateConfig::load(&root.join("data-small.toml")).unwrap();
     assert!(small.scenes_in(Split::Train) < paper.scenes_in(Split::Train));
     generate::split_assignment(&small).unwrap();
+    let varied = GenerateConfig::load(&root.join("data-varied.toml")).unwrap();
+    assert_eq!(varied.augmentation.yaw_deg, [0.0, 360.0]);
+    generate::split_assignment(&varied).unwrap();
+    for (text, key) in [
+        ("[augmentation]\nyaw_deg = [10.0, 0.0]\n", "yaw_deg"),
+        ("[augmentation]\nyaw_deg = [0.0, 720.0]\n", "yaw_deg"),
+        ("[augmentation]\njitter_m = 0.5\n", "jitter_m"),
+        ("[augmentation]\njitter_m = nan\n", "jitter_m"),
+        ("[augmentation]\nholes = 100\n", "holes"),
+        ("[augmentation]\nhole_radius_m = [0.0, 0.01]\n", "hole_radius_m"),
+        ("[augmentation]\npour_approach = \"north\"\n", "pour_approach"),
+    ] {
+        let err = GenerateConfig::from_toml(text, "aug.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("aug.toml") && err.contains(key), "{text}: {err}");
+    }
 
     let err = GenerateConfig::from_toml("seed = 1\nshards_size = 3\n", "cfg.toml")
         .unwrap_err()

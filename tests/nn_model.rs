@@ -92,6 +92,39 @@ fn gpu_forward_matches_cpu_reference() {
 }
 
 #[test]
+fn centred_input_makes_the_outputs_translation_invariant() {
+    let mut config = tiny();
+    let p = params(&config);
+    let d = data(&config, B, 3);
+    let shifted: Vec<f32> = d
+        .points
+        .chunks_exact(4)
+        .flat_map(|q| [q[0] + 0.7, q[1] - 1.3, q[2] + 0.4, q[3]])
+        .collect();
+    // Raw coordinates (the paper): a translated scene gives other outputs.
+    let model = Model::new(gpu(), &config, &p).unwrap();
+    let a = model.forward(gpu(), &d.points, B).unwrap();
+    let b = model.forward(gpu(), &shifted, B).unwrap();
+    let diff = a
+        .poses
+        .iter()
+        .zip(&b.poses)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max);
+    assert!(diff > 1e-3, "raw input is not translation invariant: {diff}");
+    // Centred: the same outputs, on the GPU and in the CPU twin.
+    config.center_input = true;
+    let model = Model::new(gpu(), &config, &p).unwrap();
+    let a = model.forward(gpu(), &d.points, B).unwrap();
+    let b = model.forward(gpu(), &shifted, B).unwrap();
+    assert_close("logits", &b.logits, &a.logits, 1e-4, 1e-3);
+    assert_close("poses", &b.poses, &a.poses, 1e-4, 1e-3);
+    let reference = cpu::forward(&config, &p, &shifted, B).unwrap();
+    assert_close("twin logits", &b.logits, &reference.logits, 1e-4, 1e-2);
+    assert_close("twin poses", &b.poses, &reference.poses, 1e-4, 1e-2);
+}
+
+#[test]
 fn gpu_gradients_match_cpu_reference() {
     let config = tiny();
     let p = params(&config);

@@ -1,15 +1,21 @@
 #!/usr/bin/env bash
 # The main job on a small default, end to end on this machine's adapter:
-# generate a small dataset, preview it, train the lite network for a few
-# epochs, evaluate it, and run inference on one validation scene.
-# Everything lands in runs/main/. Extra arguments go to gpu-train
-# (e.g. `tools/run.sh --epochs 12` for the README's quick run).
+# generate a small pose-varied dataset and preview it, evaluate the shipped
+# model (assets/models/lite.safetensors) on its test split, run inference with
+# it on a pour, a pound and a support scene of that split, then train the lite
+# network for one short demonstration epoch.
+# Everything lands in runs/main/. Extra arguments go to gpu-train.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 fallback=$(tools/setup.sh)
 if [ -n "$fallback" ]; then export "$fallback"; fi
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 
+model=assets/models/lite.safetensors
+if [ ! -f "$model" ]; then
+  echo "run.sh: the shipped model $model is missing; assets/models/README.md gives the command that trains it" >&2
+  exit 1
+fi
 cargo build --release --locked
 bin=./target/release
 out=runs/main
@@ -20,16 +26,24 @@ echo "== dataset (assets/configs/data-small.toml)"
 "$bin/mechknow" generate --config assets/configs/data-small.toml --out "$out/data"
 "$bin/mechknow" preview "$out/data" --out "$out/preview.png" --count 16 --seed 1
 
-echo "== training (lite preset, batch 16)"
+echo "== evaluation of the shipped model ($model, test split: held-out instances)"
+"$bin/mechknow" eval --model "$model" --data "$out/data" --split test
+
+# Scene i of a split has pair type i mod 24: 4 is pour(bottle,cup), 7 pound(hammer,cup),
+# 11 support(plate,cup).
+for job in pour:4 pound:7 support:11; do
+  task=${job%%:*}
+  index=${job##*:}
+  echo "== inference with the shipped model on test scene $index (a $task pair)"
+  "$bin/mechknow" export-scene "$out/data" --split test --index "$index" --out "$out/scene"
+  "$bin/mechknow" infer --model "$model" \
+    --cloud "$out/scene/scene${index}_activated.ply" --cloud "$out/scene/scene${index}_associated.ply" \
+    --out "$out/infer-$task.json" --png "$out/infer-$task.png"
+  echo "true labels and states: $out/scene/scene$index.json; result: $out/infer-$task.json, $out/infer-$task.png"
+done
+
+echo "== training demonstration (lite preset, one short epoch, batch 16)"
 "$bin/gpu-train" --config assets/configs/lite.toml --data "$out/data" --out "$out/train" \
-  --epochs 3 --set batch=16 --no-progress "$@"
-
-echo "== evaluation (validation split)"
-"$bin/mechknow" eval --model "$out/train/checkpoint-best.safetensors" --data "$out/data" --split val
-
-echo "== inference on validation scene 4 (a pour pair)"
-"$bin/mechknow" export-scene "$out/data" --split val --index 4 --out "$out/scene"
-"$bin/mechknow" infer --model "$out/train/checkpoint-best.safetensors" \
-  --cloud "$out/scene/scene4_activated.ply" --cloud "$out/scene/scene4_associated.ply" \
-  --out "$out/infer.json" --png "$out/infer.png"
-echo "true labels and states: $out/scene/scene4.json; preview: $out/preview.png"
+  --epochs 1 --set batch=16 --set model.center_input=true --set best_by=function_accuracy \
+  --set "class_weights=[0.5,1,8,1,1]" --no-progress "$@"
+echo "preview: $out/preview.png; training curves: $out/train/curves.png"

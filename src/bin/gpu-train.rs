@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use mechknow::data::shard::{load_split, Split};
+use mechknow::data::shard::{dataset_identity, load_split, Split};
 use mechknow::data::Function;
 use mechknow::train::{run, TrainConfig, TrainOptions};
 
@@ -28,6 +28,10 @@ struct Cli {
     /// Continue the run in RUN_DIR from its last checkpoint (bit-exact on the same adapter).
     #[arg(long)]
     resume: bool,
+    /// With --resume: continue even if the checkpoint was trained on another dataset
+    /// (its recorded dataset identity differs from --data's).
+    #[arg(long, requires = "resume")]
+    allow_other_data: bool,
     /// Total number of epochs (overrides the config's `epochs`).
     #[arg(long)]
     epochs: Option<usize>,
@@ -59,6 +63,14 @@ fn main() -> ExitCode {
 }
 
 fn real_main(cli: Cli) -> mechknow::Result<()> {
+    // Before the run's config.toml is read: it exists before the first checkpoint.
+    if cli.resume && !cli.out.join(run::LAST_CHECKPOINT).exists() {
+        return Err(mechknow::Error::Invalid(format!(
+            "there is no checkpoint yet in {} (no {}: the run stopped before its first epoch ended, or never started); drop --resume to start it",
+            cli.out.display(),
+            run::LAST_CHECKPOINT
+        )));
+    }
     let config_path = match (&cli.config, cli.resume) {
         (Some(p), _) => p.clone(),
         (None, true) => cli.out.join(run::CONFIG_TOML),
@@ -73,9 +85,12 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
         overrides.push(format!("epochs={e}"));
     }
     let config = TrainConfig::load(&config_path, &overrides)?;
+    mechknow::io::atomic::check_output_dir(&cli.out)?;
     let gpu = mechknow::commands::open_gpu(cli.adapter.as_deref(), cli.backend.as_deref(), None)?;
+    // Both splits are checked against dataset.json (see `load_split`) before any step.
     let train_set = load_split(&cli.data, Split::Train)?;
     let val_set = load_split(&cli.data, Split::Val)?;
+    let dataset = dataset_identity(&cli.data)?;
     eprintln!(
         "data: {} training and {} validation scenes of {} points from {}",
         train_set.len(),
@@ -96,6 +111,8 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
     let mut options = TrainOptions {
         resume: cli.resume,
         stop_after_epochs: cli.stop_after,
+        dataset: Some(dataset),
+        allow_other_data: cli.allow_other_data,
         ..TrainOptions::default()
     };
     if cli.no_progress {

@@ -188,6 +188,36 @@ enum Command {
         #[arg(long, value_name = "FILE.png")]
         png: Option<PathBuf>,
     },
+    /// Task success checked by physics on test scenes (the paper's Table III): each trial
+    /// plans a scene (the network as `infer` runs it, or the ground-truth states) and
+    /// executes it with rapier on the scene's meshes; a table per task, or JSON.
+    Success {
+        /// Checkpoint for --method network (default: the shipped model,
+        /// assets/models/lite.safetensors, or MECHKNOW_MODEL).
+        #[arg(long, value_name = "CKPT")]
+        model: Option<PathBuf>,
+        /// Dataset directory (shards written by this version of `mechknow generate`).
+        #[arg(long, value_name = "DIR")]
+        data: PathBuf,
+        /// Split to draw scenes from.
+        #[arg(long, value_enum, default_value_t = SplitArg::Test)]
+        split: SplitArg,
+        /// Trials per task.
+        #[arg(long, default_value_t = 30)]
+        trials: usize,
+        /// pour, pound, place, grasp or all.
+        #[arg(long, default_value = "all")]
+        task: String,
+        /// network or truth (the scene's ground-truth states).
+        #[arg(long, default_value = "network")]
+        method: String,
+        /// Seed of the scene draw.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Print JSON instead of the markdown table.
+        #[arg(long)]
+        json: bool,
+    },
     /// List the adapters wgpu can see, best first.
     Adapters,
     /// Generate the training data (object-pair scenes with labels and states) as safetensors shards.
@@ -208,6 +238,11 @@ enum Command {
         /// Only merge: validate the shards in DIR and write DIR/dataset.json.
         #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "out"])]
         merge: Option<PathBuf>,
+        /// Replace another dataset in --out: delete its shards and dataset.json first
+        /// (without it, such a directory is refused). Not with --shard, where it would
+        /// delete the other jobs' shards.
+        #[arg(long, conflicts_with_all = ["merge", "shard"])]
+        force: bool,
     },
 }
 
@@ -315,6 +350,8 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     "bench needs --batch >= 1 and --points >= 512 (the SA1 sample size), got {batch} and {points}"
                 )));
             }
+            mechknow::limits::check("--batch", batch, mechknow::limits::BATCH)?;
+            mechknow::limits::check("--points", points, mechknow::limits::POINTS_PER_SCENE)?;
             let gpu = open_gpu(&cli.gpu)?;
             let options = bench::BenchOptions {
                 batch,
@@ -383,6 +420,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             out,
             shard,
             merge,
+            force,
         } => {
             let manifest = if let Some(dir) = merge {
                 generate::merge(&dir)?
@@ -393,8 +431,12 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     ));
                 };
                 let job = shard.as_deref().map_or(Ok(Job::SINGLE), Job::parse)?;
+                // Cheap checks first: a bad --out or config stops before the GPU opens.
+                mechknow::data::config::GenerateConfig::load(&config)?;
+                mechknow::data::generate::check_out_dir(&out)?;
                 let gpu = open_gpu(&cli.gpu)?;
-                let report = generate::generate(&gpu, &config, &out, job, &Progress::stderr())?;
+                let report =
+                    generate::generate(&gpu, &config, &out, job, force, &Progress::stderr())?;
                 eprintln!(
                     "job {}/{}: {} instances, {} shards -> {} in {:.1} s",
                     job.index,
@@ -428,6 +470,10 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             out,
         } => {
             let category: mechknow::data::Category = category.parse()?;
+            use mechknow::limits::{self, check};
+            check("--points", points, limits::SURFACE_POINTS)?;
+            check("--views", count, limits::VIEWS)?;
+            mechknow::io::atomic::check_output_dir(&out)?;
             let gpu = open_gpu(&cli.gpu)?;
             let started = std::time::Instant::now();
             let loaded = mechknow::data::import::load_mesh(&mesh, category, scale)?;
@@ -518,6 +564,64 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     .as_ref()
                     .map(|p| format!(", {}", p.display()))
                     .unwrap_or_default(),
+            );
+        }
+        Command::Success {
+            model,
+            data,
+            split,
+            trials,
+            task,
+            method,
+            seed,
+            json,
+        } => {
+            let method: mechknow::sim::Method = method.parse()?;
+            let options = mechknow::sim::SuccessOptions {
+                split: split.into(),
+                tasks: mechknow::sim::Task::parse_list(&task)?,
+                trials,
+                method,
+                seed,
+                goal_shift_m: None,
+            };
+            options.validate()?;
+            let (gpu, model) = match method {
+                mechknow::sim::Method::Network => (
+                    Some(open_gpu(&cli.gpu)?),
+                    Some(match model {
+                        Some(m) => m,
+                        None => mechknow::commands::shipped_model()?,
+                    }),
+                ),
+                mechknow::sim::Method::Truth => (None, model),
+            };
+            let request = mechknow::commands::success::SuccessRequest {
+                model,
+                data,
+                options,
+            };
+            let report =
+                mechknow::commands::success::success(gpu.as_ref(), &request, &mut |r| {
+                    eprintln!(
+                        "{} scene {} ({}): {}",
+                        r.task.name(),
+                        r.scene,
+                        r.instances,
+                        match (&r.cause, &r.detail) {
+                            (Some(c), Some(d)) => format!("failed: {c}: {d}"),
+                            _ => "success".to_string(),
+                        }
+                    );
+                })?;
+            if json {
+                print_json(&report.to_json())?;
+            } else {
+                print!("{}", report.markdown());
+            }
+            eprintln!(
+                "inference {:.1} s, simulation {:.1} s",
+                report.inference_s, report.simulation_s
             );
         }
         Command::Adapters => {

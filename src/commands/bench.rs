@@ -605,15 +605,22 @@ pub fn bench_objects() -> crate::infer::input::SceneObjects {
     }
 }
 
-/// `infer`: the whole inference of [`crate::infer::run`] with the paper preset, model
+/// `infer`: the whole inference of [`crate::infer::run`] with the paper and lite presets, model
 /// uploaded and pipelines compiled once (not timed), then the steady state: one ordered
 /// pair plus the second grasp pass (two forward passes), and all four candidates of a
 /// two-object scene in one batch. The weights are random except for a function-head
 /// bias towards pour, so that every pair is feasible and the grasp pass and the path
 /// always run.
 fn infer_cases(r: &mut Runner) -> Result<()> {
+    for preset in ["paper", "lite"] {
+        infer_case(r, preset)?;
+    }
+    Ok(())
+}
+
+fn infer_case(r: &mut Runner, preset: &str) -> Result<()> {
     use crate::infer::run::{InferOptions, Inference};
-    let config = crate::nn::ModelConfig::preset("paper")?;
+    let config = crate::nn::ModelConfig::preset(preset)?;
     let mut params = crate::nn::Parameters::init(&config, 1);
     let bias = "head.conv.1.bias";
     let head = params
@@ -626,10 +633,13 @@ fn infer_cases(r: &mut Runner) -> Result<()> {
     let objects = bench_objects();
     for (shape, only_pair) in [
         (
-            "paper, 1 pair (2 x 3000 -> 2400 pts) + grasp pass",
+            format!("{preset}, 1 pair (2 x 3000 -> 2400 pts) + grasp pass"),
             Some((0, 1)),
         ),
-        ("paper, all 4 candidates of 2 objects, one batch", None),
+        (
+            format!("{preset}, all 4 candidates of 2 objects, one batch"),
+            None,
+        ),
     ] {
         let options = InferOptions {
             only_pair,
@@ -653,7 +663,7 @@ fn infer_cases(r: &mut Runner) -> Result<()> {
         times.sort_by(f64::total_cmp);
         r.cases.push(BenchCase {
             kernel: "infer".into(),
-            shape: shape.into(),
+            shape,
             variant: "default".into(),
             median_ms: times[times.len() / 2],
             min_ms: times[0],

@@ -101,6 +101,7 @@ pub fn export_from_dataset(
     camera_in_base: &Pose,
     out_dir: &Path,
 ) -> Result<ExportedScene> {
+    crate::io::atomic::check_output_dir(out_dir)?;
     let set = load_split(data, split)?;
     export_scene(&set, split, index, camera_in_base, out_dir)
 }

@@ -53,7 +53,11 @@ pub fn parse_camera_pose(text: &str) -> Result<Pose> {
 /// Loads the model and the scene, runs inference, writes the JSON (`out`, or returns it
 /// for stdout) and the PNG. Returns the result and its JSON text.
 pub fn infer(gpu: &Gpu, request: &InferRequest) -> Result<(InferenceResult, String)> {
-    // The scene first: bad input fails before the (slower) model load.
+    // Every output is checked before any work, so that a bad --png does not come
+    // after a written JSON; then the scene: bad input fails before the model load.
+    for path in request.out.iter().chain(&request.png) {
+        crate::io::atomic::check_output_file(path)?;
+    }
     let objects = load_scene(&request.input)?;
     let inference = Inference::load(gpu, &request.model)?;
     let mut options = InferOptions::default();

@@ -7,6 +7,7 @@ pub mod generate;
 pub mod infer;
 pub mod preview;
 pub mod sample;
+pub mod success;
 pub mod synthetic;
 pub mod views;
 

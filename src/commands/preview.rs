@@ -142,6 +142,7 @@ pub fn preview(
     output: &Path,
     options: &PreviewOptions,
 ) -> Result<PreviewReport> {
+    crate::io::atomic::check_output_file(output)?;
     let set = shard::load_split(data, split)?;
     preview_set(gpu, &set, output, options)
 }

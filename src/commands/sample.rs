@@ -38,6 +38,7 @@ pub fn sample_file(
     format: Option<Format>,
 ) -> Result<SampleReport> {
     let started = std::time::Instant::now();
+    crate::io::atomic::check_output_file(output)?;
     let bytes = std::fs::read(input).map_err(|source| Error::Io {
         path: input.to_path_buf(),
         source,

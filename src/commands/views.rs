@@ -61,27 +61,9 @@ fn file_stem(name: &str) -> String {
     }
 }
 
-/// Writes `bytes` to a temp file in `path`'s directory, then renames it over `path`.
+/// Writes `bytes` to `path` atomically (errors name `path`, not the temp file).
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let io = |p: &Path| {
-        let p = p.to_path_buf();
-        move |source| Error::Io { path: p, source }
-    };
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
-    // Unique per process and call, so concurrent writers never share a temp file.
-    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let tmp = dir.join(format!(
-        ".{}.{}.{}.tmp",
-        name.unwrap_or_default(),
-        std::process::id(),
-        COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-    ));
-    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(path)(e)
-    })
+    crate::io::atomic::write_bytes(path, bytes)
 }
 
 /// Renders `config.views` partial views of `mesh` (visibility of `cloud`'s points)

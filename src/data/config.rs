@@ -1,12 +1,14 @@
 //! `mechknow generate` configuration (TOML). Every field has the paper's default, so an
 //! empty file is the paper dataset; unknown keys and wrong types are errors that name
-//! the key and the file.
+//! the key and the file. `[[objects]]` entries add real meshes and scans
+//! (`data::objects`); their relative paths are taken from the config file's directory.
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
 use super::catalogue::CatalogueCounts;
+use super::objects::{self, ObjectEntry};
 use super::resample::Padding;
 use super::shard::Split;
 use super::views::ViewConfig;
@@ -130,6 +132,14 @@ pub struct GenerateConfig {
     /// Scenes per shard file.
     pub shard_size: usize,
     pub augmentation: Augmentation,
+    /// Real objects from files, each in the split it names next to the catalogue's
+    /// instances. Left out of the JSON when empty, so that configs without files
+    /// store the same metadata as before the list existed.
+    #[serde(
+        deserialize_with = "objects::deserialize_entries",
+        skip_serializing_if = "Vec::is_empty"
+    )]
+    pub objects: Vec<ObjectEntry>,
 }
 
 impl Default for GenerateConfig {
@@ -145,27 +155,41 @@ impl Default for GenerateConfig {
             held_out: HeldOut::default(),
             shard_size: 1000,
             augmentation: Augmentation::default(),
+            objects: Vec::new(),
         }
     }
 }
 
 impl GenerateConfig {
-    /// Parses and validates TOML; `origin` names the source in errors.
+    /// Parses and validates TOML; `origin` names the source in errors. Relative
+    /// `[[objects]]` paths are taken from the current directory
+    /// ([`GenerateConfig::from_toml_in`] takes another).
     pub fn from_toml(text: &str, origin: &str) -> Result<GenerateConfig> {
-        let config: GenerateConfig =
+        Self::from_toml_in(text, origin, Path::new(""))
+    }
+
+    /// [`GenerateConfig::from_toml`] with relative `[[objects]]` paths taken from
+    /// `base` (itself relative to the current directory when relative). No file is
+    /// read: `data::objects::load_objects` does that.
+    pub fn from_toml_in(text: &str, origin: &str, base: &Path) -> Result<GenerateConfig> {
+        let mut config: GenerateConfig =
             toml::from_str(text).map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
+        objects::resolve_paths(&mut config.objects, base)
+            .map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
         config
             .validate()
             .map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
         Ok(config)
     }
 
+    /// Reads a config file; relative `[[objects]]` paths are taken from its directory.
     pub fn load(path: &Path) -> Result<GenerateConfig> {
         let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
             source,
         })?;
-        Self::from_toml(&text, &path.display().to_string())
+        let base = path.parent().unwrap_or(Path::new(""));
+        Self::from_toml_in(&text, &path.display().to_string(), base)
     }
 
     /// Checks ranges and that every split has the instances it needs.
@@ -183,6 +207,7 @@ impl GenerateConfig {
         if self.views.views == 0 {
             return bad("views.views must be at least 1".into());
         }
+        self.check_limits()?;
         let a = &self.augmentation;
         let [s0, s1] = a.scale;
         if !(s0.is_finite() && s1.is_finite() && s0 > 0.0 && s0 <= s1) {
@@ -233,32 +258,111 @@ impl GenerateConfig {
                 a.holes
             ));
         }
+        objects::validate_entries(&self.objects)?;
         for category in Category::ALL {
-            let have = self.catalogue.get(category);
-            // Held-out instances are reserved even for a split with no scenes.
-            let mut need = self.held_out.val + self.held_out.test;
-            for (split, held) in [
-                (Split::Val, self.held_out.val),
-                (Split::Test, self.held_out.test),
-            ] {
-                if self.scenes_per_pair.get(split) > 0 && held == 0 {
-                    return bad(format!(
-                        "held_out.{} is 0 but scenes_per_pair.{} is {}: the split would have no {category} instance",
-                        split.name(),
-                        split.name(),
-                        self.scenes_per_pair.get(split)
-                    ));
-                }
-            }
-            if self.scenes_per_pair.train > 0 {
-                need += 1;
-            }
-            if have < need {
+            self.check_instances(category)?;
+        }
+        Ok(())
+    }
+
+    /// Every size that reaches an allocation against `crate::limits`, before any work.
+    fn check_limits(&self) -> Result<()> {
+        use crate::limits::{self, check};
+        check(
+            "samples_per_instance",
+            self.samples_per_instance,
+            limits::SURFACE_POINTS,
+        )?;
+        check(
+            "points_per_scene",
+            self.points_per_scene,
+            limits::POINTS_PER_SCENE,
+        )?;
+        check("shard_size", self.shard_size, limits::SHARD_SIZE)?;
+        // Both factors are bounded above, so the product cannot overflow.
+        check(
+            "shard_size * points_per_scene",
+            self.shard_size * self.points_per_scene,
+            limits::SHARD_POINTS,
+        )?;
+        check("views.views", self.views.views, limits::VIEWS)?;
+        for split in Split::ALL {
+            check(
+                &format!("scenes_per_pair.{}", split.name()),
+                self.scenes_per_pair.get(split),
+                limits::SCENES_PER_PAIR,
+            )?;
+        }
+        for category in Category::ALL {
+            check(
+                &format!("catalogue.{category}"),
+                self.catalogue.get(category),
+                limits::CATALOGUE_INSTANCES,
+            )?;
+        }
+        for (key, side) in [
+            ("views.intrinsics.width", self.views.intrinsics.width),
+            ("views.intrinsics.height", self.views.intrinsics.height),
+        ] {
+            check(key, side as usize, limits::IMAGE_SIDE as usize)?;
+        }
+        self.views.validate()
+    }
+
+    /// `[[objects]]` entries of `category` in `split`.
+    pub fn file_objects(&self, category: Category, split: Split) -> usize {
+        self.objects
+            .iter()
+            .filter(|e| e.category == category && e.split == split)
+            .count()
+    }
+
+    /// Every split with scenes has a `category` instance. Catalogue instances are held
+    /// out as `held_out` says whenever the catalogue has any of the category; a
+    /// category without catalogue instances comes from files alone.
+    fn check_instances(&self, category: Category) -> Result<()> {
+        let bad = |m: String| Err(Error::Invalid(m));
+        let have = self.catalogue.get(category);
+        let files = |split: Split| self.file_objects(category, split);
+        if have == 0 {
+            if let Some(split) = Split::ALL
+                .into_iter()
+                .find(|&s| self.scenes_per_pair.get(s) > 0 && files(s) == 0)
+            {
                 return bad(format!(
-                    "catalogue.{category} = {have} instances, but the splits need {need} (held_out val {} + test {} + at least 1 for training)",
-                    self.held_out.val, self.held_out.test
+                    "no {category} instance for the {} split: catalogue.{category} = 0 and no [[objects]] entry has category = \"{category}\", split = \"{}\" (scenes_per_pair.{} = {}); add one, or catalogue instances",
+                    split.name(),
+                    split.name(),
+                    split.name(),
+                    self.scenes_per_pair.get(split)
                 ));
             }
+            return Ok(());
+        }
+        // Held-out instances are reserved even for a split with no scenes.
+        let mut need = self.held_out.val + self.held_out.test;
+        for (split, held) in [
+            (Split::Val, self.held_out.val),
+            (Split::Test, self.held_out.test),
+        ] {
+            if self.scenes_per_pair.get(split) > 0 && held == 0 && files(split) == 0 {
+                return bad(format!(
+                    "held_out.{} is 0 but scenes_per_pair.{} is {}: the split would have no {category} instance (hold some out, or add an [[objects]] entry with category = \"{category}\", split = \"{}\")",
+                    split.name(),
+                    split.name(),
+                    self.scenes_per_pair.get(split),
+                    split.name()
+                ));
+            }
+        }
+        if self.scenes_per_pair.train > 0 && files(Split::Train) == 0 {
+            need += 1;
+        }
+        if have < need {
+            return bad(format!(
+                "catalogue.{category} = {have} instances, but the splits need {need} (held_out val {} + test {} + at least 1 for training unless [[objects]] give the train split a {category})",
+                self.held_out.val, self.held_out.test
+            ));
         }
         Ok(())
     }

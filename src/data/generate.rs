@@ -1,8 +1,11 @@
 //! The dataset generation pipeline behind `mechknow generate`.
 //!
 //! Two stages. The expensive one, per instance a job needs and once per instance:
-//! catalogue mesh -> `sample_surface` -> GPU `partial_views` -> [`ObjectModel`] (the
-//! views and the geometry of the full sample; the full sample is dropped). The cheap
+//! catalogue or file mesh -> `sample_surface` -> GPU `partial_views` -> [`ObjectModel`]
+//! (the views and the geometry of the full sample; the full sample is dropped); a
+//! scan file is its own single view and full sample. File objects
+//! (`data::objects`) are loaded and checked before it, so a bad file stops a run
+//! before any GPU work. The cheap
 //! one, per scene: [`build_scene`] on the instances of the scene's split, seeded from
 //! `(seed, split, scene index)` only, so a scene does not depend on which job builds it
 //! or on the shard size.
@@ -23,10 +26,12 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 use super::config::GenerateConfig;
+use super::objects::{FileObject, Shape};
 use super::pairs::{PairType, PAIR_TYPES};
 use super::scene::{build_scene, Candidates, ObjectModel, Scene, SceneConfig};
 use super::shard::{
-    read_shard, shard_file_name, split_files, write_atomic, write_shard, ShardInfo, Split,
+    decode_shard, read_shard, sha256_hex, shard_file_name, split_files, write_atomic,
+    write_shard_with_sources, ObjectSource, SceneSources, ShardEntry, ShardInfo, SourceKind, Split,
     SCHEMA_VERSION,
 };
 use super::{catalogue, surface, views, Category, Function};
@@ -34,13 +39,32 @@ use crate::gpu::Gpu;
 use crate::{Error, Result};
 
 /// File name of the merged manifest.
-pub const MANIFEST: &str = "dataset.json";
+pub const MANIFEST: &str = super::shard::MANIFEST;
 
-/// One catalogue instance: category and index within it.
+/// One instance: a catalogue instance (`index` within its category) or a file object
+/// (`index` into `config.objects`). Sorts by category, catalogue before files, index.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct InstanceRef {
     pub category: Category,
+    pub source: Source,
     pub index: usize,
+}
+
+/// Where an instance comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Source {
+    Catalogue,
+    File,
+}
+
+impl std::fmt::Display for InstanceRef {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.source {
+            Source::Catalogue => write!(f, "{} {}", self.category, self.index),
+            Source::File => write!(f, "objects[{}] ({})", self.index, self.category),
+        }
+    }
 }
 
 /// One job of a sharded run: `index` of `count` (0-based).
@@ -87,6 +111,8 @@ const STREAM_SPLIT: u64 = 1;
 const STREAM_SURFACE: u64 = 2;
 const STREAM_VIEWS: u64 = 3;
 const STREAM_SCENE: u64 = 4;
+const STREAM_FILE_SURFACE: u64 = 5;
+const STREAM_FILE_VIEWS: u64 = 6;
 
 /// The seed of scene `index` of `split`.
 pub fn scene_seed(seed: u64, split: Split, index: usize) -> u64 {
@@ -98,14 +124,20 @@ pub fn scene_pair(index: usize) -> PairType {
     PAIR_TYPES[index % PAIR_TYPES.len()]
 }
 
-/// Which instances belong to which split: per category a seeded shuffle, the first
-/// `held_out.val` go to validation, the next `held_out.test` to test, the rest to train.
-/// Each list is sorted.
+/// Which instances belong to which split: per category a seeded shuffle of the
+/// catalogue instances, the first `held_out.val` go to validation, the next
+/// `held_out.test` to test, the rest to train; file objects go to the split their
+/// entry names. Each list is sorted.
 pub fn split_assignment(config: &GenerateConfig) -> Result<BTreeMap<Split, Vec<InstanceRef>>> {
     config.validate()?;
     let mut out: BTreeMap<Split, Vec<InstanceRef>> =
         Split::ALL.iter().map(|s| (*s, Vec::new())).collect();
     for category in Category::ALL {
+        // Validation allows a category without catalogue instances only when files
+        // supply every split, and then nothing is held out.
+        if config.catalogue.get(category) == 0 {
+            continue;
+        }
         let mut order: Vec<usize> = (0..config.catalogue.get(category)).collect();
         let mut rng = Pcg64Mcg::seed_from_u64(derive_seed(
             config.seed,
@@ -120,8 +152,20 @@ pub fn split_assignment(config: &GenerateConfig) -> Result<BTreeMap<Split, Vec<I
             (Split::Train, train),
         ] {
             let entry = out.get_mut(&split).expect("all splits present");
-            entry.extend(list.iter().map(|&index| InstanceRef { category, index }));
+            entry.extend(list.iter().map(|&index| InstanceRef {
+                category,
+                source: Source::Catalogue,
+                index,
+            }));
         }
+    }
+    for (index, e) in config.objects.iter().enumerate() {
+        let entry = out.get_mut(&e.split).expect("all splits present");
+        entry.push(InstanceRef {
+            category: e.category,
+            source: Source::File,
+            index,
+        });
     }
     for list in out.values_mut() {
         list.sort();
@@ -204,6 +248,12 @@ impl Progress {
             quiet: true,
         }
     }
+    /// A warning line on stderr (none when quiet).
+    pub fn warn(&self, message: &str) {
+        if !self.quiet {
+            eprintln!("warning: {message}");
+        }
+    }
     fn stage(&self, name: &str, total: u64) -> Stage {
         let bar = if self.terminal && !self.quiet {
             let bar = indicatif::ProgressBar::new(total);
@@ -256,12 +306,28 @@ impl Stage {
 }
 
 /// The expensive stage for one instance: mesh, surface sample, partial views.
+/// `files` are the loaded `config.objects` (`objects::load_objects`).
 pub fn prepare_instance(
     gpu: &Gpu,
     config: &GenerateConfig,
     instance: InstanceRef,
+    files: &[FileObject],
 ) -> Result<ObjectModel> {
-    let InstanceRef { category, index } = instance;
+    let InstanceRef {
+        category,
+        source,
+        index,
+    } = instance;
+    if source == Source::File {
+        let file = files
+            .get(index)
+            .filter(|f| f.entry == index)
+            .ok_or_else(|| {
+                Error::Invalid(format!("{instance} was not loaded (objects::load_objects)"))
+            })?;
+        return prepare_file(gpu, config, file)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", file.label)));
+    }
     let mesh = catalogue::instance(category, index, config.seed)?;
     let id = [u64::from(category.id()), index as u64];
     let cloud = surface::sample_surface(
@@ -280,17 +346,43 @@ pub fn prepare_instance(
     ObjectModel::new(&mesh.name, category, &cloud, clouds)
 }
 
+/// The expensive stage for a file object: a mesh as a catalogue instance (own seed
+/// streams, by entry index), a scan as its own single view and full sample.
+fn prepare_file(gpu: &Gpu, config: &GenerateConfig, file: &FileObject) -> Result<ObjectModel> {
+    let id = file.entry as u64;
+    match &file.shape {
+        Shape::Mesh(mesh) => {
+            let cloud = surface::sample_surface(
+                mesh,
+                config.samples_per_instance,
+                derive_seed(config.seed, &[STREAM_FILE_SURFACE, id]),
+            )?;
+            let views = views::partial_views(
+                gpu,
+                mesh,
+                &cloud,
+                &config.views,
+                derive_seed(config.seed, &[STREAM_FILE_VIEWS, id]),
+            )?;
+            let clouds = views.iter().map(|v| v.extract(&cloud)).collect();
+            ObjectModel::new(&file.name, file.category, &cloud, clouds)
+        }
+        Shape::Scan(scan) => ObjectModel::new(&file.name, file.category, scan, vec![scan.clone()]),
+    }
+}
+
 /// Runs the expensive stage for every instance in `instances`.
 pub fn prepare_models(
     gpu: &Gpu,
     config: &GenerateConfig,
     instances: &[InstanceRef],
+    files: &[FileObject],
     progress: &Progress,
 ) -> Result<HashMap<InstanceRef, ObjectModel>> {
     let mut stage = progress.stage("instances", instances.len() as u64);
     let mut out = HashMap::with_capacity(instances.len());
     for &instance in instances {
-        out.insert(instance, prepare_instance(gpu, config, instance)?);
+        out.insert(instance, prepare_instance(gpu, config, instance, files)?);
         stage.inc(1);
     }
     stage.finish();
@@ -350,27 +442,154 @@ pub fn write_job(
             .map(|r| {
                 models.get(r).ok_or_else(|| {
                     Error::Invalid(format!(
-                        "{} instance {} {} was not prepared",
-                        spec.split.name(),
-                        r.category,
-                        r.index
+                        "{} instance {r} was not prepared",
+                        spec.split.name()
                     ))
                 })
             })
             .collect::<Result<Vec<_>>>()?;
+        let by_name = instances_by_name(&assignment[&spec.split], &members);
         let candidates = Candidates::from_models(members);
         let scenes = assemble_shard(config, spec, &candidates)?;
+        let sources: Vec<SceneSources> = scenes.iter().map(|s| scene_sources(s, &by_name)).collect();
         let info = ShardInfo {
             split: spec.split,
             shard_index: spec.shard_index,
             first_scene: spec.first_scene,
             config_json: json.clone(),
         };
-        written.push(write_shard(out, &scenes, &info)?);
+        written.push(write_shard_with_sources(
+            out,
+            &scenes,
+            Some(&sources),
+            &info,
+        )?);
         stage.inc(spec.scenes as u64);
     }
     stage.finish();
     Ok(written)
+}
+
+/// The instance of each model name of a split (`None`: the name is not unique, so a
+/// scene's object cannot be identified by it).
+fn instances_by_name<'a>(
+    refs: &[InstanceRef],
+    models: &[&'a ObjectModel],
+) -> HashMap<&'a str, Option<InstanceRef>> {
+    let mut out: HashMap<&str, Option<InstanceRef>> = HashMap::new();
+    for (r, m) in refs.iter().zip(models) {
+        out.entry(m.name.as_str())
+            .and_modify(|e| *e = None)
+            .or_insert(Some(*r));
+    }
+    out
+}
+
+/// Where each object of `scene` came from, for rebuilding it (`shard::ObjectSource`).
+fn scene_sources(scene: &Scene, by_name: &HashMap<&str, Option<InstanceRef>>) -> SceneSources {
+    let (first, second) = scene
+        .instances
+        .split_once('+')
+        .unwrap_or((scene.instances.as_str(), ""));
+    let mut out: SceneSources = [None, None];
+    for (k, name) in [first, second].into_iter().enumerate() {
+        let (Some(Some(r)), Some(&view), Some(&placement)) = (
+            by_name.get(name),
+            scene.views.get(k),
+            scene.placements.get(k),
+        ) else {
+            continue;
+        };
+        out[k] = Some(ObjectSource {
+            category: r.category,
+            kind: match r.source {
+                Source::Catalogue => SourceKind::Catalogue,
+                Source::File => SourceKind::File,
+            },
+            index: r.index as u32,
+            view: view as u32,
+            placement,
+        });
+    }
+    out
+}
+
+/// Checks that `out` can be a dataset directory before any work: it is a directory
+/// or can be created, and it is writable. Creates it.
+pub fn check_out_dir(out: &Path) -> Result<()> {
+    if out.exists() && !out.is_dir() {
+        return Err(Error::Invalid(format!(
+            "--out {}: exists and is not a directory; give a directory for the shards",
+            out.display()
+        )));
+    }
+    std::fs::create_dir_all(out).map_err(|source| Error::Io {
+        path: out.to_path_buf(),
+        source,
+    })?;
+    crate::io::atomic::check_writable_dir(out)
+}
+
+/// Makes `out` ready for a job of `config` (after [`check_out_dir`], before the
+/// instance stage): a directory holding shards or a manifest of another dataset (other
+/// config, or files that cannot be read) is refused unless `force`, which deletes
+/// every shard and the manifest first. A manifest of the same dataset is removed too:
+/// it is valid again only after this run's merge.
+pub fn prepare_out(out: &Path, config: &GenerateConfig, force: bool) -> Result<()> {
+    check_out_dir(out)?;
+    let json = config_json(config)?;
+    let want: serde_json::Value =
+        serde_json::from_str(&json).map_err(|e| Error::Invalid(format!("config to JSON: {e}")))?;
+    let mut files = Vec::new();
+    for split in Split::ALL {
+        files.extend(split_files(out, split)?.into_iter().map(|(_, p)| p));
+    }
+    let manifest = out.join(MANIFEST);
+    // The first file that shows another dataset, and why.
+    let mut other: Option<(PathBuf, &str)> =
+        files
+            .iter()
+            .find_map(|p| match super::shard::read_shard_config(p) {
+                Some(c) if c == json => None,
+                Some(_) => Some((p.clone(), "was generated with a different config")),
+                None => Some((p.clone(), "is not a readable shard")),
+            });
+    if other.is_none() && manifest.exists() {
+        let same = std::fs::read(&manifest)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .is_some_and(|m| m["config"] == want);
+        if !same {
+            other = Some((
+                manifest.clone(),
+                "describes a dataset of a different config",
+            ));
+        }
+    }
+    if let Some((path, why)) = &other {
+        if !force {
+            return Err(Error::Invalid(format!(
+                "{} holds another dataset: {} {why}; pass --force to delete its shards and {MANIFEST} first, or choose another --out",
+                out.display(),
+                path.display()
+            )));
+        }
+    }
+    let remove = |p: &Path| {
+        std::fs::remove_file(p).map_err(|source| Error::Io {
+            path: p.to_path_buf(),
+            source,
+        })
+    };
+    if force {
+        for p in &files {
+            remove(p)?;
+        }
+    }
+    if manifest.exists() {
+        remove(&manifest)?;
+    }
+    Ok(())
 }
 
 /// Counts of one split in the manifest.
@@ -378,7 +597,9 @@ pub fn write_job(
 pub struct SplitSummary {
     pub scenes: usize,
     pub instances: usize,
-    pub shards: Vec<String>,
+    /// Every shard with its scene count and SHA-256; the loader checks the files
+    /// against this list.
+    pub shards: Vec<ShardEntry>,
     /// Scenes per function class name.
     pub functions: BTreeMap<String, usize>,
     /// Scenes per pair type name.
@@ -444,7 +665,13 @@ pub fn merge(dir: &Path) -> Result<Manifest> {
                     spec.global_index
                 )));
             }
-            let shard = read_shard(&path, Some(split))?;
+            let bytes = std::fs::read(&path).map_err(|source| Error::Io {
+                path: path.clone(),
+                source,
+            })?;
+            let sha256 = sha256_hex(&bytes);
+            let shard = decode_shard(&bytes, &path.display().to_string(), Some(split))?;
+            drop(bytes);
             let bad = |m: String| Err(Error::Invalid(format!("{}: {m}", path.display())));
             if shard.info.config_json != reference {
                 return bad(format!(
@@ -478,9 +705,11 @@ pub fn merge(dir: &Path) -> Result<Manifest> {
                 *summary.pair_types.entry(pair).or_default() += 1;
             }
             summary.scenes += shard.scenes.len();
-            summary
-                .shards
-                .push(shard_file_name(split, spec.shard_index));
+            summary.shards.push(ShardEntry {
+                file: shard_file_name(split, spec.shard_index),
+                scenes: shard.scenes.len(),
+                sha256,
+            });
         }
         splits.insert(split.name().to_string(), summary);
     }

@@ -9,6 +9,7 @@ pub mod config;
 pub mod generate;
 pub mod import;
 pub mod mesh;
+pub mod objects;
 pub mod pairs;
 pub mod resample;
 pub mod rules;

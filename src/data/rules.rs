@@ -118,6 +118,76 @@ impl Facets {
     }
 }
 
+/// How a rule is named in messages, and what it needs of a mesh to find its part.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RuleInfo {
+    pub name: String,
+    pub needs: String,
+    /// The rule tells inside from outside by triangle normals, which only a closed,
+    /// outward-oriented surface guarantees.
+    pub needs_closed_surface: bool,
+}
+
+/// The rule that labels `part` on `category` meshes (module documentation).
+pub fn rule_for(category: Category, part: Part) -> RuleInfo {
+    let band = |c: Category| {
+        if c == Category::Bottle {
+            BOTTLE_MOUTH_BAND
+        } else {
+            CONTAINER_MOUTH_BAND
+        }
+    };
+    let normals = "reads the side a triangle faces from its normal, so it needs a closed, outward-oriented surface";
+    let info = |name: String, needs: String, closed: bool| RuleInfo {
+        name,
+        needs,
+        needs_closed_surface: closed,
+    };
+    match (category, part) {
+        (Category::Bottle | Category::Cup | Category::Bowl, Part::Mouth) => info(
+            format!(
+                "the {category} mouth rule (triangles in the top {:.0}% of the height that do not face away from the vertical axis)",
+                100.0 * band(category)
+            ),
+            format!("{normals} standing upright, open towards +z"),
+            true,
+        ),
+        (Category::Bottle, Part::Body) => info(
+            "the bottle body rule (outward-facing wall triangles below the shoulder)".into(),
+            format!("{normals} standing upright"),
+            true,
+        ),
+        (Category::Cup | Category::Bowl, Part::Body) => info(
+            format!("the {category} body rule (outward-facing wall triangles)"),
+            format!("{normals} standing upright"),
+            true,
+        ),
+        (Category::Cup, Part::Handle) => info(
+            "the cup handle rule (triangles beyond the wall radius at their height)".into(),
+            "needs an upright cup whose handle reaches out of the wall".into(),
+            false,
+        ),
+        (Category::Hammer, _) => info(
+            "the hammer rule (head: the end of the principal axis with the larger cross-section; handle: the rest)".into(),
+            "needs an elongated hammer whose head is wider across the axis than its handle".into(),
+            false,
+        ),
+        (Category::Plate, _) => info(
+            format!(
+                "the plate support rule (up-facing triangles, n_z > {SUPPORT_MIN_NZ}, within {:.0}% of the largest radius)",
+                100.0 * SUPPORT_MAX_RADIUS
+            ),
+            format!("{normals} lying flat, its upper side towards +z"),
+            true,
+        ),
+        (c, p) => info(
+            format!("the {c} rules"),
+            format!("does not label {} on a {c}", p.name()),
+            false,
+        ),
+    }
+}
+
 /// Replaces `mesh.triangle_parts` by the rule labels of `mesh.category` (see the
 /// module documentation). Errors only on a mesh without usable geometry.
 pub fn label_parts(mesh: &mut Mesh) -> Result<()> {

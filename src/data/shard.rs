@@ -3,7 +3,13 @@
 //! Tensors per shard: `points` [S, N, 4] f32 (x, y, z, activated), `labels` [S, N] u8
 //! (function class ids), `states` [S, 3, 7] f32, `offsets` [S, 3, 7] f32, `function`
 //! [S] u8, `objects` [S, 2] u8 (category ids of the activated and associated object,
-//! 255 for none), `pair_type` [S] u8 (index in `pairs::PAIR_TYPES`). Metadata (all
+//! 255 for none), `pair_type` [S] u8 (index in `pairs::PAIR_TYPES`). Optional (written
+//! by the generator, absent in older shards), where each object came from, enough to
+//! rebuild its mesh and pose ([`ObjectSource`]): `source_instance` [S, 2, 3] u32
+//! (category id, 0 catalogue / 1 `[[objects]]` file, index), `source_view` [S, 2] u32,
+//! `source_placement` [S, 2, 5] f32 (scale, yaw in radians, translation x, y, z); an
+//! object without a record (none, or not identifiable) is `u32::MAX` in all three u32
+//! fields and zeros in the placement. Metadata (all
 //! strings): `schema_version`, `split`, `shard_index`, `first_scene` (index of the
 //! shard's first scene in its split), `config` (the generation config as JSON) and
 //! `instances` (JSON list of `first+second` instance names, one per scene).
@@ -19,7 +25,8 @@ use serde::{Deserialize, Serialize};
 
 use super::pairs::PairType;
 use super::scene::Scene;
-use super::Function;
+use super::states::Placement;
+use super::{Category, Function};
 use crate::{Error, Result};
 
 /// Version of the tensor layout and metadata keys above.
@@ -127,6 +134,30 @@ impl SceneSet {
     }
 }
 
+/// Where one object of a scene came from: enough to rebuild its mesh and its pose.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObjectSource {
+    pub category: Category,
+    pub kind: SourceKind,
+    /// Catalogue index within the category, or the `[[objects]]` entry index.
+    pub index: u32,
+    /// Which of the instance's partial views the scene used.
+    pub view: u32,
+    pub placement: Placement,
+}
+
+/// Whether an object is a procedural catalogue instance or a mesh/scan file entry.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceKind {
+    Catalogue,
+    File,
+}
+
+/// The recorded sources of one scene: activated, associated (`None`: no such object
+/// or no record).
+pub type SceneSources = [Option<ObjectSource>; 2];
+
 /// Per-scene tensors of a shard that `SceneSet` does not hold.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SceneExtras {
@@ -134,6 +165,9 @@ pub struct SceneExtras {
     pub objects: Vec<[u8; 2]>,
     /// [S] pair type ids.
     pub pair_types: Vec<u8>,
+    /// [S] where the objects came from; `None` for shards written before the
+    /// generator recorded it (every shard of a split must have it for `Some`).
+    pub sources: Option<Vec<SceneSources>>,
 }
 
 /// Metadata of one shard.
@@ -170,9 +204,65 @@ fn f32_bytes(values: impl Iterator<Item = f32>) -> Vec<u8> {
     values.flat_map(f32::to_le_bytes).collect()
 }
 
-/// Encodes scenes as a shard (all scenes must have the same point count).
+/// Encodes scenes as a shard (all scenes must have the same point count), without
+/// source records.
 pub fn encode_shard(scenes: &[Scene], info: &ShardInfo) -> Result<Vec<u8>> {
+    encode_shard_with_sources(scenes, None, info)
+}
+
+const NO_SOURCE: u32 = u32::MAX;
+
+/// The three source tensors' bytes: instance [S, 2, 3] u32, view [S, 2] u32,
+/// placement [S, 2, 5] f32.
+fn source_bytes(sources: &[SceneSources]) -> [Vec<u8>; 3] {
+    let mut instance = Vec::with_capacity(sources.len() * 24);
+    let mut view = Vec::with_capacity(sources.len() * 8);
+    let mut placement = Vec::with_capacity(sources.len() * 40);
+    for o in sources.iter().flatten() {
+        let (ids, v, p) = match o {
+            Some(o) => (
+                [
+                    u32::from(o.category.id()),
+                    match o.kind {
+                        SourceKind::Catalogue => 0,
+                        SourceKind::File => 1,
+                    },
+                    o.index,
+                ],
+                o.view,
+                [
+                    o.placement.scale,
+                    o.placement.yaw,
+                    o.placement.translation[0],
+                    o.placement.translation[1],
+                    o.placement.translation[2],
+                ],
+            ),
+            None => ([NO_SOURCE; 3], NO_SOURCE, [0.0; 5]),
+        };
+        instance.extend(ids.iter().flat_map(|x| x.to_le_bytes()));
+        view.extend(v.to_le_bytes());
+        placement.extend(p.iter().flat_map(|x| x.to_le_bytes()));
+    }
+    [instance, view, placement]
+}
+
+/// [`encode_shard`] with a source record per scene (`sources.len()` must be the
+/// scene count).
+pub fn encode_shard_with_sources(
+    scenes: &[Scene],
+    sources: Option<&[SceneSources]>,
+    info: &ShardInfo,
+) -> Result<Vec<u8>> {
     let s = scenes.len();
+    if let Some(src) = sources {
+        if src.len() != s {
+            return Err(Error::Invalid(format!(
+                "{} source records for {s} scenes",
+                src.len()
+            )));
+        }
+    }
     let n = scenes.first().map_or(0, |x| x.points.len());
     if let Some((i, bad)) = scenes
         .iter()
@@ -209,7 +299,7 @@ pub fn encode_shard(scenes: &[Scene], info: &ShardInfo) -> Result<Vec<u8>> {
     let pair_type: Vec<u8> = scenes.iter().map(|x| x.pair_type.id()).collect();
     let instances: Vec<&str> = scenes.iter().map(|x| x.instances.as_str()).collect();
 
-    let tensors: [(&str, Dtype, Vec<usize>, &[u8]); 7] = [
+    let mut tensors: Vec<(&str, Dtype, Vec<usize>, &[u8])> = vec![
         ("points", Dtype::F32, vec![s, n, 4], &points),
         ("labels", Dtype::U8, vec![s, n], &labels),
         ("states", Dtype::F32, vec![s, STATES, POSE_LEN], &states),
@@ -218,6 +308,12 @@ pub fn encode_shard(scenes: &[Scene], info: &ShardInfo) -> Result<Vec<u8>> {
         ("objects", Dtype::U8, vec![s, 2], &objects),
         ("pair_type", Dtype::U8, vec![s], &pair_type),
     ];
+    let source = sources.map(source_bytes);
+    if let Some([instance, view, placement]) = &source {
+        tensors.push(("source_instance", Dtype::U32, vec![s, 2, 3], instance));
+        tensors.push(("source_view", Dtype::U32, vec![s, 2], view));
+        tensors.push(("source_placement", Dtype::F32, vec![s, 2, 5], placement));
+    }
     let json = |e: serde_json::Error| Error::Invalid(format!("shard metadata: {e}"));
     let metadata = BTreeMap::from([
         ("schema_version", SCHEMA_VERSION.to_string()),
@@ -266,7 +362,17 @@ pub fn encode_shard(scenes: &[Scene], info: &ShardInfo) -> Result<Vec<u8>> {
 
 /// Writes scenes as the shard `dir/{split}-{index}.safetensors`, atomically; returns the path.
 pub fn write_shard(dir: &Path, scenes: &[Scene], info: &ShardInfo) -> Result<PathBuf> {
-    let bytes = encode_shard(scenes, info)?;
+    write_shard_with_sources(dir, scenes, None, info)
+}
+
+/// [`write_shard`] with a source record per scene.
+pub fn write_shard_with_sources(
+    dir: &Path,
+    scenes: &[Scene],
+    sources: Option<&[SceneSources]>,
+    info: &ShardInfo,
+) -> Result<PathBuf> {
+    let bytes = encode_shard_with_sources(scenes, sources, info)?;
     let path = dir.join(shard_file_name(info.split, info.shard_index));
     write_atomic(&path, &bytes)?;
     Ok(path)
@@ -467,6 +573,7 @@ fn decode(bytes: &[u8], expected_split: Option<Split>) -> std::result::Result<Sh
             }
         }
     }
+    let sources = decode_sources(&st, s, &objects)?;
     Ok(Shard {
         info,
         scenes: SceneSet {
@@ -481,8 +588,89 @@ fn decode(bytes: &[u8], expected_split: Option<Split>) -> std::result::Result<Sh
         extras: SceneExtras {
             objects,
             pair_types,
+            sources,
         },
     })
+}
+
+fn u32s(data: &[u8]) -> Vec<u32> {
+    data.chunks_exact(4)
+        .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
+
+/// The optional source tensors: all three or none; each record must agree with the
+/// scene's `objects` categories.
+fn decode_sources(
+    st: &SafeTensors<'_>,
+    s: usize,
+    objects: &[[u8; 2]],
+) -> std::result::Result<Option<Vec<SceneSources>>, String> {
+    let names = ["source_instance", "source_view", "source_placement"];
+    let present: Vec<bool> = names.iter().map(|n| st.tensor(n).is_ok()).collect();
+    if present.iter().all(|p| !p) {
+        return Ok(None);
+    }
+    if let Some(i) = present.iter().position(|p| !p) {
+        return Err(format!(
+            "tensor '{}' is missing (the source tensors come together)",
+            names[i]
+        ));
+    }
+    let (instance, _) = tensor(st, names[0], Dtype::U32, &[Some(s), Some(2), Some(3)])?;
+    let (view, _) = tensor(st, names[1], Dtype::U32, &[Some(s), Some(2)])?;
+    let (placement, _) = tensor(st, names[2], Dtype::F32, &[Some(s), Some(2), Some(5)])?;
+    let (instance, view, placement) = (
+        u32s(instance.data()),
+        u32s(view.data()),
+        f32s(placement.data()),
+    );
+    let mut out = Vec::with_capacity(s);
+    for (i, scene_objects) in objects.iter().enumerate().take(s) {
+        let mut record: SceneSources = [None, None];
+        for (k, slot) in record.iter_mut().enumerate() {
+            let at = i * 2 + k;
+            let ids = &instance[at * 3..at * 3 + 3];
+            if ids[0] == NO_SOURCE {
+                continue;
+            }
+            let bad = |what: String| format!("tensor 'source_instance': scene {i} object {k}: {what}");
+            let category = u8::try_from(ids[0])
+                .ok()
+                .and_then(Category::from_id)
+                .ok_or_else(|| bad(format!("category id {}", ids[0])))?;
+            if category.id() != scene_objects[k] {
+                return Err(bad(format!(
+                    "category {category} but tensor 'objects' says {}",
+                    scene_objects[k]
+                )));
+            }
+            let kind = match ids[1] {
+                0 => SourceKind::Catalogue,
+                1 => SourceKind::File,
+                other => return Err(bad(format!("source kind {other}, expected 0 or 1"))),
+            };
+            let p = &placement[at * 5..at * 5 + 5];
+            if !p.iter().all(|v| v.is_finite()) || p[0] <= 0.0 {
+                return Err(format!(
+                    "tensor 'source_placement': scene {i} object {k} is not a placement: {p:?}"
+                ));
+            }
+            *slot = Some(ObjectSource {
+                category,
+                kind,
+                index: ids[2],
+                view: view[at],
+                placement: Placement {
+                    scale: p[0],
+                    yaw: p[1],
+                    translation: [p[2], p[3], p[4]],
+                },
+            });
+        }
+        out.push(record);
+    }
+    Ok(Some(out))
 }
 
 /// Decodes and validates shard bytes; `origin` names the file in errors.
@@ -497,6 +685,26 @@ pub fn read_shard(path: &Path, split: Option<Split>) -> Result<Shard> {
         source,
     })?;
     decode_shard(&bytes, &path.display().to_string(), split)
+}
+
+/// The generation config (JSON text) a shard file's metadata records, read from its
+/// header alone; `None` when the file is not a readable shard.
+pub fn read_shard_config(path: &Path) -> Option<String> {
+    use std::io::Read;
+    let mut file = std::fs::File::open(path).ok()?;
+    let mut len = [0u8; 8];
+    file.read_exact(&mut len).ok()?;
+    let len = u64::from_le_bytes(len);
+    // safetensors' own header limit: a larger value is not a shard.
+    if len > 100_000_000 {
+        return None;
+    }
+    let mut header = vec![0u8; len as usize];
+    file.read_exact(&mut header).ok()?;
+    let header: serde_json::Value = serde_json::from_slice(&header).ok()?;
+    header["__metadata__"]["config"]
+        .as_str()
+        .map(str::to_string)
 }
 
 /// The shard files of `split` in `dir`, by shard index.
@@ -538,12 +746,42 @@ fn append(into: &mut SceneSet, extras: &mut SceneExtras, shard: Shard) {
     into.offsets.extend(shard.scenes.offsets);
     into.function.extend(shard.scenes.function);
     into.instances.extend(shard.scenes.instances);
+    // A split has sources only when every shard of it has them.
+    let first = extras.objects.is_empty();
     extras.objects.extend(shard.extras.objects);
     extras.pair_types.extend(shard.extras.pair_types);
+    extras.sources = match (first, extras.sources.take(), shard.extras.sources) {
+        (true, _, new) => new,
+        (false, Some(mut old), Some(new)) => {
+            old.extend(new);
+            Some(old)
+        }
+        _ => None,
+    };
 }
 
-/// `load_split` with the object and pair type tensors.
+/// `load_split` with the object and pair type tensors: `dir/dataset.json` is checked
+/// first (every listed shard of every split present, none unlisted; this split's
+/// shards with their scene counts and checksums as they are read), so a partial or
+/// mixed dataset is an error naming the shard.
 pub fn load_split_with_extras(dir: &Path, split: Split) -> Result<(SceneSet, SceneExtras)> {
+    let manifest = ManifestListing::read(dir)?;
+    manifest.check_files(dir)?;
+    load_listed(dir, split, Some(&manifest))
+}
+
+/// Loads the shards of `split` in `dir` without a manifest (shard-level tools and
+/// tests): each shard is validated, but a missing last shard or a shard of another
+/// dataset with the same config cannot be noticed. Commands use [`load_split`].
+pub fn load_shards(dir: &Path, split: Split) -> Result<(SceneSet, SceneExtras)> {
+    load_listed(dir, split, None)
+}
+
+fn load_listed(
+    dir: &Path,
+    split: Split,
+    manifest: Option<&ManifestListing>,
+) -> Result<(SceneSet, SceneExtras)> {
     let files = split_files(dir, split)?;
     if files.is_empty() {
         return Err(Error::Invalid(format!(
@@ -557,7 +795,19 @@ pub fn load_split_with_extras(dir: &Path, split: Split) -> Result<(SceneSet, Sce
     let mut extras = SceneExtras::default();
     let mut config: Option<String> = None;
     for (index, path) in files {
-        let shard = read_shard(&path, Some(split))?;
+        let bytes = std::fs::read(&path).map_err(|source| Error::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let listed = manifest.and_then(|m| m.entry(split, &path));
+        if let Some(entry) = listed {
+            entry.check_bytes(dir, &path, &bytes)?;
+        }
+        let shard = decode_shard(&bytes, &path.display().to_string(), Some(split))?;
+        drop(bytes);
+        if let Some(entry) = listed {
+            entry.check_scenes(dir, &path, shard.scenes.len())?;
+        }
         let bad = |m: String| Err(Error::Invalid(format!("{}: {m}", path.display())));
         if shard.info.shard_index != index {
             return bad(format!(
@@ -588,7 +838,238 @@ pub fn load_split_with_extras(dir: &Path, split: Split) -> Result<(SceneSet, Sce
         }
         append(&mut set, &mut extras, shard);
     }
+    if let Some(m) = manifest {
+        m.check_total(dir, split, set.len())?;
+    }
     Ok((set, extras))
+}
+
+/// File name of the manifest `mechknow generate` writes beside the shards.
+pub const MANIFEST: &str = "dataset.json";
+
+/// One shard as `dataset.json` lists it.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShardEntry {
+    /// File name inside the dataset directory.
+    pub file: String,
+    pub scenes: usize,
+    /// SHA-256 of the whole file, lowercase hex.
+    pub sha256: String,
+}
+
+/// Lowercase hex SHA-256 of `bytes`.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// How to make a consistent dataset again, for the errors below.
+fn regenerate_hint(dir: &Path) -> String {
+    format!(
+        "regenerate the dataset (mechknow generate --config FILE --out {} --force)",
+        dir.display()
+    )
+}
+
+/// A manifest's shard as the loader reads it: an entry, or a bare file name in
+/// manifests written before checksums were recorded.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(untagged)]
+enum Listed {
+    Entry(ShardEntry),
+    Name(String),
+}
+
+impl Listed {
+    fn file(&self) -> &str {
+        match self {
+            Listed::Entry(e) => &e.file,
+            Listed::Name(n) => n,
+        }
+    }
+
+    fn check_bytes(&self, dir: &Path, path: &Path, bytes: &[u8]) -> Result<()> {
+        let Listed::Entry(e) = self else {
+            return Ok(());
+        };
+        let have = sha256_hex(bytes);
+        if have != e.sha256 {
+            return Err(Error::Invalid(format!(
+                "{}: its SHA-256 is {} but {} lists {}: the shard was changed or belongs to another dataset; {}",
+                path.display(),
+                short(&have),
+                dir.join(MANIFEST).display(),
+                short(&e.sha256),
+                regenerate_hint(dir)
+            )));
+        }
+        Ok(())
+    }
+
+    fn check_scenes(&self, dir: &Path, path: &Path, scenes: usize) -> Result<()> {
+        match self {
+            Listed::Entry(e) if e.scenes != scenes => Err(Error::Invalid(format!(
+                "{}: holds {scenes} scenes but {} lists {}; {}",
+                path.display(),
+                dir.join(MANIFEST).display(),
+                e.scenes,
+                regenerate_hint(dir)
+            ))),
+            _ => Ok(()),
+        }
+    }
+}
+
+fn short(hash: &str) -> &str {
+    hash.get(..12).unwrap_or(hash)
+}
+
+#[derive(Clone, Debug, Default, Deserialize)]
+struct ListedSplit {
+    #[serde(default)]
+    scenes: usize,
+    #[serde(default)]
+    shards: Vec<Listed>,
+}
+
+/// The part of `dataset.json` the loader checks: the shards of each split. Other
+/// keys (the config, counts per function) are ignored here.
+#[derive(Clone, Debug, Deserialize)]
+struct ManifestListing {
+    splits: BTreeMap<String, ListedSplit>,
+    #[serde(skip)]
+    identity: String,
+}
+
+impl ManifestListing {
+    fn read(dir: &Path) -> Result<ManifestListing> {
+        let path = dir.join(MANIFEST);
+        if !dir.is_dir() {
+            return Err(Error::Invalid(format!(
+                "{}: no such dataset directory",
+                dir.display()
+            )));
+        }
+        let bytes = match std::fs::read(&path) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(Error::Invalid(format!(
+                    "{} is missing: the dataset was not merged or its generation did not finish; run `mechknow generate --merge {}` once every job is done, or {}",
+                    path.display(),
+                    dir.display(),
+                    regenerate_hint(dir)
+                )))
+            }
+            Err(source) => return Err(Error::Io { path, source }),
+        };
+        let mut listing: ManifestListing = serde_json::from_slice(&bytes).map_err(|e| {
+            Error::Invalid(format!(
+                "{}: not a dataset manifest ({e}); {}",
+                path.display(),
+                regenerate_hint(dir)
+            ))
+        })?;
+        listing.identity = listing.fingerprint(&bytes);
+        Ok(listing)
+    }
+
+    /// The dataset's identity: SHA-256 over every listed shard's split, name, scene
+    /// count and checksum, so that it names the data, not the manifest's layout.
+    /// Manifests without checksums fall back to the hash of their bytes.
+    fn fingerprint(&self, bytes: &[u8]) -> String {
+        let mut text = String::new();
+        for (split, listed) in &self.splits {
+            for shard in &listed.shards {
+                match shard {
+                    Listed::Entry(e) => {
+                        text += &format!("{split} {} {} {}\n", e.file, e.scenes, e.sha256)
+                    }
+                    Listed::Name(_) => return sha256_hex(bytes),
+                }
+            }
+        }
+        sha256_hex(text.as_bytes())
+    }
+
+    fn split(&self, split: Split) -> Option<&ListedSplit> {
+        self.splits.get(split.name())
+    }
+
+    fn entry(&self, split: Split, path: &Path) -> Option<&Listed> {
+        let name = path.file_name()?.to_str()?;
+        self.split(split)?.shards.iter().find(|l| l.file() == name)
+    }
+
+    /// Every listed shard is in `dir` and every shard file there is listed, all splits
+    /// (a directory listing: cheap, unlike the checksums).
+    fn check_files(&self, dir: &Path) -> Result<()> {
+        let all = self.splits.values().flat_map(|s| &s.shards);
+        if all.into_iter().any(|l| matches!(l, Listed::Name(_))) {
+            eprintln!(
+                "warning: {} lists no shard checksums (written by an older mechknow): shards are checked by name and count only; `mechknow generate --merge {}` adds them",
+                dir.join(MANIFEST).display(),
+                dir.display()
+            );
+        }
+        for split in Split::ALL {
+            self.check_split_files(dir, split)?;
+        }
+        Ok(())
+    }
+
+    fn check_split_files(&self, dir: &Path, split: Split) -> Result<()> {
+        let listed: Vec<&Listed> = self
+            .split(split)
+            .map_or(Vec::new(), |s| s.shards.iter().collect());
+        let on_disk = split_files(dir, split)?;
+        for l in &listed {
+            let path = dir.join(l.file());
+            if !path.is_file() {
+                return Err(Error::Invalid(format!(
+                    "{}: listed in {} but missing, so the dataset is incomplete; {}",
+                    path.display(),
+                    dir.join(MANIFEST).display(),
+                    regenerate_hint(dir)
+                )));
+            }
+        }
+        for (_, path) in &on_disk {
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            if !listed.iter().any(|l| l.file() == name) {
+                return Err(Error::Invalid(format!(
+                    "{}: not listed in {} (left from another dataset?); remove it, or {}",
+                    path.display(),
+                    dir.join(MANIFEST).display(),
+                    regenerate_hint(dir)
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    fn check_total(&self, dir: &Path, split: Split, scenes: usize) -> Result<()> {
+        let want = self.split(split).map_or(0, |s| s.scenes);
+        if want != scenes {
+            return Err(Error::Invalid(format!(
+                "{}: the {} split holds {scenes} scenes but {} lists {want}; {}",
+                dir.display(),
+                split.name(),
+                dir.join(MANIFEST).display(),
+                regenerate_hint(dir)
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The identity of the dataset in `dir`: a SHA-256 of its manifest's shard list
+/// (names, scene counts, checksums), recorded in checkpoints so that a resumed run
+/// can tell that its data changed.
+pub fn dataset_identity(dir: &Path) -> Result<String> {
+    ManifestListing::read(dir).map(|m| m.identity)
 }
 
 /// Loads and validates every shard of `split` under `dir` (shapes, dtypes, ranges);

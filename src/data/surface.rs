@@ -42,6 +42,7 @@ pub fn surface_centroid(mesh: &Mesh) -> Result<[f32; 3]> {
 /// cumulative area (f64, so 100k-triangle meshes keep small triangles), the point by
 /// the square-root barycentric rule.
 pub fn sample_surface(mesh: &Mesh, n: usize, seed: u64) -> Result<LabelledCloud> {
+    crate::limits::check("surface points", n, crate::limits::SURFACE_POINTS)?;
     if mesh.triangles.is_empty() {
         return Err(Error::Invalid(format!(
             "mesh '{}' has no triangles",

@@ -1,10 +1,13 @@
 //! Mesh checks shared by the catalogue and the importers.
 //!
 //! `validate_mesh` rejects what would make sampling, rendering or labelling silently
-//! wrong: no geometry, non-finite vertices, out-of-range indices, degenerate triangles,
-//! non-manifold edges and sizes that are implausible in metres (usually a file in
-//! millimetres or kilometres loaded with the wrong `--scale`). It does not require a
-//! closed surface, since many real meshes are open; `is_watertight` checks that.
+//! wrong: no geometry, non-finite vertices, out-of-range indices, degenerate triangles
+//! and sizes that are implausible in metres (usually a file in millimetres or
+//! kilometres loaded with the wrong `--scale`). Importers drop degenerate triangles
+//! first ([`drop_degenerate`]), since one zero-area triangle among thousands is common
+//! in real files and harmless once removed. Partial views need no closed or manifold
+//! surface, so edges shared by more than two triangles are counted
+//! ([`non_manifold_edges`]), not rejected; `is_watertight` checks for a closed surface.
 
 use std::collections::HashMap;
 
@@ -45,9 +48,7 @@ pub fn validate_mesh(mesh: &Mesh) -> Result<()> {
     let n = mesh.positions.len();
     let (lo, hi) = bounds(mesh);
     let size = (0..3).map(|k| hi[k] - lo[k]).fold(0.0f64, f64::max);
-    let diagonal2: f64 = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum();
-    // Relative to the object so that a tiny but real triangle is not called degenerate.
-    let min_area = 1e-14 * diagonal2;
+    let min_area = min_triangle_area(mesh);
     for (t, tri) in mesh.triangles.iter().enumerate() {
         if let Some(&i) = tri.iter().find(|&&i| i as usize >= n) {
             return bad(format!(
@@ -66,26 +67,76 @@ pub fn validate_mesh(mesh: &Mesh) -> Result<()> {
             ));
         }
     }
-    if let Some(((a, b), count)) = edge_uses(mesh).into_iter().find(|(_, c)| c.0 + c.1 > 2) {
-        return bad(format!(
-            "non-manifold edge between vertices {a} and {b}: used by {} triangles",
-            count.0 + count.1
-        ));
-    }
     if size > MAX_OBJECT_SIZE {
         return bad(format!(
             "largest side is {size:.4} m, more than {MAX_OBJECT_SIZE} m: are the units millimetres? \
-             pass a --scale factor to convert to metres (e.g. 0.001 for mm, 0.01 for cm)"
+             pass a --scale factor (`scale` in an [[objects]] entry) to convert to metres (e.g. 0.001 for mm, 0.01 for cm)"
         ));
     }
     if size < MIN_OBJECT_SIZE {
         return bad(format!(
             "largest side is {size:.6} m, less than {MIN_OBJECT_SIZE} m: are the units kilometres \
-             or is the model normalised? pass a --scale factor to convert to metres \
+             or is the model normalised? pass a --scale factor (`scale` in an [[objects]] entry) to convert to metres \
              (e.g. 1000 for km, or the object's real size divided by the model's size)"
         ));
     }
     Ok(())
+}
+
+/// Areas at or below this are zero: relative to the object's bounding box, so that a
+/// tiny but real triangle of a large mesh is kept.
+fn min_triangle_area(mesh: &Mesh) -> f64 {
+    let (lo, hi) = bounds(mesh);
+    let diagonal2: f64 = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum();
+    1e-14 * diagonal2
+}
+
+/// Removes the degenerate triangles (a repeated corner, or zero area) with their part
+/// labels and returns how many were removed. Triangles with an out-of-range index are
+/// kept for [`validate_mesh`] to name.
+pub fn drop_degenerate(mesh: &mut Mesh) -> usize {
+    let min_area = min_triangle_area(mesh);
+    let n = mesh.positions.len();
+    let keep: Vec<bool> = mesh
+        .triangles
+        .iter()
+        .map(|tri| {
+            if tri.iter().any(|&i| i as usize >= n) {
+                return true;
+            }
+            let repeated = tri[0] == tri[1] || tri[1] == tri[2] || tri[0] == tri[2];
+            let area = triangle_area(mesh, tri);
+            // NaN areas come from non-finite vertices, which validation reports.
+            !repeated && (area.is_nan() || area > min_area)
+        })
+        .collect();
+    let dropped = keep.iter().filter(|k| !**k).count();
+    if dropped > 0 {
+        let mut k = keep.iter();
+        mesh.triangles.retain(|_| *k.next().unwrap_or(&true));
+        if mesh.triangle_parts.len() == keep.len() {
+            let mut k = keep.iter();
+            mesh.triangle_parts.retain(|_| *k.next().unwrap_or(&true));
+        }
+    }
+    dropped
+}
+
+/// Edges used by more than two triangles (triangles with an out-of-range index are
+/// skipped).
+pub fn non_manifold_edges(mesh: &Mesh) -> usize {
+    edge_uses(mesh)
+        .values()
+        .filter(|&&(forward, backward)| forward + backward > 2)
+        .count()
+}
+
+/// Edges used by exactly one triangle: the border of an open surface.
+pub fn boundary_edges(mesh: &Mesh) -> usize {
+    edge_uses(mesh)
+        .values()
+        .filter(|&&(forward, backward)| forward + backward == 1)
+        .count()
 }
 
 /// True when every edge is shared by exactly two triangles that traverse it in
@@ -107,7 +158,12 @@ pub fn is_watertight(mesh: &Mesh) -> bool {
 fn edge_uses(mesh: &Mesh) -> HashMap<(u32, u32), (u32, u32)> {
     let mut uses: HashMap<(u32, u32), (u32, u32)> =
         HashMap::with_capacity(mesh.triangles.len() * 3 / 2);
-    for tri in &mesh.triangles {
+    let n = mesh.positions.len();
+    for tri in mesh
+        .triangles
+        .iter()
+        .filter(|t| t.iter().all(|&i| (i as usize) < n))
+    {
         for k in 0..3 {
             let (a, b) = (tri[k], tri[(k + 1) % 3]);
             let entry = uses.entry((a.min(b), a.max(b))).or_default();

@@ -147,6 +147,7 @@ impl ViewConfig {
         if self.views == 0 {
             return bad("views = 0: need at least one view".into());
         }
+        crate::limits::check("views", self.views, crate::limits::VIEWS)?;
         range("azimuth_deg", self.azimuth_deg)?;
         range("elevation_deg", self.elevation_deg)?;
         range("distance_m", self.distance_m)?;
@@ -189,6 +190,13 @@ impl ViewConfig {
                 "intrinsics: image {} x {} is empty",
                 k.width, k.height
             ));
+        }
+        // Bounded first: `width * supersampling` below must not overflow.
+        for (key, side) in [
+            ("intrinsics.width", k.width),
+            ("intrinsics.height", k.height),
+        ] {
+            crate::limits::check(key, side as usize, crate::limits::IMAGE_SIDE as usize)?;
         }
         let s = self.supersampling;
         if zbuffer::subpixel_steps(k.width * s, k.height * s).is_none() {

@@ -168,6 +168,7 @@ fn check_limits(adapter: &str, limits: &wgpu::Limits) -> Result<()> {
 /// The backends in force (`backends`, else `WGPU_BACKEND`, else all) and
 /// their adapters, best first.
 fn sorted_adapters(backends: Option<wgpu::Backends>) -> (wgpu::Backends, Vec<wgpu::Adapter>) {
+    ensure_runtime_dir();
     let backends = backends
         .or_else(wgpu::Backends::from_env)
         .unwrap_or(wgpu::Backends::all());
@@ -178,6 +179,47 @@ fn sorted_adapters(backends: Option<wgpu::Backends>) -> (wgpu::Backends, Vec<wgp
     let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
     adapters.sort_by_key(|a| rank(&a.get_info()));
     (backends, adapters)
+}
+
+/// The Vulkan loader prints "error: XDG_RUNTIME_DIR is invalid or not set in the
+/// environment." (twice) when the variable is unset, which scripts that look for
+/// "error:" take for a failure. When it is unset, a private directory (mode 0700,
+/// owned by this user) under the temp dir is created and set, once per process,
+/// before the first wgpu instance.
+fn ensure_runtime_dir() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        if std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|v| !v.is_empty()) {
+            return;
+        }
+        if let Some(dir) = private_runtime_dir() {
+            std::env::set_var("XDG_RUNTIME_DIR", dir);
+        }
+    });
+}
+
+/// `$TMPDIR/mechknow-runtime-UID`, created 0700; `None` when it cannot be made or is
+/// not a private directory of this user (then the variable stays unset).
+#[cfg(target_os = "linux")]
+pub(crate) fn private_runtime_dir() -> Option<std::path::PathBuf> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+    // This process's uid without libc: /proc/self belongs to it.
+    let uid = std::fs::metadata("/proc/self").ok()?.uid();
+    let dir = std::env::temp_dir().join(format!("mechknow-runtime-{uid}"));
+    match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(_) => return None,
+    }
+    // Not followed: a symlink or another user's directory planted there is refused.
+    let meta = std::fs::symlink_metadata(&dir).ok()?;
+    let private = meta.is_dir() && meta.uid() == uid && meta.permissions().mode() & 0o777 == 0o700;
+    private.then_some(dir)
+}
+
+#[cfg(not(target_os = "linux"))]
+pub(crate) fn private_runtime_dir() -> Option<std::path::PathBuf> {
+    None
 }
 
 fn describe(info: &wgpu::AdapterInfo) -> String {

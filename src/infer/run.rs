@@ -154,6 +154,9 @@ impl Inference {
                 config.classes, config.states
             )));
         }
+        // A model built outside a checkpoint may carry any sizes: bounded first, as the
+        // warm-up cloud below is `num_points` long.
+        config.validate()?;
         let n = config.num_points;
         // A spread-out cloud (a helix) so that sampling and grouping do real work.
         let warm: Vec<f32> = (0..n)
@@ -180,9 +183,10 @@ impl Inference {
     /// another architecture or a corrupted file is an error naming the file.
     pub fn load(gpu: &Gpu, checkpoint: &Path) -> Result<Inference> {
         let ckpt = Checkpoint::load(checkpoint)?;
-        let model = Model::new(gpu, &ckpt.config.model, &ckpt.params)
-            .map_err(|e| Error::Invalid(format!("{}: {e}", checkpoint.display())))?;
-        let mut inference = Inference::new(gpu, model)?;
+        let named = |e: Error| Error::Invalid(format!("{}: {e}", checkpoint.display()));
+        let model = Model::new(gpu, &ckpt.config.model, &ckpt.params).map_err(named)?;
+        // The warm-up pass is the first to run this model's sizes on the GPU.
+        let mut inference = Inference::new(gpu, model).map_err(named)?;
         inference.min_function_points = ckpt.config.min_function_points;
         Ok(inference)
     }

@@ -173,6 +173,13 @@ impl ModelConfig {
         if self.num_points == 0 {
             return bad("num_points", "must be at least 1".into());
         }
+        use crate::limits::{self, check};
+        let key = |k: &str| format!("model config: {k}");
+        check(
+            &key("num_points"),
+            self.num_points,
+            limits::POINTS_PER_SCENE,
+        )?;
         for (key, sa, points) in [
             ("sa1", &self.sa1, self.num_points),
             ("sa2", &self.sa2, self.sa1.npoint),
@@ -195,6 +202,33 @@ impl ModelConfig {
             if sa.nsample == 0 {
                 return bad(&format!("{key}.nsample"), "must be at least 1".into());
             }
+            // A ball cannot hold more distinct points than there are; larger values
+            // only pad, and make the ball query loop for nothing.
+            if sa.nsample > points {
+                return bad(
+                    &format!("{key}.nsample"),
+                    format!(
+                        "= {} is more than the {points} points it groups ({})",
+                        sa.nsample,
+                        if key == "sa1" {
+                            "num_points"
+                        } else {
+                            "sa1.npoint"
+                        }
+                    ),
+                );
+            }
+            check(
+                &format!("model config: {key}.nsample"),
+                sa.nsample,
+                limits::NSAMPLE,
+            )?;
+            // Both factors are bounded (npoint by num_points), so this cannot overflow.
+            check(
+                &format!("model config: {key}.npoint * {key}.nsample"),
+                sa.npoint * sa.nsample,
+                limits::GROUP_ENTRIES,
+            )?;
         }
         for (key, mlp) in [
             ("sa1.mlp", &self.sa1.mlp),
@@ -210,6 +244,9 @@ impl ModelConfig {
             if let Some(i) = mlp.iter().position(|&w| w == 0) {
                 return bad(&format!("{key}[{i}]"), "is 0; widths must be >= 1".into());
             }
+            for (i, &w) in mlp.iter().enumerate() {
+                check(&key_of(key, i), w, limits::WIDTH)?;
+            }
         }
         if let Some(i) = self.pose_hidden.iter().position(|&w| w == 0) {
             return bad(
@@ -217,20 +254,31 @@ impl ModelConfig {
                 "is 0; widths must be >= 1".into(),
             );
         }
+        for (i, &w) in self.pose_hidden.iter().enumerate() {
+            check(&key_of("pose_hidden", i), w, limits::WIDTH)?;
+        }
         if self.head_hidden == 0 {
             return bad("head_hidden", "must be at least 1".into());
         }
+        check(&key("head_hidden"), self.head_hidden, limits::WIDTH)?;
         if !(0.0..1.0).contains(&self.dropout) {
             return bad("dropout", format!("= {} must be in [0, 1)", self.dropout));
         }
         if self.classes < 2 {
             return bad("classes", format!("= {} must be at least 2", self.classes));
         }
+        check(&key("classes"), self.classes, limits::CLASSES)?;
         if self.states == 0 {
             return bad("states", "must be at least 1".into());
         }
+        check(&key("states"), self.states, limits::STATES)?;
         Ok(())
     }
+}
+
+/// "model config: fp3[1]": the key of layer `i` of list `list` in errors.
+fn key_of(list: &str, i: usize) -> String {
+    format!("model config: {list}[{i}]")
 }
 
 /// Output widths of the network's stages.

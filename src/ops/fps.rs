@@ -166,10 +166,17 @@ pub fn farthest_point_sampling_with(
     let sg = gpu.info.subgroup_size as usize;
     let software = gpu.info.class == AdapterClass::Software;
     let chunks = step_chunks(variant, n, npoint, sg, software).ok_or_else(|| {
+        // `--kernels hardware` lifts the budget; on a CPU rasteriser its loops would
+        // then stop silently, so it is only advised for a real GPU.
+        let fix = if gpu.info.device_type == "Cpu" {
+            "this adapter is a CPU rasteriser, whose loops stop silently past that budget: sample fewer points here, or run on a GPU with `--adapter NAME --kernels hardware`"
+        } else {
+            "run with `--kernels hardware` (or MECHKNOW_KERNELS=hardware) for the workgroup variant without that budget, or sample fewer points"
+        };
         shape_error(
             OP,
             format!(
-                "{n} points per cloud need more loop iterations per FPS step than adapter '{}' runs per invocation ({SOFTWARE_LOOP_BUDGET}); use the workgroup variant or fewer points",
+                "{n} points per cloud need more loop iterations per FPS step than adapter '{}' runs per invocation ({SOFTWARE_LOOP_BUDGET}); {fix}",
                 gpu.info.name
             ),
         )

@@ -4,11 +4,13 @@
 //! the Adam moments as `adam.m.<name>` / `adam.v.<name>`. Metadata (strings):
 //! `format = mechknow-checkpoint`, `version`, `config` (the training config, TOML),
 //! `epoch` (completed epochs), `step` (Adam steps taken), `samples_seen`,
-//! `best_val_loss`, `val_loss`. Shuffles and dropout masks are pure functions of
-//! (seed, epoch, step), so seed + epoch + step are the whole RNG state and resuming
-//! is exact.
+//! `best_val_loss`, `val_loss`, and `dataset` (the identity of the training data,
+//! `data::shard::dataset_identity`; absent in older files and weights-only ones).
+//! Shuffles and dropout masks are pure functions of (seed, epoch, step), so seed +
+//! epoch + step are the whole RNG state and resuming is exact. The same checkpoint
+//! always gives the same bytes (metadata keys sorted).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
@@ -36,6 +38,9 @@ pub struct Checkpoint {
     /// Best validation function accuracy so far (files from before it was recorded:
     /// none).
     pub best_val_accuracy: Option<f64>,
+    /// Identity of the dataset it was trained on (`data::shard::dataset_identity`);
+    /// `None` in files from before it was recorded.
+    pub dataset: Option<String>,
 }
 
 fn view<'a>(shape: &[usize], data: &'a [f32]) -> Result<TensorView<'a>> {
@@ -54,7 +59,7 @@ impl Checkpoint {
             }
         }
         let opt = |v: Option<f64>| v.map(|x| format!("{x:e}")).unwrap_or_default();
-        let metadata: HashMap<String, String> = [
+        let mut metadata: HashMap<String, String> = [
             ("format", FORMAT.to_string()),
             ("version", VERSION.to_string()),
             ("config", self.config.to_toml()),
@@ -68,8 +73,12 @@ impl Checkpoint {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        safetensors::serialize(views, Some(metadata))
-            .map_err(|e| Error::Invalid(format!("serialising checkpoint: {e}")))
+        if let Some(id) = &self.dataset {
+            metadata.insert("dataset".into(), id.clone());
+        }
+        let bytes = safetensors::serialize(views, Some(metadata))
+            .map_err(|e| Error::Invalid(format!("serialising checkpoint: {e}")))?;
+        sort_header(bytes)
     }
 
     /// Writes atomically: an interrupted save leaves the previous file intact.
@@ -198,14 +207,136 @@ impl Checkpoint {
             } else {
                 None
             },
+            dataset: meta.get("dataset").filter(|d| !d.is_empty()).cloned(),
         })
     }
 
+    /// Loads and checks a checkpoint; every error names `path`.
     pub fn load(path: &Path) -> Result<Checkpoint> {
         let bytes = std::fs::read(path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
             source,
         })?;
         Self::from_bytes(&bytes, &path.display().to_string())
+    }
+}
+
+/// Re-emits a safetensors file's header with its keys sorted. `safetensors::serialize`
+/// (0.8) writes the metadata in the iteration order of a `HashMap`, which changes from
+/// map to map, so two saves of one checkpoint would differ in their header bytes. The
+/// tensor layout (order, offsets, alignment padding to 8 bytes) stays the crate's.
+fn sort_header(bytes: Vec<u8>) -> Result<Vec<u8>> {
+    let bad = |m: String| Error::Invalid(format!("serialising checkpoint: {m}"));
+    let len = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize)
+        .ok_or_else(|| bad("no header".into()))?;
+    let body = bytes
+        .get(8..8 + len)
+        .ok_or_else(|| bad("header length past the end".into()))?;
+    let mut header: BTreeMap<String, serde_json::Value> =
+        serde_json::from_slice(body).map_err(|e| bad(e.to_string()))?;
+    if let Some(meta) = header.get_mut("__metadata__") {
+        // Explicitly sorted, whichever map type serde_json was built with.
+        let sorted: BTreeMap<String, String> =
+            serde_json::from_value(meta.take()).map_err(|e| bad(e.to_string()))?;
+        *meta = serde_json::to_value(sorted).map_err(|e| bad(e.to_string()))?;
+    }
+    let mut text = serde_json::to_vec(&header).map_err(|e| bad(e.to_string()))?;
+    text.resize(text.len().div_ceil(8) * 8, b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - len);
+    out.extend((text.len() as u64).to_le_bytes());
+    out.extend(text);
+    out.extend_from_slice(&bytes[8 + len..]);
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny_checkpoint() -> Checkpoint {
+        let config = TrainConfig::from_toml_str("model = \"tiny\"", "test", &[]).unwrap();
+        let tensors: Vec<NamedTensor> = parameter_shapes(&config.model)
+            .into_iter()
+            .enumerate()
+            .map(|(i, (name, shape))| NamedTensor {
+                data: (0..shape.iter().product::<usize>())
+                    .map(|k| (i * 31 + k) as f32 * 1e-3)
+                    .collect(),
+                name,
+                shape,
+            })
+            .collect();
+        let moments: Vec<Vec<f32>> = tensors.iter().map(|t| vec![0.5; t.data.len()]).collect();
+        Checkpoint {
+            config,
+            params: Parameters { tensors },
+            adam_m: moments.clone(),
+            adam_v: moments,
+            epoch: 3,
+            step: 12,
+            samples_seen: 96,
+            val_loss: Some(1.25),
+            best_val_loss: Some(1.0),
+            best_val_accuracy: Some(0.5),
+            dataset: Some("ab".repeat(32)),
+        }
+    }
+
+    #[test]
+    fn saves_of_one_checkpoint_are_byte_identical() {
+        let ckpt = tiny_checkpoint();
+        let first = ckpt.to_bytes().unwrap();
+        // Each serialisation builds a new HashMap with its own random order.
+        for _ in 0..8 {
+            assert!(ckpt.to_bytes().unwrap() == first, "checkpoint bytes differ");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        ckpt.save(&a).unwrap();
+        ckpt.save(&b).unwrap();
+        assert!(std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap());
+        // Still a safetensors file that round-trips, dataset identity included.
+        let back = Checkpoint::from_bytes(&first, "test").unwrap();
+        assert_eq!(back, ckpt);
+        let (n, _) = SafeTensors::read_metadata(&first).unwrap();
+        assert_eq!(n % 8, 0);
+    }
+
+    /// A config doctored past the limits is refused by the loader, naming the file,
+    /// before anything is sized from it.
+    #[test]
+    fn doctored_sizes_are_refused_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("doctored.safetensors");
+        for (key, doctor) in [
+            (
+                "num_points",
+                &(|c: &mut TrainConfig| c.model.num_points = 1 << 62) as &dyn Fn(&mut TrainConfig),
+            ),
+            ("sa1.nsample", &|c: &mut TrainConfig| {
+                c.model.sa1.nsample = 1 << 40
+            }),
+            ("sa2.nsample", &|c: &mut TrainConfig| {
+                c.model.sa2.nsample = 100_000
+            }),
+        ] {
+            let mut ckpt = tiny_checkpoint();
+            doctor(&mut ckpt.config);
+            ckpt.save(&path).unwrap();
+            let e = Checkpoint::load(&path).unwrap_err().to_string();
+            assert!(e.contains("doctored.safetensors") && e.contains(key), "{e}");
+        }
+    }
+
+    #[test]
+    fn files_without_a_dataset_identity_load() {
+        let mut ckpt = tiny_checkpoint();
+        ckpt.dataset = None;
+        let bytes = ckpt.to_bytes().unwrap();
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        assert!(!header.metadata().as_ref().unwrap().contains_key("dataset"));
+        assert_eq!(Checkpoint::from_bytes(&bytes, "old").unwrap().dataset, None);
     }
 }

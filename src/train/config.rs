@@ -167,6 +167,34 @@ impl TrainConfig {
         if self.batch == 0 {
             return fail("batch must be at least 1".into());
         }
+        crate::limits::check("batch", self.batch, crate::limits::BATCH)?;
+        // Ball query and grouping index `[batch, npoint, nsample]` with u32.
+        for (key, sa) in [("sa1", &self.model.sa1), ("sa2", &self.model.sa2)] {
+            let entries = (self.batch as u128) * (sa.npoint as u128) * (sa.nsample as u128);
+            if entries > u128::from(u32::MAX) {
+                return fail(format!(
+                    "batch * model.{key}.npoint * model.{key}.nsample = {} * {} * {} = {entries} group entries do not fit u32 indexing (at most {}); lower batch",
+                    self.batch,
+                    sa.npoint,
+                    sa.nsample,
+                    u32::MAX
+                ));
+            }
+        }
+        for (key, b) in [
+            ("adam_beta1", self.adam_beta1),
+            ("adam_beta2", self.adam_beta2),
+        ] {
+            if !(0.0..1.0).contains(&b) {
+                return fail(format!("{key} = {b} is outside [0, 1)"));
+            }
+        }
+        if !(self.adam_epsilon.is_finite() && self.adam_epsilon > 0.0) {
+            return fail(format!(
+                "adam_epsilon = {} must be a finite number > 0",
+                self.adam_epsilon
+            ));
+        }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return fail(format!(
                 "learning_rate must be > 0, got {}",

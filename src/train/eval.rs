@@ -120,8 +120,7 @@ pub fn run(
     if options.rotate_deg != 0.0 {
         set = set.rotated(options.rotate_deg);
     }
-    let mut models = Vec::new();
-    for (path, ckpt) in ckpts {
+    for (path, ckpt) in &ckpts {
         if ckpt.config.model.num_points != set.num_points {
             return Err(crate::Error::Invalid(format!(
                 "{}: the model takes {} points per scene, the dataset {} has {}",
@@ -131,6 +130,15 @@ pub fn run(
                 set.num_points
             )));
         }
+        super::run::check_model_fits_data(
+            &ckpt.config.model,
+            &set,
+            &format!("the dataset {}", data.display()),
+        )
+        .map_err(|e| crate::Error::Invalid(format!("{}: {e}", path.display())))?;
+    }
+    let mut models = Vec::new();
+    for (path, ckpt) in ckpts {
         let model = Model::new(gpu, &ckpt.config.model, &ckpt.params)?;
         let metrics = evaluate(gpu, &model, &set, &ckpt.config, 0)?;
         models.push(ModelEval {

@@ -13,10 +13,10 @@ use super::checkpoint::Checkpoint;
 use super::config::{BestBy, PoseTarget, TrainConfig};
 use super::metrics::{Metrics, MetricsAccumulator, SceneEval};
 use super::state::{Best, HostBatch, TrainingState};
-use crate::data::shard::SceneSet;
+use crate::data::shard::{SceneSet, STATES};
 use crate::data::Function;
 use crate::gpu::Gpu;
-use crate::nn::{LossWeights, Model};
+use crate::nn::{LossWeights, Model, ModelConfig};
 use crate::{Error, Result};
 
 /// File names inside a run directory.
@@ -35,6 +35,11 @@ pub struct TrainOptions {
     /// Stop after this many epochs in this process (tests, time-boxed runs); the
     /// checkpoint then resumes where it stopped.
     pub stop_after_epochs: Option<usize>,
+    /// Identity of the training data (`data::shard::dataset_identity`), recorded in
+    /// every checkpoint and compared on resume.
+    pub dataset: Option<String>,
+    /// Resume even when the checkpoint was trained on another dataset.
+    pub allow_other_data: bool,
 }
 
 impl Default for TrainOptions {
@@ -43,6 +48,8 @@ impl Default for TrainOptions {
             resume: false,
             progress: std::io::stderr().is_terminal(),
             stop_after_epochs: None,
+            dataset: None,
+            allow_other_data: false,
         }
     }
 }
@@ -117,10 +124,37 @@ fn check_set(set: &SceneSet, config: &TrainConfig, what: &str) -> Result<()> {
     if set.is_empty() {
         return Err(Error::Invalid(format!("the {what} split has no scenes")));
     }
-    if set.num_points != config.model.num_points {
+    check_model_fits_data(&config.model, set, &format!("the {what} split"))
+}
+
+/// The model's sizes against the data's, before any GPU work: points per scene,
+/// classes against the labels present, states against the dataset's.
+pub fn check_model_fits_data(model: &ModelConfig, set: &SceneSet, what: &str) -> Result<()> {
+    if set.num_points != model.num_points {
         return Err(Error::Invalid(format!(
-            "the {what} split has {} points per scene but the model expects {}",
-            set.num_points, config.model.num_points
+            "{what} has {} points per scene but model.num_points = {}; set model.num_points = {} or regenerate the data with points_per_scene = {}",
+            set.num_points, model.num_points, set.num_points, model.num_points
+        )));
+    }
+    let top = set
+        .labels
+        .iter()
+        .chain(&set.function)
+        .copied()
+        .max()
+        .unwrap_or(0);
+    if usize::from(top) >= model.classes {
+        return Err(Error::Invalid(format!(
+            "{what} has class ids up to {top} but model.classes = {} (ids 0..{}); set model.classes = {} or more",
+            model.classes,
+            model.classes,
+            usize::from(top) + 1
+        )));
+    }
+    if model.states != STATES {
+        return Err(Error::Invalid(format!(
+            "model.states = {} but {what} has {STATES} states per scene (start, middle, goal); set model.states = {STATES}",
+            model.states
         )));
     }
     Ok(())
@@ -204,12 +238,38 @@ pub fn train(
     let last_path = run_dir.join(LAST_CHECKPOINT);
 
     let (mut state, mut epoch, mut step, mut samples_seen, mut best) = if options.resume {
+        if !last_path.exists() {
+            return Err(Error::Invalid(format!(
+                "there is no checkpoint yet in {} ({LAST_CHECKPOINT} is written at the end of the first epoch); drop --resume to start the run",
+                run_dir.display()
+            )));
+        }
         let ckpt = Checkpoint::load(&last_path)?;
         if ckpt.config.model != config.model {
             return Err(Error::Invalid(format!(
                 "{}: the checkpoint's model differs from the config's; resume with the run's own config.toml",
                 last_path.display()
             )));
+        }
+        // Checked before config.toml is rewritten, so a refused resume changes nothing.
+        if ckpt.epoch > config.epochs {
+            return Err(Error::Invalid(format!(
+                "the run in {} has done {} epochs, more than the {} asked for (--epochs or the config's epochs); pass --epochs {} or more to continue it",
+                run_dir.display(),
+                ckpt.epoch,
+                config.epochs,
+                ckpt.epoch
+            )));
+        }
+        if let (Some(had), Some(now)) = (&ckpt.dataset, &options.dataset) {
+            if had != now && !options.allow_other_data {
+                return Err(Error::Invalid(format!(
+                    "{} was trained on another dataset (identity {}, the data given now is {}); resume with the run's own --data, or pass --allow-other-data to continue on this one",
+                    last_path.display(),
+                    had.get(..12).unwrap_or(had),
+                    now.get(..12).unwrap_or(now)
+                )));
+            }
         }
         let state = TrainingState::from_checkpoint(gpu, &ckpt)?;
         (
@@ -322,8 +382,9 @@ pub fn train(
         if best.accuracy.is_none_or(|b| accuracy > b) {
             best.accuracy = Some(accuracy);
         }
-        let ckpt =
+        let mut ckpt =
             state.to_checkpoint(gpu, config, epoch, step, samples_seen, Some(val.loss), best)?;
+        ckpt.dataset = options.dataset.clone();
         // Checkpoint first: a log line never refers to an epoch that a resume would redo.
         ckpt.save(&last_path)?;
         if improved {

@@ -139,6 +139,7 @@ impl TrainingState {
             val_loss,
             best_val_loss: best.loss,
             best_val_accuracy: best.accuracy,
+            dataset: None,
         })
     }
 }

@@ -1,0 +1,531 @@
+//! Executing a hand path on the scene's objects in rapier and judging the outcome, one
+//! function per task. Every judgement is a [`Verdict`]: success, or the counted cause of
+//! the failure with a detail line.
+
+use glam::{Quat, Vec3};
+use rapier3d::parry::bounding_volume::BoundingVolume;
+use rapier3d::parry::query::distance;
+use rapier3d::parry::shape::Shape;
+use rapier3d::prelude::{
+    ColliderBuilder, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle, RigidBodyType,
+};
+
+use super::world::{insert_fixed, to_engine, SimObject};
+use super::*;
+use crate::data::{Category, Part};
+use crate::infer::Pose;
+
+/// Why a trial failed: a short counted kind and a detail line.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Cause {
+    pub kind: &'static str,
+    pub detail: String,
+}
+
+impl Cause {
+    pub fn new(kind: &'static str, detail: impl Into<String>) -> Cause {
+        Cause {
+            kind,
+            detail: detail.into(),
+        }
+    }
+}
+
+/// `Ok(())`: success; `Err`: the cause of the failure.
+pub type Verdict = std::result::Result<(), Cause>;
+
+/// The hand path timed at the carrying speed limits: pose at any time by linear
+/// interpolation and slerp between consecutive path poses.
+#[derive(Clone, Debug)]
+pub struct HandPath {
+    poses: Vec<Pose>,
+    times: Vec<f32>,
+}
+
+impl HandPath {
+    /// Times each segment by the slower of [`CARRY_SPEED_M_S`] and [`CARRY_TURN_RAD_S`].
+    pub fn new(poses: &[Pose]) -> std::result::Result<HandPath, Cause> {
+        if poses.is_empty() {
+            return Err(Cause::new("empty plan", "the plan has no hand pose"));
+        }
+        if let Some(i) = poses
+            .iter()
+            .position(|p| !p.position.is_finite() || !p.orientation.is_finite())
+        {
+            return Err(Cause::new("invalid plan", format!("hand pose {i} is not finite")));
+        }
+        let mut times = vec![0.0f32];
+        for w in poses.windows(2) {
+            let d = w[0].position.distance(w[1].position) / CARRY_SPEED_M_S;
+            let a = w[0].orientation.angle_between(w[1].orientation) / CARRY_TURN_RAD_S;
+            let last = *times.last().unwrap_or(&0.0);
+            times.push(last + d.max(a).max(1e-4));
+        }
+        Ok(HandPath {
+            poses: poses.to_vec(),
+            times,
+        })
+    }
+
+    pub fn duration(&self) -> f32 {
+        *self.times.last().unwrap_or(&0.0)
+    }
+
+    pub fn start(&self) -> Pose {
+        self.poses[0]
+    }
+
+    pub fn end(&self) -> Pose {
+        self.poses[self.poses.len() - 1]
+    }
+
+    /// The hand pose at time `t` (clamped to the path).
+    pub fn pose_at(&self, t: f32) -> Pose {
+        let k = self.times.partition_point(|&x| x <= t);
+        if k == 0 {
+            return self.poses[0];
+        }
+        if k >= self.times.len() {
+            return self.end();
+        }
+        let (a, b) = (&self.poses[k - 1], &self.poses[k]);
+        let s = ((t - self.times[k - 1]) / (self.times[k] - self.times[k - 1])).clamp(0.0, 1.0);
+        Pose {
+            position: a.position.lerp(b.position, s),
+            orientation: a.orientation.slerp(b.orientation, s).normalize(),
+        }
+    }
+
+    /// Body pose at time `t` of an object held rigidly by the hand from the path's
+    /// start, where it rests at `rest`: `H(t) H(0)^-1 rest`.
+    pub fn carried(&self, t: f32, rest: &Pose) -> Pose {
+        self.pose_at(t) * self.start().inverse() * *rest
+    }
+}
+
+/// The grasp check of every task: the grasp centre (hand pose position, between the
+/// fingers) must be on the graspable part, within the tolerance: inside the object
+/// and at most [`GRASP_INSIDE_M`] from the graspable surface, or outside it and at most
+/// [`GRASP_OUTSIDE_M`] away, with the graspable part the nearest part. With
+/// `approach`, the hand's straight approach (its +z over the last [`APPROACH_M`]) must
+/// meet the graspable part first: an approach through another part passes through
+/// the object.
+pub fn check_grasp(object: &SimObject, grasp: &Pose, approach: bool) -> Verdict {
+    let p = grasp.position - object.origin;
+    let Some((dist, part)) = object.nearest_local(p) else {
+        return Err(Cause::new("grasp missed", "no surface point found"));
+    };
+    let inside = object.inside_local(p);
+    if !object.is_graspable(part) {
+        return Err(Cause::new(
+            "grasp on the wrong part",
+            format!(
+                "nearest part to the grasp centre is {} ({:.1} cm, {})",
+                part.name(),
+                100.0 * dist,
+                if inside { "inside" } else { "outside" }
+            ),
+        ));
+    }
+    let limit = if inside { GRASP_INSIDE_M } else { GRASP_OUTSIDE_M };
+    if dist > limit {
+        return Err(Cause::new(
+            "grasp missed",
+            format!(
+                "grasp centre {:.1} cm {} the {} (tolerance {:.1} cm)",
+                100.0 * dist,
+                if inside { "deep inside" } else { "away from" },
+                part.name(),
+                100.0 * limit
+            ),
+        ));
+    }
+    if approach {
+        let dir = grasp.orientation * Vec3::Z;
+        let from = p - dir * APPROACH_M;
+        if let Some((_, t)) = object.first_hit_local(from, dir, APPROACH_M) {
+            let first = object.parts[t];
+            if !object.is_graspable(first) {
+                return Err(Cause::new(
+                    "approach through the object",
+                    format!("the approach meets the {} first", first.name()),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A fresh world: gravity along -z, the step of [`TIME_STEP_S`].
+fn new_world() -> PhysicsWorld {
+    let mut world = PhysicsWorld::new();
+    world.gravity = Vec3::new(0.0, 0.0, -9.81);
+    world.integration_parameters.dt = TIME_STEP_S;
+    world
+}
+
+fn finite_pose(world: &PhysicsWorld, body: RigidBodyHandle) -> bool {
+    world.bodies.get(body).is_some_and(|b| {
+        b.translation().is_finite() && b.rotation().is_finite() && b.linvel().is_finite()
+    })
+}
+
+fn diverged(what: &str) -> Cause {
+    Cause::new("simulation diverged", what.to_string())
+}
+
+/// Where particles start: grid points in the pourer's cavity (held by it, clear of the
+/// walls by 1.3 radii), lowest first, [`PARTICLES`] of them.
+pub fn particle_start(pourer: &SimObject) -> Vec<Vec3> {
+    let r = PARTICLE_RADIUS_M;
+    let step = 2.2 * r;
+    let (lo, hi) = (pourer.min - pourer.origin, pourer.max - pourer.origin);
+    let n = ((hi - lo) / step).ceil().as_uvec3();
+    let mut out = Vec::new();
+    for k in 0..n.z {
+        for j in 0..n.y {
+            for i in 0..n.x {
+                let p = lo + Vec3::new(i as f32 + 0.5, j as f32 + 0.5, k as f32 + 0.5) * step;
+                if holds(pourer, p) && pourer.distance_local(p) >= 1.3 * r {
+                    out.push(p);
+                }
+            }
+        }
+        if out.len() >= PARTICLES {
+            break;
+        }
+    }
+    out.truncate(PARTICLES);
+    out
+}
+
+/// Whether a container holds body-frame point `p`: enclosed by it, and in its cavity
+/// (outside the solid wall for open cups and bowls; catalogue bottles are simulated
+/// hollow, see [`SimObject::container_triangles`], so their inside is the cavity).
+pub fn holds(container: &SimObject, p: Vec3) -> bool {
+    container.encloses_local(p)
+        && (container.category == Category::Bottle || !container.inside_local(p))
+}
+
+/// Counts of a pour's particles at the end.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PourCounts {
+    pub particles: usize,
+    pub received: usize,
+    pub kept: usize,
+    pub spilled: usize,
+}
+
+/// Pour: particles start in the pourer; the pourer follows the path as a kinematic
+/// body, holds the goal for [`POUR_HOLD_S`]; success when at least
+/// [`POUR_MIN_RECEIVED`] of the particles end in the receiver and less than
+/// [`POUR_MAX_SPILLED`] are neither there nor still in the pourer.
+pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdict, PourCounts) {
+    let mut counts = PourCounts::default();
+    let start = particle_start(pourer);
+    counts.particles = start.len();
+    if start.len() < MIN_PARTICLES {
+        return (
+            Err(Cause::new(
+                "pourer too small",
+                format!("{} particles fit, {MIN_PARTICLES} needed", start.len()),
+            )),
+            counts,
+        );
+    }
+    let mut world = new_world();
+    let receiver_collider = match receiver.trimesh_collider(receiver.triangles.clone()) {
+        Ok(c) => c.friction(0.3),
+        Err(e) => return (Err(Cause::new("world", e.to_string())), counts),
+    };
+    insert_fixed(&mut world, receiver, receiver_collider);
+    // A table under the receiver stops spilled particles close to it.
+    let table_top = receiver.min.z;
+    let half = 0.5 * (receiver.max - receiver.min) + Vec3::splat(TABLE_MARGIN_M);
+    world.insert(
+        RigidBodyBuilder::fixed().translation(Vec3::new(
+            0.5 * (receiver.min.x + receiver.max.x),
+            0.5 * (receiver.min.y + receiver.max.y),
+            table_top - 0.01,
+        )),
+        ColliderBuilder::cuboid(half.x, half.y, 0.01).friction(0.5),
+    );
+    let rest = pourer.rest_pose();
+    let pourer_collider = match pourer.trimesh_collider(pourer.container_triangles()) {
+        Ok(c) => c.friction(0.3),
+        Err(e) => return (Err(Cause::new("world", e.to_string())), counts),
+    };
+    let (pourer_body, _) = world.insert(
+        RigidBodyBuilder::kinematic_position_based().translation(pourer.origin),
+        pourer_collider,
+    );
+    let mut particles: Vec<Option<RigidBodyHandle>> = start
+        .iter()
+        .map(|p| {
+            let (b, _) = world.insert(
+                RigidBodyBuilder::dynamic()
+                    .translation(pourer.origin + *p)
+                    .ccd_enabled(false),
+                ColliderBuilder::ball(PARTICLE_RADIUS_M)
+                    .density(1000.0)
+                    .friction(0.0)
+                    .restitution(0.0),
+            );
+            Some(b)
+        })
+        .collect();
+    let centre = 0.5 * (receiver.min + receiver.max);
+    let settle = (POUR_SETTLE_S / TIME_STEP_S).ceil() as usize;
+    let carry = (path.duration() / TIME_STEP_S).ceil() as usize;
+    let hold = (POUR_HOLD_S / TIME_STEP_S).ceil() as usize;
+    let mut lost = 0usize;
+    for step in 0..settle + carry + hold {
+        let t = (step + 1).saturating_sub(settle) as f32 * TIME_STEP_S;
+        let pose = path.carried(t.min(path.duration()), &rest);
+        if let Some(b) = world.bodies.get_mut(pourer_body) {
+            b.set_next_kinematic_position(to_engine(&pose));
+        }
+        world.step();
+        if step % 12 != 11 {
+            continue;
+        }
+        for slot in particles.iter_mut() {
+            let Some(h) = *slot else { continue };
+            if !finite_pose(&world, h) {
+                return (Err(diverged("a particle's state is not finite")), counts);
+            }
+            let p = world.bodies[h].translation();
+            if p.z < table_top - LOST_BELOW_M {
+                // Fell past the table: spilled; no need to simulate it further.
+                world.remove_body(h);
+                *slot = None;
+                lost += 1;
+            } else if (p - centre).length() > WORLD_RADIUS_M {
+                return (Err(diverged("a particle left the world")), counts);
+            }
+        }
+        if !finite_pose(&world, pourer_body) {
+            return (Err(diverged("the pourer's pose is not finite")), counts);
+        }
+    }
+    let end = world.bodies[pourer_body].position();
+    let to_pourer = end.inverse();
+    for h in particles.iter().flatten() {
+        let p = world.bodies[*h].translation();
+        if holds(receiver, p - receiver.origin) {
+            counts.received += 1;
+        } else if holds(pourer, to_pourer * p) {
+            counts.kept += 1;
+        } else {
+            counts.spilled += 1;
+        }
+    }
+    counts.spilled += lost;
+    let n = counts.particles as f32;
+    let (received, spilled) = (counts.received as f32 / n, counts.spilled as f32 / n);
+    let detail = format!(
+        "{:.0}% in the receiver, {:.0}% spilled, {:.0}% still in the pourer",
+        100.0 * received,
+        100.0 * spilled,
+        100.0 * counts.kept as f32 / n
+    );
+    let verdict = if spilled >= POUR_MAX_SPILLED {
+        Err(Cause::new("spilled", detail))
+    } else if received < POUR_MIN_RECEIVED {
+        Err(Cause::new("too little poured in", detail))
+    } else {
+        Ok(())
+    };
+    (verdict, counts)
+}
+
+/// Pound: the hammer follows the path (kinematic, sampled at the physics step) past
+/// the static target; the first contact (closest gap at most [`TOUCH_M`], by the
+/// engine's distance query between the two meshes) must be the head's downward face
+/// on the target's top (within [`TOP_BAND_M`] of its highest point) inside the
+/// target's footprint; the handle touching first, a side hit, or no contact fail.
+pub fn pound(hammer: &SimObject, target: &SimObject, path: &HandPath) -> Verdict {
+    let rest = hammer.rest_pose();
+    let target_pose = to_engine(&target.rest_pose());
+    let target_box = target.shape.compute_aabb(&target_pose);
+    let steps = (path.duration() / TIME_STEP_S).ceil() as usize;
+    for step in 0..=steps {
+        let t = (step as f32 * TIME_STEP_S).min(path.duration());
+        let pose = to_engine(&path.carried(t, &rest));
+        if !pose.translation.is_finite() || !pose.rotation.is_finite() {
+            return Err(diverged("the hammer's pose is not finite"));
+        }
+        // Cheap rejection: the bounding boxes are farther apart than the touch gap.
+        let hammer_box = hammer.shape.compute_aabb(&pose).loosened(TOUCH_M);
+        if !hammer_box.intersects(&target_box) {
+            continue;
+        }
+        let Ok(d) = distance(&pose, hammer.shape.as_ref(), &target_pose, target.shape.as_ref())
+        else {
+            return Err(diverged("the distance query failed"));
+        };
+        if d.distance > TOUCH_M {
+            continue;
+        }
+        let (tri, target_tri) = (d.subshape1 as usize, d.subshape2 as usize);
+        let part = hammer.parts[tri];
+        if part != Part::Head {
+            return Err(Cause::new(
+                "handle hit first",
+                format!("the {} touched the target before the head", part.name()),
+            ));
+        }
+        let n = pose.rotation * hammer.normal(tri);
+        let point = target.origin
+            + target.triangles[target_tri]
+                .iter()
+                .map(|&i| target.local[i as usize])
+                .sum::<Vec3>()
+                / 3.0;
+        let in_footprint = point.x >= target.min.x
+            && point.x <= target.max.x
+            && point.y >= target.min.y
+            && point.y <= target.max.y;
+        return if n.z > STRIKE_FACE_MAX_NZ {
+            Err(Cause::new(
+                "missed the top",
+                format!("a side of the head touched (face normal z {:.2})", n.z),
+            ))
+        } else if point.z < target.max.z - TOP_BAND_M {
+            Err(Cause::new(
+                "missed the top",
+                format!(
+                    "the head hit the target {:.1} cm below its top",
+                    100.0 * (target.max.z - point.z)
+                ),
+            ))
+        } else if !in_footprint {
+            Err(Cause::new(
+                "missed the top",
+                "the contact is outside the target's footprint",
+            ))
+        } else {
+            Ok(())
+        };
+    }
+    Err(Cause::new(
+        "no strike",
+        "the head never touched the target along the path",
+    ))
+}
+
+/// How a placed object ended.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PlaceEnd {
+    /// Seconds after release until it came to rest (`None`: not within the limit).
+    pub settled_after_s: Option<f32>,
+    pub tilt_deg: f32,
+    /// Horizontal distance of its centre of mass from the support surface's centre.
+    pub offset_m: f32,
+    /// Radius of the support surface.
+    pub support_radius_m: f32,
+    pub drop_m: f32,
+}
+
+/// Place: the object follows the path as a kinematic body (its convex hull), is
+/// released at rest at the goal and simulated; success when it comes to rest within
+/// [`PLACE_SETTLE_S`], upright (tilt at most [`TOPPLE_DEG`]), its centre of mass
+/// over the plate's support surface and no more than [`REST_DROP_M`] below where it
+/// was released.
+pub fn place(object: &SimObject, plate: &SimObject, path: &HandPath) -> (Verdict, PlaceEnd) {
+    let mut end = PlaceEnd::default();
+    let Some((lo, hi)) = plate.part_bounds(Part::SupportSurface) else {
+        return (
+            Err(Cause::new("world", format!("'{}' has no support surface", plate.name))),
+            end,
+        );
+    };
+    let support_centre = 0.5 * (lo + hi);
+    end.support_radius_m = 0.5 * (hi - lo).x.min((hi - lo).y);
+    let mut world = new_world();
+    let plate_collider = match plate.trimesh_collider(plate.triangles.clone()) {
+        Ok(c) => c.friction(PLACE_FRICTION),
+        Err(e) => return (Err(Cause::new("world", e.to_string())), end),
+    };
+    insert_fixed(&mut world, plate, plate_collider);
+    let hull = match object.hull_collider() {
+        Ok(c) => c.friction(PLACE_FRICTION).density(500.0),
+        Err(e) => return (Err(Cause::new("world", e.to_string())), end),
+    };
+    let rest = object.rest_pose();
+    let (body, _) = world.insert(
+        RigidBodyBuilder::kinematic_position_based().translation(object.origin),
+        hull,
+    );
+    let carry = (path.duration() / TIME_STEP_S).ceil() as usize;
+    for step in 0..=carry {
+        let t = (step as f32 * TIME_STEP_S).min(path.duration());
+        if let Some(b) = world.bodies.get_mut(body) {
+            b.set_next_kinematic_position(to_engine(&path.carried(t, &rest)));
+        }
+        world.step();
+    }
+    let release = path.carried(path.duration(), &rest);
+    if let Some(b) = world.bodies.get_mut(body) {
+        b.set_body_type(RigidBodyType::Dynamic, true);
+        b.set_position(to_engine(&release), true);
+        b.set_linvel(Vec3::ZERO, true);
+        b.set_angvel(Vec3::ZERO, true);
+    }
+    let released_com = world.bodies[body].center_of_mass();
+    let limit = (PLACE_SETTLE_S / TIME_STEP_S).ceil() as usize;
+    let need = (SETTLED_FOR_S / TIME_STEP_S).ceil() as usize;
+    let mut calm = 0usize;
+    for step in 0..limit {
+        world.step();
+        if !finite_pose(&world, body) {
+            return (Err(diverged("the placed object's pose is not finite")), end);
+        }
+        let b = &world.bodies[body];
+        if (b.translation() - object.origin).length() > WORLD_RADIUS_M {
+            return (Err(diverged("the placed object left the world")), end);
+        }
+        if b.linvel().length() < SETTLED_LINVEL_M_S && b.angvel().length() < SETTLED_ANGVEL_RAD_S
+        {
+            calm += 1;
+            if calm >= need {
+                end.settled_after_s = Some((step + 1) as f32 * TIME_STEP_S);
+                break;
+            }
+        } else {
+            calm = 0;
+        }
+    }
+    let b = &world.bodies[body];
+    let com = b.center_of_mass();
+    // The object's own up axis (its body frame is the scene's axes at rest).
+    let up = b.rotation() * Vec3::Z;
+    end.tilt_deg = up.dot(Vec3::Z).clamp(-1.0, 1.0).acos().to_degrees();
+    end.offset_m = (com - support_centre).truncate().length();
+    end.drop_m = released_com.z - com.z;
+    let detail = format!(
+        "tilt {:.0} deg, {:.1} cm from the support centre (radius {:.1} cm), dropped {:.1} cm",
+        end.tilt_deg,
+        100.0 * end.offset_m,
+        100.0 * end.support_radius_m,
+        100.0 * end.drop_m
+    );
+    let verdict = if end.tilt_deg > TOPPLE_DEG {
+        Err(Cause::new("toppled", detail))
+    } else if end.offset_m > end.support_radius_m || end.drop_m > REST_DROP_M {
+        Err(Cause::new("off the support surface", detail))
+    } else if end.settled_after_s.is_none() {
+        Err(Cause::new("did not settle", detail))
+    } else {
+        Ok(())
+    };
+    (verdict, end)
+}
+
+/// The pose a quaternion-free test helper uses: translation only.
+pub fn at(position: Vec3) -> Pose {
+    Pose {
+        position,
+        orientation: Quat::IDENTITY,
+    }
+}

@@ -1,0 +1,663 @@
+//! Trials: seeded test scenes per task, a plan per scene (network or ground truth),
+//! executed and judged ([`super::tasks`]), counted per task.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+use std::time::Instant;
+
+use glam::Vec3;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
+
+use super::tasks::{self, check_grasp, Cause, HandPath};
+use super::world::SimObject;
+use crate::data::config::{GenerateConfig, PourApproach};
+use crate::data::pairs::PairType;
+use crate::data::shard::{
+    load_split_with_extras, read_shard, split_files, SceneSet, SceneSources, SourceKind, Split,
+};
+use crate::data::states::{state_poses, ObjectGeometry, PlacedObject};
+use crate::data::{catalogue, surface, Category, Function, Mesh};
+use crate::gpu::Gpu;
+use crate::infer::fusion::{ClassCounts, FusionOutcome, ObjectRole};
+use crate::infer::input::{ObjectCloud, SceneObjects};
+use crate::infer::run::{InferOptions, Inference};
+use crate::infer::trajectory::{self, PlanFrame, TrajectoryConfig};
+use crate::infer::{Pose, BASE_FRAME};
+use crate::{Error, Result};
+
+/// The tasks of the paper's robot experiments, plus grasp.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Task {
+    Pour,
+    Pound,
+    Place,
+    Grasp,
+}
+
+impl Task {
+    pub const ALL: [Task; 4] = [Task::Pour, Task::Pound, Task::Place, Task::Grasp];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Pour => "pour",
+            Task::Pound => "pound",
+            Task::Place => "place",
+            Task::Grasp => "grasp",
+        }
+    }
+
+    /// The scene function of the task's scenes.
+    pub fn function(self) -> Function {
+        match self {
+            Task::Pour => Function::Pour,
+            Task::Pound => Function::Pound,
+            Task::Place => Function::Support,
+            Task::Grasp => Function::Grasp,
+        }
+    }
+
+    /// `pour`, `pound`, `place`, `grasp` or `all`.
+    pub fn parse_list(text: &str) -> Result<Vec<Task>> {
+        let t = text.trim();
+        if t == "all" {
+            return Ok(Task::ALL.to_vec());
+        }
+        Task::ALL
+            .into_iter()
+            .find(|x| x.name() == t)
+            .map(|x| vec![x])
+            .ok_or_else(|| {
+                Error::Invalid(format!(
+                    "unknown task '{text}' (expected pour, pound, place, grasp or all)"
+                ))
+            })
+    }
+}
+
+/// Where a trial's plan comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// The network, exactly as `mechknow infer` runs it on the scene's two clouds.
+    Network,
+    /// The scene's ground-truth states and the rule grasp of the moving object.
+    Truth,
+}
+
+impl Method {
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Network => "network",
+            Method::Truth => "truth",
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Method> {
+        match s.trim() {
+            "network" => Ok(Method::Network),
+            "truth" => Ok(Method::Truth),
+            _ => Err(Error::Invalid(format!(
+                "unknown method '{s}' (expected network or truth)"
+            ))),
+        }
+    }
+}
+
+/// What to run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SuccessOptions {
+    pub split: Split,
+    pub tasks: Vec<Task>,
+    /// Trials per task (at most the split's scenes of the task).
+    pub trials: usize,
+    pub method: Method,
+    pub seed: u64,
+    /// Moves the goal states (S2, S3; for grasp scenes the grasp) by this offset before
+    /// the path is planned: a deliberately wrong plan, to show the checks can fail.
+    pub goal_shift_m: Option<[f32; 3]>,
+}
+
+impl Default for SuccessOptions {
+    fn default() -> Self {
+        SuccessOptions {
+            split: Split::Test,
+            tasks: Task::ALL.to_vec(),
+            trials: 30,
+            method: Method::Network,
+            seed: 0,
+            goal_shift_m: None,
+        }
+    }
+}
+
+impl SuccessOptions {
+    /// Bad options are errors before any work.
+    pub fn validate(&self) -> Result<()> {
+        if self.trials == 0 {
+            return Err(Error::Invalid(
+                "--trials must be at least 1 (trials per task)".into(),
+            ));
+        }
+        if self.tasks.is_empty() {
+            return Err(Error::Invalid("no task given".into()));
+        }
+        if let Some(s) = self.goal_shift_m {
+            if !s.iter().all(|v| v.is_finite()) {
+                return Err(Error::Invalid(format!("goal shift {s:?} is not finite")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One trial.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrialRecord {
+    pub task: Task,
+    /// Scene index within the split.
+    pub scene: usize,
+    pub instances: String,
+    pub success: bool,
+    /// The counted cause of a failure.
+    pub cause: Option<String>,
+    pub detail: Option<String>,
+    pub inference_s: f64,
+    pub simulation_s: f64,
+}
+
+/// The trials of one task.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TaskSummary {
+    pub task: Task,
+    pub requested: usize,
+    /// Scenes of the task in the split (trials are at most this many).
+    pub available: usize,
+    pub trials: usize,
+    pub successes: usize,
+    pub rate: f64,
+    /// Failures per cause.
+    pub causes: BTreeMap<String, usize>,
+    /// The most frequent cause (ties: the first by name).
+    pub main_cause: Option<String>,
+}
+
+/// Everything `mechknow success` reports.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SuccessReport {
+    pub method: Method,
+    pub split: Split,
+    pub seed: u64,
+    pub tasks: Vec<TaskSummary>,
+    pub records: Vec<TrialRecord>,
+    pub inference_s: f64,
+    pub simulation_s: f64,
+}
+
+impl SuccessReport {
+    /// JSON: `success_rate` and `trials` keyed by task, then the per-task summaries
+    /// and the per-trial records.
+    pub fn to_json(&self) -> serde_json::Value {
+        let by_task = |f: &dyn Fn(&TaskSummary) -> serde_json::Value| {
+            serde_json::Value::Object(
+                self.tasks
+                    .iter()
+                    .map(|t| (t.task.name().to_string(), f(t)))
+                    .collect(),
+            )
+        };
+        serde_json::json!({
+            "method": self.method,
+            "split": self.split,
+            "seed": self.seed,
+            "success_rate": by_task(&|t| serde_json::json!(t.rate)),
+            "trials": by_task(&|t| serde_json::json!(t.trials)),
+            "tasks": self.tasks,
+            "records": self.records,
+            "timing": {"inference_s": self.inference_s, "simulation_s": self.simulation_s},
+        })
+    }
+
+    /// Markdown table: per task trials, successes, rate and the main failure cause.
+    pub fn markdown(&self) -> String {
+        let mut out = format!(
+            "| task ({}, {} split) | trials | successes | rate | main failure cause |\n|---|---:|---:|---:|---|\n",
+            self.method.name(),
+            self.split.name()
+        );
+        for t in &self.tasks {
+            let cause = t
+                .main_cause
+                .as_ref()
+                .map(|c| format!("{c} ({})", t.causes[c]))
+                .unwrap_or_else(|| "-".into());
+            out += &format!(
+                "| {} | {} | {} | {:.1}% | {} |\n",
+                t.task.name(),
+                t.trials,
+                t.successes,
+                100.0 * t.rate,
+                cause
+            );
+        }
+        out
+    }
+}
+
+/// The network side of `Method::Network`.
+pub struct NetworkPlanner<'a> {
+    pub gpu: &'a Gpu,
+    pub inference: &'a Inference,
+}
+
+/// A plan to execute: the hand path (starting at the grasp) and which object moves.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrialPlan {
+    pub function: Function,
+    pub moving: ObjectRole,
+    pub grasp: Pose,
+    pub path: Vec<Pose>,
+}
+
+/// A scene ready for trials: its objects rebuilt and placed.
+pub struct SceneObjectsSim {
+    pub pair: PairType,
+    /// Activated, then associated (when the pair has one).
+    pub objects: Vec<SimObject>,
+    /// Full-surface geometry per object (the state rules' input) and its placement.
+    pub geometry: Vec<(ObjectGeometry, crate::data::states::Placement)>,
+}
+
+/// Rebuilds catalogue meshes for scene sources (cached per instance).
+pub struct MeshSource {
+    config: GenerateConfig,
+    cache: HashMap<(Category, u32), (Mesh, ObjectGeometry)>,
+}
+
+/// Seed of the surface sample the rule grasp is computed from.
+const GEOMETRY_SEED: u64 = 0x6e0_5eed;
+
+impl MeshSource {
+    pub fn new(config: GenerateConfig) -> MeshSource {
+        MeshSource {
+            config,
+            cache: HashMap::new(),
+        }
+    }
+
+    /// The scene's objects where it placed them; `names` are the shard's instance names.
+    pub fn scene(
+        &mut self,
+        pair: PairType,
+        sources: &SceneSources,
+        names: &str,
+    ) -> Result<SceneObjectsSim> {
+        let (first, second) = names.split_once('+').unwrap_or((names, ""));
+        let want = if pair.associated.is_some() { 2 } else { 1 };
+        let mut objects = Vec::with_capacity(want);
+        let mut geometry = Vec::with_capacity(want);
+        for (k, name) in [first, second].into_iter().take(want).enumerate() {
+            let Some(src) = sources[k] else {
+                return Err(Error::Invalid(format!(
+                    "object '{name}' has no source record (could not be identified when the shard was written)"
+                )));
+            };
+            if src.kind == SourceKind::File {
+                return Err(Error::Invalid(format!(
+                    "object '{name}' is a mesh/scan file ([[objects]] entry {}): success checks on file objects are not supported yet; use catalogue scenes",
+                    src.index
+                )));
+            }
+            if src.index as usize >= self.config.catalogue.get(src.category) {
+                return Err(Error::Invalid(format!(
+                    "object '{name}': catalogue index {} is beyond the config's {} {} instances",
+                    src.index,
+                    self.config.catalogue.get(src.category),
+                    src.category
+                )));
+            }
+            let key = (src.category, src.index);
+            if !self.cache.contains_key(&key) {
+                let mesh = catalogue::instance(src.category, src.index as usize, self.config.seed)?;
+                let cloud = surface::sample_surface(
+                    &mesh,
+                    self.config.samples_per_instance,
+                    GEOMETRY_SEED,
+                )?;
+                let geom = ObjectGeometry::from_cloud(&cloud)?;
+                self.cache.insert(key, (mesh, geom));
+            }
+            let (mesh, geom) = &self.cache[&key];
+            if mesh.name != name {
+                return Err(Error::Invalid(format!(
+                    "rebuilt {} {} is '{}', the scene names '{name}' (dataset from another catalogue version?)",
+                    src.category, src.index, mesh.name
+                )));
+            }
+            objects.push(SimObject::placed(mesh, &src.placement)?);
+            geometry.push((geom.clone(), src.placement));
+        }
+        Ok(SceneObjectsSim {
+            pair,
+            objects,
+            geometry,
+        })
+    }
+}
+
+fn pose7(v: &[f32]) -> Result<Pose> {
+    let a: [f32; 7] = v
+        .try_into()
+        .map_err(|_| Error::Invalid("state is not 7 values".into()))?;
+    Ok(Pose::from_array7(&a, "state")?)
+}
+
+/// The ground-truth plan: the scene's states; the grasp from the state rules on the
+/// moving object alone (the grasp scene's state for grasp scenes).
+pub fn truth_plan(set: &SceneSet, index: usize, scene: &SceneObjectsSim) -> Result<(Function, ObjectRole, Vec<Pose>, Pose)> {
+    let s = &set.states[index * 21..(index + 1) * 21];
+    let states: Vec<Pose> = (0..3)
+        .map(|k| pose7(&s[k * 7..(k + 1) * 7]))
+        .collect::<Result<_>>()?;
+    let function = scene.pair.function;
+    let role = scene
+        .pair
+        .moving_object()
+        .ok_or_else(|| Error::Invalid("a no-function scene has no plan".into()))?;
+    if function == Function::Grasp {
+        return Ok((function, role, vec![states[0]], states[0]));
+    }
+    let k = usize::from(role == ObjectRole::Associated);
+    let (geometry, placement) = &scene.geometry[k];
+    let object = &scene.objects[k];
+    let single = PairType {
+        function: Function::Grasp,
+        activated: object.category,
+        associated: None,
+    };
+    let placed = [PlacedObject {
+        category: object.category,
+        has_handle: object.has_handle,
+        geometry,
+        placement: *placement,
+    }];
+    let g = state_poses(&single, &placed, PourApproach::XSides)?;
+    Ok((function, role, states, pose7(&g[0])?))
+}
+
+/// The network's plan on the scene's two clouds (the shard points split by the
+/// activated flag), as `mechknow infer` runs it.
+pub fn network_plan(
+    planner: &NetworkPlanner<'_>,
+    set: &SceneSet,
+    index: usize,
+) -> std::result::Result<(Function, ObjectRole, Vec<Pose>, Pose), Cause> {
+    let n = set.num_points;
+    let points = &set.points[index * n * 4..(index + 1) * n * 4];
+    let mut clouds = [Vec::new(), Vec::new()];
+    for p in points.chunks_exact(4) {
+        clouds[usize::from(p[3] < 0.5)].push([p[0], p[1], p[2]]);
+    }
+    let names = ["activated", "associated"];
+    let objects = SceneObjects {
+        objects: clouds
+            .into_iter()
+            .zip(names)
+            .filter(|(c, _)| !c.is_empty())
+            .map(|(points, name)| ObjectCloud {
+                name: name.to_string(),
+                points,
+            })
+            .collect(),
+        frame: BASE_FRAME,
+    };
+    let result = planner
+        .inference
+        .run(planner.gpu, &objects, &InferOptions::default())
+        .map_err(|e| Cause::new("inference failed", e.to_string()))?;
+    let function = result.plan.function;
+    let Some(moving) = result.moving.as_ref() else {
+        return Err(Cause::new("no function", "the network found no function"));
+    };
+    let role = if moving.index == 0 {
+        ObjectRole::Activated
+    } else {
+        ObjectRole::Associated
+    };
+    let states: Vec<Pose> = result.plan.base.object_states.iter().map(|s| s.pose).collect();
+    let grasp = result
+        .plan
+        .base
+        .grasp
+        .as_ref()
+        .map(|g| g.pose)
+        .ok_or_else(|| Cause::new("no grasp", "the plan has no grasp pose"))?;
+    Ok((function, role, states, grasp))
+}
+
+/// Builds the dense hand path (as `infer` does) after the optional goal shift.
+pub fn plan_path(
+    function: Function,
+    role: ObjectRole,
+    mut states: Vec<Pose>,
+    mut grasp: Pose,
+    shift: Option<[f32; 3]>,
+) -> Result<TrialPlan> {
+    if let Some(s) = shift {
+        let d = Vec3::from(s);
+        if function == Function::Grasp {
+            grasp.position += d;
+            for st in states.iter_mut() {
+                st.position += d;
+            }
+        } else {
+            for st in states.iter_mut().skip(1) {
+                st.position += d;
+            }
+        }
+    }
+    let outcome = FusionOutcome {
+        function,
+        counts: ClassCounts::default(),
+        moving_object: Some(role),
+        states,
+        ignored_points: 0,
+    };
+    let plan = trajectory::plan_in(
+        &outcome,
+        Some(&grasp),
+        PlanFrame::Base,
+        &TrajectoryConfig::default(),
+    )?;
+    let grasp = plan.base.grasp.as_ref().map_or(grasp, |g| g.pose);
+    Ok(TrialPlan {
+        function,
+        moving: role,
+        grasp,
+        path: plan.base.dense_path.iter().map(|p| p.pose).collect(),
+    })
+}
+
+/// Executes `plan` for `task` on the scene; `Ok(())` is a success.
+pub fn execute(task: Task, scene: &SceneObjectsSim, plan: &TrialPlan) -> tasks::Verdict {
+    if plan.function != task.function() {
+        return Err(Cause::new(
+            "wrong function",
+            format!("planned {} for a {} scene", plan.function.name(), task.name()),
+        ));
+    }
+    let want = scene.pair.moving_object();
+    if want != Some(plan.moving) {
+        return Err(Cause::new(
+            "moved the wrong object",
+            format!("moved the {:?} object", plan.moving),
+        ));
+    }
+    let k = usize::from(plan.moving == ObjectRole::Associated);
+    let moving = &scene.objects[k];
+    if task == Task::Grasp {
+        return check_grasp(moving, &plan.grasp, true);
+    }
+    check_grasp(moving, &plan.grasp, false)?;
+    let other = &scene.objects[1 - k];
+    let path = HandPath::new(&plan.path)?;
+    match task {
+        Task::Pour => tasks::pour(moving, other, &path).0,
+        Task::Pound => tasks::pound(moving, other, &path),
+        Task::Place => tasks::place(moving, other, &path).0,
+        Task::Grasp => Ok(()),
+    }
+}
+
+/// The scenes of `task` in the split, shuffled by `seed`, at most `trials`.
+pub fn draw_scenes(set: &SceneSet, task: Task, trials: usize, seed: u64) -> (usize, Vec<usize>) {
+    let class = task.function().class_id();
+    let mut all: Vec<usize> = (0..set.len()).filter(|&i| set.function[i] == class).collect();
+    let available = all.len();
+    let mut rng = Pcg64Mcg::seed_from_u64(seed ^ (0x7a5c << (task as u32 * 8)));
+    all.shuffle(&mut rng);
+    all.truncate(trials);
+    (available, all)
+}
+
+/// A split loaded for trials.
+pub struct TrialData {
+    pub set: SceneSet,
+    pub pair_types: Vec<u8>,
+    pub sources: Vec<SceneSources>,
+    pub config: GenerateConfig,
+}
+
+/// Loads the split with its source records and the generation config.
+pub fn load(dir: &Path, split: Split) -> Result<TrialData> {
+    let (set, extras) = load_split_with_extras(dir, split)?;
+    let Some(sources) = extras.sources else {
+        return Err(Error::Invalid(format!(
+            "{}: the {} shards do not record which instance, view and placement each object used; regenerate the dataset with this version of `mechknow generate`",
+            dir.display(),
+            split.name()
+        )));
+    };
+    let files = split_files(dir, split)?;
+    let first = files
+        .first()
+        .ok_or_else(|| Error::Invalid(format!("{}: no {} shards", dir.display(), split.name())))?;
+    let info = read_shard(&first.1, Some(split))?.info;
+    let config: GenerateConfig = serde_json::from_str(&info.config_json).map_err(|e| {
+        Error::Invalid(format!(
+            "{}: metadata 'config' is not a generation config: {e}",
+            first.1.display()
+        ))
+    })?;
+    Ok(TrialData {
+        set,
+        pair_types: extras.pair_types,
+        sources,
+        config,
+    })
+}
+
+/// Runs the trials. `network` is required for [`Method::Network`].
+pub fn run(
+    dir: &Path,
+    options: &SuccessOptions,
+    network: Option<&NetworkPlanner<'_>>,
+    progress: &mut dyn FnMut(&TrialRecord),
+) -> Result<SuccessReport> {
+    options.validate()?;
+    if options.method == Method::Network && network.is_none() {
+        return Err(Error::Invalid("method network needs a loaded model".into()));
+    }
+    let TrialData {
+        set,
+        pair_types,
+        sources,
+        config,
+    } = load(dir, options.split)?;
+    let mut meshes = MeshSource::new(config);
+    let mut report = SuccessReport {
+        method: options.method,
+        split: options.split,
+        seed: options.seed,
+        tasks: Vec::new(),
+        records: Vec::new(),
+        inference_s: 0.0,
+        simulation_s: 0.0,
+    };
+    for &task in &options.tasks {
+        let (available, scenes) = draw_scenes(&set, task, options.trials, options.seed);
+        let mut summary = TaskSummary {
+            task,
+            requested: options.trials,
+            available,
+            trials: scenes.len(),
+            successes: 0,
+            rate: 0.0,
+            causes: BTreeMap::new(),
+            main_cause: None,
+        };
+        for index in scenes {
+            let pair = pair_types
+                .get(index)
+                .and_then(|&p| PairType::from_id(p))
+                .ok_or_else(|| Error::Invalid(format!("scene {index}: no pair type")))?;
+            let scene = meshes.scene(pair, &sources[index], &set.instances[index])?;
+            let started = Instant::now();
+            let planned = match options.method {
+                Method::Truth => truth_plan(&set, index, &scene).map_err(|e| Cause::new("plan failed", e.to_string())),
+                Method::Network => match network {
+                    Some(n) => network_plan(n, &set, index),
+                    None => Err(Cause::new("plan failed", "no model loaded")),
+                },
+            };
+            let inference_s = started.elapsed().as_secs_f64();
+            let started = Instant::now();
+            let verdict = planned.and_then(|(f, role, states, grasp)| {
+                let plan = plan_path(f, role, states, grasp, options.goal_shift_m)
+                    .map_err(|e| Cause::new("plan failed", e.to_string()))?;
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    execute(task, &scene, &plan)
+                }))
+                .unwrap_or_else(|_| Err(Cause::new("simulation diverged", "the engine panicked")))
+            });
+            let simulation_s = started.elapsed().as_secs_f64();
+            report.inference_s += inference_s;
+            report.simulation_s += simulation_s;
+            let record = TrialRecord {
+                task,
+                scene: index,
+                instances: set.instances[index].clone(),
+                success: verdict.is_ok(),
+                cause: verdict.as_ref().err().map(|c| c.kind.to_string()),
+                detail: verdict.as_ref().err().map(|c| c.detail.clone()),
+                inference_s,
+                simulation_s,
+            };
+            if let Some(c) = &record.cause {
+                *summary.causes.entry(c.clone()).or_default() += 1;
+            } else {
+                summary.successes += 1;
+            }
+            progress(&record);
+            report.records.push(record);
+        }
+        summary.rate = if summary.trials > 0 {
+            summary.successes as f64 / summary.trials as f64
+        } else {
+            0.0
+        };
+        summary.main_cause = summary
+            .causes
+            .iter()
+            .max_by_key(|(name, n)| (**n, std::cmp::Reverse((*name).clone())))
+            .map(|(name, _)| name.clone());
+        report.tasks.push(summary);
+    }
+    Ok(report)
+}
