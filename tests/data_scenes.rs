@@ -1021,13 +1021,22 @@ fn config_files_and_errors() {
         ("[augmentation]\njitter_m = 0.5\n", "jitter_m"),
         ("[augmentation]\njitter_m = nan\n", "jitter_m"),
         ("[augmentation]\nholes = 100\n", "holes"),
-        ("[augmentation]\nhole_radius_m = [0.0, 0.01]\n", "hole_radius_m"),
-        ("[augmentation]\npour_approach = \"north\"\n", "pour_approach"),
+        (
+            "[augmentation]\nhole_radius_m = [0.0, 0.01]\n",
+            "hole_radius_m",
+        ),
+        (
+            "[augmentation]\npour_approach = \"north\"\n",
+            "pour_approach",
+        ),
     ] {
         let err = GenerateConfig::from_toml(text, "aug.toml")
             .unwrap_err()
             .to_string();
-        assert!(err.contains("aug.toml") && err.contains(key), "{text}: {err}");
+        assert!(
+            err.contains("aug.toml") && err.contains(key),
+            "{text}: {err}"
+        );
     }
 
     let err = GenerateConfig::from_toml("seed = 1\nshards_size = 3\n", "cfg.toml")

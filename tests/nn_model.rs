@@ -111,7 +111,10 @@ fn centred_input_makes_the_outputs_translation_invariant() {
         .zip(&b.poses)
         .map(|(x, y)| (x - y).abs())
         .fold(0f32, f32::max);
-    assert!(diff > 1e-3, "raw input is not translation invariant: {diff}");
+    assert!(
+        diff > 1e-3,
+        "raw input is not translation invariant: {diff}"
+    );
     // Centred: the same outputs, on the GPU and in the CPU twin.
     config.center_input = true;
     let model = Model::new(gpu(), &config, &p).unwrap();

@@ -601,19 +601,18 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 data,
                 options,
             };
-            let report =
-                mechknow::commands::success::success(gpu.as_ref(), &request, &mut |r| {
-                    eprintln!(
-                        "{} scene {} ({}): {}",
-                        r.task.name(),
-                        r.scene,
-                        r.instances,
-                        match (&r.cause, &r.detail) {
-                            (Some(c), Some(d)) => format!("failed: {c}: {d}"),
-                            _ => "success".to_string(),
-                        }
-                    );
-                })?;
+            let report = mechknow::commands::success::success(gpu.as_ref(), &request, &mut |r| {
+                eprintln!(
+                    "{} scene {} ({}): {}",
+                    r.task.name(),
+                    r.scene,
+                    r.instances,
+                    match (&r.cause, &r.detail) {
+                        (Some(c), Some(d)) => format!("failed: {c}: {d}"),
+                        _ => "success".to_string(),
+                    }
+                );
+            })?;
             if json {
                 print_json(&report.to_json())?;
             } else {

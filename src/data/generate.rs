@@ -451,7 +451,8 @@ pub fn write_job(
         let by_name = instances_by_name(&assignment[&spec.split], &members);
         let candidates = Candidates::from_models(members);
         let scenes = assemble_shard(config, spec, &candidates)?;
-        let sources: Vec<SceneSources> = scenes.iter().map(|s| scene_sources(s, &by_name)).collect();
+        let sources: Vec<SceneSources> =
+            scenes.iter().map(|s| scene_sources(s, &by_name)).collect();
         let info = ShardInfo {
             split: spec.split,
             shard_index: spec.shard_index,

@@ -634,7 +634,8 @@ fn decode_sources(
             if ids[0] == NO_SOURCE {
                 continue;
             }
-            let bad = |what: String| format!("tensor 'source_instance': scene {i} object {k}: {what}");
+            let bad =
+                |what: String| format!("tensor 'source_instance': scene {i} object {k}: {what}");
             let category = u8::try_from(ids[0])
                 .ok()
                 .and_then(Category::from_id)

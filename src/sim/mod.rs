@@ -24,6 +24,8 @@ pub use trials::{run, Method, SuccessOptions, SuccessReport, Task, TaskSummary, 
 
 /// Physics step, seconds (small particles need a short step).
 pub const TIME_STEP_S: f32 = 1.0 / 240.0;
+/// Contact prediction distance of the engine, metres.
+pub const PREDICTION_M: f32 = 0.002;
 /// Carrying speed limit along the path, metres per second.
 pub const CARRY_SPEED_M_S: f32 = 0.25;
 /// Carrying turn rate limit, radians per second (90 deg/s).

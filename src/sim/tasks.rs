@@ -52,7 +52,10 @@ impl HandPath {
             .iter()
             .position(|p| !p.position.is_finite() || !p.orientation.is_finite())
         {
-            return Err(Cause::new("invalid plan", format!("hand pose {i} is not finite")));
+            return Err(Cause::new(
+                "invalid plan",
+                format!("hand pose {i} is not finite"),
+            ));
         }
         let mut times = vec![0.0f32];
         for w in poses.windows(2) {
@@ -127,7 +130,11 @@ pub fn check_grasp(object: &SimObject, grasp: &Pose, approach: bool) -> Verdict 
             ),
         ));
     }
-    let limit = if inside { GRASP_INSIDE_M } else { GRASP_OUTSIDE_M };
+    let limit = if inside {
+        GRASP_INSIDE_M
+    } else {
+        GRASP_OUTSIDE_M
+    };
     if dist > limit {
         return Err(Cause::new(
             "grasp missed",
@@ -161,6 +168,9 @@ fn new_world() -> PhysicsWorld {
     let mut world = PhysicsWorld::new();
     world.gravity = Vec3::new(0.0, 0.0, -9.81);
     world.integration_parameters.dt = TIME_STEP_S;
+    // The default 2 cm contact prediction makes every small particle a neighbour of
+    // dozens of others and of hundreds of wall triangles.
+    world.integration_parameters.normalized_prediction_distance = PREDICTION_M;
     world
 }
 
@@ -265,7 +275,7 @@ pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdi
             let (b, _) = world.insert(
                 RigidBodyBuilder::dynamic()
                     .translation(pourer.origin + *p)
-                    .ccd_enabled(false),
+                    .ccd_enabled(true),
                 ColliderBuilder::ball(PARTICLE_RADIUS_M)
                     .density(1000.0)
                     .friction(0.0)
@@ -360,8 +370,12 @@ pub fn pound(hammer: &SimObject, target: &SimObject, path: &HandPath) -> Verdict
         if !hammer_box.intersects(&target_box) {
             continue;
         }
-        let Ok(d) = distance(&pose, hammer.shape.as_ref(), &target_pose, target.shape.as_ref())
-        else {
+        let Ok(d) = distance(
+            &pose,
+            hammer.shape.as_ref(),
+            &target_pose,
+            target.shape.as_ref(),
+        ) else {
             return Err(diverged("the distance query failed"));
         };
         if d.distance > TOUCH_M {
@@ -436,7 +450,10 @@ pub fn place(object: &SimObject, plate: &SimObject, path: &HandPath) -> (Verdict
     let mut end = PlaceEnd::default();
     let Some((lo, hi)) = plate.part_bounds(Part::SupportSurface) else {
         return (
-            Err(Cause::new("world", format!("'{}' has no support surface", plate.name))),
+            Err(Cause::new(
+                "world",
+                format!("'{}' has no support surface", plate.name),
+            )),
             end,
         );
     };
@@ -482,11 +499,14 @@ pub fn place(object: &SimObject, plate: &SimObject, path: &HandPath) -> (Verdict
             return (Err(diverged("the placed object's pose is not finite")), end);
         }
         let b = &world.bodies[body];
+        if b.translation().z < plate.min.z - LOST_BELOW_M {
+            // Fell past the plate: no need to follow the fall.
+            break;
+        }
         if (b.translation() - object.origin).length() > WORLD_RADIUS_M {
             return (Err(diverged("the placed object left the world")), end);
         }
-        if b.linvel().length() < SETTLED_LINVEL_M_S && b.angvel().length() < SETTLED_ANGVEL_RAD_S
-        {
+        if b.linvel().length() < SETTLED_LINVEL_M_S && b.angvel().length() < SETTLED_ANGVEL_RAD_S {
             calm += 1;
             if calm >= need {
                 end.settled_after_s = Some((step + 1) as f32 * TIME_STEP_S);

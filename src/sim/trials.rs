@@ -360,7 +360,11 @@ fn pose7(v: &[f32]) -> Result<Pose> {
 
 /// The ground-truth plan: the scene's states; the grasp from the state rules on the
 /// moving object alone (the grasp scene's state for grasp scenes).
-pub fn truth_plan(set: &SceneSet, index: usize, scene: &SceneObjectsSim) -> Result<(Function, ObjectRole, Vec<Pose>, Pose)> {
+pub fn truth_plan(
+    set: &SceneSet,
+    index: usize,
+    scene: &SceneObjectsSim,
+) -> Result<(Function, ObjectRole, Vec<Pose>, Pose)> {
     let s = &set.states[index * 21..(index + 1) * 21];
     let states: Vec<Pose> = (0..3)
         .map(|k| pose7(&s[k * 7..(k + 1) * 7]))
@@ -430,7 +434,13 @@ pub fn network_plan(
     } else {
         ObjectRole::Associated
     };
-    let states: Vec<Pose> = result.plan.base.object_states.iter().map(|s| s.pose).collect();
+    let states: Vec<Pose> = result
+        .plan
+        .base
+        .object_states
+        .iter()
+        .map(|s| s.pose)
+        .collect();
     let grasp = result
         .plan
         .base
@@ -489,7 +499,11 @@ pub fn execute(task: Task, scene: &SceneObjectsSim, plan: &TrialPlan) -> tasks::
     if plan.function != task.function() {
         return Err(Cause::new(
             "wrong function",
-            format!("planned {} for a {} scene", plan.function.name(), task.name()),
+            format!(
+                "planned {} for a {} scene",
+                plan.function.name(),
+                task.name()
+            ),
         ));
     }
     let want = scene.pair.moving_object();
@@ -518,7 +532,9 @@ pub fn execute(task: Task, scene: &SceneObjectsSim, plan: &TrialPlan) -> tasks::
 /// The scenes of `task` in the split, shuffled by `seed`, at most `trials`.
 pub fn draw_scenes(set: &SceneSet, task: Task, trials: usize, seed: u64) -> (usize, Vec<usize>) {
     let class = task.function().class_id();
-    let mut all: Vec<usize> = (0..set.len()).filter(|&i| set.function[i] == class).collect();
+    let mut all: Vec<usize> = (0..set.len())
+        .filter(|&i| set.function[i] == class)
+        .collect();
     let available = all.len();
     let mut rng = Pcg64Mcg::seed_from_u64(seed ^ (0x7a5c << (task as u32 * 8)));
     all.shuffle(&mut rng);
@@ -610,7 +626,8 @@ pub fn run(
             let scene = meshes.scene(pair, &sources[index], &set.instances[index])?;
             let started = Instant::now();
             let planned = match options.method {
-                Method::Truth => truth_plan(&set, index, &scene).map_err(|e| Cause::new("plan failed", e.to_string())),
+                Method::Truth => truth_plan(&set, index, &scene)
+                    .map_err(|e| Cause::new("plan failed", e.to_string())),
                 Method::Network => match network {
                     Some(n) => network_plan(n, &set, index),
                     None => Err(Cause::new("plan failed", "no model loaded")),

@@ -60,7 +60,13 @@ impl SimObject {
             .iter()
             .map(|p| Vec3::from(placement.apply(*p)))
             .collect();
-        SimObject::from_world(&mesh.name, mesh.category, world, &mesh.triangles, &mesh.triangle_parts)
+        SimObject::from_world(
+            &mesh.name,
+            mesh.category,
+            world,
+            &mesh.triangles,
+            &mesh.triangle_parts,
+        )
     }
 
     /// From scene-frame vertices (hand-built worlds in tests use this directly).
@@ -169,7 +175,11 @@ impl SimObject {
         let reach = 2.0 * (self.max - self.min).length() + 0.1;
         [Vec3::X, Vec3::NEG_X, Vec3::Y, Vec3::NEG_Y, Vec3::NEG_Z]
             .iter()
-            .all(|d| self.shape.cast_local_ray(&Ray::new(p, *d), reach, false).is_some())
+            .all(|d| {
+                self.shape
+                    .cast_local_ray(&Ray::new(p, *d), reach, false)
+                    .is_some()
+            })
     }
 
     /// Distance from body-frame `p` to the surface.

@@ -1,0 +1,312 @@
+//! `mechknow success`: the physics criteria on hand-built worlds (a success and a
+//! failure each), truth plans against deliberately wrong ones on a tiny generated
+//! dataset, and bad input.
+
+use std::path::Path;
+use std::process::Command;
+
+use glam::Vec3;
+use mechknow::data::config::PourApproach;
+use mechknow::data::pairs::PairType;
+use mechknow::data::states::{state_poses, ObjectGeometry, PlacedObject, Placement};
+use mechknow::data::{catalogue, surface, Category, Function};
+use mechknow::infer::fusion::ObjectRole;
+use mechknow::infer::Pose;
+use mechknow::sim::tasks::{self, check_grasp, HandPath};
+use mechknow::sim::trials::{plan_path, TrialPlan};
+use mechknow::sim::world::SimObject;
+use mechknow::sim::{Method, SuccessOptions, Task};
+
+struct Placed {
+    object: SimObject,
+    geometry: ObjectGeometry,
+    placement: Placement,
+    index: usize,
+}
+
+fn placed(category: Category, index: usize, at: [f32; 3]) -> Placed {
+    let mesh = catalogue::instance(category, index, 3).unwrap();
+    let cloud = surface::sample_surface(&mesh, 20_000, 1).unwrap();
+    let placement = Placement {
+        scale: 1.0,
+        yaw: 0.0,
+        translation: at,
+    };
+    Placed {
+        object: SimObject::placed(&mesh, &placement).unwrap(),
+        geometry: ObjectGeometry::from_cloud(&cloud).unwrap(),
+        placement,
+        index,
+    }
+}
+
+fn pose(v: [f32; 7]) -> Pose {
+    Pose::from_array7(&v, "test").unwrap()
+}
+
+fn rule_grasp(o: &Placed) -> Pose {
+    let single = PairType {
+        function: Function::Grasp,
+        activated: o.object.category,
+        associated: None,
+    };
+    let p = [PlacedObject {
+        category: o.object.category,
+        has_handle: catalogue::cup_has_handle(o.index) || o.object.category != Category::Cup,
+        geometry: &o.geometry,
+        placement: o.placement,
+    }];
+    pose(state_poses(&single, &p, PourApproach::XSides).unwrap()[0])
+}
+
+/// The rule plan of a pair (activated, associated), optionally with the goal states shifted.
+fn rule_plan(
+    function: Function,
+    a: &Placed,
+    b: &Placed,
+    shift: Option<[f32; 3]>,
+) -> (TrialPlan, HandPath) {
+    let pair = PairType {
+        function,
+        activated: a.object.category,
+        associated: Some(b.object.category),
+    };
+    let objects = [a, b].map(|o| PlacedObject {
+        category: o.object.category,
+        has_handle: o.object.has_handle,
+        geometry: &o.geometry,
+        placement: o.placement,
+    });
+    let states: Vec<Pose> = state_poses(&pair, &objects, PourApproach::XSides)
+        .unwrap()
+        .iter()
+        .map(|s| pose(*s))
+        .collect();
+    let role = pair.moving_object().unwrap();
+    let moving = if role == ObjectRole::Activated { a } else { b };
+    let plan = plan_path(function, role, states, rule_grasp(moving), shift).unwrap();
+    let path = HandPath::new(&plan.path).unwrap();
+    (plan, path)
+}
+
+#[test]
+fn grasp_on_the_part_succeeds_and_a_miss_or_a_pass_through_fails() {
+    let bottle = placed(Category::Bottle, 0, [0.6, 0.2, 0.1]);
+    let g = rule_grasp(&bottle);
+    check_grasp(&bottle.object, &g, true).unwrap();
+    let mut far = g;
+    far.position += Vec3::new(0.0, 0.0, 0.2);
+    let e = check_grasp(&bottle.object, &far, true).unwrap_err();
+    assert!(e.kind.contains("grasp"), "{e:?}");
+    // A cup with a handle, grasped at its handle but approached from the far side:
+    // the hand passes through the cup's body first.
+    let cup = placed(Category::Cup, 0, [0.5, 0.0, 0.0]);
+    let mut g = rule_grasp(&cup);
+    check_grasp(&cup.object, &g, false).unwrap();
+    let handle = cup
+        .object
+        .part_bounds(mechknow::data::Part::Handle)
+        .unwrap();
+    let handle_x = 0.5 * (handle.0.x + handle.1.x);
+    let body_x = cup.object.origin.x;
+    let towards_body = if handle_x > body_x {
+        Vec3::NEG_X
+    } else {
+        Vec3::X
+    };
+    g.orientation = mechknow::data::states::grasp_orientation(-towards_body);
+    let e = check_grasp(&cup.object, &g, true).unwrap_err();
+    assert_eq!(e.kind, "approach through the object", "{e:?}");
+}
+
+#[test]
+fn pound_strikes_the_top_and_a_shifted_goal_misses() {
+    let hammer = placed(Category::Hammer, 0, [0.0, 0.3, 0.2]);
+    let food = placed(Category::Food, 1, [0.6, -0.2, 0.0]);
+    let (_, path) = rule_plan(Function::Pound, &hammer, &food, None);
+    tasks::pound(&hammer.object, &food.object, &path).unwrap();
+    let (_, path) = rule_plan(Function::Pound, &hammer, &food, Some([0.0, 0.2, 0.0]));
+    let e = tasks::pound(&hammer.object, &food.object, &path).unwrap_err();
+    assert!(
+        ["no strike", "handle hit first", "missed the top"].contains(&e.kind),
+        "{e:?}"
+    );
+}
+
+#[test]
+fn place_settles_on_the_plate_and_off_it_fails() {
+    let plate = placed(Category::Plate, 0, [0.5, 0.0, 0.0]);
+    let cup = placed(Category::Cup, 3, [0.0, 0.4, 0.1]);
+    let (_, path) = rule_plan(Function::Support, &plate, &cup, None);
+    let (v, end) = tasks::place(&cup.object, &plate.object, &path);
+    v.unwrap();
+    assert!(
+        end.settled_after_s.is_some() && end.tilt_deg < mechknow::sim::TOPPLE_DEG,
+        "{end:?}"
+    );
+    let (_, path) = rule_plan(Function::Support, &plate, &cup, Some([0.2, 0.0, 0.0]));
+    let (v, end) = tasks::place(&cup.object, &plate.object, &path);
+    let e = v.unwrap_err();
+    assert!(
+        ["off the support surface", "toppled"].contains(&e.kind),
+        "{e:?} {end:?}"
+    );
+}
+
+#[test]
+fn pour_fills_the_pourer_and_judges_where_particles_end() {
+    let cup = placed(Category::Cup, 1, [0.0, 0.0, 0.0]);
+    let start = tasks::particle_start(&cup.object);
+    assert_eq!(start.len(), mechknow::sim::PARTICLES);
+    // Every start cell is in the cavity, none outside the cup.
+    assert!(start.iter().all(|p| tasks::holds(&cup.object, *p)));
+    assert!(!tasks::holds(&cup.object, Vec3::new(0.3, 0.0, 0.0)));
+    assert!(!tasks::holds(
+        &cup.object,
+        cup.object.max - cup.object.origin + Vec3::Z * 0.05
+    ));
+}
+
+const DATA_CONFIG: &str = r#"
+seed = 5
+samples_per_instance = 3000
+points_per_scene = 64
+shard_size = 40
+[catalogue]
+bottle = 3
+bowl = 3
+cup = 3
+plate = 3
+hammer = 3
+food = 3
+[scenes_per_pair]
+train = 1
+val = 1
+test = 2
+[held_out]
+val = 1
+test = 1
+[views]
+views = 2
+"#;
+
+fn mechknow() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_mechknow"));
+    c.env("XDG_RUNTIME_DIR", std::env::temp_dir());
+    c
+}
+
+fn generate(dir: &Path) -> std::path::PathBuf {
+    let config = dir.join("data.toml");
+    std::fs::write(&config, DATA_CONFIG).unwrap();
+    let data = dir.join("data");
+    let out = mechknow()
+        .args(["generate", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    data
+}
+
+#[test]
+fn truth_succeeds_where_shifted_states_fail_and_bad_input_is_an_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = generate(tmp.path());
+    let tasks = vec![Task::Pound, Task::Place, Task::Grasp];
+    let run = |shift: Option<[f32; 3]>| {
+        let options = SuccessOptions {
+            tasks: tasks.clone(),
+            trials: 30,
+            method: Method::Truth,
+            goal_shift_m: shift,
+            ..Default::default()
+        };
+        mechknow::sim::run(&data, &options, None, &mut |_| {}).unwrap()
+    };
+    let truth = run(None);
+    let shifted = run(Some([0.2, 0.0, 0.0]));
+    for (t, s) in truth.tasks.iter().zip(&shifted.tasks) {
+        assert!(t.trials >= 2, "{t:?}");
+        assert!(s.rate < 0.5, "shifted {:?} still succeeds: {s:?}", s.task);
+        // Truth pound and grasp fail where the state rules do (README, "Task success").
+        assert!(t.rate >= 0.5 && t.rate > s.rate, "{t:?} vs {s:?}");
+        if t.task == Task::Place {
+            assert_eq!(t.rate, 1.0, "{t:?}");
+        }
+    }
+    let json = truth.to_json();
+    assert!(json["success_rate"]["place"].is_number());
+    assert!(json["records"].as_array().unwrap().len() >= 6);
+
+    // Through the binary: the table, and bad input before any work.
+    let out = mechknow()
+        .args([
+            "success", "--method", "truth", "--task", "grasp", "--trials", "3", "--data",
+        ])
+        .arg(&data)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && text.contains("| grasp |"), "{text}");
+    for (args, needle) in [
+        (
+            vec!["--method", "truth", "--trials", "0"],
+            "--trials must be at least 1",
+        ),
+        (
+            vec!["--method", "truth", "--task", "juggle"],
+            "unknown task 'juggle'",
+        ),
+        (vec!["--method", "guess"], "unknown method 'guess'"),
+    ] {
+        let out = mechknow()
+            .args(["success", "--data"])
+            .arg(&data)
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(needle),
+            "{args:?}: {err}"
+        );
+    }
+    // A dataset without source records (shards of an older generator).
+    let old = tmp.path().join("old");
+    std::fs::create_dir_all(&old).unwrap();
+    let pair = mechknow::data::pairs::PAIR_TYPES[0];
+    let scene = mechknow::data::scene::Scene {
+        pair_type: pair,
+        points: vec![[0.5, 0.0, 0.0, 1.0]; 8],
+        labels: vec![Function::Grasp.class_id(); 8],
+        states: [[0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]; 3],
+        offsets: [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]; 3],
+        objects: [pair.activated.id(), 255],
+        instances: format!("{}_000+", pair.activated.name()),
+        views: vec![0],
+        placements: vec![Placement {
+            scale: 1.0,
+            yaw: 0.0,
+            translation: [0.5, 0.0, 0.0],
+        }],
+    };
+    let info = mechknow::data::shard::ShardInfo {
+        split: mechknow::data::shard::Split::Test,
+        shard_index: 0,
+        first_scene: 0,
+        config_json: "{}".into(),
+    };
+    mechknow::data::shard::write_shard(&old, &[scene], &info).unwrap();
+    let err = mechknow::sim::trials::load(&old, mechknow::data::shard::Split::Test)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("regenerate the dataset"), "{err}");
+}
