@@ -268,3 +268,18 @@ fn checkpoint_errors_name_the_problem() {
     .to_string();
     assert!(err.contains("32 points"), "{err}");
 }
+
+#[test]
+fn the_shipped_model_is_the_documented_recipe_and_loads() {
+    // The model card's resume command passes lite-shipped.toml: its config must be
+    // the one the shipped checkpoints were trained with, or --resume refuses it.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let recipe = TrainConfig::load(&root.join("assets/configs/lite-shipped.toml"), &[]).unwrap();
+    assert!(recipe.model.center_input);
+    for file in ["lite.safetensors", "lite-last.safetensors"] {
+        let ckpt = Checkpoint::load(&root.join("assets/models").join(file)).unwrap();
+        assert_eq!(ckpt.config, recipe, "{file} was trained with another config");
+        assert!(!ckpt.adam_m.is_empty(), "{file} keeps its Adam state for resuming");
+        assert!(ckpt.epoch >= 1 && ckpt.samples_seen >= 8000);
+    }
+}
