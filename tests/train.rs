@@ -278,8 +278,14 @@ fn the_shipped_model_is_the_documented_recipe_and_loads() {
     assert!(recipe.model.center_input);
     for file in ["lite.safetensors", "lite-last.safetensors"] {
         let ckpt = Checkpoint::load(&root.join("assets/models").join(file)).unwrap();
-        assert_eq!(ckpt.config, recipe, "{file} was trained with another config");
-        assert!(!ckpt.adam_m.is_empty(), "{file} keeps its Adam state for resuming");
+        assert_eq!(
+            ckpt.config, recipe,
+            "{file} was trained with another config"
+        );
+        assert!(
+            !ckpt.adam_m.is_empty(),
+            "{file} keeps its Adam state for resuming"
+        );
         assert!(ckpt.epoch >= 1 && ckpt.samples_seen >= 8000);
     }
 }
