@@ -15,5 +15,6 @@ pub mod ops;
 pub mod render;
 pub mod sim;
 pub mod train;
+pub mod vocab;
 
 pub use error::{Error, Result};

@@ -51,7 +51,7 @@ pub fn check(key: &str, value: usize, max: usize) -> Result<()> {
 /// The error for `key = value` above `max`.
 pub fn over(key: &str, value: u128, max: u128) -> Error {
     Error::Invalid(format!(
-        "{key} = {value} is over the limit of {max} (see \"Bad input and limits\" in the README)"
+        "{key} = {value} is over the limit of {max} (limits: docs/data.md)"
     ))
 }
 

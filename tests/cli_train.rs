@@ -620,3 +620,167 @@ fn no_xdg_runtime_dir_error_when_it_is_unset() {
         assert!(meta.is_dir() && meta.permissions().mode() & 0o777 == 0o700);
     }
 }
+
+/// `generate` killed with SIGKILL at any point leaves `--out` without a dataset or
+/// with a complete one (manifest and every shard it lists), and the next run
+/// finishes and clears the dead run's staging directory.
+#[test]
+fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
+    use mechknow::data::shard::{load_split, Split, MANIFEST};
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("data.toml");
+    // Enough scenes that the shard stage spans a good part of the run.
+    std::fs::write(&config, DATA_CONFIG.replace("train = 2\n", "train = 30\n")).unwrap();
+    let out = dir.path().join("data");
+    let run = || {
+        let mut c = mechknow();
+        c.args(["generate", "--force", "--config"])
+            .arg(&config)
+            .arg("--out")
+            .arg(&out)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        c
+    };
+    let started = Instant::now();
+    assert!(run().status().unwrap().success());
+    let full = started.elapsed();
+    let complete = |why: &str| {
+        for split in [Split::Train, Split::Val, Split::Test] {
+            load_split(&out, split).unwrap_or_else(|e| panic!("{why}: {e}"));
+        }
+    };
+    complete("uninterrupted");
+    std::fs::remove_dir_all(&out).unwrap();
+    let mut interrupted = 0;
+    // Kills that caught shards written but not yet published: the window a
+    // partial dataset would show in.
+    let mut mid_write = 0;
+    // Kill times sweep the run (its length varies with the load); stop once the
+    // shard stage has been hit twice.
+    for attempt in 0u32..60 {
+        if mid_write >= 2 && interrupted >= 5 {
+            break;
+        }
+        let twentieth = 1 + (attempt * 7) % 19;
+        let mut child = run().spawn().unwrap();
+        std::thread::sleep(full * twentieth / 20);
+        let finished = child.try_wait().unwrap().is_some();
+        child.kill().unwrap();
+        child.wait().unwrap();
+        interrupted += !finished as usize;
+        mid_write += std::fs::read_dir(dir.path())
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().contains(".generating-"))
+            .any(|e| {
+                std::fs::read_dir(e.path())
+                    .map(|mut d| d.next().is_some())
+                    .unwrap_or(false)
+            }) as usize;
+        let why = format!("killed at {twentieth}/20 of a run");
+        let present = out.exists() && std::fs::read_dir(&out).unwrap().next().is_some();
+        if present {
+            assert!(
+                out.join(MANIFEST).exists(),
+                "{why}: shards without a manifest"
+            );
+            complete(&why);
+        }
+    }
+    assert!(interrupted > 0, "every run finished before it was killed");
+    assert!(
+        mid_write > 0,
+        "no kill landed while shards were being written"
+    );
+    assert!(run().status().unwrap().success());
+    complete("after the interrupted runs");
+    let stale: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".generating-"))
+        .collect();
+    assert!(stale.is_empty(), "staging directories left: {stale:?}");
+}
+
+/// `--init-from` with `--freeze` and `--replay` through the binary: a new run whose
+/// checkpoint records its parent, and `mechknow eval` shows it; the wrong width,
+/// `--resume` with `--init-from` and a replay without a share are refused.
+#[test]
+fn fine_tuning_from_a_checkpoint_with_freeze_and_replay() {
+    let tmp = tempfile::tempdir().unwrap();
+    generate(tmp.path());
+    let data = tmp.path().join("data");
+    let steps = ["--epochs", "1", "--set", "max_steps_per_epoch=2"];
+    let out = train_tiny(&data, &tmp.path().join("parent"), &steps);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let parent = tmp.path().join("parent/checkpoint-last.safetensors");
+
+    let fine = tmp.path().join("fine");
+    let mut args: Vec<&str> = steps.to_vec();
+    let parent_arg = parent.to_str().unwrap();
+    let data_arg = data.to_str().unwrap();
+    args.extend(["--init-from", parent_arg, "--freeze", "backbone"]);
+    args.extend(["--replay", data_arg, "--replay-share", "0.5"]);
+    let out = train_tiny(&data, &fine, &args);
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{e}");
+    assert!(
+        e.contains("init: weights from") && e.contains("freeze:") && e.contains("replay:"),
+        "{e}"
+    );
+    let c = Checkpoint::load(&fine.join("checkpoint-last.safetensors")).unwrap();
+    assert_eq!((c.epoch, c.step), (1, 2));
+    assert_eq!(c.parent.as_ref().unwrap().path, parent_arg);
+    let config = std::fs::read_to_string(fine.join("config.toml")).unwrap();
+    assert!(
+        config.contains("freeze = \"backbone\"") && config.contains("share = 0.5"),
+        "{config}"
+    );
+    let eval = mechknow()
+        .args(["eval", "--model"])
+        .arg(fine.join("checkpoint-last.safetensors"))
+        .arg("--data")
+        .arg(&data)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&eval.stdout);
+    assert!(
+        eval.status.success(),
+        "{}",
+        String::from_utf8_lossy(&eval.stderr)
+    );
+    assert!(
+        text.contains("fine-tuned from") && text.contains(parent_arg),
+        "{text}"
+    );
+
+    // Refusals, each before any step.
+    let wide = train_tiny(
+        &data,
+        &tmp.path().join("wide"),
+        &[
+            "--init-from",
+            parent_arg,
+            "--set",
+            "model.sa1.mlp=[16, 16, 32]",
+        ],
+    );
+    assert_refused(&wide, &["sa1.mlp.0.weight", "[16, 4]"]);
+    assert!(!tmp.path().join("wide/checkpoint-last.safetensors").exists());
+    let classes = train_tiny(
+        &data,
+        &tmp.path().join("six"),
+        &["--set", "model.classes=6"],
+    );
+    assert_refused(&classes, &["model.classes = 6", "set model.classes = 5"]);
+    let both = train_tiny(&data, &fine, &["--init-from", parent_arg, "--resume"]);
+    assert_refused(&both, &["--init-from", "--resume"]);
+    let share = train_tiny(&data, &tmp.path().join("r"), &["--replay", data_arg]);
+    assert_refused(&share, &["--replay-share"]);
+}

@@ -80,10 +80,14 @@ fn timed_streams_report_each_dispatch() {
     let timing = s.submit_and_wait().unwrap();
     if g.info.timestamps {
         assert_eq!(timing.entries.len(), 2);
-        assert!(timing
-            .entries
-            .iter()
-            .all(|(l, ms)| *l == "farthest_point_sampling" && *ms >= 0.0));
+        assert!(
+            timing
+                .entries
+                .iter()
+                .all(|(l, ms)| *l == "farthest_point_sampling" && *ms > 0.0 && *ms < 60_000.0),
+            "{:?}",
+            timing.entries
+        );
         assert_eq!(timing.by_label().len(), 1);
     } else {
         assert!(timing.entries.is_empty());

@@ -1,4 +1,4 @@
-//! Fusion and HSR trajectory math with hand-made network outputs (issue 5).
+//! Fusion and HSR trajectory math with hand-made network outputs.
 
 use glam::{Quat, Vec3};
 use mechknow::infer::fusion::{fuse, grasp_pose, FusionConfig, ObjectRole};

@@ -1,5 +1,5 @@
 //! Inference inputs: PCD/PLY cloud files, instance splitting, RGB-D unprojection,
-//! scan import, candidate pairs, and every bad-input error of issue 5.
+//! scan import, candidate pairs, and every bad-input error of inference inputs.
 
 use std::path::{Path, PathBuf};
 
@@ -8,8 +8,8 @@ use mechknow::data::scan::load_scan;
 use mechknow::data::{Category, Part};
 use mechknow::infer::candidates::{candidates, pair_input, transform_points, Candidate};
 use mechknow::infer::input::{
-    load_scene, objects_from_clouds, objects_from_instance_cloud, objects_from_rgbd, ObjectCloud,
-    Pinhole, SceneInput, SceneObjects, MIN_OBJECT_POINTS,
+    load_scene, load_scene_with_report, objects_from_clouds, objects_from_instance_cloud,
+    objects_from_rgbd, ObjectCloud, Pinhole, SceneInput, SceneObjects, MIN_OBJECT_POINTS,
 };
 use mechknow::infer::{Pose, BASE_FRAME, CAMERA_FRAME};
 use mechknow::io::cloud::{read_cloud, PointCloud};
@@ -407,14 +407,32 @@ fn instance_cloud_is_split_and_background_dropped() {
     assert!(scene.objects[0].points.iter().all(|p| p[0] == 1.0));
     assert!(scene.objects[1].points.iter().all(|p| p[0] == 2.0));
 
-    // An instance below the minimum is an error naming it and its count.
+    // An instance below the minimum is a stray fragment: skipped and reported, and
+    // a NaN point is dropped and counted.
     let mut small = cloud.clone();
     small.xyz.push([9.0, 0.0, 1.0]);
     small.label.as_mut().unwrap().push(9);
+    small.xyz.push([f32::NAN, 0.0, 1.0]);
+    small.label.as_mut().unwrap().push(1);
     write_pcd_file(&small, PcdData::Ascii, &path).unwrap();
+    let (scene, report) = load_scene_with_report(&SceneInput::InstanceCloud(path.clone())).unwrap();
+    assert_eq!(scene.objects.len(), 2);
+    assert_eq!(report.dropped_points, 1);
+    assert_eq!(
+        report.skipped_objects,
+        ["scene.pcd:instance 9 (1 point, fewer than 10)"]
+    );
+    // Only fragments: an error naming the first and its count.
+    let fragments = PointCloud {
+        xyz: grid(5, 0.0),
+        label: Some(vec![3; 5]),
+        label_name: Some("instance".into()),
+        ..Default::default()
+    };
+    write_pcd_file(&fragments, PcdData::Ascii, &path).unwrap();
     let e = err_text(objects_from_instance_cloud(&path));
     assert!(
-        e.contains("scene.pcd:instance 9") && e.contains("has 1 finite point;"),
+        e.contains("scene.pcd:instance 3") && e.contains("has 5 finite points;"),
         "{e}"
     );
     // Only background.

@@ -463,14 +463,19 @@ fn cli_end_to_end_with_png() {
     let text = std::fs::read_to_string(&out).unwrap();
     let json: Value = serde_json::from_str(&text).unwrap();
     check_json(&json, 2);
-    // The same pipeline as the library call, byte for byte.
+    // The same pipeline as the library call, value for value, plus what loading
+    // dropped (nothing here).
     let lib = inference()
         .run(gpu(), &scene, &InferOptions::default())
         .unwrap();
-    assert!(
-        text.trim_end() == lib.to_json_pretty().unwrap(),
-        "the CLI and the library call disagree"
+    let mut cli = json.clone();
+    let input = cli.as_object_mut().unwrap().remove("input").unwrap();
+    assert_eq!(
+        input,
+        serde_json::json!({"dropped_points": 0, "skipped_objects": []})
     );
+    let lib_json: Value = serde_json::from_str(&lib.to_json_pretty().unwrap()).unwrap();
+    assert!(cli == lib_json, "the CLI and the library call disagree");
     let image = image::open(&png).unwrap().to_rgba8();
     assert_eq!(image.dimensions(), (512, 512));
     // Function points in their class colour, the path in magenta.
@@ -721,4 +726,120 @@ fn argmax_prefers_the_lower_class_and_rejects_nan() {
     assert_eq!(argmax_labels(&logits, 5).unwrap(), vec![1, 0]);
     let bad = [0.0, 1.0, 0.0, 0.0, 0.0, 0.0, f32::NAN, 0.0, 0.0, 0.0];
     assert_eq!(argmax_labels(&bad, 5).unwrap_err(), 1);
+}
+
+#[test]
+fn choice_picks_the_best_or_a_seeded_random_feasible_pair() {
+    use mechknow::infer::run::Choice;
+    assert_eq!(Choice::Best.pick(&[]), None);
+    assert_eq!(Choice::Random { seed: 3 }.pick(&[]), None);
+    // `feasible` is in rank order: best takes the first.
+    assert_eq!(Choice::Best.pick(&[4, 1, 2]), Some(4));
+    let picks: std::collections::BTreeSet<usize> = (0..64)
+        .map(|seed| Choice::Random { seed }.pick(&[4, 1, 2]).unwrap())
+        .collect();
+    assert_eq!(picks, [1, 2, 4].into(), "every feasible pair can be drawn");
+    // Deterministic, and independent of the rank order.
+    for seed in 0..8 {
+        let c = Choice::Random { seed };
+        assert_eq!(c.pick(&[4, 1, 2]), c.pick(&[2, 4, 1]));
+    }
+}
+
+#[test]
+fn every_feasible_pair_has_a_trajectory_and_the_choice_is_recorded() {
+    use mechknow::infer::run::Choice;
+    let gpu = gpu();
+    let inf = inference();
+    let mut scene = camera_scene(11, 80);
+    let mut third = camera_scene(12, 40).objects.remove(1);
+    third.name = "other cup.ply".into();
+    for p in &mut third.points {
+        p[0] += 0.3;
+    }
+    scene.objects.push(third);
+    let best = inf.run(gpu, &scene, &InferOptions::default()).unwrap();
+    let feasible: Vec<usize> = (0..best.candidates.len())
+        .filter(|&i| best.candidates[i].feasible)
+        .collect();
+    assert!(!feasible.is_empty(), "the scene has a feasible pair");
+    for (i, c) in best.candidates.iter().enumerate() {
+        assert_eq!(c.trajectory.is_some(), c.feasible, "candidate {i}");
+        if let Some(t) = &c.trajectory {
+            assert_eq!(Some(t.function), c.function);
+            assert!(!t.base.dense_path.is_empty() && t.base.grasp.is_some());
+        }
+    }
+    assert_eq!(best.choice, Choice::Best);
+    let chosen = best.chosen.unwrap();
+    assert_eq!(best.candidates[chosen].rank, Some(1));
+    assert_eq!(
+        best.candidates[chosen].trajectory.as_ref(),
+        Some(&best.plan)
+    );
+    let json: Value = serde_json::to_value(&best).unwrap();
+    assert_eq!(json["choice"]["rule"], "best");
+    assert_eq!(json["chosen"], chosen);
+    assert!(json["candidates"][chosen]["trajectory"]["base"]["dense_path"].is_array());
+
+    for seed in 0..6 {
+        let options = InferOptions {
+            choice: Choice::Random { seed },
+            ..InferOptions::default()
+        };
+        let r = inf.run(gpu, &scene, &options).unwrap();
+        let i = r.chosen.unwrap();
+        assert!(feasible.contains(&i));
+        assert_eq!(Some(i), options.choice.pick(&feasible));
+        assert_eq!(r.candidates[i].trajectory.as_ref(), Some(&r.plan));
+        let c = &r.candidates[i];
+        assert_eq!(r.activated.as_ref(), Some(&c.activated));
+        assert_eq!(r.associated, c.associated);
+        // The candidates themselves do not depend on the choice.
+        assert_eq!(r.candidates, best.candidates);
+    }
+
+    // The CLI: --choose random --seed S is the library's Random { seed: S }.
+    let dir = tempfile::tempdir().unwrap();
+    let mut args: Vec<String> = vec![
+        "infer".into(),
+        "--model".into(),
+        checkpoint().display().to_string(),
+    ];
+    for o in &scene.objects {
+        let path = dir.path().join(&o.name);
+        write_ply_xyz(&path, &o.points);
+        args.extend(["--cloud".into(), path.display().to_string()]);
+    }
+    args.extend(["--choose", "random", "--seed", "4"].map(String::from));
+    let argv: Vec<&str> = args.iter().map(String::as_str).collect();
+    let (code, stdout, stderr) = mechknow(&argv);
+    assert_eq!(code, 0, "{stderr}");
+    let lib = inf
+        .run(
+            gpu,
+            &scene,
+            &InferOptions {
+                choice: Choice::Random { seed: 4 },
+                ..InferOptions::default()
+            },
+        )
+        .unwrap();
+    // The CLI adds what loading dropped (`input`); the rest is the library's result.
+    let mut cli: Value = serde_json::from_str(&stdout).unwrap();
+    cli.as_object_mut().unwrap().remove("input");
+    assert!(
+        cli == serde_json::from_str::<Value>(&lib.to_json_pretty().unwrap()).unwrap(),
+        "the CLI and the library call disagree"
+    );
+    assert_eq!(
+        cli["choice"],
+        serde_json::json!({"rule": "random", "seed": 4})
+    );
+    let (code, _, stderr) = mechknow(&["infer", "--choose", "worst", "--cloud", "x.ply"]);
+    assert_ne!(code, 0);
+    assert!(
+        stderr.contains("worst") && stderr.contains("best"),
+        "{stderr}"
+    );
 }

@@ -49,6 +49,7 @@ fn rule_grasp(o: &Placed) -> Pose {
         function: Function::Grasp,
         activated: o.object.category,
         associated: None,
+        upside_down: None,
     };
     let p = [PlacedObject {
         category: o.object.category,
@@ -70,6 +71,7 @@ fn rule_plan(
         function,
         activated: a.object.category,
         associated: Some(b.object.category),
+        upside_down: None,
     };
     let objects = [a, b].map(|o| PlacedObject {
         category: o.object.category,
@@ -165,6 +167,24 @@ fn pour_fills_the_pourer_and_judges_where_particles_end() {
         &cup.object,
         cup.object.max - cup.object.origin + Vec3::Z * 0.05
     ));
+}
+
+#[test]
+fn pour_truth_fills_the_receiver_and_a_shifted_goal_spills() {
+    // Side by side on one table: a short carry keeps the test quick.
+    let cup = placed(Category::Cup, 1, [0.0, 0.0, 0.0]);
+    let bowl = placed(Category::Bowl, 0, [0.22, 0.0, 0.0]);
+    let (_, path) = rule_plan(Function::Pour, &cup, &bowl, None);
+    let (v, counts) = tasks::pour(&cup.object, &bowl.object, &path);
+    v.unwrap_or_else(|e| panic!("{e:?} {counts:?}"));
+    assert!(2 * counts.received >= counts.particles, "{counts:?}");
+    let (_, path) = rule_plan(Function::Pour, &cup, &bowl, Some([0.2, 0.0, 0.0]));
+    let (v, counts) = tasks::pour(&cup.object, &bowl.object, &path);
+    let e = v.unwrap_err();
+    assert!(
+        ["spilled", "too little poured in"].contains(&e.kind),
+        "{e:?} {counts:?}"
+    );
 }
 
 const DATA_CONFIG: &str = r#"

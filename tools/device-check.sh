@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Runs on a GPU machine (issue 4's real-GPU measurement) from the binaries
+# Runs on a GPU machine from the binaries
 # that tools/device-stage.sh packed into .device/bin.tar.xz: the adapter report, the kernel
 # tests of the hardware variants against their CPU twins, `mechknow bench`,
 # and a few epochs of the `paper` preset on a generated dataset. Results go

@@ -4,9 +4,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use mechknow::data::shard::{dataset_identity, load_split, Split};
-use mechknow::data::Function;
+use mechknow::data::shard::{dataset_identity, dataset_vocabulary, load_split, Split};
+use mechknow::train::init::{check_init, InitFrom};
 use mechknow::train::{run, TrainConfig, TrainOptions};
+use mechknow::vocab::{self, Vocabulary};
 
 #[derive(Parser)]
 #[command(
@@ -26,8 +27,24 @@ struct Cli {
     #[arg(long, value_name = "RUN_DIR")]
     out: PathBuf,
     /// Continue the run in RUN_DIR from its last checkpoint (bit-exact on the same adapter).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "init_from")]
     resume: bool,
+    /// Start a new run from this checkpoint's weights (fine-tuning): fresh optimizer
+    /// state, step 0, fresh learning-rate schedule. The network must match, except
+    /// that the logits layer may be wider when the data's vocabulary adds classes.
+    #[arg(long, value_name = "CKPT")]
+    init_from: Option<PathBuf>,
+    /// Freeze parameters: "none" or "backbone" (only the function and pose heads
+    /// train). Same as --set freeze=...
+    #[arg(long, value_name = "WHAT")]
+    freeze: Option<String>,
+    /// Mix scenes of this older dataset's training split into every batch (against
+    /// forgetting while fine-tuning). Same as --set replay.data=DIR.
+    #[arg(long, value_name = "DIR", requires = "replay_share")]
+    replay: Option<PathBuf>,
+    /// Share of every batch drawn from --replay's dataset, in (0, 1).
+    #[arg(long, value_name = "SHARE", requires = "replay")]
+    replay_share: Option<f64>,
     /// With --resume: continue even if the checkpoint was trained on another dataset
     /// (its recorded dataset identity differs from --data's).
     #[arg(long, requires = "resume")]
@@ -84,13 +101,63 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
     if let Some(e) = cli.epochs {
         overrides.push(format!("epochs={e}"));
     }
+    if let Some(f) = &cli.freeze {
+        overrides.push(format!("freeze=\"{f}\""));
+    }
+    if let (Some(dir), Some(share)) = (&cli.replay, cli.replay_share) {
+        let dir = dir.to_str().ok_or_else(|| {
+            mechknow::Error::Invalid(format!("--replay {}: not a UTF-8 path", dir.display()))
+        })?;
+        overrides.push(format!("replay.data={}", toml::Value::from(dir)));
+        overrides.push(format!("replay.share={share}"));
+    }
     let config = TrainConfig::load(&config_path, &overrides)?;
+    // The vocabulary first: a model of the wrong width is refused before any data loads.
+    let vocabulary = vocab::or_default(
+        dataset_vocabulary(&cli.data)?,
+        &cli.data.display().to_string(),
+    );
+    run::check_vocabulary(
+        &config.model,
+        &vocabulary,
+        &format!("the dataset {}", cli.data.display()),
+    )?;
+    if let Some(r) = &config.replay {
+        let old = vocab::or_default(dataset_vocabulary(&r.data)?, &r.data.display().to_string());
+        vocabulary.check_extends(
+            &old,
+            &format!(
+                "replay: the dataset {}'s vocabulary against the replayed {}'s",
+                cli.data.display(),
+                r.data.display()
+            ),
+        )?;
+    }
+    // A checkpoint that does not fit is refused before the data loads (train checks again).
+    if let Some(path) = &cli.init_from {
+        let from = InitFrom::load(path)?;
+        check_init(&config.model, config.seed, &vocabulary, &from)?;
+    }
     mechknow::io::atomic::check_output_dir(&cli.out)?;
     let gpu = mechknow::commands::open_gpu(cli.adapter.as_deref(), cli.backend.as_deref(), None)?;
     // Both splits are checked against dataset.json (see `load_split`) before any step.
     let train_set = load_split(&cli.data, Split::Train)?;
     let val_set = load_split(&cli.data, Split::Val)?;
     let dataset = dataset_identity(&cli.data)?;
+    let replay_set = match &config.replay {
+        Some(r) => {
+            let set = load_split(&r.data, Split::Train)?;
+            eprintln!(
+                "replay: {} training scenes from {} ({} of every {} samples per batch)",
+                set.len(),
+                r.data.display(),
+                r.old_per_batch(config.batch),
+                config.batch
+            );
+            Some(set)
+        }
+        None => None,
+    };
     eprintln!(
         "data: {} training and {} validation scenes of {} points from {}",
         train_set.len(),
@@ -101,7 +168,7 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
     // The class balance, to choose `class_weights` from (pour parts are small).
     eprintln!(
         "training points per class: {}; class weights: {}",
-        class_fractions(&train_set.labels),
+        class_fractions(&train_set.labels, &vocabulary),
         if config.class_weights.is_empty() {
             "none (the paper's loss)".to_string()
         } else {
@@ -113,12 +180,22 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
         stop_after_epochs: cli.stop_after,
         dataset: Some(dataset),
         allow_other_data: cli.allow_other_data,
+        init_from: cli.init_from.clone(),
+        vocabulary: Some(vocabulary),
         ..TrainOptions::default()
     };
     if cli.no_progress {
         options.progress = false;
     }
-    let summary = run::train(&gpu, &config, &train_set, &val_set, &cli.out, &options)?;
+    let summary = run::train_with_replay(
+        &gpu,
+        &config,
+        &train_set,
+        &val_set,
+        replay_set.as_ref(),
+        &cli.out,
+        &options,
+    )?;
     eprintln!(
         "done: {} of {} epochs, best validation loss {}, checkpoints in {}",
         summary.epochs_done,
@@ -133,7 +210,7 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
 }
 
 /// "no_function 68.4%, grasp 11.3%, ...": each class's share of the labels.
-fn class_fractions(labels: &[u8]) -> String {
+fn class_fractions(labels: &[u8], vocabulary: &Vocabulary) -> String {
     let mut counts = [0usize; 256];
     for &l in labels {
         counts[usize::from(l)] += 1;
@@ -142,7 +219,7 @@ fn class_fractions(labels: &[u8]) -> String {
     (0..=u8::MAX)
         .filter(|&id| counts[usize::from(id)] > 0)
         .map(|id| {
-            let name = Function::from_class_id(id).map_or("unknown", Function::name);
+            let name = vocabulary.name(usize::from(id));
             format!(
                 "{name} {:.1}%",
                 100.0 * counts[usize::from(id)] as f64 / total

@@ -50,7 +50,7 @@ enum Command {
         /// Number of points to keep.
         #[arg(long = "fps", value_name = "N")]
         fps: usize,
-        /// Input PLY (ascii or binary little-endian).
+        /// Input PLY (ascii, binary little- or big-endian).
         input: PathBuf,
         /// Output PLY; other vertex properties of the kept points are kept.
         output: PathBuf,
@@ -169,8 +169,9 @@ enum Command {
         out: PathBuf,
     },
     /// Run a trained model on a segmented scene: every ordered object pair and each object
-    /// alone, the best feasible pair by function point count, its grasp pose from a second
-    /// pass and the hand_palm_link path, as JSON (schema in the README).
+    /// alone, the feasible pairs (pour, pound or support) each with its grasp pose from a
+    /// second pass and its hand_palm_link path, one of them carried out (--choose), as
+    /// JSON (schema in docs/inference.md).
     Infer {
         /// Checkpoint written by gpu-train (default: the shipped model,
         /// assets/models/lite.safetensors, or MECHKNOW_MODEL).
@@ -187,6 +188,46 @@ enum Command {
         /// Also render the scene: function points coloured, states as axes, the path drawn.
         #[arg(long, value_name = "FILE.png")]
         png: Option<PathBuf>,
+        /// Which feasible pair to carry out: best = the most points of its function class
+        /// (ties: candidate order); random = any feasible pair, uniformly (the paper's
+        /// choice among several), drawn from --seed.
+        #[arg(long, value_enum, default_value_t = ChooseArg::Best)]
+        choose: ChooseArg,
+        /// Seed of --choose random (the same seed, the same pick; unused by best).
+        #[arg(long, value_name = "S", default_value_t = 0)]
+        seed: u64,
+    },
+    /// The upside-down test case (the paper's Fig. 8): scenes of a bottle and two
+    /// containers (two cups, or a cup and a bowl), one of them upside down, from the
+    /// held-out test instances of --config, each written as an instance cloud and
+    /// inferred as `infer --instance-cloud` does. Prints per scene which pair got which
+    /// function, and the success count (success: pour between upright objects, and no
+    /// pair with the inverted container fused as pour).
+    UpsideDown {
+        /// Checkpoint (default: the shipped model, assets/models/lite.safetensors, or
+        /// MECHKNOW_MODEL).
+        #[arg(long, value_name = "CKPT")]
+        model: Option<PathBuf>,
+        /// Generation config whose test instances make the scenes (use the model's
+        /// training data config).
+        #[arg(
+            long,
+            value_name = "FILE",
+            default_value = "assets/configs/data-knowledge.toml"
+        )]
+        config: PathBuf,
+        /// Number of scenes.
+        #[arg(long, default_value_t = 10)]
+        scenes: usize,
+        /// Scene seed (scene k is the same for any --scenes).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Keep the instance clouds (scene<k>.ply) in this directory.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Print the report as JSON instead of lines.
+        #[arg(long)]
+        json: bool,
     },
     /// Task success checked by physics on test scenes (the paper's Table III): each trial
     /// plans a scene (the network as `infer` runs it, or the ground-truth states) and
@@ -208,9 +249,19 @@ enum Command {
         /// pour, pound, place, grasp or all.
         #[arg(long, default_value = "all")]
         task: String,
-        /// network or truth (the scene's ground-truth states).
+        /// network, truth (the scene's ground-truth states) or icp (the paper's ICP
+        /// estimation baseline); a comma list (e.g. network,icp) runs each on the same
+        /// scenes and prints them side by side.
         #[arg(long, default_value = "network")]
         method: String,
+        /// ICP baseline: training scenes per pair type to register against (a
+        /// deterministic draw by --seed).
+        #[arg(long, value_name = "N", default_value_t = mechknow::commands::success::DEFAULT_ICP_SAMPLES)]
+        icp_samples: usize,
+        /// Also render a sheet (the paper's Fig. 7): one row per task (its first drawn
+        /// scene), one column per method, states as axes and the hand path drawn.
+        #[arg(long, value_name = "FILE.png")]
+        figure: Option<PathBuf>,
         /// Seed of the scene draw.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -291,6 +342,12 @@ impl From<SplitArg> for Split {
             SplitArg::Test => Split::Test,
         }
     }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ChooseArg {
+    Best,
+    Random,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -524,6 +581,8 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             camera_pose,
             out,
             png,
+            choose,
+            seed,
         } => {
             let model = match model {
                 Some(m) => m,
@@ -538,6 +597,10 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     .transpose()?,
                 out,
                 png,
+                choice: match choose {
+                    ChooseArg::Best => mechknow::infer::run::Choice::Best,
+                    ChooseArg::Random => mechknow::infer::run::Choice::Random { seed },
+                },
             };
             let gpu = open_gpu(&cli.gpu)?;
             let (result, json) = infer::infer(&gpu, &request)?;
@@ -566,6 +629,40 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     .unwrap_or_default(),
             );
         }
+        Command::UpsideDown {
+            model,
+            config,
+            scenes,
+            seed,
+            out,
+            json,
+        } => {
+            let model = match model {
+                Some(m) => m,
+                None => mechknow::commands::shipped_model()?,
+            };
+            let request = mechknow::commands::upside_down::CaseRequest {
+                model,
+                config,
+                scenes,
+                seed,
+                out,
+            };
+            let gpu = open_gpu(&cli.gpu)?;
+            let report =
+                mechknow::commands::upside_down::run_case(&gpu, &request, &Progress::stderr())?;
+            if json {
+                let text = serde_json::to_string_pretty(&report).map_err(|e| {
+                    mechknow::Error::Invalid(format!("upside-down report to JSON: {e}"))
+                })?;
+                println!("{text}");
+            } else {
+                for scene in &report.scenes {
+                    println!("{}", scene.line());
+                }
+                println!("success: {} of {}", report.successes, report.scenes.len());
+            }
+        }
         Command::Success {
             model,
             data,
@@ -573,35 +670,49 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             trials,
             task,
             method,
+            icp_samples,
+            figure,
             seed,
             json,
         } => {
-            let method: mechknow::sim::Method = method.parse()?;
+            let methods = mechknow::commands::success::parse_methods(&method)?;
             let options = mechknow::sim::SuccessOptions {
                 split: split.into(),
                 tasks: mechknow::sim::Task::parse_list(&task)?,
                 trials,
-                method,
+                method: methods[0],
                 seed,
                 goal_shift_m: None,
             };
             options.validate()?;
-            let (gpu, model) = match method {
-                mechknow::sim::Method::Network => (
+            if icp_samples == 0 {
+                return Err(mechknow::Error::Invalid(
+                    "--icp-samples must be at least 1 (training samples per pair type)".into(),
+                ));
+            }
+            if let Some(path) = &figure {
+                mechknow::io::atomic::check_output_file(path)?;
+            }
+            let network = methods.contains(&mechknow::sim::Method::Network);
+            let (gpu, model) = if network || figure.is_some() {
+                (
                     Some(open_gpu(&cli.gpu)?),
-                    Some(match model {
-                        Some(m) => m,
-                        None => mechknow::commands::shipped_model()?,
-                    }),
-                ),
-                mechknow::sim::Method::Truth => (None, model),
+                    match model {
+                        Some(m) => Some(m),
+                        None if network => Some(mechknow::commands::shipped_model()?),
+                        None => None,
+                    },
+                )
+            } else {
+                (None, model)
             };
             let request = mechknow::commands::success::SuccessRequest {
                 model,
                 data,
                 options,
+                icp_samples,
             };
-            let report = mechknow::commands::success::success(gpu.as_ref(), &request, &mut |r| {
+            let mut progress = |r: &mechknow::sim::TrialRecord| {
                 eprintln!(
                     "{} scene {} ({}): {}",
                     r.task.name(),
@@ -612,16 +723,48 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                         _ => "success".to_string(),
                     }
                 );
-            })?;
-            if json {
-                print_json(&report.to_json())?;
+            };
+            let comparison = mechknow::commands::success::compare(
+                gpu.as_ref(),
+                &request,
+                &methods,
+                &mut progress,
+            )?;
+            if let [report] = comparison.reports.as_slice() {
+                if json {
+                    print_json(&report.to_json())?;
+                } else {
+                    print!("{}", report.markdown());
+                }
+            } else if json {
+                print_json(&comparison.to_json())?;
             } else {
-                print!("{}", report.markdown());
+                print!("{}", comparison.markdown());
             }
-            eprintln!(
-                "inference {:.1} s, simulation {:.1} s",
-                report.inference_s, report.simulation_s
-            );
+            if let (Some(path), Some(gpu)) = (&figure, gpu.as_ref()) {
+                let image = mechknow::commands::success::figure(gpu, &request, &methods)?;
+                let names: Vec<&str> = methods.iter().map(|m| m.name()).collect();
+                mechknow::render::save_png_with_text(
+                    &image,
+                    path,
+                    &[("columns", names.join(", "))],
+                )?;
+                eprintln!(
+                    "figure -> {} (columns: {})",
+                    path.display(),
+                    names.join(", ")
+                );
+            }
+            for report in &comparison.reports {
+                let n = report.records.len().max(1) as f64;
+                eprintln!(
+                    "{}: planning {:.1} s ({:.2} s per trial), simulation {:.1} s",
+                    report.method.name(),
+                    report.inference_s,
+                    report.inference_s / n,
+                    report.simulation_s
+                );
+            }
         }
         Command::Adapters => {
             let backends = cli

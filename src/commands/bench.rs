@@ -431,7 +431,7 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
     let wanted = |name: &str| r.wanted(name);
     let network = super::bench_network::cases(gpu, b, n, r.iterations, wanted)?;
     r.cases.extend(network);
-    // Partial views (issue 3 target: <= 0.6 s on lavapipe): 10 views of a
+    // Partial views (target: <= 0.6 s on lavapipe): 10 views of a
     // 100,000-point cloud of a ~10k-triangle sphere, cameras to masks to indices.
     if r.wanted("views") {
         let mesh = crate::data::views::fixtures::uv_sphere("bench_sphere", 0.1, 70, 72);

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use glam::{Quat, Vec3};
 
 use crate::gpu::Gpu;
-use crate::infer::input::{load_scene, SceneInput};
-use crate::infer::run::{InferOptions, Inference, InferenceResult};
+use crate::infer::input::{load_scene_with_report, InputReport, SceneInput};
+use crate::infer::run::{Choice, InferOptions, Inference, InferenceResult};
 use crate::infer::Pose;
 use crate::render::{self, SceneView};
 use crate::{Error, Result};
@@ -25,6 +25,8 @@ pub struct InferRequest {
     pub camera_in_base: Option<Pose>,
     pub out: Option<PathBuf>,
     pub png: Option<PathBuf>,
+    /// Which feasible pair is carried out (`--choose best|random --seed S`).
+    pub choice: Choice,
 }
 
 /// Parses `x,y,z,qx,qy,qz,qw` (metres, quaternion normalised; zero or non-finite is an error).
@@ -50,6 +52,14 @@ pub fn parse_camera_pose(text: &str) -> Result<Pose> {
     .map_err(|e| bad(e.to_string()))
 }
 
+/// The result's JSON with what loading the scene dropped or skipped (`input`).
+#[derive(serde::Serialize)]
+struct WithInput<'a> {
+    #[serde(flatten)]
+    result: &'a InferenceResult,
+    input: &'a InputReport,
+}
+
 /// Loads the model and the scene, runs inference, writes the JSON (`out`, or returns it
 /// for stdout) and the PNG. Returns the result and its JSON text.
 pub fn infer(gpu: &Gpu, request: &InferRequest) -> Result<(InferenceResult, String)> {
@@ -58,14 +68,30 @@ pub fn infer(gpu: &Gpu, request: &InferRequest) -> Result<(InferenceResult, Stri
     for path in request.out.iter().chain(&request.png) {
         crate::io::atomic::check_output_file(path)?;
     }
-    let objects = load_scene(&request.input)?;
+    let (objects, input) = load_scene_with_report(&request.input)?;
+    for skipped in &input.skipped_objects {
+        eprintln!("warning: skipped {skipped}");
+    }
+    if input.dropped_points > 0 {
+        eprintln!(
+            "warning: dropped {} points with non-finite coordinates",
+            input.dropped_points
+        );
+    }
     let inference = Inference::load(gpu, &request.model)?;
-    let mut options = InferOptions::default();
+    let mut options = InferOptions {
+        choice: request.choice,
+        ..InferOptions::default()
+    };
     if let Some(pose) = request.camera_in_base {
         options.camera_in_base = pose;
     }
     let result = inference.run(gpu, &objects, &options)?;
-    let json = result.to_json_pretty()?;
+    let json = serde_json::to_string_pretty(&WithInput {
+        result: &result,
+        input: &input,
+    })
+    .map_err(|e| crate::Error::Invalid(format!("inference result to JSON: {e}")))?;
     if let Some(path) = &request.out {
         crate::io::atomic::write_bytes(path, format!("{json}\n").as_bytes())?;
     }

@@ -9,6 +9,7 @@ pub mod preview;
 pub mod sample;
 pub mod success;
 pub mod synthetic;
+pub mod upside_down;
 pub mod views;
 
 use crate::gpu::{AdapterChoice, AdapterClass, Gpu};

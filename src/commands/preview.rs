@@ -110,6 +110,23 @@ pub fn preview_set(
     output: &Path,
     options: &PreviewOptions,
 ) -> Result<PreviewReport> {
+    preview_set_named(
+        gpu,
+        set,
+        &crate::vocab::Vocabulary::default(),
+        output,
+        options,
+    )
+}
+
+/// [`preview_set`] for a dataset of `vocabulary` (class colours, legend names).
+pub fn preview_set_named(
+    gpu: &Gpu,
+    set: &SceneSet,
+    vocabulary: &crate::vocab::Vocabulary,
+    output: &Path,
+    options: &PreviewOptions,
+) -> Result<PreviewReport> {
     if set.is_empty() {
         return Err(Error::Invalid("preview: the split has no scenes".into()));
     }
@@ -124,8 +141,12 @@ pub fn preview_set(
     let columns = options
         .columns
         .unwrap_or_else(|| (views.len() as f64).sqrt().ceil() as usize);
-    let sheet = render::contact_sheet(gpu, &views, columns, options.tile)?;
-    render::save_png_atomic(&sheet, output)?;
+    let sheet = render::contact_sheet_named(gpu, &views, columns, options.tile, vocabulary)?;
+    render::save_png_with_text(
+        &sheet,
+        output,
+        &[("legend", render::legend_text(vocabulary))],
+    )?;
     Ok(PreviewReport {
         scenes,
         width: sheet.width(),
@@ -144,5 +165,9 @@ pub fn preview(
 ) -> Result<PreviewReport> {
     crate::io::atomic::check_output_file(output)?;
     let set = shard::load_split(data, split)?;
-    preview_set(gpu, &set, output, options)
+    let vocabulary = crate::vocab::or_default(
+        shard::dataset_vocabulary(data)?,
+        &data.display().to_string(),
+    );
+    preview_set_named(gpu, &set, &vocabulary, output, options)
 }

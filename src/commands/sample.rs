@@ -18,11 +18,14 @@ pub struct SampleReport {
 fn header_format(bytes: &[u8]) -> Format {
     let head = &bytes[..bytes.len().min(512)];
     let text = String::from_utf8_lossy(head);
-    if text
-        .lines()
-        .any(|l| l.trim_start().starts_with("format ascii"))
-    {
+    let declared = |kind: &str| {
+        text.lines()
+            .any(|l| l.trim_start().starts_with(&format!("format {kind}")))
+    };
+    if declared("ascii") {
         Format::Ascii
+    } else if declared("binary_big_endian") {
+        Format::BinaryBigEndian
     } else {
         Format::BinaryLittleEndian
     }

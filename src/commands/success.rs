@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use crate::gpu::Gpu;
 use crate::infer::run::Inference;
-use crate::sim::trials::{self, NetworkPlanner};
+use crate::render::sheet::SceneView;
+use crate::render::RgbaImage;
+use crate::sim::trials::{self, IcpPlanner, NetworkPlanner, Planners};
 use crate::sim::{Method, SuccessOptions, SuccessReport, TrialRecord};
 use crate::{Error, Result};
 
@@ -16,7 +18,16 @@ pub struct SuccessRequest {
     pub model: Option<PathBuf>,
     pub data: PathBuf,
     pub options: SuccessOptions,
+    /// Training samples per pair type that [`Method::Icp`] registers against.
+    pub icp_samples: usize,
 }
+
+/// Default of `--icp-samples`: a pair trial registers its 2 objects against this many
+/// pair samples and the moving object against this many grasp samples (300 source
+/// points, 8 yaw starts each); at 100 that is about 4.6 s per trial on the 2-core VM,
+/// so 30 trials per task plan in under 3 minutes (docs/knowledge.md, "The ICP
+/// estimation baseline").
+pub const DEFAULT_ICP_SAMPLES: usize = 100;
 
 /// Runs the trials; `gpu` is needed for the network method. `progress` sees each
 /// trial as it ends.
@@ -49,5 +60,224 @@ pub fn success(
             };
             trials::run(&request.data, &request.options, Some(&planner), progress)
         }
+        Method::Icp => {
+            // The test split first: its source records are checked before the search.
+            trials::load(&request.data, request.options.split)?;
+            let planner =
+                IcpPlanner::load(&request.data, request.icp_samples, request.options.seed)?;
+            let planners = Planners {
+                network: None,
+                icp: Some(&planner),
+            };
+            trials::run_with(&request.data, &request.options, planners, progress)
+        }
     }
+}
+
+/// Several methods on the same drawn scenes (the draw depends on the seed and the
+/// task only), one report each.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Comparison {
+    pub reports: Vec<SuccessReport>,
+}
+
+/// Runs `methods` one after the other (each at most once) on the request's scenes.
+pub fn compare(
+    gpu: Option<&Gpu>,
+    request: &SuccessRequest,
+    methods: &[Method],
+    progress: &mut dyn FnMut(&TrialRecord),
+) -> Result<Comparison> {
+    if methods.is_empty() {
+        return Err(Error::Invalid("no method given".into()));
+    }
+    for (i, m) in methods.iter().enumerate() {
+        if methods[..i].contains(m) {
+            return Err(Error::Invalid(format!(
+                "method '{}' is given twice",
+                m.name()
+            )));
+        }
+    }
+    let mut reports = Vec::with_capacity(methods.len());
+    for &method in methods {
+        let mut one = request.clone();
+        one.options.method = method;
+        reports.push(success(gpu, &one, progress)?);
+    }
+    Ok(Comparison { reports })
+}
+
+/// `network,icp`: a comma list of methods.
+pub fn parse_methods(text: &str) -> Result<Vec<Method>> {
+    text.split(',').map(str::parse).collect()
+}
+
+impl Comparison {
+    /// JSON: `success_rate` and `trials` keyed by method, then task; each method's
+    /// full report under `reports`, keyed by method.
+    pub fn to_json(&self) -> serde_json::Value {
+        let by_method = |f: &dyn Fn(&crate::sim::TaskSummary) -> serde_json::Value| {
+            serde_json::Value::Object(
+                self.reports
+                    .iter()
+                    .map(|r| {
+                        let tasks = r
+                            .tasks
+                            .iter()
+                            .map(|t| (t.task.name().to_string(), f(t)))
+                            .collect();
+                        (
+                            r.method.name().to_string(),
+                            serde_json::Value::Object(tasks),
+                        )
+                    })
+                    .collect(),
+            )
+        };
+        let first = self.reports.first();
+        serde_json::json!({
+            "methods": self.reports.iter().map(|r| r.method).collect::<Vec<_>>(),
+            "split": first.map(|r| r.split),
+            "seed": first.map(|r| r.seed),
+            "success_rate": by_method(&|t| serde_json::json!(t.rate)),
+            "trials": by_method(&|t| serde_json::json!(t.trials)),
+            "reports": serde_json::Value::Object(
+                self.reports
+                    .iter()
+                    .map(|r| (r.method.name().to_string(), r.to_json()))
+                    .collect(),
+            ),
+        })
+    }
+
+    /// Markdown table, methods side by side: per task the trials, then successes and
+    /// rate per method, then each method's main failure cause.
+    pub fn markdown(&self) -> String {
+        let Some(first) = self.reports.first() else {
+            return String::new();
+        };
+        let mut head = format!("| task ({} split) | trials |", first.split.name());
+        let mut rule = "|---|---:|".to_string();
+        for r in &self.reports {
+            head += &format!(" {0} successes | {0} rate |", r.method.name());
+            rule += "---:|---:|";
+        }
+        head += " main failure causes |\n";
+        rule += "---|\n";
+        let mut out = head + &rule;
+        for (k, t) in first.tasks.iter().enumerate() {
+            let mut row = format!("| {} | {} |", t.task.name(), t.trials);
+            let mut causes = Vec::new();
+            for r in &self.reports {
+                let Some(s) = r.tasks.get(k) else { continue };
+                row += &format!(" {} | {:.1}% |", s.successes, 100.0 * s.rate);
+                if let Some(c) = &s.main_cause {
+                    causes.push(format!("{}: {c} ({})", r.method.name(), s.causes[c]));
+                }
+            }
+            let causes = if causes.is_empty() {
+                "-".to_string()
+            } else {
+                causes.join("; ")
+            };
+            out += &format!("{row} {causes} |\n");
+        }
+        out
+    }
+}
+
+/// Side of one tile of [`figure`], pixels.
+pub const FIGURE_TILE: u32 = 384;
+
+/// A Fig. 7-like sheet: one row per task (its first drawn scene, the first trial's),
+/// one column per method. Each tile shows the scene's points coloured by their
+/// ground-truth function labels, the method's states S1-S3 as axis markers and its
+/// dense hand path as a polyline; the number is the scene index. A method that finds
+/// no plan for the scene leaves its tile without markers. Rendered with the GPU
+/// splatter of `mechknow preview`.
+pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result<RgbaImage> {
+    request.options.validate()?;
+    if methods.is_empty() {
+        return Err(Error::Invalid("no method given".into()));
+    }
+    let data = trials::load(&request.data, request.options.split)?;
+    let inference = match (methods.contains(&Method::Network), &request.model) {
+        (true, Some(model)) => Some(Inference::load(gpu, model)?),
+        (true, None) => {
+            return Err(Error::Invalid(
+                "the network method needs --model CKPT".into(),
+            ))
+        }
+        (false, _) => None,
+    };
+    let network = inference
+        .as_ref()
+        .map(|inference| NetworkPlanner { gpu, inference });
+    let icp = if methods.contains(&Method::Icp) {
+        Some(IcpPlanner::load(
+            &request.data,
+            request.icp_samples,
+            request.options.seed,
+        )?)
+    } else {
+        None
+    };
+    let mut meshes = trials::MeshSource::new(data.config.clone());
+    let set = &data.set;
+    let n = set.num_points;
+    let mut tiles = Vec::new();
+    for &task in &request.options.tasks {
+        let (_, scenes) = trials::draw_scenes(set, task, 1, request.options.seed);
+        let Some(&index) = scenes.first() else {
+            continue;
+        };
+        let pair = data
+            .pair_types
+            .get(index)
+            .and_then(|&p| crate::data::pairs::PairType::from_id(p))
+            .ok_or_else(|| Error::Invalid(format!("scene {index}: no pair type")))?;
+        let points: Vec<[f32; 4]> = set.points[index * n * 4..(index + 1) * n * 4]
+            .chunks_exact(4)
+            .map(|p| [p[0], p[1], p[2], p[3]])
+            .collect();
+        let labels = set.labels[index * n..(index + 1) * n].to_vec();
+        for &method in methods {
+            let planned = match method {
+                Method::Truth => meshes
+                    .scene(pair, &data.sources[index], &set.instances[index])
+                    .and_then(|scene| trials::truth_plan(set, index, &scene))
+                    .ok(),
+                Method::Network => network
+                    .as_ref()
+                    .and_then(|p| trials::network_plan(p, set, index).ok()),
+                Method::Icp => icp
+                    .as_ref()
+                    .and_then(|p| trials::icp_plan(p, set, index, pair).ok()),
+            };
+            let mut view = SceneView {
+                points: points.clone(),
+                labels: labels.clone(),
+                number: Some(index),
+                ..Default::default()
+            };
+            if let Some((function, role, states, grasp)) = planned {
+                let at = |k: usize| states[k.min(states.len() - 1)].to_array7();
+                if !states.is_empty() {
+                    view.states = Some([at(0), at(1), at(2)]);
+                }
+                if let Ok(plan) = trials::plan_path(function, role, states, grasp, None) {
+                    view.path = Some(plan.path.iter().map(|p| p.position.to_array()).collect());
+                }
+            }
+            tiles.push(view);
+        }
+    }
+    if tiles.is_empty() {
+        return Err(Error::Invalid(format!(
+            "no scenes of the requested tasks in the {} split",
+            request.options.split.name()
+        )));
+    }
+    crate::render::sheet::contact_sheet(gpu, &tiles, methods.len(), FIGURE_TILE)
 }

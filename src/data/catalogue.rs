@@ -1,4 +1,4 @@
-//! Procedural object catalogue at real-world sizes (owner: catalogue work, issue 3).
+//! Procedural object catalogue at real-world sizes.
 //!
 //! Object frame: metres, +z up (objects stand upright, containers open towards +z),
 //! origin at the area-weighted surface centroid (`surface::surface_centroid`).

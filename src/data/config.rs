@@ -85,6 +85,12 @@ pub struct Augmentation {
     pub holes: usize,
     /// Radius range of the holes, metres.
     pub hole_radius_m: [f32; 2],
+    /// Adds the pair types with a bottle, cup or bowl standing upside down
+    /// (`pairs::UPSIDE_DOWN_PAIR_TYPES`): would-be pours labelled no function, and
+    /// grasps of inverted bottles and cups. Off (the paper's data) it is left out of
+    /// the stored config, so existing configs keep their metadata and scenes.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub upside_down: bool,
 }
 
 /// The direction pour's middle and goal states approach the associated mouth from.
@@ -111,6 +117,7 @@ impl Default for Augmentation {
             jitter_m: 0.0,
             holes: 0,
             hole_radius_m: [0.01, 0.03],
+            upside_down: false,
         }
     }
 }
@@ -262,6 +269,42 @@ impl GenerateConfig {
         for category in Category::ALL {
             self.check_instances(category)?;
         }
+        if a.upside_down {
+            self.check_upside_down()?;
+        }
+        Ok(())
+    }
+
+    /// Whether `[[objects]]` entry `entry` can be turned upside down: a mesh file
+    /// (`.obj`, `.stl`, `.off`), whose views are rendered again; a scan is a single
+    /// fixed view, and `.ply` may be either.
+    pub fn can_turn_upside_down(entry: &ObjectEntry) -> bool {
+        entry.kind() == Ok(objects::FileKind::Mesh)
+    }
+
+    /// With `augmentation.upside_down`, every split with scenes has a bottle, cup and
+    /// bowl that can be turned upside down (a catalogue instance or a mesh file).
+    fn check_upside_down(&self) -> Result<()> {
+        for category in super::pairs::UPSIDE_DOWN_CATEGORIES {
+            if self.catalogue.get(category) > 0 {
+                continue;
+            }
+            for split in Split::ALL {
+                let meshes = self
+                    .objects
+                    .iter()
+                    .filter(|e| e.category == category && e.split == split)
+                    .filter(|e| Self::can_turn_upside_down(e))
+                    .count();
+                if self.scenes_per_pair.get(split) > 0 && meshes == 0 {
+                    return Err(Error::Invalid(format!(
+                        "augmentation.upside_down needs a {category} that can be turned upside down in the {} split: catalogue.{category} = 0 and no [[objects]] mesh entry (.obj, .stl, .off) has category = \"{category}\", split = \"{}\"",
+                        split.name(),
+                        split.name()
+                    )));
+                }
+            }
+        }
         Ok(())
     }
 
@@ -293,6 +336,16 @@ impl GenerateConfig {
                 limits::SCENES_PER_PAIR,
             )?;
         }
+        check(
+            "held_out.val",
+            self.held_out.val,
+            limits::CATALOGUE_INSTANCES,
+        )?;
+        check(
+            "held_out.test",
+            self.held_out.test,
+            limits::CATALOGUE_INSTANCES,
+        )?;
         for category in Category::ALL {
             check(
                 &format!("catalogue.{category}"),
@@ -340,7 +393,7 @@ impl GenerateConfig {
             return Ok(());
         }
         // Held-out instances are reserved even for a split with no scenes.
-        let mut need = self.held_out.val + self.held_out.test;
+        let mut need = self.held_out.val.saturating_add(self.held_out.test);
         for (split, held) in [
             (Split::Val, self.held_out.val),
             (Split::Test, self.held_out.test),
@@ -367,8 +420,13 @@ impl GenerateConfig {
         Ok(())
     }
 
+    /// The pair types scene `i` cycles through (`i % len`).
+    pub fn pair_types(&self) -> &'static [super::pairs::PairType] {
+        super::pairs::pair_types(self.augmentation.upside_down)
+    }
+
     /// Scenes in `split` (all pair types).
     pub fn scenes_in(&self, split: Split) -> usize {
-        self.scenes_per_pair.get(split) * super::pairs::PAIR_TYPES.len()
+        self.scenes_per_pair.get(split) * self.pair_types().len()
     }
 }

@@ -11,7 +11,10 @@
 //! or on the shard size.
 //!
 //! Scene `i` of a split has pair type `PAIR_TYPES[i % 24]` (every shard mixes all pair
-//! types). Shards hold `shard_size` consecutive scenes; all shards of all splits are
+//! types); with `augmentation.upside_down`, `ALL_PAIR_TYPES[i % 32]`, whose last 8 have
+//! a bottle, cup or bowl upside down. Those draw from upside-down instances: the
+//! instance's mesh turned over (180 degrees about x) and its views rendered again from
+//! the same camera distribution, so they show the inverted object as a camera sees it. Shards hold `shard_size` consecutive scenes; all shards of all splits are
 //! numbered globally in the order train, val, test, and job `K` of `N` (`K` counts from
 //! 0) writes the shards whose global number is `K mod N`. Files are named by split and
 //! shard index within the split, so jobs never collide. `merge` checks that every
@@ -42,12 +45,17 @@ use crate::{Error, Result};
 pub const MANIFEST: &str = super::shard::MANIFEST;
 
 /// One instance: a catalogue instance (`index` within its category) or a file object
-/// (`index` into `config.objects`). Sorts by category, catalogue before files, index.
+/// (`index` into `config.objects`), upright or turned upside down. Sorts by category,
+/// catalogue before files, index, upright first.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct InstanceRef {
     pub category: Category,
     pub source: Source,
     pub index: usize,
+    /// The mesh turned over, mouth down ([`turn_upside_down`]); only with
+    /// `augmentation.upside_down`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub upside_down: bool,
 }
 
 /// Where an instance comes from.
@@ -61,9 +69,13 @@ pub enum Source {
 impl std::fmt::Display for InstanceRef {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self.source {
-            Source::Catalogue => write!(f, "{} {}", self.category, self.index),
-            Source::File => write!(f, "objects[{}] ({})", self.index, self.category),
+            Source::Catalogue => write!(f, "{} {}", self.category, self.index)?,
+            Source::File => write!(f, "objects[{}] ({})", self.index, self.category)?,
         }
+        if self.upside_down {
+            write!(f, " upside down")?;
+        }
+        Ok(())
     }
 }
 
@@ -113,6 +125,8 @@ const STREAM_VIEWS: u64 = 3;
 const STREAM_SCENE: u64 = 4;
 const STREAM_FILE_SURFACE: u64 = 5;
 const STREAM_FILE_VIEWS: u64 = 6;
+const STREAM_UPSIDE_DOWN_VIEWS: u64 = 7;
+const STREAM_FILE_UPSIDE_DOWN_VIEWS: u64 = 8;
 
 /// The seed of scene `index` of `split`.
 pub fn scene_seed(seed: u64, split: Split, index: usize) -> u64 {
@@ -122,6 +136,56 @@ pub fn scene_seed(seed: u64, split: Split, index: usize) -> u64 {
 /// Pair type of scene `index` (all 24 interleaved).
 pub fn scene_pair(index: usize) -> PairType {
     PAIR_TYPES[index % PAIR_TYPES.len()]
+}
+
+/// Pair type of scene `index` under `config`: [`scene_pair`], or all 32 interleaved
+/// with `augmentation.upside_down`.
+pub fn scene_pair_in(config: &GenerateConfig, index: usize) -> PairType {
+    let types = config.pair_types();
+    types[index % types.len()]
+}
+
+/// Name suffix of an upside-down instance's model.
+pub const UPSIDE_DOWN_SUFFIX: &str = "_upside_down";
+
+/// `mesh` turned 180 degrees about the x axis through its origin (mouth down): `(x, y,
+/// z) -> (x, -y, -z)`, a rotation, so triangle winding stays outward and the part
+/// labels stay on their triangles. Catalogue origins are surface centroids, so the
+/// centroid stays put.
+pub fn turn_upside_down(mesh: &super::Mesh) -> super::Mesh {
+    let mut out = mesh.clone();
+    for p in &mut out.positions {
+        *p = [p[0], -p[1], -p[2]];
+    }
+    out.name = format!("{}{UPSIDE_DOWN_SUFFIX}", mesh.name);
+    out
+}
+
+/// The members of a split's scenes: its instances (`assignment`), and with
+/// `augmentation.upside_down` the upside-down twins of its bottles, cups and bowls
+/// that can be turned over (catalogue instances and mesh files). Sorted.
+pub fn split_members(config: &GenerateConfig, assignment: &[InstanceRef]) -> Vec<InstanceRef> {
+    let mut out = assignment.to_vec();
+    if config.augmentation.upside_down {
+        out.extend(
+            assignment
+                .iter()
+                .filter(|r| super::pairs::UPSIDE_DOWN_CATEGORIES.contains(&r.category))
+                .filter(|r| match r.source {
+                    Source::Catalogue => true,
+                    Source::File => config
+                        .objects
+                        .get(r.index)
+                        .is_some_and(GenerateConfig::can_turn_upside_down),
+                })
+                .map(|r| InstanceRef {
+                    upside_down: true,
+                    ..*r
+                }),
+        );
+    }
+    out.sort();
+    out
 }
 
 /// Which instances belong to which split: per category a seeded shuffle of the
@@ -156,6 +220,7 @@ pub fn split_assignment(config: &GenerateConfig) -> Result<BTreeMap<Split, Vec<I
                 category,
                 source: Source::Catalogue,
                 index,
+                upside_down: false,
             }));
         }
     }
@@ -165,6 +230,7 @@ pub fn split_assignment(config: &GenerateConfig) -> Result<BTreeMap<Split, Vec<I
             category: e.category,
             source: Source::File,
             index,
+            upside_down: false,
         });
     }
     for list in out.values_mut() {
@@ -214,14 +280,15 @@ pub fn job_shards(config: &GenerateConfig, job: Job) -> Vec<ShardSpec> {
         .collect()
 }
 
-/// The instances job `job` needs (all instances of the splits it writes), sorted.
+/// The instances job `job` needs (all members of the splits it writes,
+/// [`split_members`]), sorted.
 pub fn needed_instances(config: &GenerateConfig, job: Job) -> Result<Vec<InstanceRef>> {
     let assignment = split_assignment(config)?;
     let mut splits: Vec<Split> = job_shards(config, job).iter().map(|s| s.split).collect();
     splits.dedup();
     let mut out: Vec<InstanceRef> = splits
         .iter()
-        .flat_map(|s| assignment[s].iter().copied())
+        .flat_map(|s| split_members(config, &assignment[s]))
         .collect();
     out.sort();
     Ok(out)
@@ -317,6 +384,7 @@ pub fn prepare_instance(
         category,
         source,
         index,
+        upside_down,
     } = instance;
     if source == Source::File {
         let file = files
@@ -325,48 +393,91 @@ pub fn prepare_instance(
             .ok_or_else(|| {
                 Error::Invalid(format!("{instance} was not loaded (objects::load_objects)"))
             })?;
-        return prepare_file(gpu, config, file)
+        return prepare_file(gpu, config, file, upside_down)
             .map_err(|e| Error::Invalid(format!("{}: {e}", file.label)));
     }
-    let mesh = catalogue::instance(category, index, config.seed)?;
+    let mut mesh = catalogue::instance(category, index, config.seed)?;
+    if upside_down {
+        mesh = turn_upside_down(&mesh);
+    }
     let id = [u64::from(category.id()), index as u64];
+    // The same surface seed: the upside-down sample is the upright one turned over.
     let cloud = surface::sample_surface(
         &mesh,
         config.samples_per_instance,
         derive_seed(config.seed, &[STREAM_SURFACE, id[0], id[1]]),
     )?;
-    let views = views::partial_views(
+    let views_stream = if upside_down {
+        STREAM_UPSIDE_DOWN_VIEWS
+    } else {
+        STREAM_VIEWS
+    };
+    let clouds = object_views(
         gpu,
+        config,
         &mesh,
         &cloud,
-        &config.views,
-        derive_seed(config.seed, &[STREAM_VIEWS, id[0], id[1]]),
+        derive_seed(config.seed, &[views_stream, id[0], id[1]]),
     )?;
-    let clouds = views.iter().map(|v| v.extract(&cloud)).collect();
-    ObjectModel::new(&mesh.name, category, &cloud, clouds)
+    Ok(ObjectModel::new(&mesh.name, category, &cloud, clouds)?.with_upside_down(upside_down))
+}
+
+/// The views of a mesh instance: the GPU partial views of `cloud`, or with
+/// `views.visibility = "full"` the whole sample as the one view.
+fn object_views(
+    gpu: &Gpu,
+    config: &GenerateConfig,
+    mesh: &super::Mesh,
+    cloud: &super::LabelledCloud,
+    seed: u64,
+) -> Result<Vec<super::LabelledCloud>> {
+    if config.views.visibility == views::Visibility::Full {
+        return Ok(vec![cloud.clone()]);
+    }
+    let views = views::partial_views(gpu, mesh, cloud, &config.views, seed)?;
+    Ok(views.iter().map(|v| v.extract(cloud)).collect())
 }
 
 /// The expensive stage for a file object: a mesh as a catalogue instance (own seed
 /// streams, by entry index), a scan as its own single view and full sample.
-fn prepare_file(gpu: &Gpu, config: &GenerateConfig, file: &FileObject) -> Result<ObjectModel> {
+fn prepare_file(
+    gpu: &Gpu,
+    config: &GenerateConfig,
+    file: &FileObject,
+    upside_down: bool,
+) -> Result<ObjectModel> {
     let id = file.entry as u64;
     match &file.shape {
         Shape::Mesh(mesh) => {
+            let turned;
+            let (mesh, name, views_stream) = if upside_down {
+                turned = turn_upside_down(mesh);
+                (
+                    &turned,
+                    format!("{}{UPSIDE_DOWN_SUFFIX}", file.name),
+                    STREAM_FILE_UPSIDE_DOWN_VIEWS,
+                )
+            } else {
+                (mesh, file.name.clone(), STREAM_FILE_VIEWS)
+            };
             let cloud = surface::sample_surface(
                 mesh,
                 config.samples_per_instance,
                 derive_seed(config.seed, &[STREAM_FILE_SURFACE, id]),
             )?;
-            let views = views::partial_views(
+            let clouds = object_views(
                 gpu,
+                config,
                 mesh,
                 &cloud,
-                &config.views,
-                derive_seed(config.seed, &[STREAM_FILE_VIEWS, id]),
+                derive_seed(config.seed, &[views_stream, id]),
             )?;
-            let clouds = views.iter().map(|v| v.extract(&cloud)).collect();
-            ObjectModel::new(&file.name, file.category, &cloud, clouds)
+            Ok(ObjectModel::new(&name, file.category, &cloud, clouds)?
+                .with_upside_down(upside_down))
         }
+        Shape::Scan(_) if upside_down => Err(Error::Invalid(
+            "a scan cannot be turned upside down (its single view is fixed); augmentation.upside_down turns mesh files (.obj, .stl, .off) only".into(),
+        )),
         Shape::Scan(scan) => ObjectModel::new(&file.name, file.category, scan, vec![scan.clone()]),
     }
 }
@@ -403,7 +514,7 @@ pub fn assemble_shard(
     (spec.first_scene..spec.first_scene + spec.scenes)
         .map(|i| {
             build_scene(
-                &scene_pair(i),
+                &scene_pair_in(config, i),
                 candidates,
                 &scene_config,
                 scene_seed(config.seed, spec.split, i),
@@ -437,7 +548,8 @@ pub fn write_job(
     let mut stage = progress.stage("scenes", shards.iter().map(|s| s.scenes as u64).sum());
     let mut written = Vec::with_capacity(shards.len());
     for spec in &shards {
-        let members = assignment[&spec.split]
+        let refs = split_members(config, &assignment[&spec.split]);
+        let members = refs
             .iter()
             .map(|r| {
                 models.get(r).ok_or_else(|| {
@@ -448,7 +560,7 @@ pub fn write_job(
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        let by_name = instances_by_name(&assignment[&spec.split], &members);
+        let by_name = instances_by_name(&refs, &members);
         let candidates = Candidates::from_models(members);
         let scenes = assemble_shard(config, spec, &candidates)?;
         let sources: Vec<SceneSources> =
@@ -494,6 +606,8 @@ fn scene_sources(scene: &Scene, by_name: &HashMap<&str, Option<InstanceRef>>) ->
         .unwrap_or((scene.instances.as_str(), ""));
     let mut out: SceneSources = [None, None];
     for (k, name) in [first, second].into_iter().enumerate() {
+        // An upside-down object is not rebuilt from a source record (it would come
+        // back upright), so it has none.
         let (Some(Some(r)), Some(&view), Some(&placement)) = (
             by_name.get(name),
             scene.views.get(k),
@@ -501,6 +615,9 @@ fn scene_sources(scene: &Scene, by_name: &HashMap<&str, Option<InstanceRef>>) ->
         ) else {
             continue;
         };
+        if r.upside_down {
+            continue;
+        }
         out[k] = Some(ObjectSource {
             category: r.category,
             kind: match r.source {
@@ -537,6 +654,22 @@ pub fn check_out_dir(out: &Path) -> Result<()> {
 /// every shard and the manifest first. A manifest of the same dataset is removed too:
 /// it is valid again only after this run's merge.
 pub fn prepare_out(out: &Path, config: &GenerateConfig, force: bool) -> Result<()> {
+    let remove = |p: &Path| {
+        std::fs::remove_file(p).map_err(|source| Error::Io {
+            path: p.to_path_buf(),
+            source,
+        })
+    };
+    for p in replaced_files(out, config, force)? {
+        remove(&p)?;
+    }
+    Ok(())
+}
+
+/// The files of `out` that a new dataset of `config` replaces (its manifest, and
+/// with `force` the shards of another dataset), after the same checks as
+/// [`prepare_out`]; nothing is removed.
+pub fn replaced_files(out: &Path, config: &GenerateConfig, force: bool) -> Result<Vec<PathBuf>> {
     check_out_dir(out)?;
     let json = config_json(config)?;
     let want: serde_json::Value =
@@ -576,21 +709,14 @@ pub fn prepare_out(out: &Path, config: &GenerateConfig, force: bool) -> Result<(
             )));
         }
     }
-    let remove = |p: &Path| {
-        std::fs::remove_file(p).map_err(|source| Error::Io {
-            path: p.to_path_buf(),
-            source,
-        })
-    };
-    if force {
-        for p in &files {
-            remove(p)?;
-        }
-    }
+    let mut replaced = Vec::new();
     if manifest.exists() {
-        remove(&manifest)?;
+        replaced.push(manifest);
     }
-    Ok(())
+    if force {
+        replaced.extend(files);
+    }
+    Ok(replaced)
 }
 
 /// Counts of one split in the manifest.
@@ -613,6 +739,10 @@ pub struct Manifest {
     pub schema_version: String,
     pub config: GenerateConfig,
     pub splits: BTreeMap<String, SplitSummary>,
+    /// The function classes and categories of the labels (the generator's pair
+    /// types use the default vocabulary); absent in older manifests.
+    #[serde(default)]
+    pub vocabulary: crate::vocab::Vocabulary,
 }
 
 /// Checks that every planned shard of the config stored in the shards is present and
@@ -718,6 +848,7 @@ pub fn merge(dir: &Path) -> Result<Manifest> {
         schema_version: SCHEMA_VERSION.to_string(),
         config,
         splits,
+        vocabulary: crate::vocab::Vocabulary::default(),
     };
     let text = serde_json::to_string_pretty(&manifest)
         .map_err(|e| Error::Invalid(format!("manifest to JSON: {e}")))?;

@@ -1,4 +1,4 @@
-//! Training data (issue 3): meshes, the procedural catalogue, importers, surface
+//! Training data: meshes, the procedural catalogue, importers, surface
 //! sampling, GPU partial views, labelled object pairs, state labels and shards.
 //!
 //! The shared vocabulary (categories, parts, functions, meshes, labelled clouds)
@@ -18,6 +18,7 @@ pub mod scene;
 pub mod shard;
 pub mod states;
 pub mod surface;
+pub mod upside_down;
 pub mod validate;
 pub mod views;
 

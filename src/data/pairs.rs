@@ -20,6 +20,10 @@ pub struct PairType {
     pub activated: Category,
     /// `None` for single-object grasp scenes.
     pub associated: Option<Category>,
+    /// The object that stands upside down (mouth down), if any
+    /// ([`UPSIDE_DOWN_PAIR_TYPES`]); left out of the JSON when `None`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub upside_down: Option<ObjectRole>,
 }
 
 const fn pair(function: Function, activated: Category, associated: Category) -> PairType {
@@ -27,6 +31,7 @@ const fn pair(function: Function, activated: Category, associated: Category) -> 
         function,
         activated,
         associated: Some(associated),
+        upside_down: None,
     }
 }
 
@@ -35,7 +40,13 @@ const fn single(activated: Category) -> PairType {
         function: Function::Grasp,
         activated,
         associated: None,
+        upside_down: None,
     }
+}
+
+const fn inverted(mut pair: PairType, role: ObjectRole) -> PairType {
+    pair.upside_down = Some(role);
+    pair
 }
 
 /// All pair types; the index in this table is the `pair_type` id stored in shards.
@@ -67,21 +78,100 @@ pub const PAIR_TYPES: [PairType; 24] = [
     pair(Function::NoFunction, Food, Plate),
 ];
 
+/// Pair types with a container standing upside down (mouth down), generated only with
+/// `augmentation.upside_down` (ids 24 to 31, after [`PAIR_TYPES`]).
+///
+/// A container whose mouth faces down can neither receive nor give a pour, so the
+/// would-be pours with the associated or the activated container upside down are no
+/// function (every point). The grasp scenes of an upside-down bottle or cup keep
+/// grasp usable on inverted objects: the same graspable part and grasp state as
+/// upright, from the inverted geometry.
+pub const UPSIDE_DOWN_PAIR_TYPES: [PairType; 8] = [
+    inverted(
+        pair(Function::NoFunction, Bottle, Cup),
+        ObjectRole::Associated,
+    ),
+    inverted(
+        pair(Function::NoFunction, Bottle, Bowl),
+        ObjectRole::Associated,
+    ),
+    inverted(
+        pair(Function::NoFunction, Cup, Bowl),
+        ObjectRole::Associated,
+    ),
+    inverted(
+        pair(Function::NoFunction, Bottle, Cup),
+        ObjectRole::Activated,
+    ),
+    inverted(
+        pair(Function::NoFunction, Bottle, Bowl),
+        ObjectRole::Activated,
+    ),
+    inverted(pair(Function::NoFunction, Cup, Bowl), ObjectRole::Activated),
+    inverted(single(Bottle), ObjectRole::Activated),
+    inverted(single(Cup), ObjectRole::Activated),
+];
+
+/// The categories that stand upside down in [`UPSIDE_DOWN_PAIR_TYPES`].
+pub const UPSIDE_DOWN_CATEGORIES: [Category; 3] = [Bottle, Cup, Bowl];
+
+/// [`PAIR_TYPES`] followed by [`UPSIDE_DOWN_PAIR_TYPES`]: the index is the id.
+pub const ALL_PAIR_TYPES: [PairType; 32] = {
+    let mut out = [PAIR_TYPES[0]; 32];
+    let mut i = 0;
+    while i < PAIR_TYPES.len() {
+        out[i] = PAIR_TYPES[i];
+        i += 1;
+    }
+    while i < out.len() {
+        out[i] = UPSIDE_DOWN_PAIR_TYPES[i - PAIR_TYPES.len()];
+        i += 1;
+    }
+    out
+};
+
+/// The pair types a dataset cycles through: the paper's 24, then the upside-down
+/// ones when `upside_down`.
+pub fn pair_types(upside_down: bool) -> &'static [PairType] {
+    if upside_down {
+        &ALL_PAIR_TYPES
+    } else {
+        &PAIR_TYPES
+    }
+}
+
 impl PairType {
-    /// `pair_type` id (index in [`PAIR_TYPES`]).
+    /// `pair_type` id (index in [`ALL_PAIR_TYPES`]).
     pub fn id(&self) -> u8 {
-        PAIR_TYPES.iter().position(|p| p == self).unwrap_or(255) as u8
+        ALL_PAIR_TYPES.iter().position(|p| p == self).unwrap_or(255) as u8
     }
 
     pub fn from_id(id: u8) -> Option<PairType> {
-        PAIR_TYPES.get(id as usize).copied()
+        ALL_PAIR_TYPES.get(id as usize).copied()
     }
 
-    /// e.g. `pour(bottle,cup)`, `grasp(food)`.
+    /// Whether the object of `role` stands upside down.
+    pub fn is_upside_down(&self, role: ObjectRole) -> bool {
+        self.upside_down == Some(role)
+    }
+
+    /// e.g. `pour(bottle,cup)`, `grasp(food)`, `no_function(bottle,cup_upside_down)`.
     pub fn name(&self) -> String {
+        let tag = |role| {
+            if self.is_upside_down(role) {
+                "_upside_down"
+            } else {
+                ""
+            }
+        };
+        let a = format!("{}{}", self.activated, tag(ObjectRole::Activated));
         match self.associated {
-            Some(b) => format!("{}({},{})", self.function.name(), self.activated, b),
-            None => format!("{}({})", self.function.name(), self.activated),
+            Some(b) => format!(
+                "{}({a},{b}{})",
+                self.function.name(),
+                tag(ObjectRole::Associated)
+            ),
+            None => format!("{}({a})", self.function.name()),
         }
     }
 
@@ -178,6 +268,48 @@ mod tests {
             assert_eq!(PairType::from_id(i as u8), Some(*p));
             assert_eq!(p.associated.is_none(), p.function == Function::Grasp);
         }
-        assert_eq!(PairType::from_id(24), None);
+        assert_eq!(PairType::from_id(24), Some(UPSIDE_DOWN_PAIR_TYPES[0]));
+        assert_eq!(PairType::from_id(32), None);
+    }
+
+    #[test]
+    fn upside_down_types_follow_the_paper_table() {
+        assert_eq!(pair_types(false), &PAIR_TYPES[..]);
+        assert_eq!(&pair_types(true)[..24], &PAIR_TYPES[..]);
+        for (i, p) in ALL_PAIR_TYPES.iter().enumerate() {
+            assert_eq!(p.id() as usize, i, "{}", p.name());
+            assert_eq!(p.upside_down.is_some(), i >= 24, "{}", p.name());
+        }
+        let names: std::collections::HashSet<String> =
+            ALL_PAIR_TYPES.iter().map(|p| p.name()).collect();
+        assert_eq!(names.len(), 32, "names are unique");
+        for p in &UPSIDE_DOWN_PAIR_TYPES {
+            let upright = PairType {
+                upside_down: None,
+                ..*p
+            };
+            if p.function == Function::Grasp {
+                assert!(PAIR_TYPES.contains(&upright), "{}", p.name());
+            } else {
+                assert_eq!(p.function, Function::NoFunction);
+                let pour = PairType {
+                    function: Function::Pour,
+                    ..upright
+                };
+                assert!(
+                    PAIR_TYPES.contains(&pour),
+                    "{} is a would-be pour",
+                    p.name()
+                );
+            }
+        }
+        assert_eq!(
+            UPSIDE_DOWN_PAIR_TYPES[0].name(),
+            "no_function(bottle,cup_upside_down)"
+        );
+        assert_eq!(UPSIDE_DOWN_PAIR_TYPES[7].name(), "grasp(cup_upside_down)");
+        // JSON of the paper's types is unchanged by the field.
+        let json = serde_json::to_string(&PAIR_TYPES[4]).unwrap();
+        assert!(!json.contains("upside_down"), "{json}");
     }
 }

@@ -1,4 +1,4 @@
-//! Real partial scans (issue 3): PLY/PCD point clouds that enter as-is, without
+//! Real partial scans: PLY/PCD point clouds that enter as-is, without
 //! occlusion processing, zero-centred (centroid of the points moved to the origin).
 //!
 //! Part labels, in order of precedence:

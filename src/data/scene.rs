@@ -46,6 +46,8 @@ pub struct ObjectModel {
     pub has_handle: bool,
     pub geometry: ObjectGeometry,
     pub views: Vec<LabelledCloud>,
+    /// The instance turned over, mouth down (drawn by upside-down pair types only).
+    pub upside_down: bool,
 }
 
 impl ObjectModel {
@@ -76,29 +78,48 @@ impl ObjectModel {
             has_handle: full.parts.contains(&Part::Handle),
             geometry,
             views,
+            upside_down: false,
         })
+    }
+
+    /// Marks the model as an upside-down instance (its views and geometry must be
+    /// those of the turned-over mesh).
+    pub fn with_upside_down(mut self, upside_down: bool) -> ObjectModel {
+        self.upside_down = upside_down;
+        self
     }
 }
 
-/// The instances a split may draw from, per category (in `Category::ALL` order).
+/// The instances a split may draw from, per category (in `Category::ALL` order),
+/// upright and upside down.
 #[derive(Clone, Debug, Default)]
 pub struct Candidates<'a> {
     pub per_category: [Vec<&'a ObjectModel>; 6],
+    pub upside_down: [Vec<&'a ObjectModel>; 6],
 }
 
 impl<'a> Candidates<'a> {
     pub fn from_models(models: impl IntoIterator<Item = &'a ObjectModel>) -> Self {
         let mut out = Candidates::default();
         for m in models {
-            out.per_category[m.category.id() as usize].push(m);
+            let lists = if m.upside_down {
+                &mut out.upside_down
+            } else {
+                &mut out.per_category
+            };
+            lists[m.category.id() as usize].push(m);
         }
         out
     }
-    fn of(&self, category: Category) -> Result<&[&'a ObjectModel]> {
-        let list = &self.per_category[category.id() as usize];
+    fn of(&self, category: Category, upside_down: bool) -> Result<&[&'a ObjectModel]> {
+        let (list, how) = if upside_down {
+            (&self.upside_down[category.id() as usize], "upside-down ")
+        } else {
+            (&self.per_category[category.id() as usize], "")
+        };
         if list.is_empty() {
             Err(Error::Invalid(format!(
-                "no {category} instance to draw from in this split"
+                "no {how}{category} instance to draw from in this split"
             )))
         } else {
             Ok(list)
@@ -211,7 +232,31 @@ fn hole_mask(view: &LabelledCloud, aug: &Augmentation, rng: &mut Pcg64Mcg) -> Ve
     kept
 }
 
-fn view_centroid(view: &LabelledCloud) -> Vec3 {
+/// The points of `view` as a scene shows them: placed by `placement`, then the
+/// sensor noise of `aug` (holes, Gaussian jitter), as [`build_scene`] applies them.
+/// For assembling test scenes outside the pair types (e.g. three objects).
+pub fn noisy_placed_points(
+    view: &LabelledCloud,
+    placement: &Placement,
+    aug: &Augmentation,
+    rng: &mut Pcg64Mcg,
+) -> Vec<[f32; 3]> {
+    let kept = hole_mask(view, aug, rng);
+    let mut out = Vec::with_capacity(view.points.len());
+    for (p, _) in view.points.iter().zip(&kept).filter(|(_, k)| **k) {
+        let [mut x, mut y, mut z] = placement.apply(*p);
+        if aug.jitter_m > 0.0 {
+            x += aug.jitter_m * gaussian(rng);
+            y += aug.jitter_m * gaussian(rng);
+            z += aug.jitter_m * gaussian(rng);
+        }
+        out.push([x, y, z]);
+    }
+    out
+}
+
+/// Centroid of a view's points (f64 sum).
+pub fn view_centroid(view: &LabelledCloud) -> Vec3 {
     let mut sum = DVec3::ZERO;
     for p in &view.points {
         sum += Vec3::from(*p).as_dvec3();
@@ -228,12 +273,13 @@ pub fn build_scene(
 ) -> Result<Scene> {
     let aug = &config.augmentation;
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
-    let categories: Vec<Category> = std::iter::once(pair.activated)
-        .chain(pair.associated)
-        .collect();
+    let categories: Vec<(Category, ObjectRole)> =
+        std::iter::once((pair.activated, ObjectRole::Activated))
+            .chain(pair.associated.map(|c| (c, ObjectRole::Associated)))
+            .collect();
     let pools = categories
         .iter()
-        .map(|c| candidates.of(*c))
+        .map(|&(c, role)| candidates.of(c, pair.is_upside_down(role)))
         .collect::<Result<Vec<_>>>()?;
     for _ in 0..aug.max_attempts {
         let mut chosen = Vec::with_capacity(2);

@@ -1,4 +1,4 @@
-//! Safetensors shards of labelled scenes (owner: scenes work, issue 3).
+//! Safetensors shards of labelled scenes.
 //!
 //! Tensors per shard: `points` [S, N, 4] f32 (x, y, z, activated), `labels` [S, N] u8
 //! (function class ids), `states` [S, 3, 7] f32, `offsets` [S, 3, 7] f32, `function`
@@ -27,6 +27,7 @@ use super::pairs::PairType;
 use super::scene::Scene;
 use super::states::Placement;
 use super::{Category, Function};
+use crate::vocab::Vocabulary;
 use crate::{Error, Result};
 
 /// Version of the tensor layout and metadata keys above.
@@ -299,7 +300,7 @@ pub fn encode_shard_with_sources(
     let pair_type: Vec<u8> = scenes.iter().map(|x| x.pair_type.id()).collect();
     let instances: Vec<&str> = scenes.iter().map(|x| x.instances.as_str()).collect();
 
-    let mut tensors: Vec<(&str, Dtype, Vec<usize>, &[u8])> = vec![
+    let mut tensors: Vec<TensorBytes> = vec![
         ("points", Dtype::F32, vec![s, n, 4], &points),
         ("labels", Dtype::U8, vec![s, n], &labels),
         ("states", Dtype::F32, vec![s, STATES, POSE_LEN], &states),
@@ -314,6 +315,15 @@ pub fn encode_shard_with_sources(
         tensors.push(("source_view", Dtype::U32, vec![s, 2], view));
         tensors.push(("source_placement", Dtype::F32, vec![s, 2, 5], placement));
     }
+    assemble(&tensors, info, &instances)
+}
+
+/// One tensor of a shard being written: name, dtype, shape, bytes.
+type TensorBytes<'a> = (&'a str, Dtype, Vec<usize>, &'a [u8]);
+
+/// The shard file: canonical header (metadata from `info` and `instances`), then
+/// the tensors' bytes in order.
+fn assemble(tensors: &[TensorBytes], info: &ShardInfo, instances: &[&str]) -> Result<Vec<u8>> {
     let json = |e: serde_json::Error| Error::Invalid(format!("shard metadata: {e}"));
     let metadata = BTreeMap::from([
         ("schema_version", SCHEMA_VERSION.to_string()),
@@ -321,10 +331,7 @@ pub fn encode_shard_with_sources(
         ("shard_index", info.shard_index.to_string()),
         ("first_scene", info.first_scene.to_string()),
         ("config", info.config_json.clone()),
-        (
-            "instances",
-            serde_json::to_string(&instances).map_err(json)?,
-        ),
+        ("instances", serde_json::to_string(instances).map_err(json)?),
     ]);
     // The header is written here rather than by `safetensors::serialize`, whose
     // metadata is a HashMap with random order: shards must be identical bit for bit
@@ -335,7 +342,7 @@ pub fn encode_shard_with_sources(
         serde_json::to_value(&metadata).map_err(json)?,
     );
     let mut offset = 0usize;
-    for (name, dtype, shape, data) in &tensors {
+    for (name, dtype, shape, data) in tensors {
         // Checks that the byte count matches the shape.
         view(*dtype, shape.clone(), data)?;
         header.insert(
@@ -354,10 +361,92 @@ pub fn encode_shard_with_sources(
     let mut out = Vec::with_capacity(8 + header.len() + offset);
     out.extend((header.len() as u64).to_le_bytes());
     out.extend(header);
-    for (_, _, _, data) in &tensors {
+    for (_, _, _, data) in tensors {
         out.extend_from_slice(data);
     }
     Ok(out)
+}
+
+/// Encodes a split held as flat arrays (hand-labelled or converted scenes, e.g. a
+/// new task's few examples) as one shard without source records. `extras` gives
+/// the objects and pair types per scene ([`NO_PAIR_TYPE`] for scenes of classes the
+/// vocabulary adds).
+pub fn encode_scene_set(set: &SceneSet, extras: &SceneExtras, info: &ShardInfo) -> Result<Vec<u8>> {
+    let (s, n) = (set.len(), set.num_points);
+    let sizes = [
+        ("points", set.points.len(), s * n * 4),
+        ("labels", set.labels.len(), s * n),
+        ("states", set.states.len(), s * STATES * POSE_LEN),
+        ("offsets", set.offsets.len(), s * STATES * POSE_LEN),
+        ("instances", set.instances.len(), s),
+        ("objects", extras.objects.len(), s),
+        ("pair_types", extras.pair_types.len(), s),
+    ];
+    if let Some((name, have, want)) = sizes.iter().find(|(_, have, want)| have != want) {
+        return Err(Error::Invalid(format!(
+            "scene set: '{name}' has {have} values, {s} scenes of {n} points need {want}"
+        )));
+    }
+    let points = f32_bytes(set.points.iter().copied());
+    let states = f32_bytes(set.states.iter().copied());
+    let offsets = f32_bytes(set.offsets.iter().copied());
+    let objects: Vec<u8> = extras.objects.iter().flatten().copied().collect();
+    let tensors: Vec<TensorBytes> = vec![
+        ("points", Dtype::F32, vec![s, n, 4], &points),
+        ("labels", Dtype::U8, vec![s, n], &set.labels),
+        ("states", Dtype::F32, vec![s, STATES, POSE_LEN], &states),
+        ("offsets", Dtype::F32, vec![s, STATES, POSE_LEN], &offsets),
+        ("function", Dtype::U8, vec![s], &set.function),
+        ("objects", Dtype::U8, vec![s, 2], &objects),
+        ("pair_type", Dtype::U8, vec![s], &extras.pair_types),
+    ];
+    let instances: Vec<&str> = set.instances.iter().map(String::as_str).collect();
+    assemble(&tensors, info, &instances)
+}
+
+/// Writes a dataset directory from flat splits: one shard per split and a
+/// `dataset.json` listing them (checksums included) with `vocabulary`. Every shard
+/// is decoded back first, so the result loads with [`load_split`]. `config_json`
+/// goes into every shard's metadata (e.g. where the scenes came from).
+pub fn write_dataset(
+    dir: &Path,
+    splits: &[(Split, &SceneSet, &SceneExtras)],
+    vocabulary: &Vocabulary,
+    config_json: &str,
+) -> Result<()> {
+    vocabulary.validate()?;
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let mut listing = serde_json::Map::new();
+    for (split, set, extras) in splits {
+        let info = ShardInfo {
+            split: *split,
+            shard_index: 0,
+            first_scene: 0,
+            config_json: config_json.to_string(),
+        };
+        let bytes = encode_scene_set(set, extras, &info)?;
+        let file = shard_file_name(*split, 0);
+        decode_shard_with(&bytes, &file, Some(*split), vocabulary)?;
+        write_atomic(&dir.join(&file), &bytes)?;
+        listing.insert(
+            split.name().to_string(),
+            serde_json::json!({
+                "scenes": set.len(),
+                "shards": [ShardEntry { file, scenes: set.len(), sha256: sha256_hex(&bytes) }],
+            }),
+        );
+    }
+    let manifest = serde_json::json!({
+        "schema_version": SCHEMA_VERSION,
+        "splits": listing,
+        "vocabulary": vocabulary,
+    });
+    let text = serde_json::to_string_pretty(&manifest)
+        .map_err(|e| Error::Invalid(format!("manifest to JSON: {e}")))?;
+    write_atomic(&dir.join(MANIFEST), format!("{text}\n").as_bytes())
 }
 
 /// Writes scenes as the shard `dir/{split}-{index}.safetensors`, atomically; returns the path.
@@ -422,7 +511,16 @@ fn f32s(data: &[u8]) -> Vec<f32> {
 /// Quaternion norms within this of 1 count as unit (f32 storage, normalised in f32).
 const UNIT_TOLERANCE: f32 = 1e-3;
 
-fn decode(bytes: &[u8], expected_split: Option<Split>) -> std::result::Result<Shard, String> {
+/// `pair_type` of a scene that comes from no pair type: hand-labelled scenes of a
+/// class the vocabulary adds (the pair types know the built-in functions only).
+pub const NO_PAIR_TYPE: u8 = 255;
+
+fn decode(
+    bytes: &[u8],
+    expected_split: Option<Split>,
+    vocabulary: &Vocabulary,
+) -> std::result::Result<Shard, String> {
+    let classes = vocabulary.classes();
     let st = SafeTensors::deserialize(bytes).map_err(|e| format!("not a safetensors file: {e}"))?;
     let (_, header) =
         SafeTensors::read_metadata(bytes).map_err(|e| format!("not a safetensors file: {e}"))?;
@@ -499,12 +597,13 @@ fn decode(bytes: &[u8], expected_split: Option<Split>) -> std::result::Result<Sh
         }
     }
     let labels = labels.data().to_vec();
-    if let Some(i) = labels.iter().position(|&l| l >= 5) {
+    if let Some(i) = labels.iter().position(|&l| usize::from(l) >= classes) {
         return Err(format!(
-            "tensor 'labels': scene {} point {} has class {}, expected 0..=4",
+            "tensor 'labels': scene {} point {} has class {}, expected 0..={} (the vocabulary's {classes} classes)",
             i / n.max(1),
             i % n.max(1),
-            labels[i]
+            labels[i],
+            classes - 1
         ));
     }
     let function = function.data().to_vec();
@@ -517,29 +616,61 @@ fn decode(bytes: &[u8], expected_split: Option<Split>) -> std::result::Result<Sh
     let states = f32s(states.data());
     let offsets = f32s(offsets.data());
     for i in 0..s {
-        let f = Function::from_class_id(function[i])
-            .ok_or_else(|| format!("tensor 'function': scene {i} has class {}", function[i]))?;
-        let pair = PairType::from_id(pair_types[i]).ok_or_else(|| {
-            format!(
-                "tensor 'pair_type': scene {i} has id {}, expected 0..24",
-                pair_types[i]
-            )
-        })?;
-        if pair.function != f {
+        let id = usize::from(function[i]);
+        if id >= classes {
             return Err(format!(
-                "scene {i}: tensor 'function' says {} but pair type {} is {}",
-                f.name(),
-                pair.name(),
-                pair.function.name()
+                "tensor 'function': scene {i} has class {id}, expected 0..={} (the vocabulary's {classes} classes)",
+                classes - 1
             ));
         }
-        let want = [pair.activated.id(), pair.associated.map_or(255, |c| c.id())];
-        if objects[i] != want {
-            return Err(format!(
-                "tensor 'objects': scene {i} has {:?}, pair type {} needs {want:?}",
-                objects[i],
-                pair.name()
-            ));
+        // A class of the vocabulary that is not built in: no pair type to check
+        // against, only its rule (for the zero states of "no function").
+        let built_in =
+            Function::from_class_id(function[i]).filter(|f| vocabulary.functions[id] == f.name());
+        let f = match built_in {
+            Some(f) => f,
+            None => {
+                if pair_types[i] != NO_PAIR_TYPE {
+                    return Err(format!(
+                        "tensor 'pair_type': scene {i} is of class '{}', which is not built in, so its pair type must be {NO_PAIR_TYPE} (none), got {}",
+                        vocabulary.functions[id], pair_types[i]
+                    ));
+                }
+                if let Some(&c) = objects[i]
+                    .iter()
+                    .find(|&&c| c != 255 && usize::from(c) >= vocabulary.categories.len())
+                {
+                    return Err(format!(
+                        "tensor 'objects': scene {i} has category {c}, the vocabulary has {}",
+                        vocabulary.categories.len()
+                    ));
+                }
+                vocabulary.rule(id).unwrap_or(Function::NoFunction)
+            }
+        };
+        if built_in.is_some() {
+            let pair = PairType::from_id(pair_types[i]).ok_or_else(|| {
+                format!(
+                    "tensor 'pair_type': scene {i} has id {}, expected 0..24",
+                    pair_types[i]
+                )
+            })?;
+            if pair.function != f {
+                return Err(format!(
+                    "scene {i}: tensor 'function' says {} but pair type {} is {}",
+                    f.name(),
+                    pair.name(),
+                    pair.function.name()
+                ));
+            }
+            let want = [pair.activated.id(), pair.associated.map_or(255, |c| c.id())];
+            if objects[i] != want {
+                return Err(format!(
+                    "tensor 'objects': scene {i} has {:?}, pair type {} needs {want:?}",
+                    objects[i],
+                    pair.name()
+                ));
+            }
         }
         for k in 0..STATES {
             let at = (i * STATES + k) * POSE_LEN;
@@ -676,7 +807,18 @@ fn decode_sources(
 
 /// Decodes and validates shard bytes; `origin` names the file in errors.
 pub fn decode_shard(bytes: &[u8], origin: &str, split: Option<Split>) -> Result<Shard> {
-    decode(bytes, split).map_err(|e| Error::Invalid(format!("{origin}: {e}")))
+    decode_shard_with(bytes, origin, split, &Vocabulary::default())
+}
+
+/// [`decode_shard`] for a dataset of `vocabulary` (labels and functions up to its
+/// class count, hand-labelled scenes of added classes).
+pub fn decode_shard_with(
+    bytes: &[u8],
+    origin: &str,
+    split: Option<Split>,
+    vocabulary: &Vocabulary,
+) -> Result<Shard> {
+    decode(bytes, split, vocabulary).map_err(|e| Error::Invalid(format!("{origin}: {e}")))
 }
 
 /// Reads and validates one shard file.
@@ -804,7 +946,15 @@ fn load_listed(
         if let Some(entry) = listed {
             entry.check_bytes(dir, &path, &bytes)?;
         }
-        let shard = decode_shard(&bytes, &path.display().to_string(), Some(split))?;
+        let vocabulary = manifest
+            .and_then(|m| m.vocabulary.clone())
+            .unwrap_or_default();
+        let shard = decode_shard_with(
+            &bytes,
+            &path.display().to_string(),
+            Some(split),
+            &vocabulary,
+        )?;
         drop(bytes);
         if let Some(entry) = listed {
             entry.check_scenes(dir, &path, shard.scenes.len())?;
@@ -941,6 +1091,9 @@ struct ListedSplit {
 #[derive(Clone, Debug, Deserialize)]
 struct ManifestListing {
     splits: BTreeMap<String, ListedSplit>,
+    /// Absent in manifests written before it was recorded (the default).
+    #[serde(default)]
+    vocabulary: Option<Vocabulary>,
     #[serde(skip)]
     identity: String,
 }
@@ -974,6 +1127,10 @@ impl ManifestListing {
             ))
         })?;
         listing.identity = listing.fingerprint(&bytes);
+        if let Some(v) = &listing.vocabulary {
+            v.validate()
+                .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        }
         Ok(listing)
     }
 
@@ -1071,6 +1228,12 @@ impl ManifestListing {
 /// can tell that its data changed.
 pub fn dataset_identity(dir: &Path) -> Result<String> {
     ManifestListing::read(dir).map(|m| m.identity)
+}
+
+/// The vocabulary `dir/dataset.json` records; `None` for manifests written before
+/// it was recorded (their data has the default vocabulary, see `vocab::or_default`).
+pub fn dataset_vocabulary(dir: &Path) -> Result<Option<Vocabulary>> {
+    ManifestListing::read(dir).map(|m| m.vocabulary)
 }
 
 /// Loads and validates every shard of `split` under `dir` (shapes, dtypes, ranges);

@@ -1,4 +1,4 @@
-//! Partial views from virtual cameras (owner: views work, issue 3).
+//! Partial views from virtual cameras.
 //!
 //! Cameras look at the object origin. Poses are camera -> object frame, OpenCV
 //! convention (z forward, x right, y down).
@@ -86,6 +86,29 @@ pub struct ViewConfig {
     /// axis (1 = none): surfaces seen at grazing angles then still cover pixel
     /// centres near their points. Output intrinsics stay the camera's.
     pub supersampling: u32,
+    /// `partial` (the paper's data): what the cameras see; `full`: the whole surface
+    /// sample as the object's one view, the fully visible clouds of the paper's
+    /// Table I baseline. Left out of the stored config when partial.
+    #[serde(skip_serializing_if = "Visibility::is_partial")]
+    pub visibility: Visibility,
+}
+
+/// Which points of an instance's surface sample its views hold.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Visibility {
+    /// The points visible from each sampled camera ([`partial_views`]).
+    #[default]
+    Partial,
+    /// Every point of the surface sample, both sides of every wall included: one
+    /// view, no cameras (the camera settings are unused).
+    Full,
+}
+
+impl Visibility {
+    pub fn is_partial(&self) -> bool {
+        *self == Visibility::Partial
+    }
 }
 
 impl Default for ViewConfig {
@@ -100,6 +123,7 @@ impl Default for ViewConfig {
             near_m: 0.05,
             splat_radius_m: 0.003,
             supersampling: 3,
+            visibility: Visibility::Partial,
         }
     }
 }

@@ -1,4 +1,4 @@
-//! Candidate network inputs of a scene (issue 5): with k objects, every ordered pair
+//! Candidate network inputs of a scene: with k objects, every ordered pair
 //! (i activated, j associated), i != j, as the paper's combinations, then every single
 //! object for grasp.
 //!

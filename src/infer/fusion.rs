@@ -34,15 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{Function, InferError, InferResult, NetworkOutput, Pose, NUM_CLASSES};
 
-/// Which of the two input objects a state or a motion refers to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ObjectRole {
-    /// Points with `activated >= 0.5` (e.g. the bottle pouring, the hammer, the plate).
-    Activated,
-    /// Points with `activated < 0.5` (e.g. the cup poured into, the apple, the cup placed).
-    Associated,
-}
+pub use crate::vocab::ObjectRole;
 
 /// Fusion parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

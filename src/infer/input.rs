@@ -1,4 +1,4 @@
-//! Scene inputs for inference (issue 5, "Input"): segmented objects as point clouds in
+//! Scene inputs for inference: segmented objects as point clouds in
 //! the head camera's optical frame ([`CAMERA_FRAME`]: x right, y down, z forward, metres).
 //!
 //! Three sources:
@@ -11,8 +11,12 @@
 //!   object, unprojected with pinhole intrinsics (default: the HSR head camera).
 //!
 //! Points are taken as given: no transform is applied (a cloud file is assumed to be in
-//! the camera frame already). Non-finite points are dropped. Every object must keep at
-//! least [`MIN_OBJECT_POINTS`] points, else the load fails naming the object and its count.
+//! the camera frame already). Non-finite points are dropped and counted
+//! ([`InputReport::dropped_points`]). Every object must keep at least
+//! [`MIN_OBJECT_POINTS`] points, else the load fails naming the object and its count;
+//! in an instance cloud, where stray fragments of a segmentation are common, such an
+//! instance is skipped instead ([`InputReport::skipped_objects`]) as long as one
+//! object remains.
 
 use std::path::{Path, PathBuf};
 
@@ -32,6 +36,16 @@ pub struct ObjectCloud {
     pub name: String,
     /// Points in [`SceneObjects::frame`], metres, all finite.
     pub points: Vec<[f32; 3]>,
+}
+
+/// What loading a scene left out, for the caller to report.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct InputReport {
+    /// Points dropped because a coordinate was NaN or infinite (all objects).
+    pub dropped_points: usize,
+    /// Instances of an instance cloud skipped for having fewer than
+    /// [`MIN_OBJECT_POINTS`] points, with their counts.
+    pub skipped_objects: Vec<String>,
 }
 
 /// The objects of one scene.
@@ -107,15 +121,22 @@ pub enum SceneInput {
 
 /// Loads a scene from any [`SceneInput`].
 pub fn load_scene(input: &SceneInput) -> Result<SceneObjects> {
-    match input {
-        SceneInput::Clouds(paths) => objects_from_clouds(paths),
-        SceneInput::InstanceCloud(path) => objects_from_instance_cloud(path),
+    load_scene_with_report(input).map(|(objects, _)| objects)
+}
+
+/// [`load_scene`], with what was dropped or skipped.
+pub fn load_scene_with_report(input: &SceneInput) -> Result<(SceneObjects, InputReport)> {
+    let mut report = InputReport::default();
+    let objects = match input {
+        SceneInput::Clouds(paths) => clouds(paths, &mut report)?,
+        SceneInput::InstanceCloud(path) => instance_cloud(path, &mut report)?,
         SceneInput::Rgbd {
             depth,
             masks,
             intrinsics,
-        } => objects_from_rgbd(depth, masks, *intrinsics),
-    }
+        } => objects_from_rgbd(depth, masks, *intrinsics)?,
+    };
+    Ok((objects, report))
 }
 
 fn check_count(name: &str, points: &[[f32; 3]]) -> Result<()> {
@@ -154,6 +175,10 @@ fn display_name(path: &Path) -> String {
 /// One object per file, named by file name (by the path as given when two files share
 /// a name), in the order given.
 pub fn objects_from_clouds(paths: &[PathBuf]) -> Result<SceneObjects> {
+    clouds(paths, &mut InputReport::default())
+}
+
+fn clouds(paths: &[PathBuf], report: &mut InputReport) -> Result<SceneObjects> {
     if paths.is_empty() {
         return Err(Error::Invalid("no object cloud given".into()));
     }
@@ -162,6 +187,7 @@ pub fn objects_from_clouds(paths: &[PathBuf]) -> Result<SceneObjects> {
     for (k, path) in paths.iter().enumerate() {
         let cloud = read_cloud(path)?;
         check_not_empty(path, &cloud)?;
+        report.dropped_points += cloud.skipped_non_finite;
         let name = if names.iter().filter(|n| **n == names[k]).count() > 1 {
             path.display().to_string()
         } else {
@@ -181,8 +207,13 @@ pub fn objects_from_clouds(paths: &[PathBuf]) -> Result<SceneObjects> {
 
 /// Splits a cloud by its label property (module docs: ids <= 0 are background).
 pub fn objects_from_instance_cloud(path: &Path) -> Result<SceneObjects> {
+    instance_cloud(path, &mut InputReport::default())
+}
+
+fn instance_cloud(path: &Path, report: &mut InputReport) -> Result<SceneObjects> {
     let cloud = read_cloud(path)?;
     check_not_empty(path, &cloud)?;
+    report.dropped_points += cloud.skipped_non_finite;
     let labels = cloud.label.as_ref().ok_or_else(|| {
         Error::Invalid(format!(
             "{}: no instance label property (one of label, instance, part, class)",
@@ -204,11 +235,29 @@ pub fn objects_from_instance_cloud(path: &Path) -> Result<SceneObjects> {
     }
     let stem = display_name(path);
     let mut objects = Vec::with_capacity(by_id.len());
+    let mut small = Vec::new();
     for (id, points) in by_id {
         let name = format!("{stem}:instance {id}");
-        check_count(&name, &points)?;
-        objects.push(ObjectCloud { name, points });
+        if points.len() < MIN_OBJECT_POINTS {
+            small.push((name, points));
+        } else {
+            objects.push(ObjectCloud { name, points });
+        }
     }
+    if objects.is_empty() {
+        // Nothing usable: the error names the first fragment.
+        let (name, points) = &small[0];
+        check_count(name, points)?;
+    }
+    report
+        .skipped_objects
+        .extend(small.iter().map(|(name, points)| {
+            format!(
+                "{name} ({} point{}, fewer than {MIN_OBJECT_POINTS})",
+                points.len(),
+                if points.len() == 1 { "" } else { "s" }
+            )
+        }));
     Ok(SceneObjects {
         objects,
         frame: CAMERA_FRAME,

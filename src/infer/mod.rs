@@ -29,6 +29,7 @@
 
 pub mod candidates;
 pub mod fusion;
+pub mod icp;
 pub mod input;
 pub mod run;
 pub mod trajectory;
@@ -51,51 +52,9 @@ pub const BASE_FRAME: &str = "base_footprint";
 /// The HSR end-effector frame (+z is the approach direction).
 pub const HAND_FRAME: &str = "hand_palm_link";
 
-/// Number of classes of the network's function head.
-pub const NUM_CLASSES: usize = 5;
-
-/// Function classes, in the order of the network's function head (class ids 0..=4).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Function {
-    NoFunction = 0,
-    Grasp = 1,
-    Pour = 2,
-    Pound = 3,
-    Support = 4,
-}
-
-impl Function {
-    /// All classes in class-id order.
-    pub const ALL: [Function; NUM_CLASSES] = [
-        Function::NoFunction,
-        Function::Grasp,
-        Function::Pour,
-        Function::Pound,
-        Function::Support,
-    ];
-
-    /// The class for a network class id, `None` outside `0..=4`.
-    pub fn from_class_id(id: u8) -> Option<Function> {
-        Self::ALL.get(usize::from(id)).copied()
-    }
-
-    /// The network class id (0..=4).
-    pub fn class_id(self) -> u8 {
-        self as u8
-    }
-
-    /// Lower-case name as used in files and tables (`no_function`, `grasp`, ...).
-    pub fn name(self) -> &'static str {
-        match self {
-            Function::NoFunction => "no_function",
-            Function::Grasp => "grasp",
-            Function::Pour => "pour",
-            Function::Pound => "pound",
-            Function::Support => "support",
-        }
-    }
-}
+/// The built-in function classes and their count (defined in [`crate::vocab`],
+/// re-exported here where they were first defined).
+pub use crate::vocab::{Function, NUM_CLASSES};
 
 /// Raw outputs of one forward pass of the two-branch network for one input cloud.
 /// Frames are written as [`CAMERA_FRAME`] below; any frame works as long as points and

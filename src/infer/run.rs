@@ -1,4 +1,4 @@
-//! The whole inference pipeline with a trained network (issue 5): segmented objects in,
+//! The whole inference pipeline with a trained network: segmented objects in,
 //! a ranked function decision and a `hand_palm_link` path out.
 //!
 //! 1. The objects (camera frame as loaded) are mapped into [`BASE_FRAME`] with the head
@@ -10,12 +10,16 @@
 //! 3. Each candidate is fused ([`fusion::fuse`]). A pair is feasible when its function
 //!    moves an object (pour, pound, support) and fusion found its anchors; feasible pairs
 //!    are ranked by the point count of their function class (ties: candidate order).
-//! 4. Second pass: the moving object of the best pair alone (flag 1) gives the grasp pose
-//!    ([`fusion::grasp_pose`]). This input is one of the singles of step 2, whose output
-//!    is reused; with [`InferOptions::only_pair`] only the activated object's single is
-//!    batched with the pair, and a support pair takes a second forward pass.
+//!    [`InferOptions::choice`] picks the one to carry out: [`Choice::Best`] (rank 1,
+//!    the default) or [`Choice::Random`] (any feasible pair, uniformly, seeded), as the
+//!    paper picks one of several feasible combinations at random.
+//! 4. Second pass, per feasible pair: its moving object alone (flag 1) gives the grasp
+//!    pose ([`fusion::grasp_pose`]). This input is one of the singles of step 2, whose
+//!    output is reused; with [`InferOptions::only_pair`] only the activated object's
+//!    single is batched with the pair, and a support pair takes a second forward pass.
 //! 5. [`trajectory::plan_in`] (base frame) gives states, hand waypoints and the dense path
-//!    in both frames.
+//!    in both frames, for every feasible pair (each candidate's `trajectory`); the
+//!    chosen one is the result's plan.
 //!
 //! With one object the result is its grasp. With several objects and no feasible pair
 //! the result is `no_function` (for the pair with the most function points), with an
@@ -42,6 +46,36 @@ use crate::{Error, Result};
 /// Default resampling seed: fixed so that a scene always gives the same result.
 pub const DEFAULT_SEED: u64 = 0x5EED;
 
+/// Which feasible pair is carried out when several are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case", tag = "rule")]
+pub enum Choice {
+    /// The most points of its function class (rank 1; ties: candidate order).
+    #[default]
+    Best,
+    /// Any feasible pair with equal probability, drawn from `seed` (deterministic).
+    Random { seed: u64 },
+}
+
+impl Choice {
+    /// The index (into `feasible`, candidate indices ordered by rank) of the pair
+    /// carried out; `None` when there is none.
+    pub fn pick(self, feasible: &[usize]) -> Option<usize> {
+        use rand::{RngExt, SeedableRng};
+        match self {
+            _ if feasible.is_empty() => None,
+            Choice::Best => Some(feasible[0]),
+            Choice::Random { seed } => {
+                // Drawn over candidate order, so the draw does not depend on the counts.
+                let mut order = feasible.to_vec();
+                order.sort_unstable();
+                let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+                Some(order[rng.random_range(0..order.len())])
+            }
+        }
+    }
+}
+
 /// Options of one inference call.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct InferOptions {
@@ -60,6 +94,8 @@ pub struct InferOptions {
     /// the activated object alone in the same batch (the grasp pass when it moves; a
     /// second pass on the associated object for support), instead of every candidate.
     pub only_pair: Option<(usize, usize)>,
+    /// Which feasible pair is carried out.
+    pub choice: Choice,
 }
 
 impl Default for InferOptions {
@@ -71,6 +107,7 @@ impl Default for InferOptions {
             padding: Padding::default(),
             seed: DEFAULT_SEED,
             only_pair: None,
+            choice: Choice::Best,
         }
     }
 }
@@ -98,8 +135,11 @@ pub struct CandidateResult {
     pub feasible: bool,
     /// 1 = best among the feasible pairs; `None` for infeasible pairs and singles.
     pub rank: Option<usize>,
-    /// Why fusion failed, if it did.
+    /// Why fusion (or, for a feasible pair, its grasp pass) failed, if it did.
     pub error: Option<String>,
+    /// A feasible pair's plan: function, states, grasp, hand waypoints and dense path
+    /// in both frames, as the result's own when it is chosen (`None` otherwise).
+    pub trajectory: Option<PlanResult>,
 }
 
 /// The result of [`Inference::run`]; serialises to the JSON of the README.
@@ -116,6 +156,10 @@ pub struct InferenceResult {
     pub associated: Option<ObjectRef>,
     /// Frame of the network's inputs and outputs.
     pub network_frame: &'static str,
+    /// The rule that chose among the feasible pairs.
+    pub choice: Choice,
+    /// Index in `candidates` of the pair carried out (`None`: no feasible pair).
+    pub chosen: Option<usize>,
     /// Every candidate, in [`candidates::candidates`] order.
     pub candidates: Vec<CandidateResult>,
     /// The chosen candidate's network input `[x, y, z, activated]` in
@@ -184,6 +228,15 @@ impl Inference {
     pub fn load(gpu: &Gpu, checkpoint: &Path) -> Result<Inference> {
         let ckpt = Checkpoint::load(checkpoint)?;
         let named = |e: Error| Error::Invalid(format!("{}: {e}", checkpoint.display()));
+        // Fusion and planning decide among the built-in functions only.
+        let vocabulary = ckpt.vocabulary();
+        if !vocabulary.is_default() {
+            return Err(named(Error::Invalid(format!(
+                "the network's classes [{}] are not the built-in five [{}]: inference decides among the built-in functions only (evaluate it with `mechknow eval`)",
+                vocabulary.functions.join(", "),
+                crate::vocab::Vocabulary::default().functions.join(", ")
+            ))));
+        }
         let model = Model::new(gpu, &ckpt.config.model, &ckpt.params).map_err(named)?;
         // The warm-up pass is the first to run this model's sizes on the GPU.
         let mut inference = Inference::new(gpu, model).map_err(named)?;
@@ -326,6 +379,7 @@ impl Inference {
                     feasible,
                     rank: None,
                     error,
+                    trajectory: None,
                 }
             })
             .collect();
@@ -342,9 +396,11 @@ impl Inference {
             step: options.step,
             camera_in_base,
         };
-        let (chosen, outcome, grasp) = if let Some(&best) = ranked.first() {
-            let outcome = fused[best].clone().map_err(Error::Invalid)?;
-            let c = cands[best];
+        // The plan of feasible pair `i`: its fused outcome, the grasp pass on its
+        // moving object and the trajectory.
+        let plan_pair = |i: usize| -> Result<(FusionOutcome, PlanResult)> {
+            let outcome = fused[i].clone().map_err(Error::Invalid)?;
+            let c = cands[i];
             let moving = match outcome.moving_object {
                 Some(ObjectRole::Associated) => c.associated.unwrap_or(c.activated),
                 _ => c.activated,
@@ -368,13 +424,36 @@ impl Inference {
                     scene.objects[moving].name
                 ))
             })?;
-            (best, outcome, Some(grasp))
+            let plan =
+                trajectory::plan_in(&outcome, Some(&grasp), PlanFrame::Base, &trajectory_config)?;
+            Ok((outcome, plan))
+        };
+        let picked = options.choice.pick(&ranked);
+        let mut chosen_plan = None;
+        for &i in &ranked {
+            match plan_pair(i) {
+                Ok((outcome, plan)) => {
+                    if picked == Some(i) {
+                        chosen_plan = Some((outcome, plan.clone()));
+                    }
+                    results[i].trajectory = Some(plan);
+                }
+                // The pair carried out must plan; another one only records why not.
+                Err(e) if picked == Some(i) => return Err(e),
+                Err(e) => results[i].error = Some(e.to_string()),
+            }
+        }
+        let (chosen, outcome, plan) = if let (Some(i), Some((outcome, plan))) =
+            (picked, chosen_plan)
+        {
+            (i, outcome, plan)
         } else if k == 1 {
             // One object: its grasp (the single candidate).
             let outcome = fused[0].clone().map_err(|e| {
                 Error::Invalid(format!("grasp of '{}': {e}", scene.objects[0].name))
             })?;
-            (0, outcome, None)
+            let plan = trajectory::plan_in(&outcome, None, PlanFrame::Base, &trajectory_config)?;
+            (0, outcome, plan)
         } else {
             let pair = (0..results.len())
                 .filter(|&i| cands[i].associated.is_some())
@@ -387,14 +466,9 @@ impl Inference {
                 states: Vec::new(),
                 ignored_points: 0,
             };
-            (pair, outcome, None)
+            let plan = trajectory::plan_in(&outcome, None, PlanFrame::Base, &trajectory_config)?;
+            (pair, outcome, plan)
         };
-        let plan = trajectory::plan_in(
-            &outcome,
-            grasp.as_ref(),
-            PlanFrame::Base,
-            &trajectory_config,
-        )?;
         let c = cands[chosen];
         let moving = outcome
             .moving_object
@@ -408,6 +482,8 @@ impl Inference {
             activated: Some(object_ref(c.activated)),
             associated: c.associated.map(object_ref),
             network_frame: BASE_FRAME,
+            choice: options.choice,
+            chosen: picked,
             candidates: results,
             chosen_points: outputs[chosen].points.clone(),
             chosen_labels: outputs[chosen].labels.clone(),

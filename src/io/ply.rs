@@ -1,4 +1,5 @@
-//! PLY point-cloud reader and writer (`ascii` and `binary_little_endian`).
+//! PLY point-cloud reader and writer (`ascii`, `binary_little_endian` and
+//! `binary_big_endian`).
 //!
 //! Only the `vertex` element is returned. Elements before it are parsed past
 //! (list properties included); elements after it are declared in the header,
@@ -94,24 +95,34 @@ impl PropertyType {
         }
     }
 
-    /// Reads one little-endian value at `*pos`, advancing it; `None` if the bytes run out.
-    fn read_le(self, body: &[u8], pos: &mut usize) -> Option<f64> {
+    /// Reads one binary value at `*pos` (big-endian when `big`), advancing it;
+    /// `None` if the bytes run out.
+    fn read_binary(self, body: &[u8], pos: &mut usize, big: bool) -> Option<f64> {
         // Fixed-size arrays make the decoding itself infallible.
-        fn take<const N: usize>(body: &[u8], pos: &mut usize) -> Option<[u8; N]> {
-            let end = pos.checked_add(N)?;
-            let bytes: [u8; N] = body.get(*pos..end)?.try_into().ok()?;
+        let take = |pos: &mut usize, n: usize| -> Option<[u8; 8]> {
+            let end = pos.checked_add(n)?;
+            let mut bytes = [0u8; 8];
+            bytes[..n].copy_from_slice(body.get(*pos..end)?);
+            if big {
+                bytes[..n].reverse();
+            }
             *pos = end;
             Some(bytes)
+        };
+        fn first<const N: usize>(b: [u8; 8]) -> [u8; N] {
+            let mut out = [0u8; N];
+            out.copy_from_slice(&b[..N]);
+            out
         }
         Some(match self {
-            PropertyType::I8 => i8::from_le_bytes(take(body, pos)?) as f64,
-            PropertyType::U8 => u8::from_le_bytes(take(body, pos)?) as f64,
-            PropertyType::I16 => i16::from_le_bytes(take(body, pos)?) as f64,
-            PropertyType::U16 => u16::from_le_bytes(take(body, pos)?) as f64,
-            PropertyType::I32 => i32::from_le_bytes(take(body, pos)?) as f64,
-            PropertyType::U32 => u32::from_le_bytes(take(body, pos)?) as f64,
-            PropertyType::F32 => f32::from_le_bytes(take(body, pos)?) as f64,
-            PropertyType::F64 => f64::from_le_bytes(take(body, pos)?),
+            PropertyType::I8 => i8::from_le_bytes(first(take(pos, 1)?)) as f64,
+            PropertyType::U8 => u8::from_le_bytes(first(take(pos, 1)?)) as f64,
+            PropertyType::I16 => i16::from_le_bytes(first(take(pos, 2)?)) as f64,
+            PropertyType::U16 => u16::from_le_bytes(first(take(pos, 2)?)) as f64,
+            PropertyType::I32 => i32::from_le_bytes(first(take(pos, 4)?)) as f64,
+            PropertyType::U32 => u32::from_le_bytes(first(take(pos, 4)?)) as f64,
+            PropertyType::F32 => f32::from_le_bytes(first(take(pos, 4)?)) as f64,
+            PropertyType::F64 => f64::from_le_bytes(first(take(pos, 8)?)),
         })
     }
 
@@ -209,6 +220,9 @@ pub struct Property {
 pub enum Format {
     Ascii,
     BinaryLittleEndian,
+    /// Read and written like little-endian with each value's bytes reversed (SGI
+    /// and some scanner exports).
+    BinaryBigEndian,
 }
 
 /// A vertex table: every property stored as f64 column (exact for all listed integer types and f32).
@@ -381,7 +395,7 @@ fn check_name(name: &str) -> Result<(), PlyError> {
 pub enum PlyError {
     #[error("not a PLY file: the first line must be 'ply'")]
     BadMagic,
-    #[error("unsupported PLY format '{0}': only ascii and binary_little_endian are supported")]
+    #[error("unsupported PLY format '{0}': only ascii, binary_little_endian and binary_big_endian are supported")]
     UnsupportedFormat(String),
     #[error("bad PLY header line {line}: {msg}")]
     BadHeader { line: usize, msg: String },
@@ -541,6 +555,7 @@ fn parse_header(bytes: &[u8]) -> Result<Header, PlyError> {
                 format = Some(match toks[1] {
                     "ascii" => Format::Ascii,
                     "binary_little_endian" => Format::BinaryLittleEndian,
+                    "binary_big_endian" => Format::BinaryBigEndian,
                     other => return Err(PlyError::UnsupportedFormat(shorten(other))),
                 });
             }
@@ -638,6 +653,7 @@ fn binary_element(
     pos: &mut usize,
     el: &ElementDef,
     mut cols: Option<&mut [Vec<f64>]>,
+    big: bool,
 ) -> Result<(), PlyError> {
     if el.props.is_empty() {
         return Ok(()); // Rows take no bytes; don't loop over a huge count.
@@ -672,7 +688,9 @@ fn binary_element(
         for p in &el.props {
             match p.kind {
                 PropKind::Scalar(ty) => {
-                    let v = ty.read_le(body, pos).ok_or_else(|| truncated(el, row, p))?;
+                    let v = ty
+                        .read_binary(body, pos, big)
+                        .ok_or_else(|| truncated(el, row, p))?;
                     if let Some(cols) = cols.as_deref_mut() {
                         cols[c].push(v);
                         c += 1;
@@ -680,7 +698,7 @@ fn binary_element(
                 }
                 PropKind::List { count, item } => {
                     let n = count
-                        .read_le(body, pos)
+                        .read_binary(body, pos, big)
                         .ok_or_else(|| truncated(el, row, p))?;
                     if n < 0.0 {
                         return Err(PlyError::BadListLength {
@@ -832,7 +850,9 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, PlyError> {
     // Never trust the declared count for allocation: cap it by what the body
     // can hold (each row takes at least `min_row` bytes).
     let min_row = match header.format {
-        Format::BinaryLittleEndian => vertex.props.iter().map(PropDef::min_size).sum::<usize>(),
+        Format::BinaryLittleEndian | Format::BinaryBigEndian => {
+            vertex.props.iter().map(PropDef::min_size).sum::<usize>()
+        }
         Format::Ascii => 2 * vertex.props.len(), // a digit and a separator per value
     };
     let cap =
@@ -842,12 +862,13 @@ pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, PlyError> {
         .collect();
     let before = &header.elements[..header.vertex];
     match header.format {
-        Format::BinaryLittleEndian => {
+        Format::BinaryLittleEndian | Format::BinaryBigEndian => {
+            let big = header.format == Format::BinaryBigEndian;
             let mut pos = 0;
             for el in before {
-                binary_element(body, &mut pos, el, None)?;
+                binary_element(body, &mut pos, el, None, big)?;
             }
-            binary_element(body, &mut pos, vertex, Some(&mut columns))?;
+            binary_element(body, &mut pos, vertex, Some(&mut columns), big)?;
         }
         Format::Ascii => {
             let mut lines = Lines {
@@ -891,6 +912,7 @@ pub fn write_ply(
     head.push_str(match format {
         Format::Ascii => "format ascii 1.0\n",
         Format::BinaryLittleEndian => "format binary_little_endian 1.0\n",
+        Format::BinaryBigEndian => "format binary_big_endian 1.0\n",
     });
     for c in &cloud.comments {
         if c.contains(['\n', '\r']) {
@@ -925,14 +947,19 @@ pub fn write_ply(
         .map(|(p, c)| (p.ty, c.as_slice()))
         .collect();
     match format {
-        Format::BinaryLittleEndian => {
+        Format::BinaryLittleEndian | Format::BinaryBigEndian => {
+            let big = format == Format::BinaryBigEndian;
             let row_size: usize = cols.iter().map(|(t, _)| t.size()).sum();
             let mut buf = Vec::with_capacity(row_size * CHUNK.min(n));
             for start in (0..n).step_by(CHUNK) {
                 buf.clear();
                 for r in start..(start + CHUNK).min(n) {
                     for (ty, col) in &cols {
+                        let at = buf.len();
                         ty.write_le(col[r], &mut buf);
+                        if big {
+                            buf[at..].reverse();
+                        }
                     }
                 }
                 out.write_all(&buf)?;
@@ -1179,11 +1206,37 @@ mod tests {
     #[test]
     fn round_trip_both_formats() {
         let c = all_types_cloud();
-        for format in [Format::Ascii, Format::BinaryLittleEndian] {
+        for format in [
+            Format::Ascii,
+            Format::BinaryLittleEndian,
+            Format::BinaryBigEndian,
+        ] {
             let mut buf = Vec::new();
             write_ply(&c, format, &mut buf).unwrap();
             assert_eq!(read_ply(&buf).unwrap(), c, "{format:?}");
         }
+    }
+
+    #[test]
+    fn big_endian_bytes_are_read_as_written_by_hand() {
+        let mut b = b"ply\nformat binary_big_endian 1.0\nelement vertex 2\n\
+            property float x\nproperty float y\nproperty float z\nproperty ushort label\n\
+            end_header\n"
+            .to_vec();
+        for (xyz, label) in [([1.5f32, -2.0, 0.25], 258u16), ([0.0, 3.0, -0.5], 1)] {
+            for v in xyz {
+                b.extend_from_slice(&v.to_be_bytes());
+            }
+            b.extend_from_slice(&label.to_be_bytes());
+        }
+        let c = read_ply(&b).unwrap();
+        assert_eq!(c.columns[0], vec![1.5, 0.0]);
+        assert_eq!(c.columns[1], vec![-2.0, 3.0]);
+        assert_eq!(c.columns[2], vec![0.25, -0.5]);
+        assert_eq!(c.columns[3], vec![258.0, 1.0]);
+        let mut out = Vec::new();
+        write_ply(&c, Format::BinaryBigEndian, &mut out).unwrap();
+        assert_eq!(out, b, "the writer gives the same bytes");
     }
 
     #[test]
@@ -1207,7 +1260,11 @@ mod tests {
             .unwrap();
         c.push_property("f32", PropertyType::F32, vec![0.1, 1.0, 2.0, 3.0])
             .unwrap();
-        for format in [Format::Ascii, Format::BinaryLittleEndian] {
+        for format in [
+            Format::Ascii,
+            Format::BinaryLittleEndian,
+            Format::BinaryBigEndian,
+        ] {
             let mut buf = Vec::new();
             write_ply(&c, format, &mut buf).unwrap();
             let r = read_ply(&buf).unwrap();
@@ -1467,7 +1524,7 @@ mod tests {
             ("", "BadMagic"),
             ("PLY\n", "BadMagic"),
             ("plyx\nformat ascii 1.0\n", "BadMagic"),
-            ("ply\nformat binary_big_endian 1.0\nelement vertex 1\nproperty float x\nend_header\n", "UnsupportedFormat"),
+            ("ply\nformat binary_middle_endian 1.0\nelement vertex 1\nproperty float x\nend_header\n", "UnsupportedFormat"),
             ("ply\nformat ascii 1.0\nelement face 1\nproperty list uchar int i\nend_header\n3 1 2 3\n", "MissingVertex"),
             ("ply\nformat ascii 1.0\nelement vertex 1\nproperty flaot x\nend_header\n1\n", "UnknownPropertyType"),
             ("ply\nformat ascii 1.0\nelement vertex 1\nproperty list float int x\nend_header\n1\n", "BadHeader"),
@@ -1485,9 +1542,9 @@ mod tests {
             let e = read_ply(text.as_bytes()).unwrap_err();
             assert_eq!(kind(&e), want, "{text:?}: {e}");
         }
-        let e = read_ply(b"ply\nformat binary_big_endian 1.0\n").unwrap_err();
+        let e = read_ply(b"ply\nformat binary_middle_endian 1.0\n").unwrap_err();
         assert!(
-            e.to_string().contains("binary_big_endian") && e.to_string().contains("unsupported"),
+            e.to_string().contains("binary_middle_endian") && e.to_string().contains("unsupported"),
             "{e}"
         );
         let e =
@@ -1664,7 +1721,11 @@ mod tests {
 
         #[test]
         fn random_clouds_round_trip(c in cloud_strategy()) {
-            for format in [Format::Ascii, Format::BinaryLittleEndian] {
+            for format in [
+            Format::Ascii,
+            Format::BinaryLittleEndian,
+            Format::BinaryBigEndian,
+        ] {
                 let mut buf = Vec::new();
                 write_ply(&c, format, &mut buf).unwrap();
                 prop_assert_eq!(&read_ply(&buf).unwrap(), &c);

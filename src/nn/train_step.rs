@@ -13,6 +13,9 @@ pub struct TrainState {
     pub adam_config: AdamConfig,
     /// Steps taken so far (the next step is `step + 1`, Adam counts from 1).
     pub step: u32,
+    /// Per parameter (in parameter order): `true` leaves it and its Adam moments
+    /// untouched by [`Self::step`] (fine-tuning the heads only). Empty: none frozen.
+    pub frozen: Vec<bool>,
 }
 
 impl TrainState {
@@ -28,6 +31,7 @@ impl TrainState {
             adam,
             adam_config,
             step: 0,
+            frozen: Vec::new(),
         })
     }
 
@@ -58,7 +62,17 @@ impl TrainState {
             .checked_add(1)
             .ok_or_else(|| Error::Invalid("training step counter overflow".into()))?;
         let mut s = Stream::new(gpu);
-        for ((p, g), state) in self.model.params.iter().zip(&grads).zip(&self.adam) {
+        for (i, ((p, g), state)) in self
+            .model
+            .params
+            .iter()
+            .zip(&grads)
+            .zip(&self.adam)
+            .enumerate()
+        {
+            if self.frozen.get(i).copied().unwrap_or(false) {
+                continue;
+            }
             adam_step(&mut s, p, g, state, step, lr, &self.adam_config)?;
         }
         s.submit()?;

@@ -18,7 +18,7 @@ pub use image::RgbaImage;
 use crate::data::Function;
 use crate::error::{Error, Result};
 
-pub use sheet::{contact_sheet, scene_image, SceneView};
+pub use sheet::{contact_sheet, contact_sheet_named, legend_text, scene_image, SceneView};
 pub use splat::{render, Cloud, RenderOptions};
 
 /// Largest image side we render (keeps `width * height` and pixel indices far inside u32).
@@ -234,6 +234,23 @@ pub fn function_colour(function: Function) -> [u8; 3] {
     }
 }
 
+/// Point colour of class `id` of a vocabulary: the built-in functions' colours for
+/// ids 0..=4, then yellow (the paper's "contain", Fig. 9), purple, teal, brown and
+/// pink for added classes, repeating.
+pub fn class_colour(id: u8) -> [u8; 3] {
+    const ADDED: [[u8; 3]; 5] = [
+        [235, 205, 30],
+        [150, 60, 200],
+        [20, 175, 175],
+        [125, 80, 40],
+        [240, 120, 185],
+    ];
+    match Function::from_class_id(id) {
+        Some(f) => function_colour(f),
+        None => ADDED[(usize::from(id) - crate::vocab::NUM_CLASSES) % ADDED.len()],
+    }
+}
+
 /// Default background and outline colours.
 pub const BACKGROUND: [u8; 4] = [255, 255, 255, 255];
 pub const OUTLINE: [u8; 4] = [25, 25, 25, 255];
@@ -251,4 +268,71 @@ pub fn save_png_atomic(image: &RgbaImage, path: &Path) -> Result<()> {
     )
     .map_err(|e| Error::Invalid(format!("{}: PNG encoding failed: {e}", path.display())))?;
     crate::io::atomic::write_bytes(path, &png)
+}
+
+/// [`save_png_atomic`] with `tEXt` chunks (keyword, Latin-1 text), e.g. the legend's
+/// class names, which image viewers and `png_text` read back.
+pub fn save_png_with_text(image: &RgbaImage, path: &Path, text: &[(&str, String)]) -> Result<()> {
+    let mut png = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut png),
+        image.as_raw(),
+        image.width(),
+        image.height(),
+        image::ExtendedColorType::Rgba8,
+    )
+    .map_err(|e| Error::Invalid(format!("{}: PNG encoding failed: {e}", path.display())))?;
+    // Signature (8 bytes) and IHDR (4 + 4 + 13 + 4): text chunks go right after it.
+    let at = 8 + 25;
+    let mut chunks = Vec::new();
+    for (key, value) in text {
+        let mut data = key.as_bytes().to_vec();
+        data.push(0);
+        data.extend(value.chars().map(|c| u8::try_from(c).unwrap_or(b'?')));
+        chunks.extend((data.len() as u32).to_be_bytes());
+        let start = chunks.len();
+        chunks.extend(b"tEXt");
+        chunks.extend(&data);
+        let crc = crc32(&chunks[start..]);
+        chunks.extend(crc.to_be_bytes());
+    }
+    png.splice(at..at, chunks);
+    crate::io::atomic::write_bytes(path, &png)
+}
+
+/// The `tEXt` chunks of a PNG file's bytes, in order (empty when there are none or
+/// the bytes are not a PNG).
+pub fn png_text(bytes: &[u8]) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let mut at = 8;
+    while let Some(head) = bytes.get(at..at + 8) {
+        let len = u32::from_be_bytes([head[0], head[1], head[2], head[3]]) as usize;
+        let Some(data) = bytes.get(at + 8..at + 8 + len) else {
+            break;
+        };
+        if &head[4..8] == b"tEXt" {
+            if let Some(nul) = data.iter().position(|&b| b == 0) {
+                let latin1 = |b: &[u8]| b.iter().map(|&c| char::from(c)).collect::<String>();
+                out.push((latin1(&data[..nul]), latin1(&data[nul + 1..])));
+            }
+        }
+        at += 12 + len;
+    }
+    out
+}
+
+/// CRC-32 (ISO 3309, as PNG chunks use it), bit by bit: the chunks are short.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in bytes {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
 }

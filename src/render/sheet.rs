@@ -1,24 +1,26 @@
 //! Contact sheets of labelled scenes: one tile per scene (points coloured by
 //! function label, activated object outlined, state poses as axis markers, an
 //! optional path), tiles in a grid, and a legend strip of the function colours
-//! labelled with their class ids (0 no function, 1 grasp, 2 pour, 3 pound, 4 support).
+//! labelled with their class ids (0 no function, 1 grasp, 2 pour, 3 pound, 4 support,
+//! then any classes a vocabulary adds; the names go into the PNG's `legend` text,
+//! see [`legend_text`]).
 
 use glam::Vec3;
 use image::Rgba;
 
 use super::draw;
 use super::splat::{self, Cloud, OwnedCloud, RenderOptions};
-use super::{check_image_size, function_colour, Camera, RgbaImage, ViewDirection};
-use crate::data::Function;
+use super::{check_image_size, class_colour, Camera, RgbaImage, ViewDirection};
 use crate::error::{Error, Result};
 use crate::gpu::Gpu;
+use crate::vocab::{Vocabulary, NUM_CLASSES};
 
 /// One scene to draw.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SceneView {
     /// `[x, y, z, activated]`; `activated >= 0.5` marks the activated object.
     pub points: Vec<[f32; 4]>,
-    /// Function class id per point (see [`Function`]).
+    /// Function class id per point (see [`crate::vocab::Function`] and [`Vocabulary`]).
     pub labels: Vec<u8>,
     /// Start, middle and goal poses `[x, y, z, qx, qy, qz, qw]`, drawn as axis markers.
     pub states: Option<[[f32; 7]; 3]>,
@@ -39,7 +41,7 @@ const LEGEND_HEIGHT: u32 = 16;
 pub const MAX_TILE: u32 = 2048;
 
 /// The point colours and object ids of a scene, validated.
-fn scene_cloud(index: usize, scene: &SceneView) -> Result<OwnedCloud> {
+fn scene_cloud(index: usize, scene: &SceneView, classes: usize) -> Result<OwnedCloud> {
     if scene.labels.len() != scene.points.len() {
         return Err(Error::Invalid(format!(
             "scene {index}: {} points but {} labels",
@@ -49,12 +51,13 @@ fn scene_cloud(index: usize, scene: &SceneView) -> Result<OwnedCloud> {
     }
     let mut colours = Vec::with_capacity(scene.points.len());
     for (i, &label) in scene.labels.iter().enumerate() {
-        let function = Function::from_class_id(label).ok_or_else(|| {
-            Error::Invalid(format!(
-                "scene {index}, point {i}: label {label} is not a function class id (0..=4)"
-            ))
-        })?;
-        colours.push(function_colour(function));
+        if usize::from(label) >= classes {
+            return Err(Error::Invalid(format!(
+                "scene {index}, point {i}: label {label} is not a function class id (0..={})",
+                classes - 1
+            )));
+        }
+        colours.push(class_colour(label));
     }
     let xyz = scene.points.iter().map(|p| [p[0], p[1], p[2]]).collect();
     let objects = scene
@@ -76,8 +79,19 @@ pub fn render_scene(
     tile: u32,
     render: &mut dyn FnMut(&Cloud, &Camera, &RenderOptions) -> Result<RgbaImage>,
 ) -> Result<RgbaImage> {
+    render_scene_of(index, scene, tile, NUM_CLASSES, render)
+}
+
+/// [`render_scene`] with labels of `classes` classes.
+fn render_scene_of(
+    index: usize,
+    scene: &SceneView,
+    tile: u32,
+    classes: usize,
+    render: &mut dyn FnMut(&Cloud, &Camera, &RenderOptions) -> Result<RgbaImage>,
+) -> Result<RgbaImage> {
     check_image_size(tile, tile)?;
-    let owned = scene_cloud(index, scene)?;
+    let owned = scene_cloud(index, scene, classes)?;
     let xyz = &owned.xyz;
     let camera = Camera::frame(xyz.iter().copied(), &ViewDirection::default(), tile, tile)?;
     let opts = RenderOptions::new(tile, tile, (tile / 100).clamp(1, 4));
@@ -124,6 +138,17 @@ pub fn contact_sheet_with(
     tile_size: u32,
     render: &mut dyn FnMut(&Cloud, &Camera, &RenderOptions) -> Result<RgbaImage>,
 ) -> Result<RgbaImage> {
+    contact_sheet_of(scenes, columns, tile_size, &Vocabulary::default(), render)
+}
+
+/// [`contact_sheet_with`] for the classes of `vocabulary` (labels and legend).
+pub fn contact_sheet_of(
+    scenes: &[SceneView],
+    columns: usize,
+    tile_size: u32,
+    vocabulary: &Vocabulary,
+    render: &mut dyn FnMut(&Cloud, &Camera, &RenderOptions) -> Result<RgbaImage>,
+) -> Result<RgbaImage> {
     if scenes.is_empty() {
         return Err(Error::Invalid("contact sheet: no scenes".into()));
     }
@@ -144,30 +169,45 @@ pub fn contact_sheet_with(
     }
     let mut sheet = RgbaImage::from_pixel(width as u32, height as u32, Rgba(GAP_COLOUR));
     for (k, scene) in scenes.iter().enumerate() {
-        let tile = render_scene(k, scene, tile_size, render)?;
+        let tile = render_scene_of(k, scene, tile_size, vocabulary.classes(), render)?;
         let x = GAP + (k % columns) as u32 * (tile_size + GAP);
         let y = GAP + (k / columns) as u32 * (tile_size + GAP);
         image::imageops::replace(&mut sheet, &tile, x as i64, y as i64);
     }
-    draw_legend(&mut sheet, height as u32 - LEGEND_HEIGHT);
+    draw_legend(
+        &mut sheet,
+        height as u32 - LEGEND_HEIGHT,
+        vocabulary.classes(),
+    );
     Ok(sheet)
 }
 
-/// Swatches of the five function colours, each followed by its class id.
-fn draw_legend(sheet: &mut RgbaImage, top: u32) {
+/// The legend's names for the PNG's `legend` text: `0 no_function, 1 grasp, ...`.
+pub fn legend_text(vocabulary: &Vocabulary) -> String {
+    vocabulary
+        .functions
+        .iter()
+        .enumerate()
+        .map(|(id, name)| format!("{id} {name}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Swatches of the class colours, each followed by its class id.
+fn draw_legend(sheet: &mut RgbaImage, top: u32, classes: usize) {
     let y = top as i64 + 3;
-    for (k, function) in Function::ALL.iter().enumerate() {
-        let x = 4 + k as i64 * 28;
-        let [r, g, b] = function_colour(*function);
+    let classes = classes.min(256);
+    // The paper's five keep their places; more classes squeeze into the sheet's width.
+    let step = if classes <= NUM_CLASSES {
+        28
+    } else {
+        ((sheet.width() as i64 - 4) / classes as i64).clamp(12, 28)
+    };
+    for id in 0..classes {
+        let x = 4 + id as i64 * step;
+        let [r, g, b] = class_colour(id as u8);
         draw::stamp(sheet, x, y, 10, [r, g, b, 255]);
-        draw::digits(
-            sheet,
-            x + 13,
-            y,
-            &function.class_id().to_string(),
-            2,
-            TEXT_COLOUR,
-        );
+        draw::digits(sheet, x + 13, y, &id.to_string(), 2, TEXT_COLOUR);
     }
 }
 
@@ -186,7 +226,18 @@ pub fn contact_sheet(
     columns: usize,
     tile_size: u32,
 ) -> Result<RgbaImage> {
-    contact_sheet_with(scenes, columns, tile_size, &mut |c, cam, o| {
+    contact_sheet_named(gpu, scenes, columns, tile_size, &Vocabulary::default())
+}
+
+/// A contact sheet of `vocabulary`'s classes rendered on the GPU.
+pub fn contact_sheet_named(
+    gpu: &Gpu,
+    scenes: &[SceneView],
+    columns: usize,
+    tile_size: u32,
+    vocabulary: &Vocabulary,
+) -> Result<RgbaImage> {
+    contact_sheet_of(scenes, columns, tile_size, vocabulary, &mut |c, cam, o| {
         splat::render(gpu, c, cam, o)
     })
 }
@@ -208,6 +259,18 @@ pub mod cpu {
         tile_size: u32,
     ) -> Result<RgbaImage> {
         contact_sheet_with(scenes, columns, tile_size, &mut |c, cam, o| {
+            splat::cpu::render(c, cam, o)
+        })
+    }
+
+    /// CPU twin of [`super::contact_sheet_named`].
+    pub fn contact_sheet_named(
+        scenes: &[SceneView],
+        columns: usize,
+        tile_size: u32,
+        vocabulary: &Vocabulary,
+    ) -> Result<RgbaImage> {
+        contact_sheet_of(scenes, columns, tile_size, vocabulary, &mut |c, cam, o| {
             splat::cpu::render(c, cam, o)
         })
     }

@@ -9,9 +9,24 @@
 //! - [`trials`]: drawing test scenes, planning, running and counting.
 //!
 //! Execution: the moving object is rigidly attached to the hand at the plan's grasp
-//! and follows the dense hand path as a kinematic body, timed at
+//! and follows the dense hand path as a kinematic body (moved with
+//! `set_next_kinematic_position`, so contacts see its velocity), timed at
 //! [`CARRY_SPEED_M_S`] / [`CARRY_TURN_RAD_S`]; the associated object is static where
-//! the scene placed it. Every tolerance is a constant below.
+//! the scene placed it. The path is the plan's states with one waypoint added: when
+//! the middle state is higher than the start, the object first rises straight up to
+//! its height, so the carry does not sweep through the other object
+//! (`trials::plan_path`). Per task:
+//!
+//! - pour: after the path the pourer turns on about its mouth to
+//!   [`POUR_FINAL_TILT_DEG`] (the goal's 100 degrees leave a small content behind a
+//!   bottle's shoulder) and holds; particles at rest in the receiver, on the table or
+//!   past the floor are counted and removed as they settle, and the hold ends once all
+//!   the rest are at rest ([`tasks::pour`]).
+//! - pound: the strike goes on straight down past the goal by [`POUND_FOLLOW_M`]; the
+//!   first contact is judged ([`tasks::pound`]).
+//! - place: released at the goal, the object falls and settles ([`tasks::place`]).
+//!
+//! Every tolerance is a constant below.
 //!
 //! Sits beside `infer`: it uses `data`, `infer` and `io`; nothing below uses it.
 
@@ -50,8 +65,16 @@ pub const PARTICLES: usize = 240;
 pub const MIN_PARTICLES: usize = 200;
 /// Pour: particles settle this long before the pourer moves, seconds.
 pub const POUR_SETTLE_S: f32 = 0.3;
-/// Pour: the pourer holds the goal pose this long, seconds.
+/// Pour: at the goal the pourer turns on until its axis is this far from vertical, degrees.
+pub const POUR_FINAL_TILT_DEG: f32 = 150.0;
+/// Pour: the pourer holds the final pose at most this long, seconds.
 pub const POUR_HOLD_S: f32 = 2.5;
+/// Pour: particles are checked (and settled ones removed) this often, seconds.
+pub const POUR_CHECK_S: f32 = 0.05;
+/// Pour: a particle slower than this is at rest, metres per second.
+pub const POUR_REST_M_S: f32 = 0.05;
+/// Pour: continuous collision detection on the particles.
+pub const POUR_CCD: bool = true;
 /// Pour: share of particles that must end in the receiver.
 pub const POUR_MIN_RECEIVED: f32 = 0.5;
 /// Pour: share of particles spilled (neither in the receiver nor in the pourer) that fails.
@@ -63,10 +86,19 @@ pub const LOST_BELOW_M: f32 = 0.5;
 
 /// Pound: a contact gap of at most this counts as touching, metres.
 pub const TOUCH_M: f32 = 0.003;
-/// Pound: the target's top is the band this far below its highest point, metres.
-pub const TOP_BAND_M: f32 = 0.01;
-/// Pound: the striking face points down: its normal's z at most this.
-pub const STRIKE_FACE_MAX_NZ: f32 = -0.5;
+/// Pound: the strike goes on straight down past the goal by at most this, metres.
+pub const POUND_FOLLOW_M: f32 = 0.05;
+/// Pound: the head meets the target from above: the direction from the target's
+/// contact point to the head's has a z of at least this (60 degrees from vertical).
+pub const STRIKE_MIN_NZ: f32 = 0.5;
+/// Pound: the top is what a vertical ray from above meets first, within this, metres.
+pub const TOP_ENVELOPE_M: f32 = 0.005;
+/// Pound: the striking face is the head's lowest part, up to this above its lowest
+/// point at the contact (an edge of the face counts), metres.
+pub const STRIKE_FACE_M: f32 = 0.005;
+/// Pound: the head's lowest point is taken within this horizontal distance of the
+/// contact, metres.
+pub const STRIKE_FACE_NEAR_M: f32 = 0.015;
 
 /// Place: the object must come to rest within this after release, seconds.
 pub const PLACE_SETTLE_S: f32 = 2.0;

@@ -4,7 +4,7 @@
 
 use glam::{Quat, Vec3};
 use rapier3d::parry::bounding_volume::BoundingVolume;
-use rapier3d::parry::query::distance;
+use rapier3d::parry::query::{distance, PointQuery};
 use rapier3d::parry::shape::Shape;
 use rapier3d::prelude::{
     ColliderBuilder, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle, RigidBodyType,
@@ -226,10 +226,78 @@ pub struct PourCounts {
     pub spilled: usize,
 }
 
+/// The end of a pour: at the goal the pourer keeps turning, about the horizontal axis
+/// it was tilted about and through its mouth, until its up axis is
+/// [`POUR_FINAL_TILT_DEG`] from vertical (at [`CARRY_TURN_RAD_S`]): a pour goes on
+/// until the content runs out, and a nearly horizontal bottle keeps a small content
+/// behind its shoulder.
+struct PourTurn {
+    /// Pourer body pose at the path's end.
+    end: Pose,
+    /// Mouth centre in the scene frame at the path's end (the pivot).
+    pivot: Vec3,
+    axis: Vec3,
+    angle: f32,
+    duration: f32,
+}
+
+impl PourTurn {
+    fn new(pourer: &SimObject, path: &HandPath) -> PourTurn {
+        let rest = pourer.rest_pose();
+        let end = path.carried(path.duration(), &rest);
+        let mouth = pourer
+            .part_bounds(Part::Mouth)
+            .map_or(Vec3::new(0.0, 0.0, pourer.max.z), |(lo, hi)| {
+                0.5 * (lo + hi)
+            })
+            - pourer.origin;
+        let up = end.orientation * Vec3::Z;
+        let tilt = up.z.clamp(-1.0, 1.0).acos();
+        let axis = Vec3::Z.cross(up).normalize_or_zero();
+        let angle = if axis == Vec3::ZERO {
+            0.0
+        } else {
+            (POUR_FINAL_TILT_DEG.to_radians() - tilt).max(0.0)
+        };
+        PourTurn {
+            pivot: end.position + end.orientation * mouth,
+            end,
+            axis,
+            angle,
+            duration: angle / CARRY_TURN_RAD_S,
+        }
+    }
+
+    /// Pourer body pose at time `t` (path, then the turn, then held).
+    fn pose_at(&self, t: f32, path: &HandPath, rest: &Pose) -> Pose {
+        if t <= path.duration() || self.angle == 0.0 {
+            return path.carried(t.min(path.duration()), rest);
+        }
+        let s = ((t - path.duration()) / self.duration).min(1.0);
+        let q = Quat::from_axis_angle(self.axis, s * self.angle);
+        Pose {
+            position: self.pivot + q * (self.end.position - self.pivot),
+            orientation: (q * self.end.orientation).normalize(),
+        }
+    }
+}
+
+/// Whether a particle at scene point `p` is in the receiver: held by it and below its
+/// top (a ball resting on the rim is not in it).
+fn received(receiver: &SimObject, p: Vec3) -> bool {
+    p.z < receiver.max.z && holds(receiver, p - receiver.origin)
+}
+
 /// Pour: particles start in the pourer; the pourer follows the path as a kinematic
-/// body, holds the goal for [`POUR_HOLD_S`]; success when at least
+/// body, holds the goal for at most [`POUR_HOLD_S`]; success when at least
 /// [`POUR_MIN_RECEIVED`] of the particles end in the receiver and less than
 /// [`POUR_MAX_SPILLED`] are neither there nor still in the pourer.
+///
+/// Every [`POUR_CHECK_S`] a particle slower than [`POUR_REST_M_S`] in the receiver is
+/// counted received and removed, one at rest below the receiver's top outside both
+/// containers (on the table) or one past the floor is counted spilled and removed: they
+/// cannot come back, and fewer bodies keep the step cheap. The hold ends early once
+/// every particle left is at rest.
 pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdict, PourCounts) {
     let mut counts = PourCounts::default();
     let start = particle_start(pourer);
@@ -261,6 +329,19 @@ pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdi
         ColliderBuilder::cuboid(half.x, half.y, 0.01).friction(0.5),
     );
     let rest = pourer.rest_pose();
+    // Scenes stand objects at different heights: the floor is below the lowest of the
+    // receiver's table and the pourer anywhere along the path.
+    let floor = (0..=path.poses.len())
+        .map(|k| {
+            let t = path.duration() * k as f32 / path.poses.len().max(1) as f32;
+            pourer
+                .shape
+                .compute_aabb(&to_engine(&path.carried(t, &rest)))
+                .mins
+                .z
+        })
+        .fold(table_top, f32::min)
+        - LOST_BELOW_M;
     let pourer_collider = match pourer.trimesh_collider(pourer.container_triangles()) {
         Ok(c) => c.friction(0.3),
         Err(e) => return (Err(Cause::new("world", e.to_string())), counts),
@@ -275,7 +356,7 @@ pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdi
             let (b, _) = world.insert(
                 RigidBodyBuilder::dynamic()
                     .translation(pourer.origin + *p)
-                    .ccd_enabled(true),
+                    .ccd_enabled(POUR_CCD),
                 ColliderBuilder::ball(PARTICLE_RADIUS_M)
                     .density(1000.0)
                     .friction(0.0)
@@ -285,44 +366,66 @@ pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdi
         })
         .collect();
     let centre = 0.5 * (receiver.min + receiver.max);
+    let turn = PourTurn::new(pourer, path);
     let settle = (POUR_SETTLE_S / TIME_STEP_S).ceil() as usize;
-    let carry = (path.duration() / TIME_STEP_S).ceil() as usize;
+    let carry = ((path.duration() + turn.duration) / TIME_STEP_S).ceil() as usize;
     let hold = (POUR_HOLD_S / TIME_STEP_S).ceil() as usize;
-    let mut lost = 0usize;
+    let check = ((POUR_CHECK_S / TIME_STEP_S).round() as usize).max(1);
+    let (mut received_early, mut spilled_early) = (0usize, 0usize);
     for step in 0..settle + carry + hold {
         let t = (step + 1).saturating_sub(settle) as f32 * TIME_STEP_S;
-        let pose = path.carried(t.min(path.duration()), &rest);
+        let pose = turn.pose_at(t, path, &rest);
         if let Some(b) = world.bodies.get_mut(pourer_body) {
             b.set_next_kinematic_position(to_engine(&pose));
         }
         world.step();
-        if step % 12 != 11 {
+        if step % check != check - 1 {
             continue;
         }
+        if !finite_pose(&world, pourer_body) {
+            return (Err(diverged("the pourer's pose is not finite")), counts);
+        }
+        let to_pourer = world.bodies[pourer_body].position().inverse();
+        let mut moving = 0usize;
         for slot in particles.iter_mut() {
             let Some(h) = *slot else { continue };
             if !finite_pose(&world, h) {
                 return (Err(diverged("a particle's state is not finite")), counts);
             }
-            let p = world.bodies[h].translation();
-            if p.z < table_top - LOST_BELOW_M {
-                // Fell past the table: spilled; no need to simulate it further.
-                world.remove_body(h);
-                *slot = None;
-                lost += 1;
-            } else if (p - centre).length() > WORLD_RADIUS_M {
+            let b = &world.bodies[h];
+            let (p, slow) = (b.translation(), b.linvel().length() < POUR_REST_M_S);
+            if (p - centre).length() > WORLD_RADIUS_M {
                 return (Err(diverged("a particle left the world")), counts);
             }
+            let gone = if p.z < floor {
+                spilled_early += 1;
+                true
+            } else if slow && received(receiver, p) {
+                received_early += 1;
+                true
+            } else if slow && p.z < receiver.max.z && !holds(pourer, to_pourer * p) {
+                spilled_early += 1;
+                true
+            } else {
+                false
+            };
+            if gone {
+                world.remove_body(h);
+                *slot = None;
+                continue;
+            }
+            moving += usize::from(!slow);
         }
-        if !finite_pose(&world, pourer_body) {
-            return (Err(diverged("the pourer's pose is not finite")), counts);
+        if step >= settle + carry && moving == 0 {
+            break;
         }
     }
-    let end = world.bodies[pourer_body].position();
-    let to_pourer = end.inverse();
+    let to_pourer = world.bodies[pourer_body].position().inverse();
+    counts.received = received_early;
+    counts.spilled = spilled_early;
     for h in particles.iter().flatten() {
         let p = world.bodies[*h].translation();
-        if holds(receiver, p - receiver.origin) {
+        if received(receiver, p) {
             counts.received += 1;
         } else if holds(pourer, to_pourer * p) {
             counts.kept += 1;
@@ -330,7 +433,6 @@ pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdi
             counts.spilled += 1;
         }
     }
-    counts.spilled += lost;
     let n = counts.particles as f32;
     let (received, spilled) = (counts.received as f32 / n, counts.spilled as f32 / n);
     let detail = format!(
@@ -349,15 +451,42 @@ pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdi
     (verdict, counts)
 }
 
+/// Whether scene point `p` on the target is on its top as a strike from above meets
+/// it: the first surface a vertical ray from above meets there (within
+/// [`TOP_ENVELOPE_M`]): a rim, a floor seen through the opening or the upper side of a
+/// round food, not a side under an overhang.
+fn on_top(target: &SimObject, p: Vec3) -> bool {
+    let c = p - target.origin;
+    let above = target.max.z - target.origin.z + 0.05;
+    let from = Vec3::new(c.x, c.y, above);
+    target
+        .first_hit_local(from, Vec3::NEG_Z, above - c.z + 1.0)
+        .is_none_or(|(d, _)| above - d <= c.z + TOP_ENVELOPE_M)
+}
+
 /// Pound: the hammer follows the path (kinematic, sampled at the physics step) past
-/// the static target; the first contact (closest gap at most [`TOUCH_M`], by the
-/// engine's distance query between the two meshes) must be the head's downward face
-/// on the target's top (within [`TOP_BAND_M`] of its highest point) inside the
-/// target's footprint; the handle touching first, a side hit, or no contact fail.
+/// the static target, and strikes on straight down from the goal by at most
+/// [`POUND_FOLLOW_M`]; the first contact (closest gap at most [`TOUCH_M`], by the
+/// engine's distance query between the two meshes) must be the head's striking face
+/// (within [`STRIKE_FACE_M`] of the head's lowest point) meeting the target from above
+/// (the contact direction's z at least [`STRIKE_MIN_NZ`]) on its top (see [`on_top`]);
+/// the handle touching first, a side hit or no contact fail.
 pub fn pound(hammer: &SimObject, target: &SimObject, path: &HandPath) -> Verdict {
+    let mut poses = path.poses.clone();
+    let mut last = path.end();
+    last.position.z -= POUND_FOLLOW_M;
+    poses.push(last);
+    let path = HandPath::new(&poses)?;
     let rest = hammer.rest_pose();
     let target_pose = to_engine(&target.rest_pose());
     let target_box = target.shape.compute_aabb(&target_pose);
+    let head: Vec<Vec3> = hammer
+        .triangles
+        .iter()
+        .zip(&hammer.parts)
+        .filter(|(_, p)| **p == Part::Head)
+        .flat_map(|(t, _)| t.iter().map(|&i| hammer.local[i as usize]))
+        .collect();
     let steps = (path.duration() / TIME_STEP_S).ceil() as usize;
     for step in 0..=steps {
         let t = (step as f32 * TIME_STEP_S).min(path.duration());
@@ -381,42 +510,45 @@ pub fn pound(hammer: &SimObject, target: &SimObject, path: &HandPath) -> Verdict
         if d.distance > TOUCH_M {
             continue;
         }
-        let (tri, target_tri) = (d.subshape1 as usize, d.subshape2 as usize);
-        let part = hammer.parts[tri];
+        let part = hammer.parts[d.subshape1 as usize];
         if part != Part::Head {
             return Err(Cause::new(
                 "handle hit first",
                 format!("the {} touched the target before the head", part.name()),
             ));
         }
-        let n = pose.rotation * hammer.normal(tri);
-        let point = target.origin
-            + target.triangles[target_tri]
-                .iter()
-                .map(|&i| target.local[i as usize])
-                .sum::<Vec3>()
-                / 3.0;
-        let in_footprint = point.x >= target.min.x
-            && point.x <= target.max.x
-            && point.y >= target.min.y
-            && point.y <= target.max.y;
-        return if n.z > STRIKE_FACE_MAX_NZ {
-            Err(Cause::new(
-                "missed the top",
-                format!("a side of the head touched (face normal z {:.2})", n.z),
-            ))
-        } else if point.z < target.max.z - TOP_BAND_M {
+        // Witness points: the target point nearest the head's closest triangle, then
+        // the head point nearest that.
+        let centre = hammer.shape.triangle(d.subshape1).center();
+        let on_target = target
+            .shape
+            .project_point(&target_pose, pose * centre, false)
+            .point;
+        let on_head = hammer.shape.project_point(&pose, on_target, false).point;
+        // The face's lowest point near the contact (a claw hanging lower elsewhere on
+        // the head is not the striking face).
+        let bottom = head
+            .iter()
+            .map(|p| pose * *p)
+            .filter(|p| (*p - on_head).truncate().length() <= STRIKE_FACE_NEAR_M)
+            .map(|p| p.z)
+            .fold(on_head.z, f32::min);
+        let n = (on_head - on_target).normalize_or_zero();
+        return if on_head.z > bottom + STRIKE_FACE_M {
             Err(Cause::new(
                 "missed the top",
                 format!(
-                    "the head hit the target {:.1} cm below its top",
-                    100.0 * (target.max.z - point.z)
+                    "a side of the head touched, {:.1} cm above its striking face",
+                    100.0 * (on_head.z - bottom)
                 ),
             ))
-        } else if !in_footprint {
+        } else if n.z < STRIKE_MIN_NZ || !on_top(target, on_target) {
             Err(Cause::new(
                 "missed the top",
-                "the contact is outside the target's footprint",
+                format!(
+                    "the head met a side of the target (contact direction z {:.2})",
+                    n.z
+                ),
             ))
         } else {
             Ok(())

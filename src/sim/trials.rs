@@ -22,6 +22,7 @@ use crate::data::states::{state_poses, ObjectGeometry, PlacedObject};
 use crate::data::{catalogue, surface, Category, Function, Mesh};
 use crate::gpu::Gpu;
 use crate::infer::fusion::{ClassCounts, FusionOutcome, ObjectRole};
+use crate::infer::icp::{self, IcpLibrary, IcpOptions, IcpTarget};
 use crate::infer::input::{ObjectCloud, SceneObjects};
 use crate::infer::run::{InferOptions, Inference};
 use crate::infer::trajectory::{self, PlanFrame, TrajectoryConfig};
@@ -86,6 +87,9 @@ pub enum Method {
     Network,
     /// The scene's ground-truth states and the rule grasp of the moving object.
     Truth,
+    /// The paper's ICP estimation baseline ([`crate::infer::icp`]): the states of the
+    /// best-fitting training sample of the scene's pair type, carried over.
+    Icp,
 }
 
 impl Method {
@@ -93,6 +97,7 @@ impl Method {
         match self {
             Method::Network => "network",
             Method::Truth => "truth",
+            Method::Icp => "icp",
         }
     }
 }
@@ -103,8 +108,9 @@ impl std::str::FromStr for Method {
         match s.trim() {
             "network" => Ok(Method::Network),
             "truth" => Ok(Method::Truth),
+            "icp" => Ok(Method::Icp),
             _ => Err(Error::Invalid(format!(
-                "unknown method '{s}' (expected network or truth)"
+                "unknown method '{s}' (expected network, truth or icp)"
             ))),
         }
     }
@@ -186,6 +192,10 @@ pub struct TaskSummary {
     pub causes: BTreeMap<String, usize>,
     /// The most frequent cause (ties: the first by name).
     pub main_cause: Option<String>,
+    /// Planning time of the task's trials (the network's inference, or ICP), seconds.
+    pub inference_seconds: f64,
+    /// Physics time of the task's trials (path, execution and judgement), seconds.
+    pub sim_seconds: f64,
 }
 
 /// Everything `mechknow success` reports.
@@ -218,16 +228,19 @@ impl SuccessReport {
             "seed": self.seed,
             "success_rate": by_task(&|t| serde_json::json!(t.rate)),
             "trials": by_task(&|t| serde_json::json!(t.trials)),
+            "inference_seconds": by_task(&|t| serde_json::json!(t.inference_seconds)),
+            "sim_seconds": by_task(&|t| serde_json::json!(t.sim_seconds)),
             "tasks": self.tasks,
             "records": self.records,
             "timing": {"inference_s": self.inference_s, "simulation_s": self.simulation_s},
         })
     }
 
-    /// Markdown table: per task trials, successes, rate and the main failure cause.
+    /// Markdown table: per task trials, successes, rate, the main failure cause and the
+    /// planning (inference) and simulation seconds.
     pub fn markdown(&self) -> String {
         let mut out = format!(
-            "| task ({}, {} split) | trials | successes | rate | main failure cause |\n|---|---:|---:|---:|---|\n",
+            "| task ({}, {} split) | trials | successes | rate | main failure cause | inference s | simulation s |\n|---|---:|---:|---:|---|---:|---:|\n",
             self.method.name(),
             self.split.name()
         );
@@ -238,12 +251,14 @@ impl SuccessReport {
                 .map(|c| format!("{c} ({})", t.causes[c]))
                 .unwrap_or_else(|| "-".into());
             out += &format!(
-                "| {} | {} | {} | {:.1}% | {} |\n",
+                "| {} | {} | {} | {:.1}% | {} | {:.1} | {:.1} |\n",
                 t.task.name(),
                 t.trials,
                 t.successes,
                 100.0 * t.rate,
-                cause
+                cause,
+                t.inference_seconds,
+                t.sim_seconds
             );
         }
         out
@@ -254,6 +269,30 @@ impl SuccessReport {
 pub struct NetworkPlanner<'a> {
     pub gpu: &'a Gpu,
     pub inference: &'a Inference,
+}
+
+/// The ICP side of `Method::Icp`: training samples per pair type and the registration
+/// options.
+pub struct IcpPlanner {
+    pub library: IcpLibrary,
+    pub options: IcpOptions,
+}
+
+impl IcpPlanner {
+    /// Draws `samples` training scenes per pair type from the dataset's training split.
+    pub fn load(dir: &Path, samples: usize, seed: u64) -> Result<IcpPlanner> {
+        Ok(IcpPlanner {
+            library: IcpLibrary::load(dir, Split::Train, samples, seed)?,
+            options: IcpOptions::default(),
+        })
+    }
+}
+
+/// The planners [`run_with`] may use, one per method that needs one.
+#[derive(Clone, Copy, Default)]
+pub struct Planners<'a> {
+    pub network: Option<&'a NetworkPlanner<'a>>,
+    pub icp: Option<&'a IcpPlanner>,
 }
 
 /// A plan to execute: the hand path (starting at the grasp) and which object moves.
@@ -384,6 +423,7 @@ pub fn truth_plan(
         function: Function::Grasp,
         activated: object.category,
         associated: None,
+        upside_down: None,
     };
     let placed = [PlacedObject {
         category: object.category,
@@ -451,6 +491,55 @@ pub fn network_plan(
     Ok((function, role, states, grasp))
 }
 
+/// The ICP baseline's plan: the scene's two clouds (split by the activated flag, as
+/// [`network_plan`] gets them) registered against the training samples of the scene's
+/// pair type (the baseline estimates per task, so the function is the scene's); the
+/// grasp from a second estimate on the moving object alone against the grasp samples
+/// of its category, as the network's second pass.
+pub fn icp_plan(
+    planner: &IcpPlanner,
+    set: &SceneSet,
+    index: usize,
+    pair: PairType,
+) -> std::result::Result<(Function, ObjectRole, Vec<Pose>, Pose), Cause> {
+    let failed = |e: Error| Cause::new("plan failed", e.to_string());
+    let n = set.num_points;
+    let clouds = icp::split_objects(&set.points[index * n * 4..(index + 1) * n * 4]);
+    let want = if pair.associated.is_some() { 2 } else { 1 };
+    let names = ["activated object", "associated object"];
+    let targets: Vec<IcpTarget> = clouds[..want]
+        .iter()
+        .zip(names)
+        .map(|(c, name)| IcpTarget::new(c, &planner.options, name))
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| failed(e.into()))?;
+    let refs: Vec<&IcpTarget> = targets.iter().collect();
+    let found = icp::estimate(&planner.library, pair, &refs, &planner.options).map_err(failed)?;
+    if pair.function == Function::Grasp {
+        return Ok((
+            pair.function,
+            found.moving,
+            found.states.clone(),
+            found.states[0],
+        ));
+    }
+    let m = usize::from(found.moving == ObjectRole::Associated);
+    let category = if m == 0 {
+        pair.activated
+    } else {
+        pair.associated.unwrap_or(pair.activated)
+    };
+    let single = PairType {
+        function: Function::Grasp,
+        activated: category,
+        associated: None,
+        upside_down: None,
+    };
+    let grasp = icp::estimate(&planner.library, single, &[&targets[m]], &planner.options)
+        .map_err(|e| Cause::new("no grasp", e.to_string()))?;
+    Ok((pair.function, found.moving, found.states, grasp.states[0]))
+}
+
 /// Builds the dense hand path (as `infer` does) after the optional goal shift.
 pub fn plan_path(
     function: Function,
@@ -471,6 +560,16 @@ pub fn plan_path(
                 st.position += d;
             }
         }
+    }
+    // Execution lifts the object straight up to the middle state's height before it
+    // moves across, so the carry does not sweep through the other object.
+    if function != Function::Grasp
+        && states.len() >= 2
+        && states[1].position.z > states[0].position.z
+    {
+        let mut lift = states[0];
+        lift.position.z = states[1].position.z;
+        states.insert(1, lift);
     }
     let outcome = FusionOutcome {
         function,
@@ -586,9 +685,26 @@ pub fn run(
     network: Option<&NetworkPlanner<'_>>,
     progress: &mut dyn FnMut(&TrialRecord),
 ) -> Result<SuccessReport> {
+    let planners = Planners { network, icp: None };
+    run_with(dir, options, planners, progress)
+}
+
+/// Runs the trials with the planner the method needs.
+pub fn run_with(
+    dir: &Path,
+    options: &SuccessOptions,
+    planners: Planners<'_>,
+    progress: &mut dyn FnMut(&TrialRecord),
+) -> Result<SuccessReport> {
+    let Planners { network, icp } = planners;
     options.validate()?;
     if options.method == Method::Network && network.is_none() {
         return Err(Error::Invalid("method network needs a loaded model".into()));
+    }
+    if options.method == Method::Icp && icp.is_none() {
+        return Err(Error::Invalid(
+            "method icp needs its training samples loaded".into(),
+        ));
     }
     let TrialData {
         set,
@@ -617,6 +733,8 @@ pub fn run(
             rate: 0.0,
             causes: BTreeMap::new(),
             main_cause: None,
+            inference_seconds: 0.0,
+            sim_seconds: 0.0,
         };
         for index in scenes {
             let pair = pair_types
@@ -632,6 +750,10 @@ pub fn run(
                     Some(n) => network_plan(n, &set, index),
                     None => Err(Cause::new("plan failed", "no model loaded")),
                 },
+                Method::Icp => match icp {
+                    Some(p) => icp_plan(p, &set, index, pair),
+                    None => Err(Cause::new("plan failed", "no training samples loaded")),
+                },
             };
             let inference_s = started.elapsed().as_secs_f64();
             let started = Instant::now();
@@ -646,6 +768,8 @@ pub fn run(
             let simulation_s = started.elapsed().as_secs_f64();
             report.inference_s += inference_s;
             report.simulation_s += simulation_s;
+            summary.inference_seconds += inference_s;
+            summary.sim_seconds += simulation_s;
             let record = TrialRecord {
                 task,
                 scene: index,

@@ -5,7 +5,10 @@
 //! `format = mechknow-checkpoint`, `version`, `config` (the training config, TOML),
 //! `epoch` (completed epochs), `step` (Adam steps taken), `samples_seen`,
 //! `best_val_loss`, `val_loss`, and `dataset` (the identity of the training data,
-//! `data::shard::dataset_identity`; absent in older files and weights-only ones).
+//! `data::shard::dataset_identity`; absent in older files and weights-only ones),
+//! `vocabulary` (JSON, `vocab::Vocabulary`; absent in older files, which have the
+//! default), and for a run started with `--init-from`, `parent` (the path of the
+//! checkpoint it started from, as given) and `parent_sha256` (of that file).
 //! Shuffles and dropout masks are pure functions of (seed, epoch, step), so seed +
 //! epoch + step are the whole RNG state and resuming is exact. The same checkpoint
 //! always gives the same bytes (metadata keys sorted).
@@ -17,6 +20,7 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 use super::config::TrainConfig;
 use crate::nn::{parameter_shapes, NamedTensor, Parameters};
+use crate::vocab::Vocabulary;
 use crate::{Error, Result};
 
 pub const FORMAT: &str = "mechknow-checkpoint";
@@ -41,6 +45,27 @@ pub struct Checkpoint {
     /// Identity of the dataset it was trained on (`data::shard::dataset_identity`);
     /// `None` in files from before it was recorded.
     pub dataset: Option<String>,
+    /// The checkpoint a fine-tuning run started from (`--init-from`); `None` for
+    /// runs from a seeded initialisation.
+    pub parent: Option<Parent>,
+    /// The function classes and categories of the training data; `None` in files
+    /// from before it was recorded (the default vocabulary, see [`Self::vocabulary`]).
+    pub vocabulary: Option<Vocabulary>,
+}
+
+/// Where a fine-tuned network's initial weights came from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Parent {
+    /// The path as given to `--init-from`.
+    pub path: String,
+    /// SHA-256 of that file, lowercase hex.
+    pub sha256: String,
+}
+
+impl std::fmt::Display for Parent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} (sha256 {})", self.path, self.sha256)
+    }
 }
 
 fn view<'a>(shape: &[usize], data: &'a [f32]) -> Result<TensorView<'a>> {
@@ -75,6 +100,13 @@ impl Checkpoint {
         .collect();
         if let Some(id) = &self.dataset {
             metadata.insert("dataset".into(), id.clone());
+        }
+        if let Some(p) = &self.parent {
+            metadata.insert("parent".into(), p.path.clone());
+            metadata.insert("parent_sha256".into(), p.sha256.clone());
+        }
+        if let Some(v) = &self.vocabulary {
+            metadata.insert("vocabulary".into(), v.to_json());
         }
         let bytes = safetensors::serialize(views, Some(metadata))
             .map_err(|e| Error::Invalid(format!("serialising checkpoint: {e}")))?;
@@ -192,7 +224,7 @@ impl Checkpoint {
                 "tensor '{extra}' does not belong to this architecture (another model?)"
             )));
         }
-        Ok(Checkpoint {
+        let ckpt = Checkpoint {
             config,
             params: Parameters { tensors: params },
             adam_m,
@@ -208,7 +240,39 @@ impl Checkpoint {
                 None
             },
             dataset: meta.get("dataset").filter(|d| !d.is_empty()).cloned(),
-        })
+            parent: match (meta.get("parent"), meta.get("parent_sha256")) {
+                (Some(path), Some(sha256)) => Some(Parent {
+                    path: path.clone(),
+                    sha256: sha256.clone(),
+                }),
+                (None, None) => None,
+                _ => {
+                    return Err(bad(
+                        "metadata has only one of 'parent' and 'parent_sha256'".into()
+                    ))
+                }
+            },
+            vocabulary: meta
+                .get("vocabulary")
+                .map(|v| Vocabulary::from_json(v, &format!("{origin} (vocabulary)")))
+                .transpose()?,
+        };
+        if let Some(v) = &ckpt.vocabulary {
+            if v.classes() != ckpt.config.model.classes {
+                return Err(bad(format!(
+                    "the vocabulary has {} classes but the model {} (model.classes)",
+                    v.classes(),
+                    ckpt.config.model.classes
+                )));
+            }
+        }
+        Ok(ckpt)
+    }
+
+    /// The vocabulary it was trained with: the recorded one, or the default (with a
+    /// warning, once) for files from before it was recorded.
+    pub fn vocabulary(&self) -> Vocabulary {
+        crate::vocab::or_default(self.vocabulary.clone(), "a checkpoint")
     }
 
     /// Loads and checks a checkpoint; every error names `path`.
@@ -281,6 +345,11 @@ mod tests {
             best_val_loss: Some(1.0),
             best_val_accuracy: Some(0.5),
             dataset: Some("ab".repeat(32)),
+            parent: Some(Parent {
+                path: "runs/old/checkpoint-best.safetensors".into(),
+                sha256: "cd".repeat(32),
+            }),
+            vocabulary: Some(Vocabulary::default()),
         }
     }
 

@@ -89,6 +89,58 @@ pub struct TrainConfig {
     /// "loss" or "function_accuracy": what `checkpoint-best` is best at.
     #[serde(default)]
     pub best_by: BestBy,
+    /// "none" or "backbone": which parameters training leaves untouched
+    /// (fine-tuning the heads of an `--init-from` network on a few examples).
+    #[serde(default, skip_serializing_if = "Freeze::is_none")]
+    pub freeze: Freeze,
+    /// `{ data = "DIR", share = 0.3 }`: every batch draws `share` of its samples
+    /// from the training split of an older dataset (fine-tuning without forgetting).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay: Option<Replay>,
+}
+
+/// Which parameters are frozen (get no update; their Adam moments stay zero).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Freeze {
+    /// Every parameter trains.
+    #[default]
+    None,
+    /// Only the heads train (function logits `head.*` and poses `pose.*`); the
+    /// set-abstraction and feature-propagation layers keep their weights.
+    Backbone,
+}
+
+impl Freeze {
+    pub fn is_none(&self) -> bool {
+        *self == Freeze::None
+    }
+
+    /// Whether parameter `name` (e.g. `sa1.mlp.0.weight`) is frozen.
+    pub fn freezes(&self, name: &str) -> bool {
+        match self {
+            Freeze::None => false,
+            Freeze::Backbone => !(name.starts_with("head.") || name.starts_with("pose.")),
+        }
+    }
+}
+
+/// Replay of an older dataset during fine-tuning.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Replay {
+    /// Dataset directory (written by `mechknow generate`); relative paths are
+    /// relative to the working directory, like `--data`.
+    pub data: std::path::PathBuf,
+    /// Share of every batch drawn from it, in (0, 1).
+    pub share: f64,
+}
+
+impl Replay {
+    /// Samples per batch from the old dataset: `share * batch`, rounded.
+    pub fn old_per_batch(&self, batch: usize) -> usize {
+        (self.share * batch as f64).round() as usize
+    }
 }
 
 mod defaults {
@@ -225,6 +277,18 @@ impl TrainConfig {
             }
         }
         crate::ops::loss::check_class_weights(&self.class_weights, self.model.classes)?;
+        if let Some(r) = &self.replay {
+            if !(r.share.is_finite() && r.share > 0.0 && r.share < 1.0) {
+                return fail(format!("replay.share must be in (0, 1), got {}", r.share));
+            }
+            let old = r.old_per_batch(self.batch);
+            if old == 0 || old >= self.batch {
+                return fail(format!(
+                    "replay.share = {} of batch = {} gives {old} old samples per batch; it must leave at least one old and one new sample (0 < share * batch < batch - 0.5)",
+                    r.share, self.batch
+                ));
+            }
+        }
         Ok(())
     }
 

@@ -11,23 +11,23 @@ use super::checkpoint::Checkpoint;
 use super::config::PoseTarget;
 use super::metrics::Metrics;
 use super::run::evaluate;
-use crate::data::shard::{load_split, Split};
+use crate::data::shard::{dataset_vocabulary, load_split, Split};
 use crate::data::Function;
 use crate::gpu::Gpu;
 use crate::nn::Model;
 use crate::Result;
 
-/// The headline figures of one model, keyed by name.
+/// The headline figures of one model, keyed by class name (the vocabulary's).
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
     /// Function accuracy per class (Table I), keyed by function name.
-    pub function_accuracy: BTreeMap<&'static str, Option<f64>>,
+    pub function_accuracy: BTreeMap<String, Option<f64>>,
     /// State-position MAE in cm per task (keyed by function name) over the scenes
     /// whose function was decided right and whose anchor parts were all found.
-    pub mae_cm: BTreeMap<&'static str, Option<f64>>,
+    pub mae_cm: BTreeMap<String, Option<f64>>,
     /// The same over every function scene, the ground-truth anchor standing in where
     /// the predicted one is empty.
-    pub mae_cm_with_fallback: BTreeMap<&'static str, Option<f64>>,
+    pub mae_cm_with_fallback: BTreeMap<String, Option<f64>>,
     /// Function scenes with an empty predicted anchor part.
     pub fallback_scenes: usize,
     /// Function scenes whose decided function was wrong.
@@ -38,16 +38,21 @@ pub struct Summary {
 
 impl Summary {
     pub fn of(m: &Metrics) -> Summary {
-        let per_task = |v: &[Option<f64>; 5]| -> BTreeMap<&'static str, Option<f64>> {
-            TASKS
+        // Every class but class 0 ("no function") is a task.
+        let per_task = |v: &[Option<f64>]| -> BTreeMap<String, Option<f64>> {
+            m.classes
                 .iter()
-                .map(|(f, _)| (f.name(), v[*f as usize]))
+                .zip(v)
+                .skip(1)
+                .map(|(name, x)| (name.clone(), *x))
                 .collect()
         };
         Summary {
-            function_accuracy: Function::ALL
+            function_accuracy: m
+                .classes
                 .iter()
-                .map(|f| (f.name(), m.function_accuracy_per_class[*f as usize]))
+                .zip(&m.function_accuracy_per_class)
+                .map(|(name, x)| (name.clone(), *x))
                 .collect(),
             mae_cm: per_task(&m.position_mae_cm_clean_per_class),
             mae_cm_with_fallback: per_task(&m.position_mae_cm_per_class),
@@ -62,6 +67,9 @@ impl Summary {
 pub struct ModelEval {
     pub checkpoint: PathBuf,
     pub epoch: usize,
+    /// The checkpoint it was fine-tuned from (`--init-from`): path and SHA-256.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub parent: Option<String>,
     pub pose_target: PoseTarget,
     #[serde(flatten)]
     pub summary: Summary,
@@ -117,10 +125,22 @@ pub fn run(
         .map(|p| Checkpoint::load(p).map(|c| (p, c)))
         .collect::<Result<Vec<_>>>()?;
     let mut set = load_split(data, options.split)?;
+    let data_vocabulary =
+        crate::vocab::or_default(dataset_vocabulary(data)?, &data.display().to_string());
     if options.rotate_deg != 0.0 {
         set = set.rotated(options.rotate_deg);
     }
     for (path, ckpt) in &ckpts {
+        // A network may know more classes than the data (a fine-tuned one on the
+        // old task's data), not fewer or others.
+        ckpt.vocabulary().check_extends(
+            &data_vocabulary,
+            &format!(
+                "{}: the network's classes against the dataset {}'s",
+                path.display(),
+                data.display()
+            ),
+        )?;
         if ckpt.config.model.num_points != set.num_points {
             return Err(crate::Error::Invalid(format!(
                 "{}: the model takes {} points per scene, the dataset {} has {}",
@@ -140,10 +160,11 @@ pub fn run(
     let mut models = Vec::new();
     for (path, ckpt) in ckpts {
         let model = Model::new(gpu, &ckpt.config.model, &ckpt.params)?;
-        let metrics = evaluate(gpu, &model, &set, &ckpt.config, 0)?;
+        let metrics = evaluate(gpu, &model, &set, &ckpt.config, &ckpt.vocabulary(), 0)?;
         models.push(ModelEval {
             checkpoint: path.clone(),
             epoch: ckpt.epoch,
+            parent: ckpt.parent.as_ref().map(|p| p.to_string()),
             pose_target: ckpt.config.pose_target,
             summary: Summary::of(&metrics),
             metrics,
@@ -158,12 +179,40 @@ pub fn run(
     })
 }
 
+/// The paper's task names of the built-in functions (Table II rows).
 const TASKS: [(Function, &str); 4] = [
     (Function::Grasp, "Grasping"),
     (Function::Pour, "Pouring"),
     (Function::Pound, "Pounding"),
     (Function::Support, "Placing"),
 ];
+
+fn task_name(class: &str) -> String {
+    TASKS
+        .iter()
+        .find(|(f, _)| f.name() == class)
+        .map_or_else(|| class.to_string(), |(_, n)| n.to_string())
+}
+
+/// Every class name of the models, in class-id order of the first model that has it.
+fn class_rows(report: &EvalReport) -> Vec<String> {
+    let mut rows: Vec<String> = Vec::new();
+    for m in &report.models {
+        for c in &m.metrics.classes {
+            if !rows.contains(c) {
+                rows.push(c.clone());
+            }
+        }
+    }
+    rows
+}
+
+/// `values[class]` of a model's metrics, by class name.
+fn by_name<T: Copy>(m: &ModelEval, values: &[T], class: &str) -> Option<T> {
+    m.metrics
+        .class_id(class)
+        .and_then(|i| values.get(i).copied())
+}
 
 fn label(m: &ModelEval) -> String {
     let target = match m.pose_target {
@@ -210,17 +259,18 @@ pub fn markdown(report: &EvalReport) -> String {
         "\n|---|---|{}\n",
         "---|".repeat(report.models.len())
     ));
-    for f in Function::ALL {
+    let rows = class_rows(report);
+    for f in &rows {
         let scenes = report
             .models
             .first()
-            .map(|m| m.metrics.function_scenes_per_class[f as usize])
+            .and_then(|m| by_name(m, &m.metrics.function_scenes_per_class, f))
             .unwrap_or(0);
-        s.push_str(&format!("| {} | {scenes} |", f.name()));
+        s.push_str(&format!("| {f} | {scenes} |"));
         for m in &report.models {
             s.push_str(&format!(
                 " {} |",
-                pct(m.metrics.function_accuracy_per_class[f as usize])
+                pct(by_name(m, &m.metrics.function_accuracy_per_class, f).flatten())
             ));
         }
         s.push('\n');
@@ -243,15 +293,15 @@ pub fn markdown(report: &EvalReport) -> String {
             s.push_str(&format!(" {} |", label(m)));
         }
         s.push_str(&format!("\n|---|{}\n", "---|".repeat(report.models.len())));
-        for (f, name) in TASKS {
-            s.push_str(&format!("| {name} |"));
+        for f in rows.iter().skip(1) {
+            s.push_str(&format!("| {} |", task_name(f)));
             for m in &report.models {
                 let v = if clean {
-                    m.metrics.position_mae_cm_clean_per_class[f as usize]
+                    by_name(m, &m.metrics.position_mae_cm_clean_per_class, f)
                 } else {
-                    m.metrics.position_mae_cm_per_class[f as usize]
+                    by_name(m, &m.metrics.position_mae_cm_per_class, f)
                 };
-                s.push_str(&format!(" {} |", cm(v)));
+                s.push_str(&format!(" {} |", cm(v.flatten())));
             }
             s.push('\n');
         }
@@ -279,17 +329,23 @@ pub fn markdown(report: &EvalReport) -> String {
         s.push_str(&format!(" {} |", label(m)));
     }
     s.push_str(&format!("\n|---|{}\n", "---|".repeat(report.models.len())));
-    for f in Function::ALL {
-        s.push_str(&format!("| {} |", f.name()));
+    for f in &rows {
+        s.push_str(&format!("| {f} |"));
         for m in &report.models {
             s.push_str(&format!(
                 " {} |",
-                pct(m.metrics.point_accuracy_per_class[f as usize])
+                pct(by_name(m, &m.metrics.point_accuracy_per_class, f).flatten())
             ));
         }
         s.push('\n');
     }
     for m in &report.models {
+        if let Some(parent) = &m.parent {
+            s.push_str(&format!(
+                "\nNote: {} was fine-tuned from {parent}.\n",
+                label(m)
+            ));
+        }
         if m.metrics.anchor_fallbacks > 0 {
             s.push_str(&format!(
                 "\nNote: {}: {} scenes had no predicted anchor part; their positions use the ground-truth part centroid.\n",

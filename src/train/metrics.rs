@@ -9,10 +9,11 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::data::scene::{anchor, anchor_centroid};
+use crate::data::scene::anchor;
 use crate::data::Function;
-use crate::infer::NUM_CLASSES;
+use crate::infer::{ObjectRole, NUM_CLASSES};
 use crate::nn::LossWeights;
+use crate::vocab::Vocabulary;
 
 pub const STATES: usize = 3;
 pub const POSE: usize = 7;
@@ -22,17 +23,60 @@ pub const POSE: usize = 7;
 /// otherwise the anchoring object's points labelled `function`. `None` where that
 /// set is empty, and for no function.
 pub fn state_anchors(points: &[f32], labels: &[u8], function: Function) -> [Option<[f32; 3]>; 3] {
+    state_anchors_of(points, labels, function, function.class_id())
+}
+
+/// [`state_anchors`] for class id `class`, which follows the rules of `rule`
+/// (a vocabulary class beyond the built-in ones anchors on its own label).
+pub fn state_anchors_of(
+    points: &[f32],
+    labels: &[u8],
+    rule: Function,
+    class: u8,
+) -> [Option<[f32; 3]>; 3] {
     let points: &[[f32; 4]] = bytemuck::cast_slice(points);
     std::array::from_fn(|state| {
-        anchor(function, state)
-            .and_then(|(role, class)| anchor_centroid(points, labels, role, class))
+        anchor(rule, state)
+            .and_then(|(role, part)| centroid(points, labels, role, part.map(|_| class)))
     })
+}
+
+/// Centroid (f64 sums, as `infer::fusion` computes it) of `role`'s points labelled
+/// `class` (`None`: any label).
+fn centroid(
+    points: &[[f32; 4]],
+    labels: &[u8],
+    role: ObjectRole,
+    class: Option<u8>,
+) -> Option<[f32; 3]> {
+    let mut sum = [0f64; 3];
+    let mut n = 0usize;
+    for (p, &l) in points.iter().zip(labels) {
+        let r = if p[3] >= 0.5 {
+            ObjectRole::Activated
+        } else {
+            ObjectRole::Associated
+        };
+        if r == role && class.is_none_or(|c| c == l) {
+            for k in 0..3 {
+                sum[k] += f64::from(p[k]);
+            }
+            n += 1;
+        }
+    }
+    (n > 0).then(|| sum.map(|v| (v / n as f64) as f32))
 }
 
 /// The paper's decision rule: the function class (not "no function") with the most
 /// points wins, ties to the lower class id; fewer than `min_points` means none.
 pub fn decide_function(labels: &[u8], min_points: usize) -> Function {
-    let mut counts = [0usize; NUM_CLASSES];
+    Function::from_class_id(decide_class(labels, NUM_CLASSES, min_points))
+        .unwrap_or(Function::NoFunction)
+}
+
+/// [`decide_function`] over `classes` class ids: the decided class id (0: none).
+pub fn decide_class(labels: &[u8], classes: usize, min_points: usize) -> u8 {
+    let mut counts = vec![0usize; classes.max(2)];
     for &l in labels {
         if let Some(c) = counts.get_mut(l as usize) {
             *c += 1;
@@ -42,34 +86,43 @@ pub fn decide_function(labels: &[u8], min_points: usize) -> Function {
         .iter()
         .enumerate()
         .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
-        .expect("four function classes");
+        .unwrap_or((0, &0));
     if n < min_points {
-        Function::NoFunction
+        0
     } else {
-        Function::ALL[best + 1]
+        (best + 1) as u8
     }
 }
 
 /// Running sums over validation scenes; `finish` turns them into a report.
-#[derive(Clone, Debug, Default)]
+/// Per-class sums are indexed by class id of the vocabulary.
+#[derive(Clone, Debug)]
 pub struct MetricsAccumulator {
+    vocabulary: Vocabulary,
     scenes: usize,
     loss_ce: f64,
     loss_mse: f64,
-    point_correct: [u64; 5],
-    point_total: [u64; 5],
-    function_correct: [u64; 5],
-    function_total: [u64; 5],
+    point_correct: Vec<u64>,
+    point_total: Vec<u64>,
+    function_correct: Vec<u64>,
+    function_total: Vec<u64>,
     /// Sum of |error| over coordinates (m) and number of coordinates, per function.
-    position_abs: [f64; 5],
-    position_count: [u64; 5],
+    position_abs: Vec<f64>,
+    position_count: Vec<u64>,
     /// The same over scenes whose function was decided right and whose every state
     /// anchor was found among the predicted points.
-    clean_abs: [f64; 5],
-    clean_count: [u64; 5],
+    clean_abs: Vec<f64>,
+    clean_count: Vec<u64>,
     anchor_fallbacks: usize,
     /// Function scenes (not "no function") whose decided function was wrong.
     misclassified: usize,
+}
+
+impl Default for MetricsAccumulator {
+    /// The paper's five classes.
+    fn default() -> Self {
+        MetricsAccumulator::new(&Vocabulary::default())
+    }
 }
 
 /// One scene as the metrics see it.
@@ -78,7 +131,8 @@ pub struct SceneEval<'a> {
     pub points: &'a [f32],
     /// [N]
     pub labels: &'a [u8],
-    pub function: Function,
+    /// The scene's function class id in the vocabulary.
+    pub function: u8,
     /// [3, 7] ground-truth original states.
     pub states: &'a [f32],
     /// [3, 7] training target (offsets or original states).
@@ -92,10 +146,32 @@ pub struct SceneEval<'a> {
 }
 
 impl MetricsAccumulator {
+    pub fn new(vocabulary: &Vocabulary) -> Self {
+        let k = vocabulary.classes();
+        MetricsAccumulator {
+            vocabulary: vocabulary.clone(),
+            scenes: 0,
+            loss_ce: 0.0,
+            loss_mse: 0.0,
+            point_correct: vec![0; k],
+            point_total: vec![0; k],
+            function_correct: vec![0; k],
+            function_total: vec![0; k],
+            position_abs: vec![0.0; k],
+            position_count: vec![0; k],
+            clean_abs: vec![0.0; k],
+            clean_count: vec![0; k],
+            anchor_fallbacks: 0,
+            misclassified: 0,
+        }
+    }
+
     /// Adds one scene; the losses use the training loss's `weights` (class
     /// weights included, so "best by validation loss" ranks what is trained).
+    /// Labels and the function must be class ids of the vocabulary (the loaders
+    /// check them); logits have one column per class.
     pub fn add(&mut self, scene: &SceneEval, weights: &LossWeights, min_points: usize) {
-        let classes = NUM_CLASSES;
+        let classes = self.vocabulary.classes();
         let n = scene.labels.len();
         let mut predicted = Vec::with_capacity(n);
         let mut ce = 0f64;
@@ -126,17 +202,20 @@ impl MetricsAccumulator {
 
         let truth = scene.function as usize;
         self.function_total[truth] += 1;
-        let decided_right = decide_function(&predicted, min_points) == scene.function;
+        let decided_right = decide_class(&predicted, classes, min_points) == scene.function;
         if decided_right {
             self.function_correct[truth] += 1;
         }
 
-        if scene.function != Function::NoFunction {
+        let rule = self.vocabulary.rule(truth).unwrap_or(Function::NoFunction);
+        if rule != Function::NoFunction {
             self.misclassified += usize::from(!decided_right);
             let mut fell_back = false;
             let anchors = if scene.offsets {
-                let predicted_anchors = state_anchors(scene.points, &predicted, scene.function);
-                let truth_anchors = state_anchors(scene.points, scene.labels, scene.function);
+                let predicted_anchors =
+                    state_anchors_of(scene.points, &predicted, rule, scene.function);
+                let truth_anchors =
+                    state_anchors_of(scene.points, scene.labels, rule, scene.function);
                 let mut out = [[0f32; 3]; 3];
                 for s in 0..STATES {
                     out[s] = match (predicted_anchors[s], truth_anchors[s]) {
@@ -179,6 +258,7 @@ impl MetricsAccumulator {
                 Some(a as f64 / b as f64)
             }
         };
+        let k = self.vocabulary.classes();
         let scenes = self.scenes.max(1) as f64;
         let all_correct: u64 = self.point_correct.iter().sum();
         let all_points: u64 = self.point_total.iter().sum();
@@ -186,61 +266,77 @@ impl MetricsAccumulator {
         let fn_total: u64 = self.function_total.iter().sum();
         let pos_abs: f64 = self.position_abs.iter().sum();
         let pos_n: u64 = self.position_count.iter().sum();
+        let mae = |abs: &[f64], count: &[u64]| -> Vec<Option<f64>> {
+            (0..k)
+                .map(|c| (count[c] > 0).then(|| 100.0 * abs[c] / count[c] as f64))
+                .collect()
+        };
         Metrics {
+            classes: self.vocabulary.functions.clone(),
             scenes: self.scenes,
             loss: (self.loss_ce + self.loss_mse) / scenes,
             loss_ce: self.loss_ce / scenes,
             loss_mse: self.loss_mse / scenes,
             point_accuracy: ratio(all_correct, all_points),
-            point_accuracy_per_class: std::array::from_fn(|c| {
-                ratio(self.point_correct[c], self.point_total[c])
-            }),
+            point_accuracy_per_class: (0..k)
+                .map(|c| ratio(self.point_correct[c], self.point_total[c]))
+                .collect(),
             function_accuracy: ratio(fn_correct, fn_total),
-            function_accuracy_per_class: std::array::from_fn(|c| {
-                ratio(self.function_correct[c], self.function_total[c])
-            }),
-            function_scenes_per_class: self.function_total,
+            function_accuracy_per_class: (0..k)
+                .map(|c| ratio(self.function_correct[c], self.function_total[c]))
+                .collect(),
+            function_scenes_per_class: self.function_total.clone(),
             position_mae_cm: (pos_n > 0).then(|| 100.0 * pos_abs / pos_n as f64),
-            position_mae_cm_per_class: std::array::from_fn(|c| {
-                (self.position_count[c] > 0)
-                    .then(|| 100.0 * self.position_abs[c] / self.position_count[c] as f64)
-            }),
-            position_mae_cm_clean_per_class: std::array::from_fn(|c| {
-                (self.clean_count[c] > 0)
-                    .then(|| 100.0 * self.clean_abs[c] / self.clean_count[c] as f64)
-            }),
+            position_mae_cm_per_class: mae(&self.position_abs, &self.position_count),
+            position_mae_cm_clean_per_class: mae(&self.clean_abs, &self.clean_count),
             anchor_fallbacks: self.anchor_fallbacks,
             misclassified_scenes: self.misclassified,
         }
     }
 }
 
-/// Validation results; per-class arrays are indexed by function class id.
+/// Validation results; per-class lists are indexed by function class id, whose
+/// names are `classes` (the vocabulary's functions).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
+    /// Function class names in class-id order (logs from before it was recorded:
+    /// the default five).
+    #[serde(default = "default_classes")]
+    pub classes: Vec<String>,
     pub scenes: usize,
     /// Mean weighted loss per scene (same weights as training, no dropout).
     pub loss: f64,
     pub loss_ce: f64,
     pub loss_mse: f64,
     pub point_accuracy: Option<f64>,
-    pub point_accuracy_per_class: [Option<f64>; 5],
+    pub point_accuracy_per_class: Vec<Option<f64>>,
     pub function_accuracy: Option<f64>,
-    pub function_accuracy_per_class: [Option<f64>; 5],
-    pub function_scenes_per_class: [u64; 5],
+    pub function_accuracy_per_class: Vec<Option<f64>>,
+    pub function_scenes_per_class: Vec<u64>,
     pub position_mae_cm: Option<f64>,
     /// Over every function scene, the ground-truth anchor standing in where the
     /// predicted one is empty.
-    pub position_mae_cm_per_class: [Option<f64>; 5],
+    pub position_mae_cm_per_class: Vec<Option<f64>>,
     /// Over the scenes whose function was decided right and whose state anchors were
     /// all found among the predicted points (the figure comparable to the paper's).
     #[serde(default)]
-    pub position_mae_cm_clean_per_class: [Option<f64>; 5],
+    pub position_mae_cm_clean_per_class: Vec<Option<f64>>,
     /// Scenes whose predicted anchor part was empty (ground truth used instead).
     pub anchor_fallbacks: usize,
     /// Function scenes whose decided function was wrong.
     #[serde(default)]
     pub misclassified_scenes: usize,
+}
+
+fn default_classes() -> Vec<String> {
+    Vocabulary::default().functions
+}
+
+impl Metrics {
+    /// Class id of `name`, if the metrics have that class.
+    pub fn class_id(&self, name: &str) -> Option<usize> {
+        self.classes.iter().position(|c| c == name)
+    }
 }
 
 #[cfg(test)]
@@ -313,7 +409,7 @@ mod tests {
             &SceneEval {
                 points: &points,
                 labels: &labels,
-                function: Function::Pour,
+                function: Function::Pour.class_id(),
                 states: &states,
                 target: &offsets,
                 logits: &logits,
@@ -340,7 +436,7 @@ mod tests {
             &SceneEval {
                 points: &points,
                 labels: &labels,
-                function: Function::Pour,
+                function: Function::Pour.class_id(),
                 states: &states,
                 target: &offsets,
                 logits: &logits,
@@ -370,7 +466,7 @@ mod tests {
                 &SceneEval {
                     points: &points,
                     labels: &labels,
-                    function: Function::Pour,
+                    function: Function::Pour.class_id(),
                     states: &states,
                     target: &offsets,
                     logits,

@@ -9,14 +9,15 @@ use rand::{seq::SliceRandom, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
-use super::checkpoint::Checkpoint;
+use super::checkpoint::{Checkpoint, Parent};
 use super::config::{BestBy, PoseTarget, TrainConfig};
+use super::init::{check_init, differs_beyond_classes, InitFrom};
 use super::metrics::{Metrics, MetricsAccumulator, SceneEval};
 use super::state::{Best, HostBatch, TrainingState};
 use crate::data::shard::{SceneSet, STATES};
-use crate::data::Function;
 use crate::gpu::Gpu;
 use crate::nn::{LossWeights, Model, ModelConfig};
+use crate::vocab::Vocabulary;
 use crate::{Error, Result};
 
 /// File names inside a run directory.
@@ -40,6 +41,12 @@ pub struct TrainOptions {
     pub dataset: Option<String>,
     /// Resume even when the checkpoint was trained on another dataset.
     pub allow_other_data: bool,
+    /// Start a new run from this checkpoint's weights (fresh Adam moments, step 0,
+    /// fresh learning-rate schedule); the logits layer may grow for added classes.
+    pub init_from: Option<PathBuf>,
+    /// The training data's vocabulary (`data::shard::dataset_vocabulary`), recorded
+    /// in every checkpoint; `None`: the default five classes.
+    pub vocabulary: Option<Vocabulary>,
 }
 
 impl Default for TrainOptions {
@@ -50,6 +57,8 @@ impl Default for TrainOptions {
             stop_after_epochs: None,
             dataset: None,
             allow_other_data: false,
+            init_from: None,
+            vocabulary: None,
         }
     }
 }
@@ -120,6 +129,66 @@ pub fn make_batch(set: &SceneSet, indices: &[usize], target: PoseTarget) -> Host
     batch
 }
 
+/// Appends `more`'s scenes to `batch` (replayed samples after the new ones).
+fn extend_batch(batch: &mut HostBatch, more: HostBatch) {
+    batch.batch += more.batch;
+    batch.points.extend(more.points);
+    batch.labels.extend(more.labels);
+    batch.pose_targets.extend(more.pose_targets);
+}
+
+/// The replayed scenes of every step: consecutive draws from a shuffle of the old
+/// training split, reshuffled after each pass; a pure function of (seed, step), so
+/// a resumed run draws the same scenes.
+struct ReplayDraw {
+    len: usize,
+    seed: u64,
+    per_batch: usize,
+    cached: Option<(u64, Vec<usize>)>,
+}
+
+impl ReplayDraw {
+    fn new(len: usize, seed: u64, per_batch: usize) -> Self {
+        ReplayDraw {
+            len,
+            // Salted so the old split is not shuffled like the new one.
+            seed: seed ^ 0x5245_504C_4159_0001,
+            per_batch,
+            cached: None,
+        }
+    }
+
+    fn indices(&mut self, step: u64) -> Vec<usize> {
+        let len = self.len as u64;
+        (0..self.per_batch as u64)
+            .map(|j| {
+                let at = step * self.per_batch as u64 + j;
+                let pass = at / len;
+                if self.cached.as_ref().is_none_or(|(p, _)| *p != pass) {
+                    self.cached = Some((pass, epoch_order(self.len, self.seed, pass as usize)));
+                }
+                self.cached
+                    .as_ref()
+                    .map_or(0, |(_, o)| o[(at % len) as usize])
+            })
+            .collect()
+    }
+}
+
+/// `model.classes` against the vocabulary's class count.
+pub fn check_vocabulary(model: &ModelConfig, vocabulary: &Vocabulary, what: &str) -> Result<()> {
+    if model.classes != vocabulary.classes() {
+        return Err(Error::Invalid(format!(
+            "model.classes = {} but {what} has {} function classes [{}]; set model.classes = {}",
+            model.classes,
+            vocabulary.classes(),
+            vocabulary.functions.join(", "),
+            vocabulary.classes()
+        )));
+    }
+    Ok(())
+}
+
 fn check_set(set: &SceneSet, config: &TrainConfig, what: &str) -> Result<()> {
     if set.is_empty() {
         return Err(Error::Invalid(format!("the {what} split has no scenes")));
@@ -166,8 +235,10 @@ pub fn evaluate(
     model: &Model,
     set: &SceneSet,
     config: &TrainConfig,
+    vocabulary: &Vocabulary,
     limit: usize,
 ) -> Result<Metrics> {
+    check_vocabulary(&config.model, vocabulary, "the vocabulary")?;
     let count = if limit == 0 {
         set.len()
     } else {
@@ -175,19 +246,19 @@ pub fn evaluate(
     };
     let n = set.num_points;
     let classes = config.model.classes;
-    let mut acc = MetricsAccumulator::default();
+    let mut acc = MetricsAccumulator::new(vocabulary);
     let weights = loss_weights(config);
     let indices: Vec<usize> = (0..count).collect();
     for chunk in indices.chunks(config.batch) {
         let batch = make_batch(set, chunk, config.pose_target);
         let out = model.forward(gpu, &batch.points, chunk.len())?;
         for (k, &i) in chunk.iter().enumerate() {
-            let function = Function::from_class_id(set.function[i]).ok_or_else(|| {
-                Error::Invalid(format!(
-                    "scene {i}: function id {} out of range",
-                    set.function[i]
-                ))
-            })?;
+            let function = set.function[i];
+            if usize::from(function) >= classes {
+                return Err(Error::Invalid(format!(
+                    "scene {i}: function id {function} out of range (the vocabulary has {classes} classes)"
+                )));
+            }
             acc.add(
                 &SceneEval {
                     points: &batch.points[k * n * 4..(k + 1) * n * 4],
@@ -231,11 +302,67 @@ pub fn train(
     run_dir: &Path,
     options: &TrainOptions,
 ) -> Result<TrainSummary> {
+    train_with_replay(gpu, config, train_set, val_set, None, run_dir, options)
+}
+
+/// [`train`] with `config.replay`'s old training split (`replay_set`): every batch
+/// holds `replay.old_per_batch(batch)` of its scenes, the rest are `train_set`'s.
+/// An epoch is one pass over `train_set`.
+pub fn train_with_replay(
+    gpu: &Gpu,
+    config: &TrainConfig,
+    train_set: &SceneSet,
+    val_set: &SceneSet,
+    replay_set: Option<&SceneSet>,
+    run_dir: &Path,
+    options: &TrainOptions,
+) -> Result<TrainSummary> {
     config.validate()?;
+    if options.resume && options.init_from.is_some() {
+        return Err(Error::Invalid(
+            "--init-from starts a new run and --resume continues one: pass only one of them".into(),
+        ));
+    }
+    let vocabulary = options.vocabulary.clone().unwrap_or_default();
+    check_vocabulary(&config.model, &vocabulary, "the training data's vocabulary")?;
     check_set(train_set, config, "training")?;
     check_set(val_set, config, "validation")?;
+    let replay_per_batch = match (&config.replay, replay_set) {
+        (Some(r), Some(set)) => {
+            check_set(set, config, &format!("replay ({})", r.data.display()))?;
+            r.old_per_batch(config.batch)
+        }
+        (None, None) => 0,
+        (Some(r), None) => {
+            return Err(Error::Invalid(format!(
+                "the config has replay = {{ data = \"{}\" }} but no replay scenes were loaded",
+                r.data.display()
+            )))
+        }
+        (None, Some(_)) => {
+            return Err(Error::Invalid(
+                "replay scenes were given but the config has no replay".into(),
+            ))
+        }
+    };
+    // Read and checked before anything is written, so a refused start changes nothing.
+    let init = match &options.init_from {
+        Some(path) => {
+            let from = InitFrom::load(path)?;
+            let params = check_init(&config.model, config.seed, &vocabulary, &from)?;
+            if differs_beyond_classes(&config.model, &from) {
+                eprintln!(
+                    "note: the config's model differs from {}'s in settings that keep every tensor's shape; the weights are copied as they are",
+                    from.parent.path
+                );
+            }
+            Some((from, params))
+        }
+        None => None,
+    };
     std::fs::create_dir_all(run_dir).map_err(io_err(run_dir))?;
     let last_path = run_dir.join(LAST_CHECKPOINT);
+    let mut parent: Option<Parent> = None;
 
     let (mut state, mut epoch, mut step, mut samples_seen, mut best) = if options.resume {
         if !last_path.exists() {
@@ -271,6 +398,16 @@ pub fn train(
                 )));
             }
         }
+        let had = ckpt.vocabulary();
+        if had != vocabulary {
+            return Err(Error::Invalid(format!(
+                "{} was trained with the classes [{}], the data given now has [{}]; resume with the run's own --data",
+                last_path.display(),
+                had.functions.join(", "),
+                vocabulary.functions.join(", ")
+            )));
+        }
+        parent = ckpt.parent.clone();
         let state = TrainingState::from_checkpoint(gpu, &ckpt)?;
         (
             state,
@@ -289,7 +426,19 @@ pub fn train(
                 last_path.display()
             )));
         }
-        let model = Model::init(gpu, &config.model, config.seed)?;
+        let model = match init {
+            Some((from, params)) => {
+                eprintln!(
+                    "init: weights from {} (epoch {}, classes [{}]), fresh optimizer state",
+                    from.parent.path,
+                    from.checkpoint.epoch,
+                    from.checkpoint.vocabulary().functions.join(", ")
+                );
+                parent = Some(from.parent);
+                Model::new(gpu, &config.model, &params)?
+            }
+            None => Model::init(gpu, &config.model, config.seed)?,
+        };
         (
             TrainingState::new(gpu, model, config)?,
             0,
@@ -299,12 +448,19 @@ pub fn train(
         )
     };
     state.set_compaction(config.group_compaction);
+    let frozen = state.set_freeze(config.freeze);
+    if frozen > 0 {
+        eprintln!("freeze: {frozen} backbone tensors frozen, the heads train");
+    }
     crate::io::atomic::write_bytes(&run_dir.join(CONFIG_TOML), config.to_toml().as_bytes())?;
     truncate_logs(run_dir, epoch)?;
 
     let weights = loss_weights(config);
+    let new_per_batch = config.batch - replay_per_batch;
+    let mut replay =
+        replay_set.map(|set| ReplayDraw::new(set.len(), config.seed, replay_per_batch));
     let steps_per_epoch = {
-        let full = train_set.len().div_ceil(config.batch);
+        let full = train_set.len().div_ceil(new_per_batch);
         if config.max_steps_per_epoch > 0 {
             full.min(config.max_steps_per_epoch)
         } else {
@@ -325,8 +481,15 @@ pub fn train(
         let bar = progress_bar(options.progress, steps_per_epoch, epoch, config.epochs);
         let (mut loss_sum, mut ce_sum, mut mse_sum, mut seen) = (0f64, 0f64, 0f64, 0usize);
         let mut lr = config.learning_rate_at(samples_seen);
-        for chunk in order.chunks(config.batch).take(steps_per_epoch) {
-            let batch = make_batch(train_set, chunk, config.pose_target);
+        for chunk in order.chunks(new_per_batch).take(steps_per_epoch) {
+            let mut batch = make_batch(train_set, chunk, config.pose_target);
+            if let (Some(draw), Some(set)) = (&mut replay, replay_set) {
+                extend_batch(
+                    &mut batch,
+                    make_batch(set, &draw.indices(step), config.pose_target),
+                );
+            }
+            let samples = batch.batch;
             lr = config.learning_rate_at(samples_seen);
             let stopped = |why: String| {
                 let saved = if epoch == 0 {
@@ -353,11 +516,11 @@ pub fn train(
                 )));
             }
             step += 1;
-            samples_seen += chunk.len() as u64;
-            seen += chunk.len();
-            loss_sum += loss.total * chunk.len() as f64;
-            ce_sum += loss.ce * chunk.len() as f64;
-            mse_sum += loss.mse * chunk.len() as f64;
+            samples_seen += samples as u64;
+            seen += samples;
+            loss_sum += loss.total * samples as f64;
+            ce_sum += loss.ce * samples as f64;
+            mse_sum += loss.mse * samples as f64;
             if let Some(bar) = &bar {
                 let rate = seen as f64 / started.elapsed().as_secs_f64().max(1e-9);
                 bar.set_message(format!("loss {:.4}  {:.1} samples/s", loss.total, rate));
@@ -365,7 +528,14 @@ pub fn train(
             }
         }
         let train_seconds = started.elapsed().as_secs_f64();
-        let val = evaluate(gpu, state.model(), val_set, config, config.max_val_scenes)?;
+        let val = evaluate(
+            gpu,
+            state.model(),
+            val_set,
+            config,
+            &vocabulary,
+            config.max_val_scenes,
+        )?;
         if let Some(bar) = bar {
             bar.finish_and_clear();
         }
@@ -385,6 +555,8 @@ pub fn train(
         let mut ckpt =
             state.to_checkpoint(gpu, config, epoch, step, samples_seen, Some(val.loss), best)?;
         ckpt.dataset = options.dataset.clone();
+        ckpt.parent = parent.clone();
+        ckpt.vocabulary = Some(vocabulary.clone());
         // Checkpoint first: a log line never refers to an epoch that a resume would redo.
         ckpt.save(&last_path)?;
         if improved {
@@ -435,6 +607,15 @@ pub fn epoch_line(log: &EpochLog, epochs: usize) -> String {
             .position_mae_cm
             .map(|v| format!("{v:.2}"))
             .unwrap_or_else(|| "-".into())
+    ) + &format!(
+        " | function acc per class: {}",
+        log.val
+            .classes
+            .iter()
+            .zip(&log.val.function_accuracy_per_class)
+            .map(|(name, a)| format!("{name} {}", pct(*a)))
+            .collect::<Vec<_>>()
+            .join(", ")
     )
 }
 
@@ -459,7 +640,17 @@ fn progress_bar(
     Some(bar)
 }
 
-const CSV_HEADER: &str = "epoch,step,samples_seen,learning_rate,train_loss,train_ce,train_mse,train_samples_per_s,val_loss,val_ce,val_mse,val_point_accuracy,val_function_accuracy,val_position_mae_cm,acc_no_function,acc_grasp,acc_pour,acc_pound,acc_support";
+const CSV_HEADER: &str = "epoch,step,samples_seen,learning_rate,train_loss,train_ce,train_mse,train_samples_per_s,val_loss,val_ce,val_mse,val_point_accuracy,val_function_accuracy,val_position_mae_cm";
+
+/// The CSV header: fixed columns, then `acc_<class>` per vocabulary class.
+fn csv_header(log: &EpochLog) -> String {
+    let mut h = CSV_HEADER.to_string();
+    for name in &log.val.classes {
+        h.push_str(",acc_");
+        h.push_str(name);
+    }
+    h
+}
 
 fn csv_line(log: &EpochLog) -> String {
     let o = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
@@ -480,9 +671,9 @@ fn csv_line(log: &EpochLog) -> String {
         o(log.val.function_accuracy),
         o(log.val.position_mae_cm)
     );
-    for c in log.val.function_accuracy_per_class {
+    for c in &log.val.function_accuracy_per_class {
         s.push(',');
-        s.push_str(&o(c));
+        s.push_str(&o(*c));
     }
     s
 }
@@ -542,5 +733,5 @@ fn append_logs(run_dir: &Path, log: &EpochLog) -> Result<()> {
     };
     let json = serde_json::to_string(log).map_err(|e| Error::Invalid(format!("log line: {e}")))?;
     append(&jsonl, &json, None)?;
-    append(&csv, &csv_line(log), Some(CSV_HEADER))
+    append(&csv, &csv_line(log), Some(&csv_header(log)))
 }

@@ -2,7 +2,7 @@
 //! conversion to and from checkpoints.
 
 use super::checkpoint::Checkpoint;
-use super::config::TrainConfig;
+use super::config::{Freeze, TrainConfig};
 use crate::gpu::Gpu;
 use crate::nn::{Batch, GroupCompaction, LossValues, LossWeights, Model, NamedTensor, TrainState};
 use crate::ops::adam::AdamConfig;
@@ -93,6 +93,16 @@ impl TrainingState {
             .step(gpu, &batch.as_batch(), weights, lr, dropout_seed)
     }
 
+    /// Freezes the parameters `freeze` names (they and their Adam moments stay as
+    /// they are); returns how many tensors are frozen.
+    pub fn set_freeze(&mut self, freeze: Freeze) -> usize {
+        self.inner.frozen = crate::nn::parameter_shapes(&self.inner.model.config)
+            .iter()
+            .map(|(name, _)| freeze.freezes(name))
+            .collect();
+        self.inner.frozen.iter().filter(|f| **f).count()
+    }
+
     /// Sets the model's group compaction (not stored in checkpoints).
     pub fn set_compaction(&mut self, compaction: GroupCompaction) {
         self.inner.model.compaction = compaction;
@@ -140,6 +150,8 @@ impl TrainingState {
             best_val_loss: best.loss,
             best_val_accuracy: best.accuracy,
             dataset: None,
+            parent: None,
+            vocabulary: None,
         })
     }
 }

@@ -1,0 +1,121 @@
+//! Fine-tuning starts (`gpu-train --init-from CKPT`): a new run whose weights come
+//! from a trained checkpoint, with fresh Adam moments, step 0 and a fresh learning
+//! rate schedule (unlike `--resume`, which continues a run exactly).
+//!
+//! The network must be the checkpoint's, tensor for tensor, except the logits layer
+//! (the last function-head layer), which may have more rows when the vocabulary
+//! adds classes: old rows are copied, new rows are drawn as the seeded
+//! initialisation of the new config draws them (Xavier uniform weights, zero bias).
+
+use std::path::Path;
+
+use super::checkpoint::{Checkpoint, Parent};
+use crate::nn::params::layer_specs;
+use crate::nn::{ModelConfig, Parameters};
+use crate::vocab::Vocabulary;
+use crate::{Error, Result};
+
+/// A checkpoint read for `--init-from`, with its provenance.
+pub struct InitFrom {
+    pub checkpoint: Checkpoint,
+    pub parent: Parent,
+}
+
+impl InitFrom {
+    /// Reads `path` and hashes its bytes.
+    pub fn load(path: &Path) -> Result<InitFrom> {
+        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let checkpoint = Checkpoint::from_bytes(&bytes, &path.display().to_string())?;
+        Ok(InitFrom {
+            checkpoint,
+            parent: Parent {
+                path: path.display().to_string(),
+                sha256: crate::data::shard::sha256_hex(&bytes),
+            },
+        })
+    }
+}
+
+/// The name prefix of the logits layer (the last function-head layer).
+pub fn logits_layer(model: &ModelConfig) -> String {
+    layer_specs(model)
+        .into_iter()
+        .rfind(|l| l.name.starts_with("head."))
+        .map(|l| l.name)
+        .unwrap_or_default()
+}
+
+/// Parameters for `model` (seed `seed`) from `ckpt`: every tensor copied, the
+/// logits layer widened when `model` has more classes. Errors name the first
+/// tensor whose shape differs, with both shapes. `origin` names the checkpoint.
+pub fn init_parameters(
+    model: &ModelConfig,
+    seed: u64,
+    ckpt: &Checkpoint,
+    origin: &str,
+) -> Result<Parameters> {
+    let mut params = Parameters::init(model, seed);
+    let logits = logits_layer(model);
+    let growable = [format!("{logits}.weight"), format!("{logits}.bias")];
+    let needs = "--init-from needs the same network (only the logits layer may have more rows, for added classes)";
+    if params.tensors.len() != ckpt.params.tensors.len() {
+        return Err(Error::Invalid(format!(
+            "{origin}: the checkpoint's network has {} parameter tensors, the config's {}; {needs}",
+            ckpt.params.tensors.len(),
+            params.tensors.len()
+        )));
+    }
+    for (new, old) in params.tensors.iter_mut().zip(&ckpt.params.tensors) {
+        if new.name != old.name {
+            return Err(Error::Invalid(format!(
+                "{origin}: tensor '{}' of the checkpoint is '{}' in the config's network; {needs}",
+                old.name, new.name
+            )));
+        }
+        if new.shape == old.shape {
+            new.data.clone_from(&old.data);
+            continue;
+        }
+        // Rows are the leading dimension (`[C_out, C_in]` weights, `[C_out]` biases).
+        let widened = growable.contains(&new.name)
+            && new.shape.len() == old.shape.len()
+            && new.shape[1..] == old.shape[1..]
+            && new.shape[0] > old.shape[0];
+        if !widened {
+            return Err(Error::Invalid(format!(
+                "{origin}: tensor '{}' has shape {:?} in the checkpoint but {:?} in the config's network; {needs}",
+                new.name, old.shape, new.shape
+            )));
+        }
+        new.data[..old.data.len()].copy_from_slice(&old.data);
+    }
+    Ok(params)
+}
+
+/// Checks a fine-tuning start before any GPU work: the data's vocabulary keeps the
+/// checkpoint's classes, and the config's network fits the checkpoint.
+pub fn check_init(
+    model: &ModelConfig,
+    seed: u64,
+    vocabulary: &Vocabulary,
+    from: &InitFrom,
+) -> Result<Parameters> {
+    let origin = &from.parent.path;
+    let old = from.checkpoint.vocabulary();
+    vocabulary.check_extends(
+        &old,
+        &format!("--init-from {origin}: the training data's vocabulary"),
+    )?;
+    init_parameters(model, seed, &from.checkpoint, origin)
+}
+
+/// Whether `model` differs from the checkpoint's in settings that keep every
+/// tensor's shape (sample counts, radii, dropout, centring), worth a note.
+pub fn differs_beyond_classes(model: &ModelConfig, from: &InitFrom) -> bool {
+    let mut same = model.clone();
+    same.classes = from.checkpoint.config.model.classes;
+    same != from.checkpoint.config.model
+}
