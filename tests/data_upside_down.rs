@@ -584,7 +584,7 @@ fn upside_down_case_scenes_are_test_instances_with_one_container_inverted() {
 /// container and nothing pours into or out of the inverted one, in at least 9 of 10
 /// scenes.
 #[test]
-#[ignore = "needs the model trained with upside_down"]
+#[ignore = "the shipped model gets 4 of 10 (docs/knowledge.md); the target is 9 of 10"]
 fn upside_down_cup_gets_no_pour() {
     use mechknow::commands::upside_down::{run_case, CaseRequest};
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
