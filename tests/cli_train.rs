@@ -2,39 +2,17 @@
 //! killed with SIGKILL after a checkpoint resumes to the same weights, bit for bit,
 //! as an uninterrupted run; bad input gives a clear error and a non-zero exit.
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use mechknow::train::checkpoint::Checkpoint;
 
-const DATA_CONFIG: &str = r#"
-seed = 5
-samples_per_instance = 3000
-points_per_scene = 64
-shard_size = 40
-[catalogue]
-bottle = 3
-bowl = 3
-cup = 3
-plate = 3
-hammer = 3
-food = 3
-[scenes_per_pair]
-train = 2
-val = 1
-test = 1
-[held_out]
-val = 1
-test = 1
-[views]
-views = 2
-"#;
-
-fn mechknow() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_mechknow"));
-    c.env("XDG_RUNTIME_DIR", std::env::temp_dir());
-    c
+/// The tiny dataset of these tests: 2 training scenes per pair type.
+fn data_config() -> String {
+    common::tiny_data_config(2, 1)
 }
 
 fn gpu_train() -> Command {
@@ -44,20 +22,7 @@ fn gpu_train() -> Command {
 }
 
 fn generate(dir: &Path) {
-    let config = dir.join("data.toml");
-    std::fs::write(&config, DATA_CONFIG).unwrap();
-    let out = mechknow()
-        .args(["generate", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(dir.join("data"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::generate(dir, &data_config());
 }
 
 fn params_bits(path: &Path) -> Vec<Vec<u32>> {
@@ -144,7 +109,7 @@ fn killed_run_resumes_bit_exact_and_eval_reports_tables() {
     );
 
     // Eval prints both tables; JSON parses.
-    let eval = mechknow()
+    let eval = common::mechknow()
         .args(["eval", "--model"])
         .arg(straight.join("checkpoint-best.safetensors"))
         .arg("--data")
@@ -161,7 +126,7 @@ fn killed_run_resumes_bit_exact_and_eval_reports_tables() {
         md.contains("Table I") && md.contains("Table II") && md.contains("Pouring"),
         "{md}"
     );
-    let json = mechknow()
+    let json = common::mechknow()
         .args(["eval", "--json", "--split", "test", "--model"])
         .arg(straight.join("checkpoint-last.safetensors"))
         .arg("--data")
@@ -184,7 +149,7 @@ fn killed_run_resumes_bit_exact_and_eval_reports_tables() {
 
     // The same test split turned 90 degrees: same scenes, other numbers possible;
     // a non-finite angle is refused before any work.
-    let turned = mechknow()
+    let turned = common::mechknow()
         .args([
             "eval",
             "--json",
@@ -202,7 +167,7 @@ fn killed_run_resumes_bit_exact_and_eval_reports_tables() {
     let t: serde_json::Value = serde_json::from_slice(&turned.stdout).unwrap();
     assert_eq!(t["rotate_deg"], 90.0);
     assert_eq!(t["scenes"], v["scenes"]);
-    let nan = mechknow()
+    let nan = common::mechknow()
         .args(["eval", "--rotate-deg", "NaN", "--model"])
         .arg(straight.join("checkpoint-last.safetensors"))
         .arg("--data")
@@ -247,7 +212,7 @@ fn killed_run_resumes_bit_exact_and_eval_reports_tables() {
         .unwrap();
     let e = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && e.contains("no-such-data"), "{e}");
-    let out = mechknow()
+    let out = common::mechknow()
         .args(["eval", "--model"])
         .arg(&bad)
         .arg("--data")
@@ -262,7 +227,7 @@ fn killed_run_resumes_bit_exact_and_eval_reports_tables() {
 fn generate_with(dir: &Path, name: &str, config: &str, extra: &[&str]) -> std::process::Output {
     let path = dir.join(format!("{name}.toml"));
     std::fs::write(&path, config).unwrap();
-    mechknow()
+    common::mechknow()
         .args(["generate", "--config"])
         .arg(&path)
         .arg("--out")
@@ -432,7 +397,7 @@ fn bad_data_config_and_outputs_are_refused_up_front() {
     );
 
     // Resuming on another dataset needs --allow-other-data.
-    let other_config = DATA_CONFIG.replace("seed = 5", "seed = 6");
+    let other_config = data_config().replace("seed = 5", "seed = 6");
     let out = generate_with(dir, "other", &other_config, &[]);
     assert!(
         out.status.success(),
@@ -453,21 +418,21 @@ fn bad_data_config_and_outputs_are_refused_up_front() {
 
     // generate refuses a directory holding another dataset; --force replaces it,
     // leaving none of the old shards (the old config had two val shards).
-    let two_val = DATA_CONFIG.replace(
+    let two_val = data_config().replace(
         "val = 1\ntest = 1\n[held_out]",
         "val = 2\ntest = 1\n[held_out]",
     );
     assert!(generate_with(dir, "mixed", &two_val, &[]).status.success());
     assert!(dir.join("mixed/val-00001.safetensors").exists());
     let before = std::fs::read(dir.join("mixed/dataset.json")).unwrap();
-    let out = generate_with(dir, "mixed", DATA_CONFIG, &[]);
+    let out = generate_with(dir, "mixed", &data_config(), &[]);
     assert_refused(&out, &["holds another dataset", "--force"]);
     assert!(!String::from_utf8_lossy(&out.stderr).contains("instances:"));
     assert_eq!(
         std::fs::read(dir.join("mixed/dataset.json")).unwrap(),
         before
     );
-    let out = generate_with(dir, "mixed", DATA_CONFIG, &["--force"]);
+    let out = generate_with(dir, "mixed", &data_config(), &["--force"]);
     assert!(
         out.status.success(),
         "{}",
@@ -480,11 +445,11 @@ fn bad_data_config_and_outputs_are_refused_up_front() {
     };
     assert!(same("dataset.json") && same("val-00000.safetensors"));
     // The same config again is no other dataset.
-    assert!(generate_with(dir, "mixed", DATA_CONFIG, &[])
+    assert!(generate_with(dir, "mixed", &data_config(), &[])
         .status
         .success());
     // --out naming a file fails before the instance stage.
-    let out = generate_with(dir, "data.toml", DATA_CONFIG, &[]);
+    let out = generate_with(dir, "data.toml", &data_config(), &[]);
     assert_refused(&out, &["is not a directory"]);
     assert!(!String::from_utf8_lossy(&out.stderr).contains("instances:"));
 
@@ -525,7 +490,7 @@ fn bad_data_config_and_outputs_are_refused_up_front() {
         (&unmerged, vec!["dataset.json is missing", "--merge"]),
     ] {
         assert_refused(&train_tiny(set, &dir.join("never"), &[]), &needles);
-        let eval = mechknow()
+        let eval = common::mechknow()
             .args(["eval", "--model"])
             .arg(&ckpt)
             .arg("--data")
@@ -533,7 +498,7 @@ fn bad_data_config_and_outputs_are_refused_up_front() {
             .output()
             .unwrap();
         assert_refused(&eval, &needles);
-        let export = mechknow()
+        let export = common::mechknow()
             .arg("export-scene")
             .arg(set)
             .arg("--out")
@@ -544,7 +509,7 @@ fn bad_data_config_and_outputs_are_refused_up_front() {
     }
 
     // infer checks every output before it writes any.
-    let out = mechknow()
+    let out = common::mechknow()
         .arg("export-scene")
         .arg(&data)
         .arg("--out")
@@ -557,7 +522,7 @@ fn bad_data_config_and_outputs_are_refused_up_front() {
         String::from_utf8_lossy(&out.stderr)
     );
     let json = dir.join("ok.json");
-    let out = mechknow()
+    let out = common::mechknow()
         .args(["infer", "--model"])
         .arg(&ckpt)
         .arg("--cloud")
@@ -573,7 +538,7 @@ fn bad_data_config_and_outputs_are_refused_up_front() {
 
     // Sizes on the command line.
     let out = output_within(
-        mechknow()
+        common::mechknow()
             .args([
                 "views",
                 "m.obj",
@@ -592,7 +557,7 @@ fn bad_data_config_and_outputs_are_refused_up_front() {
         &out,
         &["--points = 100000000000 is over the limit of 10000000"],
     );
-    let out = output_within(mechknow().args(["bench", "--batch", "1025"]), 60);
+    let out = output_within(common::mechknow().args(["bench", "--batch", "1025"]), 60);
     assert_refused(&out, &["--batch = 1025 is over the limit of 1024"]);
 }
 
@@ -630,10 +595,14 @@ fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("data.toml");
     // Enough scenes that the shard stage spans a good part of the run.
-    std::fs::write(&config, DATA_CONFIG.replace("train = 2\n", "train = 30\n")).unwrap();
+    std::fs::write(
+        &config,
+        data_config().replace("train = 2\n", "train = 30\n"),
+    )
+    .unwrap();
     let out = dir.path().join("data");
     let run = || {
-        let mut c = mechknow();
+        let mut c = common::mechknow();
         c.args(["generate", "--force", "--config"])
             .arg(&config)
             .arg("--out")
@@ -742,7 +711,7 @@ fn fine_tuning_from_a_checkpoint_with_freeze_and_replay() {
         config.contains("freeze = \"backbone\"") && config.contains("share = 0.5"),
         "{config}"
     );
-    let eval = mechknow()
+    let eval = common::mechknow()
         .args(["eval", "--model"])
         .arg(fine.join("checkpoint-last.safetensors"))
         .arg("--data")

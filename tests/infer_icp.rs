@@ -3,8 +3,7 @@
 //! errors, and on a tiny generated dataset a scene registered against its own
 //! training twin gets the truth states back, through the library and the binary.
 
-use std::path::Path;
-use std::process::Command;
+mod common;
 
 use glam::{Quat, Vec3};
 use mechknow::data::pairs::PairType;
@@ -139,54 +138,6 @@ fn a_different_shape_fits_worse_and_bad_clouds_are_errors() {
     assert!(e.to_string().contains("max_correspondence_m"), "{e}");
 }
 
-const DATA_CONFIG: &str = r#"
-seed = 5
-samples_per_instance = 3000
-points_per_scene = 64
-shard_size = 40
-[catalogue]
-bottle = 3
-bowl = 3
-cup = 3
-plate = 3
-hammer = 3
-food = 3
-[scenes_per_pair]
-train = 1
-val = 1
-test = 1
-[held_out]
-val = 1
-test = 1
-[views]
-views = 2
-"#;
-
-fn mechknow() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_mechknow"));
-    c.env("XDG_RUNTIME_DIR", std::env::temp_dir());
-    c
-}
-
-fn generate(dir: &Path) -> std::path::PathBuf {
-    let config = dir.join("data.toml");
-    std::fs::write(&config, DATA_CONFIG).unwrap();
-    let data = dir.join("data");
-    let out = mechknow()
-        .args(["generate", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(&data)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    data
-}
-
 /// Largest position distance (metres) and angle (degrees) between two state lists.
 fn state_error(a: &[Pose], b: &[Pose]) -> (f32, f32) {
     assert_eq!(a.len(), b.len());
@@ -199,7 +150,7 @@ fn state_error(a: &[Pose], b: &[Pose]) -> (f32, f32) {
 #[test]
 fn a_scene_matched_to_its_training_twin_gets_the_truth_states() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = generate(tmp.path());
+    let data = common::generate(tmp.path(), &common::tiny_data_config(1, 1));
     // One training scene per pair type: each scene's library holds the scene itself.
     let planner = IcpPlanner::load(&data, 4, 0).unwrap();
     let train = trials::load(&data, Split::Train).unwrap();
@@ -254,7 +205,7 @@ fn a_scene_matched_to_its_training_twin_gets_the_truth_states() {
     );
 
     // Through the binary: one method keeps its table, a comma list is side by side.
-    let out = mechknow()
+    let out = common::mechknow()
         .args([
             "success", "--method", "icp", "--task", "grasp", "--trials", "2", "--data",
         ])
@@ -267,7 +218,7 @@ fn a_scene_matched_to_its_training_twin_gets_the_truth_states() {
         "{text}{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let out = mechknow()
+    let out = common::mechknow()
         .args([
             "success",
             "--method",
@@ -311,7 +262,7 @@ fn a_scene_matched_to_its_training_twin_gets_the_truth_states() {
         ),
         (vec!["--method", "icp,icp"], "given twice"),
     ] {
-        let out = mechknow()
+        let out = common::mechknow()
             .args(["success", "--data"])
             .arg(&data)
             .args(&args)

@@ -2,8 +2,7 @@
 //! failure each), truth plans against deliberately wrong ones on a tiny generated
 //! dataset, and bad input.
 
-use std::path::Path;
-use std::process::Command;
+mod common;
 
 use glam::Vec3;
 use mechknow::data::config::PourApproach;
@@ -187,58 +186,10 @@ fn pour_truth_fills_the_receiver_and_a_shifted_goal_spills() {
     );
 }
 
-const DATA_CONFIG: &str = r#"
-seed = 5
-samples_per_instance = 3000
-points_per_scene = 64
-shard_size = 40
-[catalogue]
-bottle = 3
-bowl = 3
-cup = 3
-plate = 3
-hammer = 3
-food = 3
-[scenes_per_pair]
-train = 1
-val = 1
-test = 2
-[held_out]
-val = 1
-test = 1
-[views]
-views = 2
-"#;
-
-fn mechknow() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_mechknow"));
-    c.env("XDG_RUNTIME_DIR", std::env::temp_dir());
-    c
-}
-
-fn generate(dir: &Path) -> std::path::PathBuf {
-    let config = dir.join("data.toml");
-    std::fs::write(&config, DATA_CONFIG).unwrap();
-    let data = dir.join("data");
-    let out = mechknow()
-        .args(["generate", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(&data)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    data
-}
-
 #[test]
 fn truth_succeeds_where_shifted_states_fail_and_bad_input_is_an_error() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = generate(tmp.path());
+    let data = common::generate(tmp.path(), &common::tiny_data_config(1, 2));
     let tasks = vec![Task::Pound, Task::Place, Task::Grasp];
     let run = |shift: Option<[f32; 3]>| {
         let options = SuccessOptions {
@@ -266,7 +217,7 @@ fn truth_succeeds_where_shifted_states_fail_and_bad_input_is_an_error() {
     assert!(json["records"].as_array().unwrap().len() >= 6);
 
     // Through the binary: the table, and bad input before any work.
-    let out = mechknow()
+    let out = common::mechknow()
         .args([
             "success", "--method", "truth", "--task", "grasp", "--trials", "3", "--data",
         ])
@@ -286,7 +237,7 @@ fn truth_succeeds_where_shifted_states_fail_and_bad_input_is_an_error() {
         ),
         (vec!["--method", "guess"], "unknown method 'guess'"),
     ] {
-        let out = mechknow()
+        let out = common::mechknow()
             .args(["success", "--data"])
             .arg(&data)
             .args(&args)

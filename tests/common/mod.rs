@@ -112,3 +112,42 @@ pub fn up_u32(data: &[u32], shape: &[usize]) -> Tensor {
 pub fn read(t: &Tensor) -> Vec<f32> {
     gpu().read_f32(t).unwrap()
 }
+
+/// A tiny data config for CLI tests (3 instances per category, 64-point scenes, 2
+/// views): `train` and `test` scenes per pair type, 1 for validation.
+pub fn tiny_data_config(train: usize, test: usize) -> String {
+    format!(
+        "seed = 5\nsamples_per_instance = 3000\npoints_per_scene = 64\nshard_size = 40\n\
+         [catalogue]\nbottle = 3\nbowl = 3\ncup = 3\nplate = 3\nhammer = 3\nfood = 3\n\
+         [scenes_per_pair]\ntrain = {train}\nval = 1\ntest = {test}\n\
+         [held_out]\nval = 1\ntest = 1\n[views]\nviews = 2\n"
+    )
+}
+
+/// The `mechknow` binary, with a runtime dir so the Vulkan loader stays quiet.
+pub fn mechknow() -> std::process::Command {
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_mechknow"));
+    c.env("XDG_RUNTIME_DIR", std::env::temp_dir());
+    c
+}
+
+/// `mechknow generate` of `config` (written to `dir/data.toml`) into `dir/data`,
+/// which it returns; fails the test on a non-zero exit.
+pub fn generate(dir: &std::path::Path, config: &str) -> std::path::PathBuf {
+    let path = dir.join("data.toml");
+    std::fs::write(&path, config).unwrap();
+    let data = dir.join("data");
+    let out = mechknow()
+        .args(["generate", "--config"])
+        .arg(&path)
+        .arg("--out")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    data
+}
