@@ -22,9 +22,9 @@ struct Params {
 @group(0) @binding(3) var<storage, read_write> moment1: array<f32>;
 @group(0) @binding(4) var<storage, read_write> moment2: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn adam(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let id = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.len) {
         return;
     }

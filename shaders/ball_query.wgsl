@@ -81,7 +81,7 @@ fn ball_query(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let local = (wid.y * nwg.x + wid.x) * WG + lid;
+    let local = linear_id(wid, nwg, lid, WG);
     if (local >= params.s) {
         return;
     }
@@ -246,7 +246,7 @@ fn ball_query_blocked(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let first = 32u * ((wid.y * nwg.x + wid.x) * WG + lid);
+    let first = 32u * linear_id(wid, nwg, lid, WG);
     if (first >= params.s) {
         return;
     }

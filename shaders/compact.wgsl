@@ -25,13 +25,8 @@ struct Params {
 @group(0) @binding(6) var<storage, read> src4: array<vec4<f32>>;
 @group(0) @binding(7) var<storage, read_write> out4: array<vec4<f32>>;
 
-const WG: u32 = 64u;
 // A map entry that reads zeros.
 const NONE: u32 = 0xffffffffu;
-
-fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
 
 // lengths[g] = 1 + the last k whose index differs from the group's first:
 // every column from there on repeats column 0.
@@ -41,7 +36,7 @@ fn group_lengths(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let g = linear_id(wid, nwg, lid);
+    let g = linear_id(wid, nwg, lid, WG);
     if (g >= params.count) {
         return;
     }
@@ -63,7 +58,7 @@ fn gather_columns(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.count) {
         return;
     }
@@ -100,7 +95,7 @@ fn gather_columns4(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.count) {
         return;
     }

@@ -18,15 +18,13 @@ struct Params {
 @group(0) @binding(3) var<storage, read> x4: array<vec4<f32>>;
 @group(0) @binding(4) var<storage, read_write> y4: array<vec4<f32>>;
 
-const WG: u32 = 64u;
-
 @compute @workgroup_size(WG)
 fn dropout(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = (wid.y * nwg.x + wid.x) * WG + lid;
+    let i = linear_id(wid, nwg, lid, WG);
     if (i >= params.len) {
         return;
     }
@@ -40,7 +38,7 @@ fn dropout_vec4(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i4 = (wid.y * nwg.x + wid.x) * WG + lid;
+    let i4 = linear_id(wid, nwg, lid, WG);
     if (i4 >= params.len / 4u) {
         return;
     }

@@ -23,7 +23,7 @@ fn start(i: u32, c: u32) -> vec4<f32> {
     return vec4(f32(i % 256u) / 256.0 + f32(c) / 8.0) + vec4(0.0, 1.0, 2.0, 3.0) / 64.0;
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn fma_ceiling(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = gid.x;
     let a = vec4(A);

@@ -23,7 +23,6 @@ struct Params {
 @group(0) @binding(2) var<storage, read_write> min_dist: array<f32>; // [B, N] scratch
 @group(0) @binding(3) var<storage, read_write> picked: array<u32>;   // [B, npoint]
 
-const WG: u32 = 256u;
 var<workgroup> best_dist: array<f32, WG>;
 var<workgroup> best_index: array<u32, WG>;
 
@@ -31,7 +30,7 @@ fn point(i: u32) -> vec3<f32> {
     return vec3<f32>(xyz[3u * i], xyz[3u * i + 1u], xyz[3u * i + 2u]);
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size(WG)
 fn fps_workgroup(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let cloud = wid.x;
     let n = params.n;

@@ -24,12 +24,6 @@ struct Params {
 @group(0) @binding(6) var<storage, read> idx4: array<vec4<u32>>;
 @group(0) @binding(7) var<storage, read_write> out4: array<vec4<f32>>;
 
-const WG: u32 = 64u;
-
-fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
-
 // out [B, S, 3] = xyz[b, idx[b, s], :]
 @compute @workgroup_size(WG)
 fn gather_points(
@@ -37,7 +31,7 @@ fn gather_points(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.batch * params.s) {
         return;
     }
@@ -55,7 +49,7 @@ fn group_points(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     let cols = params.s * params.k;
     if (id >= params.batch * cols) {
         return;
@@ -88,7 +82,7 @@ fn group_points4(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     let quads = params.s * params.k / 4u;
     if (id >= params.batch * quads) {
         return;
@@ -121,7 +115,7 @@ fn group_all(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     let n = params.n;
     if (id >= params.batch * n) {
         return;

@@ -55,12 +55,6 @@ struct Params {
 // H quads from the uniform block (one dispatch per batch and chunk).
 override UNIFORM_H: bool = false;
 
-const WG: u32 = 64u;
-
-fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
-
 // Quad q of this chunk's channels at source point m of batch b.
 fn h_quad(b: u32, m: u32, q: u32) -> vec4<f32> {
     let chq = params.ch / 4u;
@@ -84,7 +78,7 @@ fn transpose_h(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.total) {
         return;
     }
@@ -122,7 +116,7 @@ fn prep_w(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.total) {
         return;
     }
@@ -145,7 +139,7 @@ fn grouped_linear4(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.total) {
         return;
     }
@@ -165,7 +159,7 @@ fn grouped_linear4_flat(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.total) {
         return;
     }
@@ -222,7 +216,7 @@ fn grouped_linear1(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.total) {
         return;
     }

@@ -38,7 +38,6 @@ struct Params {
 @group(0) @binding(14) var<storage, read> weight4: array<vec4<f32>>;      // weight as vec4
 @group(0) @binding(15) var<storage, read_write> out4: array<vec4<f32>>;   // out as vec4
 
-const WG: u32 = 64u;
 // Larger than any squared distance of sane coordinates; never selected over a real point.
 const FAR: f32 = 3.0e38;
 

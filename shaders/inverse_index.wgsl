@@ -36,7 +36,6 @@ struct Params {
 // build_serial: the counts buffer without atomics.
 @group(0) @binding(10) var<storage, read_write> cursor: array<u32>;         // [B, M], zeroed
 
-const WG: u32 = 64u;
 // Threads per batch of the workgroup scan.
 const SCAN_WG: u32 = 256u;
 // Bucket size up to which insertion sort beats heapsort.
@@ -51,17 +50,13 @@ override MAPPED: bool = false;
 @group(0) @binding(11) var<storage, read> colmap: array<u32>;             // [B, E], MAPPED only
 const CB: u32 = 8u;            // gather_sum: channels per invocation
 
-fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
-
 @compute @workgroup_size(WG)
 fn count(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.batch * params.e) {
         return;
     }
@@ -79,7 +74,7 @@ fn build_serial(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let b = (wid.y * nwg.x + wid.x) * 8u + lid;
+    let b = linear_id(wid, nwg, lid, 8u);
     if (b >= params.batch) {
         return;
     }
@@ -160,7 +155,7 @@ fn fill(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= params.batch * params.e) {
         return;
     }
@@ -210,7 +205,7 @@ fn sort_buckets(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     let m = params.m;
     if (id >= params.batch * m) {
         return;
@@ -253,7 +248,7 @@ fn gather_sum(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let id = linear_id(wid, nwg, lid);
+    let id = linear_id(wid, nwg, lid, WG);
     let m = params.m;
     if (id >= params.batch * params.blocks * m) {
         return;

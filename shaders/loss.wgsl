@@ -19,9 +19,9 @@ struct CeParams {
 // Per-class factor of each point's term ([K]; all ones for the paper's loss).
 @group(0) @binding(11) var<storage, read> class_weights: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn softmax_cross_entropy(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let id = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= ce.batch * ce.n) {
         return;
     }
@@ -64,9 +64,9 @@ struct MseParams {
 @group(0) @binding(7) var<storage, read_write> squared_error: array<f32>;
 @group(0) @binding(8) var<storage, read_write> grad_prediction: array<f32>;
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn mean_squared_error(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let id = (wid.y * nwg.x + wid.x) * 64u + lid;
+    let id = linear_id(wid, nwg, lid, WG);
     if (id >= mse_params.len) {
         return;
     }
@@ -77,7 +77,7 @@ fn mean_squared_error(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgr
 
 struct ReduceParams {
     len: u32,
-    // Elements per workgroup (a multiple of WG).
+    // Elements per workgroup (a multiple of REDUCE_WG).
     chunk: u32,
     _pad0: u32,
     _pad1: u32,
@@ -89,22 +89,21 @@ struct ReduceParams {
 @group(0) @binding(9) var<storage, read> reduce_in: array<f32>;
 @group(0) @binding(10) var<storage, read_write> reduce_out: array<f32>;
 
-const WG: u32 = 256u;
-var<workgroup> partial: array<f32, WG>;
+var<workgroup> partial: array<f32, REDUCE_WG>;
 
 // One partial sum per workgroup: each invocation sums a strided slice of the
 // chunk serially, then a fixed-shape tree combines them.
-@compute @workgroup_size(256)
+@compute @workgroup_size(REDUCE_WG)
 fn reduce_sum(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
     let start = wid.x * reduce_params.chunk;
     let end = min(start + reduce_params.chunk, reduce_params.len);
     var acc = 0.0;
-    for (var i = start + lid; i < end; i += WG) {
+    for (var i = start + lid; i < end; i += REDUCE_WG) {
         acc += reduce_in[i];
     }
     partial[lid] = acc;
     workgroupBarrier();
-    for (var stride = WG / 2u; stride > 0u; stride = stride / 2u) {
+    for (var stride = REDUCE_WG / 2u; stride > 0u; stride = stride / 2u) {
         if (lid < stride) {
             partial[lid] += partial[lid + stride];
         }

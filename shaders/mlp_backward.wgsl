@@ -17,14 +17,12 @@ struct PrepParams {
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(5) var<storage, read_write> dst: array<f32>;
 
-const WG: u32 = 64u;
-
 // W padded to rows of a multiple of 4 (zeros), optionally transposed and
 // scaled: the register-blocked kernels read W rows as vec4s. Grid: grid_1d(total, 64).
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn mlp_prep_w(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
               @builtin(local_invocation_index) lid: u32) {
-    let e = (wid.y * nwg.x + wid.x) * WG + lid;
+    let e = linear_id(wid, nwg, lid, WG);
     if (e >= pp.total) {
         return;
     }
@@ -51,10 +49,10 @@ struct RedParams {
 
 // dW[o, i] = sum over s = 0, 1, ... of part[s, o, i], in that order, so the
 // result is bit-identical from run to run. Grid: grid_1d(total, 64).
-@compute @workgroup_size(64)
+@compute @workgroup_size(WG)
 fn mlp_reduce(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
               @builtin(local_invocation_index) lid: u32) {
-    let e = (wid.y * nwg.x + wid.x) * WG + lid;
+    let e = linear_id(wid, nwg, lid, WG);
     if (e >= rp.total) {
         return;
     }

@@ -19,15 +19,13 @@ struct Params {
 @group(0) @binding(5) var<storage, read> m4: array<vec4<f32>>;
 @group(0) @binding(6) var<storage, read> m: array<f32>;
 
-const WG: u32 = 64u;
-
 @compute @workgroup_size(WG)
 fn add_assign(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = (wid.y * nwg.x + wid.x) * WG + lid;
+    let i = linear_id(wid, nwg, lid, WG);
     if (i >= params.len) {
         return;
     }
@@ -41,7 +39,7 @@ fn add_assign_vec4(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = (wid.y * nwg.x + wid.x) * WG + lid;
+    let i = linear_id(wid, nwg, lid, WG);
     if (i >= params.len) {
         return;
     }
@@ -54,7 +52,7 @@ fn relu_mask(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = (wid.y * nwg.x + wid.x) * WG + lid;
+    let i = linear_id(wid, nwg, lid, WG);
     if (i >= params.len) {
         return;
     }
@@ -67,7 +65,7 @@ fn relu_mask_vec4(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = (wid.y * nwg.x + wid.x) * WG + lid;
+    let i = linear_id(wid, nwg, lid, WG);
     if (i >= params.len) {
         return;
     }

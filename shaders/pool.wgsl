@@ -32,11 +32,6 @@ struct Best {
 
 // A pipeline constant: loops unroll and i / K becomes a multiply.
 override K: u32 = 32u;
-const WG: u32 = 64u;
-
-fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
 
 @compute @workgroup_size(WG)
 fn max_pool(
@@ -44,7 +39,7 @@ fn max_pool(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let o = linear_id(wid, nwg, lid);
+    let o = linear_id(wid, nwg, lid, WG);
     if (o >= params.outputs) {
         return;
     }
@@ -83,7 +78,7 @@ fn max_pool_vec4(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let o = linear_id(wid, nwg, lid);
+    let o = linear_id(wid, nwg, lid, WG);
     if (o >= params.outputs) {
         return;
     }
@@ -99,7 +94,7 @@ fn max_pool_backward(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = linear_id(wid, nwg, lid);
+    let i = linear_id(wid, nwg, lid, WG);
     if (i >= params.inputs) {
         return;
     }
@@ -114,7 +109,7 @@ fn max_pool_backward_vec4(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let o = linear_id(wid, nwg, lid);
+    let o = linear_id(wid, nwg, lid, WG);
     if (o >= params.outputs) {
         return;
     }

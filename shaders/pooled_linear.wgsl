@@ -73,7 +73,6 @@ fn dx_row4(b: u32, ch: u32, q: u32) -> u32 {
 
 // K and IB are runtime values, not pipeline constants, on purpose: with
 // constants lavapipe unrolls the loops and LLVM spent minutes compiling.
-const WG: u32 = 8u;
 // Floats of workgroup memory per lane: 8 * 512 * 4 bytes = 16 KiB.
 const PER: u32 = 512u;
 
@@ -112,7 +111,7 @@ fn gather4(base: u32, stride: u32, i: u32) -> vec4<f32> {
     return select(vec4(0.0), v, vec4(i) + vec4(0u, 1u, 2u, 3u) < vec4(params.cin));
 }
 
-@compute @workgroup_size(8)
+@compute @workgroup_size(WG)
 fn pooled_linear_dw(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lane: u32) {
     let cin = params.cin;
     let cout = params.cout;
@@ -167,7 +166,7 @@ fn pooled_linear_dw(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invoca
 }
 
 // pooled_linear_dx: see the top of the file.
-@compute @workgroup_size(8)
+@compute @workgroup_size(WG)
 fn pooled_linear_dx(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
@@ -215,7 +214,7 @@ fn pooled_linear_dx(
 
 // pooled_linear_dx4: see the top of the file. Lane block: K rows of IB / 4
 // vec4s at lid * PER / 4.
-@compute @workgroup_size(8)
+@compute @workgroup_size(WG)
 fn pooled_linear_dx4(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,

@@ -30,13 +30,8 @@ struct Params {
 @group(0) @binding(5) var<storage, read_write> image: array<u32>;         // [H * W] packed RGBA8
 @group(0) @binding(6) var<storage, read> winner_in: array<u32>;           // the winner buffer, read-only
 
-const WG: u32 = 64u;
 const NONE: u32 = 0xffffffffu;
 const ACTIVATED: u32 = 1u;
-
-fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
 
 @compute @workgroup_size(WG)
 fn splat_depth(
@@ -44,7 +39,7 @@ fn splat_depth(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = linear_id(wid, nwg, lid);
+    let i = linear_id(wid, nwg, lid, WG);
     if (i >= params.count) {
         return;
     }
@@ -75,7 +70,7 @@ fn splat_winner(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = linear_id(wid, nwg, lid);
+    let i = linear_id(wid, nwg, lid, WG);
     if (i >= params.count) {
         return;
     }
@@ -118,7 +113,7 @@ fn shade(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let p = linear_id(wid, nwg, lid);
+    let p = linear_id(wid, nwg, lid, WG);
     let w = params.width;
     if (p >= w * params.height) {
         return;

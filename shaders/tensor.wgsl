@@ -18,8 +18,6 @@ struct Params {
 @group(0) @binding(1) var<storage, read> src: array<u32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<u32>;
 
-const WG: u32 = 64u;
-
 // Moves 32-bit words, so it serves f32 and u32 tensors alike (bit-exact).
 @compute @workgroup_size(WG)
 fn copy_channels(
@@ -27,7 +25,7 @@ fn copy_channels(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = (wid.y * nwg.x + wid.x) * WG + lid;
+    let i = linear_id(wid, nwg, lid, WG);
     if (i >= params.run) {
         return;
     }

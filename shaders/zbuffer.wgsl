@@ -79,7 +79,6 @@ struct Job {
 }
 
 const EMPTY: u32 = 0xFFFFFFFFu;
-const WG: u32 = 64u;
 const MAX_SPLAT_PX: f32 = 8.0;
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -98,10 +97,6 @@ const MAX_SPLAT_PX: f32 = 8.0;
 @group(0) @binding(10) var<storage, read> planes: array<vec4<f32>>;
 // Per view: the rectangle (x0, y0, w, h) of the buffers that is cleared and used.
 @group(0) @binding(11) var<storage, read> rects: array<vec4<u32>>;
-
-fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: u32) -> u32 {
-    return (wid.y * nwg.x + wid.x) * WG + lid;
-}
 
 @compute @workgroup_size(WG)
 fn zb_clear(
@@ -129,7 +124,7 @@ fn zb_raster(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let j = linear_id(wid, nwg, lid);
+    let j = linear_id(wid, nwg, lid, WG);
     if (j >= params.count) {
         return;
     }
@@ -162,7 +157,7 @@ fn zb_resolve(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let j = linear_id(wid, nwg, lid);
+    let j = linear_id(wid, nwg, lid, WG);
     if (j >= params.count) {
         return;
     }
@@ -211,7 +206,7 @@ fn zb_splat(
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let i = linear_id(wid, nwg, lid);
+    let i = linear_id(wid, nwg, lid, WG);
     if (i >= params.count * params.views) {
         return;
     }

@@ -22,6 +22,16 @@ pub enum Error {
         limit: u64,
         adapter: String,
     },
+    /// A kernel's loops would run past what one invocation may run on this adapter
+    /// (see [`crate::gpu::loops`]).
+    #[error("{kernel}: {shape} needs {iterations} loop iterations per invocation, over the budget of {budget} on adapter '{adapter}' (software adapters end every loop of an invocation after 65535 iterations, silently); use fewer points or a smaller nsample there, or a hardware GPU (docs/operators.md, \"Loop budget\")")]
+    LoopBudget {
+        kernel: &'static str,
+        shape: String,
+        iterations: usize,
+        budget: usize,
+        adapter: String,
+    },
     /// Wrong shapes or parameters handed to an operator.
     #[error("{op}: {message}")]
     Shape { op: &'static str, message: String },
@@ -34,7 +44,7 @@ pub enum Error {
         source: std::io::Error,
     },
     #[error(transparent)]
-    Ply(#[from] crate::io::ply::PlyError),
+    Ply(#[from] PlyError),
     #[error("{0}")]
     Invalid(String),
 }
@@ -47,4 +57,74 @@ pub(crate) fn shape_error(op: &'static str, message: impl Into<String>) -> Error
         op,
         message: message.into(),
     }
+}
+
+/// Errors of the PLY reader and writer ([`crate::io::ply`]).
+#[derive(Debug, thiserror::Error)]
+pub enum PlyError {
+    #[error("not a PLY file: the first line must be 'ply'")]
+    BadMagic,
+    #[error("unsupported PLY format '{0}': only ascii, binary_little_endian and binary_big_endian are supported")]
+    UnsupportedFormat(String),
+    #[error("bad PLY header line {line}: {msg}")]
+    BadHeader { line: usize, msg: String },
+    #[error("unknown PLY property type '{ty}' on header line {line}")]
+    UnknownPropertyType { line: usize, ty: String },
+    #[error("PLY file has no 'vertex' element")]
+    MissingVertex,
+    #[error(
+        "truncated PLY body: data ends at element '{element}' row {row}, property '{property}'"
+    )]
+    Truncated {
+        element: String,
+        row: u64,
+        property: String,
+    },
+    #[error("bad ascii PLY value on line {line}, token {token}: {msg}")]
+    BadAscii {
+        line: usize,
+        token: usize,
+        msg: String,
+    },
+    #[error(
+        "negative list length {value} in element '{element}' row {row}, property '{property}'"
+    )]
+    BadListLength {
+        element: String,
+        row: u64,
+        property: String,
+        value: f64,
+    },
+    #[error("count mismatch: {0}")]
+    CountMismatch(String),
+    #[error("I/O error on {}: {source}", .path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// I/O error from the writer given to [`write_ply`](crate::io::ply::write_ply) (no path known).
+    #[error("I/O error while writing PLY: {0}")]
+    Write(#[from] std::io::Error),
+    /// A parse error from [`read_ply_file`](crate::io::ply::read_ply_file), with the file it came from.
+    #[error("{}: {source}", .path.display())]
+    File {
+        path: PathBuf,
+        #[source]
+        source: Box<PlyError>,
+    },
+    #[error("vertex {index} has a non-finite coordinate: {axis} = {value}")]
+    NonFiniteCoordinate {
+        index: usize,
+        axis: char,
+        value: f64,
+    },
+    #[error("missing property '{0}'")]
+    MissingProperty(String),
+    #[error("duplicate property '{0}'")]
+    DuplicateProperty(String),
+    #[error("row index {index} out of range for {len} vertices")]
+    RowOutOfRange { index: u32, len: usize },
+    #[error("invalid {0}")]
+    Invalid(String),
 }

@@ -83,7 +83,8 @@ pub enum ObjectRole {
     Associated,
 }
 
-/// The paper's object categories, in category-id order (`data::Category::ALL`).
+/// The paper's object categories, in category-id order (the first six of
+/// `data::Category::ALL`, which appends the few-shot task's drawer and case).
 pub const DEFAULT_CATEGORIES: [&str; 6] = ["bottle", "bowl", "cup", "plate", "hammer", "food"];
 
 /// Function classes and object categories of a dataset or a network.

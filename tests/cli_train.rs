@@ -146,6 +146,17 @@ fn killed_run_resumes_bit_exact_and_eval_reports_tables() {
     assert!(v["misclassified_scenes"].as_u64().unwrap() <= function_scenes);
     assert!(v["fallback_scenes"].as_u64().unwrap() <= function_scenes);
     assert_eq!(v["models"][0]["function_accuracy"], v["function_accuracy"]);
+    // Per pair type: every test scene counted once, under its pair type's name.
+    let per_pair = v["models"][0]["function_accuracy_per_pair_type"]
+        .as_object()
+        .unwrap();
+    let counted: u64 = per_pair
+        .values()
+        .map(|a| a["scenes"].as_u64().unwrap())
+        .sum();
+    assert_eq!(counted, v["scenes"].as_u64().unwrap(), "{per_pair:?}");
+    assert!(per_pair.contains_key("pour(bottle,cup)"), "{per_pair:?}");
+    assert!(md.contains("per pair type"), "{md}");
 
     // The same test split turned 90 degrees: same scenes, other numbers possible;
     // a non-finite angle is refused before any work.
@@ -410,11 +421,10 @@ fn bad_data_config_and_outputs_are_refused_up_front() {
         &["another dataset", "--allow-other-data"],
     );
     let out = resume(&other, &["--epochs", "3", "--allow-other-data"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    // The other dataset's validation split is not comparable with the first one's.
+    assert!(stderr.contains("chosen afresh"), "{stderr}");
 
     // generate refuses a directory holding another dataset; --force replaces it,
     // leaving none of the old shards (the old config had two val shards).

@@ -5,7 +5,8 @@
 use std::collections::HashMap;
 
 use mechknow::data::catalogue::{
-    catalogue, cup_has_handle, food_kind, function_parts, grasp_parts, instance, CatalogueCounts,
+    case_kind, catalogue, cup_has_handle, drawer_handle, drawer_opening, food_kind, function_parts,
+    grasp_parts, instance, open_instance, CatalogueCounts, HandleKind,
 };
 use mechknow::data::rules::label_parts;
 use mechknow::data::surface::{surface_centroid, triangle_areas};
@@ -111,6 +112,9 @@ fn default_catalogue_builds_valid_watertight_meshes() {
                 assert!((0.05..=0.10).contains(&largest), "{name}: size {largest}");
                 assert!(areas.keys().all(|p| *p == Part::Body), "{name}");
             }
+            Category::Drawer | Category::Case => {
+                panic!("{name}: the default catalogue has no drawers or cases")
+            }
         }
         for p in function_parts(mesh.category) {
             assert!(has(*p), "{name}: no function part {p:?}");
@@ -212,6 +216,9 @@ fn rules_recover_catalogue_labels() {
     let mut report = Vec::new();
     let mut worst: Vec<(String, Part, f64)> = Vec::new();
     for category in Category::ALL {
+        if category == Category::Drawer {
+            continue; // no part rules: drawer meshes bring their labels
+        }
         let mut checked: Vec<Part> = function_parts(category).to_vec();
         checked.extend(grasp_parts(category));
         checked.dedup();
@@ -299,4 +306,208 @@ fn rules_find_a_fused_cup_handle() {
         assert!(v >= 0.8, "{}: fused handle IoU {v}", mesh.name);
     }
     eprintln!("fused handle IoU: {}", report.join(", "));
+}
+
+fn check_closed_and_centred(mesh: &Mesh) {
+    validate_mesh(mesh).unwrap();
+    assert!(is_watertight(mesh), "{} is not watertight", mesh.name);
+    assert!(
+        signed_volume(mesh) > 0.0,
+        "{}: normals point inward",
+        mesh.name
+    );
+    let c = surface_centroid(mesh).unwrap();
+    assert!(
+        c.iter().all(|v| v.abs() < 1e-5),
+        "{}: centroid {c:?}",
+        mesh.name
+    );
+}
+
+/// Part of the topmost triangle the vertical line through (x, y) meets, if any.
+fn seen_from_above(mesh: &Mesh, x: f64, y: f64) -> Option<Part> {
+    let mut best: Option<(f64, Part)> = None;
+    for (t, part) in mesh.triangles.iter().zip(&mesh.triangle_parts) {
+        let [a, b, c] = t.map(|i| mesh.positions[i as usize].map(f64::from));
+        let d = (b[1] - c[1]) * (a[0] - c[0]) + (c[0] - b[0]) * (a[1] - c[1]);
+        if d.abs() < 1e-15 {
+            continue; // vertical triangle
+        }
+        let l1 = ((b[1] - c[1]) * (x - c[0]) + (c[0] - b[0]) * (y - c[1])) / d;
+        let l2 = ((c[1] - a[1]) * (x - c[0]) + (a[0] - c[0]) * (y - c[1])) / d;
+        let l3 = 1.0 - l1 - l2;
+        if l1 < 0.0 || l2 < 0.0 || l3 < 0.0 {
+            continue;
+        }
+        let z = l1 * a[2] + l2 * b[2] + l3 * c[2];
+        if best.is_none_or(|(bz, _)| z > bz) {
+            best = Some((z, *part));
+        }
+    }
+    best.map(|(_, p)| p)
+}
+
+/// Bounds of the triangles' corners of `part` (min, max), if it has any.
+fn part_bounds(mesh: &Mesh, part: Part) -> Option<([f64; 3], [f64; 3])> {
+    let mut out: Option<([f64; 3], [f64; 3])> = None;
+    for (t, p) in mesh.triangles.iter().zip(&mesh.triangle_parts) {
+        if *p != part {
+            continue;
+        }
+        for &i in t {
+            let q = mesh.positions[i as usize].map(f64::from);
+            let (lo, hi) = out.get_or_insert((q, q));
+            for k in 0..3 {
+                lo[k] = lo[k].min(q[k]);
+                hi[k] = hi[k].max(q[k]);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn drawers_build_closed_and_open_with_every_handle() {
+    let mut handles = std::collections::HashSet::new();
+    for index in 0..6 {
+        let closed = instance(Category::Drawer, index, 5).unwrap();
+        let open = open_instance(Category::Drawer, index, 5).unwrap();
+        assert_eq!(closed.name, format!("drawer_{index:03}"));
+        assert_eq!(open.name, format!("drawer_{index:03}_open"));
+        let name = &open.name;
+        for mesh in [&closed, &open] {
+            check_closed_and_centred(mesh);
+            assert!(
+                (1_000..=20_000).contains(&mesh.triangles.len()),
+                "{}: {} triangles",
+                mesh.name,
+                mesh.triangles.len()
+            );
+        }
+        let closed_areas = part_area(&closed);
+        let open_areas = part_area(&open);
+        assert!(closed_areas.contains_key(&Part::Handle) && closed_areas.contains_key(&Part::Body));
+        assert!(
+            !closed_areas.contains_key(&Part::DrawerInterior),
+            "{name}: a closed drawer exposes no interior"
+        );
+        // Sizes: a cabinet 0.36-0.52 m wide, 0.16-0.24 m high; the open one is
+        // longer front to back by its opening.
+        let [cx, cy, cz] = extents(&closed);
+        let [ox, oy, oz] = extents(&open);
+        assert!((0.36..=0.52).contains(&cx), "{name}: width {cx}");
+        assert!((0.16..=0.24).contains(&cz), "{name}: height {cz}");
+        assert!(
+            (0.36..=0.52).contains(&cy),
+            "{name}: depth {cy} with the handle"
+        );
+        let opening = drawer_opening(index, 5);
+        assert!((0.1..=0.4).contains(&opening), "{name}: opening {opening}");
+        assert!(
+            ((oy - cy) - opening).abs() < 1e-4,
+            "{name}: {oy} - {cy} vs {opening}"
+        );
+        assert!((ox - cx).abs() < 1e-6 && (oz - cz).abs() < 1e-6, "{name}");
+        // The exposed interior: as wide as the drawer, as deep as the opening lets
+        // out, seen from above (its floor is the topmost surface at its centre, where
+        // the closed drawer shows the cabinet top).
+        let interior = open_areas
+            .get(&Part::DrawerInterior)
+            .copied()
+            .unwrap_or(0.0);
+        assert!(interior > 0.03, "{name}: interior area {interior}");
+        let (lo, hi) = part_bounds(&open, Part::DrawerInterior).unwrap();
+        assert!(
+            hi[0] - lo[0] > 0.3,
+            "{name}: interior width {}",
+            hi[0] - lo[0]
+        );
+        assert!(
+            hi[1] - lo[1] > 0.5 * opening,
+            "{name}: interior depth {} for opening {opening}",
+            hi[1] - lo[1]
+        );
+        let (mx, my) = (0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]));
+        assert_eq!(
+            seen_from_above(&open, mx, my),
+            Some(Part::DrawerInterior),
+            "{name}"
+        );
+        let (clo, chi) = part_bounds(&closed, Part::Body).unwrap();
+        let centre = (0.5 * (clo[0] + chi[0]), 0.5 * (clo[1] + chi[1]));
+        assert_eq!(
+            seen_from_above(&closed, centre.0, centre.1),
+            Some(Part::Body),
+            "{name}"
+        );
+        // The handle variant shows in the geometry: bar and knob stand off the
+        // front, a recessed pocket lies behind it.
+        let kind = drawer_handle(index);
+        handles.insert(kind);
+        let (_, handle_hi) = part_bounds(&closed, Part::Handle).unwrap();
+        let (_, body_hi) = part_bounds(&closed, Part::Body).unwrap();
+        let stand_off = handle_hi[1] - body_hi[1];
+        match kind {
+            HandleKind::Bar | HandleKind::Knob => {
+                assert!(stand_off > 0.015, "{name}: {kind:?} stands off {stand_off}")
+            }
+            HandleKind::Recessed => {
+                assert!(stand_off.abs() < 1e-6, "{name}: pocket reaches {stand_off}")
+            }
+        }
+    }
+    assert_eq!(
+        handles.len(),
+        HandleKind::ALL.len(),
+        "every handle variant occurs"
+    );
+    assert!(open_instance(Category::Cup, 0, 5).is_err());
+    assert_ne!(
+        instance(Category::Drawer, 0, 5).unwrap().positions,
+        instance(Category::Drawer, 3, 5).unwrap().positions
+    );
+}
+
+#[test]
+fn cases_are_elongated_rounded_and_all_body() {
+    let mut kinds = std::collections::HashSet::new();
+    for index in 0..6 {
+        let mesh = instance(Category::Case, index, 5).unwrap();
+        check_closed_and_centred(&mesh);
+        let name = &mesh.name;
+        assert!(part_area(&mesh).keys().all(|p| *p == Part::Body), "{name}");
+        let [x, y, z] = extents(&mesh);
+        assert!((0.14..=0.23).contains(&x), "{name}: length {x}");
+        assert!((0.045..=0.075).contains(&y), "{name}: width {y}");
+        assert!((0.03..=0.08).contains(&z), "{name}: height {z}");
+        // Rounded ends: the outline narrows towards the tips (a box would not).
+        let (_, hi) = bounds(&mesh);
+        let near_tip: f64 = mesh
+            .positions
+            .iter()
+            .filter(|p| f64::from(p[0]) > hi[0] - 0.05 * x)
+            .map(|p| f64::from(p[1]).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            near_tip < 0.45 * y,
+            "{name}: {near_tip} of width {y} near the tip"
+        );
+        kinds.insert(case_kind(index));
+    }
+    assert_eq!(kinds.len(), 2, "eyeglass and banana cases both occur");
+}
+
+#[test]
+fn grasp_and_function_parts_of_the_few_shot_categories() {
+    assert_eq!(grasp_parts(Category::Drawer), [Part::Handle]);
+    assert_eq!(grasp_parts(Category::Case), [Part::Body]);
+    assert_eq!(function_parts(Category::Drawer), [Part::DrawerInterior]);
+    // An unlabelled case is all body; a drawer has no rule and says what it needs.
+    let mut case = instance(Category::Case, 1, 2).unwrap();
+    case.triangle_parts.fill(Part::Other);
+    label_parts(&mut case).unwrap();
+    assert!(case.triangle_parts.iter().all(|p| *p == Part::Body));
+    let mut drawer = instance(Category::Drawer, 1, 2).unwrap();
+    let e = label_parts(&mut drawer).unwrap_err().to_string();
+    assert!(e.contains("per-vertex 'part' property"), "{e}");
 }

@@ -182,6 +182,26 @@ fn synthetic_cloud(category: Category, index: usize) -> LabelledCloud {
                 Part::Head,
             );
         }
+        Category::Drawer => {
+            // A cabinet, the exposed floor of its open drawer in front (+y), a handle.
+            let body = ([-0.2, -0.2, -0.1], [0.2, 0.2, 0.1]);
+            push_box(&mut c, &mut rng, 900, body.0, body.1, Part::Body);
+            let floor = ([-0.15, 0.2, -0.08], [0.15, 0.2 + 0.2 * k, -0.07]);
+            push_box(
+                &mut c,
+                &mut rng,
+                600,
+                floor.0,
+                floor.1,
+                Part::DrawerInterior,
+            );
+            let handle = ([-0.05, 0.41, 0.0], [0.05, 0.43, 0.02]);
+            push_box(&mut c, &mut rng, 300, handle.0, handle.1, Part::Handle);
+        }
+        Category::Case => {
+            let (lo, hi) = ([-0.08 * k, -0.03, -0.02], [0.08 * k, 0.03, 0.02]);
+            push_box(&mut c, &mut rng, 1000, lo, hi, Part::Body);
+        }
         Category::Food => {
             for _ in 0..1200 {
                 let u = rng.next() * 2.0 - 1.0;
@@ -845,6 +865,7 @@ fn small_config() -> GenerateConfig {
             plate: 4,
             hammer: 4,
             food: 4,
+            ..Default::default()
         },
         points_per_scene: 128,
         shard_size: 10,
@@ -1348,4 +1369,103 @@ fn a_wrong_state_fails_the_relation_check() {
         )
     });
     assert!(r.is_err(), "a strike beside the target passes");
+}
+
+/// Contain follows support: the open drawer's interior and the whole case carry the
+/// added class (id 5), the case moves from its place to above the drawer's exposed
+/// floor and onto it, turned along the drawer's width; offsets are anchored on the
+/// class-5 points as the fusion anchors support.
+#[test]
+fn contain_scenes_label_the_interior_and_the_case_and_lower_it_in() {
+    use mechknow::data::pairs::CONTAIN_PAIR_TYPES;
+    use mechknow::data::scene::anchor_centroid_of;
+    let contain = CONTAIN_PAIR_TYPES[2];
+    let closed = synthetic_model(Category::Drawer, 0, 3);
+    let open = synthetic_model(Category::Drawer, 1, 3).with_open(true);
+    let case = synthetic_model(Category::Case, 0, 3);
+    let config = SceneConfig {
+        num_points: 2400,
+        padding: Padding::Repeat,
+        augmentation: Augmentation {
+            yaw_deg: [0.0, 360.0],
+            ..Augmentation::default()
+        },
+    };
+    // Without an open drawer there is nothing to draw from.
+    let only_closed = Candidates::from_models([&closed, &case]);
+    let e = build_scene(&contain, &only_closed, &config, 1)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no open drawer"), "{e}");
+    let candidates = Candidates::from_models([&closed, &open, &case]);
+    for seed in 0..4 {
+        let s = build_scene(&contain, &candidates, &config, seed).unwrap();
+        assert!(
+            s.instances.starts_with(&format!("{}+", open.name)),
+            "{}",
+            s.instances
+        );
+        assert!(s.labels.iter().all(|&l| l == 0 || l == 5));
+        // Every case point is contain; the drawer's are contain only on its interior.
+        let case_points = s.points.iter().zip(&s.labels).filter(|(p, _)| p[3] == 0.0);
+        assert!(case_points.clone().count() > 100);
+        assert!(case_points.clone().all(|(_, &l)| l == 5));
+        let drawer_contain = s
+            .points
+            .iter()
+            .zip(&s.labels)
+            .filter(|(p, &l)| p[3] == 1.0 && l == 5)
+            .count();
+        let drawer_all = s.points.iter().filter(|p| p[3] == 1.0).count();
+        assert!(
+            drawer_contain > 50 && drawer_contain < drawer_all,
+            "{drawer_contain} of {drawer_all}"
+        );
+        // States: S1 the case's centroid at its place, S3 on the interior floor, S2
+        // straight above S3; S2 and S3 turned by the same yaw, S1 not.
+        let (drawer_p, case_p) = (s.placements[0], s.placements[1]);
+        let floor_z = drawer_p.translation[2] + drawer_p.scale * (-0.08 - 0.0);
+        let case_height = case_p.scale * 0.02;
+        let [s1, s2, s3] = s.states;
+        assert_eq!(&s1[3..], &[0.0, 0.0, 0.0, 1.0]);
+        assert!(
+            (s3[2] - floor_z - case_height).abs() < 0.01,
+            "{s3:?} floor {floor_z}"
+        );
+        assert!((s2[2] - s3[2] - 0.15).abs() < 1e-5 && s2[0] == s3[0] && s2[1] == s3[1]);
+        assert_eq!(&s2[3..], &s3[3..]);
+        let yaw = 2.0 * s3[5].atan2(s3[6]);
+        let mut d = (drawer_p.yaw - case_p.yaw - yaw).rem_euclid(std::f32::consts::PI);
+        if d > 1.0 {
+            d -= std::f32::consts::PI;
+        }
+        assert!(
+            d.abs() < 1e-3,
+            "yaw {yaw} aligns the case with the drawer ({d})"
+        );
+        assert!(
+            yaw.abs() <= std::f32::consts::FRAC_PI_2 + 1e-4,
+            "the smaller turn: {yaw}"
+        );
+        // Offsets: S1 from the case's contain points, S2 and S3 from the drawer's.
+        use mechknow::infer::ObjectRole::{Activated, Associated};
+        for (k, role) in [(0, Associated), (1, Activated), (2, Activated)] {
+            let c = anchor_centroid_of(&s.points, &s.labels, role, Some(5)).unwrap();
+            for (d, c) in c.iter().enumerate() {
+                assert!(
+                    (s.offsets[k][d] + c - s.states[k][d]).abs() < 1e-5,
+                    "state {k}"
+                );
+            }
+        }
+    }
+    // The grasp types: the drawer's handle and the whole case, class grasp.
+    for (pair, model) in [
+        (CONTAIN_PAIR_TYPES[0], &closed),
+        (CONTAIN_PAIR_TYPES[1], &case),
+    ] {
+        let s = build_scene(&pair, &candidates, &config, 3).unwrap();
+        assert!(s.instances.starts_with(&model.name), "{}", s.instances);
+        assert!(s.labels.contains(&1));
+    }
 }

@@ -37,7 +37,8 @@ fn synthetic_cloud(category: Category, index: usize) -> LabelledCloud {
         Category::Cup => (Part::Handle, Part::Mouth),
         Category::Hammer => (Part::Handle, Part::Head),
         Category::Plate => (Part::Other, Part::SupportSurface),
-        Category::Food => (Part::Body, Part::Body),
+        Category::Food | Category::Case => (Part::Body, Part::Body),
+        Category::Drawer => (Part::Body, Part::Handle),
     };
     let r = 0.04 * (1.0 + 0.05 * index as f32);
     let mut c = LabelledCloud::default();
@@ -101,6 +102,7 @@ fn tiny_config() -> GenerateConfig {
             plate: 3,
             hammer: 3,
             food: 3,
+            ..Default::default()
         },
         points_per_scene: 96,
         shard_size: 16,
@@ -149,7 +151,7 @@ const TINY_DIGEST: &str = "b428b27b6b99157e5d583b087e9f47c2424a02a160c18d5ffe7fb
 
 #[test]
 fn option_off_keeps_the_pair_table_and_the_data() {
-    assert_eq!(pair_types(false), &PAIR_TYPES[..]);
+    assert_eq!(pair_types(false, false), &PAIR_TYPES[..]);
     assert_eq!(&ALL_PAIR_TYPES[..24], &PAIR_TYPES[..]);
     let config = tiny_config();
     assert!(!config.augmentation.upside_down);
@@ -294,6 +296,7 @@ fn upside_down_views_are_rendered_from_the_inverted_mesh() {
             source: Source::Catalogue,
             index: 0,
             upside_down: false,
+            open: false,
         };
         let up = generate::prepare_instance(gpu, &config, r, &[]).unwrap();
         let down = generate::prepare_instance(
@@ -421,6 +424,7 @@ fn full_visibility_covers_both_sides_partial_does_not() {
             source: Source::Catalogue,
             index: 1,
             upside_down: false,
+            open: false,
         };
         let seen = generate::prepare_instance(gpu, &partial, r, &[]).unwrap();
         let whole = generate::prepare_instance(gpu, &full, r, &[]).unwrap();
@@ -517,6 +521,7 @@ fn upside_down_case_scenes_are_test_instances_with_one_container_inverted() {
         plate: 6,
         hammer: 6,
         food: 6,
+        ..Default::default()
     };
     let test: Vec<InstanceRef> = generate::split_assignment(&config).unwrap()[&Split::Test].clone();
     let refs = case_instances(&config).unwrap();
@@ -562,7 +567,9 @@ fn upside_down_case_scenes_are_test_instances_with_one_container_inverted() {
         let mouth = model.geometry.part(Part::Mouth).unwrap().centroid[2];
         assert!(mouth < model.geometry.whole.centroid[2], "{}", s.describe());
         let path = dir.path().join(format!("scene{k}.ply"));
-        s.write_instance_cloud(&path, &camera).unwrap();
+        let to_camera = camera.inverse();
+        s.write_instance_cloud(&path, |p| to_camera.transform_point(p))
+            .unwrap();
         let objects = load_scene(&SceneInput::InstanceCloud(path)).unwrap();
         assert_eq!(objects.objects.len(), 3);
         for (read, o) in objects.objects.iter().zip(&s.objects) {
@@ -584,7 +591,7 @@ fn upside_down_case_scenes_are_test_instances_with_one_container_inverted() {
 /// container and nothing pours into or out of the inverted one, in at least 9 of 10
 /// scenes.
 #[test]
-#[ignore = "the shipped model gets 4 of 10 (docs/knowledge.md); the target is 9 of 10"]
+#[ignore = "the shipped model gets 6 of 10 (docs/knowledge.md); the target is 9 of 10"]
 fn upside_down_cup_gets_no_pour() {
     use mechknow::commands::upside_down::{run_case, CaseRequest};
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));

@@ -158,7 +158,7 @@ fn a_scene_matched_to_its_training_twin_gets_the_truth_states() {
     let mut checked = 0;
     let mut worst = (0f32, 0f32);
     for task in [Task::Pour, Task::Pound, Task::Place, Task::Grasp] {
-        let (_, scenes) = trials::draw_scenes(&train.set, task, 30, 0);
+        let (_, scenes) = trials::draw_scenes(&train.set, &train.sources, task, 30, 0);
         for index in scenes {
             let pair = PairType::from_id(train.pair_types[index]).unwrap();
             let scene = meshes
@@ -186,7 +186,7 @@ fn a_scene_matched_to_its_training_twin_gets_the_truth_states() {
     let test = trials::load(&data, Split::Test).unwrap();
     let mut meshes = MeshSource::new(test.config.clone());
     let mut far = 0;
-    let (_, scenes) = trials::draw_scenes(&test.set, Task::Pound, 30, 0);
+    let (_, scenes) = trials::draw_scenes(&test.set, &test.sources, Task::Pound, 30, 0);
     for &index in &scenes {
         let pair = PairType::from_id(test.pair_types[index]).unwrap();
         let scene = meshes

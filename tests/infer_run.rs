@@ -259,15 +259,11 @@ fn trained_model_end_to_end() {
     let json: Value = serde_json::from_str(&text).unwrap();
     check_json(&json, 2);
 
-    // The scene is a clear pour: some pair is feasible and it was chosen.
+    // The scene is a clear pour (the model saw only pour labels and pour
+    // states): some pair is feasible, it was chosen, and its function is pour.
     let plan = &result.plan;
-    assert!(
-        matches!(
-            plan.function,
-            Function::Pour | Function::Pound | Function::Support
-        ),
-        "{text}"
-    );
+    assert_eq!(plan.function, Function::Pour, "{text}");
+    assert_eq!(json["function"], "pour", "{text}");
     assert_eq!(
         result
             .candidates
@@ -688,6 +684,7 @@ fn plan_in_base_frame_matches_the_camera_frame_plan() {
     let grasp = pose([0.62, 0.2, 0.8], 30.0);
     let outcome = |states: Vec<Pose>| FusionOutcome {
         function: Function::Pour,
+        class: None,
         counts: ClassCounts::default(),
         moving_object: Some(ObjectRole::Activated),
         states,

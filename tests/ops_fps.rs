@@ -1,15 +1,20 @@
 mod common;
 
-use common::{gpu, Rng};
+use common::{expect_subgroups, expected_variants, gpu, Expect, Rng};
 use mechknow::gpu::{AdapterClass, Stream};
 use mechknow::ops::fps::{self, FpsVariant};
 
+/// Both variants wherever there are subgroups (lavapipe), the workgroup one
+/// alone on GL; see `tests/common` for the adapter table.
 fn variants() -> Vec<FpsVariant> {
-    let mut v = vec![FpsVariant::Workgroup];
-    if gpu().info.subgroups {
-        v.push(FpsVariant::Subgroup);
-    }
-    v
+    expected_variants(
+        "fps",
+        &[
+            (FpsVariant::Workgroup, Expect::Runs),
+            (FpsVariant::Subgroup, expect_subgroups()),
+        ],
+        |v| v == FpsVariant::Workgroup || gpu().info.subgroups,
+    )
 }
 
 #[test]

@@ -802,3 +802,50 @@ fn group_compaction_kernels_match_cpu_twins() {
     assert!(CompactPlan::new(&[1, 2], 1, 2, 8, 6).is_err());
     assert!(CompactPlan::new(&[1, 2, 3], 1, 2, 8, 4).is_err());
 }
+
+/// On a software adapter the serial inverse index and the blocked ball query
+/// refuse shapes past the loop budget before anything is recorded (the budget
+/// would end their loops silently), and the default ball query falls back to
+/// one centre per invocation where only that fits. No-ops on hardware.
+#[test]
+fn shapes_past_the_software_loop_budget_are_refused_or_rerouted() {
+    let g = gpu();
+    let Some(budget) = common::loop_budget_or_skip("software loop budget") else {
+        return;
+    };
+    // 2E + M: 30000 entries over 2400 targets is 62400.
+    let e = 30_000;
+    let idx = up_u32(
+        &(0..e as u32).map(|i| i % 2400).collect::<Vec<_>>(),
+        &[1, e],
+    );
+    let mut s = Stream::new(g);
+    let err = inverse_index::build_with(&mut s, &idx, 2400, BuildVariant::Serial).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            mechknow::Error::LoopBudget {
+                kernel: "inverse_index.build_serial",
+                iterations: 62_400,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains(&budget.to_string()), "{err}");
+    // 32 balls of 1900 slots alone take 60832 iterations in the blocked kernel.
+    let sc = scene(1, 2000, 40, 5);
+    let (xt, ct) = (up(&sc.xyz, &[1, sc.n, 3]), up(&sc.centers, &[1, sc.s, 3]));
+    let mut st = Stream::new(g);
+    let blocked = BallQueryVariant::Blocked;
+    let err = err_text(ball_query::ball_query_with(
+        &mut st, &xt, &ct, 0.3, 1900, blocked,
+    ));
+    assert!(
+        err.contains("ball_query") && err.contains("nsample = 1900"),
+        "{err}"
+    );
+    let got = read_u32(&run(|st| ball_query::ball_query(st, &xt, &ct, 0.3, 1900)));
+    let want = ball_query::cpu::ball_query(&sc.xyz, &sc.centers, 1, sc.n, sc.s, 0.3, 1900);
+    assert_eq!(got, want);
+}

@@ -4,7 +4,10 @@
 //! differences, determinism and shape errors.
 mod common;
 
-use common::{assert_close, finite_difference_check, gpu, read, run, up, up_u32, Rng};
+use common::{
+    assert_close, expect_uniform_64k, expected_variants, finite_difference_check, gpu, read, run,
+    up, up_u32, Expect, Rng,
+};
 use mechknow::gpu::{Stream, Tensor};
 use mechknow::nn::elementwise::relu_mask;
 use mechknow::ops::grouped_linear::{self, cpu, GroupedLinearVariant};
@@ -19,12 +22,20 @@ fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
+/// Both variants for `N <= 4096` on every listed adapter (64 KiB uniform
+/// bindings), the storage one alone past it.
 fn variants(n: usize) -> Vec<GroupedLinearVariant> {
-    let mut v = vec![GroupedLinearVariant::StorageH];
-    if grouped_linear::uniform_h_supported(gpu(), n) {
-        v.push(GroupedLinearVariant::UniformH);
-    }
-    v
+    use GroupedLinearVariant::*;
+    let uniform = if (1..=4096).contains(&n) {
+        expect_uniform_64k()
+    } else {
+        Expect::Lacks(format!("N = {n} exceeds one 64 KiB block of H"))
+    };
+    expected_variants(
+        "grouped_linear",
+        &[(StorageH, Expect::Runs), (UniformH, uniform)],
+        |v| v == StorageH || grouped_linear::uniform_h_supported(gpu(), n),
+    )
 }
 
 /// Relative tolerance 1e-5 as the other op tests; the floor of 0.1 covers

@@ -1,16 +1,24 @@
 mod common;
 
-use common::{assert_close, finite_difference_check, gpu, Rng};
+use common::{
+    assert_close, expect_register_blocked, expected_variants, finite_difference_check, gpu, Expect,
+    Rng,
+};
 use mechknow::gpu::{DType, Stream, Tensor};
 use mechknow::ops::dropout;
 use mechknow::ops::mlp::{self, cpu, MlpVariant};
 
+/// Both variants on lavapipe with 8-lane (or wider) subgroups, the tiled one
+/// alone on GL; see `tests/common` for the adapter table.
 fn variants() -> Vec<MlpVariant> {
-    let mut v = vec![MlpVariant::Tiled];
-    if mlp::register_blocked_supported(gpu()) {
-        v.push(MlpVariant::RegisterBlocked);
-    }
-    v
+    expected_variants(
+        "mlp",
+        &[
+            (MlpVariant::Tiled, Expect::Runs),
+            (MlpVariant::RegisterBlocked, expect_register_blocked()),
+        ],
+        |v| v == MlpVariant::Tiled || mlp::register_blocked_supported(gpu()),
+    )
 }
 
 /// Relative tolerance 1e-5; the floor of 0.1 (absolute 1e-6) covers outputs

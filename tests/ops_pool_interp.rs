@@ -714,3 +714,40 @@ fn interpolate_backward_rejects_bad_shapes() {
     assert!(interpolate::interpolate_backward(&mut s, &grad, 0, 3, &w, &i, 5).is_err());
     s.submit().unwrap();
 }
+
+/// On a software adapter the blocked 3-NN kernels refuse coarse clouds past
+/// the loop budget (17 iterations per coarse point), and the default falls
+/// back to one fine point per invocation, which matches the CPU twin.
+#[test]
+fn three_nn_past_the_blocked_loop_budget_falls_back_to_the_simple_kernel() {
+    use interpolate::ThreeNnVariant::*;
+    let g = gpu();
+    if common::loop_budget_or_skip("software loop budget").is_none() {
+        return;
+    }
+    let (n, m) = (40, 3600);
+    let fine = distinct(n * 3, 3);
+    let coarse = distinct(m * 3, 4);
+    let f = g.upload_f32("fine", &fine, &[1, n, 3]).unwrap();
+    let c = g.upload_f32("coarse", &coarse, &[1, m, 3]).unwrap();
+    for variant in [Blocked, BlockedVec4] {
+        let mut s = Stream::new(g);
+        let err = interpolate::three_nn_with(&mut s, &f, &c, variant).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                mechknow::Error::LoopBudget {
+                    kernel: "three_nn",
+                    ..
+                }
+            ),
+            "{variant:?}: {err}"
+        );
+    }
+    let mut s = Stream::new(g);
+    let (idx, w) = interpolate::three_nn(&mut s, &f, &c).unwrap();
+    s.submit().unwrap();
+    let (want_idx, want_w) = interpolate::cpu::three_nn(&fine, &coarse, 1, n, m);
+    assert_eq!(read_u32(&idx), want_idx);
+    assert_eq!(bits(&read_f32(&w)), bits(&want_w));
+}

@@ -4,7 +4,10 @@
 
 mod common;
 
-use common::{assert_close, finite_difference_check, gpu, Rng};
+use common::{
+    assert_close, check_expected, expect_register_blocked, expected_variants,
+    finite_difference_check, gpu, Expect, Rng,
+};
 use mechknow::gpu::{Stream, Tensor};
 use mechknow::ops::pooled_linear::{self, cpu, PooledLayer, PooledVariant};
 use mechknow::ops::{mlp, pool};
@@ -187,8 +190,20 @@ fn forward(c: &Case, relu: bool, variant: PooledVariant) -> (Vec<f32>, Vec<u32>)
     )
 }
 
+/// Whether the fused forward runs this case: wherever the register-blocked
+/// MLP kernels do (see `tests/common`), for shapes it takes.
 fn fused_runs(c: &Case) -> bool {
-    pooled_linear::fused_forward_supported(&Stream::new(gpu()), c.k, c.cin)
+    let runs = pooled_linear::fused_forward_supported(&Stream::new(gpu()), c.k, c.cin);
+    if pooled_linear::sparse_shape(c.k) && c.cin <= 2048 {
+        check_expected(
+            "pooled_linear fused forward",
+            &expect_register_blocked(),
+            runs,
+        )
+    } else {
+        assert!(!runs, "fused forward accepted K = {}, Cin = {}", c.k, c.cin);
+        false
+    }
 }
 
 #[test]
@@ -271,13 +286,22 @@ fn fused_forward_is_bit_identical_across_runs_and_checks_shapes() {
     }
 }
 
-/// Both variants where the adapter runs the sparse one.
+/// Sparse then dense for every K the sparse kernels take, on every adapter
+/// (their 16 KiB of workgroup memory is a limit `Gpu::new` demands).
 fn variants(k: usize) -> Vec<PooledVariant> {
-    let mut v = vec![PooledVariant::Dense];
-    if pooled_linear::sparse_supported(&Stream::new(gpu()), k) {
-        v.insert(0, PooledVariant::Sparse);
-    }
-    v
+    let sparse = if pooled_linear::sparse_shape(k) {
+        Expect::Runs
+    } else {
+        Expect::Lacks(format!("K = {k} is not a multiple of 4 in 4..=512"))
+    };
+    expected_variants(
+        "pooled_linear",
+        &[
+            (PooledVariant::Sparse, sparse),
+            (PooledVariant::Dense, Expect::Runs),
+        ],
+        |v| v == PooledVariant::Dense || pooled_linear::sparse_supported(&Stream::new(gpu()), k),
+    )
 }
 
 /// f64 forward: L = sum over (b, o, s) of R * max_k act(W X + b).
@@ -508,11 +532,15 @@ fn software_adapters_default_to_sparse() {
 fn group_ranges_match_whole_stages_and_the_twin() {
     use pooled_linear::GroupRange;
     let s0 = Stream::new(gpu());
-    if !(pooled_linear::compact_supported(&s0, 4, 24) && pooled_linear::sparse_supported(&s0, 12)) {
-        eprintln!(
-            "skipped: no fused / sparse kernels on '{}'",
-            gpu().info.name
-        );
+    let runs =
+        pooled_linear::compact_supported(&s0, 4, 24) && pooled_linear::sparse_supported(&s0, 12);
+    // Skipped (printed) only where the adapter table says the register-blocked
+    // kernels cannot run; a listed adapter that should run them fails here.
+    if !check_expected(
+        "pooled_linear group ranges",
+        &expect_register_blocked(),
+        runs,
+    ) {
         return;
     }
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

@@ -49,6 +49,8 @@ fn rule_grasp(o: &Placed) -> Pose {
         activated: o.object.category,
         associated: None,
         upside_down: None,
+        open: None,
+        class: None,
     };
     let p = [PlacedObject {
         category: o.object.category,
@@ -71,6 +73,8 @@ fn rule_plan(
         activated: a.object.category,
         associated: Some(b.object.category),
         upside_down: None,
+        open: None,
+        class: None,
     };
     let objects = [a, b].map(|o| PlacedObject {
         category: o.object.category,
@@ -125,9 +129,9 @@ fn pound_strikes_the_top_and_a_shifted_goal_misses() {
     let hammer = placed(Category::Hammer, 0, [0.0, 0.3, 0.2]);
     let food = placed(Category::Food, 1, [0.6, -0.2, 0.0]);
     let (_, path) = rule_plan(Function::Pound, &hammer, &food, None);
-    tasks::pound(&hammer.object, &food.object, &path).unwrap();
+    tasks::pound(&hammer.object, &food.object, &path, None).unwrap();
     let (_, path) = rule_plan(Function::Pound, &hammer, &food, Some([0.0, 0.2, 0.0]));
-    let e = tasks::pound(&hammer.object, &food.object, &path).unwrap_err();
+    let e = tasks::pound(&hammer.object, &food.object, &path, None).unwrap_err();
     assert!(
         ["no strike", "handle hit first", "missed the top"].contains(&e.kind),
         "{e:?}"
@@ -139,14 +143,14 @@ fn place_settles_on_the_plate_and_off_it_fails() {
     let plate = placed(Category::Plate, 0, [0.5, 0.0, 0.0]);
     let cup = placed(Category::Cup, 3, [0.0, 0.4, 0.1]);
     let (_, path) = rule_plan(Function::Support, &plate, &cup, None);
-    let (v, end) = tasks::place(&cup.object, &plate.object, &path);
+    let (v, end) = tasks::place(&cup.object, &plate.object, &path, None);
     v.unwrap();
     assert!(
         end.settled_after_s.is_some() && end.tilt_deg < mechknow::sim::TOPPLE_DEG,
         "{end:?}"
     );
     let (_, path) = rule_plan(Function::Support, &plate, &cup, Some([0.2, 0.0, 0.0]));
-    let (v, end) = tasks::place(&cup.object, &plate.object, &path);
+    let (v, end) = tasks::place(&cup.object, &plate.object, &path, None);
     let e = v.unwrap_err();
     assert!(
         ["off the support surface", "toppled"].contains(&e.kind),
@@ -174,16 +178,37 @@ fn pour_truth_fills_the_receiver_and_a_shifted_goal_spills() {
     let cup = placed(Category::Cup, 1, [0.0, 0.0, 0.0]);
     let bowl = placed(Category::Bowl, 0, [0.22, 0.0, 0.0]);
     let (_, path) = rule_plan(Function::Pour, &cup, &bowl, None);
-    let (v, counts) = tasks::pour(&cup.object, &bowl.object, &path);
+    let (v, counts) = tasks::pour(&cup.object, &bowl.object, &path, None);
     v.unwrap_or_else(|e| panic!("{e:?} {counts:?}"));
     assert!(2 * counts.received >= counts.particles, "{counts:?}");
     let (_, path) = rule_plan(Function::Pour, &cup, &bowl, Some([0.2, 0.0, 0.0]));
-    let (v, counts) = tasks::pour(&cup.object, &bowl.object, &path);
+    let (v, counts) = tasks::pour(&cup.object, &bowl.object, &path, None);
     let e = v.unwrap_err();
     assert!(
         ["spilled", "too little poured in"].contains(&e.kind),
         "{e:?} {counts:?}"
     );
+}
+
+#[test]
+fn an_upright_carry_keeps_the_content_and_a_long_transit_still_pours() {
+    // Carried upright and away from the receiver the content rides along rigidly; it
+    // must come back where the pourer took it, not where it was left.
+    let cup = placed(Category::Cup, 1, [0.0, 0.0, 0.0]);
+    let bowl = placed(Category::Bowl, 0, [0.4, 0.0, 0.0]);
+    let grasp = rule_grasp(&cup);
+    let mut away = grasp;
+    away.position += Vec3::new(-0.3, 0.2, 0.05);
+    let path = HandPath::new(&[grasp, away]).unwrap();
+    let (v, counts) = tasks::pour(&cup.object, &bowl.object, &path, None);
+    assert_eq!(v.unwrap_err().kind, "too little poured in", "{counts:?}");
+    // A few particles settle on the rim at the start, where no container holds them.
+    assert!(10 * counts.kept >= 9 * counts.particles, "{counts:?}");
+    // A long upright transit, then the pour over the bowl.
+    let far = placed(Category::Cup, 1, [-0.5, 0.3, 0.0]);
+    let (_, path) = rule_plan(Function::Pour, &far, &bowl, None);
+    let (v, counts) = tasks::pour(&far.object, &bowl.object, &path, None);
+    v.unwrap_or_else(|e| panic!("{e:?} {counts:?}"));
 }
 
 #[test]
@@ -215,6 +240,48 @@ fn truth_succeeds_where_shifted_states_fail_and_bad_input_is_an_error() {
     let json = truth.to_json();
     assert!(json["success_rate"]["place"].is_number());
     assert!(json["records"].as_array().unwrap().len() >= 6);
+    assert!(truth.strips.is_empty(), "recorded without being asked");
+
+    // Recorded trials: start, middle and end of each execution, then the picture.
+    let options = SuccessOptions {
+        tasks: vec![Task::Place, Task::Grasp],
+        trials: 3,
+        method: Method::Truth,
+        strip_trials: 1,
+        ..Default::default()
+    };
+    let recorded = mechknow::sim::run(&data, &options, None, &mut |_| {}).unwrap();
+    assert_eq!(
+        recorded.strips.len(),
+        1,
+        "one place trial; grasp executes nothing"
+    );
+    let strip = &recorded.strips[0];
+    assert_eq!(strip.task, Task::Place);
+    assert_eq!(strip.frames.len(), 3);
+    assert!(strip.frames.windows(2).all(|w| w[0].time_s < w[1].time_s));
+    let centre = |f: &mechknow::sim::trials::StripFrame| {
+        f.moving.iter().copied().sum::<Vec3>() / f.moving.len() as f32
+    };
+    let (first, last) = (&strip.frames[0], &strip.frames[2]);
+    assert_eq!(first.moving.len(), mechknow::sim::trials::STRIP_POINTS);
+    assert!(
+        centre(first).distance(centre(last)) > 0.05,
+        "the placed object did not move"
+    );
+    assert_eq!(first.other, last.other, "the plate is static");
+    let comparison = mechknow::commands::success::Comparison {
+        reports: vec![recorded],
+    };
+    let (image, rows) = mechknow::commands::success::strip(None, &comparison).unwrap();
+    assert_eq!(rows.len(), 1);
+    assert!(rows[0].starts_with("truth place scene"), "{rows:?}");
+    let tile = mechknow::commands::success::STRIP_TILE;
+    assert!(image.width() >= 3 * tile && image.height() >= tile);
+    let empty = mechknow::commands::success::Comparison {
+        reports: vec![truth.clone()],
+    };
+    assert!(mechknow::commands::success::strip(None, &empty).is_err());
 
     // Through the binary: the table, and bad input before any work.
     let out = common::mechknow()

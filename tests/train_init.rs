@@ -377,12 +377,10 @@ fn a_sixth_class_from_the_data_trains_evaluates_and_is_named() {
     .to_string();
     assert!(e.contains("'contain' is dropped"), "{e}");
 
-    // Inference decides among the built-in functions: an added class is refused by name.
-    let e = mechknow::infer::Inference::load(gpu(), &ckpt_path)
-        .err()
-        .expect("refused")
-        .to_string();
-    assert!(e.contains("contain") && e.contains("built-in"), "{e}");
+    // Inference reads the added class from the checkpoint (fused by its rule,
+    // tests/chain_contain.rs).
+    let inference = mechknow::infer::Inference::load(gpu(), &ckpt_path).unwrap();
+    assert_eq!(inference.vocabulary, vocab);
 
     // The preview's legend has a swatch per class and names them in the PNG.
     let png = tmp.path().join("preview.png");

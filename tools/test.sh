@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The test suite, as CI runs it: installs a software Vulkan driver if needed,
 # checks formatting and lints, runs every test, reruns the kernel tests with
-# shader bounds checks on, and once more on wgpu's GL backend when one exists
-# (the fallback path of machines without Vulkan).
+# shader bounds checks on, the network's end-to-end tests with the kernels
+# meant for hardware GPUs, and the kernel tests once more on wgpu's GL backend
+# when one exists (the fallback path of machines without Vulkan).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 fallback=$(tools/setup.sh)
@@ -15,7 +16,14 @@ cargo test --locked
 # Shaders ship without runtime bounds checks, and outputs are recycled buffers:
 # prove the kernels never needed checks and write every output element.
 MECHKNOW_SHADER_CHECKS=1 MECHKNOW_POISON_OUTPUTS=1 cargo test --locked --test 'ops_*' --test chain_gradient
+# Real GPUs get other kernel variants (tiled MLP, workgroup FPS, dense pooled
+# layers, atomic inverse index, ...) that the default run never composes into
+# the network: run them end to end here too, against the CPU twin, finite
+# differences and the training loop (tests/common checks the class took effect).
+MECHKNOW_KERNELS=hardware cargo test --locked --test nn_model --test chain_gradient --test train
 gl_adapters=$(./target/debug/mechknow adapters --backend gl 2>/dev/null || true)
 if [ -z "$fallback" ] && [[ "$gl_adapters" == *"(Gl,"* ]]; then
-  WGPU_BACKEND=gl cargo test --locked --test 'ops_*' --test chain_gradient --test nn_model --test data_views --test render
+  # One test at a time: wgpu's GL backend shares one EGL context per adapter and panics
+  # when a thread waits more than a second for it, as parallel tests on 2 busy cores do.
+  WGPU_BACKEND=gl cargo test --locked --test 'ops_*' --test chain_gradient --test nn_model --test data_views --test render -- --test-threads=1
 fi

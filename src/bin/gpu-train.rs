@@ -140,6 +140,8 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
     }
     mechknow::io::atomic::check_output_dir(&cli.out)?;
     let gpu = mechknow::commands::open_gpu(cli.adapter.as_deref(), cli.backend.as_deref(), None)?;
+    // Shapes past a software adapter's loop budget are refused before the data loads.
+    config.model.check_adapter(&gpu)?;
     // Both splits are checked against dataset.json (see `load_split`) before any step.
     let train_set = load_split(&cli.data, Split::Train)?;
     let val_set = load_split(&cli.data, Split::Val)?;

@@ -58,6 +58,26 @@ enum Command {
         #[arg(long, value_enum)]
         format: Option<PlyFormat>,
     },
+    /// Keep the points of a PLY or PCD cloud inside a box (e.g. an opened drawer cut
+    /// out of a scan); writes nothing when no point is inside.
+    Crop {
+        /// Input cloud (PLY or PCD).
+        #[arg(long, value_name = "FILE")]
+        cloud: PathBuf,
+        /// The box in the cloud's frame: centre, side lengths along its own axes
+        /// (metres) and an optional yaw about the vertical through the centre
+        /// (degrees, counter-clockwise seen from +z).
+        #[arg(
+            long = "box",
+            value_name = "CX,CY,CZ,SX,SY,SZ[,YAW_DEG]",
+            allow_hyphen_values = true
+        )]
+        crop: String,
+        /// Output cloud: binary PCD for a .pcd name, else binary PLY; positions,
+        /// colours and labels of the kept points.
+        #[arg(long, value_name = "FILE")]
+        out: PathBuf,
+    },
     /// Measure kernel throughput at the paper network's shapes on the adapter in use.
     Bench {
         /// Print JSON instead of a markdown table.
@@ -197,6 +217,13 @@ enum Command {
         #[arg(long, value_name = "S", default_value_t = 0)]
         seed: u64,
     },
+    /// A task's whole sequence on the robot (docs/inference.md): `chain contain` grasps
+    /// the closed drawer's handle, pulls it open, crops the open drawer's new cloud,
+    /// puts the case in and pushes the drawer closed, as one JSON and a PNG.
+    Chain {
+        #[command(subcommand)]
+        task: ChainTask,
+    },
     /// The upside-down test case (the paper's Fig. 8): scenes of a bottle and two
     /// containers (two cups, or a cup and a bowl), one of them upside down, from the
     /// held-out test instances of --config, each written as an instance cloud and
@@ -262,6 +289,14 @@ enum Command {
         /// scene), one column per method, states as axes and the hand path drawn.
         #[arg(long, value_name = "FILE.png")]
         figure: Option<PathBuf>,
+        /// Also render the executed trials: one row per recorded trial (the first
+        /// --strip-trials of each task and method; pour, pound and place), its start,
+        /// the middle of its path and its end as simulated.
+        #[arg(long, value_name = "FILE.png")]
+        strip: Option<PathBuf>,
+        /// Trials per task and method that --strip shows.
+        #[arg(long, value_name = "N", default_value_t = 2)]
+        strip_trials: usize,
         /// Seed of the scene draw.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -344,6 +379,39 @@ impl From<SplitArg> for Split {
     }
 }
 
+#[derive(Subcommand)]
+enum ChainTask {
+    /// The paper's Sec. IV-E: grasp the drawer, open it, crop it, contain the case, close it.
+    Contain {
+        /// Checkpoint with a `contain` class (fine-tuned on the contain data).
+        #[arg(long, value_name = "CKPT")]
+        model: PathBuf,
+        /// The closed drawer's cloud (PLY/PCD, camera frame).
+        #[arg(long, value_name = "FILE")]
+        drawer: PathBuf,
+        /// The case's cloud (PLY/PCD, camera frame).
+        #[arg(long, value_name = "FILE")]
+        case: PathBuf,
+        /// The drawer's cloud after opening (PLY/PCD, camera frame), cropped to the
+        /// exposed drawer; required.
+        #[arg(long, value_name = "FILE")]
+        open_drawer: Option<PathBuf>,
+        /// How far the handle is pulled out, metres (above 0, at most 1).
+        #[arg(long, value_name = "M", default_value_t = mechknow::commands::chain::DEFAULT_OPEN_DISTANCE_M, allow_hyphen_values = true)]
+        open_distance: f32,
+        /// The drawer's outward axis x,y,z in base_footprint (default: estimated from
+        /// the closed cloud and the handle).
+        #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
+        pull_direction: Option<String>,
+        /// Head camera pose in base_footprint, x,y,z,qx,qy,qz,qw (default: HSR neutral head).
+        #[arg(long, value_name = "POSE", allow_hyphen_values = true)]
+        camera_pose: Option<String>,
+        /// Output directory (chain.json, chain.png).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
+}
+
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum ChooseArg {
     Best,
@@ -392,6 +460,16 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 output.display(),
                 report.format,
                 report.seconds
+            );
+        }
+        Command::Crop { cloud, crop, out } => {
+            let b = mechknow::io::crop::CropBox::parse(&crop)?;
+            let report = mechknow::commands::crop::crop_file(&cloud, &out, &b)?;
+            eprintln!(
+                "kept {} of {} points -> {}",
+                report.kept,
+                report.input_points,
+                out.display()
             );
         }
         Command::Bench {
@@ -575,6 +653,52 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 println!("{}", c.display());
             }
         }
+        Command::Chain {
+            task:
+                ChainTask::Contain {
+                    model,
+                    drawer,
+                    case,
+                    open_drawer,
+                    open_distance,
+                    pull_direction,
+                    camera_pose,
+                    out,
+                },
+        } => {
+            use mechknow::commands::chain;
+            let request = chain::ChainRequest {
+                model,
+                drawer,
+                case,
+                open_drawer,
+                open_distance_m: open_distance,
+                pull_direction: pull_direction
+                    .as_deref()
+                    .map(chain::parse_direction)
+                    .transpose()?,
+                camera_in_base: camera_pose
+                    .as_deref()
+                    .map(infer::parse_camera_pose)
+                    .transpose()?,
+                out,
+            };
+            // Inputs and the model's classes are checked before the GPU is opened.
+            let prepared = chain::prepare(&request)?;
+            let gpu = open_gpu(&cli.gpu)?;
+            let r = chain::run(&gpu, &prepared)?;
+            eprintln!(
+                "contain chain: pull {:?} ({}) by {} m, crop kept {} of {} points, case moved by '{}' in {} path poses -> {}",
+                r.pull_axis.direction,
+                r.pull_axis.source,
+                r.open_distance_m,
+                r.crop.kept_points,
+                r.crop.input_points,
+                r.contain.plan.class_name(),
+                r.contain.plan.base.dense_path.len(),
+                request.out.display()
+            );
+        }
         Command::Infer {
             model,
             scene,
@@ -609,7 +733,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             }
             eprintln!(
                 "function: {}{} ({} candidates, {} path poses){}{}",
-                result.plan.function.name(),
+                result.plan.class_name(),
                 result
                     .moving
                     .as_ref()
@@ -672,6 +796,8 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             method,
             icp_samples,
             figure,
+            strip,
+            strip_trials,
             seed,
             json,
         } => {
@@ -683,8 +809,17 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 method: methods[0],
                 seed,
                 goal_shift_m: None,
+                strip_trials: if strip.is_some() { strip_trials } else { 0 },
             };
             options.validate()?;
+            if let Some(path) = &strip {
+                if strip_trials == 0 {
+                    return Err(mechknow::Error::Invalid(
+                        "--strip-trials must be at least 1 when --strip is given".into(),
+                    ));
+                }
+                mechknow::io::atomic::check_output_file(path)?;
+            }
             if icp_samples == 0 {
                 return Err(mechknow::Error::Invalid(
                     "--icp-samples must be at least 1 (training samples per pair type)".into(),
@@ -754,6 +889,11 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     path.display(),
                     names.join(", ")
                 );
+            }
+            if let Some(path) = &strip {
+                let (image, rows) = mechknow::commands::success::strip(gpu.as_ref(), &comparison)?;
+                mechknow::render::save_png_with_text(&image, path, &[("rows", rows.join("; "))])?;
+                eprintln!("strip -> {} ({} trials)", path.display(), rows.len());
             }
             for report in &comparison.reports {
                 let n = report.records.len().max(1) as f64;

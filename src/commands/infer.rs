@@ -1,6 +1,7 @@
 //! `mechknow infer`: a checkpoint and a segmented scene in, the inference JSON out
 //! (to a file, atomically, or stdout), optionally a PNG of the scene with the chosen
-//! pair's predicted function points, the state poses and the dense hand path.
+//! pair's predicted function points, the state poses and the dense hand path (its
+//! `legend` text names the network's classes, added ones included).
 
 use std::path::PathBuf;
 
@@ -11,6 +12,7 @@ use crate::infer::input::{load_scene_with_report, InputReport, SceneInput};
 use crate::infer::run::{Choice, InferOptions, Inference, InferenceResult};
 use crate::infer::Pose;
 use crate::render::{self, SceneView};
+use crate::vocab::Vocabulary;
 use crate::{Error, Result};
 
 /// Side of the rendered scene image, pixels.
@@ -96,16 +98,26 @@ pub fn infer(gpu: &Gpu, request: &InferRequest) -> Result<(InferenceResult, Stri
         crate::io::atomic::write_bytes(path, format!("{json}\n").as_bytes())?;
     }
     if let Some(path) = &request.png {
-        let image = render_result(gpu, &result, PNG_SIZE)?;
-        render::save_png_atomic(&image, path)?;
+        let image = render_result(gpu, &result, &inference.vocabulary, PNG_SIZE)?;
+        // The colours' class names (an added class keeps its own name).
+        render::save_png_with_text(
+            &image,
+            path,
+            &[("legend", render::legend_text(&inference.vocabulary))],
+        )?;
     }
     Ok((result, json))
 }
 
 /// The scene as the head camera sees it (camera frame): the chosen candidate's points
 /// coloured by predicted function, the object states as axis markers and the dense hand
-/// path as a polyline.
-pub fn render_result(gpu: &Gpu, result: &InferenceResult, size: u32) -> Result<render::RgbaImage> {
+/// path as a polyline. Labels are class ids of `vocabulary` (the network's).
+pub fn render_result(
+    gpu: &Gpu,
+    result: &InferenceResult,
+    vocabulary: &Vocabulary,
+    size: u32,
+) -> Result<render::RgbaImage> {
     let to_camera = result.plan.camera_in_base.pose.inverse();
     let points = result
         .chosen_points
@@ -143,7 +155,7 @@ pub fn render_result(gpu: &Gpu, result: &InferenceResult, size: u32) -> Result<r
         path: (!path.is_empty()).then_some(path),
         number: None,
     };
-    render::sheet::render_scene(0, &view, size, &mut |c, cam, o| {
+    render::sheet::render_scene_of(0, &view, size, vocabulary.classes(), &mut |c, cam, o| {
         render::splat::render(gpu, c, cam, o)
     })
 }

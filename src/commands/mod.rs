@@ -2,6 +2,8 @@
 
 pub mod bench;
 pub mod bench_network;
+pub mod chain;
+pub mod crop;
 pub mod export;
 pub mod generate;
 pub mod infer;

@@ -187,6 +187,67 @@ impl Comparison {
     }
 }
 
+/// Side of one tile of [`strip`], pixels.
+pub const STRIP_TILE: u32 = 256;
+
+/// The recorded trials of `comparison` ([`SuccessOptions::strip_trials`]) as a sheet:
+/// one row per trial (methods in order, then tasks), columns the start of the
+/// execution, the middle of its path and its end, as simulated. The moving object is
+/// drawn in its task's function colour, the other object grey, pour particles
+/// yellow; the number is the scene index. Also returns one line per row
+/// (`network pour scene 12: success`). Rendered on `gpu` when given, else by the
+/// CPU splatter.
+pub fn strip(gpu: Option<&Gpu>, comparison: &Comparison) -> Result<(RgbaImage, Vec<String>)> {
+    let mut tiles = Vec::new();
+    let mut rows = Vec::new();
+    for report in &comparison.reports {
+        for trial in &report.strips {
+            rows.push(format!(
+                "{} {} scene {}: {}",
+                report.method.name(),
+                trial.task.name(),
+                trial.scene,
+                if trial.success { "success" } else { "failed" }
+            ));
+            let moving_label = trial.task.function().class_id();
+            for frame in trial.frames.iter().take(3) {
+                let mut view = SceneView {
+                    number: Some(trial.scene),
+                    ..Default::default()
+                };
+                let parts = [
+                    (&frame.moving, moving_label, 1.0),
+                    (&frame.other, 0, 0.0),
+                    (&frame.particles, STRIP_PARTICLE_CLASS, 1.0),
+                ];
+                for (points, label, activated) in parts {
+                    view.points
+                        .extend(points.iter().map(|p| [p.x, p.y, p.z, activated]));
+                    view.labels.extend(std::iter::repeat_n(label, points.len()));
+                }
+                tiles.push(view);
+            }
+        }
+    }
+    if tiles.is_empty() {
+        return Err(Error::Invalid(
+            "--strip: no trial was executed (every plan failed before the simulation, or only grasp was asked)".into(),
+        ));
+    }
+    let mut vocabulary = crate::vocab::Vocabulary::default();
+    vocabulary.functions.push("particles".into());
+    let image = match gpu {
+        Some(gpu) => {
+            crate::render::sheet::contact_sheet_named(gpu, &tiles, 3, STRIP_TILE, &vocabulary)?
+        }
+        None => crate::render::sheet::cpu::contact_sheet_named(&tiles, 3, STRIP_TILE, &vocabulary)?,
+    };
+    Ok((image, rows))
+}
+
+/// The class id [`strip`] colours pour particles with (the first added-class colour).
+const STRIP_PARTICLE_CLASS: u8 = crate::vocab::NUM_CLASSES as u8;
+
 /// Side of one tile of [`figure`], pixels.
 pub const FIGURE_TILE: u32 = 384;
 
@@ -228,7 +289,7 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
     let n = set.num_points;
     let mut tiles = Vec::new();
     for &task in &request.options.tasks {
-        let (_, scenes) = trials::draw_scenes(set, task, 1, request.options.seed);
+        let (_, scenes) = trials::draw_scenes(set, &data.sources, task, 1, request.options.seed);
         let Some(&index) = scenes.first() else {
             continue;
         };

@@ -217,7 +217,8 @@ fn run_scene(
     out: &Path,
 ) -> Result<CaseOutcome> {
     let cloud = out.join(format!("scene{}.ply", scene.index));
-    scene.write_instance_cloud(&cloud, &options.camera_in_base)?;
+    let to_camera = options.camera_in_base.inverse();
+    scene.write_instance_cloud(&cloud, |p| to_camera.transform_point(p))?;
     let objects = load_scene(&SceneInput::InstanceCloud(cloud.clone()))?;
     if objects.objects.len() != scene.objects.len() {
         return Err(Error::Invalid(format!(

@@ -14,7 +14,8 @@ use super::validate::{is_watertight, validate_mesh};
 use super::{Category, Mesh, Part};
 use crate::{Error, Result};
 
-/// Instances per category; the default is the paper's 146 (Sec. III-E).
+/// Instances per category; the default is the paper's 146 (Sec. III-E) and no
+/// drawers or cases (the few-shot task's, Sec. IV-E).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CatalogueCounts {
@@ -24,6 +25,16 @@ pub struct CatalogueCounts {
     pub plate: usize,
     pub hammer: usize,
     pub food: usize,
+    /// Left out of the stored config when 0, so configs written before the few-shot
+    /// categories keep their metadata.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub drawer: usize,
+    #[serde(skip_serializing_if = "is_zero")]
+    pub case: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl Default for CatalogueCounts {
@@ -35,6 +46,8 @@ impl Default for CatalogueCounts {
             plate: 15,
             hammer: 8,
             food: 33,
+            drawer: 0,
+            case: 0,
         }
     }
 }
@@ -48,6 +61,8 @@ impl CatalogueCounts {
             Category::Plate => self.plate,
             Category::Hammer => self.hammer,
             Category::Food => self.food,
+            Category::Drawer => self.drawer,
+            Category::Case => self.case,
         }
     }
 
@@ -63,26 +78,29 @@ impl CatalogueCounts {
 ///   preference order, so a cup without handle triangles falls back to `Body`;
 /// - hammer: `Handle`;
 /// - food: `Body` (the whole item);
+/// - drawer: `Handle` (on the drawer front); case: `Body` (the whole case);
 /// - bowl and plate are not grasped in the paper's pairs: empty.
 pub fn grasp_parts(category: Category) -> &'static [Part] {
     match category {
         Category::Bottle => &[Part::Body],
         Category::Cup => &[Part::Handle, Part::Body],
-        Category::Hammer => &[Part::Handle],
-        Category::Food => &[Part::Body],
+        Category::Hammer | Category::Drawer => &[Part::Handle],
+        Category::Food | Category::Case => &[Part::Body],
         Category::Bowl | Category::Plate => &[],
     }
 }
 
-/// Parts that carry each category's own function (pour, pound, support):
+/// Parts that carry each category's own function (pour, pound, support, contain):
 /// bottle, cup and bowl `Mouth` (pour), hammer `Head` (pound), plate `SupportSurface`
-/// (support), food `Body` (the whole item is pounded or supported).
+/// (support), drawer `DrawerInterior` (contain, on an open drawer), food and case
+/// `Body` (the whole item is pounded, supported or contained).
 pub fn function_parts(category: Category) -> &'static [Part] {
     match category {
         Category::Bottle | Category::Cup | Category::Bowl => &[Part::Mouth],
         Category::Hammer => &[Part::Head],
         Category::Plate => &[Part::SupportSurface],
-        Category::Food => &[Part::Body],
+        Category::Drawer => &[Part::DrawerInterior],
+        Category::Food | Category::Case => &[Part::Body],
     }
 }
 
@@ -99,12 +117,72 @@ pub fn cup_has_handle(index: usize) -> bool {
     index % 4 != 3
 }
 
+/// Drawer handle variants, in the order instances cycle through them
+/// (`drawer_000` has a bar).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum HandleKind {
+    /// A U-shaped bar standing off the drawer front.
+    Bar,
+    /// One round knob in the middle of the drawer front.
+    Knob,
+    /// A finger pocket recessed into the drawer front below its top edge.
+    Recessed,
+}
+
+impl HandleKind {
+    pub const ALL: [HandleKind; 3] = [HandleKind::Bar, HandleKind::Knob, HandleKind::Recessed];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            HandleKind::Bar => "bar",
+            HandleKind::Knob => "knob",
+            HandleKind::Recessed => "recessed",
+        }
+    }
+}
+
+/// The handle of drawer instance `index`: the variants in turn, so any three
+/// consecutive drawers show all of them.
+pub fn drawer_handle(index: usize) -> HandleKind {
+    HandleKind::ALL[index % HandleKind::ALL.len()]
+}
+
+/// Case kinds, in the order instances cycle through them (`case_000` is an eyeglass
+/// case).
+pub const CASE_KINDS: [&str; 2] = ["eyeglass", "banana"];
+
+/// The case kind of case instance `index`.
+pub fn case_kind(index: usize) -> &'static str {
+    CASE_KINDS[index % CASE_KINDS.len()]
+}
+
+/// Name suffix of a drawer instance's open state.
+pub const OPEN_SUFFIX: &str = "_open";
+
 /// Instance `index` of `category`, named e.g. `bottle_007`; deterministic for the seed.
+/// A drawer is closed ([`open_instance`] pulls it out).
 ///
 /// Every instance is a watertight, outward-oriented triangle mesh (separate closed
-/// components for cup handles and hammer parts) with one `Part` per triangle, in
-/// metres, +z up, origin at the area-weighted surface centroid.
+/// components for cup handles, hammer parts and the panels of a drawer cabinet) with
+/// one `Part` per triangle, in metres, +z up, origin at the area-weighted surface
+/// centroid.
 pub fn instance(category: Category, index: usize, seed: u64) -> Result<Mesh> {
+    build_instance(category, index, seed, false)
+}
+
+/// Drawer instance `index` with its drawer open, named e.g. `drawer_002_open`: the
+/// same cabinet, drawer and handle as [`instance`] (the same draws), the drawer pulled
+/// out by [`drawer_opening`]. Other categories have no open state (an error).
+pub fn open_instance(category: Category, index: usize, seed: u64) -> Result<Mesh> {
+    if category != Category::Drawer {
+        return Err(Error::Invalid(format!(
+            "a {category} has no open state; only drawers open"
+        )));
+    }
+    build_instance(category, index, seed, true)
+}
+
+fn build_instance(category: Category, index: usize, seed: u64, open: bool) -> Result<Mesh> {
     let mut rng = Pcg64Mcg::seed_from_u64(instance_seed(category, index, seed));
     let mut b = Builder::default();
     match category {
@@ -114,8 +192,22 @@ pub fn instance(category: Category, index: usize, seed: u64) -> Result<Mesh> {
         Category::Plate => plate(&mut b, &mut rng),
         Category::Hammer => hammer(&mut b, &mut rng, index),
         Category::Food => food(&mut b, &mut rng, food_kind(index)),
+        Category::Drawer => {
+            let d = DrawerShape::draw(&mut rng, drawer_handle(index));
+            drawer(&mut b, &d, if open { d.opening } else { 0.0 });
+        }
+        Category::Case => case(&mut b, &mut rng, case_kind(index)),
     }
-    b.finish(format!("{}_{index:03}", category.name()), category)
+    let suffix = if open { OPEN_SUFFIX } else { "" };
+    b.finish(format!("{}_{index:03}{suffix}", category.name()), category)
+}
+
+/// How far (metres) drawer instance `index` is pulled out in its open state: drawn
+/// per instance, 55-85% of the drawer box's depth, so that the exposed part of the box
+/// holds a case laid along the drawer's width.
+pub fn drawer_opening(index: usize, seed: u64) -> f64 {
+    let mut rng = Pcg64Mcg::seed_from_u64(instance_seed(Category::Drawer, index, seed));
+    DrawerShape::draw(&mut rng, drawer_handle(index)).opening
 }
 
 /// All instances, category by category in `Category::ALL` order, index order within.
@@ -345,6 +437,12 @@ fn tube(path: &[DVec3], radius: f64, around: usize, part: Part) -> Component {
 /// A hexahedron from its 8 corners (index bits: x = 1, y = 2, z = 4 of a unit cube),
 /// each face split into `split` x `split` quads.
 fn hexahedron(corners: [DVec3; 8], split: usize, part: Part) -> Component {
+    hexahedron_faces(corners, split, [part; 6])
+}
+
+/// [`hexahedron`] with a part per face, in the order -x, +x, -y, +y, -z, +z (of the
+/// unit cube the corners map).
+fn hexahedron_faces(corners: [DVec3; 8], split: usize, parts: [Part; 6]) -> Component {
     let trilinear = |u: f64, v: f64, w: f64| {
         let mut p = DVec3::ZERO;
         for (i, corner) in corners.iter().enumerate() {
@@ -359,6 +457,7 @@ fn hexahedron(corners: [DVec3; 8], split: usize, part: Part) -> Component {
     let s = split as i64;
     let mut index: std::collections::HashMap<(i64, i64, i64), u32> = Default::default();
     let mut c = Component::default();
+    let mut face_parts = Vec::new();
     let mut vertex = |c: &mut Component, key: (i64, i64, i64)| -> u32 {
         *index.entry(key).or_insert_with(|| {
             c.positions.push(trilinear(
@@ -391,16 +490,23 @@ fn hexahedron(corners: [DVec3; 8], split: usize, part: Part) -> Component {
                         c.triangles.push([q[0], q[2], q[1]]);
                         c.triangles.push([q[0], q[3], q[2]]);
                     }
+                    let part = parts[2 * axis + usize::from(side == s)];
+                    face_parts.extend([part, part]);
                 }
             }
         }
     }
-    c.parts = vec![part; c.triangles.len()];
+    c.parts = face_parts;
     c
 }
 
 /// Axis-aligned box [lo, hi] as a hexahedron.
 fn cuboid(lo: DVec3, hi: DVec3, split: usize, part: Part) -> Component {
+    cuboid_faces(lo, hi, split, [part; 6])
+}
+
+/// [`cuboid`] with a part per face (-x, +x, -y, +y, -z, +z).
+fn cuboid_faces(lo: DVec3, hi: DVec3, split: usize, parts: [Part; 6]) -> Component {
     let corners = std::array::from_fn(|i| {
         DVec3::new(
             if i & 1 != 0 { hi.x } else { lo.x },
@@ -408,7 +514,7 @@ fn cuboid(lo: DVec3, hi: DVec3, split: usize, part: Part) -> Component {
             if i & 4 != 0 { hi.z } else { lo.z },
         )
     });
-    hexahedron(corners, split, part)
+    hexahedron_faces(corners, split, parts)
 }
 
 /// Closed bottle of revolution: bottom, body, shoulder, neck and a short open neck
@@ -842,4 +948,329 @@ fn icosphere(levels: usize) -> Component {
         triangles,
         parts,
     }
+}
+
+/// Faces of a cuboid: -x, +x, -y, +y, -z, +z ([`cuboid_faces`]).
+const NEG_X: usize = 0;
+const POS_X: usize = 1;
+const NEG_Y: usize = 2;
+const POS_Y: usize = 3;
+const NEG_Z: usize = 4;
+const POS_Z: usize = 5;
+
+/// `part` on every face but those in `faces`, which get `other`.
+fn faces_with(part: Part, faces: &[usize], other: Part) -> [Part; 6] {
+    let mut out = [part; 6];
+    for &f in faces {
+        out[f] = other;
+    }
+    out
+}
+
+/// The drawn sizes of a drawer cabinet (metres; front towards +y, floor at z = 0).
+struct DrawerShape {
+    width: f64,
+    depth: f64,
+    height: f64,
+    /// Cabinet panel thickness.
+    panel: f64,
+    /// Drawer front thickness.
+    front: f64,
+    /// Drawer box wall and floor thickness.
+    wall: f64,
+    /// Drawer box wall height as a share of the front's height.
+    box_share: f64,
+    /// How far the open state pulls the drawer out.
+    opening: f64,
+    handle: HandleKind,
+    /// Handle sizes: bar length, stand-off and radius; knob radius and reach; pocket
+    /// width, height and depth (each variant reads its own).
+    handle_size: [f64; 3],
+}
+
+/// Gap between the drawer front and the cabinet opening.
+const DRAWER_GAP: f64 = 0.003;
+/// Clearance behind the drawer box when closed.
+const DRAWER_BACK_CLEARANCE: f64 = 0.01;
+
+impl DrawerShape {
+    /// Every instance draws the same values in the same order, whatever its handle,
+    /// so the closed and open meshes of one instance share them.
+    fn draw(rng: &mut Pcg64Mcg, handle: HandleKind) -> DrawerShape {
+        let width = uniform(rng, 0.36, 0.52);
+        let depth = uniform(rng, 0.36, 0.46);
+        let height = uniform(rng, 0.16, 0.24);
+        let panel = uniform(rng, 0.012, 0.018);
+        let front = uniform(rng, 0.016, 0.022);
+        let wall = uniform(rng, 0.008, 0.012);
+        let box_share = uniform(rng, 0.7, 0.85);
+        let box_depth = depth - front - panel - DRAWER_BACK_CLEARANCE;
+        let opening = box_depth * uniform(rng, 0.55, 0.85);
+        let handle_size = [
+            uniform(rng, 0.0, 1.0),
+            uniform(rng, 0.0, 1.0),
+            uniform(rng, 0.0, 1.0),
+        ];
+        let lerp3 = |lo: [f64; 3], hi: [f64; 3]| {
+            std::array::from_fn(|i| lo[i] + (hi[i] - lo[i]) * handle_size[i])
+        };
+        let handle_size = match handle {
+            HandleKind::Bar => lerp3([0.10, 0.03, 0.006], [0.18, 0.04, 0.009]),
+            HandleKind::Knob => lerp3([0.016, 0.025, 0.0], [0.024, 0.035, 0.0]),
+            HandleKind::Recessed => lerp3([0.10, 0.03, 0.008], [0.14, 0.04, 0.011]),
+        };
+        DrawerShape {
+            width,
+            depth,
+            height,
+            panel,
+            front,
+            wall,
+            box_share,
+            opening,
+            handle,
+            handle_size,
+        }
+    }
+}
+
+/// A cabinet of five panels (`Body`) with one inset drawer pulled out by `opening`
+/// metres: a front with its handle, and a box (floor, side walls, back wall). The
+/// inner faces of the box and the inner face of the front are `DrawerInterior` where
+/// they lie in front of the cabinet (the part an open drawer exposes, which holds what
+/// is put in), `Other` behind it; so a closed drawer has no `DrawerInterior`. The
+/// floor and side walls are split at the cabinet front for that. Every piece is a
+/// closed cuboid (the pieces touch, as a cup handle is buried in its wall).
+fn drawer(b: &mut Builder, d: &DrawerShape, opening: f64) {
+    let v = DVec3::new;
+    let (w, dp, h, t) = (d.width, d.depth, d.height, d.panel);
+    let body = Part::Body;
+    // Carcass: bottom, top, sides, back; open at y = depth.
+    b.component(cuboid(v(0.0, 0.0, 0.0), v(w, dp, t), 4, body));
+    b.component(cuboid(v(0.0, 0.0, h - t), v(w, dp, h), 4, body));
+    b.component(cuboid(v(0.0, 0.0, t), v(t, dp, h - t), 4, body));
+    b.component(cuboid(v(w - t, 0.0, t), v(w, dp, h - t), 4, body));
+    b.component(cuboid(v(t, 0.0, t), v(w - t, t, h - t), 4, body));
+    // The drawer, in its own placement along +y.
+    let (x0, x1) = (t + DRAWER_GAP, w - t - DRAWER_GAP);
+    let (z0, z1) = (t + DRAWER_GAP, h - t - DRAWER_GAP);
+    let front_back = dp - d.front + opening;
+    let front_face = dp + opening;
+    let box_back = t + DRAWER_BACK_CLEARANCE + opening;
+    let box_top = z0 + d.box_share * (z1 - z0);
+    let inner = |y: f64| {
+        if y > dp {
+            Part::DrawerInterior
+        } else {
+            Part::Other
+        }
+    };
+    // Floor and side walls: one piece behind the cabinet front, one in front of it.
+    let mut cuts = vec![box_back];
+    if front_back > dp {
+        cuts.push(dp);
+    }
+    cuts.push(front_back);
+    for pair in cuts.windows(2) {
+        let (ya, yb) = (pair[0], pair[1]);
+        let interior = inner(0.5 * (ya + yb));
+        b.component(cuboid_faces(
+            v(x0, ya, z0),
+            v(x1, yb, z0 + d.wall),
+            4,
+            faces_with(body, &[POS_Z], interior),
+        ));
+        b.component(cuboid_faces(
+            v(x0, ya, z0 + d.wall),
+            v(x0 + d.wall, yb, box_top),
+            3,
+            faces_with(body, &[POS_X], interior),
+        ));
+        b.component(cuboid_faces(
+            v(x1 - d.wall, ya, z0 + d.wall),
+            v(x1, yb, box_top),
+            3,
+            faces_with(body, &[NEG_X], interior),
+        ));
+    }
+    b.component(cuboid_faces(
+        v(x0 + d.wall, box_back, z0 + d.wall),
+        v(x1 - d.wall, box_back + d.wall, box_top),
+        3,
+        faces_with(body, &[POS_Y], inner(box_back + d.wall)),
+    ));
+    let front_inner = inner(front_back);
+    let floor_top = z0 + d.wall;
+    let xc = 0.5 * (x0 + x1);
+    let zc = 0.5 * (z0 + z1);
+    match d.handle {
+        HandleKind::Bar | HandleKind::Knob => {
+            // The front's inner face below the floor's top is hidden by the floor, so
+            // the exposed interior starts at the floor's top (the contain rule stands
+            // the case on the interior's lowest point).
+            b.component(cuboid_faces(
+                v(x0, front_back, z0),
+                v(x1, front_face, floor_top),
+                4,
+                faces_with(body, &[NEG_Y], Part::Other),
+            ));
+            b.component(cuboid_faces(
+                v(x0, front_back, floor_top),
+                v(x1, front_face, z1),
+                4,
+                faces_with(body, &[NEG_Y], front_inner),
+            ));
+            // Handles are made in a local frame (u across, along the front; v
+            // outward from it) and placed on the front's centre; the builder fixes
+            // the winding of the mirrored frame.
+            let place = |q: DVec3| v(xc + q.x, front_face + q.z, zc + q.y);
+            if d.handle == HandleKind::Bar {
+                let [length, reach, radius] = d.handle_size;
+                b.component(tube(&bar_path(length, reach), radius, 12, Part::Handle).map(place));
+            } else {
+                let [radius, reach, _] = d.handle_size;
+                b.component(knob(radius, reach).revolve(24).map(place));
+            }
+        }
+        HandleKind::Recessed => {
+            let [pw, ph, pd] = d.handle_size;
+            let (qx0, qx1) = (xc - 0.5 * pw, xc + 0.5 * pw);
+            let qz1 = z1 - 0.015;
+            let qz0 = qz1 - ph;
+            let handle = Part::Handle;
+            let front = |lo: DVec3, hi: DVec3, pocket: &[usize]| {
+                let mut faces = faces_with(body, &[NEG_Y], front_inner);
+                for &f in pocket {
+                    faces[f] = handle;
+                }
+                cuboid_faces(lo, hi, 3, faces)
+            };
+            // Four blocks around the pocket and the pocket's back plate; the faces
+            // towards the pocket are the handle (the top one is where fingers pull).
+            b.component(cuboid_faces(
+                v(x0, front_back, z0),
+                v(x1, front_face, floor_top),
+                3,
+                faces_with(body, &[NEG_Y], Part::Other),
+            ));
+            b.component(front(
+                v(x0, front_back, floor_top),
+                v(x1, front_face, qz0),
+                &[POS_Z],
+            ));
+            b.component(front(
+                v(x0, front_back, qz1),
+                v(x1, front_face, z1),
+                &[NEG_Z],
+            ));
+            b.component(front(
+                v(x0, front_back, qz0),
+                v(qx0, front_face, qz1),
+                &[POS_X],
+            ));
+            b.component(front(
+                v(qx1, front_back, qz0),
+                v(x1, front_face, qz1),
+                &[NEG_X],
+            ));
+            b.component(front(
+                v(qx0, front_back, qz0),
+                v(qx1, front_face - pd, qz1),
+                &[POS_Y],
+            ));
+        }
+    }
+}
+
+/// A bar handle's centre line in the local (u, 0, v) plane: two posts buried 3 mm in
+/// the front, out to `reach`, and the grip between them, with rounded corners.
+fn bar_path(length: f64, reach: f64) -> Vec<DVec3> {
+    use std::f64::consts::FRAC_PI_2;
+    let half = 0.5 * length;
+    let bend = 0.3 * reach;
+    let mut path = vec![DVec3::new(-half, 0.0, -0.003)];
+    path.push(DVec3::new(-half, 0.0, reach - bend));
+    for k in 1..=6 {
+        let a = FRAC_PI_2 * k as f64 / 6.0;
+        path.push(DVec3::new(
+            -half + bend * (1.0 - a.cos()),
+            0.0,
+            reach - bend + bend * a.sin(),
+        ));
+    }
+    let grip = 8;
+    for k in 1..grip {
+        let s = k as f64 / grip as f64;
+        path.push(DVec3::new(
+            -half + bend + (length - 2.0 * bend) * s,
+            0.0,
+            reach,
+        ));
+    }
+    for k in 0..=6 {
+        let a = FRAC_PI_2 * k as f64 / 6.0;
+        path.push(DVec3::new(
+            half - bend + bend * a.sin(),
+            0.0,
+            reach - bend + bend * a.cos(),
+        ));
+    }
+    path.push(DVec3::new(half, 0.0, -0.003));
+    path
+}
+
+/// A knob's profile about its axis (local v = the profile's z): a stem buried 3 mm in
+/// the front, then a rounded cap of `radius` reaching `reach` out.
+fn knob(radius: f64, reach: f64) -> Profile {
+    use std::f64::consts::FRAC_PI_2;
+    let stem = 0.4 * radius;
+    let cap = 0.45 * reach;
+    let neck = reach - cap;
+    let mut p = Profile::new(0.0, -0.003);
+    p.line_to(stem, -0.003, Part::Handle, 0.004)
+        .line_to(stem, neck, Part::Handle, 0.004)
+        .line_to(radius, neck + 0.3 * cap, Part::Handle, 0.004);
+    p.curve(10, Part::Handle, |s| {
+        let a = FRAC_PI_2 * s;
+        (radius * a.cos(), neck + 0.3 * cap + 0.7 * cap * a.sin())
+    });
+    let last = p.points.len() - 1;
+    p.points[last].0 = 0.0;
+    p
+}
+
+/// An elongated case lying along x, all `Body`: a superellipsoid (rounded ends and
+/// edges, flat-ish sides) from a subdivided icosahedron, star-shaped so it stays a
+/// simple closed surface. Eyeglass cases are straight, banana cases longer, taller and
+/// bent upwards at the ends.
+fn case(b: &mut Builder, rng: &mut Pcg64Mcg, kind: &str) {
+    let (length, width, height, exponent, bend) = if kind == "eyeglass" {
+        (
+            uniform(rng, 0.145, 0.175),
+            uniform(rng, 0.05, 0.065),
+            uniform(rng, 0.032, 0.045),
+            uniform(rng, 3.0, 4.0),
+            0.0,
+        )
+    } else {
+        (
+            uniform(rng, 0.19, 0.22),
+            uniform(rng, 0.055, 0.07),
+            uniform(rng, 0.045, 0.06),
+            uniform(rng, 2.5, 3.2),
+            uniform(rng, 0.8, 1.4),
+        )
+    };
+    let half = DVec3::new(0.5 * length, 0.5 * width, 0.5 * height);
+    let c = icosphere(4).map(|d| {
+        let a = d.abs() / half;
+        let r =
+            (a.x.powf(exponent) + a.y.powf(exponent) + a.z.powf(exponent)).powf(-1.0 / exponent);
+        let mut q = d * r;
+        // Bending lifts the ends by `bend * x^2`: a shear of each vertical line,
+        // which keeps the surface simple.
+        q.z += bend * q.x * q.x;
+        q
+    });
+    b.component(c);
 }

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::catalogue::CatalogueCounts;
 use super::objects::{self, ObjectEntry};
+use super::pairs::{AddedClass, PairType};
 use super::resample::Padding;
 use super::shard::Split;
 use super::views::ViewConfig;
@@ -91,6 +92,12 @@ pub struct Augmentation {
     /// the stored config, so existing configs keep their metadata and scenes.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub upside_down: bool,
+    /// Adds the ordered container pairs the paper's table leaves out
+    /// (`pairs::REVERSED_PAIR_TYPES`): the reversed pours and two containers of one
+    /// category, labelled no function, so inference's every-order scoring has seen
+    /// them. Left out of the stored config when off.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub reversed_pairs: bool,
 }
 
 /// The direction pour's middle and goal states approach the associated mouth from.
@@ -118,6 +125,7 @@ impl Default for Augmentation {
             holes: 0,
             hole_radius_m: [0.01, 0.03],
             upside_down: false,
+            reversed_pairs: false,
         }
     }
 }
@@ -139,6 +147,12 @@ pub struct GenerateConfig {
     /// Scenes per shard file.
     pub shard_size: usize,
     pub augmentation: Augmentation,
+    /// The pair types scene `i` cycles through, by name (`"grasp(drawer)"`,
+    /// `"contain(drawer_open,case)"`, any of `pairs::ALL_PAIR_TYPES`), in this
+    /// order. Empty (the default, then left out of the stored config): the paper's 24
+    /// and those `augmentation.upside_down` and `reversed_pairs` add.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub pair_types: Vec<String>,
     /// Real objects from files, each in the split it names next to the catalogue's
     /// instances. Left out of the JSON when empty, so that configs without files
     /// store the same metadata as before the list existed.
@@ -162,6 +176,7 @@ impl Default for GenerateConfig {
             held_out: HeldOut::default(),
             shard_size: 1000,
             augmentation: Augmentation::default(),
+            pair_types: Vec::new(),
             objects: Vec::new(),
         }
     }
@@ -266,11 +281,77 @@ impl GenerateConfig {
             ));
         }
         objects::validate_entries(&self.objects)?;
+        self.check_pair_types()?;
+        let types = self.pair_types();
         for category in Category::ALL {
-            self.check_instances(category)?;
+            let used = types
+                .iter()
+                .any(|p| p.activated == category || p.associated == Some(category));
+            if used {
+                self.check_instances(category)?;
+            }
         }
-        if a.upside_down {
+        if types.iter().any(|p| p.upside_down.is_some()) {
             self.check_upside_down()?;
+        }
+        if types.iter().any(|p| p.open.is_some()) {
+            self.check_open()?;
+        }
+        Ok(())
+    }
+
+    /// `pair_types` names known pair types, each once, and is not combined with the
+    /// options that choose a table.
+    fn check_pair_types(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Invalid(m));
+        if self.pair_types.is_empty() {
+            return Ok(());
+        }
+        if self.augmentation.upside_down || self.augmentation.reversed_pairs {
+            return bad(
+                "pair_types lists the pair types itself: drop augmentation.upside_down and augmentation.reversed_pairs, and list the types they add by name instead".into(),
+            );
+        }
+        for (i, name) in self.pair_types.iter().enumerate() {
+            if PairType::from_name(name).is_none() {
+                let known: Vec<String> = super::pairs::ALL_PAIR_TYPES
+                    .iter()
+                    .map(PairType::name)
+                    .collect();
+                return bad(format!(
+                    "pair_types[{i}] = \"{name}\" is no pair type; known: {}",
+                    known.join(", ")
+                ));
+            }
+            if self.pair_types[..i].contains(name) {
+                return bad(format!("pair_types lists \"{name}\" twice"));
+            }
+        }
+        Ok(())
+    }
+
+    /// A pair type with an open drawer draws from the open state of catalogue
+    /// drawers (files have none), so every split with scenes needs a catalogue drawer.
+    fn check_open(&self) -> Result<()> {
+        let have = self.catalogue.drawer;
+        for split in Split::ALL {
+            if self.scenes_per_pair.get(split) == 0 {
+                continue;
+            }
+            let catalogue = match split {
+                Split::Val => self.held_out.val,
+                Split::Test => self.held_out.test,
+                Split::Train => have.saturating_sub(self.held_out.val + self.held_out.test),
+            }
+            .min(have);
+            if catalogue == 0 {
+                return Err(Error::Invalid(format!(
+                    "an open drawer's pair type needs a catalogue drawer in the {} split (only the catalogue makes the open state): catalogue.drawer = {have}, held_out val {} test {}",
+                    split.name(),
+                    self.held_out.val,
+                    self.held_out.test
+                )));
+            }
         }
         Ok(())
     }
@@ -420,13 +501,119 @@ impl GenerateConfig {
         Ok(())
     }
 
-    /// The pair types scene `i` cycles through (`i % len`).
-    pub fn pair_types(&self) -> &'static [super::pairs::PairType] {
-        super::pairs::pair_types(self.augmentation.upside_down)
+    /// The pair types scene `i` cycles through (`i % len`): the `pair_types` list
+    /// (names that name no pair type are left out; `validate` refuses them), else the
+    /// table of the augmentation options.
+    pub fn pair_types(&self) -> Vec<PairType> {
+        if self.pair_types.is_empty() {
+            return super::pairs::pair_types(
+                self.augmentation.upside_down,
+                self.augmentation.reversed_pairs,
+            )
+            .to_vec();
+        }
+        self.pair_types
+            .iter()
+            .filter_map(|n| PairType::from_name(n))
+            .collect()
+    }
+
+    /// The vocabulary of the dataset: the default, with the classes the pair types
+    /// add (all of [`AddedClass::ALL`] up to the last one used, so ids stay fixed)
+    /// and all categories once a pair type uses one beyond the paper's six.
+    pub fn vocabulary(&self) -> crate::vocab::Vocabulary {
+        let types = self.pair_types();
+        let mut v = crate::vocab::Vocabulary::default();
+        let used = AddedClass::ALL
+            .iter()
+            .rposition(|c| types.iter().any(|p| p.class == Some(*c)));
+        if let Some(last) = used {
+            for c in &AddedClass::ALL[..=last] {
+                v.functions.push(c.name().to_string());
+                v.like.insert(c.name().to_string(), c.like());
+            }
+        }
+        let beyond = |c: Category| usize::from(c.id()) >= v.categories.len();
+        if types
+            .iter()
+            .any(|p| beyond(p.activated) || p.associated.is_some_and(beyond))
+        {
+            v.categories = Category::ALL.iter().map(|c| c.name().to_string()).collect();
+        }
+        v
     }
 
     /// Scenes in `split` (all pair types).
     pub fn scenes_in(&self, split: Split) -> usize {
         self.scenes_per_pair.get(split) * self.pair_types().len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn configs_without_the_few_shot_keys_store_the_same_json() {
+        let json = serde_json::to_string(&GenerateConfig::default()).unwrap();
+        for key in ["drawer", "case", "pair_types"] {
+            assert!(!json.contains(key), "{key} in {json}");
+        }
+        let d = GenerateConfig::default();
+        assert_eq!(d.pair_types().len(), 24);
+        assert!(d.vocabulary().is_default());
+    }
+
+    #[test]
+    fn the_contain_config_lists_its_types_and_vocabulary() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/configs/data-contain.toml");
+        let c = GenerateConfig::load(&path).unwrap();
+        let names: Vec<String> = c.pair_types().iter().map(PairType::name).collect();
+        assert_eq!(
+            names,
+            ["grasp(drawer)", "grasp(case)", "contain(drawer_open,case)"]
+        );
+        assert_eq!(c.scenes_in(Split::Train), 3 * 350);
+        let v = c.vocabulary();
+        v.validate().unwrap();
+        assert_eq!(v.name(5), "contain");
+        assert_eq!(v.rule(5), Some(crate::vocab::Function::Support));
+        assert_eq!(v.categories.len(), 8);
+        v.check_extends(&crate::vocab::Vocabulary::default(), "test")
+            .unwrap();
+    }
+
+    #[test]
+    fn bad_pair_type_lists_are_refused() {
+        let base = "[catalogue]\ndrawer = 3\ncase = 3\n[held_out]\nval = 1\ntest = 1\n";
+        let load = |extra: &str| {
+            GenerateConfig::from_toml(&format!("{extra}\n{base}"), "t.toml")
+                .map(|_| ())
+                .map_err(|e| e.to_string())
+        };
+        load("pair_types = [\"grasp(drawer)\", \"contain(drawer_open,case)\"]").unwrap();
+        let e = load("pair_types = [\"contain(case,drawer)\"]").unwrap_err();
+        assert!(
+            e.contains("pair_types[0] = \"contain(case,drawer)\" is no pair type"),
+            "{e}"
+        );
+        let e = load("pair_types = [\"grasp(case)\", \"grasp(case)\"]").unwrap_err();
+        assert!(e.contains("twice"), "{e}");
+        let e =
+            load("pair_types = [\"grasp(case)\"]\n[augmentation]\nupside_down = true").unwrap_err();
+        assert!(e.contains("drop augmentation.upside_down"), "{e}");
+        // Only the catalogue makes open drawers.
+        let e = GenerateConfig::from_toml(
+            "pair_types = [\"contain(drawer_open,case)\"]\n[catalogue]\ncase = 3\n[held_out]\nval = 1\ntest = 1",
+            "t.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("catalogue.drawer = 0"), "{e}");
+        // A category the pair types use needs instances; the paper's defaults need none.
+        let e = GenerateConfig::from_toml("pair_types = [\"grasp(case)\"]", "t.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no case instance"), "{e}");
     }
 }

@@ -11,8 +11,12 @@
 //! or on the shard size.
 //!
 //! Scene `i` of a split has pair type `PAIR_TYPES[i % 24]` (every shard mixes all pair
-//! types); with `augmentation.upside_down`, `ALL_PAIR_TYPES[i % 32]`, whose last 8 have
-//! a bottle, cup or bowl upside down. Those draw from upside-down instances: the
+//! types); with `augmentation.upside_down` and `augmentation.reversed_pairs`, the
+//! table `pairs::pair_types` gives for the two (32 with the 8 that have a bottle, cup
+//! or bowl upside down, 30 with the 6 reversed container pairs, 38 with both), or the
+//! config's `pair_types` list (e.g. the drawer and case types, whose open drawers are
+//! catalogue drawers pulled out, `catalogue::open_instance`, with their own views). The
+//! upside-down ones draw from upside-down instances: the
 //! instance's mesh turned over (180 degrees about x) and its views rendered again from
 //! the same camera distribution, so they show the inverted object as a camera sees it. Shards hold `shard_size` consecutive scenes; all shards of all splits are
 //! numbered globally in the order train, val, test, and job `K` of `N` (`K` counts from
@@ -33,11 +37,11 @@ use super::objects::{FileObject, Shape};
 use super::pairs::{PairType, PAIR_TYPES};
 use super::scene::{build_scene, Candidates, ObjectModel, Scene, SceneConfig};
 use super::shard::{
-    decode_shard, read_shard, sha256_hex, shard_file_name, split_files, write_atomic,
+    decode_shard_with, sha256_hex, shard_file_name, split_files, write_atomic,
     write_shard_with_sources, ObjectSource, SceneSources, ShardEntry, ShardInfo, SourceKind, Split,
     SCHEMA_VERSION,
 };
-use super::{catalogue, surface, views, Category, Function};
+use super::{catalogue, surface, views, Category};
 use crate::gpu::Gpu;
 use crate::{Error, Result};
 
@@ -56,6 +60,10 @@ pub struct InstanceRef {
     /// `augmentation.upside_down`.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub upside_down: bool,
+    /// A catalogue drawer in its open state (`catalogue::open_instance`); only with
+    /// a pair type that shows one open.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub open: bool,
 }
 
 /// Where an instance comes from.
@@ -74,6 +82,9 @@ impl std::fmt::Display for InstanceRef {
         }
         if self.upside_down {
             write!(f, " upside down")?;
+        }
+        if self.open {
+            write!(f, " open")?;
         }
         Ok(())
     }
@@ -127,6 +138,7 @@ const STREAM_FILE_SURFACE: u64 = 5;
 const STREAM_FILE_VIEWS: u64 = 6;
 const STREAM_UPSIDE_DOWN_VIEWS: u64 = 7;
 const STREAM_FILE_UPSIDE_DOWN_VIEWS: u64 = 8;
+const STREAM_OPEN_VIEWS: u64 = 9;
 
 /// The seed of scene `index` of `split`.
 pub fn scene_seed(seed: u64, split: Split, index: usize) -> u64 {
@@ -138,8 +150,8 @@ pub fn scene_pair(index: usize) -> PairType {
     PAIR_TYPES[index % PAIR_TYPES.len()]
 }
 
-/// Pair type of scene `index` under `config`: [`scene_pair`], or all 32 interleaved
-/// with `augmentation.upside_down`.
+/// Pair type of scene `index` under `config`: [`scene_pair`], or the larger table of
+/// `augmentation.upside_down` and `augmentation.reversed_pairs`, interleaved.
 pub fn scene_pair_in(config: &GenerateConfig, index: usize) -> PairType {
     let types = config.pair_types();
     types[index % types.len()]
@@ -161,12 +173,22 @@ pub fn turn_upside_down(mesh: &super::Mesh) -> super::Mesh {
     out
 }
 
-/// The members of a split's scenes: its instances (`assignment`), and with
+/// The members of a split's scenes: its instances (`assignment`), with
 /// `augmentation.upside_down` the upside-down twins of its bottles, cups and bowls
-/// that can be turned over (catalogue instances and mesh files). Sorted.
+/// that can be turned over (catalogue instances and mesh files), and with a pair type
+/// that shows a drawer open the open twins of its catalogue drawers. Sorted.
 pub fn split_members(config: &GenerateConfig, assignment: &[InstanceRef]) -> Vec<InstanceRef> {
     let mut out = assignment.to_vec();
-    if config.augmentation.upside_down {
+    let types = config.pair_types();
+    if types.iter().any(|p| p.open.is_some()) {
+        out.extend(
+            assignment
+                .iter()
+                .filter(|r| r.category == Category::Drawer && r.source == Source::Catalogue)
+                .map(|r| InstanceRef { open: true, ..*r }),
+        );
+    }
+    if types.iter().any(|p| p.upside_down.is_some()) {
         out.extend(
             assignment
                 .iter()
@@ -221,6 +243,7 @@ pub fn split_assignment(config: &GenerateConfig) -> Result<BTreeMap<Split, Vec<I
                 source: Source::Catalogue,
                 index,
                 upside_down: false,
+                open: false,
             }));
         }
     }
@@ -231,6 +254,7 @@ pub fn split_assignment(config: &GenerateConfig) -> Result<BTreeMap<Split, Vec<I
             source: Source::File,
             index,
             upside_down: false,
+            open: false,
         });
     }
     for list in out.values_mut() {
@@ -385,6 +409,7 @@ pub fn prepare_instance(
         source,
         index,
         upside_down,
+        open,
     } = instance;
     if source == Source::File {
         let file = files
@@ -396,7 +421,11 @@ pub fn prepare_instance(
         return prepare_file(gpu, config, file, upside_down)
             .map_err(|e| Error::Invalid(format!("{}: {e}", file.label)));
     }
-    let mut mesh = catalogue::instance(category, index, config.seed)?;
+    let mut mesh = if open {
+        catalogue::open_instance(category, index, config.seed)?
+    } else {
+        catalogue::instance(category, index, config.seed)?
+    };
     if upside_down {
         mesh = turn_upside_down(&mesh);
     }
@@ -409,6 +438,8 @@ pub fn prepare_instance(
     )?;
     let views_stream = if upside_down {
         STREAM_UPSIDE_DOWN_VIEWS
+    } else if open {
+        STREAM_OPEN_VIEWS
     } else {
         STREAM_VIEWS
     };
@@ -419,7 +450,9 @@ pub fn prepare_instance(
         &cloud,
         derive_seed(config.seed, &[views_stream, id[0], id[1]]),
     )?;
-    Ok(ObjectModel::new(&mesh.name, category, &cloud, clouds)?.with_upside_down(upside_down))
+    Ok(ObjectModel::new(&mesh.name, category, &cloud, clouds)?
+        .with_upside_down(upside_down)
+        .with_open(open))
 }
 
 /// The views of a mesh instance: the GPU partial views of `cloud`, or with
@@ -615,7 +648,7 @@ fn scene_sources(scene: &Scene, by_name: &HashMap<&str, Option<InstanceRef>>) ->
         ) else {
             continue;
         };
-        if r.upside_down {
+        if r.upside_down || r.open {
             continue;
         }
         out[k] = Some(ObjectSource {
@@ -739,8 +772,9 @@ pub struct Manifest {
     pub schema_version: String,
     pub config: GenerateConfig,
     pub splits: BTreeMap<String, SplitSummary>,
-    /// The function classes and categories of the labels (the generator's pair
-    /// types use the default vocabulary); absent in older manifests.
+    /// The function classes and categories of the labels
+    /// (`GenerateConfig::vocabulary`: the default unless the pair types add classes
+    /// or categories); absent in older manifests.
     #[serde(default)]
     pub vocabulary: crate::vocab::Vocabulary,
 }
@@ -758,7 +792,14 @@ pub fn merge(dir: &Path) -> Result<Manifest> {
             dir.display()
         )));
     };
-    let reference = read_shard(first, None)?.info.config_json;
+    // From the header alone: the shard's labels are checked below against the
+    // vocabulary of the config it records.
+    let reference = super::shard::read_shard_config(first).ok_or_else(|| {
+        Error::Invalid(format!(
+            "{}: not a readable shard (no safetensors header with a 'config')",
+            first.display()
+        ))
+    })?;
     let config: GenerateConfig = serde_json::from_str(&reference).map_err(|e| {
         Error::Invalid(format!(
             "{}: metadata 'config' is not a generation config: {e}",
@@ -767,6 +808,7 @@ pub fn merge(dir: &Path) -> Result<Manifest> {
     })?;
     let plan = shard_plan(&config);
     let assignment = split_assignment(&config)?;
+    let vocabulary = config.vocabulary();
     let mut splits = BTreeMap::new();
     for split in Split::ALL {
         let specs: Vec<&ShardSpec> = plan.iter().filter(|s| s.split == split).collect();
@@ -801,7 +843,12 @@ pub fn merge(dir: &Path) -> Result<Manifest> {
                 source,
             })?;
             let sha256 = sha256_hex(&bytes);
-            let shard = decode_shard(&bytes, &path.display().to_string(), Some(split))?;
+            let shard = decode_shard_with(
+                &bytes,
+                &path.display().to_string(),
+                Some(split),
+                &vocabulary,
+            )?;
             drop(bytes);
             let bad = |m: String| Err(Error::Invalid(format!("{}: {m}", path.display())));
             if shard.info.config_json != reference {
@@ -830,8 +877,8 @@ pub fn merge(dir: &Path) -> Result<Manifest> {
                 ));
             }
             for (f, p) in shard.scenes.function.iter().zip(&shard.extras.pair_types) {
-                let name = Function::from_class_id(*f).map_or("?", |f| f.name());
-                *summary.functions.entry(name.to_string()).or_default() += 1;
+                let name = vocabulary.name(usize::from(*f));
+                *summary.functions.entry(name).or_default() += 1;
                 let pair = PairType::from_id(*p).map_or("?".into(), |p| p.name());
                 *summary.pair_types.entry(pair).or_default() += 1;
             }
@@ -848,7 +895,7 @@ pub fn merge(dir: &Path) -> Result<Manifest> {
         schema_version: SCHEMA_VERSION.to_string(),
         config,
         splits,
-        vocabulary: crate::vocab::Vocabulary::default(),
+        vocabulary,
     };
     let text = serde_json::to_string_pretty(&manifest)
         .map_err(|e| Error::Invalid(format!("manifest to JSON: {e}")))?;
@@ -867,13 +914,12 @@ pub fn summary_table(manifest: &Manifest) -> String {
             .copied()
             .unwrap_or(0)
     };
-    for f in Function::ALL {
+    for f in &manifest.vocabulary.functions {
         out += &format!(
-            "| {} | {} | {} | {} |\n",
-            f.name(),
-            get(Split::Train, f.name()),
-            get(Split::Val, f.name()),
-            get(Split::Test, f.name())
+            "| {f} | {} | {} | {} |\n",
+            get(Split::Train, f),
+            get(Split::Val, f),
+            get(Split::Test, f)
         );
     }
     let total = |split: Split| manifest.splits.get(split.name()).map_or(0, |s| s.scenes);

@@ -6,7 +6,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Object categories of the paper's dataset (Sec. III-E).
+/// Object categories: the paper's six (Sec. III-E), then the drawer and case of its
+/// few-shot task (Sec. IV-E). Ids are positions in [`Category::ALL`]; new categories
+/// are appended, never inserted.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Category {
@@ -16,16 +18,22 @@ pub enum Category {
     Plate,
     Hammer,
     Food,
+    /// A cabinet with one drawer (closed, or open by a drawn distance).
+    Drawer,
+    /// An elongated case with rounded ends (eyeglass or banana case).
+    Case,
 }
 
 impl Category {
-    pub const ALL: [Category; 6] = [
+    pub const ALL: [Category; 8] = [
         Category::Bottle,
         Category::Bowl,
         Category::Cup,
         Category::Plate,
         Category::Hammer,
         Category::Food,
+        Category::Drawer,
+        Category::Case,
     ];
 
     pub fn name(self) -> &'static str {
@@ -36,6 +44,8 @@ impl Category {
             Category::Plate => "plate",
             Category::Hammer => "hammer",
             Category::Food => "food",
+            Category::Drawer => "drawer",
+            Category::Case => "case",
         }
     }
 
@@ -57,8 +67,10 @@ impl std::str::FromStr for Category {
             .copied()
             .find(|c| c.name().eq_ignore_ascii_case(s.trim()))
             .ok_or_else(|| {
+                let names: Vec<&str> = Category::ALL.iter().map(|c| c.name()).collect();
                 crate::Error::Invalid(format!(
-                    "unknown category '{s}' (expected one of: bottle, bowl, cup, plate, hammer, food)"
+                    "unknown category '{s}' (expected one of: {})",
+                    names.join(", ")
                 ))
             })
     }
@@ -70,7 +82,7 @@ impl std::fmt::Display for Category {
     }
 }
 
-pub use crate::infer::Function;
+pub use crate::vocab::Function;
 
 /// Part labels of catalogue and imported meshes. Values are stored in files.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -93,10 +105,13 @@ pub enum Part {
     SupportSurface = 6,
     /// Plate rim, container bottom and other parts without a function.
     Other = 7,
+    /// Inner floor and walls of a drawer box where the open drawer exposes them
+    /// (contain).
+    DrawerInterior = 8,
 }
 
 impl Part {
-    pub const ALL: [Part; 8] = [
+    pub const ALL: [Part; 9] = [
         Part::Body,
         Part::Shoulder,
         Part::Neck,
@@ -105,6 +120,7 @@ impl Part {
         Part::Head,
         Part::SupportSurface,
         Part::Other,
+        Part::DrawerInterior,
     ];
 
     pub fn from_id(id: u8) -> Option<Part> {
@@ -121,6 +137,7 @@ impl Part {
             Part::Head => "head",
             Part::SupportSurface => "support_surface",
             Part::Other => "other",
+            Part::DrawerInterior => "drawer_interior",
         }
     }
 }

@@ -291,10 +291,12 @@ impl FileObject {
 /// Parts an object of `category` needs for the scenes it takes part in: its grasp
 /// part (a cup's handle when it has one, else its body) and its own function part
 /// (mouth for pour, hammer head for pound, plate support surface). Food is grasped,
-/// pounded and supported as a whole, so it needs none.
+/// pounded and supported as a whole, so it needs none; a drawer's interior shows only
+/// in its open state, which only catalogue drawers have, so a drawer file needs its
+/// handle alone.
 pub fn required_parts(category: Category, has_handle: bool) -> Vec<Part> {
     let mut out = Vec::new();
-    if category != Category::Food {
+    if category != Category::Food && category != Category::Drawer {
         out.push(function_part(category));
     }
     if let Some(GraspPart::Only(p)) = grasp_part(category, has_handle) {

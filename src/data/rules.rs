@@ -37,7 +37,9 @@
 //!   the lower half of its height; the underside faces down, which the normal test
 //!   already excludes. The threshold is 0.95 rather than 0.9 so that a well wall
 //!   sloped more than 18 degrees is not taken for the floor.)
-//! - **Food**: the whole item is `Body`.
+//! - **Food** and **case**: the whole item is `Body`.
+//! - **Drawer**: no rule (a handle and the interior an opening exposes are not found
+//!   from the shape alone); a drawer mesh needs per-vertex part labels.
 //!
 //! Grasp parts follow `catalogue::grasp_parts`: bottle `Body`, cup `Handle` (else
 //! `Body`), hammer `Handle`, food `Body`.
@@ -198,7 +200,13 @@ pub fn label_parts(mesh: &mut Mesh) -> Result<()> {
         Category::Bowl => container(&f, false),
         Category::Plate => plate(&f),
         Category::Hammer => hammer(&f),
-        Category::Food => vec![Part::Body; f.len()],
+        Category::Food | Category::Case => vec![Part::Body; f.len()],
+        Category::Drawer => {
+            return Err(Error::Invalid(format!(
+                "mesh '{}': drawers have no part rules (handle, drawer interior); give the parts as a per-vertex 'part' property",
+                mesh.name
+            )))
+        }
     };
     Ok(())
 }

@@ -32,7 +32,8 @@ pub fn function_part(category: Category) -> Part {
         Category::Bottle | Category::Cup | Category::Bowl => Part::Mouth,
         Category::Hammer => Part::Head,
         Category::Plate => Part::SupportSurface,
-        Category::Food => Part::Body,
+        Category::Drawer => Part::DrawerInterior,
+        Category::Food | Category::Case => Part::Body,
     }
 }
 
@@ -41,7 +42,12 @@ pub fn rest_part(category: Category) -> Part {
     match category {
         Category::Hammer => Part::Handle,
         Category::Plate => Part::Other,
-        Category::Bottle | Category::Cup | Category::Bowl | Category::Food => Part::Body,
+        Category::Bottle
+        | Category::Cup
+        | Category::Bowl
+        | Category::Food
+        | Category::Drawer
+        | Category::Case => Part::Body,
     }
 }
 
@@ -172,9 +178,9 @@ mod tests {
             scan_from_cloud(&c, Category::Bottle).unwrap().parts,
             vec![Part::Handle, Part::Head]
         );
-        c.label = Some(vec![4, 8]);
+        c.label = Some(vec![4, 9]);
         let e = scan_from_cloud(&c, Category::Bottle).unwrap_err();
-        assert!(e.contains("point 1") && e.contains("= 8"), "{e}");
+        assert!(e.contains("point 1") && e.contains("= 9"), "{e}");
         // An instance label is not a part label: colour marks decide.
         c.label_name = Some("instance".into());
         assert_eq!(

@@ -29,11 +29,11 @@ use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use super::config::Augmentation;
-use super::pairs::{point_label, PairType};
+use super::pairs::{point_class, PairType};
 use super::resample::{resample_indices, Padding};
 use super::states::{state_poses, ObjectGeometry, PlacedObject, Placement};
 use super::{Category, Function, LabelledCloud, Part};
-use crate::infer::ObjectRole;
+use crate::vocab::ObjectRole;
 use crate::{Error, Result};
 
 /// One instance ready for scene assembly: its partial views and the geometry of its
@@ -48,6 +48,9 @@ pub struct ObjectModel {
     pub views: Vec<LabelledCloud>,
     /// The instance turned over, mouth down (drawn by upside-down pair types only).
     pub upside_down: bool,
+    /// The instance in its open state (a drawer pulled out; drawn by pair types with
+    /// an open object only).
+    pub open: bool,
 }
 
 impl ObjectModel {
@@ -79,6 +82,7 @@ impl ObjectModel {
             geometry,
             views,
             upside_down: false,
+            open: false,
         })
     }
 
@@ -88,14 +92,24 @@ impl ObjectModel {
         self.upside_down = upside_down;
         self
     }
+
+    /// Marks the model as an instance in its open state (its views and geometry must
+    /// be those of the open mesh).
+    pub fn with_open(mut self, open: bool) -> ObjectModel {
+        self.open = open;
+        self
+    }
 }
 
-/// The instances a split may draw from, per category (in `Category::ALL` order),
-/// upright and upside down.
+const CATEGORIES: usize = Category::ALL.len();
+
+/// The instances a split may draw from, per category (in `Category::ALL` order):
+/// as they stand, upside down, and open.
 #[derive(Clone, Debug, Default)]
 pub struct Candidates<'a> {
-    pub per_category: [Vec<&'a ObjectModel>; 6],
-    pub upside_down: [Vec<&'a ObjectModel>; 6],
+    pub per_category: [Vec<&'a ObjectModel>; CATEGORIES],
+    pub upside_down: [Vec<&'a ObjectModel>; CATEGORIES],
+    pub open: [Vec<&'a ObjectModel>; CATEGORIES],
 }
 
 impl<'a> Candidates<'a> {
@@ -104,6 +118,8 @@ impl<'a> Candidates<'a> {
         for m in models {
             let lists = if m.upside_down {
                 &mut out.upside_down
+            } else if m.open {
+                &mut out.open
             } else {
                 &mut out.per_category
             };
@@ -111,9 +127,11 @@ impl<'a> Candidates<'a> {
         }
         out
     }
-    fn of(&self, category: Category, upside_down: bool) -> Result<&[&'a ObjectModel]> {
+    fn of(&self, category: Category, upside_down: bool, open: bool) -> Result<&[&'a ObjectModel]> {
         let (list, how) = if upside_down {
             (&self.upside_down[category.id() as usize], "upside-down ")
+        } else if open {
+            (&self.open[category.id() as usize], "open ")
         } else {
             (&self.per_category[category.id() as usize], "")
         };
@@ -155,6 +173,8 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// The built-in function whose rules the scene follows (its class id, which may
+    /// be an added class, is `pair_type.class_id()`).
     pub fn function(&self) -> Function {
         self.pair_type.function
     }
@@ -168,6 +188,17 @@ pub fn anchor_centroid(
     role: ObjectRole,
     class: Option<Function>,
 ) -> Option<[f32; 3]> {
+    anchor_centroid_of(points, labels, role, class.map(Function::class_id))
+}
+
+/// [`anchor_centroid`] for a class id (a class added after the built-in ones anchors
+/// on its own label).
+pub fn anchor_centroid_of(
+    points: &[[f32; 4]],
+    labels: &[u8],
+    role: ObjectRole,
+    class: Option<u8>,
+) -> Option<[f32; 3]> {
     let mut sum = DVec3::ZERO;
     let mut n = 0usize;
     for (p, &l) in points.iter().zip(labels) {
@@ -176,7 +207,7 @@ pub fn anchor_centroid(
         } else {
             ObjectRole::Associated
         };
-        if r == role && class.is_none_or(|c| c.class_id() == l) {
+        if r == role && class.is_none_or(|c| c == l) {
             sum += Vec3::new(p[0], p[1], p[2]).as_dvec3();
             n += 1;
         }
@@ -279,7 +310,7 @@ pub fn build_scene(
             .collect();
     let pools = categories
         .iter()
-        .map(|&(c, role)| candidates.of(c, pair.is_upside_down(role)))
+        .map(|&(c, role)| candidates.of(c, pair.is_upside_down(role), pair.is_open(role)))
         .collect::<Result<Vec<_>>>()?;
     for _ in 0..aug.max_attempts {
         let mut chosen = Vec::with_capacity(2);
@@ -357,9 +388,13 @@ pub fn build_scene(
                     z += aug.jitter_m * gaussian(&mut rng);
                 }
                 all_points.push([x, y, z, flag]);
-                all_labels.push(
-                    point_label(pair, role, model.category, *part, model.has_handle).class_id(),
-                );
+                all_labels.push(point_class(
+                    pair,
+                    role,
+                    model.category,
+                    *part,
+                    model.has_handle,
+                ));
             }
             per_object.push(all_points.len() - per_object.iter().sum::<usize>());
         }
@@ -400,15 +435,15 @@ pub fn build_scene(
         let mut complete = true;
         for (i, offset) in offsets.iter_mut().enumerate() {
             if let Some((role, class)) = anchor(pair.function, i) {
-                match anchor_centroid(&points, &labels, role, class) {
+                let class = class.map(|_| pair.class_id());
+                match anchor_centroid_of(&points, &labels, role, class) {
                     Some(c) => (0..3).for_each(|d| offset[d] -= c[d]),
                     None => complete = false,
                 }
             }
         }
         // A grasp scene must show its graspable part (a hidden cup handle is re-drawn).
-        let labelled =
-            pair.function == Function::NoFunction || labels.contains(&pair.function.class_id());
+        let labelled = pair.function == Function::NoFunction || labels.contains(&pair.class_id());
         if !complete || !labelled {
             continue;
         }

@@ -3,7 +3,7 @@
 //! Tensors per shard: `points` [S, N, 4] f32 (x, y, z, activated), `labels` [S, N] u8
 //! (function class ids), `states` [S, 3, 7] f32, `offsets` [S, 3, 7] f32, `function`
 //! [S] u8, `objects` [S, 2] u8 (category ids of the activated and associated object,
-//! 255 for none), `pair_type` [S] u8 (index in `pairs::PAIR_TYPES`). Optional (written
+//! 255 for none), `pair_type` [S] u8 (index in `pairs::ALL_PAIR_TYPES`). Optional (written
 //! by the generator, absent in older shards), where each object came from, enough to
 //! rebuild its mesh and pose ([`ObjectSource`]): `source_instance` [S, 2, 3] u32
 //! (category id, 0 catalogue / 1 `[[objects]]` file, index), `source_view` [S, 2] u32,
@@ -295,7 +295,7 @@ pub fn encode_shard_with_sources(
             .iter()
             .flat_map(|x| x.offsets.iter().flatten().copied()),
     );
-    let function: Vec<u8> = scenes.iter().map(|x| x.function().class_id()).collect();
+    let function: Vec<u8> = scenes.iter().map(|x| x.pair_type.class_id()).collect();
     let objects: Vec<u8> = scenes.iter().flat_map(|x| x.objects).collect();
     let pair_type: Vec<u8> = scenes.iter().map(|x| x.pair_type.id()).collect();
     let instances: Vec<&str> = scenes.iter().map(|x| x.instances.as_str()).collect();
@@ -627,12 +627,19 @@ fn decode(
         // against, only its rule (for the zero states of "no function").
         let built_in =
             Function::from_class_id(function[i]).filter(|f| vocabulary.functions[id] == f.name());
+        // A class the pair types add (`pairs::AddedClass`) has a pair type of that
+        // class; a hand-labelled scene of any other added class has none.
+        let added_pair = PairType::from_id(pair_types[i])
+            .filter(|p| p.class.is_some() && usize::from(p.class_id()) == id);
         let f = match built_in {
             Some(f) => f,
+            None if added_pair.is_some_and(|p| p.class_name() == vocabulary.functions[id]) => {
+                vocabulary.rule(id).unwrap_or(Function::NoFunction)
+            }
             None => {
                 if pair_types[i] != NO_PAIR_TYPE {
                     return Err(format!(
-                        "tensor 'pair_type': scene {i} is of class '{}', which is not built in, so its pair type must be {NO_PAIR_TYPE} (none), got {}",
+                        "tensor 'pair_type': scene {i} is of class '{}', which is not built in, so its pair type must be one of that class or {NO_PAIR_TYPE} (none), got {}",
                         vocabulary.functions[id], pair_types[i]
                     ));
                 }
@@ -648,19 +655,20 @@ fn decode(
                 vocabulary.rule(id).unwrap_or(Function::NoFunction)
             }
         };
-        if built_in.is_some() {
+        if built_in.is_some() || pair_types[i] != NO_PAIR_TYPE {
             let pair = PairType::from_id(pair_types[i]).ok_or_else(|| {
                 format!(
-                    "tensor 'pair_type': scene {i} has id {}, expected 0..24",
-                    pair_types[i]
+                    "tensor 'pair_type': scene {i} has id {}, expected 0..{}",
+                    pair_types[i],
+                    super::pairs::NUM_PAIR_TYPES
                 )
             })?;
-            if pair.function != f {
+            if pair.class_id() != function[i] {
                 return Err(format!(
                     "scene {i}: tensor 'function' says {} but pair type {} is {}",
-                    f.name(),
+                    vocabulary.name(id),
                     pair.name(),
-                    pair.function.name()
+                    pair.class_name()
                 ));
             }
             let want = [pair.activated.id(), pair.associated.map_or(255, |c| c.id())];

@@ -10,7 +10,7 @@
 use glam::{Mat3, Quat, Vec3};
 
 use super::config::PourApproach;
-use super::pairs::{grasp_part, GraspPart, PairType};
+use super::pairs::{grasp_part, AddedClass, GraspPart, PairType};
 use super::{Function, LabelledCloud, Part};
 use crate::{Error, Result};
 
@@ -74,7 +74,7 @@ impl PartStats {
 pub struct ObjectGeometry {
     pub whole: PartStats,
     /// Indexed by `Part as usize`; `None` where the instance has no such part.
-    pub parts: [Option<PartStats>; 8],
+    pub parts: [Option<PartStats>; Part::ALL.len()],
 }
 
 impl ObjectGeometry {
@@ -210,6 +210,9 @@ pub fn state_poses(
         )));
     }
     let up = Quat::IDENTITY;
+    if pair.class == Some(AddedClass::Contain) {
+        return contain_poses(&objects[0], &objects[1]);
+    }
     Ok(match pair.function {
         Function::NoFunction => [[0.0; 7]; 3],
         Function::Grasp => {
@@ -295,4 +298,37 @@ pub fn state_poses(
             ]
         }
     })
+}
+
+/// Contain (support's pattern, docs/state-labels.md): S1 the case's centroid at its
+/// place, S3 the case lying on the floor of the drawer's exposed interior (the
+/// centre of the `DrawerInterior` box across and along, the case's centroid height
+/// above its lowest interior point), S2 above S3 by [`LIFT_HEIGHT_M`]. S2 and S3 turn
+/// the case about the vertical, the smaller way, so that its long axis (object x)
+/// lies along the drawer's width (object x), where the exposed interior is longest.
+fn contain_poses(drawer: &PlacedObject<'_>, case: &PlacedObject<'_>) -> Result<[[f32; 7]; 3]> {
+    let interior = drawer.part(Part::DrawerInterior, "the contain states")?;
+    let centre = Vec3::from(interior.min).lerp(Vec3::from(interior.max), 0.5);
+    let floor = drawer
+        .placement
+        .point([centre.x, centre.y, interior.min[2]]);
+    let start = case.centroid(&case.geometry.whole);
+    let goal = floor + Vec3::Z * case.centroid_height();
+    let turn = along_width(drawer.placement.yaw - case.placement.yaw);
+    Ok([
+        pose(start, Quat::IDENTITY),
+        pose(goal + Vec3::Z * LIFT_HEIGHT_M, turn),
+        pose(goal, turn),
+    ])
+}
+
+/// The yaw by `angle` (radians) modulo a half turn, in (-90, 90] degrees: an
+/// elongated object lies along a line either way round.
+pub fn along_width(angle: f32) -> Quat {
+    use std::f32::consts::{FRAC_PI_2, PI};
+    let mut a = angle.rem_euclid(PI);
+    if a > FRAC_PI_2 {
+        a -= PI;
+    }
+    Quat::from_rotation_z(a)
 }

@@ -29,7 +29,6 @@ use super::shard::Split;
 use super::states::Placement;
 use super::Category;
 use crate::gpu::Gpu;
-use crate::infer::Pose;
 use crate::io::ply::{write_ply_file, Format, PointCloud, PropertyType};
 use crate::{Error, Result};
 
@@ -91,15 +90,20 @@ impl CaseScene {
     }
 
     /// Writes the scene as one binary PLY with `x, y, z` in the head camera frame
-    /// (`camera_in_base` maps it to the scene frame) and an `instance` property 1, 2,
-    /// 3 in object order: the input of `mechknow infer --instance-cloud`.
-    pub fn write_instance_cloud(&self, path: &Path, camera_in_base: &Pose) -> Result<()> {
-        let to_camera = camera_in_base.inverse();
+    /// (`to_camera` maps a scene-frame point there, e.g. the inverse of the
+    /// inference's `camera_in_base`) and an `instance` property 1, 2, 3 in object
+    /// order: the input of `mechknow infer --instance-cloud`. A map rather than
+    /// `infer::Pose`, which sits above this layer.
+    pub fn write_instance_cloud(
+        &self,
+        path: &Path,
+        to_camera: impl Fn(Vec3) -> Vec3,
+    ) -> Result<()> {
         let mut xyz = Vec::new();
         let mut ids = Vec::new();
         for (k, o) in self.objects.iter().enumerate() {
             for p in &o.points {
-                xyz.extend(to_camera.transform_point(Vec3::from(*p)).to_array());
+                xyz.extend(to_camera(Vec3::from(*p)).to_array());
                 ids.push((k + 1) as f64);
             }
         }

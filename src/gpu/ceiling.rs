@@ -18,8 +18,7 @@ struct Params {
     _pad: [u32; 3],
 }
 
-/// Must match the shader's workgroup size.
-const WG: usize = 64;
+const WG: usize = shaders::FMA_CEILING_WG as usize;
 /// FLOP per invocation and loop iteration: 4 chains of vec4 multiply-adds.
 pub const FLOP_PER_ITERATION: f64 = 32.0;
 

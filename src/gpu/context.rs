@@ -408,8 +408,14 @@ impl Gpu {
             return Ok(p.clone());
         }
         let module = self.module(shader);
-        self.check_device_error()
-            .map_err(|e| Error::Device(format!("compiling shader {}: {e}", shader.name)))?;
+        self.check_device_error().map_err(|e| {
+            // The compiler counts lines of the assembled source.
+            Error::Device(format!(
+                "compiling shader {}: {e} ({})",
+                shader.name,
+                shader.layout()
+            ))
+        })?;
         let pipeline = self
             .device
             .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {

@@ -3,6 +3,7 @@
 
 pub mod ceiling;
 mod context;
+pub mod loops;
 pub mod shaders;
 mod stream;
 mod tensor;

@@ -25,16 +25,36 @@
 //! For grasp only one state is produced (the paper's grasp output repeats the same state).
 //! An empty anchor set is an [`InferError::EmptyFunctionPart`], never a panic.
 //!
+//! # Added classes
+//! A network trained on a [`Vocabulary`] with classes after the built-in five (e.g.
+//! `contain` with `like = "support"`, Sec. IV-E) is fused with [`fuse_with`]: every
+//! class but "no function" competes in the decision, and the winner follows its
+//! built-in rule's row of the table (for contain: the case, associated, moves; S1 on
+//! the case's contain points, S2 and S3 on the drawer's), anchored on the points of
+//! the class itself. The outcome's `function` is the rule and `class` names the added
+//! class, so planning works unchanged and outputs keep the class's own name.
+//!
 //! # Invalid points
 //! Points with a non-finite coordinate or activated flag are ignored (they are counted in
 //! [`FusionOutcome::ignored_points`]); if no point is left the output is rejected.
+
+use std::collections::BTreeMap;
 
 use glam::{DVec3, Vec3};
 use serde::{Deserialize, Serialize};
 
 use super::{Function, InferError, InferResult, NetworkOutput, Pose, NUM_CLASSES};
+use crate::vocab::Vocabulary;
 
 pub use crate::vocab::ObjectRole;
+
+/// A class a vocabulary adds after the built-in ones, as decided by the fusion: its
+/// class id and name (its rule is the outcome's `function`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct VocabClass {
+    pub id: u8,
+    pub name: String,
+}
 
 /// Fusion parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -53,13 +73,17 @@ impl Default for FusionConfig {
 }
 
 /// Number of (finite) points predicted for each class: the fusion's confidence.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ClassCounts {
     pub no_function: usize,
     pub grasp: usize,
     pub pour: usize,
     pub pound: usize,
     pub support: usize,
+    /// Classes a vocabulary adds, by name (e.g. `"contain": 1200`); in the JSON
+    /// beside the built-in five.
+    #[serde(flatten, default)]
+    pub added: BTreeMap<String, usize>,
 }
 
 impl ClassCounts {
@@ -74,26 +98,50 @@ impl ClassCounts {
         }
     }
 
-    fn from_array(c: [usize; NUM_CLASSES]) -> Self {
+    /// Counts per class id (`counts[id]`) named by `vocabulary`: ids 0..=4 are the
+    /// built-in five, later ones go into `added` under their names.
+    pub fn from_counts(counts: &[usize], vocabulary: &Vocabulary) -> Self {
+        let at = |i: usize| counts.get(i).copied().unwrap_or(0);
         ClassCounts {
-            no_function: c[0],
-            grasp: c[1],
-            pour: c[2],
-            pound: c[3],
-            support: c[4],
+            no_function: at(0),
+            grasp: at(1),
+            pour: at(2),
+            pound: at(3),
+            support: at(4),
+            added: (NUM_CLASSES..counts.len())
+                .map(|i| (vocabulary.name(i), counts[i]))
+                .collect(),
+        }
+    }
+
+    /// Count for class `id` of `vocabulary` (0 for an id it does not name).
+    pub fn of_class(&self, id: u8, vocabulary: &Vocabulary) -> usize {
+        match Function::from_class_id(id) {
+            Some(f) => self.get(f),
+            None => self
+                .added
+                .get(&vocabulary.name(usize::from(id)))
+                .copied()
+                .unwrap_or(0),
         }
     }
 
     /// Points in any function class (everything but "no function").
     pub fn function_points(&self) -> usize {
-        self.grasp + self.pour + self.pound + self.support
+        self.grasp + self.pour + self.pound + self.support + self.added.values().sum::<usize>()
     }
 }
 
 /// What the fusion decided for one network output.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FusionOutcome {
+    /// The decided function, or for an added class the built-in function whose rules
+    /// it follows (see `class`).
     pub function: Function,
+    /// The decided class when a vocabulary adds it (e.g. `contain`); `None` for the
+    /// built-in ones.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub class: Option<VocabClass>,
     /// Per-class point counts over all finite points (both objects).
     pub counts: ClassCounts,
     /// The object the robot manipulates; `None` for no function.
@@ -105,14 +153,23 @@ pub struct FusionOutcome {
     pub ignored_points: usize,
 }
 
-/// A validated point: camera-frame position, role and class.
+impl FusionOutcome {
+    /// The decided class's name: the added class's, else the built-in function's.
+    pub fn class_name(&self) -> &str {
+        self.class
+            .as_ref()
+            .map_or(self.function.name(), |c| c.name.as_str())
+    }
+}
+
+/// A validated point: camera-frame position, role and class id.
 struct LabelledPoint {
     position: Vec3,
     role: ObjectRole,
-    function: Function,
+    class: u8,
 }
 
-fn validate(output: &NetworkOutput) -> InferResult<(Vec<LabelledPoint>, usize)> {
+fn validate(output: &NetworkOutput, classes: usize) -> InferResult<(Vec<LabelledPoint>, usize)> {
     if output.points.is_empty() {
         return Err(InferError::EmptyCloud);
     }
@@ -125,8 +182,9 @@ fn validate(output: &NetworkOutput) -> InferResult<(Vec<LabelledPoint>, usize)> 
     let mut points = Vec::with_capacity(output.points.len());
     let mut ignored = 0;
     for (index, (p, &id)) in output.points.iter().zip(&output.labels).enumerate() {
-        let function =
-            Function::from_class_id(id).ok_or(InferError::InvalidClassId { index, id })?;
+        if usize::from(id) >= classes {
+            return Err(InferError::InvalidClassId { index, id });
+        }
         if !p.iter().all(|v| v.is_finite()) {
             ignored += 1;
             continue;
@@ -139,7 +197,7 @@ fn validate(output: &NetworkOutput) -> InferResult<(Vec<LabelledPoint>, usize)> 
         points.push(LabelledPoint {
             position: Vec3::new(p[0], p[1], p[2]),
             role,
-            function,
+            class: id,
         });
     }
     if points.is_empty() {
@@ -152,11 +210,11 @@ fn validate(output: &NetworkOutput) -> InferResult<(Vec<LabelledPoint>, usize)> 
 
 /// Centroid (f64 accumulation) of the points of `role` whose class is `class`
 /// (`None`: any class). `None` if the set is empty.
-fn centroid(points: &[LabelledPoint], role: ObjectRole, class: Option<Function>) -> Option<Vec3> {
+fn centroid(points: &[LabelledPoint], role: ObjectRole, class: Option<u8>) -> Option<Vec3> {
     let mut sum = DVec3::ZERO;
     let mut n = 0usize;
     for p in points {
-        if p.role == role && class.is_none_or(|c| c == p.function) {
+        if p.role == role && class.is_none_or(|c| c == p.class) {
             sum += p.position.as_dvec3();
             n += 1;
         }
@@ -169,14 +227,21 @@ fn recover_state(
     output: &NetworkOutput,
     points: &[LabelledPoint],
     index: usize,
-    function: Function,
+    decided: (Function, Option<&VocabClass>),
     role: ObjectRole,
-    class: Option<Function>,
+    class: Option<u8>,
 ) -> InferResult<Pose> {
-    let c = centroid(points, role, class).ok_or(InferError::EmptyFunctionPart {
-        function,
-        object: role,
-        state: index + 1,
+    let c = centroid(points, role, class).ok_or_else(|| match decided {
+        (_, Some(added)) => InferError::EmptyClassPart {
+            class: added.name.clone(),
+            object: role,
+            state: index + 1,
+        },
+        (function, None) => InferError::EmptyFunctionPart {
+            function,
+            object: role,
+            state: index + 1,
+        },
     })?;
     let offset = Pose::from_array7(
         &output.offsets[index],
@@ -189,47 +254,64 @@ fn recover_state(
     )
 }
 
-/// Fuses one network output (see the module docs for the rules).
+/// Fuses one network output of the built-in five classes (see the module docs for
+/// the rules); [`fuse_with`] for a network with added classes.
 pub fn fuse(output: &NetworkOutput, config: &FusionConfig) -> InferResult<FusionOutcome> {
-    let (points, ignored_points) = validate(output)?;
-    let mut raw = [0usize; NUM_CLASSES];
+    fuse_with(output, config, &Vocabulary::default())
+}
+
+/// Fuses one network output whose labels are class ids of `vocabulary`: an added
+/// class is decided like any other and follows its built-in rule (module docs).
+pub fn fuse_with(
+    output: &NetworkOutput,
+    config: &FusionConfig,
+    vocabulary: &Vocabulary,
+) -> InferResult<FusionOutcome> {
+    let classes = vocabulary.classes();
+    let (points, ignored_points) = validate(output, classes)?;
+    let mut raw = vec![0usize; classes];
     let mut n_activated = 0usize;
     for p in &points {
-        raw[p.function as usize] += 1;
+        raw[usize::from(p.class)] += 1;
         if p.role == ObjectRole::Activated {
             n_activated += 1;
         }
     }
-    let counts = ClassCounts::from_array(raw);
+    let counts = ClassCounts::from_counts(&raw, vocabulary);
     let single_object = match (n_activated, points.len() - n_activated) {
         (_, 0) => Some(ObjectRole::Activated),
         (0, _) => Some(ObjectRole::Associated),
         _ => None,
     };
 
-    let function = match single_object {
-        Some(_) => Function::Grasp,
+    // The decided class id (0: no function).
+    let decided: usize = match single_object {
+        Some(_) => usize::from(Function::Grasp.class_id()),
         None => {
             // Highest count among function classes; `max_by_key` keeps the last maximum,
             // so iterate in reverse to let the lower class id win ties.
-            let best = Function::ALL[1..]
-                .iter()
-                .rev()
-                .copied()
-                .max_by_key(|&f| counts.get(f))
-                .unwrap_or(Function::NoFunction);
-            if counts.get(best) < config.min_function_points {
-                Function::NoFunction
+            let best = (1..classes).rev().max_by_key(|&c| raw[c]).unwrap_or(0);
+            if raw[best] < config.min_function_points {
+                0
             } else {
                 best
             }
         }
     };
+    // Every class of a validated vocabulary has a rule; a hand-made one without is
+    // decided as no function rather than guessed.
+    let function = vocabulary.rule(decided).unwrap_or(Function::NoFunction);
+    let class = (decided >= NUM_CLASSES && function != Function::NoFunction).then(|| VocabClass {
+        id: decided as u8,
+        name: vocabulary.name(decided),
+    });
+    let label = decided as u8;
 
     let (moving, other) = match function {
         Function::NoFunction => {
             return Ok(FusionOutcome {
                 function,
+                class: None,
                 counts,
                 moving_object: None,
                 states: Vec::new(),
@@ -238,9 +320,10 @@ pub fn fuse(output: &NetworkOutput, config: &FusionConfig) -> InferResult<Fusion
         }
         Function::Grasp => {
             let role = single_object.unwrap_or(ObjectRole::Activated);
-            let state = recover_state(output, &points, 0, function, role, None)?;
+            let state = recover_state(output, &points, 0, (function, class.as_ref()), role, None)?;
             return Ok(FusionOutcome {
                 function,
+                class,
                 counts,
                 moving_object: Some(role),
                 states: vec![state],
@@ -253,11 +336,19 @@ pub fn fuse(output: &NetworkOutput, config: &FusionConfig) -> InferResult<Fusion
     let states = (0..output.offsets.len())
         .map(|i| {
             let anchor = if i == 0 { moving } else { other };
-            recover_state(output, &points, i, function, anchor, Some(function))
+            recover_state(
+                output,
+                &points,
+                i,
+                (function, class.as_ref()),
+                anchor,
+                Some(label),
+            )
         })
         .collect::<InferResult<Vec<_>>>()?;
     Ok(FusionOutcome {
         function,
+        class,
         counts,
         moving_object: Some(moving),
         states,
@@ -269,7 +360,15 @@ pub fn fuse(output: &NetworkOutput, config: &FusionConfig) -> InferResult<Fusion
 /// first offset + centroid of all finite points, in the camera frame. This is the pose of
 /// `hand_palm_link` to grasp the object with.
 pub fn grasp_pose(single_object_output: &NetworkOutput) -> InferResult<Pose> {
-    let (points, _) = validate(single_object_output)?;
+    grasp_pose_with(single_object_output, &Vocabulary::default())
+}
+
+/// [`grasp_pose`] for a network whose labels are class ids of `vocabulary`.
+pub fn grasp_pose_with(
+    single_object_output: &NetworkOutput,
+    vocabulary: &Vocabulary,
+) -> InferResult<Pose> {
+    let (points, _) = validate(single_object_output, vocabulary.classes())?;
     let mut sum = DVec3::ZERO;
     for p in &points {
         sum += p.position.as_dvec3();

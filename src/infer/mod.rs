@@ -37,7 +37,10 @@ pub mod trajectory;
 use glam::{Quat, Vec3};
 use serde::{Deserialize, Serialize};
 
-pub use fusion::{fuse, grasp_pose, ClassCounts, FusionConfig, FusionOutcome, ObjectRole};
+pub use fusion::{
+    fuse, fuse_with, grasp_pose, grasp_pose_with, ClassCounts, FusionConfig, FusionOutcome,
+    ObjectRole, VocabClass,
+};
 pub use run::{run, InferOptions, Inference, InferenceResult};
 pub use trajectory::{
     camera_pose_in_base, neutral_camera_pose, FramedPose, PlanFrame, PlanResult, PosesInFrame,
@@ -81,7 +84,7 @@ pub enum InferError {
     LabelCountMismatch { points: usize, labels: usize },
     #[error("all {count} points have a non-finite coordinate or activated flag")]
     NoFinitePoints { count: usize },
-    #[error("point {index}: class id {id} is not a function class (0..=4)")]
+    #[error("point {index}: class id {id} is not a function class of the network's vocabulary (0..=4 for the built-in five)")]
     InvalidClassId { index: usize, id: u8 },
     #[error("{what}: quaternion [x, y, z, w] = {q:?} is zero or not finite")]
     InvalidQuaternion { what: String, q: [f32; 4] },
@@ -92,6 +95,14 @@ pub enum InferError {
     )]
     EmptyFunctionPart {
         function: Function,
+        object: ObjectRole,
+        /// 1-based state index (S1, S2, S3).
+        state: usize,
+    },
+    #[error("{class}: no points of that class on the {object:?} object to anchor state {state}")]
+    EmptyClassPart {
+        /// The added class's name (e.g. `contain`).
+        class: String,
         object: ObjectRole,
         /// 1-based state index (S1, S2, S3).
         state: usize,

@@ -7,8 +7,10 @@
 //! 2. Every candidate of [`candidates::candidates`] (ordered pairs, then each object
 //!    alone) is resampled with [`candidates::pair_input`] and all of them go through the
 //!    network in one batched forward pass.
-//! 3. Each candidate is fused ([`fusion::fuse`]). A pair is feasible when its function
-//!    moves an object (pour, pound, support) and fusion found its anchors; feasible pairs
+//! 3. Each candidate is fused ([`fusion::fuse_with`] and the network's vocabulary, so an
+//!    added class such as `contain` competes and follows its built-in rule). A pair is
+//!    feasible when its function (or the rule of its added class) moves an object
+//!    (pour, pound, support) and fusion found its anchors; feasible pairs
 //!    are ranked by the point count of their function class (ties: candidate order).
 //!    [`InferOptions::choice`] picks the one to carry out: [`Choice::Best`] (rank 1,
 //!    the default) or [`Choice::Random`] (any feasible pair, uniformly, seeded), as the
@@ -36,11 +38,12 @@ use super::candidates::{self, Candidate};
 use super::fusion::{self, ClassCounts, FusionConfig, FusionOutcome, ObjectRole};
 use super::input::SceneObjects;
 use super::trajectory::{self, PlanFrame, PlanResult, StepLimits, TrajectoryConfig};
-use super::{neutral_camera_pose, Function, NetworkOutput, Pose, BASE_FRAME, NUM_CLASSES};
+use super::{neutral_camera_pose, Function, NetworkOutput, Pose, BASE_FRAME};
 use crate::data::resample::Padding;
 use crate::gpu::Gpu;
 use crate::nn::{Model, ModelConfig};
 use crate::train::checkpoint::Checkpoint;
+use crate::vocab::Vocabulary;
 use crate::{Error, Result};
 
 /// Default resampling seed: fixed so that a scene always gives the same result.
@@ -125,7 +128,13 @@ pub struct CandidateResult {
     pub activated: ObjectRef,
     /// `None`: the object alone (grasp pass).
     pub associated: Option<ObjectRef>,
-    /// Fused function (`None` when fusion failed, see `error`).
+    /// Fused class's name, e.g. `pour` or an added `contain` (`None` when fusion
+    /// failed, see `error`).
+    #[serde(rename = "function")]
+    pub class_name: Option<String>,
+    /// Fused function: for an added class the built-in one whose rules it follows
+    /// (not in the JSON, which names the class).
+    #[serde(skip)]
     pub function: Option<Function>,
     /// Predicted points per class.
     pub counts: ClassCounts,
@@ -182,6 +191,9 @@ impl InferenceResult {
 pub struct Inference {
     pub model: Model,
     pub config: ModelConfig,
+    /// The network's classes (the checkpoint's vocabulary): label ids are read, fused
+    /// and named by it.
+    pub vocabulary: Vocabulary,
     /// Decision threshold used when [`InferOptions::min_function_points`] is `None`:
     /// the checkpoint's training config value, or the paper's 100 for [`Inference::new`].
     pub min_function_points: usize,
@@ -191,11 +203,20 @@ impl Inference {
     /// Wraps an uploaded model and compiles its pipelines with one warm-up pass.
     /// The model must have the five function classes and three states of the paper.
     pub fn new(gpu: &Gpu, model: Model) -> Result<Inference> {
+        Inference::with_vocabulary(gpu, model, Vocabulary::default())
+    }
+
+    /// [`Inference::new`] for a model of `vocabulary`'s classes (three states).
+    pub fn with_vocabulary(gpu: &Gpu, model: Model, vocabulary: Vocabulary) -> Result<Inference> {
         let config = model.config.clone();
-        if config.classes != NUM_CLASSES || config.states != 3 {
+        vocabulary.validate()?;
+        if config.classes != vocabulary.classes() || config.states != 3 {
             return Err(Error::Invalid(format!(
-                "inference needs a model with {NUM_CLASSES} function classes and 3 states, this one has {} classes and {} states",
-                config.classes, config.states
+                "inference needs a model with {} function classes ([{}]) and 3 states, this one has {} classes and {} states",
+                vocabulary.classes(),
+                vocabulary.functions.join(", "),
+                config.classes,
+                config.states
             )));
         }
         // A model built outside a checkpoint may carry any sizes: bounded first, as the
@@ -219,6 +240,7 @@ impl Inference {
         Ok(Inference {
             model,
             config,
+            vocabulary,
             min_function_points: FusionConfig::default().min_function_points,
         })
     }
@@ -228,18 +250,11 @@ impl Inference {
     pub fn load(gpu: &Gpu, checkpoint: &Path) -> Result<Inference> {
         let ckpt = Checkpoint::load(checkpoint)?;
         let named = |e: Error| Error::Invalid(format!("{}: {e}", checkpoint.display()));
-        // Fusion and planning decide among the built-in functions only.
+        // Added classes are fused by their built-in rule (`vocab::Vocabulary::like`).
         let vocabulary = ckpt.vocabulary();
-        if !vocabulary.is_default() {
-            return Err(named(Error::Invalid(format!(
-                "the network's classes [{}] are not the built-in five [{}]: inference decides among the built-in functions only (evaluate it with `mechknow eval`)",
-                vocabulary.functions.join(", "),
-                crate::vocab::Vocabulary::default().functions.join(", ")
-            ))));
-        }
         let model = Model::new(gpu, &ckpt.config.model, &ckpt.params).map_err(named)?;
         // The warm-up pass is the first to run this model's sizes on the GPU.
-        let mut inference = Inference::new(gpu, model).map_err(named)?;
+        let mut inference = Inference::with_vocabulary(gpu, model, vocabulary).map_err(named)?;
         inference.min_function_points = ckpt.config.min_function_points;
         Ok(inference)
     }
@@ -350,29 +365,39 @@ impl Inference {
 
         let fused: Vec<std::result::Result<FusionOutcome, String>> = outputs
             .iter()
-            .map(|o| fusion::fuse(o, &fusion_config).map_err(|e| e.to_string()))
+            .map(|o| {
+                fusion::fuse_with(o, &fusion_config, &self.vocabulary).map_err(|e| e.to_string())
+            })
             .collect();
         let mut results: Vec<CandidateResult> = cands
             .iter()
             .zip(&outputs)
             .zip(&fused)
             .map(|((c, out), f)| {
-                let (function, error) = match f {
-                    Ok(o) => (Some(o.function), None),
-                    Err(e) => (None, Some(e.clone())),
+                let (function, class, error) = match f {
+                    Ok(o) => (Some(o.function), Some(o.class.clone()), None),
+                    Err(e) => (None, None, Some(e.clone())),
                 };
-                let counts = count_labels(out);
+                let counts = count_labels(out, &self.vocabulary);
                 let feasible = c.associated.is_some()
                     && matches!(
                         function,
                         Some(Function::Pour | Function::Pound | Function::Support)
                     );
+                let class_id = match (&class, function) {
+                    (Some(Some(added)), _) => Some(added.id),
+                    (_, Some(f)) => Some(f.class_id()),
+                    _ => None,
+                };
                 CandidateResult {
                     activated: object_ref(c.activated),
                     associated: c.associated.map(object_ref),
+                    class_name: f.as_ref().ok().map(|o| o.class_name().to_string()),
                     function,
-                    function_points: match function {
-                        Some(f) if f != Function::NoFunction => counts.get(f),
+                    function_points: match (function, class_id) {
+                        (Some(f), Some(id)) if f != Function::NoFunction => {
+                            counts.of_class(id, &self.vocabulary)
+                        }
                         _ => 0,
                     },
                     counts,
@@ -418,7 +443,7 @@ impl Inference {
                     self.evaluate(gpu, &scene, &alone, options)?.remove(0)
                 }
             };
-            let grasp = fusion::grasp_pose(&single_output).map_err(|e| {
+            let grasp = fusion::grasp_pose_with(&single_output, &self.vocabulary).map_err(|e| {
                 Error::Invalid(format!(
                     "grasp pass on '{}': {e}",
                     scene.objects[moving].name
@@ -461,7 +486,8 @@ impl Inference {
                 .unwrap_or(0);
             let outcome = FusionOutcome {
                 function: Function::NoFunction,
-                counts: results[pair].counts,
+                class: None,
+                counts: results[pair].counts.clone(),
                 moving_object: None,
                 states: Vec::new(),
                 ignored_points: 0,
@@ -523,18 +549,14 @@ pub fn argmax_labels(logits: &[f32], k: usize) -> std::result::Result<Vec<u8>, u
         .collect()
 }
 
-/// Points per predicted class (the input points are finite by construction).
-fn count_labels(output: &NetworkOutput) -> ClassCounts {
-    let mut c = ClassCounts::default();
+/// Points per predicted class of `vocabulary` (the input points are finite by
+/// construction; labels come from an argmax over its classes).
+fn count_labels(output: &NetworkOutput, vocabulary: &Vocabulary) -> ClassCounts {
+    let mut c = vec![0usize; vocabulary.classes()];
     for &l in &output.labels {
-        match Function::from_class_id(l) {
-            Some(Function::NoFunction) => c.no_function += 1,
-            Some(Function::Grasp) => c.grasp += 1,
-            Some(Function::Pour) => c.pour += 1,
-            Some(Function::Pound) => c.pound += 1,
-            Some(Function::Support) => c.support += 1,
-            None => {}
+        if let Some(n) = c.get_mut(usize::from(l)) {
+            *n += 1;
         }
     }
-    c
+    ClassCounts::from_counts(&c, vocabulary)
 }

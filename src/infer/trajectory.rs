@@ -18,7 +18,7 @@ use std::f32::consts::FRAC_PI_2;
 use glam::{Quat, Vec3};
 use serde::{Deserialize, Serialize};
 
-use super::fusion::{ClassCounts, FusionOutcome, ObjectRole};
+use super::fusion::{ClassCounts, FusionOutcome, ObjectRole, VocabClass};
 use super::{Function, InferError, InferResult, Pose, BASE_FRAME, CAMERA_FRAME};
 
 /// Maximum step between consecutive poses of the dense path.
@@ -239,10 +239,18 @@ impl PosesInFrame {
     }
 }
 
-/// The serialisable result of fusion + trajectory generation (the output JSON).
+/// The serialisable result of fusion + trajectory generation (the plan JSON).
+///
+/// In the JSON, `function` is the decided class's name; an added class (e.g.
+/// `contain`) also writes `rule`, the built-in function it follows, and `class_id`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(into = "PlanResultRepr", try_from = "PlanResultRepr")]
 pub struct PlanResult {
+    /// The decided function, or for an added class the built-in one whose rules it
+    /// follows.
     pub function: Function,
+    /// The decided class when a vocabulary adds it; `None` for the built-in ones.
+    pub class: Option<VocabClass>,
     /// Confidence: predicted points per class.
     pub counts: ClassCounts,
     /// The object the robot manipulates (`None` for no function).
@@ -255,7 +263,75 @@ pub struct PlanResult {
     pub base: PosesInFrame,
 }
 
+/// JSON form of [`PlanResult`]: the class name under `function`.
+#[derive(Serialize, Deserialize)]
+struct PlanResultRepr {
+    function: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    rule: Option<Function>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    class_id: Option<u8>,
+    counts: ClassCounts,
+    moving_object: Option<ObjectRole>,
+    camera_in_base: FramedPose,
+    camera: PosesInFrame,
+    base: PosesInFrame,
+}
+
+impl From<PlanResult> for PlanResultRepr {
+    fn from(p: PlanResult) -> Self {
+        PlanResultRepr {
+            function: p.class_name().to_string(),
+            rule: p.class.as_ref().map(|_| p.function),
+            class_id: p.class.as_ref().map(|c| c.id),
+            counts: p.counts,
+            moving_object: p.moving_object,
+            camera_in_base: p.camera_in_base,
+            camera: p.camera,
+            base: p.base,
+        }
+    }
+}
+
+impl TryFrom<PlanResultRepr> for PlanResult {
+    type Error = String;
+    fn try_from(r: PlanResultRepr) -> std::result::Result<PlanResult, String> {
+        let (function, class) = match (Function::from_name(&r.function), r.rule, r.class_id) {
+            (Some(f), None, None) => (f, None),
+            (None, Some(rule), Some(id)) => (
+                rule,
+                Some(VocabClass {
+                    id,
+                    name: r.function,
+                }),
+            ),
+            _ => {
+                return Err(format!(
+                    "plan: function '{}' is neither a built-in function (without rule and class_id) nor an added class with both",
+                    r.function
+                ))
+            }
+        };
+        Ok(PlanResult {
+            function,
+            class,
+            counts: r.counts,
+            moving_object: r.moving_object,
+            camera_in_base: r.camera_in_base,
+            camera: r.camera,
+            base: r.base,
+        })
+    }
+}
+
 impl PlanResult {
+    /// The decided class's name: the added class's, else the built-in function's.
+    pub fn class_name(&self) -> &str {
+        self.class
+            .as_ref()
+            .map_or(self.function.name(), |c| c.name.as_str())
+    }
+
     /// Pretty-printed JSON.
     pub fn to_json_pretty(&self) -> serde_json::Result<String> {
         serde_json::to_string_pretty(self)
@@ -346,7 +422,8 @@ pub fn plan_in(
     };
     Ok(PlanResult {
         function: outcome.function,
-        counts: outcome.counts,
+        class: outcome.class.clone(),
+        counts: outcome.counts.clone(),
         moving_object: outcome.moving_object,
         camera_in_base: FramedPose::new(BASE_FRAME, camera_in_base),
         camera: build(CAMERA_FRAME, to_camera),

@@ -1,5 +1,6 @@
 pub mod atomic;
 pub mod cloud;
+pub mod crop;
 pub mod mesh_file;
 pub mod obj;
 pub mod off;

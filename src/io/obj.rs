@@ -2,8 +2,10 @@
 //!
 //! Face corners may be `v`, `v/vt`, `v//vn` or `v/vt/vn`, with 1-based or negative
 //! (relative) vertex indices. Texture coordinates, normals, groups (`g`, `o`, `s`),
-//! materials and other statements are ignored; `#` starts a comment.
+//! materials and other statements are ignored; `#` starts a comment. A line
+//! ending in `\` continues on the next (Rhino splits long faces so).
 
+use std::borrow::Cow;
 use std::fmt::Write as _;
 
 use super::mesh_file::{coordinate, push_fan, shorten, RawMesh};
@@ -13,52 +15,79 @@ pub fn read_obj(bytes: &[u8]) -> Result<RawMesh> {
     let text = String::from_utf8_lossy(bytes);
     let mut mesh = RawMesh::default();
     let mut polygon = Vec::new();
+    // A continued statement: its first line number and the text so far.
+    let mut pending: Option<(usize, String)> = None;
     for (line_index, raw) in text.lines().enumerate() {
-        let line_no = line_index + 1;
-        let bad = |msg: String| Error::Invalid(format!("OBJ line {line_no}: {msg}"));
-        let line = raw.split('#').next().unwrap_or("");
-        let mut toks = line.split_ascii_whitespace();
-        match toks.next() {
-            Some("v") => {
-                let mut p = [0.0f32; 3];
-                for (k, v) in p.iter_mut().enumerate() {
-                    let tok = toks
-                        .next()
-                        .ok_or_else(|| bad(format!("vertex has {k} coordinates, expected 3")))?;
-                    *v = coordinate(tok)
-                        .ok_or_else(|| bad(format!("'{}' is not a number", shorten(tok))))?;
-                }
-                mesh.positions.push(p);
+        // Not after a comment: a Windows path there may end in a backslash.
+        let (body, continues) = match raw.trim_end().strip_suffix('\\') {
+            Some(body) if !raw.contains('#') => (body, true),
+            _ => (raw, false),
+        };
+        let (line_no, line) = match pending.take() {
+            Some((no, mut joined)) => {
+                joined.push(' ');
+                joined.push_str(body);
+                (no, Cow::Owned(joined))
             }
-            Some("f") => {
-                polygon.clear();
-                for tok in toks {
-                    let index = tok.split('/').next().unwrap_or("");
-                    let i: i64 = index
-                        .parse()
-                        .map_err(|_| bad(format!("bad face index '{}'", shorten(tok))))?;
-                    let n = mesh.positions.len() as i64;
-                    // 1-based, or negative: relative to the vertices read so far.
-                    let resolved = if i > 0 { i - 1 } else { n + i };
-                    if i == 0 || resolved < 0 || resolved >= n {
-                        return Err(bad(format!(
-                            "face index {i} out of range ({n} vertices so far)"
-                        )));
-                    }
-                    polygon.push(resolved as u32);
-                }
-                if polygon.len() < 3 {
-                    return Err(bad(format!(
-                        "face has {} corners, expected at least 3",
-                        polygon.len()
-                    )));
-                }
-                push_fan(&mut mesh.triangles, &polygon);
-            }
-            _ => {}
+            None => (line_index + 1, Cow::Borrowed(body)),
+        };
+        if continues {
+            pending = Some((line_no, line.into_owned()));
+        } else {
+            statement(&mut mesh, &mut polygon, line_no, &line)?;
         }
     }
+    if let Some((line_no, line)) = pending {
+        statement(&mut mesh, &mut polygon, line_no, &line)?;
+    }
     Ok(mesh)
+}
+
+/// One statement (a line, continuations joined) starting on line `line_no`.
+fn statement(mesh: &mut RawMesh, polygon: &mut Vec<u32>, line_no: usize, line: &str) -> Result<()> {
+    let bad = |msg: String| Error::Invalid(format!("OBJ line {line_no}: {msg}"));
+    let line = line.split('#').next().unwrap_or("");
+    let mut toks = line.split_ascii_whitespace();
+    match toks.next() {
+        Some("v") => {
+            let mut p = [0.0f32; 3];
+            for (k, v) in p.iter_mut().enumerate() {
+                let tok = toks
+                    .next()
+                    .ok_or_else(|| bad(format!("vertex has {k} coordinates, expected 3")))?;
+                *v = coordinate(tok)
+                    .ok_or_else(|| bad(format!("'{}' is not a number", shorten(tok))))?;
+            }
+            mesh.positions.push(p);
+        }
+        Some("f") => {
+            polygon.clear();
+            for tok in toks {
+                let index = tok.split('/').next().unwrap_or("");
+                let i: i64 = index
+                    .parse()
+                    .map_err(|_| bad(format!("bad face index '{}'", shorten(tok))))?;
+                let n = mesh.positions.len() as i64;
+                // 1-based, or negative: relative to the vertices read so far.
+                let resolved = if i > 0 { i - 1 } else { n + i };
+                if i == 0 || resolved < 0 || resolved >= n {
+                    return Err(bad(format!(
+                        "face index {i} out of range ({n} vertices so far)"
+                    )));
+                }
+                polygon.push(resolved as u32);
+            }
+            if polygon.len() < 3 {
+                return Err(bad(format!(
+                    "face has {} corners, expected at least 3",
+                    polygon.len()
+                )));
+            }
+            push_fan(&mut mesh.triangles, polygon);
+        }
+        _ => {}
+    }
+    Ok(())
 }
 
 /// Writes `v` and `f` lines (1-based indices) with shortest round-trip floats.

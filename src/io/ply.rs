@@ -8,7 +8,7 @@
 //! The reader never panics and never trusts declared counts for allocation.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Scalar type of a PLY property.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -391,74 +391,9 @@ fn check_name(name: &str) -> Result<(), PlyError> {
     Ok(())
 }
 
-#[derive(Debug, thiserror::Error)]
-pub enum PlyError {
-    #[error("not a PLY file: the first line must be 'ply'")]
-    BadMagic,
-    #[error("unsupported PLY format '{0}': only ascii, binary_little_endian and binary_big_endian are supported")]
-    UnsupportedFormat(String),
-    #[error("bad PLY header line {line}: {msg}")]
-    BadHeader { line: usize, msg: String },
-    #[error("unknown PLY property type '{ty}' on header line {line}")]
-    UnknownPropertyType { line: usize, ty: String },
-    #[error("PLY file has no 'vertex' element")]
-    MissingVertex,
-    #[error(
-        "truncated PLY body: data ends at element '{element}' row {row}, property '{property}'"
-    )]
-    Truncated {
-        element: String,
-        row: u64,
-        property: String,
-    },
-    #[error("bad ascii PLY value on line {line}, token {token}: {msg}")]
-    BadAscii {
-        line: usize,
-        token: usize,
-        msg: String,
-    },
-    #[error(
-        "negative list length {value} in element '{element}' row {row}, property '{property}'"
-    )]
-    BadListLength {
-        element: String,
-        row: u64,
-        property: String,
-        value: f64,
-    },
-    #[error("count mismatch: {0}")]
-    CountMismatch(String),
-    #[error("I/O error on {}: {source}", .path.display())]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    /// I/O error from the writer given to [`write_ply`] (no path known).
-    #[error("I/O error while writing PLY: {0}")]
-    Write(#[from] std::io::Error),
-    /// A parse error from [`read_ply_file`], with the file it came from.
-    #[error("{}: {source}", .path.display())]
-    File {
-        path: PathBuf,
-        #[source]
-        source: Box<PlyError>,
-    },
-    #[error("vertex {index} has a non-finite coordinate: {axis} = {value}")]
-    NonFiniteCoordinate {
-        index: usize,
-        axis: char,
-        value: f64,
-    },
-    #[error("missing property '{0}'")]
-    MissingProperty(String),
-    #[error("duplicate property '{0}'")]
-    DuplicateProperty(String),
-    #[error("row index {index} out of range for {len} vertices")]
-    RowOutOfRange { index: u32, len: usize },
-    #[error("invalid {0}")]
-    Invalid(String),
-}
+/// Defined in [`crate::error`] so that [`crate::Error`] can wrap it without
+/// naming a layer above its own.
+pub use crate::error::PlyError;
 
 #[derive(Debug)]
 enum PropKind {
@@ -1003,6 +938,7 @@ pub fn write_ply_file(cloud: &PointCloud, format: Format, path: &Path) -> Result
 mod tests {
     use super::*;
     use proptest::prelude::*;
+    use std::path::PathBuf;
 
     fn kind(e: &PlyError) -> &'static str {
         match e {

@@ -4,7 +4,9 @@
 //! Binary is recognised by its size, `84 + 50 * n` for the triangle count `n` in
 //! bytes 80..84 (some binary files start with `solid` too); otherwise a file that
 //! starts with `solid` and has no NUL byte in its first KiB is ascii, and anything
-//! else is a binary file with a size error (e.g. truncated).
+//! else is a binary file with a size error (e.g. truncated). An ascii file may
+//! hold several `solid ... endsolid` blocks (CAD exports of multi-body parts);
+//! they are read into one mesh.
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -86,6 +88,8 @@ fn read_ascii(bytes: &[u8]) -> Result<RawMesh> {
     let mut polygon: Vec<u32> = Vec::new();
     let mut in_loop = false;
     let mut facets = 0usize;
+    // Inside a `solid` block; `ended` once a block was closed.
+    let mut in_solid = false;
     let mut ended = false;
     for (line_index, line) in text.lines().enumerate() {
         let no = line_index + 1;
@@ -106,7 +110,20 @@ fn read_ascii(bytes: &[u8]) -> Result<RawMesh> {
                 }
                 polygon.push(w.vertex(p));
             }
+            Some("solid") => {
+                if in_solid {
+                    return Err(bad(
+                        "'solid' inside an open 'solid' (no 'endsolid' before it)".into(),
+                    ));
+                }
+                in_solid = true;
+            }
             Some("outer") => {
+                if !in_solid {
+                    return Err(bad(
+                        "'outer loop' after 'endsolid' without a new 'solid'".into()
+                    ));
+                }
                 if in_loop {
                     return Err(bad("nested 'outer loop'".into()));
                 }
@@ -128,8 +145,11 @@ fn read_ascii(bytes: &[u8]) -> Result<RawMesh> {
                 facets += 1;
             }
             Some("endsolid") => {
+                if in_loop {
+                    return Err(bad(format!("'endsolid' inside facet {facets}")));
+                }
+                in_solid = false;
                 ended = true;
-                break;
             }
             _ => {}
         }
@@ -139,7 +159,7 @@ fn read_ascii(bytes: &[u8]) -> Result<RawMesh> {
             "STL: truncated: file ends inside facet {facets}"
         )));
     }
-    if !ended {
+    if in_solid || !ended {
         return Err(Error::Invalid(format!(
             "STL: truncated: no 'endsolid' after {facets} facets"
         )));

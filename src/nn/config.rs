@@ -276,6 +276,116 @@ impl ModelConfig {
     }
 }
 
+/// One kernel of the network whose loop iterations per invocation grow with the
+/// model's shapes (see [`crate::gpu::loops`]), at a config's shapes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoopCount {
+    /// The stage of the network (`sa1`, `fp2`, ...).
+    pub stage: &'static str,
+    pub kernel: &'static str,
+    /// The config values that set the count.
+    pub shape: String,
+    pub iterations: usize,
+}
+
+impl ModelConfig {
+    /// The per-cloud loop trip counts of the kernels a training step and an
+    /// inference run at these shapes, with the ball-query and 3-NN variants
+    /// the launch picks under the loop `budget`. The dW kernels, whose counts
+    /// grow with the micro-batch, are checked when they are recorded.
+    pub fn loop_counts(&self, budget: usize) -> Vec<LoopCount> {
+        use crate::gpu::AdapterClass;
+        use crate::ops::ball_query::{self, BallQueryVariant};
+        use crate::ops::{interpolate, inverse_index, mlp, pool, pooled_linear};
+        let w = self.widths();
+        let mut out = Vec::new();
+        let mut push = |stage, kernel, shape: String, iterations| {
+            out.push(LoopCount {
+                stage,
+                kernel,
+                shape,
+                iterations,
+            })
+        };
+        for (stage, sa, n, n_key, cin0) in [
+            ("sa1", &self.sa1, self.num_points, "num_points", 4),
+            ("sa2", &self.sa2, self.sa1.npoint, "sa1.npoint", 3 + w.sa1),
+        ] {
+            let (s, k) = (sa.npoint, sa.nsample);
+            let keys = format!("{stage}.npoint = {s}, {stage}.nsample = {k} over {n_key} = {n}");
+            let bq = ball_query::variant_within(BallQueryVariant::Blocked, n, k, Some(budget));
+            let shape = format!("{keys} ({bq:?} kernel)");
+            push(stage, "ball_query", shape, ball_query::iterations(bq, n, k));
+            let e = s * k;
+            let shape = format!("{keys} (E = {e} group entries over M = {n} points)");
+            let build = inverse_index::serial_build_iterations(e, n);
+            push(stage, "inverse_index.build_serial", shape.clone(), build);
+            let gather = inverse_index::gather_sum_iterations(e);
+            push(stage, "gather_sum", shape, gather);
+            // The last shared-MLP layer and its max-pool over each group.
+            let cout = sa.mlp.last().copied().unwrap_or(0);
+            let cin = sa.mlp.iter().rev().nth(1).copied().unwrap_or(cin0);
+            let layer = format!("{keys}, last layer {cin} -> {cout}");
+            if pooled_linear::sparse_shape(k) {
+                if cin <= 2048 {
+                    let fused = mlp::max_pool_iterations(k, cin);
+                    push(stage, "mlp_max_pool", layer.clone(), fused);
+                }
+                let dx = pooled_linear::dx_iterations(k, cin, cout);
+                push(stage, "pooled_linear_dx", layer, dx);
+            } else {
+                let v = pool::default_variant(k);
+                push(stage, "max_pool", layer, pool::iterations(v, k));
+            }
+        }
+        // SA3 pools all of SA2's points in one group.
+        let s2 = self.sa2.npoint;
+        let shape = format!("sa2.npoint = {s2} points in one group");
+        let v = pool::default_variant(s2);
+        push("sa3", "max_pool", shape, pool::iterations(v, s2));
+        for (stage, fine, coarse, keys) in [
+            ("fp3", s2, 1, "sa2.npoint -> 1 point"),
+            ("fp2", self.sa1.npoint, s2, "sa1.npoint -> sa2.npoint"),
+            (
+                "fp1",
+                self.num_points,
+                self.sa1.npoint,
+                "num_points -> sa1.npoint",
+            ),
+        ] {
+            let shape = format!("{keys} = {fine} -> {coarse} points");
+            let preferred = interpolate::default_three_nn_variant(AdapterClass::Software, coarse);
+            let v = interpolate::three_nn_variant_within(preferred, coarse, Some(budget));
+            let nn = interpolate::three_nn_iterations(v, coarse);
+            push(stage, "three_nn", format!("{shape} ({v:?} kernel)"), nn);
+            let build = inverse_index::serial_build_iterations(3 * fine, coarse);
+            push(stage, "inverse_index.build_serial", shape.clone(), build);
+            let gather = inverse_index::gather_sum_iterations(3 * fine);
+            push(stage, "gather_sum", shape, gather);
+        }
+        out
+    }
+
+    /// Refuses, before any data loads, a model whose shapes take a kernel past
+    /// the loop `budget` of a software adapter ([`Error::LoopBudget`] naming the
+    /// stage, the config values, the kernel and the budget).
+    pub fn check_loop_budget(&self, budget: usize, adapter: &str) -> Result<()> {
+        for c in self.loop_counts(budget) {
+            let shape = || format!("model config {}: {}", c.stage, c.shape);
+            crate::gpu::loops::check(c.kernel, shape, c.iterations, budget, adapter)?;
+        }
+        Ok(())
+    }
+
+    /// [`ModelConfig::check_loop_budget`] against `gpu`'s budget (none on hardware).
+    pub fn check_adapter(&self, gpu: &crate::gpu::Gpu) -> Result<()> {
+        match gpu.loop_budget() {
+            Some(budget) => self.check_loop_budget(budget, &gpu.info.name),
+            None => Ok(()),
+        }
+    }
+}
+
 /// "model config: fp3[1]": the key of layer `i` of list `list` in errors.
 fn key_of(list: &str, i: usize) -> String {
     format!("model config: {list}[{i}]")
@@ -290,4 +400,59 @@ pub struct Widths {
     pub fp3: usize,
     pub fp2: usize,
     pub fp1: usize,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::loops::SOFTWARE_LOOP_BUDGET as BUDGET;
+
+    fn refusal(config: &ModelConfig) -> Option<String> {
+        config
+            .check_loop_budget(BUDGET, "lavapipe")
+            .err()
+            .map(|e| e.to_string())
+    }
+
+    #[test]
+    fn presets_fit_the_software_loop_budget() {
+        for name in ["paper", "lite", "tiny"] {
+            let config = ModelConfig::preset(name).unwrap();
+            assert_eq!(refusal(&config), None, "{name}");
+            let counts = config.loop_counts(BUDGET);
+            let kernels: Vec<_> = counts.iter().map(|c| c.kernel).collect();
+            for k in [
+                "ball_query",
+                "inverse_index.build_serial",
+                "three_nn",
+                "max_pool",
+            ] {
+                assert!(kernels.contains(&k), "{name}: {kernels:?}");
+            }
+        }
+    }
+
+    /// SA1's serial inverse index runs 2 E + M iterations for E = npoint x
+    /// nsample entries over M = num_points: at 512 x 56 over 2400 points it fits
+    /// (59744), at 512 x 57 it does not, and 512 x 64 (sa2's nsample) is refused
+    /// before any data loads.
+    #[test]
+    fn a_model_past_the_budget_is_refused_naming_the_stage_kernel_and_budget() {
+        let mut config = ModelConfig::preset("paper").unwrap();
+        config.sa1.nsample = 56;
+        assert_eq!(refusal(&config), None);
+        for k in [57, 64] {
+            config.sa1.nsample = k;
+            let e = refusal(&config).unwrap_or_else(|| panic!("sa1.nsample = {k} passed"));
+            for want in [
+                "inverse_index.build_serial",
+                "model config sa1",
+                &format!("sa1.nsample = {k}"),
+                "budget of 60000",
+                "lavapipe",
+            ] {
+                assert!(e.contains(want), "{want}: {e}");
+            }
+        }
+    }
 }

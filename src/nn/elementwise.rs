@@ -59,7 +59,7 @@ fn dispatch(
         gpu.pipeline(&shaders::NN, entry, &[])?,
         bytemuck::bytes_of(&params),
         bindings,
-        grid_1d(invocations, 64),
+        grid_1d(invocations, shaders::NN_WG),
     )
 }
 

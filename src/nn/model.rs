@@ -425,6 +425,7 @@ impl Model {
     /// Uploads `params` (checked against `config`).
     pub fn new(gpu: &Gpu, config: &ModelConfig, params: &Parameters) -> Result<Model> {
         config.validate()?;
+        config.check_adapter(gpu)?;
         params.check(config)?;
         let specs = layer_specs(config);
         let tensors = params

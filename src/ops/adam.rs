@@ -123,7 +123,7 @@ pub fn adam_step(
         gpu.pipeline(&shaders::ADAM, OP, &[])?,
         bytemuck::bytes_of(&params),
         &[(1, param), (2, grad), (3, moment1), (4, moment2)],
-        grid_1d(param.len(), 64),
+        grid_1d(param.len(), shaders::ADAM_WG),
     )
 }
 

@@ -43,6 +43,38 @@ const WG_BLOCKED: u32 = 16;
 /// Centres per invocation of the blocked kernel.
 const BLOCK: usize = 32;
 
+/// Loop iterations of one invocation at worst (empty balls, or balls that
+/// fill only at the last point). Simple: the scan of the `n` points, the
+/// nearest-point scan, and the `nsample` slots. Blocked (32 centres): per
+/// chunk of 32 points its 8 point quads, one nearest-point scan of `n / 4`
+/// quads for all 32 centres, and per centre its `nsample` slots (drained or
+/// padded) and its finish step.
+pub fn iterations(variant: BallQueryVariant, n: usize, nsample: usize) -> usize {
+    match variant {
+        BallQueryVariant::Simple => 2 * n + nsample,
+        BallQueryVariant::Blocked => {
+            n.div_ceil(BLOCK) * (1 + BLOCK / 4) + n.div_ceil(4) + BLOCK * (nsample + 1)
+        }
+    }
+}
+
+/// `preferred`, or Simple where only Simple fits the loop `budget` (the blocked
+/// kernel drains and pads 32 balls in one invocation: with large balls one
+/// centre per invocation fits where it does not).
+pub fn variant_within(
+    preferred: BallQueryVariant,
+    n: usize,
+    nsample: usize,
+    budget: Option<usize>,
+) -> BallQueryVariant {
+    let fits = |v| budget.is_none_or(|budget| iterations(v, n, nsample) <= budget);
+    if !fits(preferred) && fits(BallQueryVariant::Simple) {
+        BallQueryVariant::Simple
+    } else {
+        preferred
+    }
+}
+
 /// Checks shapes and parameters; returns `(B, N, S)`.
 pub fn validate(
     op: &'static str,
@@ -107,7 +139,9 @@ pub fn ball_query(
     radius: f32,
     nsample: usize,
 ) -> Result<Tensor> {
-    let variant = default_variant(stream);
+    let n = xyz.shape.get(1).copied().unwrap_or(0);
+    let budget = stream.gpu().loop_budget();
+    let variant = variant_within(default_variant(stream), n, nsample, budget);
     ball_query_with(stream, xyz, centers, radius, nsample, variant)
 }
 
@@ -122,6 +156,11 @@ pub fn ball_query_with(
     const OP: &str = "ball_query";
     let (b, n, s) = validate(OP, xyz, centers, radius, nsample)?;
     let gpu = stream.gpu();
+    gpu.check_loops(
+        OP,
+        || format!("{variant:?} at N = {n} points, nsample = {nsample}"),
+        iterations(variant, n, nsample),
+    )?;
     let out = gpu.output("ball_query.idx", &[b, s, nsample], DType::U32)?;
     let n4 = n.next_multiple_of(4);
     let params = Params {
@@ -232,5 +271,54 @@ pub mod cpu {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::loops::{check, SOFTWARE_LOOP_BUDGET as BUDGET};
+    use crate::Error;
+
+    /// `iterations` passes the budget check; `over` is refused, naming `kernel`.
+    fn edge(kernel: &'static str, iterations: usize, over: usize) {
+        assert!(iterations <= BUDGET, "{kernel}: {iterations} at the edge");
+        let e = check(kernel, || "edge + 1".into(), over, BUDGET, "lavapipe").unwrap_err();
+        assert!(
+            matches!(e, Error::LoopBudget { kernel: k, iterations: i, .. } if k == kernel && i == over),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn ball_query_accepts_clouds_up_to_the_loop_budget() {
+        use BallQueryVariant::*;
+        let at = |v, n, k| iterations(v, n, k);
+        edge(
+            "ball_query",
+            at(Blocked, 110_944, 32),
+            at(Blocked, 110_945, 32),
+        );
+        edge(
+            "ball_query",
+            at(Blocked, 51_200, 1_024),
+            at(Blocked, 51_201, 1_024),
+        );
+        edge("ball_query", at(Simple, 29_984, 32), at(Simple, 29_985, 32));
+    }
+
+    #[test]
+    fn large_balls_fall_back_to_one_centre_per_invocation_where_that_fits() {
+        use BallQueryVariant::*;
+        let within = |n, k| variant_within(Blocked, n, k, Some(BUDGET));
+        assert_eq!(within(2_400, 32), Blocked);
+        // 32 balls of 1024 slots (32800 iterations) and 40000 points: Blocked
+        // needs 32800 + 21250, so it stays; past 51200 points only Simple
+        // could, and it cannot either, so Blocked is kept for the error.
+        assert_eq!(within(40_000, 1_024), Blocked);
+        assert_eq!(within(60_000, 1_024), Blocked);
+        // 1900 slots: 32 balls exceed the budget at any N, one ball does not.
+        assert_eq!(within(2_400, 1_900), Simple);
+        assert_eq!(variant_within(Blocked, 1 << 20, 1_900, None), Blocked);
     }
 }

@@ -23,14 +23,14 @@
 
 use bytemuck::{Pod, Zeroable};
 
-use super::pooled_linear::GroupRange;
+use super::mlp::GroupRange;
 use crate::error::{shape_error, Result};
 use crate::gpu::{grid_1d, shaders, DType, Gpu, Stream, Tensor};
 
 /// A [`gather_columns`] map entry that reads zeros.
 pub const NONE: u32 = u32::MAX;
 
-const WG: u32 = 64;
+const WG: u32 = shaders::COMPACT_WG;
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -59,6 +59,10 @@ pub fn group_lengths(stream: &mut Stream, idx: &Tensor) -> Result<Tensor> {
             format!("indices must be [B, S, K > 0], got {:?}", idx.shape),
         ));
     }
+    // One group per invocation: a scan of its K slots.
+    stream
+        .gpu()
+        .check_loops(OP, || format!("K = {k} slots per group"), k)?;
     let out = stream.gpu().output("group_lengths", &[b, s], DType::U32)?;
     let params = Params {
         count: u32_of(b * s, OP, "B * S")?,
@@ -102,6 +106,10 @@ pub fn gather_columns_with(
     const OP: &str = "gather_columns";
     let [bs, c, ps] = src.dims::<3>(OP, DType::F32)?;
     let [bo, po] = map.dims::<2>(OP, DType::U32)?;
+    // One column (or quad) per invocation: a copy of its C channels.
+    stream
+        .gpu()
+        .check_loops(OP, || format!("C = {c} channels"), c)?;
     if bs * c * ps == 0 || bo * po == 0 {
         return Err(shape_error(
             OP,

@@ -20,8 +20,7 @@ struct Params {
     scale: f32,
 }
 
-/// Must match `WG` in dropout.wgsl.
-const WG: u32 = 64;
+const WG: u32 = shaders::DROPOUT_WG;
 
 /// `(threshold, scale)` for `rate`, or `Err` unless `0 <= rate < 1`.
 pub fn mask_params(op: &'static str, rate: f32) -> Result<(u32, f32)> {

@@ -16,19 +16,17 @@ struct Params {
     _pad: [u32; 3],
 }
 
-/// Loop iterations one invocation may run on software adapters. llvmpipe
-/// and lavapipe (gallivm) end every loop of a shader invocation once all its
-/// loops together have run 65535 iterations (`LP_MAX_TGSI_LOOP_ITERATIONS`,
-/// "shared between every loop"), silently: one subgroup per cloud of 2400
-/// points stopped picking after 217 of 512 steps. The FPS steps are split
-/// over dispatches that each stay under this budget (with a margin).
-pub const SOFTWARE_LOOP_BUDGET: usize = 60_000;
+/// Loop iterations one invocation may run on software adapters
+/// ([`crate::gpu::loops`]): one subgroup per cloud of 2400 points stopped
+/// picking after 217 of 512 steps when all ran in one dispatch. The FPS steps
+/// are split over dispatches that each stay under this budget.
+pub use crate::gpu::loops::SOFTWARE_LOOP_BUDGET;
 
 /// Lanes that share one cloud's points in each variant (the workgroup
 /// variant's WG, one subgroup otherwise).
 fn lanes(variant: FpsVariant, subgroup: usize) -> usize {
     match variant {
-        FpsVariant::Workgroup => 256,
+        FpsVariant::Workgroup => shaders::FPS_WG as usize,
         FpsVariant::Subgroup => subgroup,
     }
 }

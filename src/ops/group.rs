@@ -26,7 +26,7 @@ struct Params {
     _pad: [u32; 3],
 }
 
-const WG: u32 = 64;
+const WG: u32 = shaders::GROUP_WG;
 
 fn points(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
     let [b, n, three] = t.dims::<3>(op, DType::F32)?;
@@ -111,6 +111,12 @@ pub fn gather_points(stream: &mut Stream, xyz: &Tensor, idx: &Tensor) -> Result<
 
 /// `xyz [B, N, 3]`, `centers [B, S, 3]`, `features [B, C, N]` (optional),
 /// `idx [B, S, K]` -> `[B, 3 + C, S * K]`.
+/// Loop iterations of one `group_points` / `group_all` invocation (one grouped
+/// column): its 3 coordinates and `channels` features.
+pub fn iterations(channels: usize) -> usize {
+    3 + channels
+}
+
 pub fn group_points(
     stream: &mut Stream,
     xyz: &Tensor,
@@ -131,6 +137,9 @@ pub fn group_points(
         ));
     }
     let c = feature_channels(OP, features, b, n)?;
+    stream
+        .gpu()
+        .check_loops(OP, || format!("C = {c} feature channels"), iterations(c))?;
     let [ib, is, k] = idx.dims::<3>(OP, DType::U32)?;
     if ib != b || is != s || k == 0 {
         return Err(shape_error(
@@ -181,6 +190,9 @@ pub fn group_all(stream: &mut Stream, xyz: &Tensor, features: Option<&Tensor>) -
     const OP: &str = "group_all";
     let (b, n) = points(OP, "points", xyz)?;
     let c = feature_channels(OP, features, b, n)?;
+    stream
+        .gpu()
+        .check_loops(OP, || format!("C = {c} feature channels"), iterations(c))?;
     let out = stream
         .gpu()
         .output("group_all.grouped", &[b, 3 + c, n], DType::F32)?;
@@ -341,5 +353,31 @@ pub mod cpu {
         let mut out = vec![0f32; batch * c * n];
         super::super::tensor::cpu::copy_channels(grad, 3 + c, 3, &mut out, c, 0, c, batch, n);
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::loops::{check, SOFTWARE_LOOP_BUDGET as BUDGET};
+    use crate::Error;
+
+    /// `iterations` passes the budget check; `over` is refused, naming `kernel`.
+    fn edge(kernel: &'static str, iterations: usize, over: usize) {
+        assert!(iterations <= BUDGET, "{kernel}: {iterations} at the edge");
+        let e = check(kernel, || "edge + 1".into(), over, BUDGET, "lavapipe").unwrap_err();
+        assert!(
+            matches!(e, Error::LoopBudget { kernel: k, iterations: i, .. } if k == kernel && i == over),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn grouping_accepts_channels_up_to_the_loop_budget() {
+        edge(
+            "group_points",
+            iterations(BUDGET - 3),
+            iterations(BUDGET - 2),
+        );
     }
 }

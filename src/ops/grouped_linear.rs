@@ -33,7 +33,7 @@ use crate::error::{shape_error, Result};
 use crate::gpu::{grid_1d, shaders, AdapterClass, DType, Gpu, Stream, Tensor};
 
 const OP: &str = "grouped_linear";
-const WG: u32 = 64;
+const WG: u32 = shaders::GROUPED_LINEAR_WG;
 /// vec4s of the kernel's `hu` (64 KiB) and `wu` (3 rows of CH_MAX / 4) uniforms.
 const HU_VEC4: usize = 4096;
 const WU_VEC4: usize = 768;

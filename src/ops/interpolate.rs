@@ -24,8 +24,7 @@ struct Params {
     _pad: u32,
 }
 
-/// Must match `WG` in interpolate.wgsl.
-const WG: usize = 64;
+const WG: usize = shaders::INTERPOLATE_WG as usize;
 /// Channels per invocation of the interpolate kernel (`CB` in the shader).
 const CHANNEL_BLOCK: usize = 4;
 /// Workgroup counts per dimension that every adapter accepts.
@@ -84,13 +83,41 @@ pub fn default_three_nn_variant(class: AdapterClass, m: usize) -> ThreeNnVariant
 /// Fine points per invocation of the blocked kernels (`FP` in the shader).
 const FINE_BLOCK: usize = 16;
 
+/// Loop iterations of one [`three_nn`] invocation over `m` coarse points:
+/// Simple scans them once; the blocked kernels run the 16 fine points of
+/// their block per coarse point (vec4: per 4 coarse points, 4 x (1 + 16)),
+/// plus the block's load and store.
+pub fn three_nn_iterations(variant: ThreeNnVariant, m: usize) -> usize {
+    match variant {
+        ThreeNnVariant::Simple => m,
+        ThreeNnVariant::Blocked => m * (1 + FINE_BLOCK) + 2 * FINE_BLOCK,
+        ThreeNnVariant::BlockedVec4 => (m / 4) * (1 + 4 * (1 + FINE_BLOCK)) + 2 * FINE_BLOCK,
+    }
+}
+
+/// `preferred`, or Simple where the blocked kernels exceed the loop `budget`:
+/// they loop 17x per coarse point, one fine point per invocation once.
+pub fn three_nn_variant_within(
+    preferred: ThreeNnVariant,
+    m: usize,
+    budget: Option<usize>,
+) -> ThreeNnVariant {
+    if budget.is_some_and(|budget| three_nn_iterations(preferred, m) > budget) {
+        ThreeNnVariant::Simple
+    } else {
+        preferred
+    }
+}
+
 /// Indices `[B, N, 3]` u32 and weights `[B, N, 3]` f32 of the 3 nearest coarse
 /// points of every fine point, nearest first (ties: earlier index). Weights are
 /// `1 / max(d^2, 1e-10)` normalised to sum 1; with `M < 3` the missing slots
 /// get index 0 and weight 0.
 pub fn three_nn(stream: &mut Stream, fine: &Tensor, coarse: &Tensor) -> Result<(Tensor, Tensor)> {
     let (_, m) = points("three_nn", "coarse", coarse)?;
-    let variant = default_three_nn_variant(stream.gpu().class(), m);
+    let gpu = stream.gpu();
+    let preferred = default_three_nn_variant(gpu.class(), m);
+    let variant = three_nn_variant_within(preferred, m, gpu.loop_budget());
     three_nn_with(stream, fine, coarse, variant)
 }
 
@@ -123,6 +150,11 @@ pub fn three_nn_with(
         return Err(shape_error(OP, "point clouds too large for u32 indexing"));
     }
     let gpu = stream.gpu();
+    gpu.check_loops(
+        OP,
+        || format!("{variant:?} over M = {m} coarse points"),
+        three_nn_iterations(variant, m),
+    )?;
     let idx = gpu.output("three_nn.idx", &[b, n, 3], DType::U32)?;
     let weight = gpu.output("three_nn.weight", &[b, n, 3], DType::F32)?;
     let params = Params {
@@ -572,5 +604,44 @@ pub mod cpu {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::loops::{check, SOFTWARE_LOOP_BUDGET as BUDGET};
+    use crate::Error;
+
+    /// `iterations` passes the budget check; `over` is refused, naming `kernel`.
+    fn edge(kernel: &'static str, iterations: usize, over: usize) {
+        assert!(iterations <= BUDGET, "{kernel}: {iterations} at the edge");
+        let e = check(kernel, || "edge + 1".into(), over, BUDGET, "lavapipe").unwrap_err();
+        assert!(
+            matches!(e, Error::LoopBudget { kernel: k, iterations: i, .. } if k == kernel && i == over),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn three_nn_blocked_kernels_take_about_17_iterations_per_coarse_point() {
+        use ThreeNnVariant::*;
+        let at = |v, m| three_nn_iterations(v, m);
+        edge("three_nn", at(Blocked, 3_527), at(Blocked, 3_528));
+        edge("three_nn", at(BlockedVec4, 3_476), at(BlockedVec4, 3_480));
+        edge("three_nn", at(Simple, BUDGET), at(Simple, BUDGET + 1));
+        // FP1 of the paper (512 coarse points) is far inside.
+        assert!(at(BlockedVec4, 512) < BUDGET / 6);
+    }
+
+    #[test]
+    fn three_nn_falls_back_to_one_point_per_invocation_past_the_blocked_edge() {
+        use ThreeNnVariant::*;
+        let within = |v, m| three_nn_variant_within(v, m, Some(BUDGET));
+        assert_eq!(within(Blocked, 3_527), Blocked);
+        assert_eq!(within(Blocked, 3_528), Simple);
+        assert_eq!(within(BlockedVec4, 3_480), Simple);
+        // No budget (hardware): the preferred kernel whatever M.
+        assert_eq!(three_nn_variant_within(Blocked, 1 << 20, None), Blocked);
     }
 }

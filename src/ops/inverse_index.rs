@@ -25,9 +25,22 @@ struct Params {
     blocks: u32,
 }
 
-const WG: u32 = 64;
+const WG: u32 = shaders::INVERSE_INDEX_WG;
 /// Channels per gather_sum invocation (`CB` in the shader).
 const CB: usize = 8;
+
+/// Loop iterations of one `build_serial` invocation (one per batch): a count
+/// and a fill pass over the `entries` and a scan over the `targets`.
+pub fn serial_build_iterations(entries: usize, targets: usize) -> usize {
+    2 * entries + targets
+}
+
+/// Loop iterations of one `gather_sum` invocation at worst: a bucket holding
+/// every one of the `entries` (one coarse point that all fine points refer
+/// to), then the stores of its `CB` channels.
+pub fn gather_sum_iterations(entries: usize) -> usize {
+    entries + CB
+}
 
 /// Per-batch CSR: bucket `m` of batch `b` is
 /// `entries[b, offsets[b, m] .. offsets[b, m + 1]]`, ascending.
@@ -142,6 +155,11 @@ pub fn build_with(
     };
     let (offsets, entries) = (&inverse.offsets, &inverse.entries);
     if variant == BuildVariant::Serial {
+        gpu.check_loops(
+            "inverse_index.build_serial",
+            || format!("E = {e} entries over M = {targets} targets per batch"),
+            serial_build_iterations(e, targets),
+        )?;
         stream.dispatch(
             "inverse_index.build",
             pipe("build_serial")?,
@@ -318,6 +336,11 @@ fn record_gather_sum(
         }
     }
     let gpu = stream.gpu();
+    gpu.check_loops(
+        OP,
+        || format!("E = {e} entries per batch (all of them in one bucket at worst)"),
+        gather_sum_iterations(e),
+    )?;
     let out = gpu.output("gather_sum.out", &[b, channels, m], DType::F32)?;
     if channels == 0 {
         return Ok(out);
@@ -449,5 +472,46 @@ pub mod cpu {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::loops::{check, SOFTWARE_LOOP_BUDGET as BUDGET};
+    use crate::Error;
+
+    /// `iterations` passes the budget check; `over` is refused, naming `kernel`.
+    fn edge(kernel: &'static str, iterations: usize, over: usize) {
+        assert!(iterations <= BUDGET, "{kernel}: {iterations} at the edge");
+        let e = check(kernel, || "edge + 1".into(), over, BUDGET, "lavapipe").unwrap_err();
+        assert!(
+            matches!(e, Error::LoopBudget { kernel: k, iterations: i, .. } if k == kernel && i == over),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn serial_build_accepts_2e_plus_m_up_to_the_budget() {
+        // M = 2400 points: E = 28800 entries is the most one cloud may hold.
+        assert_eq!(serial_build_iterations(28_800, 2_400), BUDGET);
+        let over = serial_build_iterations(28_801, 2_400);
+        edge(
+            "inverse_index.build_serial",
+            serial_build_iterations(28_800, 2_400),
+            over,
+        );
+        // The paper's SA1 (512 x 32 entries over 2400 points) is well inside.
+        assert!(serial_build_iterations(512 * 32, 2_400) < BUDGET);
+    }
+
+    #[test]
+    fn gather_sum_accepts_one_bucket_of_all_entries_up_to_the_budget() {
+        let at = BUDGET - CB;
+        edge(
+            "gather_sum",
+            gather_sum_iterations(at),
+            gather_sum_iterations(at + 1),
+        );
     }
 }

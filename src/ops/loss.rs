@@ -35,8 +35,9 @@ struct ReduceParams {
     scale: f32,
 }
 
-/// Elements summed per workgroup in one reduction pass.
-const REDUCE_CHUNK: usize = 256 * 16;
+/// Elements summed per workgroup in one reduction pass (a multiple of the
+/// shader's `REDUCE_WG`: 16 per invocation).
+const REDUCE_CHUNK: usize = shaders::LOSS_REDUCE_WG as usize * 16;
 
 pub struct LossOutput {
     /// Mean loss, shape [1].
@@ -143,7 +144,7 @@ pub fn softmax_cross_entropy(
             (4, &grad),
             (11, &class_weights),
         ],
-        grid_1d(b * n, 64),
+        grid_1d(b * n, shaders::LOSS_WG),
     )?;
     let loss = reduce_sum(stream, &point_loss, 1.0 / (b * n) as f32)?;
     Ok(LossOutput { loss, grad })
@@ -181,7 +182,7 @@ pub fn mean_squared_error(
         gpu.pipeline(&shaders::LOSS, OP, &[])?,
         bytemuck::bytes_of(&params),
         &[(5, prediction), (6, target), (7, &squared), (8, &grad)],
-        grid_1d(len, 64),
+        grid_1d(len, shaders::LOSS_WG),
     )?;
     let loss = reduce_sum(stream, &squared, 1.0 / len as f32)?;
     Ok(LossOutput { loss, grad })

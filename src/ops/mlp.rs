@@ -10,11 +10,22 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::dropout::Mask;
-use super::pooled_linear::GroupRange;
 use crate::error::{shape_error, Error, Result};
 use crate::gpu::{grid_1d, shaders, AdapterClass, DType, Gpu, Stream, Tensor};
 
 const OP: &str = "linear";
+
+/// Groups of one class of a compacted stage (`ops::compact`): `groups`
+/// groups of `nsample` columns each from column `col0` of the flat
+/// `[1, C, P]` input, pooled into groups `g0 .. g0 + groups` of the flat
+/// `[1, Cout, G]` output.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GroupRange {
+    pub col0: usize,
+    pub groups: usize,
+    pub nsample: usize,
+    pub g0: usize,
+}
 
 /// Kernel variants; `benches/mlp.rs` measures both on the adapter in use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -605,6 +616,26 @@ const TILE: usize = 64;
 /// vec4s in one 64 KiB uniform block of W (the kernel's `wu`).
 const UBO_VEC4: usize = 4096;
 
+/// Whether W `[rows, cols]`, rows padded to whole vec4s, fits one uniform
+/// block ([`weights_uniform`] returns `Some`).
+pub(crate) fn fits_uniform(rows: usize, cols: usize) -> bool {
+    rows * cols.div_ceil(4) * 4 <= UBO_VEC4 * 4
+}
+
+/// Loop iterations of one `mlp_max_pool` invocation (one group): per 4 of its
+/// `nsample` columns, the `cin / 4` reduction steps.
+pub fn max_pool_iterations(nsample: usize, cin: usize) -> usize {
+    (nsample / 4) * (1 + cin.div_ceil(4))
+}
+
+/// Loop iterations of one RegisterBlocked dW invocation (`mlp_dw_v4`,
+/// `mlp_dw_v1`): the vec4 point steps of its split of the `batch * p`
+/// points, on an adapter whose storage bindings hold `max_binding` bytes.
+pub fn dw_iterations(batch: usize, p: usize, cout: usize, cin: usize, max_binding: u64) -> usize {
+    let total = batch * p.div_ceil(4);
+    total.div_ceil(dw_splits_for(batch * p, cout, cin, max_binding))
+}
+
 fn unsupported(gpu: &Gpu) -> Error {
     Error::Invalid(format!(
         "{OP}: the RegisterBlocked kernels need subgroups of a multiple of 8 lanes and 64 KiB uniform bindings; adapter '{}' has {}",
@@ -850,6 +881,12 @@ fn max_pool_dispatch(
     (pooled, argmax): (&Tensor, &Tensor),
 ) -> Result<()> {
     let groups = g.batch as u32 * pool.groups;
+    let (k, cin) = (pool.nsample as usize, g.k);
+    stream.gpu().check_loops(
+        "mlp_max_pool",
+        || format!("K = {k} columns per group, Cin = {cin}"),
+        max_pool_iterations(k, cin),
+    )?;
     let bindings = [(1, x), (3, b), (4, x), (5, pooled), (6, argmax)];
     register_blocked(
         stream,
@@ -1004,7 +1041,7 @@ fn prep_weights_to(
         pipeline,
         bytemuck::bytes_of(&params),
         &[(1, w), (5, &out)],
-        grid_1d(total, 64),
+        grid_1d(total, shaders::MLP_BACKWARD_WG),
     )?;
     Ok(out)
 }
@@ -1045,10 +1082,18 @@ fn prepped_uniform(
 /// Number of split-K partial sums for dW: a function of the shape (and the
 /// binding limit) only, so results are reproducible.
 fn dw_splits(gpu: &Gpu, d: Dims) -> usize {
-    let points = d.batch * d.p;
+    dw_splits_for(
+        d.batch * d.p,
+        d.cout,
+        d.cin,
+        gpu.info.max_storage_binding_bytes,
+    )
+}
+
+fn dw_splits_for(points: usize, cout: usize, cin: usize, max_binding: u64) -> usize {
     let mut splits = points.div_ceil(4096).clamp(1, 64);
-    let row_bytes = (d.cout * (d.cin + 1) * 4) as u64;
-    while splits > 1 && splits as u64 * row_bytes > gpu.info.max_storage_binding_bytes {
+    let row_bytes = (cout * (cin + 1) * 4) as u64;
+    while splits > 1 && splits as u64 * row_bytes > max_binding {
         splits /= 2;
     }
     splits
@@ -1076,6 +1121,16 @@ fn weight_grads(
             let p4 = d.p.div_ceil(4);
             let total = d.batch * p4;
             let steps = total.div_ceil(splits);
+            gpu.check_loops(
+                "mlp_dw",
+                || {
+                    format!(
+                        "B = {}, P = {} points over {splits} splits ({} -> {} channels)",
+                        d.batch, d.p, d.cin, d.cout
+                    )
+                },
+                steps,
+            )?;
             let params = DwParams {
                 batch: u32_of(d.batch, "B")?,
                 k: u32_of(d.cin, "Cin")?,
@@ -1184,7 +1239,7 @@ pub(crate) fn reduce_weight_partials(
         pipeline,
         bytemuck::bytes_of(&params),
         &[(1, part), (5, &dw), (6, &db)],
-        grid_1d(total, 64),
+        grid_1d(total, shaders::MLP_BACKWARD_WG),
     )?;
     Ok((dw, db))
 }
@@ -1281,5 +1336,50 @@ pub mod cpu {
             dw.into_iter().map(|v| v as f32).collect(),
             db.into_iter().map(|v| v as f32).collect(),
         )
+    }
+}
+
+#[cfg(test)]
+mod loop_tests {
+    use super::*;
+    use crate::gpu::loops::{check, SOFTWARE_LOOP_BUDGET as BUDGET};
+    use crate::Error;
+
+    /// `iterations` passes the budget check; `over` is refused, naming `kernel`.
+    fn edge(kernel: &'static str, iterations: usize, over: usize) {
+        assert!(iterations <= BUDGET, "{kernel}: {iterations} at the edge");
+        let e = check(kernel, || "edge + 1".into(), over, BUDGET, "lavapipe").unwrap_err();
+        assert!(
+            matches!(e, Error::LoopBudget { kernel: k, iterations: i, .. } if k == kernel && i == over),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn fused_max_pool_accepts_k_x_cin_up_to_the_loop_budget() {
+        // K = 512 (the fused kernel's largest): Cin = 1868 is the most it takes.
+        edge(
+            "mlp_max_pool",
+            max_pool_iterations(512, 1_868),
+            max_pool_iterations(512, 1_869),
+        );
+        assert!(max_pool_iterations(64, 128) < 1_000);
+    }
+
+    #[test]
+    fn dw_accepts_point_steps_up_to_the_loop_budget() {
+        let binding = 128 << 20;
+        // 64 splits of 60000 vec4 steps: 15.36 million points.
+        let at = dw_iterations(1, 4 * 64 * BUDGET, 8, 8, binding);
+        edge(
+            "mlp_dw",
+            at,
+            dw_iterations(1, 4 * 64 * BUDGET + 4, 8, 8, binding),
+        );
+        // W too large for 64 partial copies in one binding: fewer splits, more steps.
+        assert_eq!(
+            dw_iterations(1, 4 * 64 * 100, 8192, 8192, binding),
+            64 * 100
+        );
     }
 }

@@ -14,8 +14,7 @@ struct Params {
     _pad: [u32; 2],
 }
 
-/// Must match `WG` in pool.wgsl.
-const WG: u32 = 64;
+const WG: u32 = shaders::POOL_WG;
 
 /// Kernel variants of the forward pass.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -85,6 +84,23 @@ pub fn validate(op: &'static str, x: &Tensor, nsample: usize) -> Result<(usize, 
 
 /// Max over the `nsample` neighbours of each group: values `[B, C, S]` f32 and
 /// arg-max `[B, C, S]` u32 (`k`, first max on ties). Uses the default variant.
+/// Loop iterations of one `max_pool` invocation (one group of `nsample`
+/// columns; SA3 pools all of SA2's points in one group).
+pub fn iterations(variant: PoolVariant, nsample: usize) -> usize {
+    match variant {
+        PoolVariant::Scalar => nsample,
+        PoolVariant::Vec4 => nsample / 4,
+    }
+}
+
+/// Loop iterations of one `max_pool_backward` invocation.
+pub fn backward_iterations(variant: PoolBackwardVariant, nsample: usize) -> usize {
+    match variant {
+        PoolBackwardVariant::PerElement => 0,
+        PoolBackwardVariant::PerGroupVec4 => nsample / 4,
+    }
+}
+
 pub fn max_pool(stream: &mut Stream, x: &Tensor, nsample: usize) -> Result<(Tensor, Tensor)> {
     max_pool_with(stream, x, nsample, default_variant(nsample))
 }
@@ -105,6 +121,11 @@ pub fn max_pool_with(
         ));
     }
     let gpu = stream.gpu();
+    gpu.check_loops(
+        OP,
+        || format!("{variant:?} over K = {nsample} columns per group"),
+        iterations(variant, nsample),
+    )?;
     let out = gpu.output("max_pool.out", &[b, c, s], DType::F32)?;
     let argmax = gpu.output("max_pool.argmax", &[b, c, s], DType::U32)?;
     let params = Params {
@@ -179,6 +200,11 @@ pub fn max_pool_backward_with(
         ));
     }
     let gpu = stream.gpu();
+    gpu.check_loops(
+        OP,
+        || format!("{variant:?} over K = {nsample} columns per group"),
+        backward_iterations(variant, nsample),
+    )?;
     let grad_in = gpu.output("max_pool.grad_in", &[b, c, s * nsample], DType::F32)?;
     let params = Params {
         outputs: outputs as u32,
@@ -232,5 +258,40 @@ pub mod cpu {
             }
         }
         grad_in
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::loops::{check, SOFTWARE_LOOP_BUDGET as BUDGET};
+    use crate::Error;
+
+    /// `iterations` passes the budget check; `over` is refused, naming `kernel`.
+    fn edge(kernel: &'static str, iterations: usize, over: usize) {
+        assert!(iterations <= BUDGET, "{kernel}: {iterations} at the edge");
+        let e = check(kernel, || "edge + 1".into(), over, BUDGET, "lavapipe").unwrap_err();
+        assert!(
+            matches!(e, Error::LoopBudget { kernel: k, iterations: i, .. } if k == kernel && i == over),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn max_pool_accepts_groups_up_to_the_loop_budget() {
+        // SA3 pools all of SA2's points in one group.
+        edge(
+            "max_pool",
+            iterations(PoolVariant::Scalar, BUDGET),
+            iterations(PoolVariant::Scalar, BUDGET + 1),
+        );
+        let v4 = |k| iterations(PoolVariant::Vec4, k);
+        edge("max_pool", v4(4 * BUDGET), v4(4 * BUDGET + 4));
+        let back = |k| backward_iterations(PoolBackwardVariant::PerGroupVec4, k);
+        edge("max_pool_backward", back(4 * BUDGET), back(4 * BUDGET + 4));
+        assert_eq!(
+            backward_iterations(PoolBackwardVariant::PerElement, 1 << 30),
+            0
+        );
     }
 }

@@ -25,8 +25,8 @@ const OP: &str = "pooled_linear_backward";
 
 /// Workgroup-memory floats per lane for one input-channel block (`PER` in the shader).
 const PER: usize = 512;
-/// Lanes per workgroup (`WG` in the shader).
-const WG: usize = 8;
+/// Lanes per workgroup.
+const WG: usize = shaders::POOLED_LINEAR_WG as usize;
 
 /// Kernel variants.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -42,9 +42,13 @@ pub enum PooledVariant {
 /// Whether [`PooledVariant::Sparse`] can run these shapes on this adapter.
 pub fn sparse_supported(stream: &Stream, nsample: usize) -> bool {
     let gpu = stream.gpu();
-    gpu.limits.max_compute_workgroup_storage_size as usize >= WG * PER * 4
-        && nsample.is_multiple_of(4)
-        && (4..=PER).contains(&nsample)
+    gpu.limits.max_compute_workgroup_storage_size as usize >= WG * PER * 4 && sparse_shape(nsample)
+}
+
+/// Whether groups of `nsample` columns suit the sparse kernels and the fused
+/// forward (`K % 4 == 0`, `4 <= K <= 512`), whatever the adapter.
+pub fn sparse_shape(nsample: usize) -> bool {
+    nsample.is_multiple_of(4) && (4..=PER).contains(&nsample)
 }
 
 /// Sparse on software adapters, where its first (single-kernel) version
@@ -196,17 +200,8 @@ struct Params {
     _pad: [u32; 3],
 }
 
-/// Groups of one class of a compacted stage (`ops::compact`): `groups`
-/// groups of `nsample` columns each from column `col0` of the flat
-/// `[1, C, P]` input, pooled into groups `g0 .. g0 + groups` of the flat
-/// `[1, Cout, G]` output.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct GroupRange {
-    pub col0: usize,
-    pub groups: usize,
-    pub nsample: usize,
-    pub g0: usize,
-}
+/// Defined beside the `mlp` kernels that also read it.
+pub use super::mlp::GroupRange;
 
 /// [`pooled_linear_forward`] of a compacted stage: X `[1, Cin, P]` whose
 /// `ranges` tile P -> (pooled, argmax) `[1, Cout, G]` (arg-max `k` within
@@ -472,6 +467,46 @@ fn backward(
     }
 }
 
+/// Groups per dW split of `groups` groups: about 64 splits per block
+/// (workgroups enough for every core, x Cout/8 x Cin/32) and a partial buffer
+/// of only 64 rows to reduce.
+fn dw_steps(groups: usize) -> usize {
+    groups.div_ceil(64).max(16)
+}
+
+/// Loop iterations of one `pooled_linear_dw` invocation: the groups of its
+/// split, then the 8 x 4 stores of its block.
+pub fn dw_iterations(groups: usize) -> usize {
+    dw_steps(groups) + 8 * (1 + 4)
+}
+
+/// Input channels per lane of the dX kernels for groups of `k` columns, and
+/// whether the vec4 kernel runs (block rows of whole vec4s, W in one uniform
+/// block).
+fn dx_block(k: usize, cin: usize, cout: usize) -> (usize, bool) {
+    let ib4 = cin.div_ceil(4).min(PER / k / 4) * 4;
+    if ib4 > 0 && mlp::fits_uniform(cout, cin) {
+        (ib4, true)
+    } else {
+        (cin.min(PER / k), false)
+    }
+}
+
+/// Loop iterations of one dX invocation (one group) with `ib` input channels
+/// per lane: clearing its `ib x k` block, per output channel the `ib`
+/// updates (vec4 kernel: `ib / 4`), then storing the block.
+fn dx_iterations_of(vec4: bool, k: usize, ib: usize, cout: usize) -> usize {
+    let (rows, k4) = (if vec4 { ib / 4 } else { ib }, k / 4);
+    rows * k + cout * (1 + rows) + rows * (1 + k4)
+}
+
+/// Loop iterations of one dX invocation of the sparse backward for groups of
+/// `k` columns of a `cin -> cout` layer.
+pub fn dx_iterations(k: usize, cin: usize, cout: usize) -> usize {
+    let (ib, vec4) = dx_block(k, cin, cout);
+    dx_iterations_of(vec4, k, ib, cout)
+}
+
 /// Groups the sparse kernels run in one pair of dispatches: `batch` clouds
 /// of `s` groups of `k` columns from column `col0` (rows of `stride`
 /// columns), pooled at `g0` in rows of `gstride` groups.
@@ -500,12 +535,7 @@ fn sparse(
 ) -> Result<LinearGrads> {
     let need_dx = !matches!(dx, Dx::Skip);
     let gpu = stream.gpu();
-    // About 64 splits per block: workgroups enough for every core (x Cout/8
-    // x Cin/32), and a partial buffer of only 64 rows to reduce.
-    let steps: Vec<usize> = blocks
-        .iter()
-        .map(|d| (d.batch * d.s).div_ceil(64).max(16))
-        .collect();
+    let steps: Vec<usize> = blocks.iter().map(|d| dw_steps(d.batch * d.s)).collect();
     let splits: Vec<usize> = blocks
         .iter()
         .zip(&steps)
@@ -550,6 +580,14 @@ fn sparse(
         }
     };
     let pipeline = gpu.pipeline(&shaders::POOLED_LINEAR, "pooled_linear_dw", &[])?;
+    for d in blocks {
+        let groups = d.batch * d.s;
+        gpu.check_loops(
+            "pooled_linear_dw",
+            || format!("{groups} groups ({cin} -> {cout} channels)"),
+            dw_iterations(groups),
+        )?;
+    }
     let mut split0 = 0;
     for ((d, &st), &sp) in blocks.iter().zip(&steps).zip(&splits) {
         let params = params_of(d, st, split0);
@@ -581,6 +619,12 @@ fn sparse(
                 Some(wu) if ib4(d.k) > 0 => ("pooled_linear_dx4", (8, wu)),
                 _ => ("pooled_linear_dx", (2, layer.w)),
             };
+            let ib = params.ib as usize;
+            gpu.check_loops(
+                entry,
+                || format!("K = {}, {ib} input channels per lane, Cout = {cout}", d.k),
+                dx_iterations_of(entry == "pooled_linear_dx4", d.k, ib, cout),
+            )?;
             let pipeline =
                 gpu.pipeline(&shaders::POOLED_LINEAR, entry, &[("OUT_MASK", out_mask)])?;
             stream.dispatch(
@@ -684,5 +728,47 @@ pub mod cpu {
             dw.into_iter().map(|v| v as f32).collect(),
             db.into_iter().map(|v| v as f32).collect(),
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gpu::loops::{check, SOFTWARE_LOOP_BUDGET as BUDGET};
+    use crate::Error;
+
+    /// `iterations` passes the budget check; `over` is refused, naming `kernel`.
+    fn edge(kernel: &'static str, iterations: usize, over: usize) {
+        assert!(iterations <= BUDGET, "{kernel}: {iterations} at the edge");
+        let e = check(kernel, || "edge + 1".into(), over, BUDGET, "lavapipe").unwrap_err();
+        assert!(
+            matches!(e, Error::LoopBudget { kernel: k, iterations: i, .. } if k == kernel && i == over),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn dw_accepts_groups_up_to_the_loop_budget() {
+        let most = (BUDGET - 40) * 64;
+        edge(
+            "pooled_linear_dw",
+            dw_iterations(most),
+            dw_iterations(most + 1),
+        );
+    }
+
+    #[test]
+    fn dx_accepts_output_channels_up_to_the_loop_budget() {
+        // K = 32, Cin = 64: W of more than 256 rows leaves the uniform block, so
+        // the scalar kernel runs 16 input channels per lane, 17 steps per output.
+        assert_eq!(dx_block(32, 64, 3_490), (16, false));
+        edge(
+            "pooled_linear_dx",
+            dx_iterations(32, 64, 3_490),
+            dx_iterations(32, 64, 3_491),
+        );
+        // Where W fits the uniform block the vec4 kernel runs: 1/4 the rows.
+        assert_eq!(dx_block(32, 64, 128), (16, true));
+        assert_eq!(dx_iterations(32, 64, 128), 4 * 32 + 128 * 5 + 4 * 9);
     }
 }

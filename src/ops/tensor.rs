@@ -19,7 +19,7 @@ struct Params {
     _pad: [u32; 2],
 }
 
-const WG: u32 = 64;
+const WG: u32 = shaders::TENSOR_WG;
 
 /// How a channel block is moved (bit-identical results).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

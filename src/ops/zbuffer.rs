@@ -27,7 +27,7 @@ pub const TILE: u32 = 8;
 const GUARD_PX: f64 = 16.0;
 /// `MAX_SPLAT_PX` of the shader.
 pub const MAX_SPLAT_PX: f32 = 8.0;
-const WG: u32 = 64;
+const WG: u32 = shaders::ZBUFFER_WG;
 
 /// One view's camera: rows of the object -> camera transform (rotation | translation)
 /// and the intrinsics `(fx, fy, cx, cy)`; `p_cam = R * p_obj + t`.

@@ -15,8 +15,8 @@ use std::path::Path;
 use glam::{Mat3, Vec3};
 pub use image::RgbaImage;
 
-use crate::data::Function;
 use crate::error::{Error, Result};
+use crate::vocab::Function;
 
 pub use sheet::{contact_sheet, contact_sheet_named, legend_text, scene_image, SceneView};
 pub use splat::{render, Cloud, RenderOptions};

@@ -82,8 +82,9 @@ pub fn render_scene(
     render_scene_of(index, scene, tile, NUM_CLASSES, render)
 }
 
-/// [`render_scene`] with labels of `classes` classes.
-fn render_scene_of(
+/// [`render_scene`] with labels of `classes` classes (a vocabulary's, e.g. six with
+/// an added `contain`).
+pub fn render_scene_of(
     index: usize,
     scene: &SceneView,
     tile: u32,

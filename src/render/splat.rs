@@ -27,7 +27,7 @@ pub const MAX_SPLAT_RADIUS: u32 = 16;
 pub const ACTIVATED_OBJECT: u32 = 1;
 /// Winner value of an empty pixel.
 const NONE: u32 = u32::MAX;
-const WG: u32 = 64;
+const WG: u32 = shaders::SPLAT_RENDER_WG;
 
 /// A point cloud to render: one colour and one object id per point.
 #[derive(Clone, Copy, Debug)]

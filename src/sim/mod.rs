@@ -7,6 +7,8 @@
 //!   with part labels, geometric queries and colliders.
 //! - [`tasks`]: one execution and judgement per task (pour, pound, place, grasp).
 //! - [`trials`]: drawing test scenes, planning, running and counting.
+//! - [`contain`]: the few-shot contain task's success, geometric (a case in an open
+//!   drawer that still closes), for a final case pose.
 //!
 //! Execution: the moving object is rigidly attached to the hand at the plan's grasp
 //! and follows the dense hand path as a kinematic body (moved with
@@ -30,6 +32,7 @@
 //!
 //! Sits beside `infer`: it uses `data`, `infer` and `io`; nothing below uses it.
 
+pub mod contain;
 pub mod tasks;
 pub mod trials;
 pub mod world;
@@ -75,6 +78,10 @@ pub const POUR_CHECK_S: f32 = 0.05;
 pub const POUR_REST_M_S: f32 = 0.05;
 /// Pour: continuous collision detection on the particles.
 pub const POUR_CCD: bool = true;
+/// Pour: the content rides rigidly with an upright pourer tilted less than this, degrees.
+pub const POUR_RIDE_TILT_DEG: f32 = 10.0;
+/// Pour: ... and whose bounds stay farther than this from the receiver's table, metres.
+pub const POUR_RIDE_CLEARANCE_M: f32 = 0.02;
 /// Pour: share of particles that must end in the receiver.
 pub const POUR_MIN_RECEIVED: f32 = 0.5;
 /// Pour: share of particles spilled (neither in the receiver nor in the pourer) that fails.

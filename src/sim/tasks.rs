@@ -10,7 +10,7 @@ use rapier3d::prelude::{
     ColliderBuilder, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle, RigidBodyType,
 };
 
-use super::world::{insert_fixed, to_engine, SimObject};
+use super::world::{from_engine, insert_fixed, to_engine, SimObject};
 use super::*;
 use crate::data::{Category, Part};
 use crate::infer::Pose;
@@ -226,6 +226,45 @@ pub struct PourCounts {
     pub spilled: usize,
 }
 
+/// The bodies at one moment of an execution (scene frame), for a picture of a trial.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Snapshot {
+    /// Seconds since the execution started.
+    pub time_s: f32,
+    /// The moving object's body pose (its rest pose is the scene's placement).
+    pub moving: Pose,
+    /// Centres of the pour particles still simulated (empty for other tasks).
+    pub particles: Vec<Vec3>,
+}
+
+/// Snapshots of an execution at its start, the middle of its path and its end; a
+/// task given one fills it ([`pour`], [`pound`], [`place`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Recording {
+    pub snapshots: Vec<Snapshot>,
+}
+
+impl Recording {
+    fn add(record: &mut Option<&mut Recording>, time_s: f32, moving: Pose, particles: Vec<Vec3>) {
+        if let Some(r) = record.as_deref_mut() {
+            r.snapshots.push(Snapshot {
+                time_s,
+                moving,
+                particles,
+            });
+        }
+    }
+}
+
+/// The scene position of every particle body still in the world.
+fn particle_positions(world: &PhysicsWorld, particles: &[Option<RigidBodyHandle>]) -> Vec<Vec3> {
+    particles
+        .iter()
+        .flatten()
+        .map(|h| world.bodies[*h].translation())
+        .collect()
+}
+
 /// The end of a pour: at the goal the pourer keeps turning, about the horizontal axis
 /// it was tilted about and through its mouth, until its up axis is
 /// [`POUR_FINAL_TILT_DEG`] from vertical (at [`CARRY_TURN_RAD_S`]): a pour goes on
@@ -298,7 +337,12 @@ fn received(receiver: &SimObject, p: Vec3) -> bool {
 /// containers (on the table) or one past the floor is counted spilled and removed: they
 /// cannot come back, and fewer bodies keep the step cheap. The hold ends early once
 /// every particle left is at rest.
-pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdict, PourCounts) {
+pub fn pour(
+    pourer: &SimObject,
+    receiver: &SimObject,
+    path: &HandPath,
+    mut record: Option<&mut Recording>,
+) -> (Verdict, PourCounts) {
     let mut counts = PourCounts::default();
     let start = particle_start(pourer);
     counts.particles = start.len();
@@ -372,14 +416,53 @@ pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdi
     let hold = (POUR_HOLD_S / TIME_STEP_S).ceil() as usize;
     let check = ((POUR_CHECK_S / TIME_STEP_S).round() as usize).max(1);
     let (mut received_early, mut spilled_early) = (0usize, 0usize);
+    // After settling, the content rides along rigidly (bodies disabled, positions in
+    // the pourer's frame) while the pourer is upright and away from the receiver and
+    // its table: nothing can leave an upright container carried at the speed limit,
+    // and the long transit then costs no particle dynamics.
+    let mut riding: Option<Vec<Vec3>> = None;
+    let mut previous = rest;
+    let middle = (0.5 * path.duration() / TIME_STEP_S).round() as usize;
+    let mut last_step = 0usize;
     for step in 0..settle + carry + hold {
+        last_step = step;
         let t = (step + 1).saturating_sub(settle) as f32 * TIME_STEP_S;
         let pose = turn.pose_at(t, path, &rest);
+        if step == settle {
+            let to_pourer = world.bodies[pourer_body].position().inverse();
+            let mut local = Vec::with_capacity(particles.len());
+            for slot in &particles {
+                let Some(h) = *slot else { continue };
+                let b = &mut world.bodies[h];
+                local.push(to_pourer * b.translation());
+                b.set_enabled(false);
+            }
+            riding = Some(local);
+        }
+        if riding.is_some() && !can_ride(pourer, receiver, &pose) {
+            let local = riding.take().unwrap_or_default();
+            let velocity = (pose.position - previous.position) / TIME_STEP_S;
+            let engine = to_engine(&previous);
+            for (h, p) in particles.iter().flatten().zip(local) {
+                let b = &mut world.bodies[*h];
+                b.set_enabled(true);
+                b.set_translation(engine * p, true);
+                b.set_linvel(velocity, true);
+            }
+        }
+        previous = pose;
         if let Some(b) = world.bodies.get_mut(pourer_body) {
             b.set_next_kinematic_position(to_engine(&pose));
         }
+        if record.is_some() && (step == 0 || step == settle + middle) {
+            let particles = match &riding {
+                Some(local) => local.iter().map(|p| to_engine(&pose) * *p).collect(),
+                None => particle_positions(&world, &particles),
+            };
+            Recording::add(&mut record, step as f32 * TIME_STEP_S, pose, particles);
+        }
         world.step();
-        if step % check != check - 1 {
+        if step % check != check - 1 || riding.is_some() {
             continue;
         }
         if !finite_pose(&world, pourer_body) {
@@ -420,6 +503,27 @@ pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdi
             break;
         }
     }
+    if let Some(local) = riding.take() {
+        // Never tilted nor near the receiver: the content is where the pourer took it.
+        let engine = *world.bodies[pourer_body].position();
+        for (h, p) in particles.iter().flatten().zip(local) {
+            world.bodies[*h].set_translation(engine * p, false);
+        }
+    }
+    if record.is_some() {
+        let pose = turn.pose_at(
+            (last_step + 1).saturating_sub(settle) as f32 * TIME_STEP_S,
+            path,
+            &rest,
+        );
+        let particles = particle_positions(&world, &particles);
+        Recording::add(
+            &mut record,
+            (last_step + 1) as f32 * TIME_STEP_S,
+            pose,
+            particles,
+        );
+    }
     let to_pourer = world.bodies[pourer_body].position().inverse();
     counts.received = received_early;
     counts.spilled = spilled_early;
@@ -451,6 +555,21 @@ pub fn pour(pourer: &SimObject, receiver: &SimObject, path: &HandPath) -> (Verdi
     (verdict, counts)
 }
 
+/// Whether the pourer at `pose` may carry its content rigidly: tilted less than
+/// [`POUR_RIDE_TILT_DEG`] and its bounds more than [`POUR_RIDE_CLEARANCE_M`] from the
+/// receiver's table (the receiver's bounds widened by [`TABLE_MARGIN_M`]).
+fn can_ride(pourer: &SimObject, receiver: &SimObject, pose: &Pose) -> bool {
+    let up = pose.orientation * Vec3::Z;
+    if up.z < POUR_RIDE_TILT_DEG.to_radians().cos() {
+        return false;
+    }
+    let aabb = pourer.shape.compute_aabb(&to_engine(pose));
+    let margin = Vec3::splat(TABLE_MARGIN_M + POUR_RIDE_CLEARANCE_M);
+    let (lo, hi) = (receiver.min - margin, receiver.max + margin);
+    let apart = |a: Vec3, b: Vec3| a.x > b.x || a.y > b.y || a.z > b.z;
+    apart(aabb.mins, hi) || apart(lo, aabb.maxs)
+}
+
 /// Whether scene point `p` on the target is on its top as a strike from above meets
 /// it: the first surface a vertical ray from above meets there (within
 /// [`TOP_ENVELOPE_M`]): a rim, a floor seen through the opening or the upper side of a
@@ -471,12 +590,43 @@ fn on_top(target: &SimObject, p: Vec3) -> bool {
 /// (within [`STRIKE_FACE_M`] of the head's lowest point) meeting the target from above
 /// (the contact direction's z at least [`STRIKE_MIN_NZ`]) on its top (see [`on_top`]);
 /// the handle touching first, a side hit or no contact fail.
-pub fn pound(hammer: &SimObject, target: &SimObject, path: &HandPath) -> Verdict {
+pub fn pound(
+    hammer: &SimObject,
+    target: &SimObject,
+    path: &HandPath,
+    mut record: Option<&mut Recording>,
+) -> Verdict {
     let mut poses = path.poses.clone();
     let mut last = path.end();
     last.position.z -= POUND_FOLLOW_M;
     poses.push(last);
     let path = HandPath::new(&poses)?;
+    let rest = hammer.rest_pose();
+    let (verdict, stop) = first_contact(hammer, target, &path);
+    if record.is_some() {
+        // Start, middle of the path, and where the hammer stopped: at the first
+        // contact, or past the goal.
+        for t in [0.0, 0.5 * path.duration(), stop] {
+            Recording::add(&mut record, t, path.carried(t, &rest), Vec::new());
+        }
+    }
+    verdict
+}
+
+/// [`pound`]'s judgement of the first contact along `path` (already extended past the
+/// goal), and the time the hammer stopped.
+fn first_contact(hammer: &SimObject, target: &SimObject, path: &HandPath) -> (Verdict, f32) {
+    let mut stop = 0.0;
+    let verdict = first_contact_until(hammer, target, path, &mut stop);
+    (verdict, stop)
+}
+
+fn first_contact_until(
+    hammer: &SimObject,
+    target: &SimObject,
+    path: &HandPath,
+    stop: &mut f32,
+) -> Verdict {
     let rest = hammer.rest_pose();
     let target_pose = to_engine(&target.rest_pose());
     let target_box = target.shape.compute_aabb(&target_pose);
@@ -490,6 +640,7 @@ pub fn pound(hammer: &SimObject, target: &SimObject, path: &HandPath) -> Verdict
     let steps = (path.duration() / TIME_STEP_S).ceil() as usize;
     for step in 0..=steps {
         let t = (step as f32 * TIME_STEP_S).min(path.duration());
+        *stop = t;
         let pose = to_engine(&path.carried(t, &rest));
         if !pose.translation.is_finite() || !pose.rotation.is_finite() {
             return Err(diverged("the hammer's pose is not finite"));
@@ -578,7 +729,12 @@ pub struct PlaceEnd {
 /// [`PLACE_SETTLE_S`], upright (tilt at most [`TOPPLE_DEG`]), its centre of mass
 /// over the plate's support surface and no more than [`REST_DROP_M`] below where it
 /// was released.
-pub fn place(object: &SimObject, plate: &SimObject, path: &HandPath) -> (Verdict, PlaceEnd) {
+pub fn place(
+    object: &SimObject,
+    plate: &SimObject,
+    path: &HandPath,
+    mut record: Option<&mut Recording>,
+) -> (Verdict, PlaceEnd) {
     let mut end = PlaceEnd::default();
     let Some((lo, hi)) = plate.part_bounds(Part::SupportSurface) else {
         return (
@@ -625,8 +781,10 @@ pub fn place(object: &SimObject, plate: &SimObject, path: &HandPath) -> (Verdict
     let limit = (PLACE_SETTLE_S / TIME_STEP_S).ceil() as usize;
     let need = (SETTLED_FOR_S / TIME_STEP_S).ceil() as usize;
     let mut calm = 0usize;
+    let mut settled_s = 0.0;
     for step in 0..limit {
         world.step();
+        settled_s = (step + 1) as f32 * TIME_STEP_S;
         if !finite_pose(&world, body) {
             return (Err(diverged("the placed object's pose is not finite")), end);
         }
@@ -649,6 +807,13 @@ pub fn place(object: &SimObject, plate: &SimObject, path: &HandPath) -> (Verdict
         }
     }
     let b = &world.bodies[body];
+    if record.is_some() {
+        for t in [0.0, 0.5 * path.duration()] {
+            Recording::add(&mut record, t, path.carried(t, &rest), Vec::new());
+        }
+        let now = from_engine(b.position());
+        Recording::add(&mut record, path.duration() + settled_s, now, Vec::new());
+    }
     let com = b.center_of_mass();
     // The object's own up axis (its body frame is the scene's axes at rest).
     let up = b.rotation() * Vec3::Z;

@@ -11,7 +11,7 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
-use super::tasks::{self, check_grasp, Cause, HandPath};
+use super::tasks::{self, check_grasp, Cause, HandPath, Recording};
 use super::world::SimObject;
 use crate::data::config::{GenerateConfig, PourApproach};
 use crate::data::pairs::PairType;
@@ -128,6 +128,9 @@ pub struct SuccessOptions {
     /// Moves the goal states (S2, S3; for grasp scenes the grasp) by this offset before
     /// the path is planned: a deliberately wrong plan, to show the checks can fail.
     pub goal_shift_m: Option<[f32; 3]>,
+    /// The first this many executed trials of each task also keep their start, middle
+    /// and end ([`TrialStrip`], for `mechknow success --strip`).
+    pub strip_trials: usize,
 }
 
 impl Default for SuccessOptions {
@@ -139,6 +142,7 @@ impl Default for SuccessOptions {
             method: Method::Network,
             seed: 0,
             goal_shift_m: None,
+            strip_trials: 0,
         }
     }
 }
@@ -183,7 +187,7 @@ pub struct TrialRecord {
 pub struct TaskSummary {
     pub task: Task,
     pub requested: usize,
-    /// Scenes of the task in the split (trials are at most this many).
+    /// Scenes of the task in the split that can be rebuilt (trials are at most this many).
     pub available: usize,
     pub trials: usize,
     pub successes: usize,
@@ -208,6 +212,69 @@ pub struct SuccessReport {
     pub records: Vec<TrialRecord>,
     pub inference_s: f64,
     pub simulation_s: f64,
+    /// Pictures of the first trials ([`SuccessOptions::strip_trials`]); not in the JSON.
+    #[serde(skip)]
+    pub strips: Vec<TrialStrip>,
+}
+
+/// One recorded trial for a picture: the scene-frame surface points of the moving
+/// object, of the other one and the pour particles, at the execution's start, the
+/// middle of its path and its end.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrialStrip {
+    pub task: Task,
+    pub scene: usize,
+    pub success: bool,
+    pub frames: Vec<StripFrame>,
+}
+
+/// One moment of a [`TrialStrip`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct StripFrame {
+    pub time_s: f32,
+    pub moving: Vec<Vec3>,
+    pub other: Vec<Vec3>,
+    pub particles: Vec<Vec3>,
+}
+
+/// Surface points per object in a [`TrialStrip`].
+pub const STRIP_POINTS: usize = 3000;
+
+impl TrialStrip {
+    fn new(
+        task: Task,
+        scene: usize,
+        success: bool,
+        moving: &SimObject,
+        other: &SimObject,
+        recording: &Recording,
+    ) -> TrialStrip {
+        let local = moving.surface_points(STRIP_POINTS, scene as u64);
+        let other: Vec<Vec3> = other
+            .surface_points(STRIP_POINTS, scene as u64 + 1)
+            .iter()
+            .map(|p| *p + other.origin)
+            .collect();
+        let frames = recording
+            .snapshots
+            .iter()
+            .map(|s| StripFrame {
+                time_s: s.time_s,
+                moving: local
+                    .iter()
+                    .map(|p| s.moving.position + s.moving.orientation * *p)
+                    .collect(),
+                other: other.clone(),
+                particles: s.particles.clone(),
+            })
+            .collect();
+        TrialStrip {
+            task,
+            scene,
+            success,
+            frames,
+        }
+    }
 }
 
 impl SuccessReport {
@@ -424,6 +491,8 @@ pub fn truth_plan(
         activated: object.category,
         associated: None,
         upside_down: None,
+        open: None,
+        class: None,
     };
     let placed = [PlacedObject {
         category: object.category,
@@ -534,6 +603,8 @@ pub fn icp_plan(
         activated: category,
         associated: None,
         upside_down: None,
+        open: None,
+        class: None,
     };
     let grasp = icp::estimate(&planner.library, single, &[&targets[m]], &planner.options)
         .map_err(|e| Cause::new("no grasp", e.to_string()))?;
@@ -573,6 +644,7 @@ pub fn plan_path(
     }
     let outcome = FusionOutcome {
         function,
+        class: None,
         counts: ClassCounts::default(),
         moving_object: Some(role),
         states,
@@ -594,7 +666,13 @@ pub fn plan_path(
 }
 
 /// Executes `plan` for `task` on the scene; `Ok(())` is a success.
-pub fn execute(task: Task, scene: &SceneObjectsSim, plan: &TrialPlan) -> tasks::Verdict {
+/// With `record`, the execution keeps its start, middle and end (pour, pound, place).
+pub fn execute(
+    task: Task,
+    scene: &SceneObjectsSim,
+    plan: &TrialPlan,
+    record: Option<&mut Recording>,
+) -> tasks::Verdict {
     if plan.function != task.function() {
         return Err(Cause::new(
             "wrong function",
@@ -621,18 +699,34 @@ pub fn execute(task: Task, scene: &SceneObjectsSim, plan: &TrialPlan) -> tasks::
     let other = &scene.objects[1 - k];
     let path = HandPath::new(&plan.path)?;
     match task {
-        Task::Pour => tasks::pour(moving, other, &path).0,
-        Task::Pound => tasks::pound(moving, other, &path),
-        Task::Place => tasks::place(moving, other, &path).0,
+        Task::Pour => tasks::pour(moving, other, &path, record).0,
+        Task::Pound => tasks::pound(moving, other, &path, record),
+        Task::Place => tasks::place(moving, other, &path, record).0,
         Task::Grasp => Ok(()),
     }
 }
 
 /// The scenes of `task` in the split, shuffled by `seed`, at most `trials`.
-pub fn draw_scenes(set: &SceneSet, task: Task, trials: usize, seed: u64) -> (usize, Vec<usize>) {
+/// Only scenes whose objects all have a source record can be rebuilt and are drawn
+/// (the upside-down twins have none); the count returned is of those.
+pub fn draw_scenes(
+    set: &SceneSet,
+    sources: &[SceneSources],
+    task: Task,
+    trials: usize,
+    seed: u64,
+) -> (usize, Vec<usize>) {
     let class = task.function().class_id();
+    let rebuildable = |i: usize| {
+        let names = set.instances[i].split('+');
+        sources.get(i).is_some_and(|src| {
+            names
+                .zip(src)
+                .all(|(name, s)| name.is_empty() || s.is_some())
+        })
+    };
     let mut all: Vec<usize> = (0..set.len())
-        .filter(|&i| set.function[i] == class)
+        .filter(|&i| set.function[i] == class && rebuildable(i))
         .collect();
     let available = all.len();
     let mut rng = Pcg64Mcg::seed_from_u64(seed ^ (0x7a5c << (task as u32 * 8)));
@@ -721,9 +815,11 @@ pub fn run_with(
         records: Vec::new(),
         inference_s: 0.0,
         simulation_s: 0.0,
+        strips: Vec::new(),
     };
     for &task in &options.tasks {
-        let (available, scenes) = draw_scenes(&set, task, options.trials, options.seed);
+        let mut strips = 0usize;
+        let (available, scenes) = draw_scenes(&set, &sources, task, options.trials, options.seed);
         let mut summary = TaskSummary {
             task,
             requested: options.trials,
@@ -757,15 +853,35 @@ pub fn run_with(
             };
             let inference_s = started.elapsed().as_secs_f64();
             let started = Instant::now();
+            let mut recording = Recording::default();
+            let mut moved = None;
             let verdict = planned.and_then(|(f, role, states, grasp)| {
                 let plan = plan_path(f, role, states, grasp, options.goal_shift_m)
                     .map_err(|e| Cause::new("plan failed", e.to_string()))?;
+                moved = Some(plan.moving);
+                let record = (strips < options.strip_trials).then_some(&mut recording);
                 std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    execute(task, &scene, &plan)
+                    execute(task, &scene, &plan, record)
                 }))
                 .unwrap_or_else(|_| Err(Cause::new("simulation diverged", "the engine panicked")))
             });
             let simulation_s = started.elapsed().as_secs_f64();
+            if let (false, Some(role)) = (recording.snapshots.is_empty(), moved) {
+                let k = usize::from(role == ObjectRole::Associated);
+                if let (Some(moving), Some(other)) =
+                    (scene.objects.get(k), scene.objects.get(1 - k))
+                {
+                    strips += 1;
+                    report.strips.push(TrialStrip::new(
+                        task,
+                        index,
+                        verdict.is_ok(),
+                        moving,
+                        other,
+                        &recording,
+                    ));
+                }
+            }
             report.inference_s += inference_s;
             report.simulation_s += simulation_s;
             summary.inference_seconds += inference_s;
@@ -801,4 +917,52 @@ pub fn run_with(
         report.tasks.push(summary);
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::shard::{ObjectSource, SourceKind};
+    use crate::data::states::Placement;
+
+    #[test]
+    fn scenes_without_source_records_are_not_drawn() {
+        let source = |category| {
+            Some(ObjectSource {
+                category,
+                kind: SourceKind::Catalogue,
+                index: 0,
+                view: 0,
+                placement: Placement {
+                    scale: 1.0,
+                    yaw: 0.0,
+                    translation: [0.0; 3],
+                },
+            })
+        };
+        let grasp = Function::Grasp.class_id();
+        let set = SceneSet {
+            function: vec![grasp, grasp, grasp, Function::Pour.class_id()],
+            instances: [
+                "cup_000+",
+                "cup_001_upside_down+",
+                "bottle_002+",
+                "bottle_000+cup_001",
+            ]
+            .map(String::from)
+            .to_vec(),
+            ..Default::default()
+        };
+        let sources = vec![
+            [source(Category::Cup), None],
+            [None, None],
+            [source(Category::Bottle), None],
+            [source(Category::Bottle), None],
+        ];
+        let (available, mut drawn) = draw_scenes(&set, &sources, Task::Grasp, 10, 0);
+        drawn.sort();
+        assert_eq!((available, drawn), (2, vec![0, 2]));
+        // A pair missing its associated object's record is not drawn either.
+        assert_eq!(draw_scenes(&set, &sources, Task::Pour, 10, 0), (0, vec![]));
+    }
 }

@@ -202,6 +202,38 @@ impl SimObject {
             .collect()
     }
 
+    /// `n` points on the surface, area-weighted, in the body frame; deterministic
+    /// for `seed` (for pictures, not for the checks).
+    pub fn surface_points(&self, n: usize, seed: u64) -> Vec<Vec3> {
+        use rand::{RngExt, SeedableRng};
+        let corners = |t: &[u32; 3]| t.map(|i| self.local[i as usize]);
+        let mut cumulative = Vec::with_capacity(self.triangles.len());
+        let mut total = 0.0f32;
+        for t in &self.triangles {
+            let [a, b, c] = corners(t);
+            total += 0.5 * (b - a).cross(c - a).length();
+            cumulative.push(total);
+        }
+        if total <= 0.0 || !total.is_finite() {
+            return Vec::new();
+        }
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        (0..n)
+            .map(|_| {
+                let pick = rng.random::<f32>() * total;
+                let k = cumulative
+                    .partition_point(|&c| c < pick)
+                    .min(self.triangles.len() - 1);
+                let [a, b, c] = corners(&self.triangles[k]);
+                let (mut u, mut v) = (rng.random::<f32>(), rng.random::<f32>());
+                if u + v > 1.0 {
+                    (u, v) = (1.0 - u, 1.0 - v);
+                }
+                a + u * (b - a) + v * (c - a)
+            })
+            .collect()
+    }
+
     /// A triangle-mesh collider of `triangles` (body frame).
     pub fn trimesh_collider(&self, triangles: Vec<[u32; 3]>) -> Result<ColliderBuilder> {
         ColliderBuilder::trimesh(self.local.clone(), triangles)

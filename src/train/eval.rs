@@ -11,7 +11,7 @@ use super::checkpoint::Checkpoint;
 use super::config::PoseTarget;
 use super::metrics::Metrics;
 use super::run::evaluate;
-use crate::data::shard::{dataset_vocabulary, load_split, Split};
+use crate::data::shard::{dataset_vocabulary, load_split_with_extras, Split};
 use crate::data::Function;
 use crate::gpu::Gpu;
 use crate::nn::Model;
@@ -63,6 +63,13 @@ impl Summary {
     }
 }
 
+/// Function accuracy of one pair type of the generator (`data::pairs`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PairTypeAccuracy {
+    pub scenes: usize,
+    pub accuracy: f64,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct ModelEval {
     pub checkpoint: PathBuf,
@@ -73,7 +80,37 @@ pub struct ModelEval {
     pub pose_target: PoseTarget,
     #[serde(flatten)]
     pub summary: Summary,
+    /// Function accuracy per pair type (`pour(bottle,cup)`, `no_function(cup,cup)`,
+    /// ...), when the shards record pair types; keyed by name.
+    pub function_accuracy_per_pair_type: BTreeMap<String, PairTypeAccuracy>,
     pub metrics: Metrics,
+}
+
+/// Groups `decided_right` (per scene) by the scenes' pair type ids.
+pub fn per_pair_type(
+    pair_types: &[u8],
+    decided_right: &[bool],
+) -> BTreeMap<String, PairTypeAccuracy> {
+    let mut counts: BTreeMap<String, (usize, usize)> = BTreeMap::new();
+    for (&id, &right) in pair_types.iter().zip(decided_right) {
+        let name = crate::data::pairs::PairType::from_id(id)
+            .map_or_else(|| format!("pair type {id}"), |p| p.name());
+        let entry = counts.entry(name).or_default();
+        entry.0 += 1;
+        entry.1 += usize::from(right);
+    }
+    counts
+        .into_iter()
+        .map(|(name, (scenes, right))| {
+            (
+                name,
+                PairTypeAccuracy {
+                    scenes,
+                    accuracy: right as f64 / scenes as f64,
+                },
+            )
+        })
+        .collect()
 }
 
 /// The report; the first model's summary is repeated at the top level.
@@ -124,7 +161,9 @@ pub fn run(
         .iter()
         .map(|p| Checkpoint::load(p).map(|c| (p, c)))
         .collect::<Result<Vec<_>>>()?;
-    let mut set = load_split(data, options.split)?;
+    let (mut set, extras) = load_split_with_extras(data, options.split)?;
+    // Shards of old generators may lack pair types: no breakdown then.
+    let pair_types = (extras.pair_types.len() == set.len()).then_some(extras.pair_types);
     let data_vocabulary =
         crate::vocab::or_default(dataset_vocabulary(data)?, &data.display().to_string());
     if options.rotate_deg != 0.0 {
@@ -167,6 +206,10 @@ pub fn run(
             parent: ckpt.parent.as_ref().map(|p| p.to_string()),
             pose_target: ckpt.config.pose_target,
             summary: Summary::of(&metrics),
+            function_accuracy_per_pair_type: pair_types
+                .as_deref()
+                .map(|p| per_pair_type(p, &metrics.decided_right))
+                .unwrap_or_default(),
             metrics,
         });
     }
@@ -279,6 +322,38 @@ pub fn markdown(report: &EvalReport) -> String {
     for m in &report.models {
         s.push_str(&format!(" {} |", pct(m.metrics.function_accuracy)));
     }
+    let mut pair_rows: Vec<&String> = Vec::new();
+    for m in &report.models {
+        for name in m.function_accuracy_per_pair_type.keys() {
+            if !pair_rows.contains(&name) {
+                pair_rows.push(name);
+            }
+        }
+    }
+    if !pair_rows.is_empty() {
+        s.push_str("\n\n### Function accuracy per pair type\n\n| pair type | scenes |");
+        for m in &report.models {
+            s.push_str(&format!(" {} |", label(m)));
+        }
+        s.push_str(&format!(
+            "\n|---|---|{}\n",
+            "---|".repeat(report.models.len())
+        ));
+        for name in pair_rows {
+            let scenes = report
+                .models
+                .iter()
+                .find_map(|m| m.function_accuracy_per_pair_type.get(name))
+                .map_or(0, |a| a.scenes);
+            s.push_str(&format!("| {name} | {scenes} |"));
+            for m in &report.models {
+                let a = m.function_accuracy_per_pair_type.get(name);
+                s.push_str(&format!(" {} |", pct(a.map(|a| a.accuracy))));
+            }
+            s.push('\n');
+        }
+        s.pop();
+    }
     for (title, clean) in [
         ("scenes decided right with their anchor parts found", true),
         (
@@ -355,4 +430,20 @@ pub fn markdown(report: &EvalReport) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pair_type_breakdown_counts_each_scene_under_its_type() {
+        // Ids 4 = pour(bottle,cup), 14 = no_function(bottle,hammer).
+        let table = per_pair_type(&[4, 14, 4, 4, 200], &[true, false, false, true, true]);
+        let pour = &table["pour(bottle,cup)"];
+        assert_eq!((pour.scenes, pour.accuracy), (3, 2.0 / 3.0));
+        assert_eq!(table["no_function(bottle,hammer)"].accuracy, 0.0);
+        assert_eq!(table["pair type 200"].scenes, 1);
+        assert_eq!(table.len(), 3);
+    }
 }

@@ -11,9 +11,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::scene::anchor;
 use crate::data::Function;
-use crate::infer::{ObjectRole, NUM_CLASSES};
 use crate::nn::LossWeights;
-use crate::vocab::Vocabulary;
+use crate::vocab::{ObjectRole, Vocabulary, NUM_CLASSES};
 
 pub const STATES: usize = 3;
 pub const POSE: usize = 7;
@@ -116,6 +115,7 @@ pub struct MetricsAccumulator {
     anchor_fallbacks: usize,
     /// Function scenes (not "no function") whose decided function was wrong.
     misclassified: usize,
+    decided_right: Vec<bool>,
 }
 
 impl Default for MetricsAccumulator {
@@ -163,6 +163,7 @@ impl MetricsAccumulator {
             clean_count: vec![0; k],
             anchor_fallbacks: 0,
             misclassified: 0,
+            decided_right: Vec::new(),
         }
     }
 
@@ -202,7 +203,15 @@ impl MetricsAccumulator {
 
         let truth = scene.function as usize;
         self.function_total[truth] += 1;
-        let decided_right = decide_class(&predicted, classes, min_points) == scene.function;
+        // As inference decides (`infer::fusion`): a single object is always grasp,
+        // whatever its labels; a pair by the most function points.
+        let single = scene.points.chunks_exact(4).all(|p| p[3] >= 0.5);
+        let decided = match (single, self.vocabulary.class_of(Function::Grasp)) {
+            (true, Some(grasp)) => grasp,
+            _ => decide_class(&predicted, classes, min_points),
+        };
+        let decided_right = decided == scene.function;
+        self.decided_right.push(decided_right);
         if decided_right {
             self.function_correct[truth] += 1;
         }
@@ -291,6 +300,7 @@ impl MetricsAccumulator {
             position_mae_cm_clean_per_class: mae(&self.clean_abs, &self.clean_count),
             anchor_fallbacks: self.anchor_fallbacks,
             misclassified_scenes: self.misclassified,
+            decided_right: self.decided_right.clone(),
         }
     }
 }
@@ -326,6 +336,10 @@ pub struct Metrics {
     /// Function scenes whose decided function was wrong.
     #[serde(default)]
     pub misclassified_scenes: usize,
+    /// Per scene, in the order evaluated: whether its function was decided right
+    /// (for breakdowns such as `mechknow eval`'s per pair type; not logged).
+    #[serde(skip)]
+    pub decided_right: Vec<bool>,
 }
 
 fn default_classes() -> Vec<String> {
@@ -387,6 +401,39 @@ mod tests {
         );
         labels[300..301].fill(3);
         assert_eq!(decide_function(&labels, 100), Function::Pound);
+    }
+
+    #[test]
+    fn a_single_object_is_grasp_as_inference_decides_and_a_pair_needs_points() {
+        // Three grasp-labelled points, far below min_points: a single object is still
+        // decided grasp (inference's rule); the same labels on a pair are no function.
+        let single: Vec<f32> = (0..4).flat_map(|i| [i as f32, 0.0, 0.0, 1.0]).collect();
+        let mut pair = single.clone();
+        pair[15] = 0.0;
+        let labels = [1u8, 1, 1, 0];
+        let mut logits = vec![0f32; labels.len() * 5];
+        for (i, &l) in labels.iter().enumerate() {
+            logits[i * 5 + l as usize] = 30.0;
+        }
+        let zeros = [0f32; 21];
+        let mut acc = MetricsAccumulator::default();
+        for points in [&single, &pair] {
+            acc.add(
+                &SceneEval {
+                    points,
+                    labels: &labels,
+                    function: Function::Grasp.class_id(),
+                    states: &zeros,
+                    target: &zeros,
+                    logits: &logits,
+                    poses: &zeros,
+                    offsets: true,
+                },
+                &LossWeights::default(),
+                100,
+            );
+        }
+        assert_eq!(acc.finish().decided_right, vec![true, false]);
     }
 
     #[test]

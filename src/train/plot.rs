@@ -2,15 +2,13 @@
 
 use std::path::Path;
 
-use super::run::{LOG_JSONL, PLOT_PNG};
 use crate::render::plot::{training_curves, EpochMetrics};
 use crate::{Error, Result};
 
-/// Reads the run's JSON-lines log and rewrites its curve figure atomically.
-pub fn write_curves(run_dir: &Path) -> Result<()> {
-    let path = run_dir.join(LOG_JSONL);
-    let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
-        path: path.clone(),
+/// Reads a run's JSON-lines log `path` and rewrites its curve figure `png` atomically.
+pub fn write_curves(path: &Path, png: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
         source,
     })?;
     let mut log = Vec::new();
@@ -29,5 +27,5 @@ pub fn write_curves(run_dir: &Path) -> Result<()> {
         });
     }
     let image = training_curves(&log, 480, 300)?;
-    crate::render::save_png_atomic(&image, &run_dir.join(PLOT_PNG))
+    crate::render::save_png_atomic(&image, png)
 }

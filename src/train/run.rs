@@ -388,8 +388,10 @@ pub fn train_with_replay(
                 ckpt.epoch
             )));
         }
+        let mut other_data = false;
         if let (Some(had), Some(now)) = (&ckpt.dataset, &options.dataset) {
-            if had != now && !options.allow_other_data {
+            other_data = had != now;
+            if other_data && !options.allow_other_data {
                 return Err(Error::Invalid(format!(
                     "{} was trained on another dataset (identity {}, the data given now is {}); resume with the run's own --data, or pass --allow-other-data to continue on this one",
                     last_path.display(),
@@ -414,9 +416,18 @@ pub fn train_with_replay(
             ckpt.epoch,
             ckpt.step,
             ckpt.samples_seen,
-            Best {
-                loss: ckpt.best_val_loss,
-                accuracy: ckpt.best_val_accuracy,
+            // Validation scores of another dataset's split are not comparable, so the
+            // best checkpoint starts over on this one.
+            if other_data {
+                eprintln!(
+                    "resuming on another dataset: {BEST_CHECKPOINT} is chosen afresh on this dataset's validation split"
+                );
+                Best::default()
+            } else {
+                Best {
+                    loss: ckpt.best_val_loss,
+                    accuracy: ckpt.best_val_accuracy,
+                }
             },
         )
     } else {
@@ -575,7 +586,7 @@ pub fn train_with_replay(
             val,
         };
         append_logs(run_dir, &log)?;
-        super::plot::write_curves(run_dir)?;
+        super::plot::write_curves(&run_dir.join(LOG_JSONL), &run_dir.join(PLOT_PNG))?;
         eprintln!("{}", epoch_line(&log, config.epochs));
         last_log = Some(log);
     }

@@ -3,7 +3,7 @@
 
 use std::sync::OnceLock;
 
-use mechknow::gpu::{Gpu, Stream, Tensor};
+use mechknow::gpu::{AdapterClass, Gpu, Stream, Tensor};
 
 /// The process-wide GPU (software adapter in CI). Tests share it, as the
 /// CLI does, so pipelines are compiled once per test binary.
@@ -12,8 +12,165 @@ pub fn gpu() -> &'static Gpu {
     GPU.get_or_init(|| {
         let gpu = Gpu::from_env().unwrap_or_else(|e| panic!("tests need an adapter: {e}"));
         eprintln!("adapter: {}", gpu.info);
+        // A misspelt MECHKNOW_KERNELS is ignored by the library (the class
+        // comes from the device type): a rerun meant for the other kernel
+        // class must not quietly test the default one.
+        if let Some(v) = std::env::var("MECHKNOW_KERNELS")
+            .ok()
+            .filter(|v| !v.is_empty())
+        {
+            let want = match v.as_str() {
+                "software" => AdapterClass::Software,
+                "hardware" => AdapterClass::Hardware,
+                other => panic!("MECHKNOW_KERNELS={other}: expected software or hardware"),
+            };
+            assert_eq!(gpu.info.class, want, "MECHKNOW_KERNELS={v} was not applied");
+        }
         gpu
     })
+}
+
+/// The adapters the suite knows, told apart by name and backend, never by the
+/// feature bits that [`expected_variants`] exists to check.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AdapterKind {
+    /// lavapipe (llvmpipe behind Vulkan): subgroups as wide as its SIMD
+    /// registers, `lanes` = the "N bits" of its name over 32-bit lanes.
+    Lavapipe { lanes: u32 },
+    /// llvmpipe behind wgpu's GL backend, which offers no subgroup operations.
+    LlvmpipeGl,
+    /// Any other adapter (a real GPU): no table, so its own report decides
+    /// and every variant it lacks is printed.
+    Unlisted,
+}
+
+pub fn adapter_kind() -> AdapterKind {
+    let info = &gpu().info;
+    if !info.name.to_lowercase().contains("llvmpipe") {
+        return AdapterKind::Unlisted;
+    }
+    match info.backend.as_str() {
+        "Vulkan" => {
+            // "llvmpipe (LLVM 15.0.6, 256 bits)"
+            let bits = info
+                .name
+                .split(['(', ',', ')'])
+                .find_map(|part| part.trim().strip_suffix(" bits")?.parse::<u32>().ok())
+                .unwrap_or_else(|| panic!("lavapipe '{}' does not name its SIMD width", info.name));
+            AdapterKind::Lavapipe { lanes: bits / 32 }
+        }
+        "Gl" => AdapterKind::LlvmpipeGl,
+        _ => AdapterKind::Unlisted,
+    }
+}
+
+/// What the suite expects of a kernel variant (or feature) on this adapter.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Expect {
+    Runs,
+    /// The adapter truly lacks what the variant needs (the reason).
+    Lacks(String),
+    /// [`AdapterKind::Unlisted`]: the adapter's own report decides.
+    Unlisted,
+}
+
+const GL_HAS_NO_SUBGROUPS: &str = "wgpu's GL backend has no subgroup operations";
+
+/// Usable subgroups (one fixed size of at least 4 lanes).
+pub fn expect_subgroups() -> Expect {
+    match adapter_kind() {
+        AdapterKind::Lavapipe { .. } => Expect::Runs,
+        AdapterKind::LlvmpipeGl => Expect::Lacks(GL_HAS_NO_SUBGROUPS.into()),
+        AdapterKind::Unlisted => Expect::Unlisted,
+    }
+}
+
+/// The register-blocked shared-MLP kernels (also the fused pooled forward
+/// and compacted stages): subgroups of a multiple of 8 lanes, at most 64,
+/// and 64 KiB uniform bindings (both llvmpipe adapters have those).
+pub fn expect_register_blocked() -> Expect {
+    match adapter_kind() {
+        AdapterKind::Lavapipe { lanes } if lanes % 8 == 0 && lanes <= 64 => Expect::Runs,
+        AdapterKind::Lavapipe { lanes } => Expect::Lacks(format!(
+            "lavapipe's subgroups have {lanes} lanes, not a multiple of 8 up to 64"
+        )),
+        AdapterKind::LlvmpipeGl => Expect::Lacks(GL_HAS_NO_SUBGROUPS.into()),
+        AdapterKind::Unlisted => Expect::Unlisted,
+    }
+}
+
+/// 64 KiB uniform bindings (llvmpipe offers them on Vulkan and GL).
+pub fn expect_uniform_64k() -> Expect {
+    match adapter_kind() {
+        AdapterKind::Lavapipe { .. } | AdapterKind::LlvmpipeGl => Expect::Runs,
+        AdapterKind::Unlisted => Expect::Unlisted,
+    }
+}
+
+/// Checks what the op reports (`runs`) against `expect` and returns whether
+/// the variant runs. A listed adapter that disagrees with its table fails the
+/// test; a variant that does not run is printed as skipped, with the reason.
+#[track_caller]
+pub fn check_expected(what: &str, expect: &Expect, runs: bool) -> bool {
+    let name = &gpu().info.name;
+    let kind = adapter_kind();
+    match expect {
+        Expect::Runs => assert!(
+            runs,
+            "{what}: adapter '{name}' ({kind:?}) must run it, but the op reports it unsupported"
+        ),
+        Expect::Lacks(why) => {
+            assert!(
+                !runs,
+                "{what}: runs on adapter '{name}' ({kind:?}), whose table says it lacks it ({why}): correct the table in tests/common"
+            );
+            print_skip(what, why);
+        }
+        Expect::Unlisted if !runs => print_skip(what, "not available on this unlisted adapter"),
+        Expect::Unlisted => {}
+    }
+    runs
+}
+
+/// The software loop budget (`Gpu::loop_budget`), which every listed adapter
+/// has (they are CPU devices); `None`, printed as a skip, only on an unlisted
+/// adapter with hardware kernels, where a test of the budget has nothing to check.
+#[track_caller]
+pub fn loop_budget_or_skip(what: &str) -> Option<usize> {
+    let budget = gpu().loop_budget();
+    let expect = match adapter_kind() {
+        AdapterKind::Unlisted => Expect::Unlisted,
+        _ => Expect::Runs,
+    };
+    check_expected(what, &expect, budget.is_some());
+    budget
+}
+
+/// Prints each skip once per test binary.
+fn print_skip(what: &str, why: &str) {
+    static SEEN: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+    let mut seen = SEEN.lock().unwrap_or_else(|p| p.into_inner());
+    if !seen.iter().any(|s| s == what) {
+        seen.push(what.to_string());
+        eprintln!("skipped: {what} on '{}': {why}", gpu().info.name);
+    }
+}
+
+/// The variants of `op` to test: each of `table` whose expectation holds
+/// (see [`check_expected`]), in table order.
+#[track_caller]
+pub fn expected_variants<V: Copy + std::fmt::Debug>(
+    op: &str,
+    table: &[(V, Expect)],
+    runs: impl Fn(V) -> bool,
+) -> Vec<V> {
+    let v: Vec<V> = table
+        .iter()
+        .filter(|(v, e)| check_expected(&format!("{op} {v:?}"), e, runs(*v)))
+        .map(|(v, _)| *v)
+        .collect();
+    assert!(!v.is_empty(), "{op}: no variant runs");
+    v
 }
 
 /// xorshift-based deterministic floats in [lo, hi).

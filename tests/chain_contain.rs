@@ -1,0 +1,457 @@
+//! The few-shot contain task end to end: fusion of an added class by its built-in
+//! rule, `mechknow infer` on a six-class checkpoint, `mechknow chain contain` with its
+//! errors, the drawer-axis estimate and the open drawer's crop box.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::{gpu, mechknow, Rng};
+use glam::{Quat, Vec3};
+use mechknow::commands::chain::{open_drawer_box, pull_direction};
+use mechknow::data::shard::SceneSet;
+use mechknow::infer::fusion::{fuse, fuse_with, FusionConfig};
+use mechknow::infer::trajectory::{plan_in, PlanFrame, TrajectoryConfig};
+use mechknow::infer::{
+    neutral_camera_pose, InferError, NetworkOutput, ObjectRole, PlanResult, Pose,
+};
+use mechknow::io::ply::{self, Format};
+use mechknow::train::run::{self, LAST_CHECKPOINT};
+use mechknow::train::{TrainConfig, TrainOptions};
+use mechknow::vocab::{Function, Vocabulary};
+
+const TINY: &str = include_str!("../assets/configs/tiny.toml");
+
+fn contain_vocabulary() -> Vocabulary {
+    let mut v = Vocabulary::default();
+    v.functions.push("contain".into());
+    v.like.insert("contain".into(), Function::Support);
+    v
+}
+
+/// A drawer (activated) of 200 points, `drawer_contain` of them labelled contain
+/// (class 5) at x = 1, and a case (associated) of 100 points at x = -1, all contain.
+fn drawer_and_case(drawer_contain: usize) -> NetworkOutput {
+    let mut points = Vec::new();
+    let mut labels = Vec::new();
+    for i in 0..200 {
+        let t = i as f32 / 200.0;
+        let inside = i < drawer_contain;
+        points.push([1.0 + 0.1 * t, 0.0, if inside { 0.2 } else { 0.6 }, 1.0]);
+        labels.push(if inside { 5 } else { 0 });
+    }
+    for i in 0..100 {
+        points.push([-1.0, 0.01 * i as f32, 0.5, 0.0]);
+        labels.push(5);
+    }
+    NetworkOutput {
+        points,
+        labels,
+        offsets: [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]; 3],
+    }
+}
+
+#[test]
+fn an_added_class_is_fused_by_its_rule_and_keeps_its_name() {
+    let vocab = contain_vocabulary();
+    let cfg = FusionConfig::default();
+    let out = drawer_and_case(150);
+    let f = fuse_with(&out, &cfg, &vocab).unwrap();
+    // Support's rule: the case (associated) moves; S1 on the case, S2/S3 on the drawer.
+    assert_eq!(f.function, Function::Support);
+    assert_eq!(
+        f.class.as_ref().map(|c| (c.id, c.name.as_str())),
+        Some((5, "contain"))
+    );
+    assert_eq!(f.moving_object, Some(ObjectRole::Associated));
+    assert_eq!(f.counts.added.get("contain"), Some(&250));
+    assert_eq!(f.counts.function_points(), 250);
+    assert!(
+        (f.states[0].position.x + 1.0).abs() < 1e-5,
+        "{:?}",
+        f.states[0]
+    );
+    for s in &f.states[1..] {
+        // The drawer's contain points only (z = 0.2), not its other points.
+        assert!(
+            s.position.x > 1.0 && (s.position.z - 0.2).abs() < 1e-5,
+            "{s:?}"
+        );
+    }
+    // The built-in vocabulary cannot read class 5.
+    assert!(matches!(
+        fuse(&out, &cfg),
+        Err(InferError::InvalidClassId { id: 5, .. })
+    ));
+    // No contain point on the drawer: S2 has no anchor, named by the class.
+    let e = fuse_with(&drawer_and_case(0), &cfg, &vocab).unwrap_err();
+    assert_eq!(
+        e,
+        InferError::EmptyClassPart {
+            class: "contain".into(),
+            object: ObjectRole::Activated,
+            state: 2
+        }
+    );
+
+    // The plan's JSON names the class, records its rule and reads back.
+    let grasp = Pose::new(Vec3::new(-1.0, 0.0, 0.6), Quat::IDENTITY, "g").unwrap();
+    let plan = plan_in(
+        &f,
+        Some(&grasp),
+        PlanFrame::Base,
+        &TrajectoryConfig::default(),
+    )
+    .unwrap();
+    let v = serde_json::to_value(&plan).unwrap();
+    assert_eq!(v["function"], "contain");
+    assert_eq!(v["rule"], "support");
+    assert_eq!(v["class_id"], 5);
+    assert_eq!(v["counts"]["contain"], 250);
+    let back: PlanResult = serde_json::from_value(v).unwrap();
+    assert_eq!(back, plan);
+    // A built-in plan's JSON is unchanged: no rule, no class id.
+    let mut pour = drawer_and_case(150);
+    pour.labels
+        .iter_mut()
+        .for_each(|l| *l = 2 * u8::from(*l == 5));
+    let p = fuse(&pour, &cfg).unwrap();
+    let plan = plan_in(
+        &p,
+        Some(&grasp),
+        PlanFrame::Base,
+        &TrajectoryConfig::default(),
+    )
+    .unwrap();
+    let v = serde_json::to_value(&plan).unwrap();
+    assert_eq!(
+        (v["function"].as_str(), v.get("rule")),
+        (Some("pour"), None)
+    );
+}
+
+// ---- Synthetic clouds (base_footprint), written in the camera frame. ----
+
+fn grid(lo: [f32; 3], hi: [f32; 3], step: f32, out: &mut Vec<[f32; 3]>) {
+    let n = |a: usize| ((hi[a] - lo[a]) / step).round() as usize + 1;
+    for i in 0..n(0) {
+        for j in 0..n(1) {
+            for k in 0..n(2) {
+                out.push([
+                    lo[0] + i as f32 * step,
+                    lo[1] + j as f32 * step,
+                    lo[2] + k as f32 * step,
+                ]);
+            }
+        }
+    }
+}
+
+/// The closed cabinet: front face at x = 1 facing the robot (-x), top face, handle
+/// bar at x = 0.96.
+fn closed_drawer() -> Vec<[f32; 3]> {
+    let mut p = Vec::new();
+    grid([1.0, -0.2, 0.3], [1.0, 0.2, 0.6], 0.02, &mut p);
+    grid([1.02, -0.2, 0.6], [1.4, 0.2, 0.6], 0.02, &mut p);
+    grid([0.96, -0.08, 0.45], [0.96, 0.08, 0.45], 0.01, &mut p);
+    p
+}
+
+/// The same cabinet with the drawer pulled out by 0.25 m.
+fn open_drawer() -> Vec<[f32; 3]> {
+    let mut p = Vec::new();
+    grid([1.0, -0.2, 0.3], [1.0, 0.2, 0.6], 0.02, &mut p);
+    grid([1.02, -0.2, 0.6], [1.4, 0.2, 0.6], 0.02, &mut p);
+    grid([0.77, -0.16, 0.33], [0.99, 0.16, 0.33], 0.02, &mut p);
+    grid([0.77, -0.17, 0.35], [0.99, -0.17, 0.45], 0.02, &mut p);
+    grid([0.77, 0.17, 0.35], [0.99, 0.17, 0.45], 0.02, &mut p);
+    grid([0.75, -0.18, 0.32], [0.75, 0.18, 0.58], 0.02, &mut p);
+    grid([0.71, -0.08, 0.45], [0.71, 0.08, 0.45], 0.01, &mut p);
+    p
+}
+
+fn case_cloud() -> Vec<[f32; 3]> {
+    let mut p = Vec::new();
+    grid([0.6, 0.4, 0.4], [0.76, 0.46, 0.44], 0.02, &mut p);
+    p
+}
+
+fn write_camera_ply(path: &Path, base: &[[f32; 3]]) -> PathBuf {
+    let to_camera = neutral_camera_pose().inverse();
+    let xyz: Vec<f32> = base
+        .iter()
+        .flat_map(|p| to_camera.transform_point(Vec3::from(*p)).to_array())
+        .collect();
+    ply::write_ply_file(
+        &ply::PointCloud::from_xyz(&xyz),
+        Format::BinaryLittleEndian,
+        path,
+    )
+    .unwrap();
+    path.to_path_buf()
+}
+
+#[test]
+fn the_drawer_axis_and_the_crop_box_follow_the_cabinet() {
+    let closed = closed_drawer();
+    let handle = Vec3::new(0.96, 0.0, 0.45);
+    let u = pull_direction(&closed, handle).unwrap();
+    assert!(u.distance(Vec3::NEG_X) < 1e-3, "{u}");
+
+    // A wide, shallow cabinet turned by 30 degrees with its handle off-centre: the
+    // guess from the centroid is off the axis, the principal axes snap it back.
+    let yaw = Quat::from_rotation_z(30f32.to_radians());
+    let mut wide = Vec::new();
+    grid([1.0, -0.4, 0.3], [1.0, 0.4, 0.6], 0.02, &mut wide);
+    grid([1.02, -0.4, 0.6], [1.2, 0.4, 0.6], 0.02, &mut wide);
+    let wide: Vec<[f32; 3]> = wide
+        .iter()
+        .map(|p| (yaw * Vec3::from(*p)).to_array())
+        .collect();
+    let off_centre = yaw * Vec3::new(0.96, 0.05, 0.45);
+    let u = pull_direction(&wide, off_centre).unwrap();
+    let want = yaw * Vec3::NEG_X;
+    assert!(u.distance(want) < 1e-3, "{u} vs {want}");
+    let centroid = wide.iter().map(|p| Vec3::from(*p)).sum::<Vec3>() / wide.len() as f32;
+    let guess = (off_centre - centroid).truncate().normalize().extend(0.0);
+    assert!(
+        guess.angle_between(want) > 0.3,
+        "the test's guess is off the axis"
+    );
+    // A handle above the centroid tells no direction.
+    let e = pull_direction(&closed, Vec3::new(1.11, 0.0, 0.9)).unwrap_err();
+    assert!(e.to_string().contains("--pull-direction"), "{e}");
+
+    // The box the pull exposes: the drawer in front of the face, not the face.
+    let b = open_drawer_box(&closed, handle, Vec3::NEG_X, 0.25).unwrap();
+    assert!(
+        b.contains([0.85, 0.0, 0.33]) && b.contains([0.71, 0.0, 0.45]),
+        "{b:?}"
+    );
+    assert!(
+        !b.contains([1.0, 0.0, 0.45]),
+        "the cabinet face is cropped away: {b:?}"
+    );
+    assert!(
+        !b.contains([0.6, 0.0, 0.45]),
+        "nothing far beyond the handle: {b:?}"
+    );
+    assert!((b.yaw_deg.abs() - 180.0).abs() < 1e-3, "{b:?}");
+}
+
+/// All-contain scenes (every point class 5): a few steps make a six-class tiny
+/// network that predicts contain, which is all the pipeline needs to be exercised.
+fn contain_scenes(count: usize, n: usize, seed: u64) -> SceneSet {
+    let mut rng = Rng::new(seed);
+    let mut set = SceneSet {
+        num_points: n,
+        ..SceneSet::default()
+    };
+    for s in 0..count {
+        for i in 0..n {
+            let activated = i < n / 2;
+            let x = rng.uniform(0.0, 0.3) + if activated { 0.8 } else { 0.5 };
+            set.points.extend([
+                x,
+                rng.uniform(-0.2, 0.4),
+                rng.uniform(0.3, 0.6),
+                f32::from(u8::from(activated)),
+            ]);
+            set.labels.push(5);
+        }
+        let pose: Vec<f32> = (0..21)
+            .map(|k| if k % 7 == 6 { 1.0 } else { 0.0 })
+            .collect();
+        set.states.extend(&pose);
+        set.offsets.extend(&pose);
+        set.function.push(5);
+        set.instances.push(format!("drawer{s}+case{s}"));
+    }
+    set
+}
+
+fn train_tiny(dir: &Path, vocabulary: Option<Vocabulary>) -> PathBuf {
+    let classes = vocabulary.as_ref().map_or(5, Vocabulary::classes);
+    let o: Vec<String> = [
+        "epochs=4".to_string(),
+        "batch=4".into(),
+        "learning_rate=0.02".into(),
+        "min_function_points=8".into(),
+        format!("model.classes={classes}"),
+    ]
+    .to_vec();
+    let cfg = TrainConfig::from_toml_str(TINY, "tiny.toml", &o).unwrap();
+    // A five-class network learns support instead (only its vocabulary matters).
+    let class = if classes == 5 { 4 } else { 5 };
+    let relabel = |mut set: SceneSet| {
+        set.labels.iter_mut().for_each(|l| *l = class);
+        set.function.iter_mut().for_each(|f| *f = class);
+        set
+    };
+    let (train, val) = (
+        relabel(contain_scenes(8, 64, 1)),
+        relabel(contain_scenes(2, 64, 2)),
+    );
+    let options = TrainOptions {
+        progress: false,
+        vocabulary,
+        ..TrainOptions::default()
+    };
+    run::train(gpu(), &cfg, &train, &val, dir, &options).unwrap();
+    dir.join(LAST_CHECKPOINT)
+}
+
+fn stderr(out: &std::process::Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn infer_and_the_contain_chain_run_on_a_six_class_checkpoint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let model = train_tiny(&d.join("six"), Some(contain_vocabulary()));
+    let drawer = write_camera_ply(&d.join("drawer.ply"), &closed_drawer());
+    let open = write_camera_ply(&d.join("drawer_open.ply"), &open_drawer());
+    let case = write_camera_ply(&d.join("case.ply"), &case_cloud());
+
+    // `infer` on (open drawer, case): the added class decides, named as itself.
+    let json = d.join("infer.json");
+    let png = d.join("infer.png");
+    let out = mechknow()
+        .args(["infer", "--model"])
+        .arg(&model)
+        .arg("--cloud")
+        .arg(&open)
+        .arg("--cloud")
+        .arg(&case)
+        .arg("--out")
+        .arg(&json)
+        .arg("--png")
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(v["function"], "contain", "{v}");
+    assert_eq!(v["rule"], "support");
+    assert_eq!(
+        v["moving"]["name"], "case.ply",
+        "support's rule: the case moves"
+    );
+    assert!(v["counts"]["contain"].as_u64().unwrap() > 0);
+    let text = mechknow::render::png_text(&std::fs::read(&png).unwrap());
+    let legend = text
+        .iter()
+        .find(|(k, _)| k == "legend")
+        .map(|(_, t)| t.clone());
+    assert!(
+        legend.as_deref().unwrap_or("").contains("5 contain"),
+        "{text:?}"
+    );
+
+    // The chain, axis given (the tiny network's grasp is not a trained handle grasp).
+    let dir = d.join("chain");
+    let chain = |extra: &[&str], open_drawer: Option<&Path>, model: &Path| {
+        let mut c = mechknow();
+        c.args(["chain", "contain", "--model"])
+            .arg(model)
+            .arg("--drawer")
+            .arg(&drawer)
+            .arg("--case")
+            .arg(&case)
+            .arg("--out")
+            .arg(&dir)
+            .args(extra);
+        if let Some(o) = open_drawer {
+            c.arg("--open-drawer").arg(o);
+        }
+        c.output().unwrap()
+    };
+    let out = chain(
+        &["--open-distance", "0.25", "--pull-direction", "-1,0,0"],
+        Some(&open),
+        &model,
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("chain.json")).unwrap()).unwrap();
+    assert_eq!(v["task"], "contain");
+    assert_eq!(v["pull_axis"]["source"], "given");
+    assert_eq!(v["grasp_drawer"]["function"], "grasp");
+    assert_eq!(v["contain"]["function"], "contain");
+    assert_eq!(v["contain"]["moving"]["name"], "case.ply");
+    let kept = v["crop"]["kept_points"].as_u64().unwrap();
+    let input = v["crop"]["input_points"].as_u64().unwrap();
+    assert!(kept >= 10 && kept < input, "{kept} of {input}");
+    // Opening: from the drawer grasp 0.25 m along -x; closing: back to it.
+    let pos = |p: &serde_json::Value| -> Vec3 {
+        let a: Vec<f32> = p["position"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap() as f32)
+            .collect();
+        Vec3::new(a[0], a[1], a[2])
+    };
+    let grasp = pos(&v["grasp_drawer"]["base"]["grasp"]);
+    let opened = pos(v["open"]["base"]["dense_path"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap());
+    assert!((opened - grasp).distance(Vec3::new(-0.25, 0.0, 0.0)) < 1e-5);
+    let closed = pos(v["close"]["base"]["dense_path"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap());
+    assert!(closed.distance(grasp) < 1e-5);
+    assert_eq!(
+        v["open"]["base"]["dense_path"].as_array().unwrap().len(),
+        26
+    );
+    assert_eq!(
+        v["close"]["camera"]["dense_path"][0]["frame"],
+        "head_rgbd_sensor_link"
+    );
+    let text = mechknow::render::png_text(&std::fs::read(dir.join("chain.png")).unwrap());
+    assert!(
+        text.iter()
+            .any(|(k, t)| k == "legend" && t.contains("5 contain")),
+        "{text:?}"
+    );
+
+    // Errors, each naming the problem; no GPU work needed for most.
+    let fails = |out: std::process::Output, want: &str| {
+        assert!(!out.status.success(), "expected failure: {want}");
+        let e = stderr(&out);
+        assert!(e.contains(want), "want '{want}' in: {e}");
+    };
+    fails(chain(&[], None, &model), "--open-drawer FILE is required");
+    for bad in ["0", "-0.1", "5", "nan"] {
+        fails(
+            chain(&["--open-distance", bad], Some(&open), &model),
+            "--open-distance",
+        );
+    }
+    let empty = d.join("empty.ply");
+    ply::write_ply_file(&ply::PointCloud::from_xyz(&[]), Format::Ascii, &empty).unwrap();
+    fails(chain(&[], Some(&empty), &model), "no points");
+    fails(
+        chain(&[], Some(&d.join("missing.ply")), &model),
+        "missing.ply",
+    );
+    // An open-drawer cloud 3 m away: the crop keeps nothing.
+    let far: Vec<[f32; 3]> = open_drawer()
+        .iter()
+        .map(|p| [p[0], p[1] + 3.0, p[2]])
+        .collect();
+    let far = write_camera_ply(&d.join("far.ply"), &far);
+    fails(
+        chain(&["--pull-direction", "-1,0,0"], Some(&far), &model),
+        "no point of the cloud",
+    );
+    // A model without contain.
+    let five = train_tiny(&d.join("five"), None);
+    fails(chain(&[], Some(&open), &five), "have no 'contain'");
+}
