@@ -65,6 +65,29 @@ impl Gpu {
     }
 }
 
+/// Test helper of the kernels' loop-budget edge tests: `iterations` passes the
+/// software budget check, `over` is refused with [`Error::LoopBudget`] naming
+/// `kernel`.
+#[cfg(test)]
+pub(crate) fn assert_budget_edge(kernel: &'static str, iterations: usize, over: usize) {
+    assert!(
+        iterations <= SOFTWARE_LOOP_BUDGET,
+        "{kernel}: {iterations} at the edge"
+    );
+    let e = check(
+        kernel,
+        || "edge + 1".into(),
+        over,
+        SOFTWARE_LOOP_BUDGET,
+        "lavapipe",
+    )
+    .unwrap_err();
+    assert!(
+        matches!(e, Error::LoopBudget { kernel: k, iterations: i, .. } if k == kernel && i == over),
+        "{e}"
+    );
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

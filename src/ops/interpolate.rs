@@ -610,18 +610,9 @@ pub mod cpu {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::gpu::loops::{check, SOFTWARE_LOOP_BUDGET as BUDGET};
-    use crate::Error;
+    use crate::gpu::loops::SOFTWARE_LOOP_BUDGET as BUDGET;
 
-    /// `iterations` passes the budget check; `over` is refused, naming `kernel`.
-    fn edge(kernel: &'static str, iterations: usize, over: usize) {
-        assert!(iterations <= BUDGET, "{kernel}: {iterations} at the edge");
-        let e = check(kernel, || "edge + 1".into(), over, BUDGET, "lavapipe").unwrap_err();
-        assert!(
-            matches!(e, Error::LoopBudget { kernel: k, iterations: i, .. } if k == kernel && i == over),
-            "{e}"
-        );
-    }
+    use crate::gpu::loops::assert_budget_edge as edge;
 
     #[test]
     fn three_nn_blocked_kernels_take_about_17_iterations_per_coarse_point() {
