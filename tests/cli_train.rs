@@ -637,14 +637,28 @@ fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
     let mut mid_write = 0;
     // Kill times sweep the run (its length varies with the load); stop once the
     // shard stage has been hit twice.
+    // A run that ends before its kill shortens the estimate, so a first slow run
+    // (cold caches) does not push every later kill past the end.
+    let mut full = full;
     for attempt in 0u32..60 {
         if mid_write >= 2 && interrupted >= 5 {
             break;
         }
-        let twentieth = 1 + (attempt * 7) % 19;
+        // A golden-ratio sweep of the run: no window of 2% or more is missed by 50 kills.
+        let fraction = 0.02 + 0.96 * (f64::from(attempt) * 0.618_034).fract();
+        let kill_at = full.mul_f64(fraction);
+        let spawned = Instant::now();
         let mut child = run().spawn().unwrap();
-        std::thread::sleep(full * twentieth / 20);
-        let finished = child.try_wait().unwrap().is_some();
+        let mut finished = false;
+        while spawned.elapsed() < kill_at {
+            if child.try_wait().unwrap().is_some() {
+                finished = true;
+                full = full.min(spawned.elapsed());
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        finished |= child.try_wait().unwrap().is_some();
         child.kill().unwrap();
         child.wait().unwrap();
         interrupted += !finished as usize;
@@ -657,7 +671,7 @@ fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
                     .map(|mut d| d.next().is_some())
                     .unwrap_or(false)
             }) as usize;
-        let why = format!("killed at {twentieth}/20 of a run");
+        let why = format!("killed at {:.0}% of a run", 100.0 * fraction);
         let present = out.exists() && std::fs::read_dir(&out).unwrap().next().is_some();
         if present {
             assert!(
