@@ -199,7 +199,8 @@ fn the_drawer_axis_and_the_crop_box_follow_the_cabinet() {
     assert!(u.distance(Vec3::NEG_X) < 1e-3, "{u}");
 
     // A wide, shallow cabinet turned by 30 degrees with its handle off-centre: the
-    // guess from the centroid is off the axis, the principal axes snap it back.
+    // direction from the centroid to the handle is off the axis, the front's normal
+    // is not.
     let yaw = Quat::from_rotation_z(30f32.to_radians());
     let mut wide = Vec::new();
     grid([1.0, -0.4, 0.3], [1.0, 0.4, 0.6], 0.02, &mut wide);
@@ -218,9 +219,15 @@ fn the_drawer_axis_and_the_crop_box_follow_the_cabinet() {
         guess.angle_between(want) > 0.3,
         "the test's guess is off the axis"
     );
-    // A handle above the centroid tells no direction.
+    // A handle far above the cabinet has no front face next to it.
     let e = pull_direction(&closed, Vec3::new(1.11, 0.0, 0.9)).unwrap_err();
+    assert!(e.to_string().contains("no vertical face"), "{e}");
     assert!(e.to_string().contains("--pull-direction"), "{e}");
+    // A front alone (no top or side behind it) has no known outward side.
+    let mut front = Vec::new();
+    grid([1.0, -0.2, 0.3], [1.0, 0.2, 0.6], 0.02, &mut front);
+    let e = pull_direction(&front, handle).unwrap_err();
+    assert!(e.to_string().contains("outward side is unknown"), "{e}");
 
     // The box the pull exposes: the drawer in front of the face, not the face.
     let b = open_drawer_box(&closed, handle, Vec3::NEG_X, 0.25).unwrap();
@@ -237,6 +244,72 @@ fn the_drawer_axis_and_the_crop_box_follow_the_cabinet() {
         "nothing far beyond the handle: {b:?}"
     );
     assert!((b.yaw_deg.abs() - 180.0).abs() < 1e-3, "{b:?}");
+}
+
+/// A catalogue-sized cabinet (0.44 m wide, 0.40 m deep, 0.20 m tall, front at y =
+/// 0.40) as a camera in front, above and to its right sees it: the front, the top and
+/// the +x side on a 1 cm grid, with up to 2 mm of noise.
+fn cabinet_view() -> Vec<[f32; 3]> {
+    let (w, d, h) = (0.44, 0.40, 0.20);
+    let mut p = Vec::new();
+    grid([0.0, d, 0.0], [w, d, h], 0.01, &mut p);
+    grid([0.0, 0.0, h], [w, d, h], 0.01, &mut p);
+    grid([w, 0.0, 0.0], [w, d, h], 0.01, &mut p);
+    let mut rng = Rng::new(3);
+    p.iter()
+        .map(|q| std::array::from_fn(|i| q[i] + rng.uniform(-0.002, 0.002)))
+        .collect()
+}
+
+#[test]
+fn the_drawer_axis_is_the_front_faces_normal_whatever_the_view() {
+    // Turned and moved as a scene places it.
+    let yaw = Quat::from_rotation_z(-70f32.to_radians());
+    let at = Vec3::new(0.6, -0.3, 0.4);
+    let cloud: Vec<[f32; 3]> = cabinet_view()
+        .iter()
+        .map(|p| (yaw * Vec3::from(*p) + at).to_array())
+        .collect();
+    let outward = yaw * Vec3::Y;
+    // Such a view is an L in plan: its horizontal principal axes are turned about 28
+    // degrees from the cabinet's width and depth (snapping to them, the estimate
+    // was that far off the drawer's axis).
+    let c = cloud.iter().map(|p| Vec3::from(*p)).sum::<Vec3>() / cloud.len() as f32;
+    let (mut sxx, mut sxy, mut syy) = (0f32, 0f32, 0f32);
+    for p in &cloud {
+        let (dx, dy) = (p[0] - c.x, p[1] - c.y);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let theta = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let major = Vec3::new(theta.cos(), theta.sin(), 0.0);
+    let off_pca = major.dot(outward).abs().acos().to_degrees();
+    let off_pca = off_pca.min(90.0 - off_pca);
+    assert!(
+        off_pca > 20.0,
+        "the view's principal axes are {off_pca} deg off"
+    );
+
+    // The handle 3 cm in front of the front's centre, and off it by a few
+    // centimetres (a network's grasp): within a degree of the axis.
+    let handle = yaw * Vec3::new(0.22, 0.43, 0.10) + at;
+    let across = yaw * Vec3::X;
+    for off in [
+        Vec3::ZERO,
+        across * 0.06,
+        -across * 0.06,
+        Vec3::NEG_Z * 0.04,
+        outward * 0.03,
+    ] {
+        let u = pull_direction(&cloud, handle + off).unwrap();
+        let err = u.angle_between(outward).to_degrees();
+        assert!(
+            err < 1.0,
+            "handle off by {off}: {u} is {err} deg off {outward}"
+        );
+        assert!(u.z.abs() < 1e-6, "{u}");
+    }
 }
 
 /// All-contain scenes (every point class 5): a few steps make a six-class tiny

@@ -621,9 +621,35 @@ fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
             .stderr(std::process::Stdio::null());
         c
     };
+    // Staging directories of `generate` runs, with shards in them.
+    let staged = || {
+        std::fs::read_dir(dir.path())
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().contains(".generating-"))
+            .any(|e| {
+                std::fs::read_dir(e.path())
+                    .map(|mut d| d.next().is_some())
+                    .unwrap_or(false)
+            })
+    };
+    // The first run is watched: when its first shard appears marks where the shard
+    // window starts, however the load stretches the stages before it.
     let started = Instant::now();
-    assert!(run().status().unwrap().success());
+    let mut first = run().spawn().unwrap();
+    let mut window_start = None;
+    let status = loop {
+        if let Some(status) = first.try_wait().unwrap() {
+            break status;
+        }
+        if window_start.is_none() && staged() {
+            window_start = Some(started.elapsed());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    };
+    assert!(status.success());
     let full = started.elapsed();
+    let window_start = window_start.unwrap_or(Duration::ZERO).min(full);
     let complete = |why: &str| {
         for split in [Split::Train, Split::Val, Split::Test] {
             load_split(&out, split).unwrap_or_else(|e| panic!("{why}: {e}"));
@@ -644,9 +670,16 @@ fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
         if mid_write >= 2 && interrupted >= 5 {
             break;
         }
-        // A golden-ratio sweep of the run: no window of 2% or more is missed by 50 kills.
-        let fraction = 0.02 + 0.96 * (f64::from(attempt) * 0.618_034).fract();
-        let kill_at = full.mul_f64(fraction);
+        // A golden-ratio sweep: even attempts over the whole run, odd ones over its
+        // shard window (from the first shard to the end), so some kills land there
+        // however short it is.
+        let sweep = 0.02 + 0.96 * (f64::from(attempt / 2) * 0.618_034).fract();
+        let (fraction, kill_at) = if attempt % 2 == 0 {
+            (sweep, full.mul_f64(sweep))
+        } else {
+            let at = window_start + (full.saturating_sub(window_start)).mul_f64(sweep);
+            (at.as_secs_f64() / full.as_secs_f64().max(1e-9), at)
+        };
         let spawned = Instant::now();
         let mut child = run().spawn().unwrap();
         let mut finished = false;
@@ -662,15 +695,7 @@ fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
         child.kill().unwrap();
         child.wait().unwrap();
         interrupted += !finished as usize;
-        mid_write += std::fs::read_dir(dir.path())
-            .unwrap()
-            .flatten()
-            .filter(|e| e.file_name().to_string_lossy().contains(".generating-"))
-            .any(|e| {
-                std::fs::read_dir(e.path())
-                    .map(|mut d| d.next().is_some())
-                    .unwrap_or(false)
-            }) as usize;
+        mid_write += staged() as usize;
         let why = format!("killed at {:.0}% of a run", 100.0 * fraction);
         let present = out.exists() && std::fs::read_dir(&out).unwrap().next().is_some();
         if present {

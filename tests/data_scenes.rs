@@ -1469,3 +1469,94 @@ fn contain_scenes_label_the_interior_and_the_case_and_lower_it_in() {
         assert!(s.labels.contains(&1));
     }
 }
+
+/// `augmentation.crop_open_drawer`: the open drawer's points are those inside the
+/// chain's crop box (from the closed twin's view, the handle and the opening, placed
+/// as the scene placed the drawer): the cabinet goes, the exposed interior stays.
+/// Off, a model with crop data gives the scenes it gave without.
+#[test]
+fn crop_open_drawer_keeps_what_the_chain_crop_keeps() {
+    use mechknow::data::drawer::OpenDrawerCrop;
+    use mechknow::data::pairs::CONTAIN_PAIR_TYPES;
+    use mechknow::data::scene::open_drawer_crop_box;
+    let contain = CONTAIN_PAIR_TYPES[2];
+    let plain = synthetic_model(Category::Drawer, 1, 3).with_open(true);
+    // The closed twin: the cabinet (front at y = 0.2) seen as the open views see it,
+    // its handle just in front of the front, the drawer pulled out by 0.2 m.
+    let closed_views: Vec<Vec<[f32; 3]>> = plain
+        .views
+        .iter()
+        .map(|v| {
+            v.points
+                .iter()
+                .zip(&v.parts)
+                .filter(|(_, p)| **p == Part::Body)
+                .map(|(q, _)| *q)
+                .collect()
+        })
+        .collect();
+    let crop = OpenDrawerCrop {
+        closed_views,
+        handle: [0.0, 0.21, 0.01],
+        opening_m: 0.2,
+    };
+    let cropped_model = plain.clone().with_crop(crop.clone()).unwrap();
+    let case = synthetic_model(Category::Case, 0, 3);
+    let config = |on: bool| SceneConfig {
+        num_points: 2400,
+        padding: Padding::Repeat,
+        augmentation: Augmentation {
+            yaw_deg: [0.0, 360.0],
+            crop_open_drawer: on,
+            ..Augmentation::default()
+        },
+    };
+    let with_crop = Candidates::from_models([&cropped_model, &case]);
+    let without = Candidates::from_models([&plain, &case]);
+    for seed in 0..4 {
+        // Off: the crop data changes nothing; on without crop data: nothing either.
+        let off = build_scene(&contain, &with_crop, &config(false), seed).unwrap();
+        assert_eq!(
+            off,
+            build_scene(&contain, &without, &config(false), seed).unwrap()
+        );
+        assert_eq!(
+            off,
+            build_scene(&contain, &without, &config(true), seed).unwrap()
+        );
+        let s = build_scene(&contain, &with_crop, &config(true), seed).unwrap();
+        let b = open_drawer_crop_box(&crop, s.views[0], &s.placements[0]).unwrap();
+        let drawer: Vec<&[f32; 4]> = s.points.iter().filter(|p| p[3] == 1.0).collect();
+        assert!(drawer.iter().all(|p| b.contains([p[0], p[1], p[2]])));
+        // In the drawer's frame: nothing of the cabinet's body behind its front half
+        // (the front face is the view's 98th percentile along y, near y = 0.2).
+        let to_drawer = |p: &[f32; 4]| {
+            let pl = s.placements[0];
+            let q = glam::Vec3::new(p[0], p[1], p[2]) - glam::Vec3::from(pl.translation);
+            glam::Quat::from_rotation_z(-pl.yaw) * q / pl.scale
+        };
+        assert!(drawer.iter().all(|p| to_drawer(p).y > 0.1), "seed {seed}");
+        let contain_points = s
+            .points
+            .iter()
+            .zip(&s.labels)
+            .filter(|(p, &l)| p[3] == 1.0 && l == 5)
+            .count();
+        assert!(
+            contain_points > 50 && drawer.len() > contain_points,
+            "{contain_points} of {} (the handle stays too)",
+            drawer.len()
+        );
+        // The off scene shows the cabinet.
+        assert!(off
+            .points
+            .iter()
+            .filter(|p| p[3] == 1.0)
+            .any(|p| !b.contains([p[0], p[1], p[2]])));
+    }
+    // Crop data for another number of views is refused.
+    let mut short = crop;
+    short.closed_views.pop();
+    let e = plain.with_crop(short).unwrap_err().to_string();
+    assert!(e.contains("closed views"), "{e}");
+}

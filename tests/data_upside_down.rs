@@ -145,9 +145,11 @@ fn data_digest(dir: &Path) -> String {
     sha256_hex(&bytes)
 }
 
-/// The digest of [`tiny_config`]'s data as the generator wrote it before upside-down
-/// containers existed: the option off must not change a single scene.
-const TINY_DIGEST: &str = "b428b27b6b99157e5d583b087e9f47c2424a02a160c18d5ffe7fb332d80bc689";
+/// The digest of [`tiny_config`]'s data with the option off: turning it off must not
+/// change a single scene. Written by the generator whose state rules approach a cup
+/// handle from outside and strike a bowl on its rim (docs/state-labels.md); it changes
+/// only when a state rule or the scene draw does.
+const TINY_DIGEST: &str = "dfefaf74bd9bf41b717c0679e34bb10870248c8fd0dc7b588f775366c8affb50";
 
 #[test]
 fn option_off_keeps_the_pair_table_and_the_data() {
@@ -591,7 +593,6 @@ fn upside_down_case_scenes_are_test_instances_with_one_container_inverted() {
 /// container and nothing pours into or out of the inverted one, in at least 9 of 10
 /// scenes.
 #[test]
-#[ignore = "the shipped model gets 6 of 10 (docs/knowledge.md); the target is 9 of 10"]
 fn upside_down_cup_gets_no_pour() {
     use mechknow::commands::upside_down::{run_case, CaseRequest};
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));

@@ -1,7 +1,9 @@
 //! Fusion and HSR trajectory math with hand-made network outputs.
 
 use glam::{Quat, Vec3};
-use mechknow::infer::fusion::{fuse, grasp_pose, FusionConfig, ObjectRole};
+use mechknow::infer::fusion::{
+    fuse, grasp_pose, grasp_pose_with, FusionConfig, GraspAnchor, ObjectRole, MIN_GRASP_PART_POINTS,
+};
 use mechknow::infer::trajectory::{
     camera_pose_in_base, hand_waypoints, interpolate, neutral_camera_pose, plan, StepLimits,
     TrajectoryConfig,
@@ -9,6 +11,7 @@ use mechknow::infer::trajectory::{
 use mechknow::infer::{
     Function, InferError, NetworkOutput, Pose, BASE_FRAME, CAMERA_FRAME, NUM_CLASSES,
 };
+use mechknow::vocab::Vocabulary;
 
 const ACTIVATED: f32 = 1.0;
 const ASSOCIATED: f32 = 0.0;
@@ -189,6 +192,46 @@ fn support_moves_the_associated_object_onto_the_plate() {
 }
 
 #[test]
+fn grasp_anchored_on_the_part_is_the_grasp_points_centroid() {
+    let a = Vec3::new(0.1, 0.0, 1.0);
+    let b = Vec3::new(0.3, 0.0, 1.0);
+    let mut out = empty_output(offsets());
+    cluster(&mut out, a, 100, ACTIVATED, Function::Grasp);
+    cluster(&mut out, b, 300, ACTIVATED, Function::NoFunction);
+    let part = FusionConfig {
+        grasp_anchor: GraspAnchor::Part,
+        ..FusionConfig::default()
+    };
+    let (_, q) = offset_pose(0);
+    let f = fuse(&out, &part).unwrap();
+    assert_vec_near(f.states[0].position, a, 1e-5, "grasp state on the part");
+    assert!(f.states[0].orientation.angle_between(q) < 1e-4);
+    let g = grasp_pose_with(&out, &part, &Vocabulary::default()).unwrap();
+    assert_vec_near(g.position, a, 1e-5, "grasp pass on the part");
+    // The object rule differs by the offset and the non-grasp points.
+    let object = grasp_pose(&out).unwrap();
+    assert!(object.position.distance(a) > 0.1, "{object:?}");
+
+    // Too few grasp points to be a part: the object rule.
+    let mut few = empty_output(offsets());
+    cluster(
+        &mut few,
+        a,
+        MIN_GRASP_PART_POINTS - 2,
+        ACTIVATED,
+        Function::Grasp,
+    );
+    cluster(&mut few, b, 300, ACTIVATED, Function::NoFunction);
+    let g = grasp_pose_with(&few, &part, &Vocabulary::default()).unwrap();
+    assert_pose_near(&g, &grasp_pose(&few).unwrap(), "few grasp points");
+    assert_eq!("part".parse::<GraspAnchor>(), Ok(GraspAnchor::Part));
+    assert!("handle"
+        .parse::<GraspAnchor>()
+        .unwrap_err()
+        .contains("object or part"));
+}
+
+#[test]
 fn single_object_is_a_grasp_at_the_object_centroid() {
     let a = Vec3::new(0.1, 0.0, 1.0);
     let b = Vec3::new(0.3, 0.0, 1.0);
@@ -275,6 +318,7 @@ fn below_threshold_is_no_function_and_threshold_is_configurable() {
     ));
     let low = FusionConfig {
         min_function_points: 50,
+        ..FusionConfig::default()
     };
     assert!(matches!(
         fuse(&build(99), &low),
@@ -667,6 +711,7 @@ fn bad_input_is_an_error_not_a_panic() {
     // points remain on the apple, so lower the threshold to keep the pound decision).
     let cfg50 = FusionConfig {
         min_function_points: 50,
+        ..FusionConfig::default()
     };
     let mut no_head = good.clone();
     for (p, l) in no_head.points.iter().zip(&mut no_head.labels) {

@@ -24,11 +24,15 @@ struct Placed {
 }
 
 fn placed(category: Category, index: usize, at: [f32; 3]) -> Placed {
+    placed_turned(category, index, at, 0.0)
+}
+
+fn placed_turned(category: Category, index: usize, at: [f32; 3], yaw: f32) -> Placed {
     let mesh = catalogue::instance(category, index, 3).unwrap();
     let cloud = surface::sample_surface(&mesh, 20_000, 1).unwrap();
     let placement = Placement {
         scale: 1.0,
-        yaw: 0.0,
+        yaw,
         translation: at,
     };
     Placed {
@@ -125,6 +129,46 @@ fn grasp_on_the_part_succeeds_and_a_miss_or_a_pass_through_fails() {
 }
 
 #[test]
+fn a_body_grasp_may_wrap_the_cavity_but_a_handle_grasp_may_not() {
+    // Cup 3 has no handle: its rule grasp is the body's centroid, in the cavity, where
+    // fingers closing from every side meet the body.
+    let plain = placed(Category::Cup, 3, [0.5, 0.0, 0.0]);
+    assert!(!plain.object.has_handle);
+    let g = rule_grasp(&plain);
+    assert!(!plain.object.inside_local(g.position - plain.object.origin));
+    check_grasp(&plain.object, &g, true).unwrap();
+    // Beside it (6 cm out of the rim) and above it, a finger closes on nothing.
+    let r = 0.5 * (plain.object.max - plain.object.min).x;
+    for shift in [Vec3::new(r + 0.06, 0.0, 0.0), Vec3::new(0.0, 0.0, 0.2)] {
+        let mut off = g;
+        off.position = plain.object.origin + shift;
+        let e = check_grasp(&plain.object, &off, false).unwrap_err();
+        assert!(e.kind.starts_with("grasp"), "{shift}: {e:?}");
+    }
+    // Cup 0 has a handle, the only part it may be grasped by: its cavity is wrong.
+    let handled = placed(Category::Cup, 0, [0.5, 0.0, 0.0]);
+    let mut g = rule_grasp(&handled);
+    g.position = handled.object.origin;
+    let e = check_grasp(&handled.object, &g, false).unwrap_err();
+    assert_eq!(e.kind, "grasp on the wrong part", "{e:?}");
+    // A bowl is no grasp object: wrapping it is not a grasp either.
+    let bowl = placed(Category::Bowl, 0, [0.5, 0.0, 0.0]);
+    assert!(!bowl.object.wrap_grasped());
+    assert_eq!(bowl.object.wrap_width_local(Vec3::ZERO), None);
+}
+
+#[test]
+fn a_handle_is_approached_from_outside_whichever_way_it_faces() {
+    for k in 0..8 {
+        let yaw = k as f32 * std::f32::consts::FRAC_PI_4;
+        let cup = placed_turned(Category::Cup, 0, [0.5, 0.1, 0.0], yaw);
+        assert!(cup.object.has_handle);
+        let g = rule_grasp(&cup);
+        check_grasp(&cup.object, &g, true).unwrap_or_else(|e| panic!("yaw {yaw}: {e:?}"));
+    }
+}
+
+#[test]
 fn pound_strikes_the_top_and_a_shifted_goal_misses() {
     let hammer = placed(Category::Hammer, 0, [0.0, 0.3, 0.2]);
     let food = placed(Category::Food, 1, [0.6, -0.2, 0.0]);
@@ -156,6 +200,22 @@ fn place_settles_on_the_plate_and_off_it_fails() {
         ["off the support surface", "toppled"].contains(&e.kind),
         "{e:?} {end:?}"
     );
+    // Let go 3 cm up, it still lands on the plate; 10 cm up is a drop.
+    let (_, path) = rule_plan(Function::Support, &plate, &cup, Some([0.0, 0.0, 0.03]));
+    let (v, end) = tasks::place(&cup.object, &plate.object, &path, None);
+    v.unwrap();
+    assert!(end.drop_m > 0.025, "{end:?}");
+    let (_, path) = rule_plan(Function::Support, &plate, &cup, Some([0.0, 0.0, 0.1]));
+    let (v, end) = tasks::place(&cup.object, &plate.object, &path, None);
+    assert_eq!(v.unwrap_err().kind, "released too high", "{end:?}");
+    // Food lands on the plate; off the plate it fails like any object.
+    let food = placed(Category::Food, 0, [0.0, 0.4, 0.1]);
+    let (_, path) = rule_plan(Function::Support, &plate, &food, None);
+    let (v, end) = tasks::place(&food.object, &plate.object, &path, None);
+    assert!(v.is_ok(), "{v:?} {end:?}");
+    let (_, path) = rule_plan(Function::Support, &plate, &food, Some([0.2, 0.0, 0.0]));
+    let (v, end) = tasks::place(&food.object, &plate.object, &path, None);
+    assert_eq!(v.unwrap_err().kind, "off the support surface", "{end:?}");
 }
 
 #[test]

@@ -278,6 +278,11 @@ fn the_shipped_model_is_the_documented_recipe_and_loads() {
     assert!(recipe.model.center_input);
     for file in ["lite.safetensors", "lite-last.safetensors"] {
         let ckpt = Checkpoint::load(&root.join("assets/models").join(file)).unwrap();
+        // The run's length (`--epochs`) is no part of the recipe: a resume may set any.
+        let recipe = TrainConfig {
+            epochs: ckpt.config.epochs,
+            ..recipe.clone()
+        };
         assert_eq!(
             ckpt.config, recipe,
             "{file} was trained with another config"

@@ -216,6 +216,10 @@ enum Command {
         /// Seed of --choose random (the same seed, the same pick; unused by best).
         #[arg(long, value_name = "S", default_value_t = 0)]
         seed: u64,
+        /// Grasp states: object = the offset plus the centroid of all the object's
+        /// points (the paper's rule); part = the centroid of its points labelled grasp.
+        #[arg(long, value_name = "ANCHOR", default_value = "object")]
+        grasp_anchor: mechknow::infer::GraspAnchor,
     },
     /// A task's whole sequence on the robot (docs/inference.md): `chain contain` grasps
     /// the closed drawer's handle, pulls it open, crops the open drawer's new cloud,
@@ -273,7 +277,8 @@ enum Command {
         /// Trials per task.
         #[arg(long, default_value_t = 30)]
         trials: usize,
-        /// pour, pound, place, grasp or all.
+        /// pour, pound, place, grasp, all (those four) or contain (the drawer-and-case
+        /// chain of Sec. IV-E, on data with contain scenes).
         #[arg(long, default_value = "all")]
         task: String,
         /// network, truth (the scene's ground-truth states) or icp (the paper's ICP
@@ -297,6 +302,10 @@ enum Command {
         /// Trials per task and method that --strip shows.
         #[arg(long, value_name = "N", default_value_t = 2)]
         strip_trials: usize,
+        /// Network grasps: object = the offset plus the centroid of all the object's
+        /// points (the paper's rule); part = the centroid of its points labelled grasp.
+        #[arg(long, value_name = "ANCHOR", default_value = "object")]
+        grasp_anchor: mechknow::infer::GraspAnchor,
         /// Seed of the scene draw.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -707,6 +716,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             png,
             choose,
             seed,
+            grasp_anchor,
         } => {
             let model = match model {
                 Some(m) => m,
@@ -725,6 +735,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     ChooseArg::Best => mechknow::infer::run::Choice::Best,
                     ChooseArg::Random => mechknow::infer::run::Choice::Random { seed },
                 },
+                grasp_anchor,
             };
             let gpu = open_gpu(&cli.gpu)?;
             let (result, json) = infer::infer(&gpu, &request)?;
@@ -798,6 +809,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             figure,
             strip,
             strip_trials,
+            grasp_anchor,
             seed,
             json,
         } => {
@@ -810,6 +822,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 seed,
                 goal_shift_m: None,
                 strip_trials: if strip.is_some() { strip_trials } else { 0 },
+                grasp_anchor,
             };
             options.validate()?;
             if let Some(path) = &strip {

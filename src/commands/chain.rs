@@ -15,14 +15,9 @@
 //!    to `H0`. The transit between releasing the case and re-grasping the handle is
 //!    left to the robot's motion planner.
 //!
-//! # The drawer's axis
-//! [`pull_direction`] estimates `u` from the closed drawer's cloud (in the
-//! gravity-aligned `base_footprint`) and the handle position `h` (the grasp of step
-//! 1): the handle sits on the front, so the horizontal part of `h - centroid` points
-//! out of the cabinet. That first guess is snapped to the nearer of the cloud's two
-//! horizontal principal axes (a cabinet's width and depth), signed like the guess; when
-//! the two axes are about as long (a cabinet square in plan, where they are not
-//! defined), the guess is kept. `--pull-direction` gives `u` instead.
+//! Steps 1-4 are [`crate::infer::chain::plan`] on the clouds mapped into
+//! `base_footprint`; its docs give how the drawer's axis is estimated
+//! ([`pull_direction`]). `--pull-direction` gives the axis instead.
 //!
 //! All poses are reported in both HSR frames, as `mechknow infer` reports them.
 
@@ -33,35 +28,25 @@ use serde::Serialize;
 
 use crate::gpu::Gpu;
 use crate::infer::candidates::transform_points;
-use crate::infer::input::{load_scene, ObjectCloud, SceneInput, SceneObjects, MIN_OBJECT_POINTS};
+use crate::infer::chain::{self as steps, horizontal_unit, ChainOptions};
+use crate::infer::input::{load_scene, ObjectCloud, SceneInput};
 use crate::infer::run::{InferOptions, Inference, InferenceResult};
 use crate::infer::trajectory::{interpolate, FramedPose, PosesInFrame};
 use crate::infer::{Pose, BASE_FRAME, CAMERA_FRAME};
-use crate::io::cloud::PointCloud;
-use crate::io::crop::{crop_box, CropBox};
+use crate::io::crop::CropBox;
 use crate::render::{self, SceneView};
 use crate::train::checkpoint::Checkpoint;
-use crate::vocab::Vocabulary;
 use crate::{Error, Result};
 
-/// The class the contain step needs in the model's vocabulary.
-pub const CONTAIN_CLASS: &str = "contain";
+pub use crate::infer::chain::{
+    has_contain, open_drawer_box, pull_direction, CONTAIN_CLASS, CROP_MARGIN_M, FACE_RADIUS_M,
+    FRONT_QUANTILE, FRONT_SKIP_M, HANDLE_RADIUS_M,
+};
 /// Default opening distance, metres (the catalogue's drawers open 55-85% of a box
 /// 0.3-0.45 m deep).
 pub const DEFAULT_OPEN_DISTANCE_M: f32 = 0.2;
 /// Longest opening accepted, metres: beyond this no drawer of the HSR's reach opens.
 pub const MAX_OPEN_DISTANCE_M: f32 = 1.0;
-/// The crop starts this far in front of the cabinet's front face (drops the face).
-pub const FRONT_SKIP_M: f32 = 0.01;
-/// Margin of the crop beyond the pulled-out handle, across and vertically, metres.
-pub const CROP_MARGIN_M: f32 = 0.03;
-/// Points closer than this to the handle are left out of the front-face estimate.
-pub const HANDLE_RADIUS_M: f32 = 0.06;
-/// The front face is this quantile of the points along the outward axis (robust to
-/// stray points in front).
-pub const FRONT_QUANTILE: f32 = 0.98;
-/// Two horizontal principal axes within this ratio of spread are "about as long".
-pub const ISOTROPIC_RATIO: f32 = 0.9;
 /// Side of a tile of the PNG, pixels.
 pub const TILE: u32 = 384;
 
@@ -210,111 +195,6 @@ pub struct Prepared {
     open: ObjectCloud,
 }
 
-/// The unit horizontal part of `v` (`None` if it has none).
-fn horizontal_unit(v: Vec3) -> Option<Vec3> {
-    let h = Vec3::new(v.x, v.y, 0.0);
-    (h.is_finite() && h.length() > 1e-6).then(|| h.normalize())
-}
-
-/// The drawer's outward axis (unit, horizontal) from its closed cloud and the handle,
-/// both in a gravity-aligned frame (module docs).
-pub fn pull_direction(closed: &[[f32; 3]], handle: Vec3) -> Result<Vec3> {
-    if closed.is_empty() {
-        return Err(Error::Invalid("drawer axis: the cloud is empty".into()));
-    }
-    let n = closed.len() as f32;
-    let c = closed.iter().map(|p| Vec3::from(*p)).sum::<Vec3>() / n;
-    let guess = horizontal_unit(handle - c).filter(|_| (handle - c).truncate().length() > 0.005);
-    let Some(guess) = guess else {
-        return Err(Error::Invalid(format!(
-            "drawer axis: the handle {:?} lies within 5 mm of the cloud's centroid {:?} horizontally, so its outward direction is unknown; pass --pull-direction x,y,z (base_footprint)",
-            handle.to_array(),
-            c.to_array()
-        )));
-    };
-    let (mut sxx, mut sxy, mut syy) = (0f32, 0f32, 0f32);
-    for p in closed {
-        let (dx, dy) = (p[0] - c.x, p[1] - c.y);
-        sxx += dx * dx;
-        sxy += dx * dy;
-        syy += dy * dy;
-    }
-    // Eigenvalues of the 2x2 covariance; the major axis at angle theta.
-    let half_trace = 0.5 * (sxx + syy);
-    let root = (0.25 * (sxx - syy).powi(2) + sxy * sxy).sqrt();
-    let (major, minor) = (half_trace + root, half_trace - root);
-    if major <= 0.0 || minor >= ISOTROPIC_RATIO * major {
-        return Ok(guess);
-    }
-    let theta = 0.5 * (2.0 * sxy).atan2(sxx - syy);
-    let e1 = Vec3::new(theta.cos(), theta.sin(), 0.0);
-    let e2 = Vec3::new(-theta.sin(), theta.cos(), 0.0);
-    let axis = if e1.dot(guess).abs() >= e2.dot(guess).abs() {
-        e1
-    } else {
-        e2
-    };
-    Ok(if axis.dot(guess) < 0.0 { -axis } else { axis })
-}
-
-/// The box the opening exposes, in the closed cloud's gravity-aligned frame: along
-/// `direction` from just in front of the cabinet's front face (the
-/// [`FRONT_QUANTILE`] of the points along the axis, leaving out those near the
-/// handle) to the pulled-out handle plus [`CROP_MARGIN_M`]; across and vertically the
-/// closed cloud's extent plus the margin; turned by the axis's yaw.
-pub fn open_drawer_box(
-    closed: &[[f32; 3]],
-    handle: Vec3,
-    direction: Vec3,
-    distance_m: f32,
-) -> Result<CropBox> {
-    let u = horizontal_unit(direction)
-        .ok_or_else(|| Error::Invalid("crop: the pull direction is not horizontal".into()))?;
-    let v = Vec3::Z.cross(u);
-    let pts: Vec<Vec3> = closed.iter().map(|p| Vec3::from(*p)).collect();
-    if pts.is_empty() {
-        return Err(Error::Invalid(
-            "crop: the closed drawer's cloud is empty".into(),
-        ));
-    }
-    let far: Vec<f32> = pts
-        .iter()
-        .filter(|p| p.distance(handle) > HANDLE_RADIUS_M)
-        .map(|p| p.dot(u))
-        .collect();
-    let mut along = if far.is_empty() {
-        pts.iter().map(|p| p.dot(u)).collect()
-    } else {
-        far
-    };
-    along.sort_by(f32::total_cmp);
-    let k = ((along.len() - 1) as f32 * FRONT_QUANTILE).round() as usize;
-    let front = along[k.min(along.len() - 1)];
-    let start = front + FRONT_SKIP_M;
-    let end = handle.dot(u).max(front) + distance_m + CROP_MARGIN_M;
-    let span = |f: &dyn Fn(&Vec3) -> f32| {
-        pts.iter()
-            .map(f)
-            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), x| {
-                (lo.min(x), hi.max(x))
-            })
-    };
-    let (v_lo, v_hi) = span(&|p| p.dot(v));
-    let (z_lo, z_hi) = span(&|p| p.z);
-    let (v_lo, v_hi) = (v_lo - CROP_MARGIN_M, v_hi + CROP_MARGIN_M);
-    let (z_lo, z_hi) = (z_lo - CROP_MARGIN_M, z_hi + CROP_MARGIN_M);
-    let centre =
-        u * (0.5 * (start + end)) + v * (0.5 * (v_lo + v_hi)) + Vec3::Z * (0.5 * (z_lo + z_hi));
-    let b = CropBox {
-        centre: centre.to_array(),
-        size: [end - start, v_hi - v_lo, z_hi - z_lo],
-        yaw_deg: u.y.atan2(u.x).to_degrees(),
-    };
-    b.validate()
-        .map_err(|e| Error::Invalid(format!("crop box of the open drawer: {e}")))?;
-    Ok(b)
-}
-
 /// The hand moving straight from `start` by `offset` (orientation kept), in both
 /// frames; `start` is in `base_footprint`.
 fn straight_motion(
@@ -370,37 +250,28 @@ pub fn run(gpu: &Gpu, prepared: &Prepared) -> Result<ChainResult> {
         to_base(&prepared.case),
         to_base(&prepared.open),
     );
-    let in_base = |objects: Vec<ObjectCloud>| SceneObjects {
-        objects,
-        frame: BASE_FRAME,
-    };
-
-    // 1. The closed drawer alone: its grasp is the handle.
-    let grasp_drawer = inference.run(gpu, &in_base(vec![drawer.clone()]), &options)?;
-    let handle_grasp = grasp_drawer
-        .plan
-        .base
-        .grasp
-        .as_ref()
-        .map(|g| g.pose)
-        .ok_or_else(|| {
-            Error::Invalid(format!(
-                "step 1: the network gave no grasp for the closed drawer '{}' (decided {})",
-                drawer.name,
-                grasp_drawer.plan.class_name()
-            ))
-        })?;
+    let chain = steps::plan(
+        gpu,
+        &inference,
+        &drawer,
+        &case,
+        &open,
+        &ChainOptions {
+            infer: options,
+            open_distance_m: request.open_distance_m,
+            pull_direction: request.pull_direction,
+        },
+    )?;
+    let steps::ContainChain {
+        grasp_drawer,
+        handle_grasp,
+        direction,
+        direction_source: source,
+        crop: b,
+        cropped: drawer_open,
+        contain,
+    } = chain;
     let handle = handle_grasp.position;
-
-    // 2. Pull along the drawer's axis.
-    let (direction, source) = match request.pull_direction.and_then(horizontal_unit) {
-        Some(u) => (u, "given"),
-        None => (
-            pull_direction(&drawer.points, handle)
-                .map_err(|e| Error::Invalid(format!("step 2: {e}")))?,
-            "estimated",
-        ),
-    };
     let d = request.open_distance_m;
     let open_motion = straight_motion(
         &handle_grasp,
@@ -410,30 +281,6 @@ pub fn run(gpu: &Gpu, prepared: &Prepared) -> Result<ChainResult> {
         &camera_in_base,
         &options.step,
     )?;
-
-    // 3. Crop the new cloud to the exposed drawer.
-    let b = open_drawer_box(&drawer.points, handle, direction, d)
-        .map_err(|e| Error::Invalid(format!("step 3: {e}")))?;
-    let open_cloud = PointCloud {
-        xyz: open.points.clone(),
-        rgb: None,
-        label: None,
-        label_name: None,
-        skipped_non_finite: 0,
-    };
-    let cropped = crop_box(&open_cloud, &b).map_err(|e| {
-        Error::Invalid(format!(
-            "step 3, {} (in base_footprint): {e}; check --open-distance and that the cloud is the drawer after opening",
-            prepared.open_drawer.display()
-        ))
-    })?;
-    if cropped.len() < MIN_OBJECT_POINTS {
-        return Err(Error::Invalid(format!(
-            "step 3: the crop of {} keeps {} points, fewer than the {MIN_OBJECT_POINTS} an object needs",
-            prepared.open_drawer.display(),
-            cropped.len()
-        )));
-    }
     let crop = CropStep {
         cloud: prepared.open_drawer.display().to_string(),
         frame: BASE_FRAME,
@@ -441,30 +288,8 @@ pub fn run(gpu: &Gpu, prepared: &Prepared) -> Result<ChainResult> {
         size: b.size,
         yaw_deg: b.yaw_deg,
         input_points: open.points.len(),
-        kept_points: cropped.len(),
+        kept_points: drawer_open.points.len(),
     };
-    let drawer_open = ObjectCloud {
-        name: format!("{} (cropped)", open.name),
-        points: cropped.xyz.clone(),
-    };
-
-    // 4. The case into the cropped drawer: the pair (drawer activated, case associated).
-    let contain_options = InferOptions {
-        only_pair: Some((0, 1)),
-        ..options
-    };
-    let contain = inference.run(
-        gpu,
-        &in_base(vec![drawer_open.clone(), case.clone()]),
-        &contain_options,
-    )?;
-    if contain.plan.class_name() != CONTAIN_CLASS {
-        return Err(Error::Invalid(format!(
-            "step 4: the network decided '{}' for (cropped drawer, case), not '{CONTAIN_CLASS}' (points per class: {}); check the crop in the JSON and the model",
-            contain.plan.class_name(),
-            serde_json::to_string(&contain.plan.counts).unwrap_or_default()
-        )));
-    }
 
     // 5. Back on the pulled-out handle, push it in again.
     let opened = Pose::new(
@@ -620,9 +445,4 @@ pub fn parse_direction(text: &str) -> Result<Vec3> {
             v.len()
         ))),
     }
-}
-
-/// Whether a vocabulary has the contain class the chain needs.
-pub fn has_contain(vocabulary: &Vocabulary) -> bool {
-    vocabulary.functions.iter().any(|f| f == CONTAIN_CLASS)
 }

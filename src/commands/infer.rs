@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use glam::{Quat, Vec3};
 
 use crate::gpu::Gpu;
+use crate::infer::fusion::GraspAnchor;
 use crate::infer::input::{load_scene_with_report, InputReport, SceneInput};
 use crate::infer::run::{Choice, InferOptions, Inference, InferenceResult};
 use crate::infer::Pose;
@@ -29,6 +30,8 @@ pub struct InferRequest {
     pub png: Option<PathBuf>,
     /// Which feasible pair is carried out (`--choose best|random --seed S`).
     pub choice: Choice,
+    /// Where grasp states are anchored (`--grasp-anchor`).
+    pub grasp_anchor: GraspAnchor,
 }
 
 /// Parses `x,y,z,qx,qy,qz,qw` (metres, quaternion normalised; zero or non-finite is an error).
@@ -83,6 +86,7 @@ pub fn infer(gpu: &Gpu, request: &InferRequest) -> Result<(InferenceResult, Stri
     let inference = Inference::load(gpu, &request.model)?;
     let mut options = InferOptions {
         choice: request.choice,
+        grasp_anchor: request.grasp_anchor,
         ..InferOptions::default()
     };
     if let Some(pose) = request.camera_in_base {

@@ -24,7 +24,7 @@ pub fn open_gpu(
     backend: Option<&str>,
     class: Option<AdapterClass>,
 ) -> crate::Result<Gpu> {
-    let mut choice = AdapterChoice::from_env();
+    let mut choice = AdapterChoice::from_env()?;
     if let Some(name) = adapter {
         choice.name = Some(name.to_string());
     }

@@ -57,6 +57,7 @@ pub fn success(
             let planner = NetworkPlanner {
                 gpu,
                 inference: &inference,
+                grasp_anchor: request.options.grasp_anchor,
             };
             trials::run(&request.data, &request.options, Some(&planner), progress)
         }
@@ -272,9 +273,11 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
         }
         (false, _) => None,
     };
-    let network = inference
-        .as_ref()
-        .map(|inference| NetworkPlanner { gpu, inference });
+    let network = inference.as_ref().map(|inference| NetworkPlanner {
+        gpu,
+        inference,
+        grasp_anchor: request.options.grasp_anchor,
+    });
     let icp = if methods.contains(&Method::Icp) {
         Some(IcpPlanner::load(
             &request.data,
@@ -285,6 +288,7 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
         None
     };
     let mut meshes = trials::MeshSource::new(data.config.clone());
+    let mut chain_clouds = crate::sim::contain::ChainClouds::new(data.config.clone());
     let set = &data.set;
     let n = set.num_points;
     let mut tiles = Vec::new();
@@ -309,6 +313,22 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
                     .scene(pair, &data.sources[index], &set.instances[index])
                     .and_then(|scene| trials::truth_plan(set, index, &scene))
                     .ok(),
+                Method::Network if task == crate::sim::Task::Contain => {
+                    let scene = meshes.scene(pair, &data.sources[index], &set.instances[index]);
+                    match (network.as_ref(), scene) {
+                        (Some(p), Ok(scene)) => trials::contain_network_plan(
+                            p,
+                            &mut chain_clouds,
+                            set,
+                            index,
+                            &data.sources[index],
+                            &scene,
+                            request.options.seed,
+                        )
+                        .ok(),
+                        _ => None,
+                    }
+                }
                 Method::Network => network
                     .as_ref()
                     .and_then(|p| trials::network_plan(p, set, index).ok()),
@@ -327,7 +347,10 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
                 if !states.is_empty() {
                     view.states = Some([at(0), at(1), at(2)]);
                 }
-                if let Ok(plan) = trials::plan_path(function, role, states, grasp, None) {
+                let scene_points = &set.points[index * n * 4..(index + 1) * n * 4];
+                if let Ok(plan) =
+                    trials::plan_task_path(task, scene_points, function, role, states, grasp, None)
+                {
                     view.path = Some(plan.path.iter().map(|p| p.position.to_array()).collect());
                 }
             }
@@ -340,5 +363,7 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
             request.options.split.name()
         )));
     }
-    crate::render::sheet::contact_sheet(gpu, &tiles, methods.len(), FIGURE_TILE)
+    // The dataset's classes colour the labels (an added class such as contain too).
+    let vocabulary = crate::data::shard::dataset_vocabulary(&request.data)?.unwrap_or_default();
+    crate::render::sheet::contact_sheet_named(gpu, &tiles, methods.len(), FIGURE_TILE, &vocabulary)
 }

@@ -98,6 +98,13 @@ pub struct Augmentation {
     /// them. Left out of the stored config when off.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub reversed_pairs: bool,
+    /// Crops each open drawer's view as the contain chain crops its scan
+    /// (`data::drawer::open_drawer_box` from the closed twin seen from the same camera,
+    /// the true handle, the outward axis and the opening, in the placed scene), so
+    /// the contain scenes show the drawer the network gets after the crop. Left out
+    /// of the stored config when off.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub crop_open_drawer: bool,
 }
 
 /// The direction pour's middle and goal states approach the associated mouth from.
@@ -126,6 +133,7 @@ impl Default for Augmentation {
             hole_radius_m: [0.01, 0.03],
             upside_down: false,
             reversed_pairs: false,
+            crop_open_drawer: false,
         }
     }
 }

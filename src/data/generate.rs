@@ -140,6 +140,24 @@ const STREAM_UPSIDE_DOWN_VIEWS: u64 = 7;
 const STREAM_FILE_UPSIDE_DOWN_VIEWS: u64 = 8;
 const STREAM_OPEN_VIEWS: u64 = 9;
 
+/// The seeds of a catalogue instance's surface sample and of its views' cameras, as
+/// [`prepare_instance`] draws them (`views::sample_cameras` with the second gives the
+/// cameras of its views).
+pub fn catalogue_seeds(seed: u64, instance: &InstanceRef) -> (u64, u64) {
+    let id = [u64::from(instance.category.id()), instance.index as u64];
+    let views_stream = if instance.upside_down {
+        STREAM_UPSIDE_DOWN_VIEWS
+    } else if instance.open {
+        STREAM_OPEN_VIEWS
+    } else {
+        STREAM_VIEWS
+    };
+    (
+        derive_seed(seed, &[STREAM_SURFACE, id[0], id[1]]),
+        derive_seed(seed, &[views_stream, id[0], id[1]]),
+    )
+}
+
 /// The seed of scene `index` of `split`.
 pub fn scene_seed(seed: u64, split: Split, index: usize) -> u64 {
     derive_seed(seed, &[STREAM_SCENE, split.id(), index as u64])
@@ -429,30 +447,33 @@ pub fn prepare_instance(
     if upside_down {
         mesh = turn_upside_down(&mesh);
     }
-    let id = [u64::from(category.id()), index as u64];
     // The same surface seed: the upside-down sample is the upright one turned over.
-    let cloud = surface::sample_surface(
-        &mesh,
-        config.samples_per_instance,
-        derive_seed(config.seed, &[STREAM_SURFACE, id[0], id[1]]),
-    )?;
-    let views_stream = if upside_down {
-        STREAM_UPSIDE_DOWN_VIEWS
-    } else if open {
-        STREAM_OPEN_VIEWS
-    } else {
-        STREAM_VIEWS
-    };
-    let clouds = object_views(
-        gpu,
-        config,
-        &mesh,
-        &cloud,
-        derive_seed(config.seed, &[views_stream, id[0], id[1]]),
-    )?;
-    Ok(ObjectModel::new(&mesh.name, category, &cloud, clouds)?
+    let (surface_seed, views_seed) = catalogue_seeds(config.seed, &instance);
+    let cloud = surface::sample_surface(&mesh, config.samples_per_instance, surface_seed)?;
+    let clouds = object_views(gpu, config, &mesh, &cloud, views_seed)?;
+    let model = ObjectModel::new(&mesh.name, category, &cloud, clouds)?
         .with_upside_down(upside_down)
-        .with_open(open))
+        .with_open(open);
+    if !(open && config.augmentation.crop_open_drawer) {
+        return Ok(model);
+    }
+    // The closed twin seen from the open views' cameras: the scan the chain's crop
+    // box starts from (as `sim::contain::ChainClouds` renders it).
+    let closed = catalogue::instance(category, index, config.seed)?;
+    let twin = super::drawer::closed_in_open_frame(&mesh, &closed)?;
+    let twin_cloud = surface::sample_surface(&twin, config.samples_per_instance, surface_seed)?;
+    let twin_views = if config.views.visibility == views::Visibility::Full {
+        vec![twin_cloud.clone()]
+    } else {
+        let cameras = views::sample_cameras(&config.views, views_seed)?;
+        views::partial_views_from(gpu, &twin, &twin_cloud, &config.views, &cameras)?
+            .iter()
+            .map(|v| v.extract(&twin_cloud))
+            .collect()
+    };
+    let opening = catalogue::drawer_opening(index, config.seed) as f32;
+    let crop = super::drawer::OpenDrawerCrop::new(&mesh.name, &twin_views, &twin_cloud, opening)?;
+    model.with_crop(crop)
 }
 
 /// The views of a mesh instance: the GPU partial views of `cloud`, or with
@@ -640,7 +661,8 @@ fn scene_sources(scene: &Scene, by_name: &HashMap<&str, Option<InstanceRef>>) ->
     let mut out: SceneSources = [None, None];
     for (k, name) in [first, second].into_iter().enumerate() {
         // An upside-down object is not rebuilt from a source record (it would come
-        // back upright), so it has none.
+        // back upright), so it has none. An open drawer has one: the pair type says
+        // which object is open (`PairType::open`), so it is rebuilt open.
         let (Some(Some(r)), Some(&view), Some(&placement)) = (
             by_name.get(name),
             scene.views.get(k),
@@ -648,7 +670,7 @@ fn scene_sources(scene: &Scene, by_name: &HashMap<&str, Option<InstanceRef>>) ->
         ) else {
             continue;
         };
-        if r.upside_down || r.open {
+        if r.upside_down {
             continue;
         }
         out[k] = Some(ObjectSource {

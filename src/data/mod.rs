@@ -6,6 +6,7 @@
 
 pub mod catalogue;
 pub mod config;
+pub mod drawer;
 pub mod generate;
 pub mod import;
 pub mod mesh;

@@ -6,7 +6,10 @@
 //! augmentation `p' = R_z(yaw) (scale * p) + t` (scale uniform in `augmentation.scale`,
 //! yaw uniform in `augmentation.yaw_deg`, each axis of `t` uniform in
 //! `augmentation.translation_m`), then optional sensor noise (holes, Gaussian jitter) on
-//! the points only. The states are expressed in the same frame.
+//! the points only. The states are expressed in the same frame. With
+//! `augmentation.crop_open_drawer`, an open drawer's noisy points are then cropped to
+//! the box the contain chain would crop them to ([`open_drawer_crop_box`]); its
+//! states keep the whole drawer's geometry.
 //!
 //! Offsets follow `infer::fusion` exactly: each state's position minus the centroid
 //! (f64 sum of the f32 points, divided, rounded to f32) of its anchor set among the
@@ -29,10 +32,12 @@ use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use super::config::Augmentation;
+use super::drawer::{open_drawer_box, OpenDrawerCrop};
 use super::pairs::{point_class, PairType};
 use super::resample::{resample_indices, Padding};
 use super::states::{state_poses, ObjectGeometry, PlacedObject, Placement};
 use super::{Category, Function, LabelledCloud, Part};
+use crate::io::crop::CropBox;
 use crate::vocab::ObjectRole;
 use crate::{Error, Result};
 
@@ -51,6 +56,9 @@ pub struct ObjectModel {
     /// The instance in its open state (a drawer pulled out; drawn by pair types with
     /// an open object only).
     pub open: bool,
+    /// For an open drawer with `augmentation.crop_open_drawer`: how its views are
+    /// cropped as the contain chain crops its scan ([`build_scene`]).
+    pub crop: Option<OpenDrawerCrop>,
 }
 
 impl ObjectModel {
@@ -83,6 +91,7 @@ impl ObjectModel {
             views,
             upside_down: false,
             open: false,
+            crop: None,
         })
     }
 
@@ -99,6 +108,40 @@ impl ObjectModel {
         self.open = open;
         self
     }
+
+    /// Crops the views in scenes by `crop` (one closed view per view of the model).
+    pub fn with_crop(mut self, crop: OpenDrawerCrop) -> Result<ObjectModel> {
+        if crop.closed_views.len() != self.views.len() {
+            return Err(Error::Invalid(format!(
+                "instance '{}': {} closed views for the crop, {} views",
+                self.name,
+                crop.closed_views.len(),
+                self.views.len()
+            )));
+        }
+        self.crop = Some(crop);
+        Ok(self)
+    }
+}
+
+/// The box [`OpenDrawerCrop`] gives view `view` placed by `placement`: the closed
+/// twin's view, the handle and the opening placed (scaled) as the scene places the
+/// open drawer, the outward axis (the mesh's +y) turned by its yaw.
+pub fn open_drawer_crop_box(
+    crop: &OpenDrawerCrop,
+    view: usize,
+    placement: &Placement,
+) -> Result<CropBox> {
+    let closed: Vec<[f32; 3]> = crop
+        .closed_views
+        .get(view)
+        .ok_or_else(|| Error::Invalid(format!("crop: no closed view {view}")))?
+        .iter()
+        .map(|p| placement.apply(*p))
+        .collect();
+    let handle = Vec3::from(placement.apply(crop.handle));
+    let outward = glam::Quat::from_rotation_z(placement.yaw) * Vec3::Y;
+    open_drawer_box(&closed, handle, outward, crop.opening_m * placement.scale)
 }
 
 const CATEGORIES: usize = Category::ALL.len();
@@ -374,6 +417,14 @@ pub fn build_scene(
             let flag = if k == 0 { 1.0 } else { 0.0 };
             let cloud = &model.views[*view];
             let kept = hole_mask(cloud, aug, &mut rng);
+            // After the noise, as the chain crops the scan it gets.
+            let crop = match (&model.crop, aug.crop_open_drawer) {
+                (Some(c), true) => Some(
+                    open_drawer_crop_box(c, *view, placement)
+                        .map_err(|e| Error::Invalid(format!("{}: {e}", model.name)))?,
+                ),
+                _ => None,
+            };
             for ((p, part), _) in cloud
                 .points
                 .iter()
@@ -387,6 +438,9 @@ pub fn build_scene(
                     y += aug.jitter_m * gaussian(&mut rng);
                     z += aug.jitter_m * gaussian(&mut rng);
                 }
+                if crop.is_some_and(|b| !b.contains([x, y, z])) {
+                    continue;
+                }
                 all_points.push([x, y, z, flag]);
                 all_labels.push(point_class(
                     pair,
@@ -398,7 +452,7 @@ pub fn build_scene(
             }
             per_object.push(all_points.len() - per_object.iter().sum::<usize>());
         }
-        // Holes may empty a view: re-draw rather than lose an object.
+        // Holes (or the crop) may empty a view: re-draw rather than lose an object.
         if per_object.contains(&0) {
             continue;
         }

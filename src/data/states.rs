@@ -11,7 +11,7 @@ use glam::{Mat3, Quat, Vec3};
 
 use super::config::PourApproach;
 use super::pairs::{grasp_part, AddedClass, GraspPart, PairType};
-use super::{Function, LabelledCloud, Part};
+use super::{Category, Function, LabelledCloud, Part};
 use crate::{Error, Result};
 
 /// Pour: tilt of the activated container in the middle state, degrees.
@@ -229,8 +229,16 @@ pub fn state_poses(
             };
             let c = o.centroid(stats);
             // Approach horizontally from the scene origin's side; +x if the object
-            // stands exactly above or below the origin.
-            let flat = Vec3::new(c.x, c.y, 0.0);
+            // stands exactly above or below the origin. A cup's handle is approached
+            // from outside it towards the cup's axis (the mouth's centroid is on it):
+            // from the far side the hand would pass through the cup.
+            let flat = match (o.category, o.has_handle) {
+                (Category::Cup, true) => {
+                    let axis = o.centroid(o.part(Part::Mouth, "the grasp state")?);
+                    Vec3::new(axis.x - c.x, axis.y - c.y, 0.0)
+                }
+                _ => Vec3::new(c.x, c.y, 0.0),
+            };
             let approach = if flat.length() > 1e-6 { flat } else { Vec3::X };
             let p = pose(c, grasp_orientation(approach));
             [p; 3]
@@ -278,7 +286,18 @@ pub fn state_poses(
             let head_stats = hammer.part(Part::Head, "the pound states")?;
             let head = hammer.centroid(head_stats);
             let head_half = 0.5 * (head_stats.max[2] - head_stats.min[2]) * hammer.placement.scale;
-            let target = b.centroid(&b.geometry.whole);
+            let mut target = b.centroid(&b.geometry.whole);
+            if b.category == Category::Bowl {
+                // A bowl is struck on its rim on the handle's side: over its middle
+                // the head sinks into the cavity and the handle meets the rim first.
+                let handle = hammer.centroid(hammer.part(Part::Handle, "the pound states")?);
+                let side = (handle - head).truncate();
+                if side.length() > 1e-6 {
+                    let rim =
+                        b.part(Part::Mouth, "the pound states")?.mean_radius * b.placement.scale;
+                    target += (side.normalize() * rim).extend(0.0);
+                }
+            }
             let goal = Vec3::new(target.x, target.y, b.top() + head_half);
             [
                 pose(head, up),

@@ -509,6 +509,37 @@ pub fn partial_views(
     check_mesh(mesh)?;
     check_cloud(&what, cloud)?;
     let poses = sample_cameras(config, seed).map_err(|e| Error::Invalid(format!("{what}: {e}")))?;
+    views_from(gpu, &what, mesh, cloud, config, &poses)
+}
+
+/// [`partial_views`] from given cameras (in the mesh frame): e.g. one camera of an
+/// instance's views, to see another state of the same object from where that view was
+/// taken.
+pub fn partial_views_from(
+    gpu: &Gpu,
+    mesh: &Mesh,
+    cloud: &LabelledCloud,
+    config: &ViewConfig,
+    poses: &[CameraPose],
+) -> Result<Vec<PartialView>> {
+    let what = format!("mesh '{}'", mesh.name);
+    check_mesh(mesh)?;
+    check_cloud(&what, cloud)?;
+    config
+        .validate()
+        .map_err(|e| Error::Invalid(format!("{what}: {e}")))?;
+    views_from(gpu, &what, mesh, cloud, config, poses)
+}
+
+/// The z-buffer views of checked inputs.
+fn views_from(
+    gpu: &Gpu,
+    what: &str,
+    mesh: &Mesh,
+    cloud: &LabelledCloud,
+    config: &ViewConfig,
+    poses: &[CameraPose],
+) -> Result<Vec<PartialView>> {
     if let Some((v, pose)) = poses
         .iter()
         .enumerate()
@@ -519,8 +550,8 @@ pub fn partial_views(
             pose.position, config.distance_m
         )));
     }
-    let masks = zbuffer_masks(gpu, mesh, &cloud.points, &poses, config)?;
-    compact(&what, &masks, cloud.len(), &poses, config)
+    let masks = zbuffer_masks(gpu, mesh, &cloud.points, poses, config)?;
+    compact(what, &masks, cloud.len(), poses, config)
 }
 
 /// The GPU visibility masks `[V, ceil(N / 32)]` of `points` for mesh cameras `poses`.

@@ -26,22 +26,31 @@ pub struct AdapterChoice {
 }
 
 impl AdapterChoice {
-    /// Reads `MECHKNOW_ADAPTER` (or wgpu's `WGPU_ADAPTER_NAME`) and `MECHKNOW_KERNELS`.
-    pub fn from_env() -> Self {
+    /// Reads `MECHKNOW_ADAPTER` (or wgpu's `WGPU_ADAPTER_NAME`) and `MECHKNOW_KERNELS`;
+    /// an unknown `MECHKNOW_KERNELS` value is an error, not silently ignored.
+    pub fn from_env() -> Result<Self> {
         let name = std::env::var("MECHKNOW_ADAPTER")
             .or_else(|_| std::env::var("WGPU_ADAPTER_NAME"))
             .ok()
             .filter(|s| !s.is_empty());
-        let class = match std::env::var("MECHKNOW_KERNELS").ok().as_deref() {
-            Some("software") => Some(AdapterClass::Software),
-            Some("hardware") => Some(AdapterClass::Hardware),
-            _ => None,
-        };
-        AdapterChoice {
+        let class = parse_kernels(std::env::var("MECHKNOW_KERNELS").ok().as_deref())?;
+        Ok(AdapterChoice {
             name,
             class,
             backends: None,
-        }
+        })
+    }
+}
+
+/// The value of `MECHKNOW_KERNELS`: unset or empty means "from the device type".
+fn parse_kernels(value: Option<&str>) -> Result<Option<AdapterClass>> {
+    match value {
+        None | Some("") => Ok(None),
+        Some("software") => Ok(Some(AdapterClass::Software)),
+        Some("hardware") => Ok(Some(AdapterClass::Hardware)),
+        Some(other) => Err(Error::Invalid(format!(
+            "MECHKNOW_KERNELS={other:?}: expected \"software\" or \"hardware\" (or unset, to derive the kernels from the device type)"
+        ))),
     }
 }
 
@@ -337,7 +346,7 @@ impl Gpu {
     /// The GPU of this process, from the environment (`WGPU_BACKEND`,
     /// `MECHKNOW_ADAPTER`, `MECHKNOW_KERNELS`).
     pub fn from_env() -> Result<Gpu> {
-        Gpu::new(&AdapterChoice::from_env())
+        Gpu::new(&AdapterChoice::from_env()?)
     }
 
     /// Every adapter wgpu can see on `backends`, best first, as "name (backend, type)".
@@ -474,5 +483,24 @@ mod tests {
             "{text}"
         );
         check_limits("webgpu", &wgpu::Limits::default()).unwrap();
+    }
+
+    #[test]
+    fn mechknow_kernels_values() {
+        assert_eq!(parse_kernels(None).unwrap(), None);
+        assert_eq!(parse_kernels(Some("")).unwrap(), None);
+        assert_eq!(
+            parse_kernels(Some("software")).unwrap(),
+            Some(AdapterClass::Software)
+        );
+        assert_eq!(
+            parse_kernels(Some("hardware")).unwrap(),
+            Some(AdapterClass::Hardware)
+        );
+        let e = parse_kernels(Some("gpu")).unwrap_err().to_string();
+        assert!(
+            e.contains("MECHKNOW_KERNELS") && e.contains("hardware"),
+            "{e}"
+        );
     }
 }

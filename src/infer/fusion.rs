@@ -62,15 +62,60 @@ pub struct FusionConfig {
     /// Fewer points than this in the winning function class means "no function"
     /// (the paper's 100 for 2400-point clouds).
     pub min_function_points: usize,
+    /// Where a grasp state's position is anchored.
+    #[serde(default)]
+    pub grasp_anchor: GraspAnchor,
 }
 
 impl Default for FusionConfig {
     fn default() -> Self {
         FusionConfig {
             min_function_points: 100,
+            grasp_anchor: GraspAnchor::default(),
         }
     }
 }
+
+/// Where a grasp state's position comes from (its orientation is always the offset's).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GraspAnchor {
+    /// The paper's rule, as the offsets are trained: the offset plus the centroid of
+    /// all the object's points.
+    #[default]
+    Object,
+    /// The centroid of the object's points labelled grasp (a cup's handle, a bottle's
+    /// body), without the offset's position: the segmentation locates a small
+    /// handle better than the regression does. With fewer than
+    /// [`MIN_GRASP_PART_POINTS`] such points, [`GraspAnchor::Object`].
+    Part,
+}
+
+impl GraspAnchor {
+    pub fn name(self) -> &'static str {
+        match self {
+            GraspAnchor::Object => "object",
+            GraspAnchor::Part => "part",
+        }
+    }
+}
+
+impl std::str::FromStr for GraspAnchor {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "object" => Ok(GraspAnchor::Object),
+            "part" => Ok(GraspAnchor::Part),
+            _ => Err(format!(
+                "unknown grasp anchor '{s}' (expected object or part)"
+            )),
+        }
+    }
+}
+
+/// Fewest grasp-labelled points [`GraspAnchor::Part`] anchors on: a few stray labels
+/// are no part.
+pub const MIN_GRASP_PART_POINTS: usize = 10;
 
 /// Number of (finite) points predicted for each class: the fusion's confidence.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -320,7 +365,13 @@ pub fn fuse_with(
         }
         Function::Grasp => {
             let role = single_object.unwrap_or(ObjectRole::Activated);
-            let state = recover_state(output, &points, 0, (function, class.as_ref()), role, None)?;
+            let state = grasp_state(
+                output,
+                &points,
+                role,
+                (function, class.as_ref()),
+                config.grasp_anchor,
+            )?;
             return Ok(FusionOutcome {
                 function,
                 class,
@@ -356,24 +407,59 @@ pub fn fuse_with(
     })
 }
 
-/// Grasp pose from the second network pass, run on the moving object alone:
-/// first offset + centroid of all finite points, in the camera frame. This is the pose of
-/// `hand_palm_link` to grasp the object with.
-pub fn grasp_pose(single_object_output: &NetworkOutput) -> InferResult<Pose> {
-    grasp_pose_with(single_object_output, &Vocabulary::default())
+/// A grasp state of `role`'s points by `anchor`: the offset re-anchored on all of
+/// them, or the centroid of those labelled grasp.
+fn grasp_state(
+    output: &NetworkOutput,
+    points: &[LabelledPoint],
+    role: ObjectRole,
+    decided: (Function, Option<&VocabClass>),
+    anchor: GraspAnchor,
+) -> InferResult<Pose> {
+    let object = recover_state(output, points, 0, decided, role, None)?;
+    if anchor == GraspAnchor::Object {
+        return Ok(object);
+    }
+    let grasp = Function::Grasp.class_id();
+    let n = points
+        .iter()
+        .filter(|p| p.role == role && p.class == grasp)
+        .count();
+    match centroid(points, role, Some(grasp)) {
+        Some(c) if n >= MIN_GRASP_PART_POINTS => Pose::new(c, object.orientation, "state 1"),
+        _ => Ok(object),
+    }
 }
 
-/// [`grasp_pose`] for a network whose labels are class ids of `vocabulary`.
+/// Grasp pose from the second network pass, run on the moving object alone, by the
+/// default [`FusionConfig`]: first offset + centroid of all finite points, in the
+/// camera frame. This is the pose of `hand_palm_link` to grasp the object with.
+pub fn grasp_pose(single_object_output: &NetworkOutput) -> InferResult<Pose> {
+    grasp_pose_with(
+        single_object_output,
+        &FusionConfig::default(),
+        &Vocabulary::default(),
+    )
+}
+
+/// [`grasp_pose`] by `config`'s grasp anchor, for a network whose labels are class
+/// ids of `vocabulary`.
 pub fn grasp_pose_with(
     single_object_output: &NetworkOutput,
+    config: &FusionConfig,
     vocabulary: &Vocabulary,
 ) -> InferResult<Pose> {
-    let (points, _) = validate(single_object_output, vocabulary.classes())?;
-    let mut sum = DVec3::ZERO;
-    for p in &points {
-        sum += p.position.as_dvec3();
+    let (mut points, _) = validate(single_object_output, vocabulary.classes())?;
+    // The pass has one object, whatever its flag: count every point as it.
+    for p in &mut points {
+        p.role = ObjectRole::Activated;
     }
-    let c = (sum / points.len() as f64).as_vec3();
-    let offset = Pose::from_array7(&single_object_output.offsets[0], "grasp offset pose")?;
-    Pose::new(offset.position + c, offset.orientation, "grasp pose")
+    let pose = grasp_state(
+        single_object_output,
+        &points,
+        ObjectRole::Activated,
+        (Function::Grasp, None),
+        config.grasp_anchor,
+    )?;
+    Pose::new(pose.position, pose.orientation, "grasp pose")
 }

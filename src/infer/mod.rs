@@ -28,6 +28,7 @@
 //! grasp pass, plan).
 
 pub mod candidates;
+pub mod chain;
 pub mod fusion;
 pub mod icp;
 pub mod input;
@@ -39,7 +40,7 @@ use serde::{Deserialize, Serialize};
 
 pub use fusion::{
     fuse, fuse_with, grasp_pose, grasp_pose_with, ClassCounts, FusionConfig, FusionOutcome,
-    ObjectRole, VocabClass,
+    GraspAnchor, ObjectRole, VocabClass,
 };
 pub use run::{run, InferOptions, Inference, InferenceResult};
 pub use trajectory::{

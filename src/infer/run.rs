@@ -35,7 +35,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::candidates::{self, Candidate};
-use super::fusion::{self, ClassCounts, FusionConfig, FusionOutcome, ObjectRole};
+use super::fusion::{self, ClassCounts, FusionConfig, FusionOutcome, GraspAnchor, ObjectRole};
 use super::input::SceneObjects;
 use super::trajectory::{self, PlanFrame, PlanResult, StepLimits, TrajectoryConfig};
 use super::{neutral_camera_pose, Function, NetworkOutput, Pose, BASE_FRAME};
@@ -99,6 +99,8 @@ pub struct InferOptions {
     pub only_pair: Option<(usize, usize)>,
     /// Which feasible pair is carried out.
     pub choice: Choice,
+    /// Where grasp states are anchored.
+    pub grasp_anchor: GraspAnchor,
 }
 
 impl Default for InferOptions {
@@ -111,6 +113,7 @@ impl Default for InferOptions {
             seed: DEFAULT_SEED,
             only_pair: None,
             choice: Choice::Best,
+            grasp_anchor: GraspAnchor::default(),
         }
     }
 }
@@ -334,6 +337,7 @@ impl Inference {
             min_function_points: options
                 .min_function_points
                 .unwrap_or(self.min_function_points),
+            grasp_anchor: options.grasp_anchor,
         };
         let cands = match options.only_pair {
             Some((a, b)) => {
@@ -443,7 +447,8 @@ impl Inference {
                     self.evaluate(gpu, &scene, &alone, options)?.remove(0)
                 }
             };
-            let grasp = fusion::grasp_pose_with(&single_output, &self.vocabulary).map_err(|e| {
+            let grasp = fusion::grasp_pose_with(&single_output, &fusion_config, &self.vocabulary)
+                .map_err(|e| {
                 Error::Invalid(format!(
                     "grasp pass on '{}': {e}",
                     scene.objects[moving].name

@@ -8,7 +8,8 @@
 //! - [`tasks`]: one execution and judgement per task (pour, pound, place, grasp).
 //! - [`trials`]: drawing test scenes, planning, running and counting.
 //! - [`contain`]: the few-shot contain task's success, geometric (a case in an open
-//!   drawer that still closes), for a final case pose.
+//!   drawer that still closes), for a final case pose; its trials' carry and the
+//!   network's drawer chain on rebuilt scenes.
 //!
 //! Execution: the moving object is rigidly attached to the hand at the plan's grasp
 //! and follows the dense hand path as a kinematic body (moved with
@@ -57,6 +58,8 @@ pub const GRASP_INSIDE_M: f32 = 0.07;
 /// Grasp tolerance, grasp centre outside the object: at most this from the graspable
 /// part (the fingers still close on it).
 pub const GRASP_OUTSIDE_M: f32 = 0.02;
+/// Widest object a wrapping grasp closes on: the HSR gripper's opening, metres.
+pub const GRIPPER_OPENING_M: f32 = 0.14;
 /// The straight approach checked before a grasp, metres along the hand's +z.
 pub const APPROACH_M: f32 = 0.15;
 
@@ -115,7 +118,8 @@ pub const SETTLED_ANGVEL_RAD_S: f32 = 0.1;
 pub const SETTLED_FOR_S: f32 = 0.2;
 /// Place: a tilt above this is a topple, degrees.
 pub const TOPPLE_DEG: f32 = 20.0;
-/// Place: sinking more than this below the release height is falling off, metres.
-pub const REST_DROP_M: f32 = 0.03;
+/// Place: a release more than this above where the object comes to rest is a drop,
+/// not a placement (a few centimetres is what a gripper letting go costs), metres.
+pub const RELEASE_DROP_M: f32 = 0.05;
 /// Place: friction of the plate and the placed object.
 pub const PLACE_FRICTION: f32 = 0.6;

@@ -12,7 +12,9 @@ use rapier3d::prelude::{
 
 use super::world::{from_engine, insert_fixed, to_engine, SimObject};
 use super::*;
-use crate::data::{Category, Part};
+use crate::data::{Category, Function, Part};
+use crate::infer::fusion::ObjectRole;
+use crate::infer::run::InferenceResult;
 use crate::infer::Pose;
 
 /// Why a trial failed: a short counted kind and a detail line.
@@ -106,10 +108,40 @@ impl HandPath {
     }
 }
 
+/// What a trial executes of an inference: its function, the moving object's role (index
+/// 0 is the activated object), the object states and the grasp, in the base frame;
+/// `no_function` is the detail when nothing moves.
+pub fn plan_parts(
+    result: &InferenceResult,
+    no_function: &str,
+) -> std::result::Result<(Function, ObjectRole, Vec<Pose>, Pose), Cause> {
+    let Some(moving) = result.moving.as_ref() else {
+        return Err(Cause::new("no function", no_function.to_string()));
+    };
+    let role = if moving.index == 0 {
+        ObjectRole::Activated
+    } else {
+        ObjectRole::Associated
+    };
+    let base = &result.plan.base;
+    let states: Vec<Pose> = base.object_states.iter().map(|s| s.pose).collect();
+    let grasp = base
+        .grasp
+        .as_ref()
+        .map(|g| g.pose)
+        .ok_or_else(|| Cause::new("no grasp", "the plan has no grasp pose"))?;
+    Ok((result.plan.function, role, states, grasp))
+}
+
 /// The grasp check of every task: the grasp centre (hand pose position, between the
-/// fingers) must be on the graspable part, within the tolerance: inside the object
-/// and at most [`GRASP_INSIDE_M`] from the graspable surface, or outside it and at most
-/// [`GRASP_OUTSIDE_M`] away, with the graspable part the nearest part. With
+/// fingers) must be on the graspable part. An object grasped by its body (bottle,
+/// handleless cup, food, case) may be wrapped: the centre passes where fingers closing
+/// on it horizontally meet the body on every side and the object is at most
+/// [`GRIPPER_OPENING_M`] across there ([`SimObject::wrap_width_local`]), as in a
+/// cup's cavity. Otherwise, or for a handle, the centre must lie within the
+/// tolerance: inside the object and at most [`GRASP_INSIDE_M`] from the graspable
+/// surface, or outside it and at most [`GRASP_OUTSIDE_M`] away, with the graspable
+/// part the nearest part. With
 /// `approach`, the hand's straight approach (its +z over the last [`APPROACH_M`]) must
 /// meet the graspable part first: an approach through another part passes through
 /// the object.
@@ -118,6 +150,31 @@ pub fn check_grasp(object: &SimObject, grasp: &Pose, approach: bool) -> Verdict 
     let Some((dist, part)) = object.nearest_local(p) else {
         return Err(Cause::new("grasp missed", "no surface point found"));
     };
+    let wrapped = object.wrap_grasped()
+        && object
+            .wrap_width_local(p)
+            .is_some_and(|w| w <= GRIPPER_OPENING_M);
+    if !wrapped {
+        check_pinch(object, p, dist, part)?;
+    }
+    if approach {
+        let dir = grasp.orientation * Vec3::Z;
+        let from = p - dir * APPROACH_M;
+        if let Some((_, t)) = object.first_hit_local(from, dir, APPROACH_M) {
+            let first = object.parts[t];
+            if !object.is_graspable(first) {
+                return Err(Cause::new(
+                    "approach through the object",
+                    format!("the approach meets the {} first", first.name()),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The grasp centre near a graspable part (body-frame `p`, its nearest part at `dist`).
+fn check_pinch(object: &SimObject, p: Vec3, dist: f32, part: Part) -> Verdict {
     let inside = object.inside_local(p);
     if !object.is_graspable(part) {
         return Err(Cause::new(
@@ -146,19 +203,6 @@ pub fn check_grasp(object: &SimObject, grasp: &Pose, approach: bool) -> Verdict 
                 100.0 * limit
             ),
         ));
-    }
-    if approach {
-        let dir = grasp.orientation * Vec3::Z;
-        let from = p - dir * APPROACH_M;
-        if let Some((_, t)) = object.first_hit_local(from, dir, APPROACH_M) {
-            let first = object.parts[t];
-            if !object.is_graspable(first) {
-                return Err(Cause::new(
-                    "approach through the object",
-                    format!("the approach meets the {} first", first.name()),
-                ));
-            }
-        }
     }
     Ok(())
 }
@@ -726,9 +770,10 @@ pub struct PlaceEnd {
 
 /// Place: the object follows the path as a kinematic body (its convex hull), is
 /// released at rest at the goal and simulated; success when it comes to rest within
-/// [`PLACE_SETTLE_S`], upright (tilt at most [`TOPPLE_DEG`]), its centre of mass
-/// over the plate's support surface and no more than [`REST_DROP_M`] below where it
-/// was released.
+/// [`PLACE_SETTLE_S`], upright (tilt at most [`TOPPLE_DEG`]; food has no upright
+/// and may come to rest on any side), its centre of mass
+/// over the plate's support surface and not below it (an object that slid off ends
+/// lower), and no more than [`RELEASE_DROP_M`] below where it was released.
 pub fn place(
     object: &SimObject,
     plate: &SimObject,
@@ -827,10 +872,12 @@ pub fn place(
         100.0 * end.support_radius_m,
         100.0 * end.drop_m
     );
-    let verdict = if end.tilt_deg > TOPPLE_DEG {
+    let verdict = if end.tilt_deg > TOPPLE_DEG && object.category != Category::Food {
         Err(Cause::new("toppled", detail))
-    } else if end.offset_m > end.support_radius_m || end.drop_m > REST_DROP_M {
+    } else if end.offset_m > end.support_radius_m || com.z < hi.z {
         Err(Cause::new("off the support surface", detail))
+    } else if end.drop_m > RELEASE_DROP_M {
+        Err(Cause::new("released too high", detail))
     } else if end.settled_after_s.is_none() {
         Err(Cause::new("did not settle", detail))
     } else {

@@ -11,16 +11,19 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
+use super::contain;
 use super::tasks::{self, check_grasp, Cause, HandPath, Recording};
 use super::world::SimObject;
 use crate::data::config::{GenerateConfig, PourApproach};
-use crate::data::pairs::PairType;
+use crate::data::pairs::{AddedClass, PairType, CONTAIN_PAIR_TYPES};
 use crate::data::shard::{
-    load_split_with_extras, read_shard, split_files, SceneSet, SceneSources, SourceKind, Split,
+    load_split_with_extras, read_shard_config, split_files, SceneSet, SceneSources, SourceKind,
+    Split,
 };
 use crate::data::states::{state_poses, ObjectGeometry, PlacedObject};
 use crate::data::{catalogue, surface, Category, Function, Mesh};
 use crate::gpu::Gpu;
+use crate::infer::fusion::GraspAnchor;
 use crate::infer::fusion::{ClassCounts, FusionOutcome, ObjectRole};
 use crate::infer::icp::{self, IcpLibrary, IcpOptions, IcpTarget};
 use crate::infer::input::{ObjectCloud, SceneObjects};
@@ -29,7 +32,8 @@ use crate::infer::trajectory::{self, PlanFrame, TrajectoryConfig};
 use crate::infer::{Pose, BASE_FRAME};
 use crate::{Error, Result};
 
-/// The tasks of the paper's robot experiments, plus grasp.
+/// The tasks of the paper's robot experiments, plus grasp, plus the few-shot contain
+/// task of Sec. IV-E (a case into a drawer, [`super::contain`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Task {
@@ -37,9 +41,11 @@ pub enum Task {
     Pound,
     Place,
     Grasp,
+    Contain,
 }
 
 impl Task {
+    /// The paper's four tasks (`all`); contain is asked for by name.
     pub const ALL: [Task; 4] = [Task::Pour, Task::Pound, Task::Place, Task::Grasp];
 
     pub fn name(self) -> &'static str {
@@ -48,20 +54,29 @@ impl Task {
             Task::Pound => "pound",
             Task::Place => "place",
             Task::Grasp => "grasp",
+            Task::Contain => "contain",
         }
     }
 
-    /// The scene function of the task's scenes.
+    /// The function whose rules plan the task's scenes (contain follows support's).
     pub fn function(self) -> Function {
         match self {
             Task::Pour => Function::Pour,
             Task::Pound => Function::Pound,
-            Task::Place => Function::Support,
+            Task::Place | Task::Contain => Function::Support,
             Task::Grasp => Function::Grasp,
         }
     }
 
-    /// `pour`, `pound`, `place`, `grasp` or `all`.
+    /// The class id of the task's scenes (`SceneSet::function`).
+    pub fn scene_class(self) -> u8 {
+        match self {
+            Task::Contain => AddedClass::Contain.class_id(),
+            other => other.function().class_id(),
+        }
+    }
+
+    /// `pour`, `pound`, `place`, `grasp`, `contain` or `all` (the first four).
     pub fn parse_list(text: &str) -> Result<Vec<Task>> {
         let t = text.trim();
         if t == "all" {
@@ -69,11 +84,12 @@ impl Task {
         }
         Task::ALL
             .into_iter()
+            .chain([Task::Contain])
             .find(|x| x.name() == t)
             .map(|x| vec![x])
             .ok_or_else(|| {
                 Error::Invalid(format!(
-                    "unknown task '{text}' (expected pour, pound, place, grasp or all)"
+                    "unknown task '{text}' (expected pour, pound, place, grasp, contain or all)"
                 ))
             })
     }
@@ -131,6 +147,9 @@ pub struct SuccessOptions {
     /// The first this many executed trials of each task also keep their start, middle
     /// and end ([`TrialStrip`], for `mechknow success --strip`).
     pub strip_trials: usize,
+    /// Where the network's grasp states are anchored (as `mechknow infer
+    /// --grasp-anchor`).
+    pub grasp_anchor: GraspAnchor,
 }
 
 impl Default for SuccessOptions {
@@ -143,6 +162,7 @@ impl Default for SuccessOptions {
             seed: 0,
             goal_shift_m: None,
             strip_trials: 0,
+            grasp_anchor: GraspAnchor::default(),
         }
     }
 }
@@ -162,6 +182,11 @@ impl SuccessOptions {
             if !s.iter().all(|v| v.is_finite()) {
                 return Err(Error::Invalid(format!("goal shift {s:?} is not finite")));
             }
+        }
+        if self.method == Method::Icp && self.tasks.contains(&Task::Contain) {
+            return Err(Error::Invalid(
+                "--method icp is not supported for the contain task (the baseline has no drawer-opening chain); use truth or network".into(),
+            ));
         }
         Ok(())
     }
@@ -336,6 +361,7 @@ impl SuccessReport {
 pub struct NetworkPlanner<'a> {
     pub gpu: &'a Gpu,
     pub inference: &'a Inference,
+    pub grasp_anchor: GraspAnchor,
 }
 
 /// The ICP side of `Method::Icp`: training samples per pair type and the registration
@@ -378,12 +404,15 @@ pub struct SceneObjectsSim {
     pub objects: Vec<SimObject>,
     /// Full-surface geometry per object (the state rules' input) and its placement.
     pub geometry: Vec<(ObjectGeometry, crate::data::states::Placement)>,
+    /// How far the scene's open drawer is pulled out, metres as placed (`None`: the
+    /// scene has no open drawer).
+    pub opening_m: Option<f32>,
 }
 
 /// Rebuilds catalogue meshes for scene sources (cached per instance).
 pub struct MeshSource {
     config: GenerateConfig,
-    cache: HashMap<(Category, u32), (Mesh, ObjectGeometry)>,
+    cache: HashMap<(Category, u32, bool), (Mesh, ObjectGeometry)>,
 }
 
 /// Seed of the surface sample the rule grasp is computed from.
@@ -408,6 +437,7 @@ impl MeshSource {
         let want = if pair.associated.is_some() { 2 } else { 1 };
         let mut objects = Vec::with_capacity(want);
         let mut geometry = Vec::with_capacity(want);
+        let mut opening_m = None;
         for (k, name) in [first, second].into_iter().take(want).enumerate() {
             let Some(src) = sources[k] else {
                 return Err(Error::Invalid(format!(
@@ -428,9 +458,18 @@ impl MeshSource {
                     src.category
                 )));
             }
-            let key = (src.category, src.index);
+            // The pair type says which object is an open drawer (its record names the
+            // drawer instance).
+            let role = [ObjectRole::Activated, ObjectRole::Associated][k];
+            let open = pair.is_open(role);
+            let key = (src.category, src.index, open);
             if !self.cache.contains_key(&key) {
-                let mesh = catalogue::instance(src.category, src.index as usize, self.config.seed)?;
+                let (index, seed) = (src.index as usize, self.config.seed);
+                let mesh = if open {
+                    catalogue::open_instance(src.category, index, seed)?
+                } else {
+                    catalogue::instance(src.category, index, seed)?
+                };
                 let cloud = surface::sample_surface(
                     &mesh,
                     self.config.samples_per_instance,
@@ -446,6 +485,10 @@ impl MeshSource {
                     src.category, src.index, mesh.name
                 )));
             }
+            if open {
+                let opening = catalogue::drawer_opening(src.index as usize, self.config.seed);
+                opening_m = Some(opening as f32 * src.placement.scale);
+            }
             objects.push(SimObject::placed(mesh, &src.placement)?);
             geometry.push((geom.clone(), src.placement));
         }
@@ -453,6 +496,7 @@ impl MeshSource {
             pair,
             objects,
             geometry,
+            opening_m,
         })
     }
 }
@@ -532,32 +576,54 @@ pub fn network_plan(
     };
     let result = planner
         .inference
-        .run(planner.gpu, &objects, &InferOptions::default())
+        .run(
+            planner.gpu,
+            &objects,
+            &InferOptions {
+                grasp_anchor: planner.grasp_anchor,
+                ..InferOptions::default()
+            },
+        )
         .map_err(|e| Cause::new("inference failed", e.to_string()))?;
-    let function = result.plan.function;
-    let Some(moving) = result.moving.as_ref() else {
-        return Err(Cause::new("no function", "the network found no function"));
+    tasks::plan_parts(&result, "the network found no function")
+}
+
+/// The network's plan of a contain scene: the `mechknow chain contain` sequence on the
+/// scene's clouds and its open drawer's closed twin ([`contain::chain_plan`]); `seed`
+/// (with the scene index) draws the closed cloud's sensor noise.
+pub fn contain_network_plan(
+    planner: &NetworkPlanner<'_>,
+    clouds: &mut contain::ChainClouds,
+    set: &SceneSet,
+    index: usize,
+    sources: &SceneSources,
+    scene: &SceneObjectsSim,
+    seed: u64,
+) -> std::result::Result<(Function, ObjectRole, Vec<Pose>, Pose), Cause> {
+    let (Some(drawer), Some(opening_m)) = (sources[0], scene.opening_m) else {
+        return Err(Cause::new(
+            "plan failed",
+            format!(
+                "scene {index} has no open drawer with a source record ({})",
+                scene.pair.name()
+            ),
+        ));
     };
-    let role = if moving.index == 0 {
-        ObjectRole::Activated
-    } else {
-        ObjectRole::Associated
-    };
-    let states: Vec<Pose> = result
-        .plan
-        .base
-        .object_states
-        .iter()
-        .map(|s| s.pose)
-        .collect();
-    let grasp = result
-        .plan
-        .base
-        .grasp
-        .as_ref()
-        .map(|g| g.pose)
-        .ok_or_else(|| Cause::new("no grasp", "the plan has no grasp pose"))?;
-    Ok((function, role, states, grasp))
+    let n = set.num_points;
+    contain::chain_plan(
+        clouds,
+        planner.gpu,
+        planner.inference,
+        InferOptions {
+            grasp_anchor: planner.grasp_anchor,
+            ..InferOptions::default()
+        },
+        &set.points[index * n * 4..(index + 1) * n * 4],
+        &drawer,
+        sources[1].as_ref(),
+        opening_m,
+        seed ^ (index as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+    )
 }
 
 /// The ICP baseline's plan: the scene's two clouds (split by the activated flag, as
@@ -611,13 +677,75 @@ pub fn icp_plan(
     Ok((pair.function, found.moving, found.states, grasp.states[0]))
 }
 
+/// The dense hand path of a trial of `task` on the scene's `points` (`[x, y, z,
+/// activated]`): [`plan_path`], for contain past the drawer's cabinet
+/// ([`contain::transit`]).
+pub fn plan_task_path(
+    task: Task,
+    points: &[f32],
+    function: Function,
+    role: ObjectRole,
+    states: Vec<Pose>,
+    grasp: Pose,
+    shift: Option<[f32; 3]>,
+) -> Result<TrialPlan> {
+    let transit = match (task, states.first()) {
+        (Task::Contain, Some(start)) => Some(
+            contain::transit(points, start.position).ok_or_else(|| {
+                Error::Invalid(
+                    "contain path: the scene has no drawer or no case points to plan the carry past the cabinet".into(),
+                )
+            })?,
+        ),
+        _ => None,
+    };
+    plan_path_over(function, role, states, grasp, shift, transit)
+}
+
+/// The points a contain carry is planned past the cabinet from ([`plan_task_path`]):
+/// the scene's, or, where its open drawer is the chain's crop
+/// (`augmentation.crop_open_drawer`: the cabinet is cut away), the open drawer's
+/// placed mesh vertices (its whole surface, cabinet top included, as the robot's scan
+/// before the crop shows it) with the scene's case points.
+pub fn contain_transit_points(scene: &SceneObjectsSim, points: &[f32], cropped: bool) -> Vec<f32> {
+    let Some(drawer) = scene.objects.first().filter(|_| cropped) else {
+        return points.to_vec();
+    };
+    let mut out: Vec<f32> = drawer
+        .local
+        .iter()
+        .flat_map(|v| {
+            let p = *v + drawer.origin;
+            [p.x, p.y, p.z, 1.0]
+        })
+        .collect();
+    out.extend(points.chunks_exact(4).filter(|p| p[3] < 0.5).flatten());
+    out
+}
+
 /// Builds the dense hand path (as `infer` does) after the optional goal shift.
 pub fn plan_path(
+    function: Function,
+    role: ObjectRole,
+    states: Vec<Pose>,
+    grasp: Pose,
+    shift: Option<[f32; 3]>,
+) -> Result<TrialPlan> {
+    plan_path_over(function, role, states, grasp, shift, None)
+}
+
+/// [`plan_path`] with a way past an obstacle: with a [`contain::Transit`] the moving
+/// object's state point moves horizontally to its `rise_from`, rises straight up to
+/// its `height` (or the middle state's, if higher), moves across at that height to
+/// above the middle state and descends to it. Without, it rises straight up to the
+/// middle state's height when that is higher than the start.
+pub fn plan_path_over(
     function: Function,
     role: ObjectRole,
     mut states: Vec<Pose>,
     mut grasp: Pose,
     shift: Option<[f32; 3]>,
+    transit: Option<contain::Transit>,
 ) -> Result<TrialPlan> {
     if let Some(s) = shift {
         let d = Vec3::from(s);
@@ -632,15 +760,33 @@ pub fn plan_path(
             }
         }
     }
-    // Execution lifts the object straight up to the middle state's height before it
-    // moves across, so the carry does not sweep through the other object.
-    if function != Function::Grasp
-        && states.len() >= 2
-        && states[1].position.z > states[0].position.z
-    {
-        let mut lift = states[0];
-        lift.position.z = states[1].position.z;
-        states.insert(1, lift);
+    // Execution lifts the object straight up before it moves across, so the carry
+    // does not sweep through the other object: to the middle state's height, or past
+    // an obstacle by its transit.
+    if function != Function::Grasp && states.len() >= 2 {
+        let (start, middle) = (states[0], states[1]);
+        let across = transit
+            .map_or(f32::NEG_INFINITY, |t| t.height)
+            .max(start.position.z)
+            .max(middle.position.z);
+        let mut way = Vec::new();
+        let mut at = start;
+        if let Some(t) = transit.filter(|t| t.rise_from != start.position) {
+            at.position = t.rise_from;
+            way.push(at);
+        }
+        if across > at.position.z {
+            at.position.z = across;
+            way.push(at);
+        }
+        // Without a transit the object moves straight from its lifted start, as
+        // before: only a transit descends onto the middle state.
+        if transit.is_some() && across > middle.position.z {
+            let mut over = middle;
+            over.position.z = across;
+            way.push(over);
+        }
+        states.splice(1..1, way);
     }
     let outcome = FusionOutcome {
         function,
@@ -703,6 +849,17 @@ pub fn execute(
         Task::Pound => tasks::pound(moving, other, &path, record),
         Task::Place => tasks::place(moving, other, &path, record).0,
         Task::Grasp => Ok(()),
+        Task::Contain => {
+            let (Some(opening_m), Some((_, placement))) =
+                (scene.opening_m, scene.geometry.get(1 - k))
+            else {
+                return Err(Cause::new(
+                    "world",
+                    format!("scene '{}' has no open drawer", other.name),
+                ));
+            };
+            contain::carry_into_drawer(moving, other, placement, opening_m, &path, record)
+        }
     }
 }
 
@@ -716,7 +873,7 @@ pub fn draw_scenes(
     trials: usize,
     seed: u64,
 ) -> (usize, Vec<usize>) {
-    let class = task.function().class_id();
+    let class = task.scene_class();
     let rebuildable = |i: usize| {
         let names = set.instances[i].split('+');
         sources.get(i).is_some_and(|src| {
@@ -757,8 +914,15 @@ pub fn load(dir: &Path, split: Split) -> Result<TrialData> {
     let first = files
         .first()
         .ok_or_else(|| Error::Invalid(format!("{}: no {} shards", dir.display(), split.name())))?;
-    let info = read_shard(&first.1, Some(split))?.info;
-    let config: GenerateConfig = serde_json::from_str(&info.config_json).map_err(|e| {
+    // The header alone: the split was read and checked above, with the dataset's
+    // vocabulary (a shard read on its own is checked against the default one).
+    let config_json = read_shard_config(&first.1).ok_or_else(|| {
+        Error::Invalid(format!(
+            "{}: no 'config' in the shard's metadata",
+            first.1.display()
+        ))
+    })?;
+    let config: GenerateConfig = serde_json::from_str(&config_json).map_err(|e| {
         Error::Invalid(format!(
             "{}: metadata 'config' is not a generation config: {e}",
             first.1.display()
@@ -770,6 +934,51 @@ pub fn load(dir: &Path, split: Split) -> Result<TrialData> {
         sources,
         config,
     })
+}
+
+/// Before contain trials: the split has `contain(drawer_open,case)` scenes whose
+/// objects can be rebuilt, and a network has the contain class.
+fn check_contain(
+    set: &SceneSet,
+    pair_types: &[u8],
+    sources: &[SceneSources],
+    split: Split,
+    network: Option<&NetworkPlanner<'_>>,
+) -> Result<()> {
+    let contain = contain_pair();
+    let scenes = pair_types.iter().filter(|&&p| p == contain.id()).count();
+    if scenes == 0 {
+        return Err(Error::Invalid(format!(
+            "the {} split has no {} scenes, so there is no contain trial; generate a dataset with them, e.g. `mechknow generate --config assets/configs/data-contain.toml --out DIR`",
+            split.name(),
+            contain.name()
+        )));
+    }
+    let (available, _) = draw_scenes(set, sources, Task::Contain, 1, 0);
+    if available == 0 {
+        return Err(Error::Invalid(format!(
+            "the {} split's {scenes} contain scenes record no source for their open drawers (a dataset of an older generator); regenerate it with this version of `mechknow generate` (e.g. --config assets/configs/data-contain.toml)",
+            split.name()
+        )));
+    }
+    if let Some(n) = network {
+        if !crate::infer::chain::has_contain(&n.inference.vocabulary) {
+            return Err(Error::Invalid(format!(
+                "the model's classes [{}] have no '{}'; contain trials need a model fine-tuned on the contain data (assets/configs/data-contain.toml, gpu-train --init-from)",
+                n.inference.vocabulary.functions.join(", "),
+                crate::infer::chain::CONTAIN_CLASS
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The pair type of the contain task's scenes, `contain(drawer_open,case)`.
+pub fn contain_pair() -> PairType {
+    let contain = CONTAIN_PAIR_TYPES
+        .iter()
+        .find(|p| p.class == Some(AddedClass::Contain));
+    *contain.unwrap_or(&CONTAIN_PAIR_TYPES[CONTAIN_PAIR_TYPES.len() - 1])
 }
 
 /// Runs the trials. `network` is required for [`Method::Network`].
@@ -806,6 +1015,11 @@ pub fn run_with(
         sources,
         config,
     } = load(dir, options.split)?;
+    if options.tasks.contains(&Task::Contain) {
+        check_contain(&set, &pair_types, &sources, options.split, network)?;
+    }
+    let cropped = config.augmentation.crop_open_drawer;
+    let mut chain_clouds = contain::ChainClouds::new(config.clone());
     let mut meshes = MeshSource::new(config);
     let mut report = SuccessReport {
         method: options.method,
@@ -842,6 +1056,18 @@ pub fn run_with(
             let planned = match options.method {
                 Method::Truth => truth_plan(&set, index, &scene)
                     .map_err(|e| Cause::new("plan failed", e.to_string())),
+                Method::Network if task == Task::Contain => match network {
+                    Some(n) => contain_network_plan(
+                        n,
+                        &mut chain_clouds,
+                        &set,
+                        index,
+                        &sources[index],
+                        &scene,
+                        options.seed,
+                    ),
+                    None => Err(Cause::new("plan failed", "no model loaded")),
+                },
                 Method::Network => match network {
                     Some(n) => network_plan(n, &set, index),
                     None => Err(Cause::new("plan failed", "no model loaded")),
@@ -856,8 +1082,14 @@ pub fn run_with(
             let mut recording = Recording::default();
             let mut moved = None;
             let verdict = planned.and_then(|(f, role, states, grasp)| {
-                let plan = plan_path(f, role, states, grasp, options.goal_shift_m)
-                    .map_err(|e| Cause::new("plan failed", e.to_string()))?;
+                let points = &set.points[index * set.num_points * 4..][..set.num_points * 4];
+                let points = match task {
+                    Task::Contain => contain_transit_points(&scene, points, cropped),
+                    _ => points.to_vec(),
+                };
+                let plan =
+                    plan_task_path(task, &points, f, role, states, grasp, options.goal_shift_m)
+                        .map_err(|e| Cause::new("plan failed", e.to_string()))?;
                 moved = Some(plan.moving);
                 let record = (strips < options.strip_trials).then_some(&mut recording);
                 std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {

@@ -135,6 +135,40 @@ impl SimObject {
         }
     }
 
+    /// Whether the object is grasped by wrapping the fingers round its body (bottle,
+    /// handleless cup, food, case) rather than by pinching a thin part (a handle).
+    pub fn wrap_grasped(&self) -> bool {
+        matches!(
+            grasp_part(self.category, self.has_handle),
+            Some(GraspPart::Only(Part::Body)) | Some(GraspPart::Whole)
+        )
+    }
+
+    /// The narrowest width of the object across body-frame point `p` among four
+    /// horizontal axes (0, 45, 90, 135 deg), where fingers closing towards `p` from both
+    /// sides of every axis first meet a graspable part short of `p`; `None` when a
+    /// closing finger misses the object or meets another part first. A point in a
+    /// handleless cup's cavity or inside a bottle's wall is wrapped; a point beside,
+    /// above or below the object is not.
+    pub fn wrap_width_local(&self, p: Vec3) -> Option<f32> {
+        let reach = 2.0 * (self.max - self.min).length() + 0.1;
+        let mut narrowest = f32::INFINITY;
+        for k in 0..4 {
+            let a = k as f32 * std::f32::consts::FRAC_PI_4;
+            let axis = Vec3::new(a.cos(), a.sin(), 0.0);
+            let mut width = 0.0;
+            for d in [axis, -axis] {
+                let (t, tri) = self.first_hit_local(p + d * reach, -d, reach)?;
+                if !self.is_graspable(self.parts[tri]) {
+                    return None;
+                }
+                width += reach - t;
+            }
+            narrowest = narrowest.min(width);
+        }
+        Some(narrowest)
+    }
+
     /// Nearest surface point to body-frame point `p`: distance and the part there.
     pub fn nearest_local(&self, p: Vec3) -> Option<(f32, Part)> {
         let (tri, proj, _) = CompositeShapeRef(self.shape.as_ref())

@@ -12,17 +12,16 @@ pub fn gpu() -> &'static Gpu {
     GPU.get_or_init(|| {
         let gpu = Gpu::from_env().unwrap_or_else(|e| panic!("tests need an adapter: {e}"));
         eprintln!("adapter: {}", gpu.info);
-        // A misspelt MECHKNOW_KERNELS is ignored by the library (the class
-        // comes from the device type): a rerun meant for the other kernel
-        // class must not quietly test the default one.
+        // A rerun meant for the other kernel class must test that class (a
+        // misspelt value is already an error of `Gpu::from_env`).
         if let Some(v) = std::env::var("MECHKNOW_KERNELS")
             .ok()
             .filter(|v| !v.is_empty())
         {
-            let want = match v.as_str() {
-                "software" => AdapterClass::Software,
-                "hardware" => AdapterClass::Hardware,
-                other => panic!("MECHKNOW_KERNELS={other}: expected software or hardware"),
+            let want = if v == "hardware" {
+                AdapterClass::Hardware
+            } else {
+                AdapterClass::Software
             };
             assert_eq!(gpu.info.class, want, "MECHKNOW_KERNELS={v} was not applied");
         }
