@@ -573,11 +573,7 @@ pub fn chain_plan(
     seed: u64,
 ) -> std::result::Result<(Function, ObjectRole, Vec<Pose>, Pose), Cause> {
     let failed = |e: Error| Cause::new("plan failed", e.to_string());
-    let mut split = [Vec::new(), Vec::new()];
-    for p in points.chunks_exact(4) {
-        split[usize::from(p[3] < 0.5)].push([p[0], p[1], p[2]]);
-    }
-    let [mut open, mut case] = split;
+    let [mut open, mut case] = crate::infer::icp::split_objects(points);
     if clouds.scenes_cropped() {
         // The scene's drawer is already the crop: the chain crops the robot's whole
         // scan, and the case is rescanned too, so that the two keep the point counts

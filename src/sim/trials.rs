@@ -557,10 +557,7 @@ pub fn network_plan(
 ) -> std::result::Result<(Function, ObjectRole, Vec<Pose>, Pose), Cause> {
     let n = set.num_points;
     let points = &set.points[index * n * 4..(index + 1) * n * 4];
-    let mut clouds = [Vec::new(), Vec::new()];
-    for p in points.chunks_exact(4) {
-        clouds[usize::from(p[3] < 0.5)].push([p[0], p[1], p[2]]);
-    }
+    let clouds = crate::infer::icp::split_objects(points);
     let names = ["activated", "associated"];
     let objects = SceneObjects {
         objects: clouds
