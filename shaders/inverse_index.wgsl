@@ -66,15 +66,15 @@ fn count(
     }
 }
 
-// One invocation per batch; a workgroup is one SIMD vector of batches on lavapipe,
-// so batches spread over its threads.
-@compute @workgroup_size(8)
+// One invocation per batch; a workgroup of SERIAL_WG (8) is one SIMD vector of
+// batches on lavapipe, so batches spread over its threads.
+@compute @workgroup_size(SERIAL_WG)
 fn build_serial(
     @builtin(workgroup_id) wid: vec3<u32>,
     @builtin(num_workgroups) nwg: vec3<u32>,
     @builtin(local_invocation_index) lid: u32,
 ) {
-    let b = linear_id(wid, nwg, lid, 8u);
+    let b = linear_id(wid, nwg, lid, SERIAL_WG);
     if (b >= params.batch) {
         return;
     }

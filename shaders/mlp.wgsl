@@ -427,9 +427,11 @@ fn mlp_v1(
 // A lane owns one group (columns g*K .. g*K+K-1, K/4 vec4 chunks in turn) and
 // 8 * NB output rows; W is shared by subgroupBroadcast exactly as in mlp_v4,
 // and each row's sums run in the same order (bias, then k ascending), so the
-// values are bit-identical to mlp_v4's output. Grid: x = ceil(B*S / 64),
+// values are bit-identical to mlp_v4's output. Grid: x = ceil(B*S / POOL_WG),
 // y = ceil((o_end - o_base) / (8 NB)). Lanes past B*S compute a clamped
 // group (their broadcasts feed the others) and store nothing.
+// The broadcasts need whole groups of 8 lanes in every workgroup.
+const_assert POOL_WG % 8u == 0u;
 
 struct Best {
     m: f32,
@@ -522,7 +524,7 @@ fn store_best8(r: Best8, o0: u32, b: u32, q: u32) {
     store_best(i + 7u * s, o0 + 7u, r.r7);
 }
 
-@compute @workgroup_size(64)
+@compute @workgroup_size(POOL_WG)
 fn mlp_max_pool(
     @builtin(global_invocation_id) gid: vec3<u32>,
     @builtin(workgroup_id) wid: vec3<u32>,
@@ -565,13 +567,14 @@ fn mlp_max_pool(
 // (4 per step, x y z w), splits are summed in order by mlp_backward.wgsl's
 // reduction: deterministic, no atomics.
 //
-// One workgroup = one subgroup of 8 lanes (larger subgroups keep 8 active
-// lanes). Lane l owns output rows o0 + l + 8j (j < NBO) and all 8 * NBI input
-// rows i0 + 8m + kk: each lane loads one X row chunk per block and the
-// subgroup shares them by subgroupBroadcast. Grid: x = splits, y = output
-// blocks of 8 NBO rows, z = input blocks of 8 NBI rows. NBO and NBI go up to
-// 8 (64 x 64 per subgroup, 512 accumulators per lane, spilled): each
-// broadcast then feeds 8 rows, which measured faster than smaller blocks.
+// One workgroup = one subgroup of DW_WG = 8 lanes, the broadcast group of
+// dstep (larger subgroups keep 8 active lanes). Lane l owns output rows
+// o0 + l + 8j (j < NBO) and all 8 * NBI input rows i0 + 8m + kk: each lane
+// loads one X row chunk per block and the subgroup shares them by
+// subgroupBroadcast. Grid (one workgroup each): x = splits, y = output blocks
+// of 8 NBO rows, z = input blocks of 8 NBI rows. NBO and NBI go up to 8
+// (64 x 64 per subgroup, 512 accumulators per lane, spilled): each broadcast
+// then feeds 8 rows, which measured faster than smaller blocks.
 
 struct DwParams {
     batch: u32,
@@ -591,6 +594,9 @@ struct DwParams {
 
 override NBO: u32 = 2u;
 override NBI: u32 = 4u;
+// dstep broadcasts from lanes 0..7 and every lane's rows step by 8: written
+// for workgroups of exactly one 8-lane group.
+const_assert DW_WG == 8u;
 
 struct Dot8 {
     s0: f32,
@@ -770,7 +776,7 @@ fn load_xblock(b: u32, i0: u32, lane: u32, q: u32) -> XBlock {
     return x;
 }
 
-@compute @workgroup_size(8)
+@compute @workgroup_size(DW_WG)
 fn mlp_dw_v4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation_id) sid: u32) {
     let lane = sid % 8u;
     let o0 = wid.y * 8u * NBO + lane;
@@ -795,7 +801,7 @@ fn mlp_dw_v4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation
 }
 
 // mlp_dw_v4 whose dZ is a head's, computed on load (see the top).
-@compute @workgroup_size(8)
+@compute @workgroup_size(DW_WG)
 fn mlp_dw_v4_logits(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation_id) sid: u32) {
     let lane = sid % 8u;
     let o0 = wid.y * 8u * NBO + lane;
@@ -832,7 +838,7 @@ fn mlp_dw_v4_logits(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_inv
     dw_store_all(a, wid, o0, i0);
 }
 
-@compute @workgroup_size(8)
+@compute @workgroup_size(DW_WG)
 fn mlp_dw_v1(@builtin(workgroup_id) wid: vec3<u32>, @builtin(subgroup_invocation_id) sid: u32) {
     let lane = sid % 8u;
     let o0 = wid.y * 8u * NBO + lane;

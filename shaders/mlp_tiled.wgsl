@@ -33,11 +33,14 @@ override OUT_MASK: bool = false;
 // Output is dropout(act(W X + b)) (see mlp.wgsl).
 override DROPOUT: bool = false;
 
-const T: u32 = 64u;  // output tile edge (channels and points)
-const TK: u32 = 16u; // reduction tile depth
+// Workgroups are SIDE x SIDE invocations, each owning 4 x 4 outputs of a tile.
+const T: u32 = 4u * SIDE; // output tile edge (channels and points)
+const TK: u32 = 16u;      // reduction tile depth
+// Staging a tile takes 4 loads per invocation (the `j < 4u` loops).
+const_assert TK * T == 4u * SIDE * SIDE;
 
-var<workgroup> ws: array<f32, 1024>; // [TK][T] weights
-var<workgroup> xs: array<f32, 1024>; // [TK][T] inputs
+var<workgroup> ws: array<f32, TK * T>; // [TK][T] weights
+var<workgroup> xs: array<f32, TK * T>; // [TK][T] inputs
 
 fn weight(o: u32, k: u32) -> f32 {
     if (o >= params.n || k >= params.k) {
@@ -65,13 +68,13 @@ fn act(v: f32) -> f32 {
     return select(v, max(v, 0.0), (params.flags & 1u) != 0u);
 }
 
-// Invocation (tx, ty) owns outputs o0 + 4 ty + r and points p0 + tx + 16 c.
-// Grid: x = ceil(P / 64), y = ceil(N / 64), z = B.
-@compute @workgroup_size(16, 16)
+// Invocation (tx, ty) owns outputs o0 + 4 ty + r and points p0 + tx + SIDE c.
+// Grid: x = ceil(P / T), y = ceil(N / T), z = B.
+@compute @workgroup_size(SIDE, SIDE)
 fn mlp_tiled(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
     let tx = lid.x;
     let ty = lid.y;
-    let tid = ty * 16u + tx;
+    let tid = ty * SIDE + tx;
     let p0 = wid.x * T;
     let o0 = wid.y * T;
     let b = wid.z;
@@ -87,7 +90,7 @@ fn mlp_tiled(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id
     var a3 = vec4(bv.w);
     for (var k0 = 0u; k0 < params.k; k0 += TK) {
         for (var j = 0u; j < 4u; j++) {
-            let e = tid + 256u * j;
+            let e = tid + SIDE * SIDE * j;
             // Consecutive invocations read consecutive k of a W row ...
             ws[(e % TK) * T + e / TK] = weight(o0 + e / TK, k0 + e % TK);
             // ... and consecutive points of an X row.
@@ -97,7 +100,7 @@ fn mlp_tiled(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id
         for (var kk = 0u; kk < TK; kk++) {
             let wr = kk * T + 4u * ty;
             let xr = kk * T + tx;
-            let xv = vec4(xs[xr], xs[xr + 16u], xs[xr + 32u], xs[xr + 48u]);
+            let xv = vec4(xs[xr], xs[xr + SIDE], xs[xr + 2u * SIDE], xs[xr + 3u * SIDE]);
             a0 = fma(vec4(ws[wr]), xv, a0);
             a1 = fma(vec4(ws[wr + 1u]), xv, a1);
             a2 = fma(vec4(ws[wr + 2u]), xv, a2);
@@ -110,7 +113,7 @@ fn mlp_tiled(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id
         let o = ob + r;
         if (o < params.n) {
             for (var c = 0u; c < 4u; c++) {
-                let p = p0 + tx + 16u * c;
+                let p = p0 + tx + SIDE * c;
                 if (p < params.p) {
                     let i = (b * params.n + o) * params.p + p;
                     var v = act(acc[r][c]);
@@ -132,7 +135,7 @@ fn mlp_tiled(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id
 // part[s, o, i] = sum over t in split s of dZ[o, t] X[i, t], with the input
 // row i = K standing for the constant 1 (so column K is db). dZ = dY, times
 // (Y > 0) when MASK. Points are summed in order; mlp_backward.wgsl sums the
-// splits in order. Grid: x = ceil((K + 1) / 64), y = ceil(N / 64), z = splits.
+// splits in order. Grid: x = ceil((K + 1) / T), y = ceil(N / T), z = splits.
 
 struct DwParams {
     batch: u32,
@@ -173,12 +176,12 @@ fn x_at(i: u32, t: u32, t1: u32) -> f32 {
     return x[(b * dwp.k + i) * dwp.p + (t - b * dwp.p)];
 }
 
-// Invocation (tx, ty) owns outputs o0 + 4 ty + r and inputs i0 + tx + 16 c.
-@compute @workgroup_size(16, 16)
+// Invocation (tx, ty) owns outputs o0 + 4 ty + r and inputs i0 + tx + SIDE c.
+@compute @workgroup_size(SIDE, SIDE)
 fn mlp_dw_tiled(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup_id) wid: vec3<u32>) {
     let tx = lid.x;
     let ty = lid.y;
-    let tid = ty * 16u + tx;
+    let tid = ty * SIDE + tx;
     let i0 = wid.x * T;
     let o0 = wid.y * T;
     let s = wid.z;
@@ -190,14 +193,14 @@ fn mlp_dw_tiled(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup
     var a3 = vec4(0.0);
     for (var tb = t0; tb < t1; tb += TK) {
         for (var j = 0u; j < 4u; j++) {
-            let e = tid + 256u * j;
+            let e = tid + SIDE * SIDE * j;
             // Consecutive invocations read consecutive points.
             ws[e] = dz_at(o0 + e / TK, tb + e % TK, t1);
             xs[e] = x_at(i0 + e / TK, tb + e % TK, t1);
         }
         workgroupBarrier();
         for (var tt = 0u; tt < TK; tt++) {
-            let xv = vec4(xs[(tx) * TK + tt], xs[(tx + 16u) * TK + tt], xs[(tx + 32u) * TK + tt], xs[(tx + 48u) * TK + tt]);
+            let xv = vec4(xs[tx * TK + tt], xs[(tx + SIDE) * TK + tt], xs[(tx + 2u * SIDE) * TK + tt], xs[(tx + 3u * SIDE) * TK + tt]);
             let wr = 4u * ty * TK + tt;
             a0 = fma(vec4(ws[wr]), xv, a0);
             a1 = fma(vec4(ws[wr + TK]), xv, a1);
@@ -212,7 +215,7 @@ fn mlp_dw_tiled(@builtin(local_invocation_id) lid: vec3<u32>, @builtin(workgroup
         let o = o0 + 4u * ty + r;
         if (o < dwp.n) {
             for (var c = 0u; c < 4u; c++) {
-                let i = i0 + tx + 16u * c;
+                let i = i0 + tx + SIDE * c;
                 if (i <= dwp.k) {
                     part[(s * dwp.n + o) * row + i] = acc[r][c];
                 }

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 
 use common::{gpu, mechknow, Rng};
 use glam::{Quat, Vec3};
-use mechknow::commands::chain::{open_drawer_box, pull_direction};
 use mechknow::data::shard::SceneSet;
+use mechknow::infer::chain::{open_drawer_box, pull_direction};
 use mechknow::infer::fusion::{fuse, fuse_with, FusionConfig};
 use mechknow::infer::trajectory::{plan_in, PlanFrame, TrajectoryConfig};
 use mechknow::infer::{

@@ -1239,6 +1239,16 @@ fn check_state_relations(
             );
             assert!(goal.z > hi.z, "{name}: above the surface");
         }
+        Function::Grasp => {
+            // The hand's orientation: +x down, +z (the approach) horizontal.
+            for (k, s) in states.iter().enumerate() {
+                let q = quat(s);
+                assert!(
+                    (q * Vec3::X).z < -0.999 && (q * Vec3::Z).z.abs() < 1e-3,
+                    "{name}: state {k}: the hand points down and approaches level"
+                );
+            }
+        }
         _ => {}
     }
 }
@@ -1250,8 +1260,13 @@ fn pose_variety_turns_states_with_their_objects() {
     let cfg = varied_config();
     let mut yaw_quadrants = [0usize; 4];
     let mut pour_quadrants = [0usize; 4];
-    for seed in 0..120u64 {
-        let pair = &PAIR_TYPES[4 + (seed as usize) % 20];
+    // The four grasp types first (seeds 0-11), then the 20 pair types.
+    for seed in 0..132u64 {
+        let pair = if seed < 12 {
+            &PAIR_TYPES[(seed as usize) % 4]
+        } else {
+            &PAIR_TYPES[4 + (seed as usize - 12) % 20]
+        };
         let scene = build_scene(pair, &candidates, &cfg, 1000 + seed).unwrap();
         for p in &scene.placements {
             assert!((0.0..=std::f32::consts::TAU).contains(&p.yaw));
@@ -1287,6 +1302,7 @@ fn pose_variety_turns_states_with_their_objects() {
                 &mut offsets,
                 [0.3, -0.2],
                 degrees.to_radians(),
+                pair.function == Function::Grasp,
             );
             check_state_relations(
                 &format!("{name} turned {degrees}"),

@@ -275,3 +275,16 @@ fn a_scene_matched_to_its_training_twin_gets_the_truth_states() {
         );
     }
 }
+
+#[test]
+fn split_objects_keeps_pad_points_out_of_both_objects() {
+    let points = [
+        0.1, 0.2, 0.3, 1.0, // activated
+        0.4, 0.5, 0.6, 0.0, // associated
+        0.0, 0.0, 0.0, 0.0, // a zero pad point
+        0.0, 0.0, 0.0, 1.0, // an activated point at the origin is real
+    ];
+    let [activated, associated] = mechknow::infer::icp::split_objects(&points);
+    assert_eq!(activated, vec![[0.1, 0.2, 0.3], [0.0, 0.0, 0.0]]);
+    assert_eq!(associated, vec![[0.4, 0.5, 0.6]]);
+}

@@ -8,8 +8,8 @@ use std::collections::HashMap;
 
 use common::{assert_close, finite_difference_check, gpu, Rng};
 use mechknow::nn::{
-    cpu, parameter_shapes, Batch, GroupCompaction, LossWeights, Model, ModelConfig, Parameters,
-    TrainState,
+    cpu, parameter_shapes, Batch, GroupCompaction, InputYaw, LossWeights, Model, ModelConfig,
+    Parameters, TrainState,
 };
 use mechknow::ops::adam::AdamConfig;
 
@@ -125,6 +125,203 @@ fn centred_input_makes_the_outputs_translation_invariant() {
     let reference = cpu::forward(&config, &p, &shifted, B).unwrap();
     assert_close("twin logits", &b.logits, &reference.logits, 1e-4, 1e-2);
     assert_close("twin poses", &b.poses, &reference.poses, 1e-4, 1e-2);
+}
+
+/// `d`'s samples turned by `angle` about +z through (0.3, -0.2), and its poses turned
+/// as the scene frame turns them: positions as vectors, quaternions conjugated (pairs)
+/// or, with `single`, multiplied from the left (a hand's orientation).
+fn turned(d: &Data, angle: f32, single: bool) -> (Vec<f32>, Vec<f32>) {
+    let (sin, cos) = angle.sin_cos();
+    let turn = |x: f32, y: f32| (cos * x - sin * y, sin * x + cos * y);
+    let points = d
+        .points
+        .chunks_exact(4)
+        .flat_map(|q| {
+            let (x, y) = turn(q[0] - 0.3, q[1] + 0.2);
+            [x + 0.3, y - 0.2, q[2], q[3]]
+        })
+        .collect();
+    let mut poses = d.poses.clone();
+    let r = glam::Quat::from_rotation_z(angle);
+    for p in poses.chunks_exact_mut(7) {
+        let (x, y) = turn(p[0], p[1]);
+        p[0] = x;
+        p[1] = y;
+        if single {
+            let q = r * glam::Quat::from_xyzw(p[3], p[4], p[5], p[6]);
+            p[3..].copy_from_slice(&q.to_array());
+        } else {
+            let (x, y) = turn(p[3], p[4]);
+            p[3] = x;
+            p[4] = y;
+        }
+    }
+    (points, poses)
+}
+
+/// [`assert_close`] on poses, each quaternion up to its sign (q and -q are one turn).
+fn assert_poses_close(what: &str, got: &[f32], want: &[f32]) {
+    let mut flipped = want.to_vec();
+    for (g, w) in got.chunks_exact(7).zip(flipped.chunks_exact_mut(7)) {
+        let dot: f32 = (3..7).map(|i| g[i] * w[i]).sum();
+        if dot < 0.0 {
+            w[3..].iter_mut().for_each(|v| *v = -*v);
+        }
+    }
+    assert_close(what, got, &flipped, 1e-4, 1e-2);
+}
+
+#[test]
+fn principal_axis_input_makes_the_outputs_yaw_equivariant() {
+    let mut config = tiny();
+    config.center_input = true;
+    let p = params(&config);
+    let mut d = data(&config, B, 5);
+    // An elongated, one-sided activated object (x^2 skews it), so its axis and the
+    // axis's sign are well defined.
+    for q in d.points.chunks_exact_mut(4) {
+        if q[3] > 0.5 {
+            q[0] = 2.0 * q[0] * q[0] - 0.5;
+            q[1] *= 0.3;
+        }
+    }
+    let angle = 2.1f32;
+    let (points, poses) = turned(&d, angle, false);
+    let rotated = Data {
+        points,
+        labels: d.labels.clone(),
+        poses,
+    };
+    // The scene frame (the paper): a turned scene gives other logits.
+    let model = Model::new(gpu(), &config, &p).unwrap();
+    let a = model.forward(gpu(), &d.points, B).unwrap();
+    let b = model.forward(gpu(), &rotated.points, B).unwrap();
+    let diff = a
+        .logits
+        .iter()
+        .zip(&b.logits)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max);
+    assert!(diff > 1e-3, "scene-frame input is yaw invariant: {diff}");
+    // The principal-axis frame: the same logits, and the poses turned with the scene.
+    config.input_yaw = InputYaw::PrincipalAxis;
+    let model = Model::new(gpu(), &config, &p).unwrap();
+    let a = model.forward(gpu(), &d.points, B).unwrap();
+    let b = model.forward(gpu(), &rotated.points, B).unwrap();
+    // The turned input carries coordinate rounding (~1e-7): 1e-6 absolute at the floor.
+    assert_close("logits", &b.logits, &a.logits, 1e-4, 1e-2);
+    let expected = Data {
+        points: Vec::new(),
+        labels: Vec::new(),
+        poses: a.poses.clone(),
+    };
+    let (_, expected_poses) = turned(&expected, angle, false);
+    assert_poses_close("poses", &b.poses, &expected_poses);
+    let reference = cpu::forward(&config, &p, &rotated.points, B).unwrap();
+    assert_close("twin logits", &b.logits, &reference.logits, 1e-4, 1e-2);
+    assert_close("twin poses", &b.poses, &reference.poses, 1e-4, 1e-2);
+    // The loss sees targets turned into the same frame: equal for the turned batch
+    // (GPU and twin), and not for the turned points with unturned targets.
+    let weights = LossWeights::default();
+    let (l0, _) = model
+        .loss_and_gradients(gpu(), &batch(&d, B), &weights, 3)
+        .unwrap();
+    let (l1, _) = model
+        .loss_and_gradients(gpu(), &batch(&rotated, B), &weights, 3)
+        .unwrap();
+    let (r1, _) = cpu::loss_and_gradients(&config, &p, &batch(&rotated, B), &weights, 3).unwrap();
+    assert!((l0.mse - l1.mse).abs() <= 1e-4 * l0.mse, "{l0:?} vs {l1:?}");
+    assert!((l1.mse - r1.mse).abs() <= 1e-4 * l1.mse, "{l1:?} vs {r1:?}");
+    assert!((l0.ce - l1.ce).abs() <= 1e-4 * l0.ce, "{l0:?} vs {l1:?}");
+    let wrong = Batch {
+        pose_targets: &d.poses,
+        ..batch(&rotated, B)
+    };
+    let (lw, _) = model
+        .loss_and_gradients(gpu(), &wrong, &weights, 3)
+        .unwrap();
+    assert!(
+        (lw.mse - l0.mse).abs() > 1e-3 * l0.mse,
+        "unturned targets give the same loss: {lw:?} vs {l0:?}"
+    );
+
+    // One object alone (every point activated: a grasp pass): the hand's orientation
+    // turns from the left, in the outputs and in the targets (stored with w >= 0).
+    for q in d.points.chunks_exact_mut(4) {
+        q[3] = 1.0;
+    }
+    for p in d.poses.chunks_exact_mut(7) {
+        if p[6] < 0.0 {
+            p[3..].iter_mut().for_each(|v| *v = -*v);
+        }
+    }
+    let (points, poses) = turned(&d, angle, true);
+    let rotated = Data {
+        points,
+        labels: d.labels.clone(),
+        poses,
+    };
+    let a = model.forward(gpu(), &d.points, B).unwrap();
+    let b = model.forward(gpu(), &rotated.points, B).unwrap();
+    assert_close("single logits", &b.logits, &a.logits, 1e-4, 1e-2);
+    let expected = Data {
+        points: Vec::new(),
+        labels: Vec::new(),
+        poses: a.poses.clone(),
+    };
+    let (_, expected_poses) = turned(&expected, angle, true);
+    assert_poses_close("single poses", &b.poses, &expected_poses);
+    let reference = cpu::forward(&config, &p, &rotated.points, B).unwrap();
+    assert_close("single twin poses", &b.poses, &reference.poses, 1e-4, 1e-2);
+    let (l0, _) = model
+        .loss_and_gradients(gpu(), &batch(&d, B), &weights, 3)
+        .unwrap();
+    let (l1, _) = model
+        .loss_and_gradients(gpu(), &batch(&rotated, B), &weights, 3)
+        .unwrap();
+    assert!((l0.mse - l1.mse).abs() <= 1e-4 * l0.mse, "{l0:?} vs {l1:?}");
+    // Conjugated like a pair's, the same targets would give another loss.
+    let (_, conjugated) = turned(&d, angle, false);
+    let wrong = Batch {
+        pose_targets: &conjugated,
+        ..batch(&rotated, B)
+    };
+    let (lw, _) = model
+        .loss_and_gradients(gpu(), &wrong, &weights, 3)
+        .unwrap();
+    assert!(
+        (lw.mse - l0.mse).abs() > 1e-3 * l0.mse,
+        "conjugated hand targets give the same loss: {lw:?} vs {l0:?}"
+    );
+}
+
+#[test]
+fn principal_axis_yaw_points_the_long_tail_along_x() {
+    // A T: a bar along +y from the origin with a cross piece at its far end, so
+    // the long tail is the bar's free end (negative third moment along +y).
+    let mut sample = Vec::new();
+    for i in 0..40 {
+        sample.extend([0.0, i as f32 * 0.01, 0.0, 1.0]);
+    }
+    for i in -10..=10 {
+        sample.extend([i as f32 * 0.01, 0.4, 0.0, 1.0]);
+    }
+    // Unflagged points do not count.
+    sample.extend([5.0, 5.0, 0.0, 0.0]);
+    let yaw = mechknow::nn::model::principal_axis_yaw(&sample);
+    // The axis is +-y; the tail (the free end near y = 0) lies at -y, so -y turns to +x.
+    let (sin, cos) = yaw.sin_cos();
+    // (0, -1) turned by yaw.
+    let (x, y) = (sin, -cos);
+    assert!(
+        (x - 1.0).abs() < 1e-3 && y.abs() < 1e-3,
+        "yaw {yaw}: -y goes to ({x}, {y})"
+    );
+    // Too few activated points: no turn.
+    assert_eq!(
+        mechknow::nn::model::principal_axis_yaw(&[1.0, 2.0, 0.0, 1.0]),
+        0.0
+    );
 }
 
 #[test]

@@ -113,18 +113,6 @@ fn size_attribute<'a>(file: &'a str, entry: &str) -> Vec<&'a str> {
     args.split(',').map(str::trim).collect()
 }
 
-/// Entry points whose workgroup size is still a literal agreed on by
-/// convention with their launch code: (shader, entry point).
-const LITERAL_SIZES: &[(&str, &str)] = &[
-    ("inverse_index", "build_serial"),
-    ("mlp", "mlp_max_pool"),
-    ("mlp", "mlp_dw_v4"),
-    ("mlp", "mlp_dw_v4_logits"),
-    ("mlp", "mlp_dw_v1"),
-    ("mlp_tiled", "mlp_tiled"),
-    ("mlp_tiled", "mlp_dw_tiled"),
-];
-
 /// The constants the launch code divides by: (shader, WGSL name, value).
 fn launch_sizes() -> Vec<(&'static str, &'static str, u32)> {
     vec![
@@ -137,8 +125,16 @@ fn launch_sizes() -> Vec<(&'static str, &'static str, u32)> {
         ("grouped_linear", "WG", shaders::GROUPED_LINEAR_WG),
         ("interpolate", "WG", shaders::INTERPOLATE_WG),
         ("inverse_index", "WG", shaders::INVERSE_INDEX_WG),
+        (
+            "inverse_index",
+            "SERIAL_WG",
+            shaders::INVERSE_INDEX_SERIAL_WG,
+        ),
         ("loss", "WG", shaders::LOSS_WG),
         ("loss", "REDUCE_WG", shaders::LOSS_REDUCE_WG),
+        ("mlp", "POOL_WG", shaders::MLP_POOL_WG),
+        ("mlp", "DW_WG", shaders::MLP_DW_WG),
+        ("mlp_tiled", "SIDE", shaders::MLP_TILED_SIDE),
         ("mlp_backward", "WG", shaders::MLP_BACKWARD_WG),
         ("nn", "WG", shaders::NN_WG),
         ("pool", "WG", shaders::POOL_WG),
@@ -150,23 +146,13 @@ fn launch_sizes() -> Vec<(&'static str, &'static str, u32)> {
 }
 
 /// Checks each entry point's reflected workgroup size against the launch
-/// constants; returns how many entry points are in `LITERAL_SIZES`.
-fn check_sizes(shader: &Shader, launch: &[(&str, &str, u32)]) -> Result<usize, String> {
+/// constants.
+fn check_sizes(shader: &Shader, launch: &[(&str, &str, u32)]) -> Result<(), String> {
     let module = validate(shader);
     let file = shader.parts.last().unwrap().1;
-    let mut literal = 0;
     for ep in &module.entry_points {
         let args = size_attribute(file, &ep.name);
         let here = format!("{}.wgsl entry point {}", shader.name, ep.name);
-        if LITERAL_SIZES.contains(&(shader.name, ep.name.as_str())) {
-            literal += 1;
-            if !args.iter().all(|a| a.parse::<u32>().is_ok()) {
-                return Err(format!(
-                    "{here}: sized by {args:?}; drop it from LITERAL_SIZES"
-                ));
-            }
-            continue;
-        }
         let overridden = args
             .iter()
             .all(|a| file.contains(&format!("override {a}: u32")));
@@ -198,7 +184,7 @@ fn check_sizes(shader: &Shader, launch: &[(&str, &str, u32)]) -> Result<usize, S
             ));
         }
     }
-    Ok(literal)
+    Ok(())
 }
 
 #[test]
@@ -211,11 +197,9 @@ fn workgroup_sizes_come_from_the_launch_constants() {
             "{name}.wgsl is not given {size} = {value}"
         );
     }
-    let mut literal = 0;
     for shader in ALL {
-        literal += check_sizes(shader, &launch).unwrap_or_else(|e| panic!("{e}"));
+        check_sizes(shader, &launch).unwrap_or_else(|e| panic!("{e}"));
     }
-    assert_eq!(literal, LITERAL_SIZES.len(), "stale LITERAL_SIZES entry");
 }
 
 /// `shader` with its file and workgroup-size part replaced.
@@ -238,7 +222,7 @@ fn size_check_catches_drift() {
     let launch = launch_sizes();
     let t = &shaders::TENSOR;
     let file = t.parts.last().unwrap().1;
-    assert_eq!(check_sizes(t, &launch), Ok(0));
+    assert_eq!(check_sizes(t, &launch), Ok(()));
     // The shader given another size than its launch code divides by.
     let other = altered(t, "const WG: u32 = 32u;\n", file.to_string());
     let e = check_sizes(&other, &launch).unwrap_err();

@@ -216,6 +216,15 @@ fn the_contain_carry_passes_over_the_cabinet_and_out_from_under_it() {
             &mut points,
         );
         let t = transit(&points, start).unwrap();
+        // Zero pad points (`padding = "zeros"`) are no object's: the same transit.
+        let mut padded = points.clone();
+        padded.extend([0.0; 4 * 40]);
+        let p = transit(&padded, start).unwrap();
+        assert_eq!(
+            (p.height, p.rise_from),
+            (t.height, t.rise_from),
+            "padded: {p:?}"
+        );
         let reach = Vec3::new(0.08, 0.02, 0.02).length();
         assert!(
             (t.height - (top + TRANSIT_CLEARANCE_M + reach)).abs() < 1e-4,

@@ -6,8 +6,9 @@
 //! 2. **Open**: the hand pulls straight along the drawer's outward axis `u` by the
 //!    opening distance, `H0 -> H0 + d u` (orientation kept), as a dense path.
 //! 3. **Crop**: the robot scans again; the open drawer's cloud is cropped
-//!    (`io::crop::crop_box`) to the box the pull exposed (see [`open_drawer_box`]), so
-//!    that the network sees the drawer's interior and not the cabinet around it.
+//!    (`io::crop::crop_box`) to the box the pull exposed (see
+//!    [`crate::infer::chain::open_drawer_box`]), so that the network sees the drawer's
+//!    interior and not the cabinet around it.
 //! 4. **Contain**: inference on the pair (cropped drawer activated, case associated):
 //!    the network's `contain` class, fused by its built-in rule (support: the case
 //!    moves into the drawer), gives the case's grasp and the hand path.
@@ -17,7 +18,7 @@
 //!
 //! Steps 1-4 are [`crate::infer::chain::plan`] on the clouds mapped into
 //! `base_footprint`; its docs give how the drawer's axis is estimated
-//! ([`pull_direction`]). `--pull-direction` gives the axis instead.
+//! ([`crate::infer::chain::pull_direction`]). `--pull-direction` gives the axis instead.
 //!
 //! All poses are reported in both HSR frames, as `mechknow infer` reports them.
 
@@ -38,10 +39,7 @@ use crate::render::{self, SceneView};
 use crate::train::checkpoint::Checkpoint;
 use crate::{Error, Result};
 
-pub use crate::infer::chain::{
-    has_contain, open_drawer_box, pull_direction, CONTAIN_CLASS, CROP_MARGIN_M, FACE_RADIUS_M,
-    FRONT_QUANTILE, FRONT_SKIP_M, HANDLE_RADIUS_M,
-};
+use crate::infer::chain::{has_contain, CONTAIN_CLASS};
 /// Default opening distance, metres (the catalogue's drawers open 55-85% of a box
 /// 0.3-0.45 m deep).
 pub const DEFAULT_OPEN_DISTANCE_M: f32 = 0.2;

@@ -307,6 +307,13 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
             .map(|p| [p[0], p[1], p[2], p[3]])
             .collect();
         let labels = set.labels[index * n..(index + 1) * n].to_vec();
+        let contain_scene = (task == crate::sim::Task::Contain)
+            .then(|| {
+                meshes
+                    .scene(pair, &data.sources[index], &set.instances[index])
+                    .ok()
+            })
+            .flatten();
         for &method in methods {
             let planned = match method {
                 Method::Truth => meshes
@@ -348,8 +355,18 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
                     view.states = Some([at(0), at(1), at(2)]);
                 }
                 let scene_points = &set.points[index * n * 4..(index + 1) * n * 4];
+                // A contain carry is planned past the whole cabinet, as the trials plan
+                // it, also where the scene's drawer is the chain's crop.
+                let scene_points = match (task, &contain_scene) {
+                    (crate::sim::Task::Contain, Some(scene)) => trials::contain_transit_points(
+                        scene,
+                        scene_points,
+                        chain_clouds.scenes_cropped(),
+                    ),
+                    _ => scene_points.to_vec(),
+                };
                 if let Ok(plan) =
-                    trials::plan_task_path(task, scene_points, function, role, states, grasp, None)
+                    trials::plan_task_path(task, &scene_points, function, role, states, grasp, None)
                 {
                     view.path = Some(plan.path.iter().map(|p| p.position.to_array()).collect());
                 }

@@ -530,14 +530,16 @@ pub fn build_scene(
 /// points (`[x, y, z, flag]`), state poses and offsets together, so the labels keep
 /// their relation to the parts. Offsets turn as vectors (their anchors turn with the
 /// points); quaternions are conjugated, since they are rotations relative to each
-/// object's placed pose expressed in the scene frame. All-zero states (no function)
-/// stay zero.
+/// object's placed pose expressed in the scene frame, except with `hand_orientation`
+/// (a grasp scene, whose states are the hand's orientation in the scene frame), where
+/// they are turned from the left. All-zero states (no function) stay zero.
 pub fn rotate_about_vertical(
     points: &mut [[f32; 4]],
     states: &mut [[f32; 7]],
     offsets: &mut [[f32; 7]],
     centre: [f32; 2],
     angle: f32,
+    hand_orientation: bool,
 ) {
     let r = glam::Quat::from_rotation_z(angle);
     let c = Vec3::new(centre[0], centre[1], 0.0);
@@ -548,7 +550,12 @@ pub fn rotate_about_vertical(
     let turn_quaternion = |s: &mut [f32; 7]| {
         let q = glam::Quat::from_xyzw(s[3], s[4], s[5], s[6]);
         if q.length_squared() > 0.0 {
-            let mut t = (r * q * r.conjugate()).normalize();
+            let turned = if hand_orientation {
+                r * q
+            } else {
+                r * q * r.conjugate()
+            };
+            let mut t = turned.normalize();
             if t.w < 0.0 {
                 t = -t;
             }

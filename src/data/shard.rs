@@ -129,6 +129,7 @@ impl SceneSet {
                 offsets,
                 centre,
                 degrees.to_radians(),
+                self.function[s] == Function::Grasp.class_id(),
             );
         }
         out

@@ -73,7 +73,10 @@ macro_rules! shaders {
     ($($ident:ident = $file:literal $(+ $pre:literal)* $(, $sub:ident)?
        $({ $($wgsl:ident: $rust:ident = $size:literal),* $(,)? })?;)*) => {
         $($($(
-            #[doc = concat!("`", stringify!($wgsl), "` of ", $file, ".wgsl: invocations per workgroup.")]
+            #[doc = concat!(
+                "`", stringify!($wgsl), "` of ", $file,
+                ".wgsl: a workgroup size, in invocations along one axis."
+            )]
             pub const $rust: u32 = $size;
         )*)?)*
         $(pub const $ident: Shader = Shader {
@@ -109,10 +112,16 @@ shaders! {
     GROUP = "group" { WG: GROUP_WG = 64 };
     COMPACT = "compact" { WG: COMPACT_WG = 64 };
     GROUPED_LINEAR = "grouped_linear" { WG: GROUPED_LINEAR_WG = 64 };
-    INVERSE_INDEX = "inverse_index" { WG: INVERSE_INDEX_WG = 64 };
+    INVERSE_INDEX = "inverse_index" {
+        WG: INVERSE_INDEX_WG = 64,
+        SERIAL_WG: INVERSE_INDEX_SERIAL_WG = 8,
+    };
     TENSOR = "tensor" { WG: TENSOR_WG = 64 };
-    MLP = "mlp" + "dropout_mask", subgroups;
-    MLP_TILED = "mlp_tiled" + "dropout_mask";
+    MLP = "mlp" + "dropout_mask", subgroups {
+        POOL_WG: MLP_POOL_WG = 64,
+        DW_WG: MLP_DW_WG = 8,
+    };
+    MLP_TILED = "mlp_tiled" + "dropout_mask" { SIDE: MLP_TILED_SIDE = 16 };
     MLP_BACKWARD = "mlp_backward" { WG: MLP_BACKWARD_WG = 64 };
     POOL = "pool" { WG: POOL_WG = 64 };
     POOLED_LINEAR = "pooled_linear" { WG: POOLED_LINEAR_WG = 8 };

@@ -43,6 +43,7 @@ use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use super::fusion::ObjectRole;
 use super::{Function, Pose};
 use crate::data::pairs::PairType;
+use crate::data::resample::is_pad;
 use crate::data::shard::{read_shard, split_files, Split, POSE_LEN, STATES};
 
 /// Why a registration could not run.
@@ -509,10 +510,11 @@ fn rank(seed: u64, scene: usize) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Splits a scene's `[x, y, z, activated]` points by the activated flag.
+/// Splits a scene's `[x, y, z, activated]` points by the activated flag; zero pad
+/// points ([`crate::data::resample::Padding::Zeros`]) belong to neither object.
 pub fn split_objects(points: &[f32]) -> [Vec<[f32; 3]>; 2] {
     let mut clouds = [Vec::new(), Vec::new()];
-    for p in points.chunks_exact(4) {
+    for p in points.chunks_exact(4).filter(|p| !is_pad(p)) {
         clouds[usize::from(p[3] < 0.5)].push([p[0], p[1], p[2]]);
     }
     clouds

@@ -1,13 +1,20 @@
-//! PLY point-cloud reader and writer (`ascii`, `binary_little_endian` and
+//! PLY reader and writer (`ascii`, `binary_little_endian` and
 //! `binary_big_endian`).
 //!
-//! Only the `vertex` element is returned. Elements before it are parsed past
-//! (list properties included); elements after it are declared in the header,
-//! which is validated, but their data is not read. Every scalar vertex
-//! property becomes an `f64` column, which is exact for all PLY scalar types.
+//! One header parser (`parse_header`) and one body reader (`read_body`)
+//! handle every encoding, scalar and list properties and any elements; the
+//! point-cloud API here and the mesh API in `io::ply_mesh` are layers on them.
 //! The reader never panics and never trusts declared counts for allocation.
+//!
+//! For clouds only the `vertex` element is returned. Elements before it are
+//! parsed past (list properties included); elements after it are declared in
+//! the header, which is validated, but their data is not read. Every scalar
+//! vertex property becomes an `f64` column, which is exact for all PLY scalar
+//! types.
 
+use super::mesh_file::shorten;
 use std::fmt::Write as _;
+use std::io::Write as _;
 use std::path::Path;
 
 /// Scalar type of a PLY property.
@@ -139,13 +146,13 @@ impl PropertyType {
         }
     }
 
-    fn write_ascii(self, v: f64, out: &mut String) {
+    fn write_ascii(self, v: f64, out: &mut Vec<u8>) {
         // `{}` never uses an exponent, so extreme magnitudes would print hundreds
         // of digits; `{:e}` is the same shortest round-trip digits, compactly.
         fn extreme(a: f64) -> bool {
             a.is_finite() && a != 0.0 && !(1e-5..1e16).contains(&a)
         }
-        // Writing to a String cannot fail.
+        // Writing to a Vec cannot fail.
         let _ = match self {
             PropertyType::F32 => {
                 let f = v as f32;
@@ -196,18 +203,6 @@ impl PropertyType {
     }
 }
 
-/// Keeps error messages short when a corrupt file holds a huge token.
-fn shorten(s: &str) -> String {
-    const MAX: usize = 40;
-    if s.chars().count() <= MAX {
-        s.to_string()
-    } else {
-        let mut t: String = s.chars().take(MAX).collect();
-        t.push_str("...");
-        t
-    }
-}
-
 /// One scalar vertex property.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Property {
@@ -223,6 +218,43 @@ pub enum Format {
     /// Read and written like little-endian with each value's bytes reversed (SGI
     /// and some scanner exports).
     BinaryBigEndian,
+}
+
+impl Format {
+    /// The header's name for this encoding.
+    pub(crate) fn ply_name(self) -> &'static str {
+        match self {
+            Format::Ascii => "ascii",
+            Format::BinaryLittleEndian => "binary_little_endian",
+            Format::BinaryBigEndian => "binary_big_endian",
+        }
+    }
+
+    /// Appends one row of typed values (list lengths included): a line of
+    /// text, or the values' bytes.
+    pub(crate) fn write_row(
+        self,
+        values: impl IntoIterator<Item = (PropertyType, f64)>,
+        out: &mut Vec<u8>,
+    ) {
+        for (i, (ty, v)) in values.into_iter().enumerate() {
+            if self == Format::Ascii {
+                if i > 0 {
+                    out.push(b' ');
+                }
+                ty.write_ascii(v, out);
+            } else {
+                let at = out.len();
+                ty.write_le(v, out);
+                if self == Format::BinaryBigEndian {
+                    out[at..].reverse();
+                }
+            }
+        }
+        if self == Format::Ascii {
+            out.push(b'\n');
+        }
+    }
 }
 
 /// A vertex table: every property stored as f64 column (exact for all listed integer types and f32).
@@ -395,8 +427,9 @@ fn check_name(name: &str) -> Result<(), PlyError> {
 /// naming a layer above its own.
 pub use crate::error::PlyError;
 
-#[derive(Debug)]
-enum PropKind {
+/// How one declared property is stored.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum PropKind {
     Scalar(PropertyType),
     List {
         count: PropertyType,
@@ -405,9 +438,9 @@ enum PropKind {
 }
 
 #[derive(Debug)]
-struct PropDef {
-    name: String,
-    kind: PropKind,
+pub(crate) struct PropDef {
+    pub(crate) name: String,
+    pub(crate) kind: PropKind,
 }
 
 impl PropDef {
@@ -421,22 +454,29 @@ impl PropDef {
 }
 
 #[derive(Debug)]
-struct ElementDef {
-    name: String,
+pub(crate) struct ElementDef {
+    pub(crate) name: String,
     count: u64,
-    props: Vec<PropDef>,
+    pub(crate) props: Vec<PropDef>,
 }
 
+/// A validated header: every declared element, in file order.
 #[derive(Debug)]
-struct Header {
+pub(crate) struct Header {
     format: Format,
-    elements: Vec<ElementDef>,
-    vertex: usize,
+    pub(crate) elements: Vec<ElementDef>,
     comments: Vec<String>,
     /// Byte offset of the body.
     body_offset: usize,
     /// Number of header lines, so ascii errors can give file line numbers.
     lines: usize,
+}
+
+impl Header {
+    /// Index of the first element called `name`.
+    pub(crate) fn element(&self, name: &str) -> Option<usize> {
+        self.elements.iter().position(|e| e.name == name)
+    }
 }
 
 /// Text after the keyword, minus the one separating blank.
@@ -445,7 +485,7 @@ fn rest_after<'a>(line: &'a str, keyword: &str) -> &'a str {
     rest.strip_prefix([' ', '\t']).unwrap_or(rest)
 }
 
-fn parse_header(bytes: &[u8]) -> Result<Header, PlyError> {
+pub(crate) fn parse_header(bytes: &[u8]) -> Result<Header, PlyError> {
     let mut pos = 0;
     let mut line_no = 0;
     let mut format = None;
@@ -556,20 +596,62 @@ fn parse_header(bytes: &[u8]) -> Result<Header, PlyError> {
                 }
                 let format =
                     format.ok_or_else(|| bad("no 'format' line before 'end_header'".into()))?;
-                let vertex = elements
-                    .iter()
-                    .position(|e| e.name == "vertex")
-                    .ok_or(PlyError::MissingVertex)?;
                 return Ok(Header {
                     format,
                     elements,
-                    vertex,
                     comments,
                     body_offset: pos,
                     lines: line_no,
                 });
             }
             Some(other) => return Err(bad(format!("unknown keyword '{}'", shorten(other)))),
+        }
+    }
+}
+
+/// What [`read_body`] kept of one property.
+#[derive(Debug)]
+pub(crate) enum Column {
+    /// Not asked for, or in an element after the last one asked for.
+    Skipped,
+    /// One value per row.
+    Scalar(Vec<f64>),
+    /// All rows' items end to end; row `r` ends before `ends[r]`.
+    List { items: Vec<f64>, ends: Vec<usize> },
+}
+
+impl Column {
+    /// The values of a scalar column (none for any other).
+    pub(crate) fn values(&self) -> &[f64] {
+        match self {
+            Column::Scalar(v) => v,
+            _ => &[],
+        }
+    }
+
+    /// The rows of a list column (none for any other).
+    pub(crate) fn lists(&self) -> impl Iterator<Item = &[f64]> {
+        let (items, ends): (&[f64], &[usize]) = match self {
+            Column::List { items, ends } => (items, ends),
+            _ => (&[], &[]),
+        };
+        ends.iter().scan(0, move |start, &end| {
+            let row = &items[*start..end];
+            *start = end;
+            Some(row)
+        })
+    }
+
+    fn push(&mut self, v: f64) {
+        match self {
+            Column::Scalar(c) | Column::List { items: c, .. } => c.push(v),
+            Column::Skipped => {}
+        }
+    }
+
+    fn end_list(&mut self) {
+        if let Column::List { items, ends } = self {
+            ends.push(items.len());
         }
     }
 }
@@ -582,12 +664,13 @@ fn truncated(el: &ElementDef, row: u64, prop: &PropDef) -> PlyError {
     }
 }
 
-/// Reads (into `cols`, one per scalar property) or skips (`cols == None`) one binary element.
+/// Reads one binary element into `cols` (one per property; `Skipped` ones only
+/// advance `pos`).
 fn binary_element(
     body: &[u8],
     pos: &mut usize,
     el: &ElementDef,
-    mut cols: Option<&mut [Vec<f64>]>,
+    cols: &mut [Column],
     big: bool,
 ) -> Result<(), PlyError> {
     if el.props.is_empty() {
@@ -597,7 +680,7 @@ fn binary_element(
         .props
         .iter()
         .any(|p| matches!(p.kind, PropKind::List { .. }));
-    if cols.is_none() && !has_list {
+    if !has_list && cols.iter().all(|c| matches!(c, Column::Skipped)) {
         // Fixed-size rows can be skipped in one step.
         let row_size = el.props.iter().map(PropDef::min_size).sum::<usize>() as u64;
         let remaining = (body.len() - *pos) as u64;
@@ -619,17 +702,13 @@ fn binary_element(
         ));
     }
     for row in 0..el.count {
-        let mut c = 0;
-        for p in &el.props {
+        for (p, col) in el.props.iter().zip(cols.iter_mut()) {
             match p.kind {
                 PropKind::Scalar(ty) => {
                     let v = ty
                         .read_binary(body, pos, big)
                         .ok_or_else(|| truncated(el, row, p))?;
-                    if let Some(cols) = cols.as_deref_mut() {
-                        cols[c].push(v);
-                        c += 1;
-                    }
+                    col.push(v);
                 }
                 PropKind::List { count, item } => {
                     let n = count
@@ -648,7 +727,18 @@ fn binary_element(
                     if bytes > (body.len() - *pos) as u64 {
                         return Err(truncated(el, row, p));
                     }
-                    *pos += bytes as usize;
+                    if matches!(col, Column::Skipped) {
+                        *pos += bytes as usize;
+                        continue;
+                    }
+                    // The items are in the body (checked above), so this loop is bounded by it.
+                    for _ in 0..n as u64 {
+                        let v = item
+                            .read_binary(body, pos, big)
+                            .ok_or_else(|| truncated(el, row, p))?;
+                        col.push(v);
+                    }
+                    col.end_list();
                 }
             }
         }
@@ -717,12 +807,8 @@ impl<'a> Tokens<'a> {
     }
 }
 
-/// Reads (into `cols`) or skips one ascii element; each row is one line.
-fn ascii_element(
-    lines: &mut Lines,
-    el: &ElementDef,
-    mut cols: Option<&mut [Vec<f64>]>,
-) -> Result<(), PlyError> {
+/// Reads one ascii element into `cols` (one per property); each row is one line.
+fn ascii_element(lines: &mut Lines, el: &ElementDef, cols: &mut [Column]) -> Result<(), PlyError> {
     let Some(first) = el.props.first() else {
         return Ok(()); // Rows without properties have no text.
     };
@@ -733,16 +819,9 @@ fn ascii_element(
             line,
             index: 0,
         };
-        let mut c = 0;
-        for p in &el.props {
+        for (p, col) in el.props.iter().zip(cols.iter_mut()) {
             match p.kind {
-                PropKind::Scalar(ty) => {
-                    let v = toks.value(ty, &p.name)?;
-                    if let Some(cols) = cols.as_deref_mut() {
-                        cols[c].push(v);
-                        c += 1;
-                    }
-                }
+                PropKind::Scalar(ty) => col.push(toks.value(ty, &p.name)?),
                 PropKind::List { count, item } => {
                     let n = toks.value(count, &p.name)?;
                     if n < 0.0 {
@@ -752,8 +831,9 @@ fn ascii_element(
                     }
                     // Bounded by the tokens on this line: a missing one ends the loop.
                     for _ in 0..n as u64 {
-                        toks.value(item, &p.name)?;
+                        col.push(toks.value(item, &p.name)?);
                     }
+                    col.end_list();
                 }
             }
         }
@@ -767,55 +847,79 @@ fn ascii_element(
     Ok(())
 }
 
-pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, PlyError> {
-    let header = parse_header(bytes)?;
+/// Reads the body of any encoding, element by element, up to the last element
+/// with a property that `keep(element index, property index)` asks for; later
+/// elements are never read, so their data may be missing. Returns one column
+/// per declared property of every element.
+pub(crate) fn read_body(
+    bytes: &[u8],
+    header: &Header,
+    keep: impl Fn(usize, usize) -> bool,
+) -> Result<Vec<Vec<Column>>, PlyError> {
     let body = bytes.get(header.body_offset..).unwrap_or(&[]);
-    let vertex = &header.elements[header.vertex];
-    let properties: Vec<Property> = vertex
-        .props
+    let mut out: Vec<Vec<Column>> = header
+        .elements
         .iter()
-        .filter_map(|p| match p.kind {
-            PropKind::Scalar(ty) => Some(Property {
-                name: p.name.clone(),
-                ty,
-            }),
-            PropKind::List { .. } => None,
-        })
+        .map(|el| el.props.iter().map(|_| Column::Skipped).collect())
         .collect();
-    // Never trust the declared count for allocation: cap it by what the body
-    // can hold (each row takes at least `min_row` bytes).
-    let min_row = match header.format {
-        Format::BinaryLittleEndian | Format::BinaryBigEndian => {
-            vertex.props.iter().map(PropDef::min_size).sum::<usize>()
-        }
-        Format::Ascii => 2 * vertex.props.len(), // a digit and a separator per value
+    let wanted = |e: usize| (0..header.elements[e].props.len()).any(|p| keep(e, p));
+    let Some(last) = (0..header.elements.len()).rev().find(|&e| wanted(e)) else {
+        return Ok(out);
     };
-    let cap =
-        (body.len() / min_row.max(1)).min(usize::try_from(vertex.count).unwrap_or(usize::MAX));
-    let mut columns: Vec<Vec<f64>> = (0..properties.len())
-        .map(|_| Vec::with_capacity(cap))
-        .collect();
-    let before = &header.elements[..header.vertex];
-    match header.format {
-        Format::BinaryLittleEndian | Format::BinaryBigEndian => {
-            let big = header.format == Format::BinaryBigEndian;
-            let mut pos = 0;
-            for el in before {
-                binary_element(body, &mut pos, el, None, big)?;
+    let big = header.format == Format::BinaryBigEndian;
+    let mut pos = 0;
+    let mut lines = Lines {
+        rest: body,
+        line: header.lines,
+    };
+    for (e, el) in header.elements.iter().enumerate().take(last + 1) {
+        let cols = &mut out[e];
+        // Never trust the declared count for allocation: cap it by what the
+        // body can hold (each row takes at least `min_row` bytes).
+        let min_row = match header.format {
+            Format::Ascii => 2 * el.props.len(), // a digit and a separator per value
+            _ => el.props.iter().map(PropDef::min_size).sum::<usize>(),
+        };
+        let cap =
+            (body.len() / min_row.max(1)).min(usize::try_from(el.count).unwrap_or(usize::MAX));
+        for (p, (def, col)) in el.props.iter().zip(cols.iter_mut()).enumerate() {
+            if keep(e, p) {
+                *col = match def.kind {
+                    PropKind::Scalar(_) => Column::Scalar(Vec::with_capacity(cap)),
+                    PropKind::List { .. } => Column::List {
+                        items: Vec::new(),
+                        ends: Vec::with_capacity(cap),
+                    },
+                };
             }
-            binary_element(body, &mut pos, vertex, Some(&mut columns), big)?;
         }
-        Format::Ascii => {
-            let mut lines = Lines {
-                rest: body,
-                line: header.lines,
-            };
-            for el in before {
-                ascii_element(&mut lines, el, None)?;
-            }
-            ascii_element(&mut lines, vertex, Some(&mut columns))?;
+        match header.format {
+            Format::Ascii => ascii_element(&mut lines, el, cols)?,
+            _ => binary_element(body, &mut pos, el, cols, big)?,
         }
     }
+    Ok(out)
+}
+
+pub fn read_ply(bytes: &[u8]) -> Result<PointCloud, PlyError> {
+    let header = parse_header(bytes)?;
+    let v = header.element("vertex").ok_or(PlyError::MissingVertex)?;
+    let mut data = read_body(bytes, &header, |e, _| e == v)?;
+    let (properties, columns) = header.elements[v]
+        .props
+        .iter()
+        .zip(data.swap_remove(v))
+        .filter_map(|(p, col)| match (p.kind, col) {
+            (PropKind::Scalar(ty), Column::Scalar(values)) => Some((
+                Property {
+                    name: p.name.clone(),
+                    ty,
+                },
+                values,
+            )),
+            _ => None,
+        })
+        .unzip();
     Ok(PointCloud {
         properties,
         columns,
@@ -843,12 +947,7 @@ pub fn write_ply(
     out: &mut impl std::io::Write,
 ) -> Result<(), PlyError> {
     let n = cloud.check_shape()?;
-    let mut head = String::from("ply\n");
-    head.push_str(match format {
-        Format::Ascii => "format ascii 1.0\n",
-        Format::BinaryLittleEndian => "format binary_little_endian 1.0\n",
-        Format::BinaryBigEndian => "format binary_big_endian 1.0\n",
-    });
+    let mut head = format!("ply\nformat {} 1.0\n", format.ply_name());
     for c in &cloud.comments {
         if c.contains(['\n', '\r']) {
             return Err(PlyError::Invalid(format!(
@@ -881,41 +980,13 @@ pub fn write_ply(
         .zip(&cloud.columns)
         .map(|(p, c)| (p.ty, c.as_slice()))
         .collect();
-    match format {
-        Format::BinaryLittleEndian | Format::BinaryBigEndian => {
-            let big = format == Format::BinaryBigEndian;
-            let row_size: usize = cols.iter().map(|(t, _)| t.size()).sum();
-            let mut buf = Vec::with_capacity(row_size * CHUNK.min(n));
-            for start in (0..n).step_by(CHUNK) {
-                buf.clear();
-                for r in start..(start + CHUNK).min(n) {
-                    for (ty, col) in &cols {
-                        let at = buf.len();
-                        ty.write_le(col[r], &mut buf);
-                        if big {
-                            buf[at..].reverse();
-                        }
-                    }
-                }
-                out.write_all(&buf)?;
-            }
+    let mut buf = Vec::new();
+    for start in (0..n).step_by(CHUNK) {
+        buf.clear();
+        for r in start..(start + CHUNK).min(n) {
+            format.write_row(cols.iter().map(|(ty, col)| (*ty, col[r])), &mut buf);
         }
-        Format::Ascii => {
-            let mut buf = String::new();
-            for start in (0..n).step_by(CHUNK) {
-                buf.clear();
-                for r in start..(start + CHUNK).min(n) {
-                    for (j, (ty, col)) in cols.iter().enumerate() {
-                        if j > 0 {
-                            buf.push(' ');
-                        }
-                        ty.write_ascii(col[r], &mut buf);
-                    }
-                    buf.push('\n');
-                }
-                out.write_all(buf.as_bytes())?;
-            }
-        }
+        out.write_all(&buf)?;
     }
     out.flush()?;
     Ok(())
@@ -1024,17 +1095,31 @@ mod tests {
     /// The same content as `ASCII_FACES`, binary, built byte by byte
     /// independently of the writer.
     fn binary_faces() -> Vec<u8> {
-        let mut b = b"ply\r\nformat binary_little_endian 1.0\r\ncomment made by hand\r\n\
+        binary_faces_in("binary_little_endian")
+    }
+
+    /// `binary_faces` in either byte order (`format` is the header's name for it).
+    fn binary_faces_in(format: &str) -> Vec<u8> {
+        let big = format == "binary_big_endian";
+        let mut b = format!(
+            "ply\r\nformat {format} 1.0\r\ncomment made by hand\r\n\
             obj_info scanner 7\r\nelement face 2\r\nproperty list uchar int vertex_indices\r\n\
             element vertex 3\r\nproperty float x\r\nproperty float y\r\nproperty float z\r\n\
             property list uint8 float32 extra\r\nproperty uchar red\r\nproperty uint8 green\r\n\
             property uchar blue\r\nproperty int label\r\nelement edge 1\r\n\
             property int32 vertex1\r\nproperty int32 vertex2\r\nend_header\r\n"
-            .to_vec();
+        )
+        .into_bytes();
+        let word = |b: &mut Vec<u8>, mut w: [u8; 4]| {
+            if big {
+                w.reverse();
+            }
+            b.extend_from_slice(&w);
+        };
         for face in [&[0i32, 1, 2][..], &[0, 1, 2, 0]] {
             b.push(face.len() as u8);
             for i in face {
-                b.extend_from_slice(&i.to_le_bytes());
+                word(&mut b, i.to_le_bytes());
             }
         }
         // xyz, the `extra` list, rgb, label.
@@ -1046,17 +1131,17 @@ mod tests {
         ];
         for (xyz, extra, rgb, label) in rows {
             for v in xyz {
-                b.extend_from_slice(&v.to_le_bytes());
+                word(&mut b, v.to_le_bytes());
             }
             b.push(extra.len() as u8);
             for v in extra {
-                b.extend_from_slice(&v.to_le_bytes());
+                word(&mut b, v.to_le_bytes());
             }
             b.extend_from_slice(&rgb);
-            b.extend_from_slice(&label.to_le_bytes());
+            word(&mut b, label.to_le_bytes());
         }
         for v in [0i32, 1] {
-            b.extend_from_slice(&v.to_le_bytes());
+            word(&mut b, v.to_le_bytes());
         }
         b
     }
@@ -1064,6 +1149,18 @@ mod tests {
     #[test]
     fn binary_with_faces_lists_and_crlf() {
         check_faces_cloud(&read_ply(&binary_faces()).unwrap());
+    }
+
+    #[test]
+    fn big_endian_cloud_with_faces_and_lists() {
+        let be = binary_faces_in("binary_big_endian");
+        check_faces_cloud(&read_ply(&be).unwrap());
+        // The byte order matters: the same bytes read as little-endian are wrong.
+        let mut le = be.clone();
+        let at = be.windows(3).position(|w| w == b"big").unwrap();
+        le.splice(at..at + 3, b"little".iter().copied());
+        let label = read_ply(&le).unwrap().column("label").unwrap().to_vec();
+        assert_ne!(label, [-7.0, 100000.0, 0.0]);
     }
 
     #[test]

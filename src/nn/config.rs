@@ -52,6 +52,27 @@ pub struct ModelConfig {
     /// from anchor-part centroids, so they need no correction afterwards.
     #[serde(default)]
     pub center_input: bool,
+    /// The yaw of the network's input frame (beyond the paper); see [`InputYaw`].
+    #[serde(default)]
+    pub input_yaw: InputYaw,
+}
+
+/// How the network's input is turned about the vertical axis before the first layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InputYaw {
+    /// The scene's own axes, as given (the paper).
+    #[default]
+    Scene,
+    /// Each sample is turned so that the principal horizontal axis of its activated
+    /// points (flag 1) lies along +x, pointing to the side with the longer tail (the
+    /// sign of the third moment). Parts defined sideways (a hammer's head against its
+    /// handle) then reach the network in one orientation, whatever the object's yaw.
+    /// Pose outputs are turned back, and pose targets turned in, by the same angle
+    /// (positions as vectors, quaternions conjugated), so the network's outputs stay in
+    /// the scene frame. Exact for offset pose targets; objects without a dominant
+    /// horizontal axis (round ones) get an arbitrary but deterministic yaw.
+    PrincipalAxis,
 }
 
 /// Values per predicted pose.
@@ -83,6 +104,7 @@ impl ModelConfig {
                 classes: 5,
                 states: 3,
                 center_input: false,
+                input_yaw: InputYaw::Scene,
             },
             "lite" => ModelConfig {
                 num_points: 2400,
@@ -100,6 +122,7 @@ impl ModelConfig {
                 classes: 5,
                 states: 3,
                 center_input: false,
+                input_yaw: InputYaw::Scene,
             },
             "tiny" => ModelConfig {
                 num_points: 64,
@@ -115,6 +138,7 @@ impl ModelConfig {
                 classes: 5,
                 states: 3,
                 center_input: false,
+                input_yaw: InputYaw::Scene,
             },
             other => {
                 return Err(Error::Invalid(format!(

@@ -7,7 +7,8 @@
 use super::config::ModelConfig;
 use super::elementwise::cpu::add_assign;
 use super::model::{
-    check_targets, prepare_points, Batch, HostInputs, LossValues, LossWeights, Outputs,
+    check_targets, prepare_points, turn_poses, Batch, HostInputs, LossValues, LossWeights, Outputs,
+    Turn,
 };
 use super::params::{layer_specs, LayerSpec, Parameters};
 use crate::error::Result;
@@ -366,10 +367,9 @@ pub fn forward(
             logits.extend((0..k).map(|c| t.logits[(bi * k + c) * n + j]));
         }
     }
-    Ok(Outputs {
-        logits,
-        poses: t.pose.last().expect("layer").clone(),
-    })
+    let mut poses = t.pose.last().expect("layer").clone();
+    turn_poses(&mut poses, &inp.yaw, &inp.single, Turn::Back);
+    Ok(Outputs { logits, poses })
 }
 
 /// CPU twin of `Model::loss_and_gradients` (one chunk): losses and the
@@ -384,9 +384,10 @@ pub fn loss_and_gradients(
     let net = net(config, params)?;
     let inp = prepare_points(config, batch.points, batch.batch)?;
     check_targets(config, batch)?;
+    let mut pose_targets = batch.pose_targets.to_vec();
+    turn_poses(&mut pose_targets, &inp.yaw, &inp.single, Turn::In);
     let t = net.forward(&inp, Some(dropout_seed));
-    let (ce, mse, grads) =
-        net.backward(&t, batch.labels, batch.pose_targets, weights, dropout_seed);
+    let (ce, mse, grads) = net.backward(&t, batch.labels, &pose_targets, weights, dropout_seed);
     let (ce, mse) = (ce as f64, mse as f64);
     Ok((
         LossValues {

@@ -10,7 +10,7 @@ pub mod model;
 pub mod params;
 pub mod train_step;
 
-pub use config::{GlobalSaConfig, ModelConfig, SaConfig};
+pub use config::{GlobalSaConfig, InputYaw, ModelConfig, SaConfig};
 pub use model::{
     Batch, GroupCompaction, LossValues, LossWeights, Model, Outputs, COMPACTION_MIN_SAVING,
 };

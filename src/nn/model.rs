@@ -21,7 +21,7 @@
 
 use std::time::Instant;
 
-use super::config::ModelConfig;
+use super::config::{InputYaw, ModelConfig};
 use super::elementwise::{add_assign, relu_mask};
 use super::params::{layer_specs, LayerSpec, NamedTensor, Parameters};
 use crate::error::{Error, Result};
@@ -149,6 +149,11 @@ pub(crate) struct HostInputs {
     pub flag: Vec<f32>,
     /// `[B, 4, N]`: channel-major `[xyz, flag]`, FP1's skip features.
     pub l0: Vec<f32>,
+    /// `[B]`: the angle (radians, about +z) each sample was turned by
+    /// ([`super::config::InputYaw`]; 0 for the scene frame).
+    pub yaw: Vec<f32>,
+    /// `[B]`: [`single_object`] of each sample.
+    pub single: Vec<bool>,
 }
 
 /// Checks `points` `[batch, N, 4]` (finite) and splits it for the kernels.
@@ -182,6 +187,8 @@ pub(crate) fn prepare_points(
     let mut xyz = Vec::with_capacity(batch * n * 3);
     let mut flag = Vec::with_capacity(batch * n);
     let mut l0 = vec![0f32; batch * 4 * n];
+    let mut yaw = Vec::with_capacity(batch);
+    let mut single = Vec::with_capacity(batch);
     for b in 0..batch {
         let sample = &points[b * n * 4..][..n * 4];
         let centre = if config.center_input {
@@ -189,9 +196,17 @@ pub(crate) fn prepare_points(
         } else {
             [0.0; 3]
         };
+        let angle = match config.input_yaw {
+            InputYaw::Scene => 0.0,
+            InputYaw::PrincipalAxis => principal_axis_yaw(sample),
+        };
+        yaw.push(angle);
+        single.push(single_object(sample));
+        let (sin, cos) = angle.sin_cos();
         for j in 0..n {
             let p = &sample[j * 4..][..4];
-            let q = [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2], p[3]];
+            let (x, y) = (p[0] - centre[0], p[1] - centre[1]);
+            let q = [cos * x - sin * y, sin * x + cos * y, p[2] - centre[2], p[3]];
             xyz.extend_from_slice(&q[..3]);
             flag.push(q[3]);
             for (c, &v) in q.iter().enumerate() {
@@ -204,7 +219,115 @@ pub(crate) fn prepare_points(
         xyz,
         flag,
         l0,
+        yaw,
+        single,
     })
+}
+
+/// The turn about +z that [`InputYaw::PrincipalAxis`] applies to one sample
+/// `[N, 4]`: minus the angle of the principal horizontal axis of its activated
+/// points (flag > 0.5), signed towards the positive third moment along it. 0 where
+/// fewer than 3 points are activated or their horizontal spread is zero.
+pub fn principal_axis_yaw(sample: &[f32]) -> f32 {
+    let active = || {
+        sample
+            .chunks_exact(4)
+            .filter(|p| p[3] > 0.5)
+            .map(|p| (f64::from(p[0]), f64::from(p[1])))
+    };
+    let count = active().count();
+    if count < 3 {
+        return 0.0;
+    }
+    let (mut mx, mut my) = (0f64, 0f64);
+    for (x, y) in active() {
+        mx += x;
+        my += y;
+    }
+    let (mx, my) = (mx / count as f64, my / count as f64);
+    let (mut sxx, mut syy, mut sxy) = (0f64, 0f64, 0f64);
+    for (x, y) in active() {
+        let (dx, dy) = (x - mx, y - my);
+        sxx += dx * dx;
+        syy += dy * dy;
+        sxy += dx * dy;
+    }
+    if sxx + syy <= 0.0 {
+        return 0.0;
+    }
+    let mut phi = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let (sin, cos) = phi.sin_cos();
+    let third: f64 = active()
+        .map(|(x, y)| ((x - mx) * cos + (y - my) * sin).powi(3))
+        .sum();
+    if third < 0.0 {
+        phi += std::f64::consts::PI;
+    }
+    (-phi) as f32
+}
+
+/// Whether a network input point `[x, y, z, flag]` is a zero pad point (all four
+/// values zero; `data::resample::Padding::Zeros`), which belongs to no object.
+pub fn is_pad(point: &[f32]) -> bool {
+    point.iter().all(|&v| v == 0.0)
+}
+
+/// Whether a sample `[N, 4]` shows one object: every real point activated. Such a
+/// sample is a grasp pass, whose state orientation is the hand's, absolute in the
+/// scene frame; a pair's state orientations are rotations relative to the placed
+/// objects (docs/state-labels.md). A turn of the scene acts on the two differently.
+pub fn single_object(sample: &[f32]) -> bool {
+    sample
+        .chunks_exact(4)
+        .filter(|p| !is_pad(p))
+        .all(|p| p[3] > 0.5)
+}
+
+/// Which way [`turn_poses`] turns.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Turn {
+    /// Targets into the turned input frame (by `yaw`); quaternions end with w >= 0,
+    /// as the data stores them.
+    In,
+    /// Outputs back into the scene frame (by `-yaw`).
+    Back,
+}
+
+/// Turns poses `[B, states * 7]` about +z by `yaw[b]` as the scene turns them:
+/// positions as vectors; the quaternions of a pair (`single[b]` false) conjugated
+/// (for a turn about z the vector part turns and w stays), those of a single object
+/// multiplied from the left (the hand turns with the scene). Linear for outputs, so an
+/// all-zero pose stays zero.
+pub(crate) fn turn_poses(poses: &mut [f32], yaw: &[f32], single: &[bool], turn: Turn) {
+    if yaw.iter().all(|&a| a == 0.0) {
+        return;
+    }
+    let per = poses.len() / yaw.len().max(1);
+    let sign = if turn == Turn::In { 1.0 } else { -1.0 };
+    for (b, &a) in yaw.iter().enumerate() {
+        let angle = sign * a;
+        let (sin, cos) = angle.sin_cos();
+        let (half_sin, half_cos) = (0.5 * angle).sin_cos();
+        for pose in poses[b * per..(b + 1) * per].chunks_exact_mut(7) {
+            let (x, y) = (pose[0], pose[1]);
+            pose[0] = cos * x - sin * y;
+            pose[1] = sin * x + cos * y;
+            let [qx, qy, qz, qw] = [pose[3], pose[4], pose[5], pose[6]];
+            if single[b] {
+                // (0, 0, sin, cos)(half) * q.
+                pose[3] = half_cos * qx - half_sin * qy;
+                pose[4] = half_cos * qy + half_sin * qx;
+                pose[5] = half_cos * qz + half_sin * qw;
+                pose[6] = half_cos * qw - half_sin * qz;
+                if turn == Turn::In && pose[6] < 0.0 {
+                    pose[3..].iter_mut().for_each(|v| *v = -*v);
+                }
+            } else {
+                pose[3] = cos * qx - sin * qy;
+                pose[4] = sin * qx + cos * qy;
+            }
+        }
+    }
 }
 
 /// Mean of one sample's `[x, y, z, flag]` coordinates (f64 sums), the centre that
@@ -1119,6 +1242,7 @@ impl Model {
             }
             poses.extend(gpu.read_f32(tape.pose.last().expect("non-empty"))?);
         }
+        turn_poses(&mut poses, &inp.yaw, &inp.single, Turn::Back);
         Ok(Outputs { logits, poses })
     }
 
@@ -1155,6 +1279,8 @@ impl Model {
         loss::check_class_weights(&weights.class, self.config.classes)?;
         let inp = prepare_points(&self.config, batch.points, batch.batch)?;
         check_targets(&self.config, batch)?;
+        let mut pose_targets = batch.pose_targets.to_vec();
+        turn_poses(&mut pose_targets, &inp.yaw, &inp.single, Turn::In);
         let (n, k) = (self.config.num_points, self.config.pose_outputs());
         let mut rec = Recorder::new(gpu, profile);
         let mut acc: Option<Vec<Tensor>> = None;
@@ -1169,7 +1295,7 @@ impl Model {
             )?;
             let targets = gpu.upload_f32(
                 "pose_targets",
-                &batch.pose_targets[range.start * k..range.end * k],
+                &pose_targets[range.start * k..range.end * k],
                 &[part.batch, k, 1],
             )?;
             let seed = chunk_dropout_seed(dropout_seed, range.start);
@@ -1395,5 +1521,7 @@ fn slice_inputs(inp: &HostInputs, n: usize, range: std::ops::Range<usize>) -> Ho
         xyz: inp.xyz[range.start * n * 3..range.end * n * 3].to_vec(),
         flag: inp.flag[range.start * n..range.end * n].to_vec(),
         l0: inp.l0[range.start * 4 * n..range.end * 4 * n].to_vec(),
+        yaw: inp.yaw[range.clone()].to_vec(),
+        single: inp.single[range.clone()].to_vec(),
     }
 }

@@ -165,7 +165,7 @@ pub fn build_with(
             pipe("build_serial")?,
             params,
             &[(1, idx), (3, offsets), (4, entries), (10, &counts)],
-            grid_1d(b, 8),
+            grid_1d(b, shaders::INVERSE_INDEX_SERIAL_WG),
         )?;
         return Ok(inverse);
     }

@@ -610,8 +610,11 @@ fn dw_blocks(channels: usize) -> usize {
     let groups = channels.div_ceil(8);
     groups.div_ceil(groups.div_ceil(DW_BLOCKS_MAX))
 }
-/// Tiled kernels: 64 x 64 tiles.
+/// Tiled kernels: 64 x 64 tiles (`T` of shaders/mlp_tiled.wgsl), each of a
+/// workgroup's `MLP_TILED_SIDE` x `MLP_TILED_SIDE` invocations owning 4 x 4
+/// outputs.
 const TILE: usize = 64;
+const _: () = assert!(TILE == 4 * shaders::MLP_TILED_SIDE as usize);
 
 /// vec4s in one 64 KiB uniform block of W (the kernel's `wu`).
 const UBO_VEC4: usize = 4096;
@@ -894,11 +897,11 @@ fn max_pool_dispatch(
         "mlp_max_pool",
         FUSED_NB_MAX,
         pool,
-        64,
+        shaders::MLP_POOL_WG as usize,
         &bindings,
         |rows, nb| {
             Ok([
-                groups.div_ceil(64),
+                groups.div_ceil(shaders::MLP_POOL_WG),
                 u32_of(rows.div_ceil(8 * nb), "N/8")?,
                 1,
             ])
@@ -1159,6 +1162,8 @@ fn weight_grads(
                     ("MASK", mask_const),
                 ],
             )?;
+            // One workgroup (`MLP_DW_WG` lanes) per split and block of
+            // 8 NBO x 8 NBI channels of dW: the grid counts blocks, not lanes.
             let groups = [
                 splits as u32,
                 u32_of(d.cout.div_ceil(8 * nbo), "Cout/8")?,

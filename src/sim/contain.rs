@@ -40,6 +40,7 @@ use crate::data::config::GenerateConfig;
 pub use crate::data::drawer::closed_in_open_frame;
 use crate::data::drawer::moving_vertices;
 use crate::data::generate::{catalogue_seeds, InstanceRef, Source};
+use crate::data::resample::is_pad;
 use crate::data::scene::noisy_placed_points;
 use crate::data::shard::ObjectSource;
 use crate::data::states::Placement;
@@ -236,7 +237,7 @@ pub struct Transit {
 /// `None` when either object has no point.
 pub fn transit(points: &[f32], start: Vec3) -> Option<Transit> {
     let (mut drawer, mut case) = (Vec::new(), Vec::new());
-    for p in points.chunks_exact(4) {
+    for p in points.chunks_exact(4).filter(|p| !is_pad(p)) {
         let q = Vec3::new(p[0], p[1], p[2]);
         if p[3] > 0.5 {
             drawer.push(q);

@@ -716,7 +716,12 @@ pub fn contain_transit_points(scene: &SceneObjectsSim, points: &[f32], cropped: 
             [p.x, p.y, p.z, 1.0]
         })
         .collect();
-    out.extend(points.chunks_exact(4).filter(|p| p[3] < 0.5).flatten());
+    out.extend(
+        points
+            .chunks_exact(4)
+            .filter(|p| p[3] < 0.5 && !crate::data::resample::is_pad(p))
+            .flatten(),
+    );
     out
 }
 
