@@ -321,15 +321,14 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
                     .and_then(|scene| trials::truth_plan(set, index, &scene))
                     .ok(),
                 Method::Network if task == crate::sim::Task::Contain => {
-                    let scene = meshes.scene(pair, &data.sources[index], &set.instances[index]);
-                    match (network.as_ref(), scene) {
-                        (Some(p), Ok(scene)) => trials::contain_network_plan(
+                    match (network.as_ref(), contain_scene.as_ref()) {
+                        (Some(p), Some(scene)) => trials::contain_network_plan(
                             p,
                             &mut chain_clouds,
                             set,
                             index,
                             &data.sources[index],
-                            &scene,
+                            scene,
                             request.options.seed,
                         )
                         .ok(),
