@@ -274,8 +274,10 @@ fn mixed_catalogue_and_files_dataset() {
             }
             Function::Grasp => {
                 assert!(fa > 0, "{names:?}");
-                // Food is grasped whole; the others by a part.
-                assert_eq!(fa == a, first == Category::Food, "{names:?}: {fa}/{a}");
+                // Food and the handleless fixture cup are labelled whole; the others
+                // by a part.
+                let whole = matches!(first, Category::Food | Category::Cup);
+                assert_eq!(fa == a, whole, "{names:?}: {fa}/{a}");
             }
             // Every point is labelled "no function".
             Function::NoFunction => assert!(fa == a && fb == b, "{names:?}"),

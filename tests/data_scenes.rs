@@ -1036,6 +1036,12 @@ fn config_files_and_errors() {
     let varied = GenerateConfig::load(&root.join("data-varied.toml")).unwrap();
     assert_eq!(varied.augmentation.yaw_deg, [0.0, 360.0]);
     generate::split_assignment(&varied).unwrap();
+    // The paper's few-shot view counts, one view of each of 7 drawers and 15 cases.
+    let few = GenerateConfig::load(&root.join("data-contain-varied.toml")).unwrap();
+    let train = &generate::split_assignment(&few).unwrap()[&Split::Train];
+    let count = |c: Category| train.iter().filter(|i| i.category == c && !i.open).count();
+    assert_eq!(few.views.views, 1);
+    assert_eq!((count(Category::Drawer), count(Category::Case)), (7, 15));
     for (text, key) in [
         ("[augmentation]\nyaw_deg = [10.0, 0.0]\n", "yaw_deg"),
         ("[augmentation]\nyaw_deg = [0.0, 720.0]\n", "yaw_deg"),

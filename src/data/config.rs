@@ -98,6 +98,12 @@ pub struct Augmentation {
     /// them. Left out of the stored config when off.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub reversed_pairs: bool,
+    /// Adds the reversed container orders with one object upside down
+    /// (`pairs::REVERSED_UPSIDE_DOWN_PAIR_TYPES`, e.g. an upside-down bowl first),
+    /// labelled no function. Needs `upside_down` and `reversed_pairs`. Left out of the
+    /// stored config when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub reversed_upside_down: bool,
     /// Crops each open drawer's view as the contain chain crops its scan
     /// (`data::drawer::open_drawer_box` from the closed twin seen from the same camera,
     /// the true handle, the outward axis and the opening, in the placed scene), so
@@ -133,6 +139,7 @@ impl Default for Augmentation {
             hole_radius_m: [0.01, 0.03],
             upside_down: false,
             reversed_pairs: false,
+            reversed_upside_down: false,
             crop_open_drawer: false,
         }
     }
@@ -312,12 +319,18 @@ impl GenerateConfig {
     /// options that choose a table.
     fn check_pair_types(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Invalid(m));
+        let a = &self.augmentation;
+        if a.reversed_upside_down && !(a.upside_down && a.reversed_pairs) {
+            return bad(
+                "augmentation.reversed_upside_down adds the reversed orders of the upside-down pairs: it needs augmentation.upside_down = true and augmentation.reversed_pairs = true".into(),
+            );
+        }
         if self.pair_types.is_empty() {
             return Ok(());
         }
-        if self.augmentation.upside_down || self.augmentation.reversed_pairs {
+        if a.upside_down || a.reversed_pairs || a.reversed_upside_down {
             return bad(
-                "pair_types lists the pair types itself: drop augmentation.upside_down and augmentation.reversed_pairs, and list the types they add by name instead".into(),
+                "pair_types lists the pair types itself: drop augmentation.upside_down, reversed_pairs and reversed_upside_down, and list the types they add by name instead".into(),
             );
         }
         for (i, name) in self.pair_types.iter().enumerate() {
@@ -514,6 +527,9 @@ impl GenerateConfig {
     /// table of the augmentation options.
     pub fn pair_types(&self) -> Vec<PairType> {
         if self.pair_types.is_empty() {
+            if self.augmentation.reversed_upside_down {
+                return super::pairs::pair_types_with_reversed_upside_down().to_vec();
+            }
             return super::pairs::pair_types(
                 self.augmentation.upside_down,
                 self.augmentation.reversed_pairs,
@@ -589,6 +605,34 @@ mod tests {
         assert_eq!(v.categories.len(), 8);
         v.check_extends(&crate::vocab::Vocabulary::default(), "test")
             .unwrap();
+    }
+
+    #[test]
+    fn reversed_upside_down_needs_both_options_and_adds_six_types() {
+        let load =
+            |aug: &str| GenerateConfig::from_toml(&format!("[augmentation]\n{aug}\n"), "t.toml");
+        let all =
+            load("upside_down = true\nreversed_pairs = true\nreversed_upside_down = true").unwrap();
+        assert_eq!(all.pair_types().len(), 44);
+        assert!(serde_json::to_string(&all)
+            .unwrap()
+            .contains("reversed_upside_down"));
+        let both = load("upside_down = true\nreversed_pairs = true").unwrap();
+        assert_eq!(both.pair_types().len(), 38);
+        assert!(!serde_json::to_string(&both)
+            .unwrap()
+            .contains("reversed_upside_down"));
+        for aug in [
+            "reversed_upside_down = true",
+            "upside_down = true\nreversed_upside_down = true",
+            "reversed_pairs = true\nreversed_upside_down = true",
+        ] {
+            let e = load(aug).unwrap_err().to_string();
+            assert!(
+                e.contains("reversed_upside_down") && e.contains("upside_down = true"),
+                "{aug}: {e}"
+            );
+        }
     }
 
     #[test]

@@ -205,11 +205,43 @@ pub const CONTAIN_PAIR_TYPES: [PairType; 3] = [
     ),
 ];
 
+/// The reversed container orders with one object upside down (ids 41 to 46, after
+/// [`CONTAIN_PAIR_TYPES`]), generated only with `augmentation.reversed_upside_down`
+/// (which needs `upside_down` and `reversed_pairs`): every order of two containers
+/// with one inverted that [`UPSIDE_DOWN_PAIR_TYPES`] leaves out. Inference meets them
+/// whenever an upside-down container stands beside another object, and a model that
+/// never saw an upside-down bowl first answers that order arbitrarily (pound or
+/// support on an upside-down bowl); every point no function.
+pub const REVERSED_UPSIDE_DOWN_PAIR_TYPES: [PairType; 6] = [
+    inverted(
+        pair(Function::NoFunction, Cup, Bottle),
+        ObjectRole::Activated,
+    ),
+    inverted(
+        pair(Function::NoFunction, Bowl, Bottle),
+        ObjectRole::Activated,
+    ),
+    inverted(pair(Function::NoFunction, Bowl, Cup), ObjectRole::Activated),
+    inverted(
+        pair(Function::NoFunction, Cup, Bottle),
+        ObjectRole::Associated,
+    ),
+    inverted(
+        pair(Function::NoFunction, Bowl, Bottle),
+        ObjectRole::Associated,
+    ),
+    inverted(
+        pair(Function::NoFunction, Bowl, Cup),
+        ObjectRole::Associated,
+    ),
+];
+
 /// Number of pair types with an id.
 pub const NUM_PAIR_TYPES: usize = PAIR_TYPES.len()
     + UPSIDE_DOWN_PAIR_TYPES.len()
     + REVERSED_PAIR_TYPES.len()
-    + CONTAIN_PAIR_TYPES.len();
+    + CONTAIN_PAIR_TYPES.len()
+    + REVERSED_UPSIDE_DOWN_PAIR_TYPES.len();
 
 /// `first` followed by `second` (const, for the tables below).
 const fn concat<const A: usize, const B: usize, const N: usize>(
@@ -235,9 +267,15 @@ const WITH_UPSIDE_DOWN: [PairType; 32] = concat(&PAIR_TYPES, &UPSIDE_DOWN_PAIR_T
 /// The 38 pair types of the two augmentation options, both on.
 const WITH_BOTH: [PairType; 38] = concat(&WITH_UPSIDE_DOWN, &REVERSED_PAIR_TYPES);
 
-/// [`PAIR_TYPES`], [`UPSIDE_DOWN_PAIR_TYPES`], [`REVERSED_PAIR_TYPES`], then
-/// [`CONTAIN_PAIR_TYPES`]: the index is the id.
-pub const ALL_PAIR_TYPES: [PairType; NUM_PAIR_TYPES] = concat(&WITH_BOTH, &CONTAIN_PAIR_TYPES);
+const WITH_CONTAIN: [PairType; 41] = concat(&WITH_BOTH, &CONTAIN_PAIR_TYPES);
+
+/// [`PAIR_TYPES`], [`UPSIDE_DOWN_PAIR_TYPES`], [`REVERSED_PAIR_TYPES`],
+/// [`CONTAIN_PAIR_TYPES`], then [`REVERSED_UPSIDE_DOWN_PAIR_TYPES`]: the index is the id.
+pub const ALL_PAIR_TYPES: [PairType; NUM_PAIR_TYPES] =
+    concat(&WITH_CONTAIN, &REVERSED_UPSIDE_DOWN_PAIR_TYPES);
+
+/// The 44 pair types of the three augmentation options, all on.
+const WITH_ALL: [PairType; 44] = concat(&WITH_BOTH, &REVERSED_UPSIDE_DOWN_PAIR_TYPES);
 
 /// The paper's types and the reversed ones, without the upside-down ones.
 const WITH_REVERSED: [PairType; 30] = concat(&PAIR_TYPES, &REVERSED_PAIR_TYPES);
@@ -251,6 +289,12 @@ pub fn pair_types(upside_down: bool, reversed: bool) -> &'static [PairType] {
         (false, true) => &WITH_REVERSED,
         (true, true) => &WITH_BOTH,
     }
+}
+
+/// [`pair_types`] with both options, then [`REVERSED_UPSIDE_DOWN_PAIR_TYPES`]: the 44
+/// pair types of `augmentation.reversed_upside_down`.
+pub fn pair_types_with_reversed_upside_down() -> &'static [PairType] {
+    &WITH_ALL
 }
 
 impl PairType {
@@ -341,6 +385,19 @@ pub fn grasp_part(category: Category, has_handle: bool) -> Option<GraspPart> {
     }
 }
 
+/// The part of a single object whose points carry the grasp label: its
+/// [`grasp_part`], except a handleless cup, labelled whole. The hand wraps such a cup
+/// by its outer wall, but the inner wall is only a wall thickness (3-5 mm) away, closer
+/// than the sensor jitter and the splat of a view let a partial cloud tell the two
+/// apart: labelling the outer wall alone leaves the network a coin toss on every cup
+/// point. The grasp state and the physical check keep the body ([`grasp_part`]).
+pub fn grasp_label_part(category: Category, has_handle: bool) -> Option<GraspPart> {
+    match (category, has_handle) {
+        (Cup, false) => Some(GraspPart::Whole),
+        _ => grasp_part(category, has_handle),
+    }
+}
+
 /// Which points of an object a rule selects.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum GraspPart {
@@ -362,7 +419,7 @@ impl GraspPart {
 ///
 /// Pour: the mouth parts of both objects. Pound: the hammer head and the whole
 /// associated object. Support: the plate's support surface and the whole supported
-/// object. Grasp: the graspable part ([`grasp_part`]). Contain: the open drawer's
+/// object. Grasp: the graspable part ([`grasp_label_part`]: a handleless cup whole). Contain: the open drawer's
 /// `DrawerInterior` and the whole contained object. Everything else, and every point
 /// of a no-function pair, is no function. For an added class this is the built-in
 /// function it follows; [`point_class`] gives the class id a scene stores.
@@ -412,7 +469,7 @@ fn is_labelled(
     match (pair.function, role) {
         (Function::NoFunction, _) => false,
         (Function::Grasp, ObjectRole::Activated) => {
-            grasp_part(category, has_handle).is_some_and(|g| g.contains(part))
+            grasp_label_part(category, has_handle).is_some_and(|g| g.contains(part))
         }
         (Function::Grasp, ObjectRole::Associated) => false,
         (Function::Pour, _) => part == Part::Mouth,
@@ -486,7 +543,7 @@ mod tests {
             assert_eq!(p.id() as usize, i, "{}", p.name());
             assert_eq!(
                 p.upside_down.is_some(),
-                (24..32).contains(&i),
+                (24..32).contains(&i) || (41..47).contains(&i),
                 "{}",
                 p.name()
             );
@@ -525,8 +582,74 @@ mod tests {
     }
 
     #[test]
+    fn a_handleless_cup_is_labelled_whole_and_grasped_by_its_body() {
+        let cup = single(Cup);
+        let label = |part, handle| point_label(&cup, ObjectRole::Activated, Cup, part, handle);
+        for part in [Part::Body, Part::Mouth, Part::Other] {
+            assert_eq!(label(part, false), Function::Grasp, "{part:?}");
+        }
+        assert_eq!(label(Part::Handle, true), Function::Grasp);
+        for part in [Part::Body, Part::Mouth, Part::Other] {
+            assert_eq!(label(part, true), Function::NoFunction, "{part:?}");
+        }
+        // The state rule and the physical check keep the body.
+        assert_eq!(grasp_part(Cup, false), Some(GraspPart::Only(Part::Body)));
+        assert_eq!(grasp_label_part(Bottle, false), grasp_part(Bottle, false));
+        // In a pour the same cup's walls are no function.
+        let pour = pair(Function::Pour, Cup, Bowl);
+        assert_eq!(
+            point_label(&pour, ObjectRole::Activated, Cup, Part::Body, false),
+            Function::NoFunction
+        );
+    }
+
+    #[test]
+    fn reversed_upside_down_types_follow_contain_and_are_no_function() {
+        assert_eq!(NUM_PAIR_TYPES, 47);
+        let names: Vec<String> = REVERSED_UPSIDE_DOWN_PAIR_TYPES
+            .iter()
+            .map(|p| p.name())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "no_function(cup_upside_down,bottle)",
+                "no_function(bowl_upside_down,bottle)",
+                "no_function(bowl_upside_down,cup)",
+                "no_function(cup,bottle_upside_down)",
+                "no_function(bowl,bottle_upside_down)",
+                "no_function(bowl,cup_upside_down)",
+            ]
+        );
+        for (k, p) in REVERSED_UPSIDE_DOWN_PAIR_TYPES.iter().enumerate() {
+            assert_eq!(usize::from(p.id()), 41 + k, "{}", p.name());
+            assert_eq!(PairType::from_name(&p.name()), Some(*p));
+            for role in [ObjectRole::Activated, ObjectRole::Associated] {
+                let category = if role == ObjectRole::Activated {
+                    p.activated
+                } else {
+                    p.associated.unwrap()
+                };
+                assert_eq!(
+                    point_label(p, role, category, Part::Mouth, false),
+                    Function::NoFunction
+                );
+            }
+        }
+        // No order of two objects occurs twice across the tables.
+        let all: Vec<String> = ALL_PAIR_TYPES.iter().map(|p| p.name()).collect();
+        let mut unique = all.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), all.len());
+        let with_all = pair_types_with_reversed_upside_down();
+        assert_eq!(with_all.len(), 44);
+        assert_eq!(&with_all[..38], pair_types(true, true));
+        assert!(with_all[38..].iter().all(|p| p.id() >= 41));
+    }
+
+    #[test]
     fn contain_types_follow_the_others_and_label_like_support() {
-        assert_eq!(NUM_PAIR_TYPES, 41);
         for (k, p) in CONTAIN_PAIR_TYPES.iter().enumerate() {
             assert_eq!(usize::from(p.id()), 38 + k, "{}", p.name());
             assert_eq!(PairType::from_name(&p.name()), Some(*p));

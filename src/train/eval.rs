@@ -68,6 +68,10 @@ impl Summary {
 pub struct PairTypeAccuracy {
     pub scenes: usize,
     pub accuracy: f64,
+    /// Of the points labelled with the scene's class (a grasp scene's graspable
+    /// part, a pour scene's mouths, every point of a no-function scene), the share
+    /// predicted as that class; `None` when no scene has such points.
+    pub class_point_recall: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -86,27 +90,34 @@ pub struct ModelEval {
     pub metrics: Metrics,
 }
 
-/// Groups `decided_right` (per scene) by the scenes' pair type ids.
+/// Groups `decided_right` and `class_points` (per scene, see
+/// [`crate::train::Metrics::scene_class_points`]) by the scenes' pair type ids.
 pub fn per_pair_type(
     pair_types: &[u8],
     decided_right: &[bool],
+    class_points: &[(u32, u32)],
 ) -> BTreeMap<String, PairTypeAccuracy> {
-    let mut counts: BTreeMap<String, (usize, usize)> = BTreeMap::new();
-    for (&id, &right) in pair_types.iter().zip(decided_right) {
+    let mut counts: BTreeMap<String, (usize, usize, u64, u64)> = BTreeMap::new();
+    for (i, (&id, &right)) in pair_types.iter().zip(decided_right).enumerate() {
         let name = crate::data::pairs::PairType::from_id(id)
             .map_or_else(|| format!("pair type {id}"), |p| p.name());
         let entry = counts.entry(name).or_default();
         entry.0 += 1;
         entry.1 += usize::from(right);
+        if let Some(&(hit, all)) = class_points.get(i) {
+            entry.2 += u64::from(hit);
+            entry.3 += u64::from(all);
+        }
     }
     counts
         .into_iter()
-        .map(|(name, (scenes, right))| {
+        .map(|(name, (scenes, right, hit, all))| {
             (
                 name,
                 PairTypeAccuracy {
                     scenes,
                     accuracy: right as f64 / scenes as f64,
+                    class_point_recall: (all > 0).then(|| hit as f64 / all as f64),
                 },
             )
         })
@@ -208,7 +219,7 @@ pub fn run(
             summary: Summary::of(&metrics),
             function_accuracy_per_pair_type: pair_types
                 .as_deref()
-                .map(|p| per_pair_type(p, &metrics.decided_right))
+                .map(|p| per_pair_type(p, &metrics.decided_right, &metrics.scene_class_points))
                 .unwrap_or_default(),
             metrics,
         });
@@ -331,7 +342,7 @@ pub fn markdown(report: &EvalReport) -> String {
         }
     }
     if !pair_rows.is_empty() {
-        s.push_str("\n\n### Function accuracy per pair type\n\n| pair type | scenes |");
+        s.push_str("\n\n### Function accuracy / recall of the scene's function points, per pair type\n\n| pair type | scenes |");
         for m in &report.models {
             s.push_str(&format!(" {} |", label(m)));
         }
@@ -339,16 +350,20 @@ pub fn markdown(report: &EvalReport) -> String {
             "\n|---|---|{}\n",
             "---|".repeat(report.models.len())
         ));
-        for name in pair_rows {
+        for name in &pair_rows {
             let scenes = report
                 .models
                 .iter()
-                .find_map(|m| m.function_accuracy_per_pair_type.get(name))
+                .find_map(|m| m.function_accuracy_per_pair_type.get(*name))
                 .map_or(0, |a| a.scenes);
             s.push_str(&format!("| {name} | {scenes} |"));
             for m in &report.models {
-                let a = m.function_accuracy_per_pair_type.get(name);
-                s.push_str(&format!(" {} |", pct(a.map(|a| a.accuracy))));
+                let a = m.function_accuracy_per_pair_type.get(*name);
+                s.push_str(&format!(
+                    " {} / {} |",
+                    pct(a.map(|a| a.accuracy)),
+                    pct(a.and_then(|a| a.class_point_recall))
+                ));
             }
             s.push('\n');
         }
@@ -439,9 +454,15 @@ mod tests {
     #[test]
     fn pair_type_breakdown_counts_each_scene_under_its_type() {
         // Ids 4 = pour(bottle,cup), 14 = no_function(bottle,hammer).
-        let table = per_pair_type(&[4, 14, 4, 4, 200], &[true, false, false, true, true]);
+        let table = per_pair_type(
+            &[4, 14, 4, 4, 200],
+            &[true, false, false, true, true],
+            &[(10, 20), (5, 5), (0, 20), (30, 40), (0, 0)],
+        );
         let pour = &table["pour(bottle,cup)"];
         assert_eq!((pour.scenes, pour.accuracy), (3, 2.0 / 3.0));
+        assert_eq!(pour.class_point_recall, Some(0.5));
+        assert_eq!(table["pair type 200"].class_point_recall, None);
         assert_eq!(table["no_function(bottle,hammer)"].accuracy, 0.0);
         assert_eq!(table["pair type 200"].scenes, 1);
         assert_eq!(table.len(), 3);

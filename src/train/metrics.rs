@@ -116,6 +116,7 @@ pub struct MetricsAccumulator {
     /// Function scenes (not "no function") whose decided function was wrong.
     misclassified: usize,
     decided_right: Vec<bool>,
+    scene_class_points: Vec<(u32, u32)>,
 }
 
 impl Default for MetricsAccumulator {
@@ -164,6 +165,7 @@ impl MetricsAccumulator {
             anchor_fallbacks: 0,
             misclassified: 0,
             decided_right: Vec::new(),
+            scene_class_points: Vec::new(),
         }
     }
 
@@ -176,6 +178,7 @@ impl MetricsAccumulator {
         let n = scene.labels.len();
         let mut predicted = Vec::with_capacity(n);
         let mut ce = 0f64;
+        let mut class_points = (0u32, 0u32);
         for (row, &label) in scene.logits.chunks_exact(classes).zip(scene.labels) {
             let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
             let sum: f64 = row.iter().map(|&v| f64::from(v - max).exp()).sum();
@@ -190,7 +193,12 @@ impl MetricsAccumulator {
             if arg == label as usize {
                 self.point_correct[label as usize] += 1;
             }
+            if label == scene.function {
+                class_points.1 += 1;
+                class_points.0 += u32::from(arg == label as usize);
+            }
         }
+        self.scene_class_points.push(class_points);
         let mse: f64 = scene
             .poses
             .iter()
@@ -301,6 +309,7 @@ impl MetricsAccumulator {
             anchor_fallbacks: self.anchor_fallbacks,
             misclassified_scenes: self.misclassified,
             decided_right: self.decided_right.clone(),
+            scene_class_points: self.scene_class_points.clone(),
         }
     }
 }
@@ -340,6 +349,12 @@ pub struct Metrics {
     /// (for breakdowns such as `mechknow eval`'s per pair type; not logged).
     #[serde(skip)]
     pub decided_right: Vec<bool>,
+    /// Per scene, in the same order: of its points labelled with the scene's class,
+    /// how many were predicted as it, and how many there are. Function accuracy
+    /// alone hides a grasp pass that finds no graspable point, because a single
+    /// object is always decided grasp.
+    #[serde(skip)]
+    pub scene_class_points: Vec<(u32, u32)>,
 }
 
 fn default_classes() -> Vec<String> {
@@ -434,6 +449,39 @@ mod tests {
             );
         }
         assert_eq!(acc.finish().decided_right, vec![true, false]);
+    }
+
+    #[test]
+    fn a_grasp_pass_that_finds_no_graspable_point_is_decided_right_with_zero_recall() {
+        // A single object whose three graspable points are all predicted no function:
+        // its function is still grasp, and only the class-point recall shows the miss.
+        let points: Vec<f32> = (0..4).flat_map(|i| [i as f32, 0.0, 0.0, 1.0]).collect();
+        let labels = [1u8, 1, 1, 0];
+        let zeros = [0f32; 21];
+        let mut acc = MetricsAccumulator::default();
+        for found in [false, true] {
+            let mut logits = vec![0f32; labels.len() * 5];
+            for (i, &l) in labels.iter().enumerate() {
+                logits[i * 5 + if found { l as usize } else { 0 }] = 30.0;
+            }
+            acc.add(
+                &SceneEval {
+                    points: &points,
+                    labels: &labels,
+                    function: Function::Grasp.class_id(),
+                    states: &zeros,
+                    target: &zeros,
+                    logits: &logits,
+                    poses: &zeros,
+                    offsets: true,
+                },
+                &LossWeights::default(),
+                100,
+            );
+        }
+        let m = acc.finish();
+        assert_eq!(m.decided_right, vec![true, true]);
+        assert_eq!(m.scene_class_points, vec![(0, 3), (3, 3)]);
     }
 
     #[test]
