@@ -211,30 +211,27 @@ pub const CONTAIN_PAIR_TYPES: [PairType; 3] = [
 /// with one inverted that [`UPSIDE_DOWN_PAIR_TYPES`] leaves out. Inference meets them
 /// whenever an upside-down container stands beside another object, and a model that
 /// never saw an upside-down bowl first answers that order arbitrarily (pound or
-/// support on an upside-down bowl); every point no function.
-pub const REVERSED_UPSIDE_DOWN_PAIR_TYPES: [PairType; 6] = [
-    inverted(
-        pair(Function::NoFunction, Cup, Bottle),
-        ObjectRole::Activated,
-    ),
-    inverted(
-        pair(Function::NoFunction, Bowl, Bottle),
-        ObjectRole::Activated,
-    ),
-    inverted(pair(Function::NoFunction, Bowl, Cup), ObjectRole::Activated),
-    inverted(
-        pair(Function::NoFunction, Cup, Bottle),
-        ObjectRole::Associated,
-    ),
-    inverted(
-        pair(Function::NoFunction, Bowl, Bottle),
-        ObjectRole::Associated,
-    ),
-    inverted(
-        pair(Function::NoFunction, Bowl, Cup),
-        ObjectRole::Associated,
-    ),
-];
+/// support on an upside-down bowl); every point no function. They are the reversed
+/// pours of [`REVERSED_PAIR_TYPES`] with either object inverted.
+pub const REVERSED_UPSIDE_DOWN_PAIR_TYPES: [PairType; 6] = inverted_each(&[
+    REVERSED_PAIR_TYPES[0],
+    REVERSED_PAIR_TYPES[1],
+    REVERSED_PAIR_TYPES[2],
+]);
+
+/// Each of `pairs` with its activated object upside down, then each with its
+/// associated one (const, for the table above).
+const fn inverted_each<const N: usize, const M: usize>(pairs: &[PairType; N]) -> [PairType; M] {
+    assert!(2 * N == M);
+    let mut out = [pairs[0]; M];
+    let mut i = 0;
+    while i < N {
+        out[i] = inverted(pairs[i], ObjectRole::Activated);
+        out[N + i] = inverted(pairs[i], ObjectRole::Associated);
+        i += 1;
+    }
+    out
+}
 
 /// Number of pair types with an id.
 pub const NUM_PAIR_TYPES: usize = PAIR_TYPES.len()

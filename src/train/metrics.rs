@@ -418,6 +418,27 @@ mod tests {
         assert_eq!(decide_function(&labels, 100), Function::Pound);
     }
 
+    /// Adds a grasp scene with zero states and poses (min 100 function points).
+    fn add_grasp_scene(
+        acc: &mut MetricsAccumulator,
+        points: &[f32],
+        labels: &[u8],
+        logits: &[f32],
+    ) {
+        let zeros = [0f32; 21];
+        let scene = SceneEval {
+            points,
+            labels,
+            function: Function::Grasp.class_id(),
+            states: &zeros,
+            target: &zeros,
+            logits,
+            poses: &zeros,
+            offsets: true,
+        };
+        acc.add(&scene, &LossWeights::default(), 100);
+    }
+
     #[test]
     fn a_single_object_is_grasp_as_inference_decides_and_a_pair_needs_points() {
         // Three grasp-labelled points, far below min_points: a single object is still
@@ -430,23 +451,9 @@ mod tests {
         for (i, &l) in labels.iter().enumerate() {
             logits[i * 5 + l as usize] = 30.0;
         }
-        let zeros = [0f32; 21];
         let mut acc = MetricsAccumulator::default();
         for points in [&single, &pair] {
-            acc.add(
-                &SceneEval {
-                    points,
-                    labels: &labels,
-                    function: Function::Grasp.class_id(),
-                    states: &zeros,
-                    target: &zeros,
-                    logits: &logits,
-                    poses: &zeros,
-                    offsets: true,
-                },
-                &LossWeights::default(),
-                100,
-            );
+            add_grasp_scene(&mut acc, points, &labels, &logits);
         }
         assert_eq!(acc.finish().decided_right, vec![true, false]);
     }
@@ -457,27 +464,13 @@ mod tests {
         // its function is still grasp, and only the class-point recall shows the miss.
         let points: Vec<f32> = (0..4).flat_map(|i| [i as f32, 0.0, 0.0, 1.0]).collect();
         let labels = [1u8, 1, 1, 0];
-        let zeros = [0f32; 21];
         let mut acc = MetricsAccumulator::default();
         for found in [false, true] {
             let mut logits = vec![0f32; labels.len() * 5];
             for (i, &l) in labels.iter().enumerate() {
                 logits[i * 5 + if found { l as usize } else { 0 }] = 30.0;
             }
-            acc.add(
-                &SceneEval {
-                    points: &points,
-                    labels: &labels,
-                    function: Function::Grasp.class_id(),
-                    states: &zeros,
-                    target: &zeros,
-                    logits: &logits,
-                    poses: &zeros,
-                    offsets: true,
-                },
-                &LossWeights::default(),
-                100,
-            );
+            add_grasp_scene(&mut acc, &points, &labels, &logits);
         }
         let m = acc.finish();
         assert_eq!(m.decided_right, vec![true, true]);
