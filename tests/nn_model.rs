@@ -127,6 +127,50 @@ fn centred_input_makes_the_outputs_translation_invariant() {
     assert_close("twin poses", &b.poses, &reference.poses, 1e-4, 1e-2);
 }
 
+#[test]
+fn input_scale_turns_metres_into_network_units() {
+    // At input_scale k the network sees k x and balls of k r: the outputs of a
+    // unit-scale network with radii k r fed k x, on the GPU and in the CPU twin.
+    let k = 2.5;
+    let mut scaled = tiny();
+    scaled.input_scale = k;
+    let mut unit = tiny();
+    unit.sa1.radius *= k;
+    unit.sa2.radius *= k;
+    let p = params(&scaled);
+    let d = data(&scaled, B, 4);
+    let stretched: Vec<f32> = d
+        .points
+        .chunks_exact(4)
+        .flat_map(|q| [k * q[0], k * q[1], k * q[2], q[3]])
+        .collect();
+    let a = Model::new(gpu(), &scaled, &p)
+        .unwrap()
+        .forward(gpu(), &d.points, B)
+        .unwrap();
+    let b = Model::new(gpu(), &unit, &p)
+        .unwrap()
+        .forward(gpu(), &stretched, B)
+        .unwrap();
+    assert_close("logits", &a.logits, &b.logits, 1e-4, 1e-2);
+    assert_close("poses", &a.poses, &b.poses, 1e-4, 1e-2);
+    let reference = cpu::forward(&scaled, &p, &d.points, B).unwrap();
+    assert_close("twin logits", &a.logits, &reference.logits, 1e-4, 1e-2);
+    assert_close("twin poses", &a.poses, &reference.poses, 1e-4, 1e-2);
+    // The metre network on the same points is another function.
+    let m = Model::new(gpu(), &tiny(), &p)
+        .unwrap()
+        .forward(gpu(), &d.points, B)
+        .unwrap();
+    let diff = m
+        .logits
+        .iter()
+        .zip(&a.logits)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max);
+    assert!(diff > 1e-3, "input_scale changed nothing: {diff}");
+}
+
 /// `d`'s samples turned by `angle` about +z through (0.3, -0.2), and its poses turned
 /// as the scene frame turns them: positions as vectors, quaternions conjugated (pairs)
 /// or, with `single`, multiplied from the left (a hand's orientation).

@@ -427,3 +427,104 @@ fn a_sixth_class_from_the_data_trains_evaluates_and_is_named() {
         .to_string();
     assert!(e.contains("class 1 is 'contain' but was 'grasp'"), "{e}");
 }
+
+/// Random two-object clouds for the tiny preset, `[B, N, 4]`.
+fn clouds(batch: usize, n: usize, seed: u64) -> Vec<f32> {
+    let mut rng = Rng::new(seed);
+    (0..batch * n)
+        .flat_map(|i| {
+            let activated = i % n < n / 2;
+            let x = rng.uniform(0.0, 0.3) + if activated { -0.4 } else { 0.4 };
+            [
+                x,
+                rng.uniform(-0.2, 0.2),
+                rng.uniform(0.0, 0.3),
+                f32::from(u8::from(activated)),
+            ]
+        })
+        .collect()
+}
+
+#[test]
+fn a_new_input_scale_starts_as_the_parents_function() {
+    use mechknow::nn::cpu;
+    let old_cfg = config(&[]);
+    let mut old = Checkpoint {
+        params: Parameters::init(&old_cfg.model, 7),
+        config: old_cfg.clone(),
+        adam_m: Vec::new(),
+        adam_v: Vec::new(),
+        epoch: 1,
+        step: 1,
+        samples_seen: 1,
+        val_loss: None,
+        best_val_loss: None,
+        best_val_accuracy: None,
+        dataset: None,
+        parent: None,
+        vocabulary: None,
+    };
+    // Biases away from zero, so that a coordinate term is not the only one left.
+    let mut rng = Rng::new(3);
+    for t in old
+        .params
+        .tensors
+        .iter_mut()
+        .filter(|t| t.name.ends_with(".bias"))
+    {
+        t.data.iter_mut().for_each(|v| *v = rng.uniform(-0.1, 0.1));
+    }
+    let scaled = config(&["model.input_scale=10.0"]);
+    let n = old_cfg.model.num_points;
+    let points = clouds(2, n, 5);
+    let before = cpu::forward(&old_cfg.model, &old.params, &points, 2).unwrap();
+    let params = init_parameters(&scaled.model, 0, &old, "old.safetensors").unwrap();
+    let after = cpu::forward(&scaled.model, &params, &points, 2).unwrap();
+    let diff = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs() / (1.0 + x.abs()))
+            .fold(0f32, f32::max)
+    };
+    let (dl, dp) = (
+        diff(&before.logits, &after.logits),
+        diff(&before.poses, &after.poses),
+    );
+    assert!(dl < 1e-4 && dp < 1e-4, "logits {dl}, poses {dp}");
+    // The weights copied as they are would be another function.
+    let verbatim = cpu::forward(&scaled.model, &old.params, &points, 2).unwrap();
+    let d = diff(&before.logits, &verbatim.logits);
+    assert!(
+        d > 1e-2,
+        "unscaled weights at input_scale 10 differ by only {d}"
+    );
+    // Only the coordinate columns changed, by the factor.
+    for (p, o) in params.tensors.iter().zip(&old.params.tensors) {
+        let cols = mechknow::train::init::coordinate_columns(&scaled.model)
+            .into_iter()
+            .find(|(name, _)| *name == p.name);
+        for (i, (a, b)) in p.data.iter().zip(&o.data).enumerate() {
+            let scaled_column = cols
+                .as_ref()
+                .is_some_and(|(_, first)| (first..&(first + 3)).contains(&&(i % p.shape[1])));
+            let want = if scaled_column { b * 0.1 } else { *b };
+            assert_eq!(*a, want, "{} [{i}]", p.name);
+        }
+    }
+}
+
+#[test]
+fn input_scale_is_checked_and_left_out_of_the_stored_config_at_one() {
+    for bad in ["0.0", "-1.0", "nan", "1e9"] {
+        let o = vec![format!("model.input_scale={bad}")];
+        let e = TrainConfig::from_toml_str(TINY, "tiny.toml", &o)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("input_scale"), "{bad}: {e}");
+    }
+    let plain = config(&[]).model.to_toml_string().unwrap();
+    assert!(!plain.contains("input_scale"), "{plain}");
+    let ten = config(&["model.input_scale=10.0"]).model;
+    assert!(ten.to_toml_string().unwrap().contains("input_scale = 10.0"));
+    assert_eq!(ten.network_radius(&ten.sa1), 10.0 * ten.sa1.radius);
+}

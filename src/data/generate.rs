@@ -450,7 +450,7 @@ pub fn prepare_instance(
     // The same surface seed: the upside-down sample is the upright one turned over.
     let (surface_seed, views_seed) = catalogue_seeds(config.seed, &instance);
     let cloud = surface::sample_surface(&mesh, config.samples_per_instance, surface_seed)?;
-    let clouds = object_views(gpu, config, &mesh, &cloud, views_seed)?;
+    let clouds = views::visible_clouds(gpu, &mesh, &cloud, &config.views, views_seed, None)?;
     let model = ObjectModel::new(&mesh.name, category, &cloud, clouds)?
         .with_upside_down(upside_down)
         .with_open(open);
@@ -462,34 +462,11 @@ pub fn prepare_instance(
     let closed = catalogue::instance(category, index, config.seed)?;
     let twin = super::drawer::closed_in_open_frame(&mesh, &closed)?;
     let twin_cloud = surface::sample_surface(&twin, config.samples_per_instance, surface_seed)?;
-    let twin_views = if config.views.visibility == views::Visibility::Full {
-        vec![twin_cloud.clone()]
-    } else {
-        let cameras = views::sample_cameras(&config.views, views_seed)?;
-        views::partial_views_from(gpu, &twin, &twin_cloud, &config.views, &cameras)?
-            .iter()
-            .map(|v| v.extract(&twin_cloud))
-            .collect()
-    };
+    let twin_views =
+        views::visible_clouds(gpu, &twin, &twin_cloud, &config.views, views_seed, None)?;
     let opening = catalogue::drawer_opening(index, config.seed) as f32;
     let crop = super::drawer::OpenDrawerCrop::new(&mesh.name, &twin_views, &twin_cloud, opening)?;
     model.with_crop(crop)
-}
-
-/// The views of a mesh instance: the GPU partial views of `cloud`, or with
-/// `views.visibility = "full"` the whole sample as the one view.
-fn object_views(
-    gpu: &Gpu,
-    config: &GenerateConfig,
-    mesh: &super::Mesh,
-    cloud: &super::LabelledCloud,
-    seed: u64,
-) -> Result<Vec<super::LabelledCloud>> {
-    if config.views.visibility == views::Visibility::Full {
-        return Ok(vec![cloud.clone()]);
-    }
-    let views = views::partial_views(gpu, mesh, cloud, &config.views, seed)?;
-    Ok(views.iter().map(|v| v.extract(cloud)).collect())
 }
 
 /// The expensive stage for a file object: a mesh as a catalogue instance (own seed
@@ -519,12 +496,13 @@ fn prepare_file(
                 config.samples_per_instance,
                 derive_seed(config.seed, &[STREAM_FILE_SURFACE, id]),
             )?;
-            let clouds = object_views(
+            let clouds = views::visible_clouds(
                 gpu,
-                config,
                 mesh,
                 &cloud,
+                &config.views,
                 derive_seed(config.seed, &[views_stream, id]),
+                None,
             )?;
             Ok(ObjectModel::new(&name, file.category, &cloud, clouds)?
                 .with_upside_down(upside_down))

@@ -512,6 +512,39 @@ pub fn partial_views(
     views_from(gpu, &what, mesh, cloud, config, &poses)
 }
 
+/// The clouds an object is seen as: with `visibility = "full"` its whole sample, once;
+/// otherwise its partial views from the cameras `seed` draws, all of them or, with
+/// `view`, that one alone (to see another state of the object, or a fresh scan of it,
+/// from where that view was taken).
+pub fn visible_clouds(
+    gpu: &Gpu,
+    mesh: &Mesh,
+    cloud: &LabelledCloud,
+    config: &ViewConfig,
+    seed: u64,
+    view: Option<usize>,
+) -> Result<Vec<LabelledCloud>> {
+    if config.visibility == Visibility::Full {
+        return Ok(vec![cloud.clone()]);
+    }
+    let mut cameras = sample_cameras(config, seed)
+        .map_err(|e| Error::Invalid(format!("mesh '{}': {e}", mesh.name)))?;
+    if let Some(v) = view {
+        let n = cameras.len();
+        let camera = *cameras.get(v).ok_or_else(|| {
+            Error::Invalid(format!(
+                "mesh '{}': view {v} is beyond its {n} views",
+                mesh.name
+            ))
+        })?;
+        cameras = vec![camera];
+    }
+    Ok(partial_views_from(gpu, mesh, cloud, config, &cameras)?
+        .iter()
+        .map(|v| v.extract(cloud))
+        .collect())
+}
+
 /// [`partial_views`] from given cameras (in the mesh frame): e.g. one camera of an
 /// instance's views, to see another state of the same object from where that view was
 /// taken.

@@ -55,7 +55,28 @@ pub struct ModelConfig {
     /// The yaw of the network's input frame (beyond the paper); see [`InputYaw`].
     #[serde(default)]
     pub input_yaw: InputYaw,
+    /// Network units per metre (beyond the paper): every input coordinate, after
+    /// centring and yaw, is multiplied by it before the first layer, and the ball
+    /// radii with it (they stay in metres here). 1 (metres, the paper) by default,
+    /// then left out of the stored config. In metres a cup handle's local
+    /// coordinates are a few hundredths against the activated flag's 1, so its
+    /// geometry barely reaches the first layers; 10 (decimetres) brings them to
+    /// tenths. Pose outputs stay in metres.
+    #[serde(default = "unit_scale", skip_serializing_if = "is_unit_scale")]
+    pub input_scale: f32,
 }
+
+fn unit_scale() -> f32 {
+    1.0
+}
+
+fn is_unit_scale(scale: &f32) -> bool {
+    *scale == 1.0
+}
+
+/// The largest [`ModelConfig::input_scale`]: beyond it a 2 m scene reaches the
+/// first layer as thousands.
+pub const MAX_INPUT_SCALE: f32 = 1000.0;
 
 /// How the network's input is turned about the vertical axis before the first layer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -105,6 +126,7 @@ impl ModelConfig {
                 states: 3,
                 center_input: false,
                 input_yaw: InputYaw::Scene,
+                input_scale: 1.0,
             },
             "lite" => ModelConfig {
                 num_points: 2400,
@@ -123,6 +145,7 @@ impl ModelConfig {
                 states: 3,
                 center_input: false,
                 input_yaw: InputYaw::Scene,
+                input_scale: 1.0,
             },
             "tiny" => ModelConfig {
                 num_points: 64,
@@ -139,6 +162,7 @@ impl ModelConfig {
                 states: 3,
                 center_input: false,
                 input_yaw: InputYaw::Scene,
+                input_scale: 1.0,
             },
             other => {
                 return Err(Error::Invalid(format!(
@@ -172,6 +196,11 @@ impl ModelConfig {
         toml::to_string(self).map_err(|e| Error::Invalid(format!("model config to TOML: {e}")))
     }
 
+    /// The ball radius of `sa` in network units ([`Self::input_scale`]).
+    pub fn network_radius(&self, sa: &SaConfig) -> f32 {
+        sa.radius * self.input_scale
+    }
+
     /// Pose values per sample (`states * 7`).
     pub fn pose_outputs(&self) -> usize {
         self.states * POSE_VALUES
@@ -196,6 +225,18 @@ impl ModelConfig {
             |key: &str, why: String| Err(Error::Invalid(format!("model config: {key} {why}")));
         if self.num_points == 0 {
             return bad("num_points", "must be at least 1".into());
+        }
+        if !(self.input_scale.is_finite()
+            && self.input_scale > 0.0
+            && self.input_scale <= MAX_INPUT_SCALE)
+        {
+            return bad(
+                "input_scale",
+                format!(
+                    "= {} must be a finite number in (0, {MAX_INPUT_SCALE}] (network units per metre; 1 keeps metres)",
+                    self.input_scale
+                ),
+            );
         }
         use crate::limits::{self, check};
         let key = |k: &str| format!("model config: {k}");

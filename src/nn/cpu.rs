@@ -126,14 +126,15 @@ impl Net<'_> {
         let (s1, k1, s2, k2) = (c.sa1.npoint, c.sa1.nsample, c.sa2.npoint, c.sa2.nsample);
         let i1 = fps::cpu::farthest_point_sampling(&inp.xyz, b, n, s1);
         let c1 = group::cpu::gather_points(&inp.xyz, &i1, b, n, s1);
-        let nb1 = ball_query::cpu::ball_query(&inp.xyz, &c1, b, n, s1, c.sa1.radius, k1);
+        let nb1 =
+            ball_query::cpu::ball_query(&inp.xyz, &c1, b, n, s1, c.network_radius(&c.sa1), k1);
         let g1 = group::cpu::group_points(&inp.xyz, &c1, &inp.flag, &nb1, b, n, s1, k1, 1);
         let sa1 = self.mlp(&g1, b, s1 * k1, "sa1.");
         let (f1, argmax1) = pool::cpu::max_pool(sa1.last().expect("layer"), k1);
 
         let i2 = fps::cpu::farthest_point_sampling(&c1, b, s1, s2);
         let c2 = group::cpu::gather_points(&c1, &i2, b, s1, s2);
-        let nb2 = ball_query::cpu::ball_query(&c1, &c2, b, s1, s2, c.sa2.radius, k2);
+        let nb2 = ball_query::cpu::ball_query(&c1, &c2, b, s1, s2, c.network_radius(&c.sa2), k2);
         let g2 = group::cpu::group_points(&c1, &c2, &f1, &nb2, b, s1, s2, k2, w.sa1);
         let sa2 = self.mlp(&g2, b, s2 * k2, "sa2.");
         let (f2, argmax2) = pool::cpu::max_pool(sa2.last().expect("layer"), k2);

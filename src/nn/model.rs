@@ -206,7 +206,13 @@ pub(crate) fn prepare_points(
         for j in 0..n {
             let p = &sample[j * 4..][..4];
             let (x, y) = (p[0] - centre[0], p[1] - centre[1]);
-            let q = [cos * x - sin * y, sin * x + cos * y, p[2] - centre[2], p[3]];
+            let k = config.input_scale;
+            let q = [
+                k * (cos * x - sin * y),
+                k * (sin * x + cos * y),
+                k * (p[2] - centre[2]),
+                p[3],
+            ];
             xyz.extend_from_slice(&q[..3]);
             flag.push(q[3]);
             for (c, &v) in q.iter().enumerate() {
@@ -1093,10 +1099,10 @@ impl Model {
         let s = rec.s();
         let i1 = fps::farthest_point_sampling(s, &xyz, c.sa1.npoint)?;
         let c1 = group::gather_points(s, &xyz, &i1)?;
-        let nb1 = ball_query::ball_query(s, &xyz, &c1, c.sa1.radius, c.sa1.nsample)?;
+        let nb1 = ball_query::ball_query(s, &xyz, &c1, c.network_radius(&c.sa1), c.sa1.nsample)?;
         let i2 = fps::farthest_point_sampling(s, &c1, c.sa2.npoint)?;
         let c2 = group::gather_points(s, &c1, &i2)?;
-        let nb2 = ball_query::ball_query(s, &c1, &c2, c.sa2.radius, c.sa2.nsample)?;
+        let nb2 = ball_query::ball_query(s, &c1, &c2, c.network_radius(&c.sa2), c.sa2.nsample)?;
         // SA2's first layer runs padded; compacting a one-layer SA2 would save nothing.
         let sa2_layers = self.stages.sa2.clone();
         let sa2_compactable = if sa2_layers.len() > 1 {

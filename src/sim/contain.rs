@@ -465,21 +465,16 @@ impl ChainClouds {
             let (surface_seed, views_seed) = catalogue_seeds(self.config.seed, &instance);
             let cloud =
                 surface::sample_surface(&mesh, self.config.samples_per_instance, surface_seed)?;
-            let view = if self.config.views.visibility == views::Visibility::Full {
-                cloud
-            } else {
-                let cameras = views::sample_cameras(&self.config.views, views_seed)?;
-                let camera = *cameras.get(object.view as usize).ok_or_else(|| {
-                    Error::Invalid(format!(
-                        "{instance}: view {} is beyond its {} views",
-                        object.view,
-                        cameras.len()
-                    ))
-                })?;
-                views::partial_views_from(gpu, &mesh, &cloud, &self.config.views, &[camera])?
-                    .remove(0)
-                    .extract(&cloud)
-            };
+            let view = views::visible_clouds(
+                gpu,
+                &mesh,
+                &cloud,
+                &self.config.views,
+                views_seed,
+                Some(object.view as usize),
+            )
+            .map_err(|e| Error::Invalid(format!("{instance}: {e}")))?
+            .remove(0);
             self.scans.insert(key, view);
         }
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
@@ -520,24 +515,18 @@ impl ChainClouds {
             };
             let (_, views_seed) = catalogue_seeds(self.config.seed, &open);
             let (surface_seed, _) = catalogue_seeds(self.config.seed, &closed);
-            let cameras = views::sample_cameras(&self.config.views, views_seed)?;
-            let camera = *cameras.get(drawer.view as usize).ok_or_else(|| {
-                Error::Invalid(format!(
-                    "drawer {}: view {} is beyond its {} views",
-                    drawer.index,
-                    drawer.view,
-                    cameras.len()
-                ))
-            })?;
             let cloud =
                 surface::sample_surface(&mesh, self.config.samples_per_instance, surface_seed)?;
-            let view = if self.config.views.visibility == views::Visibility::Full {
-                cloud
-            } else {
-                views::partial_views_from(gpu, &mesh, &cloud, &self.config.views, &[camera])?
-                    .remove(0)
-                    .extract(&cloud)
-            };
+            let view = views::visible_clouds(
+                gpu,
+                &mesh,
+                &cloud,
+                &self.config.views,
+                views_seed,
+                Some(drawer.view as usize),
+            )
+            .map_err(|e| Error::Invalid(format!("drawer {}: {e}", drawer.index)))?
+            .remove(0);
             self.views.insert(key, view);
         }
         let mut rng = Pcg64Mcg::seed_from_u64(seed);

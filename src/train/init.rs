@@ -6,6 +6,8 @@
 //! (the last function-head layer), which may have more rows when the vocabulary
 //! adds classes: old rows are copied, new rows are drawn as the seeded
 //! initialisation of the new config draws them (Xavier uniform weights, zero bias).
+//! A new `model.input_scale` rescales the weights that read coordinates, so the
+//! fine-tuned network starts as its parent's function.
 
 use std::path::Path;
 
@@ -49,7 +51,8 @@ pub fn logits_layer(model: &ModelConfig) -> String {
 }
 
 /// Parameters for `model` (seed `seed`) from `ckpt`: every tensor copied, the
-/// logits layer widened when `model` has more classes. Errors name the first
+/// logits layer widened when `model` has more classes, the coordinate columns
+/// rescaled when `model` has another `input_scale` (the same function either way). Errors name the first
 /// tensor whose shape differs, with both shapes. `origin` names the checkpoint.
 pub fn init_parameters(
     model: &ModelConfig,
@@ -92,7 +95,43 @@ pub fn init_parameters(
         }
         new.data[..old.data.len()].copy_from_slice(&old.data);
     }
+    rescale_coordinate_weights(
+        &mut params,
+        model,
+        ckpt.config.model.input_scale / model.input_scale,
+    );
     Ok(params)
+}
+
+/// The weight columns that read input coordinates, as (tensor name, first
+/// column): the grouped `[xyz, features]` of SA1-SA3 and FP1's `[xyz, flag]` skip.
+pub fn coordinate_columns(model: &ModelConfig) -> [(String, usize); 4] {
+    let w = model.widths();
+    [
+        ("sa1.mlp.0.weight".into(), 0),
+        ("sa2.mlp.0.weight".into(), 0),
+        ("sa3.mlp.0.weight".into(), 0),
+        ("fp1.mlp.0.weight".into(), w.fp2),
+    ]
+}
+
+/// Multiplies the three coordinate columns of every [`coordinate_columns`] layer
+/// by `factor` (the parent's `input_scale` over the new one), so that a network
+/// fine-tuned at another input scale starts as the same function: its inputs are
+/// `1 / factor` times the parent's. The radii need nothing, being metres in both.
+fn rescale_coordinate_weights(params: &mut Parameters, model: &ModelConfig, factor: f32) {
+    if factor == 1.0 {
+        return;
+    }
+    for (name, first) in coordinate_columns(model) {
+        let Some(t) = params.tensors.iter_mut().find(|t| t.name == name) else {
+            continue;
+        };
+        let cin = t.shape[1];
+        for row in t.data.chunks_exact_mut(cin) {
+            row[first..first + 3].iter_mut().for_each(|v| *v *= factor);
+        }
+    }
 }
 
 /// Checks a fine-tuning start before any GPU work: the data's vocabulary keeps the

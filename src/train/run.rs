@@ -351,8 +351,17 @@ pub fn train_with_replay(
             let from = InitFrom::load(path)?;
             let params = check_init(&config.model, config.seed, &vocabulary, &from)?;
             if differs_beyond_classes(&config.model, &from) {
+                let had = from.checkpoint.config.model.input_scale;
+                let how = if had == config.model.input_scale {
+                    "the weights are copied as they are".to_string()
+                } else {
+                    format!(
+                        "the weights are copied, those that read coordinates rescaled from input_scale {had} to {}",
+                        config.model.input_scale
+                    )
+                };
                 eprintln!(
-                    "note: the config's model differs from {}'s in settings that keep every tensor's shape; the weights are copied as they are",
+                    "note: the config's model differs from {}'s in settings that keep every tensor's shape; {how}",
                     from.parent.path
                 );
             }
