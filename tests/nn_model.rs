@@ -352,7 +352,7 @@ fn principal_axis_yaw_points_the_long_tail_along_x() {
     }
     // Unflagged points do not count.
     sample.extend([5.0, 5.0, 0.0, 0.0]);
-    let yaw = mechknow::nn::model::principal_axis_yaw(&sample);
+    let yaw = mechknow::nn::input::principal_axis_yaw(&sample);
     // The axis is +-y; the tail (the free end near y = 0) lies at -y, so -y turns to +x.
     let (sin, cos) = yaw.sin_cos();
     // (0, -1) turned by yaw.
@@ -363,7 +363,7 @@ fn principal_axis_yaw_points_the_long_tail_along_x() {
     );
     // Too few activated points: no turn.
     assert_eq!(
-        mechknow::nn::model::principal_axis_yaw(&[1.0, 2.0, 0.0, 1.0]),
+        mechknow::nn::input::principal_axis_yaw(&[1.0, 2.0, 0.0, 1.0]),
         0.0
     );
 }

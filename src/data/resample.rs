@@ -11,7 +11,7 @@ use rand::{seq::index, RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
-pub use crate::nn::model::is_pad;
+pub use crate::nn::input::is_pad;
 use crate::{Error, Result};
 
 /// How clouds with fewer points than the target are filled.

@@ -6,10 +6,8 @@
 
 use super::config::ModelConfig;
 use super::elementwise::cpu::add_assign;
-use super::model::{
-    check_targets, prepare_points, turn_poses, Batch, HostInputs, LossValues, LossWeights, Outputs,
-    Turn,
-};
+use super::input::{prepare_points, turn_poses, HostInputs, Turn};
+use super::model::{check_targets, Batch, LossValues, LossWeights, Outputs};
 use super::params::{layer_specs, LayerSpec, Parameters};
 use crate::error::Result;
 use crate::ops::{ball_query, dropout, fps, group, interpolate, loss, mlp, pool, tensor};

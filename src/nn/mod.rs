@@ -6,6 +6,7 @@
 pub mod config;
 pub mod cpu;
 pub mod elementwise;
+pub mod input;
 pub mod model;
 pub mod params;
 pub mod train_step;
