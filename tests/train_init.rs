@@ -73,6 +73,25 @@ fn parent_run(dir: &Path) -> std::path::PathBuf {
     dir.join(LAST_CHECKPOINT)
 }
 
+/// A parent checkpoint of `cfg`'s network, initialised with seed 7, without Adam state.
+fn parent_checkpoint(cfg: &TrainConfig) -> Checkpoint {
+    Checkpoint {
+        params: Parameters::init(&cfg.model, 7),
+        config: cfg.clone(),
+        adam_m: Vec::new(),
+        adam_v: Vec::new(),
+        epoch: 1,
+        step: 1,
+        samples_seen: 1,
+        val_loss: None,
+        best_val_loss: None,
+        best_val_accuracy: None,
+        dataset: None,
+        parent: None,
+        vocabulary: None,
+    }
+}
+
 fn contain_vocabulary() -> Vocabulary {
     let mut v = Vocabulary::default();
     v.functions.push("contain".into());
@@ -169,21 +188,7 @@ fn init_from_starts_a_fresh_run_freezes_the_backbone_and_records_its_parent() {
 #[test]
 fn widened_logits_keep_the_old_rows_and_mismatches_name_the_tensor() {
     let old_cfg = config(&[]);
-    let old = Checkpoint {
-        params: Parameters::init(&old_cfg.model, 7),
-        config: old_cfg.clone(),
-        adam_m: Vec::new(),
-        adam_v: Vec::new(),
-        epoch: 1,
-        step: 1,
-        samples_seen: 1,
-        val_loss: None,
-        best_val_loss: None,
-        best_val_accuracy: None,
-        dataset: None,
-        parent: None,
-        vocabulary: None,
-    };
+    let old = parent_checkpoint(&old_cfg);
     let wide = config(&["model.classes=6"]);
     let params = init_parameters(&wide.model, 11, &old, "old.safetensors").unwrap();
     let fresh = Parameters::init(&wide.model, 11);
@@ -449,21 +454,7 @@ fn clouds(batch: usize, n: usize, seed: u64) -> Vec<f32> {
 fn a_new_input_scale_starts_as_the_parents_function() {
     use mechknow::nn::cpu;
     let old_cfg = config(&[]);
-    let mut old = Checkpoint {
-        params: Parameters::init(&old_cfg.model, 7),
-        config: old_cfg.clone(),
-        adam_m: Vec::new(),
-        adam_v: Vec::new(),
-        epoch: 1,
-        step: 1,
-        samples_seen: 1,
-        val_loss: None,
-        best_val_loss: None,
-        best_val_accuracy: None,
-        dataset: None,
-        parent: None,
-        vocabulary: None,
-    };
+    let mut old = parent_checkpoint(&old_cfg);
     // Biases away from zero, so that a coordinate term is not the only one left.
     let mut rng = Rng::new(3);
     for t in old

@@ -545,6 +545,19 @@ pub fn visible_clouds(
         .collect())
 }
 
+/// View `view` alone of [`visible_clouds`].
+pub fn visible_cloud(
+    gpu: &Gpu,
+    mesh: &Mesh,
+    cloud: &LabelledCloud,
+    config: &ViewConfig,
+    seed: u64,
+    view: usize,
+) -> Result<LabelledCloud> {
+    let mut clouds = visible_clouds(gpu, mesh, cloud, config, seed, Some(view))?;
+    Ok(clouds.remove(0))
+}
+
 /// [`partial_views`] from given cameras (in the mesh frame): e.g. one camera of an
 /// instance's views, to see another state of the same object from where that view was
 /// taken.

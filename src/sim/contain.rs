@@ -465,16 +465,15 @@ impl ChainClouds {
             let (surface_seed, views_seed) = catalogue_seeds(self.config.seed, &instance);
             let cloud =
                 surface::sample_surface(&mesh, self.config.samples_per_instance, surface_seed)?;
-            let view = views::visible_clouds(
+            let view = views::visible_cloud(
                 gpu,
                 &mesh,
                 &cloud,
                 &self.config.views,
                 views_seed,
-                Some(object.view as usize),
+                object.view as usize,
             )
-            .map_err(|e| Error::Invalid(format!("{instance}: {e}")))?
-            .remove(0);
+            .map_err(|e| Error::Invalid(format!("{instance}: {e}")))?;
             self.scans.insert(key, view);
         }
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
@@ -517,16 +516,15 @@ impl ChainClouds {
             let (surface_seed, _) = catalogue_seeds(self.config.seed, &closed);
             let cloud =
                 surface::sample_surface(&mesh, self.config.samples_per_instance, surface_seed)?;
-            let view = views::visible_clouds(
+            let view = views::visible_cloud(
                 gpu,
                 &mesh,
                 &cloud,
                 &self.config.views,
                 views_seed,
-                Some(drawer.view as usize),
+                drawer.view as usize,
             )
-            .map_err(|e| Error::Invalid(format!("drawer {}: {e}", drawer.index)))?
-            .remove(0);
+            .map_err(|e| Error::Invalid(format!("drawer {}: {e}", drawer.index)))?;
             self.views.insert(key, view);
         }
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
