@@ -68,6 +68,14 @@ fn params(config: &ModelConfig) -> Parameters {
     p
 }
 
+/// The largest absolute difference of two equally long slices.
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max)
+}
+
 fn read_grads(g: &[mechknow::gpu::Tensor]) -> Vec<Vec<f32>> {
     g.iter().map(|t| gpu().read_f32(t).unwrap()).collect()
 }
@@ -105,12 +113,7 @@ fn centred_input_makes_the_outputs_translation_invariant() {
     let model = Model::new(gpu(), &config, &p).unwrap();
     let a = model.forward(gpu(), &d.points, B).unwrap();
     let b = model.forward(gpu(), &shifted, B).unwrap();
-    let diff = a
-        .poses
-        .iter()
-        .zip(&b.poses)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0f32, f32::max);
+    let diff = max_abs_diff(&a.poses, &b.poses);
     assert!(
         diff > 1e-3,
         "raw input is not translation invariant: {diff}"
@@ -162,12 +165,7 @@ fn input_scale_turns_metres_into_network_units() {
         .unwrap()
         .forward(gpu(), &d.points, B)
         .unwrap();
-    let diff = m
-        .logits
-        .iter()
-        .zip(&a.logits)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0f32, f32::max);
+    let diff = max_abs_diff(&m.logits, &a.logits);
     assert!(diff > 1e-3, "input_scale changed nothing: {diff}");
 }
 
@@ -240,12 +238,7 @@ fn principal_axis_input_makes_the_outputs_yaw_equivariant() {
     let model = Model::new(gpu(), &config, &p).unwrap();
     let a = model.forward(gpu(), &d.points, B).unwrap();
     let b = model.forward(gpu(), &rotated.points, B).unwrap();
-    let diff = a
-        .logits
-        .iter()
-        .zip(&b.logits)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0f32, f32::max);
+    let diff = max_abs_diff(&a.logits, &b.logits);
     assert!(diff > 1e-3, "scene-frame input is yaw invariant: {diff}");
     // The principal-axis frame: the same logits, and the poses turned with the scene.
     config.input_yaw = InputYaw::PrincipalAxis;

@@ -463,26 +463,32 @@ impl ChainClouds {
                 catalogue::instance(object.category, instance.index, self.config.seed)?
             };
             let (surface_seed, views_seed) = catalogue_seeds(self.config.seed, &instance);
-            let cloud =
-                surface::sample_surface(&mesh, self.config.samples_per_instance, surface_seed)?;
-            let view = views::visible_cloud(
-                gpu,
-                &mesh,
-                &cloud,
-                &self.config.views,
-                views_seed,
-                object.view as usize,
-            )
-            .map_err(|e| Error::Invalid(format!("{instance}: {e}")))?;
+            let view = self
+                .view_of(gpu, &mesh, (surface_seed, views_seed), object.view)
+                .map_err(|e| Error::Invalid(format!("{instance}: {e}")))?;
             self.scans.insert(key, view);
         }
+        Ok(self.placed(&self.scans[&key], &object.placement, seed))
+    }
+
+    /// View `view` of `mesh` as the generator renders it: the surface sample and
+    /// the cameras drawn from `seeds` (surface, views).
+    fn view_of(
+        &self,
+        gpu: &Gpu,
+        mesh: &Mesh,
+        (surface_seed, views_seed): (u64, u64),
+        view: u32,
+    ) -> Result<LabelledCloud> {
+        let cloud = surface::sample_surface(mesh, self.config.samples_per_instance, surface_seed)?;
+        let views = &self.config.views;
+        views::visible_cloud(gpu, mesh, &cloud, views, views_seed, view as usize)
+    }
+
+    /// `view` placed by `placement`, with the sensor noise `seed` draws.
+    fn placed(&self, view: &LabelledCloud, placement: &Placement, seed: u64) -> Vec<[f32; 3]> {
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
-        Ok(noisy_placed_points(
-            &self.scans[&key],
-            &object.placement,
-            &self.config.augmentation,
-            &mut rng,
-        ))
+        noisy_placed_points(view, placement, &self.config.augmentation, &mut rng)
     }
 
     /// The closed twin placed as the scene placed the open drawer `drawer`.
@@ -514,26 +520,12 @@ impl ChainClouds {
             };
             let (_, views_seed) = catalogue_seeds(self.config.seed, &open);
             let (surface_seed, _) = catalogue_seeds(self.config.seed, &closed);
-            let cloud =
-                surface::sample_surface(&mesh, self.config.samples_per_instance, surface_seed)?;
-            let view = views::visible_cloud(
-                gpu,
-                &mesh,
-                &cloud,
-                &self.config.views,
-                views_seed,
-                drawer.view as usize,
-            )
-            .map_err(|e| Error::Invalid(format!("drawer {}: {e}", drawer.index)))?;
+            let view = self
+                .view_of(gpu, &mesh, (surface_seed, views_seed), drawer.view)
+                .map_err(|e| Error::Invalid(format!("drawer {}: {e}", drawer.index)))?;
             self.views.insert(key, view);
         }
-        let mut rng = Pcg64Mcg::seed_from_u64(seed);
-        Ok(noisy_placed_points(
-            &self.views[&key],
-            &drawer.placement,
-            &self.config.augmentation,
-            &mut rng,
-        ))
+        Ok(self.placed(&self.views[&key], &drawer.placement, seed))
     }
 }
 
