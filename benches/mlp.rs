@@ -204,7 +204,12 @@ fn bench(c: &mut Criterion) {
                 .unwrap();
             let out = gpu.zeros("y", &[b, cout, p], DType::F32).unwrap();
             let mut s = Stream::new(&gpu);
-            let y: Tensor = mlp::linear_forward_with(&mut s, &x, &w, &bias, true, variant).unwrap();
+            let y: Tensor = mlp::Linear::new(&x, &w)
+                .bias(&bias)
+                .relu(true)
+                .variant(variant)
+                .forward(&mut s)
+                .unwrap();
             s.submit_and_wait().unwrap();
 
             let flops = mlp::flops_forward(b, cin, cout, p);
@@ -225,14 +230,24 @@ fn bench(c: &mut Criterion) {
             group.bench_function(BenchmarkId::new("forward", &label), |bch| {
                 bch.iter_custom(|iters| {
                     timed(&gpu, iters, &best_fwd, &|s| {
-                        mlp::linear_forward_with(s, &x, &w, &bias, true, variant).unwrap();
+                        mlp::Linear::new(&x, &w)
+                            .bias(&bias)
+                            .relu(true)
+                            .variant(variant)
+                            .forward(s)
+                            .unwrap();
                     })
                 })
             });
             group.bench_function(BenchmarkId::new("forward_into", &label), |bch| {
                 bch.iter_custom(|iters| {
                     timed(&gpu, iters, &best_into, &|s| {
-                        mlp::linear_forward_into(s, &x, &w, &bias, true, variant, &out).unwrap();
+                        mlp::Linear::new(&x, &w)
+                            .bias(&bias)
+                            .relu(true)
+                            .variant(variant)
+                            .forward_into(s, &out)
+                            .unwrap();
                     })
                 })
             });
@@ -240,7 +255,10 @@ fn bench(c: &mut Criterion) {
             group.bench_function(BenchmarkId::new("backward", &label), |bch| {
                 bch.iter_custom(|iters| {
                     timed(&gpu, iters, &best_bwd, &|s| {
-                        mlp::linear_backward_with(s, &x, &w, &y, &dy, true, case.need_dx, variant)
+                        mlp::Linear::new(&x, &w)
+                            .relu(true)
+                            .variant(variant)
+                            .backward(s, &y, &dy, mlp::Dx::plain_if(case.need_dx))
                             .unwrap();
                     })
                 })

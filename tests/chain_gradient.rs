@@ -94,20 +94,32 @@ fn gpu_forward_backward(sc: &Scene, p: &[f32]) -> GpuRun {
     let centers = group::gather_points(&mut s, &xyz, &centers_idx).unwrap();
     let nb = ball_query::ball_query(&mut s, &xyz, &centers, RADIUS, K).unwrap();
     let grouped = group::group_points(&mut s, &xyz, &centers, Some(&flag), &nb).unwrap();
-    let h = mlp::linear_forward(&mut s, &grouped, &w1, &b1, true).unwrap();
+    let h = mlp::Linear::new(&grouped, &w1)
+        .bias(&b1)
+        .relu(true)
+        .forward(&mut s)
+        .unwrap();
     let (pooled, argmax) = pool::max_pool(&mut s, &h, K).unwrap();
     let (nn_idx, nn_w) = interpolate::three_nn(&mut s, &xyz, &centers).unwrap();
     let cat = g.zeros("cat", &[B, H + 1, N], DType::F32).unwrap();
     interpolate::interpolate(&mut s, &pooled, &nn_idx, &nn_w, &cat, 0).unwrap();
     tensor::copy_channels(&mut s, &flag, 0, &cat, H, 1).unwrap();
-    let logits = mlp::linear_forward(&mut s, &cat, &w2, &b2, false).unwrap();
+    let logits = mlp::Linear::new(&cat, &w2)
+        .bias(&b2)
+        .forward(&mut s)
+        .unwrap();
     let ce = loss::softmax_cross_entropy(&mut s, &logits, &labels, &[], 1.0).unwrap();
     // Backward.
-    let g2 = mlp::linear_backward(&mut s, &cat, &w2, &logits, &ce.grad, false, true).unwrap();
+    let g2 = mlp::Linear::new(&cat, &w2)
+        .backward(&mut s, &logits, &ce.grad, mlp::Dx::Plain)
+        .unwrap();
     let d_pooled =
         interpolate::interpolate_backward(&mut s, &g2.dx, 0, H, &nn_idx, &nn_w, S).unwrap();
     let d_h = pool::max_pool_backward(&mut s, &d_pooled, &argmax, K).unwrap();
-    let g1 = mlp::linear_backward(&mut s, &grouped, &w1, &h, &d_h, true, true).unwrap();
+    let g1 = mlp::Linear::new(&grouped, &w1)
+        .relu(true)
+        .backward(&mut s, &h, &d_h, mlp::Dx::Plain)
+        .unwrap();
     // The flag feeds the grouped features (channel 3) and the skip channel H of the concat.
     let inv = inverse_index::build(&mut s, &nb, N).unwrap();
     let d_flag_sa = group::group_points_backward(&mut s, &g1.dx, &inv, 1).unwrap();

@@ -145,7 +145,10 @@ fn recycled_garbage_never_leaks_into_mlp_outputs() {
     let wt = g.upload_f32("w", &w, &[cout, cin]).unwrap();
     let bt = g.upload_f32("b", &bias, &[cout]).unwrap();
     let mut s = Stream::new(g);
-    let y = mlp::linear_forward(&mut s, &xt, &wt, &bt, false).unwrap();
+    let y = mlp::Linear::new(&xt, &wt)
+        .bias(&bt)
+        .forward(&mut s)
+        .unwrap();
     s.submit().unwrap();
     assert_eq!(
         std::sync::Arc::as_ptr(&y.buffer),

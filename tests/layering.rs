@@ -366,27 +366,35 @@ fn check_file(
     problems
 }
 
-/// The library's source files with their layer and module path.
+/// The library's source files with their layer and module path, files in
+/// folders below a layer's folder (`src/nn/model/sa.rs`) included.
 fn sources(root: &Path) -> Vec<(PathBuf, String, Vec<String>)> {
+    fn walk(dir: &Path, module: &[String], files: &mut Vec<(PathBuf, String, Vec<String>)>) {
+        let mut entries: Vec<_> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        entries.sort();
+        for path in entries {
+            let stem = path.file_stem().unwrap().to_string_lossy().to_string();
+            let mut inner = module.to_vec();
+            if path.is_dir() {
+                inner.push(stem);
+                walk(&path, &inner, files);
+            } else if path.extension().is_some_and(|e| e == "rs") {
+                if stem != "mod" {
+                    inner.push(stem);
+                }
+                files.push((path, module[0].clone(), inner));
+            }
+        }
+    }
     let mut files = Vec::new();
     for entry in std::fs::read_dir(root.join("src")).unwrap() {
         let path = entry.unwrap().path();
         let name = path.file_stem().unwrap().to_string_lossy().to_string();
         if path.is_dir() {
-            let mut inner: Vec<_> = std::fs::read_dir(&path)
-                .unwrap()
-                .map(|e| e.unwrap().path())
-                .filter(|p| p.extension().is_some_and(|e| e == "rs"))
-                .collect();
-            inner.sort();
-            for file in inner {
-                let stem = file.file_stem().unwrap().to_string_lossy().to_string();
-                let mut module = vec![name.clone()];
-                if stem != "mod" {
-                    module.push(stem);
-                }
-                files.push((file, name.clone(), module));
-            }
+            walk(&path, std::slice::from_ref(&name), &mut files);
         } else if path.extension().is_some_and(|e| e == "rs") && name != "lib" {
             files.push((path, name.clone(), vec![name]));
         }

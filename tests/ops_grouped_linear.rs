@@ -255,8 +255,15 @@ fn decomposed_layer_equals_dense_group_and_linear() {
             // then the grouping backward.
             let mut s = Stream::new(gpu());
             let g = group::group_points(&mut s, &t.xyz, &t.centers, Some(&t.f), &t.idx).unwrap();
-            let yd = mlp::linear_forward(&mut s, &g, &t.w, &t.bias, relu).unwrap();
-            let gd = mlp::linear_backward(&mut s, &g, &t.w, &yd, &dy, relu, true).unwrap();
+            let yd = mlp::Linear::new(&g, &t.w)
+                .bias(&t.bias)
+                .relu(relu)
+                .forward(&mut s)
+                .unwrap();
+            let gd = mlp::Linear::new(&g, &t.w)
+                .relu(relu)
+                .backward(&mut s, &yd, &dy, mlp::Dx::Plain)
+                .unwrap();
             let inv = inverse_index::build(&mut s, &t.idx, l.n).unwrap();
             let dfd = group::group_points_backward(&mut s, &gd.dx, &inv, l.c).unwrap();
             s.submit().unwrap();
@@ -430,7 +437,10 @@ fn compacted_layer_equals_the_padded_one() {
         let mut s = Stream::new(gpu());
         let rel = group::group_points(&mut s, &t.xyz, &t.centers, None, &t.idx).unwrap();
         let w = grouped_linear::split_weight(&mut s, &t.w).unwrap();
-        let h = mlp::linear_forward(&mut s, &t.f, &w.features, &t.bias, false).unwrap();
+        let h = mlp::Linear::new(&t.f, &w.features)
+            .bias(&t.bias)
+            .forward(&mut s)
+            .unwrap();
         let y =
             grouped_linear::grouped_linear_with(&mut s, &h, &t.idx, &rel, &w.xyz, true, variant)
                 .unwrap();

@@ -69,7 +69,12 @@ impl Layer {
 fn forward(l: &Layer, relu: bool, variant: MlpVariant) -> Vec<f32> {
     let (x, w, b) = l.upload();
     let mut s = Stream::new(gpu());
-    let y = mlp::linear_forward_with(&mut s, &x, &w, &b, relu, variant).unwrap();
+    let y = mlp::Linear::new(&x, &w)
+        .bias(&b)
+        .relu(relu)
+        .variant(variant)
+        .forward(&mut s)
+        .unwrap();
     s.submit().unwrap();
     assert_eq!(y.shape, vec![l.b, l.cout, l.p]);
     gpu().read_f32(&y).unwrap()
@@ -87,9 +92,17 @@ fn backward(
     let (x, w, b) = l.upload();
     let dyt = g.upload_f32("dy", dy, &[l.b, l.cout, l.p]).unwrap();
     let mut s = Stream::new(g);
-    let y = mlp::linear_forward_with(&mut s, &x, &w, &b, relu, variant).unwrap();
-    let grads =
-        mlp::linear_backward_with(&mut s, &x, &w, &y, &dyt, relu, need_dx, variant).unwrap();
+    let y = mlp::Linear::new(&x, &w)
+        .bias(&b)
+        .relu(relu)
+        .variant(variant)
+        .forward(&mut s)
+        .unwrap();
+    let grads = mlp::Linear::new(&x, &w)
+        .relu(relu)
+        .variant(variant)
+        .backward(&mut s, &y, &dyt, mlp::Dx::plain_if(need_dx))
+        .unwrap();
     s.submit().unwrap();
     assert_eq!(grads.dw.shape, vec![l.cout, l.cin]);
     assert_eq!(grads.db.shape, vec![l.cout]);
@@ -140,7 +153,7 @@ fn forward_without_bias_matches_the_twin_with_zero_bias() {
         let want = cpu::linear_forward(&l.x, &l.w, &zero, b, cin, cout, p, false);
         let (x, w, _) = l.upload();
         let mut s = Stream::new(gpu());
-        let y = mlp::linear_forward_no_bias(&mut s, &x, &w).unwrap();
+        let y = mlp::Linear::new(&x, &w).forward(&mut s).unwrap();
         s.submit().unwrap();
         assert_eq!(y.shape, vec![b, cout, p]);
         let got = gpu().read_f32(&y).unwrap();
@@ -165,8 +178,18 @@ fn forward_into_reuses_the_output() {
     for variant in variants() {
         let out = g.zeros("y", &[2, 20, 36], DType::F32).unwrap();
         let mut s = Stream::new(g);
-        mlp::linear_forward_into(&mut s, &x, &w, &b, true, variant, &out).unwrap();
-        mlp::linear_forward_into(&mut s, &x, &w, &b, true, variant, &out).unwrap();
+        mlp::Linear::new(&x, &w)
+            .bias(&b)
+            .relu(true)
+            .variant(variant)
+            .forward_into(&mut s, &out)
+            .unwrap();
+        mlp::Linear::new(&x, &w)
+            .bias(&b)
+            .relu(true)
+            .variant(variant)
+            .forward_into(&mut s, &out)
+            .unwrap();
         s.submit().unwrap();
         assert_close(
             &format!("{variant:?}"),
@@ -177,7 +200,11 @@ fn forward_into_reuses_the_output() {
         );
         let wrong = g.zeros("y", &[2, 20, 35], DType::F32).unwrap();
         let mut s = Stream::new(g);
-        let e = mlp::linear_forward_into(&mut s, &x, &w, &b, true, variant, &wrong)
+        let e = mlp::Linear::new(&x, &w)
+            .bias(&b)
+            .relu(true)
+            .variant(variant)
+            .forward_into(&mut s, &wrong)
             .unwrap_err()
             .to_string();
         assert!(e.contains("[2, 20, 36]"), "{e}");
@@ -334,36 +361,34 @@ fn masked_dx_is_bit_identical_to_masking_afterwards() {
             let (_, wb, bb) = lb.upload();
             let dyt = g.upload_f32("dy", &dy, &[b, cout, p]).unwrap();
             let mut s = Stream::new(g);
-            let ya = mlp::linear_forward_with(&mut s, &xa, &wa, &ba, true, variant).unwrap();
-            let yb = mlp::linear_forward_with(&mut s, &ya, &wb, &bb, false, variant).unwrap();
-            let plain_b =
-                mlp::linear_backward_with(&mut s, &ya, &wb, &yb, &dyt, false, true, variant)
-                    .unwrap();
-            let plain_a =
-                mlp::linear_backward_with(&mut s, &xa, &wa, &ya, &plain_b.dx, true, true, variant)
-                    .unwrap();
-            let masked_b = mlp::linear_backward_masking_dx(
-                &mut s,
-                &ya,
-                &wb,
-                &yb,
-                &dyt,
-                false,
-                (&ya, 1.0),
-                variant,
-            )
-            .unwrap();
-            let ready_a = mlp::linear_backward_with(
-                &mut s,
-                &xa,
-                &wa,
-                &ya,
-                &masked_b.dx,
-                false,
-                true,
-                variant,
-            )
-            .unwrap();
+            let ya = mlp::Linear::new(&xa, &wa)
+                .bias(&ba)
+                .relu(true)
+                .variant(variant)
+                .forward(&mut s)
+                .unwrap();
+            let yb = mlp::Linear::new(&ya, &wb)
+                .bias(&bb)
+                .variant(variant)
+                .forward(&mut s)
+                .unwrap();
+            let plain_b = mlp::Linear::new(&ya, &wb)
+                .variant(variant)
+                .backward(&mut s, &yb, &dyt, mlp::Dx::Plain)
+                .unwrap();
+            let plain_a = mlp::Linear::new(&xa, &wa)
+                .relu(true)
+                .variant(variant)
+                .backward(&mut s, &ya, &plain_b.dx, mlp::Dx::Plain)
+                .unwrap();
+            let masked_b = mlp::Linear::new(&ya, &wb)
+                .variant(variant)
+                .backward(&mut s, &yb, &dyt, mlp::Dx::Masked(&ya, 1.0))
+                .unwrap();
+            let ready_a = mlp::Linear::new(&xa, &wa)
+                .variant(variant)
+                .backward(&mut s, &ya, &masked_b.dx, mlp::Dx::Plain)
+                .unwrap();
             s.submit().unwrap();
             let read = |t: &Tensor| g.read_f32(t).unwrap();
             let mask = read(&ya);
@@ -391,19 +416,12 @@ fn masked_dx_is_bit_identical_to_masking_afterwards() {
             }
             // The mask must have dX's shape.
             let mut s = Stream::new(g);
-            let e = mlp::linear_backward_masking_dx(
-                &mut s,
-                &ya,
-                &wb,
-                &yb,
-                &dyt,
-                false,
-                (&yb, 1.0),
-                variant,
-            )
-            .map(|_| ())
-            .unwrap_err()
-            .to_string();
+            let e = mlp::Linear::new(&ya, &wb)
+                .variant(variant)
+                .backward(&mut s, &yb, &dyt, mlp::Dx::Masked(&yb, 1.0))
+                .map(|_| ())
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(&format!("[{b}, {hidden}, {p}]")), "{e}");
         }
     }
@@ -423,17 +441,19 @@ fn forward_dropout_is_bit_identical_to_forward_then_dropout() {
             for (rate, dseed) in [(0.5, 3), (0.3, 11), (0.0, 5)] {
                 let what = format!("{variant:?} rate={rate} B={b} {cin}->{cout} P={p}");
                 let mut s = Stream::new(g);
-                let fused = mlp::linear_forward_dropout_with(
-                    &mut s,
-                    &x,
-                    &w,
-                    &bias,
-                    true,
-                    (rate, dseed),
-                    variant,
-                )
-                .unwrap();
-                let y = mlp::linear_forward_with(&mut s, &x, &w, &bias, true, variant).unwrap();
+                let fused = mlp::Linear::new(&x, &w)
+                    .bias(&bias)
+                    .relu(true)
+                    .dropout(rate, dseed)
+                    .variant(variant)
+                    .forward(&mut s)
+                    .unwrap();
+                let y = mlp::Linear::new(&x, &w)
+                    .bias(&bias)
+                    .relu(true)
+                    .variant(variant)
+                    .forward(&mut s)
+                    .unwrap();
                 let two = dropout::dropout(&mut s, &y, rate, dseed).unwrap();
                 s.submit().unwrap();
                 let fused = g.read_f32(&fused).unwrap();
@@ -447,11 +467,15 @@ fn forward_dropout_is_bit_identical_to_forward_then_dropout() {
                 }
             }
             let mut s = Stream::new(g);
-            let e =
-                mlp::linear_forward_dropout_with(&mut s, &x, &w, &bias, true, (1.0, 1), variant)
-                    .map(|_| ())
-                    .unwrap_err()
-                    .to_string();
+            let e = mlp::Linear::new(&x, &w)
+                .bias(&bias)
+                .relu(true)
+                .dropout(1.0, 1)
+                .variant(variant)
+                .forward(&mut s)
+                .map(|_| ())
+                .unwrap_err()
+                .to_string();
             assert!(e.contains("rate = 1"), "{e}");
         }
     }
@@ -478,39 +502,44 @@ fn dropout_scale_on_dx_matches_dropout_backward() {
             let dyt = g.upload_f32("dy", &dy, &[b, cout, p]).unwrap();
             let mut s = Stream::new(g);
             // Reference: separate kernels.
-            let ya = mlp::linear_forward_with(&mut s, &xa, &wa, &ba, true, variant).unwrap();
+            let ya = mlp::Linear::new(&xa, &wa)
+                .bias(&ba)
+                .relu(true)
+                .variant(variant)
+                .forward(&mut s)
+                .unwrap();
             let hd = dropout::dropout(&mut s, &ya, rate, dseed).unwrap();
-            let yb = mlp::linear_forward_with(&mut s, &hd, &wb, &bb, false, variant).unwrap();
-            let gb = mlp::linear_backward_with(&mut s, &hd, &wb, &yb, &dyt, false, true, variant)
+            let yb = mlp::Linear::new(&hd, &wb)
+                .bias(&bb)
+                .variant(variant)
+                .forward(&mut s)
+                .unwrap();
+            let gb = mlp::Linear::new(&hd, &wb)
+                .variant(variant)
+                .backward(&mut s, &yb, &dyt, mlp::Dx::Plain)
                 .unwrap();
             let dh = dropout::dropout_backward(&mut s, &gb.dx, rate, dseed).unwrap();
-            let ga =
-                mlp::linear_backward_with(&mut s, &xa, &wa, &ya, &dh, true, true, variant).unwrap();
+            let ga = mlp::Linear::new(&xa, &wa)
+                .relu(true)
+                .variant(variant)
+                .backward(&mut s, &ya, &dh, mlp::Dx::Plain)
+                .unwrap();
             // Folded.
-            let hd2 = mlp::linear_forward_dropout_with(
-                &mut s,
-                &xa,
-                &wa,
-                &ba,
-                true,
-                (rate, dseed),
-                variant,
-            )
-            .unwrap();
-            let gb2 = mlp::linear_backward_masking_dx(
-                &mut s,
-                &hd2,
-                &wb,
-                &yb,
-                &dyt,
-                false,
-                (&hd2, scale),
-                variant,
-            )
-            .unwrap();
-            let ga2 =
-                mlp::linear_backward_with(&mut s, &xa, &wa, &hd2, &gb2.dx, false, true, variant)
-                    .unwrap();
+            let hd2 = mlp::Linear::new(&xa, &wa)
+                .bias(&ba)
+                .relu(true)
+                .dropout(rate, dseed)
+                .variant(variant)
+                .forward(&mut s)
+                .unwrap();
+            let gb2 = mlp::Linear::new(&hd2, &wb)
+                .variant(variant)
+                .backward(&mut s, &yb, &dyt, mlp::Dx::Masked(&hd2, scale))
+                .unwrap();
+            let ga2 = mlp::Linear::new(&xa, &wa)
+                .variant(variant)
+                .backward(&mut s, &hd2, &gb2.dx, mlp::Dx::Plain)
+                .unwrap();
             s.submit().unwrap();
             let read = |t: &Tensor| g.read_f32(t).unwrap();
             let alive = |v: Vec<f32>| v.iter().filter(|&&v| v > 0.0).count();
@@ -555,19 +584,34 @@ fn bad_shapes_are_named() {
     let err = |r: mechknow::Result<Tensor>| r.map(|_| ()).unwrap_err().to_string();
 
     let w_bad = g.upload_f32("w", &[0.5; 4 * 5], &[4, 5]).unwrap();
-    let e = err(mlp::linear_forward(&mut s, &x, &w_bad, &b, true));
+    let e = err(mlp::Linear::new(&x, &w_bad)
+        .bias(&b)
+        .relu(true)
+        .forward(&mut s));
     assert!(e.contains("Cin = 3"), "{e}");
     let b_bad = g.upload_f32("b", &[0.0; 5], &[5]).unwrap();
-    let e = err(mlp::linear_forward(&mut s, &x, &w, &b_bad, true));
+    let e = err(mlp::Linear::new(&x, &w)
+        .bias(&b_bad)
+        .relu(true)
+        .forward(&mut s));
     assert!(e.contains("bias has 5 values"), "{e}");
     let x2 = g.upload_f32("x", &[0.5; 24], &[3, 8]).unwrap();
-    let e = err(mlp::linear_forward(&mut s, &x2, &w, &b, true));
+    let e = err(mlp::Linear::new(&x2, &w)
+        .bias(&b)
+        .relu(true)
+        .forward(&mut s));
     assert!(e.contains("rank-3"), "{e}");
     let xu = g.upload_u32("x", &[0; 48], &[2, 3, 8]).unwrap();
-    let e = err(mlp::linear_forward(&mut s, &xu, &w, &b, true));
+    let e = err(mlp::Linear::new(&xu, &w)
+        .bias(&b)
+        .relu(true)
+        .forward(&mut s));
     assert!(e.contains("U32"), "{e}");
     let x0 = g.zeros("x", &[2, 3, 0], DType::F32).unwrap();
-    let e = err(mlp::linear_forward(&mut s, &x0, &w, &b, true));
+    let e = err(mlp::Linear::new(&x0, &w)
+        .bias(&b)
+        .relu(true)
+        .forward(&mut s));
     assert!(e.contains("empty"), "{e}");
 
     // Output larger than the adapter's binding limit.
@@ -577,22 +621,35 @@ fn bad_shapes_are_named() {
     let xb = g.zeros("x", &[1, 1, p], DType::F32).unwrap();
     let wb = g.zeros("w", &[cout, 1], DType::F32).unwrap();
     let bb = g.zeros("b", &[cout], DType::F32).unwrap();
-    let e = err(mlp::linear_forward(&mut s, &xb, &wb, &bb, true));
+    let e = err(mlp::Linear::new(&xb, &wb)
+        .bias(&bb)
+        .relu(true)
+        .forward(&mut s));
     assert!(e.contains("allows at most"), "{e}");
 
-    let y = mlp::linear_forward(&mut s, &x, &w, &b, true).unwrap();
+    let y = mlp::Linear::new(&x, &w)
+        .bias(&b)
+        .relu(true)
+        .forward(&mut s)
+        .unwrap();
     let dy_bad = g.zeros("dy", &[2, 4, 7], DType::F32).unwrap();
-    let e = mlp::linear_backward(&mut s, &x, &w, &y, &dy_bad, true, true)
+    let e = mlp::Linear::new(&x, &w)
+        .relu(true)
+        .backward(&mut s, &y, &dy_bad, mlp::Dx::Plain)
         .map(|_| ())
         .unwrap_err()
         .to_string();
     assert!(e.contains("'dy'") && e.contains("[2, 4, 8]"), "{e}");
-    let e = mlp::linear_backward(&mut s, &x, &w, &dy_bad, &y, true, true)
+    let e = mlp::Linear::new(&x, &w)
+        .relu(true)
+        .backward(&mut s, &dy_bad, &y, mlp::Dx::Plain)
         .map(|_| ())
         .unwrap_err()
         .to_string();
     assert!(e.contains("'dy'"), "{e}");
-    let e = mlp::linear_backward(&mut s, &x, &w_bad, &y, &y, true, true)
+    let e = mlp::Linear::new(&x, &w_bad)
+        .relu(true)
+        .backward(&mut s, &y, &y, mlp::Dx::Plain)
         .map(|_| ())
         .unwrap_err()
         .to_string();
@@ -661,34 +718,37 @@ fn head_backward_matches_the_stored_dz_path() {
         for variant in variants() {
             let what = format!("{variant:?} B={b} {cin}->{hidden}->{classes} P={p}");
             let mut s = Stream::new(g);
-            let (f1, f0) =
-                mlp::head_backward(&mut s, &xt, &w0t, &ht, &w1t, &dlt, scale, mask, variant)
-                    .unwrap();
-            let r1 = mlp::linear_backward_masking_dx(
+            let (f1, f0) = mlp::head_backward(
                 &mut s,
-                &ht,
-                &w1t,
+                &mlp::HeadLayers {
+                    x: &xt,
+                    w0: &w0t,
+                    hidden: &ht,
+                    w1: &w1t,
+                    dropout_scale: scale,
+                    dx_mask: mask,
+                    variant,
+                },
                 &dlt,
-                &dlt,
-                false,
-                (&ht, scale),
-                variant,
             )
             .unwrap();
+            let r1 = mlp::Linear::new(&ht, &w1t)
+                .variant(variant)
+                .backward(&mut s, &dlt, &dlt, mlp::Dx::Masked(&ht, scale))
+                .unwrap();
             let r0 = match mask {
-                Some(m) => mlp::linear_backward_masking_dx(
+                Some(m) => mlp::Linear::new(&xt, &w0t).variant(variant).backward(
                     &mut s,
-                    &xt,
-                    &w0t,
                     &ht,
                     &r1.dx,
-                    false,
-                    (m, 1.0),
-                    variant,
+                    mlp::Dx::Masked(m, 1.0),
                 ),
-                None => {
-                    mlp::linear_backward_with(&mut s, &xt, &w0t, &ht, &r1.dx, false, true, variant)
-                }
+                None => mlp::Linear::new(&xt, &w0t).variant(variant).backward(
+                    &mut s,
+                    &ht,
+                    &r1.dx,
+                    mlp::Dx::Plain,
+                ),
             }
             .unwrap();
             s.submit().unwrap();
@@ -745,7 +805,17 @@ fn head_backward_matches_the_stored_dz_path() {
     let v = MlpVariant::RegisterBlocked;
     let (x, w0, h, w1) = (t(&[2, 3, 8]), t(&[6, 3]), t(&[2, 6, 8]), t(&[5, 6]));
     let mut err = |hidden: &Tensor, dlogits: &Tensor, scale: f32| match mlp::head_backward(
-        &mut s, &x, &w0, hidden, &w1, dlogits, scale, None, v,
+        &mut s,
+        &mlp::HeadLayers {
+            x: &x,
+            w0: &w0,
+            hidden,
+            w1: &w1,
+            dropout_scale: scale,
+            dx_mask: None,
+            variant: v,
+        },
+        dlogits,
     ) {
         Ok(_) => panic!("bad head_backward input accepted"),
         Err(e) => e.to_string(),

@@ -71,7 +71,11 @@ fn run_masking(
     let bias = g.upload_f32("b", &c.bias, &[c.cout]).unwrap();
     let dp = g.upload_f32("grad", grad, &[c.b, c.cout, c.s]).unwrap();
     let mut st = Stream::new(g);
-    let y = mlp::linear_forward(&mut st, &x, &w, &bias, relu).unwrap();
+    let y = mlp::Linear::new(&x, &w)
+        .bias(&bias)
+        .relu(relu)
+        .forward(&mut st)
+        .unwrap();
     let (pooled, argmax) = pool::max_pool(&mut st, &y, c.k).unwrap();
     let layer = PooledLayer {
         x: &x,

@@ -305,7 +305,9 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
                 (0..chunks).try_for_each(|_| {
                     let rel = group::group_points(s, &c1_chunk, &c2_chunk, None, &idx2)?;
                     let w = grouped_linear::split_weight(s, &w20)?;
-                    let h = mlp::linear_forward(s, &feat2, &w.features, &b20, false)?;
+                    let h = mlp::Linear::new(&feat2, &w.features)
+                        .bias(&b20)
+                        .forward(s)?;
                     grouped_linear::grouped_linear_with(s, &h, &idx2, &rel, &w.xyz, true, variant)
                         .map(drop)
                 })
@@ -389,7 +391,12 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
             let shape = format!("{layer}: {b}x{cin}x{p} -> {cout}{chunked}");
             let ms = r.case("mlp_forward", shape.clone(), &label, Some(flops), |s| {
                 (0..chunks).try_for_each(|_| {
-                    mlp::linear_forward_with(s, &x, &w, &bias, true, variant).map(drop)
+                    mlp::Linear::new(&x, &w)
+                        .bias(&bias)
+                        .relu(true)
+                        .variant(variant)
+                        .forward(s)
+                        .map(drop)
                 })
             })?;
             if !default {
@@ -401,12 +408,19 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
                 forward_ms.push((layer, flops, ms));
             }
             let mut s = Stream::new(gpu);
-            let y = mlp::linear_forward(&mut s, &x, &w, &bias, true)?;
+            let y = mlp::Linear::new(&x, &w)
+                .bias(&bias)
+                .relu(true)
+                .forward(&mut s)?;
             s.submit()?;
             // Backward computes dX and dW: two products the size of the forward.
             if let Some(ms) = r.case("mlp_backward", shape, &label, Some(2.0 * flops), |s| {
-                (0..chunks)
-                    .try_for_each(|_| mlp::linear_backward(s, &x, &w, &y, &y, true, true).map(drop))
+                (0..chunks).try_for_each(|_| {
+                    mlp::Linear::new(&x, &w)
+                        .relu(true)
+                        .backward(s, &y, &y, mlp::Dx::Plain)
+                        .map(drop)
+                })
             })? {
                 totals[1].0 += 2.0 * flops;
                 totals[1].1 += ms;
@@ -502,7 +516,10 @@ fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<Vec<(&'static str
         let bias = gpu.zeros("bench.b", &[cout], DType::F32)?;
         let grad = gpu.upload_f32("bench.grad", &vec![0.01; cb * cout * s], &[cb, cout, s])?;
         let mut st = Stream::new(gpu);
-        let y = mlp::linear_forward(&mut st, &x, &w, &bias, true)?;
+        let y = mlp::Linear::new(&x, &w)
+            .bias(&bias)
+            .relu(true)
+            .forward(&mut st)?;
         let (pooled, argmax) = pool::max_pool(&mut st, &y, k)?;
         st.submit()?;
         let layer_ref = pooled_linear::PooledLayer {

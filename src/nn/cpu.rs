@@ -1,5 +1,5 @@
 //! CPU reference of the network, composed from the ops' CPU twins with the
-//! GPU model's data flow (src/nn/model.rs), forward and backward. It runs the
+//! GPU model's data flow (src/nn/model/), forward and backward. It runs the
 //! whole batch at once: with dropout it matches the GPU when the GPU uses a
 //! single micro-batch (the mask depends on the chunk, see
 //! `model::chunk_dropout_seed`).

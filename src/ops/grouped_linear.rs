@@ -429,7 +429,9 @@ pub fn forward(
     relu: bool,
     compact: Option<&Compaction>,
 ) -> Result<Tensor> {
-    let h = mlp::linear_forward(stream, features, &w.features, bias, false)?;
+    let h = mlp::Linear::new(features, &w.features)
+        .bias(bias)
+        .forward(stream)?;
     match compact {
         Some(k) => grouped_linear_compacted(stream, &h, idx, rel, &w.xyz, relu, k),
         None => grouped_linear(stream, &h, idx, rel, &w.xyz, relu),
@@ -475,7 +477,7 @@ pub fn backward(
     let (g_xyz, dh) = match compact {
         Some(k) => {
             let rel = compact::gather_columns_with(stream, rel, &k.flat_from_padded, true)?;
-            let g = mlp::linear_backward(stream, &rel, &w.xyz, dz, dz, false, false)?;
+            let g = mlp::Linear::new(&rel, &w.xyz).backward(stream, dz, dz, mlp::Dx::Skip)?;
             let map = &k.padded_from_flat;
             (
                 g,
@@ -483,11 +485,16 @@ pub fn backward(
             )
         }
         None => (
-            mlp::linear_backward(stream, rel, &w.xyz, dz, dz, false, false)?,
+            mlp::Linear::new(rel, &w.xyz).backward(stream, dz, dz, mlp::Dx::Skip)?,
             inverse_index::gather_sum(stream, dz, 0, cout, inverse, None, 1)?,
         ),
     };
-    let g = mlp::linear_backward(stream, features, &w.features, &dh, &dh, false, need_dx)?;
+    let g = mlp::Linear::new(features, &w.features).backward(
+        stream,
+        &dh,
+        &dh,
+        mlp::Dx::plain_if(need_dx),
+    )?;
     let dw = merge_weight_grads(stream, &g_xyz.dw, &g.dw)?;
     Ok(LinearGrads {
         dx: g.dx,

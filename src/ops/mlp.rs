@@ -121,173 +121,161 @@ fn validate(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> Result<Dims> {
     })
 }
 
-/// Records `Y = act(W X + b)` with the adapter's default variant.
-pub fn linear_forward(
-    stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    relu: bool,
-) -> Result<Tensor> {
-    let variant = default_variant(stream);
-    linear_forward_with(stream, x, w, b, relu, variant)
-}
-
-pub fn linear_forward_with(
-    stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    relu: bool,
-    variant: MlpVariant,
-) -> Result<Tensor> {
-    let g = forward_gemm(x, w, Some(b), relu)?;
-    gemm(stream, &g, variant, "mlp.y")
-}
-
-/// Records `Y = W X` (no bias, no activation) with the adapter's default
-/// variant: a part of a layer whose bias and activation come later.
-pub fn linear_forward_no_bias(stream: &mut Stream, x: &Tensor, w: &Tensor) -> Result<Tensor> {
-    let g = forward_gemm(x, w, None, false)?;
-    let variant = default_variant(stream);
-    gemm(stream, &g, variant, "mlp.y")
-}
-
-/// The product of the forward pass, after validating the shapes.
-fn forward_gemm<'a>(
+/// One layer `Y = act(W X + b)` (X `[B, Cin, P]`, W `[Cout, Cin]`): the one
+/// entry point of the linear kernels, forward and backward. Built with the
+/// options that apply, then recorded:
+///
+/// ```ignore
+/// let y = Linear::new(&x, &w).bias(&b).relu(true).forward(&mut stream)?;
+/// let g = Linear::new(&x, &w).relu(true).backward(&mut stream, &y, &dy, Dx::Plain)?;
+/// ```
+///
+/// Without [`Linear::bias`] the layer is `Y = act(W X)` (a part of a layer
+/// whose bias comes later); without [`Linear::variant`] the adapter's default
+/// ([`default_variant`]).
+#[derive(Clone, Copy)]
+pub struct Linear<'a> {
     x: &'a Tensor,
     w: &'a Tensor,
-    b: Option<&'a Tensor>,
+    bias: Option<&'a Tensor>,
     relu: bool,
-) -> Result<Gemm<'a>> {
-    let d = validate(x, w, b)?;
-    Ok(Gemm {
-        input: x,
-        mask: None,
-        w,
-        transposed: false,
-        bias: b,
-        relu,
-        dropout: None,
-        out_mask: None,
-        w_scale: 1.0,
-        logits: None,
-        batch: d.batch,
-        k: d.cin,
-        n: d.cout,
-        p: d.p,
-    })
+    dropout: Option<(f32, u32)>,
+    variant: Option<MlpVariant>,
 }
 
-/// [`linear_forward_with`] into an existing `out` (`[B, Cout, P]` f32), for
-/// callers that reuse activation buffers: on lavapipe a fresh 128 MiB output
-/// costs ~90 ms of page faults and zero-fill, a third of a 32->64 SA1 layer.
-#[allow(clippy::too_many_arguments)]
-pub fn linear_forward_into(
-    stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    relu: bool,
-    variant: MlpVariant,
-    out: &Tensor,
-) -> Result<()> {
-    let g = forward_gemm(x, w, Some(b), relu)?;
-    out.expect(OP, &[g.batch, g.n, g.p], DType::F32)?;
-    gemm_into(stream, &g, variant, out)
-}
-
-/// `dropout::dropout(act(W X + b), rate, seed)` in one pass: the mask is
-/// applied as the outputs are stored, bit-identical to the two kernels (and
-/// a load and a store of Y cheaper). `rate` in `[0, 1)`.
-#[allow(clippy::too_many_arguments)]
-pub fn linear_forward_dropout_with(
-    stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    relu: bool,
-    (rate, seed): (f32, u32),
-    variant: MlpVariant,
-) -> Result<Tensor> {
-    let mut g = forward_gemm(x, w, Some(b), relu)?;
-    // Validates the rate; rate 0 is the identity (no epilogue).
-    let mask = Mask::new(OP, rate, seed)?;
-    g.dropout = (rate > 0.0).then_some(mask);
-    gemm(stream, &g, variant, "mlp.y_dropped")
-}
-
-/// Records the gradients of `Y = act(W X + b)`: `y` is the forward output (the
-/// ReLU mask when `relu`), `dy` the upstream gradient. Without `need_dx` (the
-/// first layer) `dx` is a 1-element dummy.
-pub fn linear_backward(
-    stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
-    y: &Tensor,
-    dy: &Tensor,
-    relu: bool,
-    need_dx: bool,
-) -> Result<LinearGrads> {
-    let variant = default_variant(stream);
-    linear_backward_with(stream, x, w, y, dy, relu, need_dx, variant)
-}
-
-#[allow(clippy::too_many_arguments)]
-pub fn linear_backward_with(
-    stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
-    y: &Tensor,
-    dy: &Tensor,
-    relu: bool,
-    need_dx: bool,
-    variant: MlpVariant,
-) -> Result<LinearGrads> {
-    let dx = if need_dx { Dx::Plain } else { Dx::Skip };
-    backward(stream, x, w, y, dy, relu, dx, variant)
-}
-
-/// [`linear_backward`] whose dX is `dx_scale * W^T dZ` and leaves multiplied
-/// by `(dx_mask > 0)`, with `dx_mask` `[B, Cin, P]` the ReLU output of the
-/// layer below: that layer's backward then takes the result as a ready dZ
-/// (`relu = false`), which is bit-identical to masking on load, and reads no
-/// mask. Saves one load of the mask per layer, and the whole `relu_mask`
-/// pass where a layer's input gradient would otherwise be masked separately
-/// (SA2's first layer). With a dropout between the layers (`dx_mask` its
-/// output, `dx_scale` its `1 / (1 - rate)`) it also replaces
-/// `dropout_backward`: bit-identical where the scale is a power of two.
-#[allow(clippy::too_many_arguments)]
-pub fn linear_backward_masking_dx(
-    stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
-    y: &Tensor,
-    dy: &Tensor,
-    relu: bool,
-    (dx_mask, dx_scale): (&Tensor, f32),
-    variant: MlpVariant,
-) -> Result<LinearGrads> {
-    backward(
-        stream,
-        x,
-        w,
-        y,
-        dy,
-        relu,
-        Dx::Masked(dx_mask, dx_scale),
-        variant,
-    )
-}
-
-/// Which input gradient a backward pass computes.
+/// Which input gradient [`Linear::backward`] computes.
 #[derive(Clone, Copy)]
-enum Dx<'a> {
-    /// None (the first layer): a 1-element dummy.
+pub enum Dx<'a> {
+    /// None (the first layer): `dx` is a 1-element dummy.
     Skip,
     Plain,
-    /// Multiplied by a scale, and by `(mask > 0)` as it is stored.
+    /// `scale * W^T dZ`, multiplied by `(mask > 0)` as it is stored, with
+    /// `mask` `[B, Cin, P]` the ReLU output of the layer below: that layer's
+    /// backward then takes the result as a ready dZ (`relu(false)`), which is
+    /// bit-identical to masking on load, and reads no mask. Saves one load
+    /// of the mask per layer, and the whole `relu_mask` pass where a layer's
+    /// input gradient would otherwise be masked separately (SA2's first
+    /// layer). With a dropout between the layers (`mask` its output, `scale`
+    /// its `1 / (1 - rate)`) it also replaces `dropout_backward`:
+    /// bit-identical where the scale is a power of two.
     Masked(&'a Tensor, f32),
+}
+
+impl Dx<'_> {
+    /// [`Dx::Plain`] where the input gradient is needed, else [`Dx::Skip`].
+    pub fn plain_if(need: bool) -> Self {
+        if need {
+            Dx::Plain
+        } else {
+            Dx::Skip
+        }
+    }
+}
+
+impl<'a> Linear<'a> {
+    /// `Y = W X`: no bias, no activation, the default variant.
+    pub fn new(x: &'a Tensor, w: &'a Tensor) -> Self {
+        Linear {
+            x,
+            w,
+            bias: None,
+            relu: false,
+            dropout: None,
+            variant: None,
+        }
+    }
+
+    /// Adds the bias `[Cout]` (forward; the backward always returns db).
+    pub fn bias(mut self, b: &'a Tensor) -> Self {
+        self.bias = Some(b);
+        self
+    }
+
+    /// ReLU after the product; in the backward, the ReLU derivative taken
+    /// from the forward output `y` (leave it off where dY comes masked).
+    pub fn relu(mut self, on: bool) -> Self {
+        self.relu = on;
+        self
+    }
+
+    /// `dropout::dropout(act(W X + b), rate, seed)` in the same pass
+    /// (forward only): the mask is applied as the outputs are stored,
+    /// bit-identical to the two kernels, and a load and a store of Y cheaper.
+    /// `rate` in `[0, 1)`; 0 is the identity.
+    pub fn dropout(mut self, rate: f32, seed: u32) -> Self {
+        self.dropout = Some((rate, seed));
+        self
+    }
+
+    pub fn variant(mut self, variant: MlpVariant) -> Self {
+        self.variant = Some(variant);
+        self
+    }
+
+    fn variant_for(&self, stream: &Stream) -> MlpVariant {
+        self.variant.unwrap_or_else(|| default_variant(stream))
+    }
+
+    /// The product of the forward pass, after validating the shapes.
+    fn forward_gemm(&self) -> Result<Gemm<'a>> {
+        let d = validate(self.x, self.w, self.bias)?;
+        let dropout = match self.dropout {
+            // Validates the rate; rate 0 is the identity (no epilogue).
+            Some((rate, seed)) => Some(Mask::new(OP, rate, seed)?).filter(|_| rate > 0.0),
+            None => None,
+        };
+        Ok(Gemm {
+            input: self.x,
+            mask: None,
+            w: self.w,
+            transposed: false,
+            bias: self.bias,
+            relu: self.relu,
+            dropout,
+            out_mask: None,
+            w_scale: 1.0,
+            logits: None,
+            batch: d.batch,
+            k: d.cin,
+            n: d.cout,
+            p: d.p,
+        })
+    }
+
+    /// Records the forward pass into a new `[B, Cout, P]` tensor.
+    pub fn forward(&self, stream: &mut Stream) -> Result<Tensor> {
+        let g = self.forward_gemm()?;
+        let label = if g.dropout.is_some() {
+            "mlp.y_dropped"
+        } else {
+            "mlp.y"
+        };
+        gemm(stream, &g, self.variant_for(stream), label)
+    }
+
+    /// [`Self::forward`] into an existing `out` (`[B, Cout, P]` f32), for
+    /// callers that reuse activation buffers: on lavapipe a fresh 128 MiB
+    /// output costs ~90 ms of page faults and zero-fill, a third of a 32->64
+    /// SA1 layer.
+    pub fn forward_into(&self, stream: &mut Stream, out: &Tensor) -> Result<()> {
+        let g = self.forward_gemm()?;
+        out.expect(OP, &[g.batch, g.n, g.p], DType::F32)?;
+        gemm_into(stream, &g, self.variant_for(stream), out)
+    }
+
+    /// Records the gradients of the layer: `y` is the forward output (the
+    /// ReLU mask when [`Self::relu`]), `dy` the upstream gradient, `dx` which
+    /// input gradient to compute.
+    pub fn backward(
+        &self,
+        stream: &mut Stream,
+        y: &Tensor,
+        dy: &Tensor,
+        dx: Dx,
+    ) -> Result<LinearGrads> {
+        let variant = self.variant_for(stream);
+        backward(stream, self.x, self.w, y, dy, self.relu, dx, variant)
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -348,6 +336,23 @@ fn backward(
 /// Most classes of [`head_backward`]'s fused path (V rows of 8 values).
 const HEAD_CLASSES_MAX: usize = 8;
 
+/// The two layers of a function head for [`head_backward`]: `x` `[B, Cin, P]`
+/// and `w0` `[H, Cin]` the hidden layer's input and weight, `hidden` its
+/// output `h = D(relu(W0 x + b0))` `[B, H, P]`, `w1` `[C, H]` the output
+/// layer's weight.
+#[derive(Clone, Copy)]
+pub struct HeadLayers<'a> {
+    pub x: &'a Tensor,
+    pub w0: &'a Tensor,
+    pub hidden: &'a Tensor,
+    pub w1: &'a Tensor,
+    /// The scale of D's kept values (1 without dropout).
+    pub dropout_scale: f32,
+    /// Where given, the hidden layer's dX leaves multiplied by `(dx_mask > 0)`.
+    pub dx_mask: Option<&'a Tensor>,
+    pub variant: MlpVariant,
+}
+
 /// The backward of a function head `logits = W1 h + b1` (`W1` `[C, H]`) on
 /// a hidden layer `h = D(relu(W0 X + b0))` `[B, H, P]`, D a dropout whose
 /// kept values are scaled by `dropout_scale` (1 without dropout), given
@@ -361,20 +366,22 @@ const HEAD_CLASSES_MAX: usize = 8;
 /// compute it as they load it (the `*_logits` entry points of
 /// shaders/mlp.wgsl) from the C rows of `dlogits`, with the same operations
 /// in the same order, so the results are bit-identical to
-/// [`linear_backward_masking_dx`] of both layers. Where that path cannot run
+/// [`Linear::backward`] with [`Dx::Masked`] of both layers. Where that path cannot run
 /// (Tiled variant, P % 4 != 0, C > 8, H > 2048) it is that composition.
-#[allow(clippy::too_many_arguments)]
 pub fn head_backward(
     stream: &mut Stream,
-    x: &Tensor,
-    w0: &Tensor,
-    hidden: &Tensor,
-    w1: &Tensor,
+    head: &HeadLayers,
     dlogits: &Tensor,
-    dropout_scale: f32,
-    dx_mask: Option<&Tensor>,
-    variant: MlpVariant,
 ) -> Result<(LinearGrads, LinearGrads)> {
+    let HeadLayers {
+        x,
+        w0,
+        hidden,
+        w1,
+        dropout_scale,
+        dx_mask,
+        variant,
+    } = *head;
     let d1 = validate(hidden, w1, None)?;
     let d0 = validate(x, w0, None)?;
     hidden.expect(OP, &[d0.batch, d0.cout, d0.p], DType::F32)?;
@@ -396,15 +403,15 @@ pub fn head_backward(
         // rows of head.0's W^T, as the register-blocked dX needs.
         && 2 * d1.cin <= UBO_VEC4;
     if !fused {
-        let dx1 = (hidden, dropout_scale);
-        let g1 =
-            linear_backward_masking_dx(stream, hidden, w1, dlogits, dlogits, false, dx1, variant)?;
-        let g0 = match dx_mask {
-            Some(m) => {
-                linear_backward_masking_dx(stream, x, w0, hidden, &g1.dx, false, (m, 1.0), variant)?
-            }
-            None => linear_backward_with(stream, x, w0, hidden, &g1.dx, false, true, variant)?,
+        let out = Linear::new(hidden, w1).variant(variant);
+        let g1 = out.backward(stream, dlogits, dlogits, Dx::Masked(hidden, dropout_scale))?;
+        let dx0 = match dx_mask {
+            Some(m) => Dx::Masked(m, 1.0),
+            None => Dx::Plain,
         };
+        let g0 = Linear::new(x, w0)
+            .variant(variant)
+            .backward(stream, hidden, &g1.dx, dx0)?;
         return Ok((g1, g0));
     }
     let gpu = stream.gpu();
@@ -767,7 +774,7 @@ fn register_blocked(
 /// `pooled[B, Cout, S], argmax[B, Cout, S] = max_pool(act(W X + b), K)` for
 /// X `[B, Cin, S*K]` without storing the layer output (shaders/mlp.wgsl
 /// `mlp_max_pool`; RegisterBlocked adapters, `K % 4 == 0`). The values are
-/// bit-identical to [`linear_forward_with`] (RegisterBlocked) followed by
+/// bit-identical to [`Linear::forward`] (RegisterBlocked) followed by
 /// `pool::max_pool`.
 pub(crate) fn linear_max_pool(
     stream: &mut Stream,
@@ -777,7 +784,7 @@ pub(crate) fn linear_max_pool(
     relu: bool,
     nsample: usize,
 ) -> Result<(Tensor, Tensor)> {
-    let g = forward_gemm(x, w, Some(b), relu)?;
+    let g = Linear::new(x, w).bias(b).relu(relu).forward_gemm()?;
     if nsample == 0 || !nsample.is_multiple_of(4) || !g.p.is_multiple_of(nsample) {
         return Err(shape_error(
             OP,
@@ -814,7 +821,7 @@ pub(crate) fn linear_max_pool_ranges(
     ranges: &[GroupRange],
     total_groups: usize,
 ) -> Result<(Tensor, Tensor)> {
-    let g = forward_gemm(x, w, Some(b), relu)?;
+    let g = Linear::new(x, w).bias(b).relu(relu).forward_gemm()?;
     check_ranges(OP, g.batch, g.p, ranges, total_groups)?;
     let gpu = stream.gpu();
     let pooled = gpu.output("mlp.pooled", &[1, g.n, total_groups], DType::F32)?;

@@ -9,7 +9,7 @@
 //!
 //! Backward: only the arg-max neighbour of each (sample, channel, group)
 //! gets gradient, so the dense backward (`pool::max_pool_backward` then
-//! `mlp::linear_backward`) spends K-1 of every K multiply-adds on zeros. The
+//! `mlp::Linear::backward`) spends K-1 of every K multiply-adds on zeros. The
 //! sparse kernels (shaders/pooled_linear.wgsl) do `Cout * Cin` per group
 //! instead of `K * Cout * Cin`; the results are the same gradients up to
 //! float summation order. See the shader for the layout.
@@ -35,7 +35,7 @@ pub enum PooledVariant {
     /// `K <= 512`; the fused forward also needs the RegisterBlocked MLP
     /// kernels (subgroups).
     Sparse,
-    /// `pool::max_pool_backward` + `mlp::linear_backward` on the full layer output.
+    /// `pool::max_pool_backward` + `mlp::Linear::backward` on the full layer output.
     Dense,
 }
 
@@ -153,7 +153,7 @@ pub fn pooled_linear_forward_with(
     }
     match variant {
         PooledVariant::Dense => {
-            let y = mlp::linear_forward(stream, x, w, b, relu)?;
+            let y = mlp::Linear::new(x, w).bias(b).relu(relu).forward(stream)?;
             let (pooled, argmax) = pool::max_pool(stream, &y, nsample)?;
             Ok(PooledForward {
                 pooled,
@@ -354,7 +354,7 @@ pub fn pooled_linear_backward_with(
 /// `(dx_mask > 0)`, with `dx_mask` `[B, Cin, S*K]` the ReLU output of the
 /// layer below (the layer's input X, in a network): that layer's backward
 /// then takes the result as a ready dZ and reads no mask, bit-identical to
-/// masking on load (see `mlp::linear_backward_masking_dx`).
+/// masking on load (see `mlp::Dx::Masked`).
 pub fn pooled_linear_backward_masking_dx(
     stream: &mut Stream,
     layer: &PooledLayer,
@@ -418,22 +418,15 @@ fn backward(
             let dy = pool::max_pool_backward(stream, grad_pooled, layer.argmax, k)?;
             let (x, w, relu) = (layer.x, layer.w, layer.relu);
             let mlp_variant = mlp::default_variant(stream);
-            match dx {
-                Dx::Masked(m) => mlp::linear_backward_masking_dx(
-                    stream,
-                    x,
-                    w,
-                    y,
-                    &dy,
-                    relu,
-                    (m, 1.0),
-                    mlp_variant,
-                ),
-                _ => {
-                    let need_dx = matches!(dx, Dx::Plain);
-                    mlp::linear_backward_with(stream, x, w, y, &dy, relu, need_dx, mlp_variant)
-                }
-            }
+            let dx = match dx {
+                Dx::Skip => mlp::Dx::Skip,
+                Dx::Plain => mlp::Dx::Plain,
+                Dx::Masked(m) => mlp::Dx::Masked(m, 1.0),
+            };
+            mlp::Linear::new(x, w)
+                .relu(relu)
+                .variant(mlp_variant)
+                .backward(stream, y, &dy, dx)
         }
         PooledVariant::Sparse => {
             if !sparse_supported(stream, k) {

@@ -1,0 +1,201 @@
+//! The set abstractions: a shared MLP with its max-pool, and SA2's first
+//! layer through `ops::grouped_linear`.
+
+use super::compaction::CompactedStage;
+use super::layers::InputGrad;
+use super::passes::Tape;
+use super::Model;
+use crate::error::Result;
+use crate::gpu::{Stream, Tensor};
+use crate::ops::compact::{gather_columns, Compaction};
+use crate::ops::grouped_linear::{self, SplitWeight};
+use crate::ops::pooled_linear::{
+    self, pooled_linear_backward_masking_dx, pooled_linear_backward_ranges,
+    pooled_linear_backward_with, pooled_linear_forward, pooled_linear_forward_ranges, PooledLayer,
+};
+use crate::ops::{inverse_index, pool};
+
+/// A set abstraction's forward outputs (see `Model::set_abstraction_forward`).
+pub(super) struct SaOutputs {
+    pub(super) hidden: Vec<Tensor>,
+    pub(super) last: Option<Tensor>,
+    /// `[B, C, S]` in every layout.
+    pub(super) pooled: Tensor,
+    /// Flat `[1, C, G]` in a compacted stage.
+    pub(super) argmax: Tensor,
+    /// A compacted stage's pooled output, flat `[1, C, G]`.
+    pub(super) flat_pooled: Option<Tensor>,
+}
+
+impl Model {
+    /// A set abstraction's shared MLP over `layers` and its max-pool over
+    /// groups of `nsample` columns: the outputs of the layers but the last,
+    /// the last one where kept, and (pooled, arg-max). The last layer and the
+    /// pool go through `pooled_linear`, which on software adapters never
+    /// stores the full last-layer output.
+    ///
+    /// With `compact`, `x` is the stage's flat `[1, C, P]` input and the last
+    /// layer pools class by class; `pooled` comes back as `[B, C, S]`.
+    pub(super) fn set_abstraction_forward(
+        &self,
+        s: &mut Stream,
+        x: &Tensor,
+        layers: std::ops::Range<usize>,
+        nsample: usize,
+        compact: Option<&Compaction>,
+    ) -> Result<SaOutputs> {
+        let last = layers.end - 1;
+        let hidden = self.mlp_forward(s, x, layers.start..last)?;
+        let (w, b) = self.wb(last);
+        let input = hidden.last().unwrap_or(x);
+        let relu = self.specs[last].relu;
+        if let Some(k) = compact {
+            let groups = k.plan.batch * k.plan.groups;
+            let (flat, argmax) =
+                pooled_linear_forward_ranges(s, input, w, b, relu, &k.plan.ranges, groups)?;
+            let pooled = gather_columns(s, &flat, &k.groups_from_flat)?;
+            return Ok(SaOutputs {
+                hidden,
+                last: None,
+                pooled,
+                argmax,
+                flat_pooled: Some(flat),
+            });
+        }
+        let out = pooled_linear_forward(s, input, w, b, nsample, relu)?;
+        Ok(SaOutputs {
+            hidden,
+            last: out.y,
+            pooled: out.pooled,
+            argmax: out.argmax,
+            flat_pooled: None,
+        })
+    }
+
+    /// Backward of a set abstraction's shared MLP and max-pool: the last layer
+    /// and the pool together by the sparse kernel (only arg-max columns carry
+    /// gradient), the others by [`Self::mlp_backward`]. `pooled` is (pooled
+    /// output, arg-max, neighbours per group); returns the gradient w.r.t. `x`
+    /// as `input` asks. A compacted stage (`compact`) takes `d_pooled`
+    /// `[B, C, S]` and works on and returns flat tensors.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn set_abstraction_backward(
+        &self,
+        s: &mut Stream,
+        x: &Tensor,
+        (outs, last_out): (&[Tensor], Option<&Tensor>),
+        pooled: (&Tensor, &Tensor, usize),
+        layers: std::ops::Range<usize>,
+        d_pooled: &Tensor,
+        input: InputGrad,
+        grads: &mut [Option<Tensor>],
+        compact: Option<&CompactedStage>,
+    ) -> Result<Tensor> {
+        let last = layers.end - 1;
+        // Layers of the stage; `outs` holds all outputs but the last.
+        let n = outs.len() + 1;
+        let mut layer = PooledLayer {
+            x: outs.last().unwrap_or(x),
+            w: self.wb(last).0,
+            y: last_out,
+            pooled: pooled.0,
+            argmax: pooled.1,
+            nsample: pooled.2,
+            relu: self.specs[last].relu,
+        };
+        // dX leaves with the ReLU derivative of the layer below (or of the
+        // stage input) applied, as in `mlp_backward`.
+        let mask_below = if n > 1 {
+            self.specs[last - 1].relu
+        } else {
+            input == InputGrad::ReluMasked
+        };
+        let need_dx = input != InputGrad::Skip || n > 1;
+        let variant = pooled_linear::default_variant(s, layer.nsample);
+        let g = if let Some(c) = compact {
+            let d_flat = gather_columns(s, d_pooled, &c.maps.flat_groups)?;
+            layer.pooled = &c.flat_pooled;
+            let mask = mask_below.then_some(layer.x);
+            let ranges = &c.maps.plan.ranges;
+            pooled_linear_backward_ranges(s, &layer, &d_flat, ranges, mask, need_dx)?
+        } else if mask_below {
+            pooled_linear_backward_masking_dx(s, &layer, d_pooled, layer.x, variant)?
+        } else {
+            pooled_linear_backward_with(s, &layer, d_pooled, need_dx, variant)?
+        };
+        grads[2 * last] = Some(g.dw);
+        grads[2 * last + 1] = Some(g.db);
+        if n == 1 {
+            return Ok(g.dx);
+        }
+        let dy = (g.dx, mask_below);
+        self.mlp_backward(s, x, outs, layers.start..last, dy, input, grads)
+    }
+
+    /// SA2's shared MLP on the groups `nb2` of the SA1 points (features `f1`,
+    /// `rel2` = their `xyz - centre`): the split first-layer weight and the
+    /// output of every layer. The first layer goes through `grouped_linear`,
+    /// which multiplies the SA1 features once per SA1 point instead of once per
+    /// group member (~32x fewer products in the paper network): an
+    /// implementation deviation (README, operators) with the dense layer's
+    /// math up to float summation order; the CPU reference (`nn::cpu`) keeps
+    /// the dense formulation.
+    ///
+    /// With `compact`, the first layer stores its output in the flat layout
+    /// (`grouped_linear_compacted`) and the rest of the stage runs compacted.
+    pub(super) fn sa2_forward(
+        &self,
+        s: &mut Stream,
+        f1: &Tensor,
+        nb2: &Tensor,
+        rel2: &Tensor,
+        compact: Option<&Compaction>,
+    ) -> Result<(SplitWeight, SaOutputs)> {
+        let layers = self.stages.sa2.clone();
+        let (w, b) = self.wb(layers.start);
+        let split = grouped_linear::split_weight(s, w)?;
+        let relu = self.specs[layers.start].relu;
+        // A one-layer SA2 is never compacted (see record_forward).
+        let flat = compact.filter(|_| layers.len() > 1);
+        let y0 = grouped_linear::forward(s, f1, nb2, rel2, &split, b, relu, flat)?;
+        let nsample = self.config.sa2.nsample;
+        if layers.len() == 1 {
+            // The first layer is the last: the plain pool (its backward too).
+            let (pooled, argmax) = pool::max_pool(s, &y0, nsample)?;
+            let hidden = vec![y0];
+            return Ok((
+                split,
+                SaOutputs {
+                    hidden,
+                    last: None,
+                    pooled,
+                    argmax,
+                    flat_pooled: None,
+                },
+            ));
+        }
+        let rest = layers.start + 1..layers.end;
+        let mut rest = self.set_abstraction_forward(s, &y0, rest, nsample, compact)?;
+        rest.hidden.insert(0, y0);
+        Ok((split, rest))
+    }
+
+    /// Backward of SA2's first layer from the gradient w.r.t. its output, with
+    /// the layer's ReLU derivative already applied when it has one: stores its
+    /// (dW, db) and returns the gradient w.r.t. the SA1 features.
+    pub(super) fn sa2_first_layer_backward(
+        &self,
+        s: &mut Stream,
+        t: &Tape,
+        dz: Tensor,
+        grads: &mut [Option<Tensor>],
+    ) -> Result<Tensor> {
+        let first = self.stages.sa2.start;
+        let inverse = inverse_index::build(s, &t.nb2, self.config.sa1.npoint)?;
+        let compact = t.compact2.as_ref().map(|c| &c.maps);
+        let g = grouped_linear::backward(s, &t.f1, &t.rel2, &inverse, &t.w2, &dz, true, compact)?;
+        grads[2 * first] = Some(g.dw);
+        grads[2 * first + 1] = Some(g.db);
+        Ok(g.dx)
+    }
+}
