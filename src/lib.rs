@@ -12,6 +12,7 @@ pub mod io;
 pub mod limits;
 pub mod nn;
 pub mod ops;
+pub mod raster;
 pub mod render;
 pub mod sim;
 pub mod train;

@@ -10,7 +10,7 @@ use mechknow::data::views::{
 };
 use mechknow::data::{LabelledCloud, Mesh, Part};
 use mechknow::gpu::Stream;
-use mechknow::ops::zbuffer::{self, Camera, Raster};
+use mechknow::raster::zbuffer::{self, Camera, Raster};
 
 fn cube() -> Mesh {
     fixtures::voxel_mesh("cube", &[[0, 0, 0]], 0.2, [-0.1, -0.1, -0.1])

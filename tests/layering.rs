@@ -1,14 +1,15 @@
 //! The import direction of the library's layers, read from the source.
 //!
-//! From the top: `bin -> commands -> sim -> train | infer -> data | render -> nn
-//! -> ops -> gpu -> io -> vocab | limits -> error`. A module may import any layer
-//! below its own; layers of one rank (`train` and `infer`, `data` and `render`,
-//! `vocab` and `limits`) do not import each other. Every `crate::X` path (in `use`
-//! lines, groups and inline paths) and every `super::` chain that climbs to the
-//! crate root is mapped to its layer; each upward or sideways edge fails with its
-//! file and line unless [`ALLOWED`] lists it with a reason. Circles between the
-//! files of one layer (A names B and B names A, through `super::` or
-//! `crate::<layer>::`) fail unless [`CIRCLES`] lists them.
+//! From the top: `bin -> commands -> sim -> train | infer -> data | render ->
+//! nn | raster -> ops -> gpu -> io -> vocab | limits -> error`. A module may
+//! import any layer below its own; layers of one rank (`train` and `infer`,
+//! `data` and `render`, `nn` and `raster`, `vocab` and `limits`) do not import
+//! each other. Every `crate::X` path (in `use` lines, groups and inline paths)
+//! and every `super::` chain that climbs to the crate root is mapped to its
+//! layer; each upward or sideways edge fails with its file and line unless
+//! [`ALLOWED`] lists it with a reason. Circles between the files of one layer
+//! (A names B and B names A, through `super::` or `crate::<layer>::`) fail
+//! unless [`CIRCLES`] lists them.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -22,6 +23,8 @@ const LAYERS: &[(&str, u32)] = &[
     ("gpu", 3),
     ("ops", 4),
     ("nn", 5),
+    // The z-buffer of partial views runs on `gpu`; data renders views with it.
+    ("raster", 5),
     ("data", 6),
     ("render", 6),
     ("train", 7),

@@ -13,7 +13,7 @@
 //! `p_object = R p_camera + position`.
 //!
 //! Visibility ([`partial_views`]): the mesh triangles are rasterized into one
-//! depth image per view by a compute shader (ops::zbuffer); a point is visible
+//! depth image per view by a compute shader (raster::zbuffer); a point is visible
 //! when it projects into the image in front of the near plane and its camera-z
 //! is at most the depth buffer's plus `depth_tolerance_m`, or when no triangle
 //! covers its pixel centre (a silhouette pixel). Point-only inputs splat the
@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{LabelledCloud, Mesh};
 use crate::gpu::{Gpu, Stream};
-use crate::ops::zbuffer::{self, Camera, Raster};
+use crate::raster::zbuffer::{self, Camera, Raster};
 use crate::{Error, Result};
 
 /// Pinhole intrinsics in pixels; default: the HSR head camera (640 x 480, fx = fy = 554.38).
@@ -687,7 +687,7 @@ pub mod cpu {
 
     use super::{CameraPose, ViewConfig};
     use crate::data::Mesh;
-    use crate::ops::zbuffer::cpu::project;
+    use crate::raster::zbuffer::cpu::project;
     use crate::{Error, Result};
 
     /// Per view, the ascending indices of the points that project into the image

@@ -19,4 +19,3 @@ pub mod mlp;
 pub mod pool;
 pub mod pooled_linear;
 pub mod tensor;
-pub mod zbuffer;
