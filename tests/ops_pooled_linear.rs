@@ -91,9 +91,9 @@ fn run_masking(
             let m = g
                 .upload_f32("dx_mask", m, &[c.b, c.cin, c.s * c.k])
                 .unwrap();
-            pooled_linear::pooled_linear_backward_masking_dx(&mut st, &layer, &dp, &m, variant)
+            layer.backward(&mut st, &dp, mlp::Dx::Masked(&m, 1.0), Some(variant))
         }
-        None => pooled_linear::pooled_linear_backward_with(&mut st, &layer, &dp, need_dx, variant),
+        None => layer.backward(&mut st, &dp, mlp::Dx::plain_if(need_dx), Some(variant)),
     }
     .unwrap();
     st.submit().unwrap();
@@ -180,7 +180,10 @@ fn forward(c: &Case, relu: bool, variant: PooledVariant) -> (Vec<f32>, Vec<u32>)
     let w = g.upload_f32("w", &c.w, &[c.cout, c.cin]).unwrap();
     let bias = g.upload_f32("b", &c.bias, &[c.cout]).unwrap();
     let mut st = Stream::new(g);
-    let out = pooled_linear::pooled_linear_forward_with(&mut st, &x, &w, &bias, c.k, relu, variant)
+    let out = pooled_linear::PooledLinear::new(&x, &w, &bias)
+        .relu(relu)
+        .variant(variant)
+        .forward(&mut st, c.k)
         .unwrap();
     assert_eq!(
         out.y.is_some(),
@@ -274,7 +277,11 @@ fn fused_forward_is_bit_identical_across_runs_and_checks_shapes() {
         (PooledVariant::Sparse, 0, "K = 0"),
     ] {
         let mut st = Stream::new(g);
-        match pooled_linear::pooled_linear_forward_with(&mut st, &x, &w, &bias, k, true, variant) {
+        match pooled_linear::PooledLinear::new(&x, &w, &bias)
+            .relu(true)
+            .variant(variant)
+            .forward(&mut st, k)
+        {
             Ok(_) => panic!("accepted K = {k} for {variant:?}"),
             Err(e) => assert!(e.to_string().contains(want), "{e}"),
         }
@@ -283,7 +290,11 @@ fn fused_forward_is_bit_identical_across_runs_and_checks_shapes() {
     let w7 = t(&[6, 7]);
     for variant in [PooledVariant::Sparse, PooledVariant::Dense] {
         let mut st = Stream::new(g);
-        match pooled_linear::pooled_linear_forward_with(&mut st, &x, &w7, &bias, 5, true, variant) {
+        match pooled_linear::PooledLinear::new(&x, &w7, &bias)
+            .relu(true)
+            .variant(variant)
+            .forward(&mut st, 5)
+        {
             Ok(_) => panic!("accepted W [6, 7] for X with 8 channels"),
             Err(e) => assert!(e.to_string().contains("[6, 7]"), "{e}"),
         }
@@ -444,8 +455,7 @@ fn masked_dx_is_bit_identical_to_masking_afterwards() {
     for variant in [PooledVariant::Sparse, PooledVariant::Dense] {
         let mut st = Stream::new(g);
         let bad = t(&[2, 8, 23]);
-        match pooled_linear::pooled_linear_backward_masking_dx(&mut st, &layer, &dp, &bad, variant)
-        {
+        match layer.backward(&mut st, &dp, mlp::Dx::Masked(&bad, 1.0), Some(variant)) {
             Ok(_) => panic!("{variant:?} accepted a mask of the wrong shape"),
             Err(e) => assert!(e.to_string().contains("[2, 8, 23]"), "{e}"),
         }
@@ -474,7 +484,7 @@ fn bad_shapes_are_named() {
     let (p, a, dp) = (t(&[2, 6, 5]), u(&[2, 6, 5]), t(&[2, 6, 5]));
     let err = |layer: PooledLayer, dp: &Tensor, variant| {
         let mut st = Stream::new(g);
-        match pooled_linear::pooled_linear_backward_with(&mut st, &layer, dp, true, variant) {
+        match layer.backward(&mut st, dp, mlp::Dx::Plain, Some(variant)) {
             Ok(_) => panic!("accepted a bad shape"),
             Err(e) => e.to_string(),
         }
@@ -586,10 +596,10 @@ fn group_ranges_match_whole_stages_and_the_twin() {
     for relu in [true, false] {
         for masked in [false, true] {
             let mut s = Stream::new(gpu);
-            let (pooled, argmax) = pooled_linear::pooled_linear_forward_ranges(
-                &mut s, &xt, &wt, &bt, relu, &ranges, g,
-            )
-            .unwrap();
+            let (pooled, argmax) = pooled_linear::PooledLinear::new(&xt, &wt, &bt)
+                .relu(relu)
+                .forward_ranges(&mut s, &ranges, g)
+                .unwrap();
             let layer = PooledLayer {
                 x: &xt,
                 w: &wt,
@@ -600,9 +610,17 @@ fn group_ranges_match_whole_stages_and_the_twin() {
                 relu,
             };
             let m = masked.then_some(&mt);
-            let grads =
-                pooled_linear::pooled_linear_backward_ranges(&mut s, &layer, &gt, &ranges, m, true)
-                    .unwrap();
+            let grads = layer
+                .backward_ranges(
+                    &mut s,
+                    &gt,
+                    &ranges,
+                    match m {
+                        Some(m) => mlp::Dx::Masked(m, 1.0),
+                        None => mlp::Dx::Plain,
+                    },
+                )
+                .unwrap();
             s.submit().unwrap();
             let (pooled, argmax) = (
                 gpu.read_f32(&pooled).unwrap(),
@@ -622,9 +640,10 @@ fn group_ranges_match_whole_stages_and_the_twin() {
                 // The range as a whole stage on the GPU.
                 let mut s = Stream::new(gpu);
                 let st = up(&sub, &[1, cin, n]);
-                let f =
-                    pooled_linear::pooled_linear_forward(&mut s, &st, &wt, &bt, r.nsample, relu)
-                        .unwrap();
+                let f = pooled_linear::PooledLinear::new(&st, &wt, &bt)
+                    .relu(relu)
+                    .forward(&mut s, r.nsample)
+                    .unwrap();
                 let whole = PooledLayer {
                     x: &st,
                     w: &wt,
@@ -637,21 +656,14 @@ fn group_ranges_match_whole_stages_and_the_twin() {
                 let sgt = up(&sub_grad, &[1, cout, r.groups]);
                 let sub_mask = up(&cols(&mask, cin, p, r.col0, n), &[1, cin, n]);
                 let wg = if masked {
-                    pooled_linear::pooled_linear_backward_masking_dx(
+                    whole.backward(
                         &mut s,
-                        &whole,
                         &sgt,
-                        &sub_mask,
-                        PooledVariant::Sparse,
+                        mlp::Dx::Masked(&sub_mask, 1.0),
+                        Some(PooledVariant::Sparse),
                     )
                 } else {
-                    pooled_linear::pooled_linear_backward_with(
-                        &mut s,
-                        &whole,
-                        &sgt,
-                        true,
-                        PooledVariant::Sparse,
-                    )
+                    whole.backward(&mut s, &sgt, mlp::Dx::Plain, Some(PooledVariant::Sparse))
                 }
                 .unwrap();
                 s.submit().unwrap();
@@ -691,7 +703,9 @@ fn group_ranges_match_whole_stages_and_the_twin() {
         nsample: 4,
         g0: 0,
     }];
-    let e = pooled_linear::pooled_linear_forward_ranges(&mut s, &xt, &wt, &bt, true, &bad, 1)
+    let e = pooled_linear::PooledLinear::new(&xt, &wt, &bt)
+        .relu(true)
+        .forward_ranges(&mut s, &bad, 1)
         .map(drop)
         .unwrap_err()
         .to_string();

@@ -565,10 +565,11 @@ fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<Vec<(&'static str
                     Some(mlp::flops_forward(b, cin, cout, s * k)),
                     |st| {
                         (0..chunks).try_for_each(|_| {
-                            pooled_linear::pooled_linear_forward_with(
-                                st, &x, &w, &bias, k, true, variant,
-                            )
-                            .map(drop)
+                            pooled_linear::PooledLinear::new(&x, &w, &bias)
+                                .relu(true)
+                                .variant(variant)
+                                .forward(st, k)
+                                .map(drop)
                         })
                     },
                 )?;
@@ -588,10 +589,9 @@ fn pooled_cases(r: &mut Runner, b: usize, all: bool) -> Result<Vec<(&'static str
                 None,
                 |st| {
                     (0..chunks).try_for_each(|_| {
-                        pooled_linear::pooled_linear_backward_with(
-                            st, &layer_ref, &grad, true, variant,
-                        )
-                        .map(drop)
+                        layer_ref
+                            .backward(st, &grad, mlp::Dx::Plain, Some(variant))
+                            .map(drop)
                     })
                 },
             )?;

@@ -82,7 +82,7 @@ pub fn fuses_groups(groups: usize) -> bool {
     groups > 1
 }
 
-/// Output of [`pooled_linear_forward`].
+/// Output of [`PooledLinear::forward`].
 pub struct PooledForward {
     /// `[B, Cout, S]` and the arg-max `k` of each (u32).
     pub pooled: Tensor,
@@ -92,10 +92,80 @@ pub struct PooledForward {
     pub y: Option<Tensor>,
 }
 
-/// `F = max_k act(W X + b)` for X `[B, Cin, S*K]` with K = `nsample`, with
-/// the adapter's default variant (see [`default_variant`]); where the fused
-/// kernel cannot run, the dense forward, whose output either backward accepts.
-pub fn pooled_linear_forward(
+/// One pooled layer `F = max_k act(W X + b)` over groups of K columns of X
+/// `[B, Cin, S*K]` (W `[Cout, Cin]`, b `[Cout]`): the one entry point of the
+/// pooled kernels' forward; the backward is [`PooledLayer::backward`].
+///
+/// ```ignore
+/// let out = PooledLinear::new(&x, &w, &b).relu(true).forward(&mut stream, k)?;
+/// ```
+#[derive(Clone, Copy)]
+pub struct PooledLinear<'a> {
+    x: &'a Tensor,
+    w: &'a Tensor,
+    b: &'a Tensor,
+    relu: bool,
+    variant: Option<PooledVariant>,
+}
+
+impl<'a> PooledLinear<'a> {
+    /// No activation, the default variant.
+    pub fn new(x: &'a Tensor, w: &'a Tensor, b: &'a Tensor) -> Self {
+        PooledLinear {
+            x,
+            w,
+            b,
+            relu: false,
+            variant: None,
+        }
+    }
+
+    pub fn relu(mut self, on: bool) -> Self {
+        self.relu = on;
+        self
+    }
+
+    /// The kernels to use; without it, the adapter's default (see
+    /// [`default_variant`]), and the dense forward where the fused kernel
+    /// cannot run (its output either backward accepts).
+    pub fn variant(mut self, variant: PooledVariant) -> Self {
+        self.variant = Some(variant);
+        self
+    }
+
+    /// Groups of `nsample` (K) consecutive columns: pooled and arg-max
+    /// `[B, Cout, S]`, and the full output where the dense variant ran.
+    pub fn forward(&self, stream: &mut Stream, nsample: usize) -> Result<PooledForward> {
+        let (x, w, b, relu) = (self.x, self.w, self.b, self.relu);
+        match self.variant {
+            Some(variant) => forward_with(stream, x, w, b, nsample, relu, variant),
+            None => default_forward(stream, x, w, b, nsample, relu),
+        }
+    }
+
+    /// A compacted stage: X `[1, Cin, P]` whose `ranges` tile P -> (pooled,
+    /// arg-max) `[1, Cout, G]` (arg-max `k` within each group's range). The
+    /// fused kernel only (see [`compact_supported`]).
+    pub fn forward_ranges(
+        &self,
+        stream: &mut Stream,
+        ranges: &[GroupRange],
+        total_groups: usize,
+    ) -> Result<(Tensor, Tensor)> {
+        forward_ranges(
+            stream,
+            self.x,
+            self.w,
+            self.b,
+            self.relu,
+            ranges,
+            total_groups,
+        )
+    }
+}
+
+/// [`PooledLinear::forward`] with the adapter's default variant.
+fn default_forward(
     stream: &mut Stream,
     x: &Tensor,
     w: &Tensor,
@@ -118,10 +188,10 @@ pub fn pooled_linear_forward(
         }
         _ => PooledVariant::Dense,
     };
-    pooled_linear_forward_with(stream, x, w, b, nsample, relu, variant)
+    forward_with(stream, x, w, b, nsample, relu, variant)
 }
 
-pub fn pooled_linear_forward_with(
+fn forward_with(
     stream: &mut Stream,
     x: &Tensor,
     w: &Tensor,
@@ -203,10 +273,7 @@ struct Params {
 /// Defined beside the `mlp` kernels that also read it.
 pub use super::mlp::GroupRange;
 
-/// [`pooled_linear_forward`] of a compacted stage: X `[1, Cin, P]` whose
-/// `ranges` tile P -> (pooled, argmax) `[1, Cout, G]` (arg-max `k` within
-/// each group's range). The fused kernel only (see [`compact_supported`]).
-pub fn pooled_linear_forward_ranges(
+fn forward_ranges(
     stream: &mut Stream,
     x: &Tensor,
     w: &Tensor,
@@ -238,12 +305,12 @@ pub fn compact_supported(stream: &Stream, nsample: usize, cin: usize) -> bool {
     fused_forward_supported(stream, nsample, cin)
 }
 
-/// The backward of [`pooled_linear_forward_ranges`] by the sparse kernels:
+/// The backward of [`PooledLinear::forward_ranges`] by the sparse kernels:
 /// `layer.x` `[1, Cin, P]`, `layer.pooled` / `argmax` / `grad_pooled`
 /// `[1, Cout, G]` (`layer.nsample` and `layer.y` unused). dX `[1, Cin, P]`
 /// leaves multiplied by `(dx_mask > 0)` when given; dW and db sum over all
 /// ranges (one reduction).
-pub fn pooled_linear_backward_ranges(
+fn backward_ranges(
     stream: &mut Stream,
     layer: &PooledLayer,
     grad_pooled: &Tensor,
@@ -326,43 +393,57 @@ pub struct PooledLayer<'a> {
     pub relu: bool,
 }
 
-/// Gradients of the layer for `grad_pooled` `[B, Cout, S]`, the gradient of
-/// the pooled output. Without `need_dx`, `dx` is a dummy (1 element dense,
-/// 4 sparse).
-pub fn pooled_linear_backward(
-    stream: &mut Stream,
-    layer: &PooledLayer,
-    grad_pooled: &Tensor,
-    need_dx: bool,
-) -> Result<LinearGrads> {
-    let variant = default_variant(stream, layer.nsample);
-    pooled_linear_backward_with(stream, layer, grad_pooled, need_dx, variant)
+impl PooledLayer<'_> {
+    /// Gradients of the layer for `grad_pooled` `[B, Cout, S]`, the gradient
+    /// of the pooled output, by `variant` (the adapter's default where
+    /// `None`). [`mlp::Dx::Skip`] leaves a dummy `dx` (1 element dense, 4
+    /// sparse); [`mlp::Dx::Masked`] (scale 1 only) multiplies dX by
+    /// `(mask > 0)`, with the mask `[B, Cin, S*K]` the ReLU output of the
+    /// layer below (the layer's input X, in a network): that layer's
+    /// backward then takes the result as a ready dZ and reads no mask,
+    /// bit-identical to masking on load.
+    pub fn backward(
+        &self,
+        stream: &mut Stream,
+        grad_pooled: &Tensor,
+        dx: mlp::Dx,
+        variant: Option<PooledVariant>,
+    ) -> Result<LinearGrads> {
+        let variant = variant.unwrap_or_else(|| default_variant(stream, self.nsample));
+        backward(stream, self, grad_pooled, pooled_dx(dx)?, variant)
+    }
+
+    /// The backward of [`PooledLinear::forward_ranges`] (see [`backward_ranges`]).
+    pub fn backward_ranges(
+        &self,
+        stream: &mut Stream,
+        grad_pooled: &Tensor,
+        ranges: &[GroupRange],
+        dx: mlp::Dx,
+    ) -> Result<LinearGrads> {
+        let (mask, need_dx) = match pooled_dx(dx)? {
+            Dx::Skip => (None, false),
+            Dx::Plain => (None, true),
+            Dx::Masked(m) => (Some(m), true),
+        };
+        backward_ranges(stream, self, grad_pooled, ranges, mask, need_dx)
+    }
 }
 
-pub fn pooled_linear_backward_with(
-    stream: &mut Stream,
-    layer: &PooledLayer,
-    grad_pooled: &Tensor,
-    need_dx: bool,
-    variant: PooledVariant,
-) -> Result<LinearGrads> {
-    let dx = if need_dx { Dx::Plain } else { Dx::Skip };
-    backward(stream, layer, grad_pooled, dx, variant)
-}
-
-/// [`pooled_linear_backward_with`] whose dX leaves multiplied by
-/// `(dx_mask > 0)`, with `dx_mask` `[B, Cin, S*K]` the ReLU output of the
-/// layer below (the layer's input X, in a network): that layer's backward
-/// then takes the result as a ready dZ and reads no mask, bit-identical to
-/// masking on load (see `mlp::Dx::Masked`).
-pub fn pooled_linear_backward_masking_dx(
-    stream: &mut Stream,
-    layer: &PooledLayer,
-    grad_pooled: &Tensor,
-    dx_mask: &Tensor,
-    variant: PooledVariant,
-) -> Result<LinearGrads> {
-    backward(stream, layer, grad_pooled, Dx::Masked(dx_mask), variant)
+/// The pooled kernels' dX options: a masked dX with a scale other than 1 is
+/// refused (no pooled kernel scales dX).
+fn pooled_dx(dx: mlp::Dx) -> Result<Dx> {
+    Ok(match dx {
+        mlp::Dx::Skip => Dx::Skip,
+        mlp::Dx::Plain => Dx::Plain,
+        mlp::Dx::Masked(m, 1.0) => Dx::Masked(m),
+        mlp::Dx::Masked(_, scale) => {
+            return Err(shape_error(
+                OP,
+                format!("a pooled layer's dX takes a mask with scale 1, not {scale}"),
+            ))
+        }
+    })
 }
 
 /// Which input gradient a backward pass computes.

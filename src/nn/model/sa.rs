@@ -9,10 +9,8 @@ use crate::error::Result;
 use crate::gpu::{Stream, Tensor};
 use crate::ops::compact::{gather_columns, Compaction};
 use crate::ops::grouped_linear::{self, SplitWeight};
-use crate::ops::pooled_linear::{
-    self, pooled_linear_backward_masking_dx, pooled_linear_backward_ranges,
-    pooled_linear_backward_with, pooled_linear_forward, pooled_linear_forward_ranges, PooledLayer,
-};
+use crate::ops::mlp::Dx;
+use crate::ops::pooled_linear::{PooledLayer, PooledLinear};
 use crate::ops::{inverse_index, pool};
 
 /// A set abstraction's forward outputs (see `Model::set_abstraction_forward`).
@@ -51,8 +49,11 @@ impl Model {
         let relu = self.specs[last].relu;
         if let Some(k) = compact {
             let groups = k.plan.batch * k.plan.groups;
-            let (flat, argmax) =
-                pooled_linear_forward_ranges(s, input, w, b, relu, &k.plan.ranges, groups)?;
+            let (flat, argmax) = PooledLinear::new(input, w, b).relu(relu).forward_ranges(
+                s,
+                &k.plan.ranges,
+                groups,
+            )?;
             let pooled = gather_columns(s, &flat, &k.groups_from_flat)?;
             return Ok(SaOutputs {
                 hidden,
@@ -62,7 +63,9 @@ impl Model {
                 flat_pooled: Some(flat),
             });
         }
-        let out = pooled_linear_forward(s, input, w, b, nsample, relu)?;
+        let out = PooledLinear::new(input, w, b)
+            .relu(relu)
+            .forward(s, nsample)?;
         Ok(SaOutputs {
             hidden,
             last: out.y,
@@ -111,17 +114,17 @@ impl Model {
             input == InputGrad::ReluMasked
         };
         let need_dx = input != InputGrad::Skip || n > 1;
-        let variant = pooled_linear::default_variant(s, layer.nsample);
+        let dx = if mask_below {
+            Dx::Masked(layer.x, 1.0)
+        } else {
+            Dx::plain_if(need_dx)
+        };
         let g = if let Some(c) = compact {
             let d_flat = gather_columns(s, d_pooled, &c.maps.flat_groups)?;
             layer.pooled = &c.flat_pooled;
-            let mask = mask_below.then_some(layer.x);
-            let ranges = &c.maps.plan.ranges;
-            pooled_linear_backward_ranges(s, &layer, &d_flat, ranges, mask, need_dx)?
-        } else if mask_below {
-            pooled_linear_backward_masking_dx(s, &layer, d_pooled, layer.x, variant)?
+            layer.backward_ranges(s, &d_flat, &c.maps.plan.ranges, dx)?
         } else {
-            pooled_linear_backward_with(s, &layer, d_pooled, need_dx, variant)?
+            layer.backward(s, d_pooled, dx, None)?
         };
         grads[2 * last] = Some(g.dw);
         grads[2 * last + 1] = Some(g.db);
