@@ -225,14 +225,30 @@ fn decomposed(l: &Layer, t: &Gpu, dy: &Tensor, relu: bool) -> [Vec<f32>; 5] {
     let mut s = Stream::new(gpu());
     let rel = group::group_points(&mut s, &t.xyz, &t.centers, None, &t.idx).unwrap();
     let w = grouped_linear::split_weight(&mut s, &t.w).unwrap();
-    let y = grouped_linear::forward(&mut s, &t.f, &t.idx, &rel, &w, &t.bias, relu, None).unwrap();
+    let y = grouped_linear::GroupedLayer {
+        features: &t.f,
+        idx: &t.idx,
+        rel: &rel,
+        w: &w,
+        compact: None,
+    }
+    .forward(&mut s, &t.bias, relu)
+    .unwrap();
     let dz = if relu {
         relu_mask(&mut s, dy, &y).unwrap()
     } else {
         dy.clone()
     };
     let inv = inverse_index::build(&mut s, &t.idx, l.n).unwrap();
-    let g = grouped_linear::backward(&mut s, &t.f, &rel, &inv, &w, &dz, true, None).unwrap();
+    let g = grouped_linear::GroupedLayer {
+        features: &t.f,
+        idx: &t.idx,
+        rel: &rel,
+        w: &w,
+        compact: None,
+    }
+    .backward(&mut s, &inv, &dz, true)
+    .unwrap();
     s.submit().unwrap();
     assert_eq!(g.dx.shape, [l.b, l.c, l.n]);
     assert_eq!(g.dw.shape, [l.cout, 3 + l.c]);
@@ -379,15 +395,39 @@ fn grouped_linear_rejects_bad_shapes() {
     let dz = up(&vec![0.0; b * cout * cols], &[b, cout, cols]);
     let dz_bad = up(&vec![0.0; b * cout * (cols + 1)], &[b, cout, cols + 1]);
     let e = err_text(
-        grouped_linear::backward(&mut s, &f, &rel, &inv, &split, &dz_bad, true, None).map(drop),
+        grouped_linear::GroupedLayer {
+            features: &f,
+            idx: &idx,
+            rel: &rel,
+            w: &split,
+            compact: None,
+        }
+        .backward(&mut s, &inv, &dz_bad, true)
+        .map(drop),
     );
     assert!(e.contains("expected F32 [2, 4, 12]"), "{e}");
     let inv_small = inverse_index::build(&mut s, &idx, n - 1).unwrap();
     let e = err_text(
-        grouped_linear::backward(&mut s, &f, &rel, &inv_small, &split, &dz, true, None).map(drop),
+        grouped_linear::GroupedLayer {
+            features: &f,
+            idx: &idx,
+            rel: &rel,
+            w: &split,
+            compact: None,
+        }
+        .backward(&mut s, &inv_small, &dz, true)
+        .map(drop),
     );
     assert!(e.contains("inverse index"), "{e}");
-    assert!(grouped_linear::backward(&mut s, &f, &rel, &inv, &split, &dz, true, None).is_ok());
+    assert!(grouped_linear::GroupedLayer {
+        features: &f,
+        idx: &idx,
+        rel: &rel,
+        w: &split,
+        compact: None
+    }
+    .backward(&mut s, &inv, &dz, true)
+    .is_ok());
 }
 
 #[test]
@@ -449,12 +489,26 @@ fn compacted_layer_equals_the_padded_one() {
             grouped_linear::grouped_linear_compacted(&mut s, &h, &t.idx, &rel, &w.xyz, true, &k)
                 .unwrap();
         let inv = inverse_index::build(&mut s, &t.idx, l.n).unwrap();
-        let g =
-            grouped_linear::backward(&mut s, &t.f, &rel, &inv, &w, &dz, true, Some(&k)).unwrap();
+        let g = grouped_linear::GroupedLayer {
+            features: &t.f,
+            idx: &t.idx,
+            rel: &rel,
+            w: &w,
+            compact: Some(&k),
+        }
+        .backward(&mut s, &inv, &dz, true)
+        .unwrap();
         let dz_padded =
             compact::gather_columns_with(&mut s, &dz, &k.padded_from_flat, true).unwrap();
-        let gp =
-            grouped_linear::backward(&mut s, &t.f, &rel, &inv, &w, &dz_padded, true, None).unwrap();
+        let gp = grouped_linear::GroupedLayer {
+            features: &t.f,
+            idx: &t.idx,
+            rel: &rel,
+            w: &w,
+            compact: None,
+        }
+        .backward(&mut s, &inv, &dz_padded, true)
+        .unwrap();
         s.submit().unwrap();
         assert_eq!(flat.shape, [1, l.cout, p]);
         assert_eq!(bits(&read(&flat)), bits(&read(&want)), "{variant:?}");

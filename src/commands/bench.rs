@@ -317,13 +317,28 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
     let mut stream = Stream::new(gpu);
     let rel2 = group::group_points(&mut stream, &c1_chunk, &c2_chunk, None, &idx2)?;
     let w2 = grouped_linear::split_weight(&mut stream, &w20)?;
-    let y2 = grouped_linear::forward(&mut stream, &feat2, &idx2, &rel2, &w2, &b20, true, None)?;
+    let y2 = grouped_linear::GroupedLayer {
+        features: &feat2,
+        idx: &idx2,
+        rel: &rel2,
+        w: &w2,
+        compact: None,
+    }
+    .forward(&mut stream, &b20, true)?;
     stream.submit()?;
     r.case("grouped_linear_backward", gl_shape, "default", None, |s| {
         (0..chunks).try_for_each(|_| {
             let dz = relu_mask(s, &y2, &y2)?;
             let inv = inverse_index::build(s, &idx2, s1)?;
-            grouped_linear::backward(s, &feat2, &rel2, &inv, &w2, &dz, true, None).map(drop)
+            grouped_linear::GroupedLayer {
+                features: &feat2,
+                idx: &idx2,
+                rel: &rel2,
+                w: &w2,
+                compact: None,
+            }
+            .backward(s, &inv, &dz, true)
+            .map(drop)
         })
     })?;
 

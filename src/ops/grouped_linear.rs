@@ -414,21 +414,53 @@ fn record(
     Ok(out)
 }
 
+/// A whole grouped layer (SA2's first layer): the source features
+/// `features` `[B, C, N]`, the groups `idx` `[B, S, K]` (u32) with their
+/// `rel` = `xyz - centre` `[B, 3, S * K]`, the split weight, and the stage's
+/// compaction where it runs compacted. [`GroupedLayer::forward`] and
+/// [`GroupedLayer::backward`] are the entry points; [`grouped_linear`] is the
+/// kernel on a precomputed `H`.
+#[derive(Clone, Copy)]
+pub struct GroupedLayer<'a> {
+    pub features: &'a Tensor,
+    pub idx: &'a Tensor,
+    pub rel: &'a Tensor,
+    pub w: &'a SplitWeight,
+    pub compact: Option<&'a Compaction>,
+}
+
+impl GroupedLayer<'_> {
+    /// `act(W [rel; F[idx]] + bias)` `[B, Cout, S * K]` (flat `[1, Cout, P]`
+    /// when compacted), with `act` ReLU where `relu`.
+    pub fn forward(&self, stream: &mut Stream, bias: &Tensor, relu: bool) -> Result<Tensor> {
+        forward(stream, self, bias, relu)
+    }
+
+    /// The gradients for `dz` (see the private `backward` for the layouts);
+    /// `inverse` = `inverse_index::build(idx, N)`.
+    pub fn backward(
+        &self,
+        stream: &mut Stream,
+        inverse: &InverseIndex,
+        dz: &Tensor,
+        need_dx: bool,
+    ) -> Result<LinearGrads> {
+        backward(stream, self, inverse, dz, need_dx)
+    }
+}
+
 /// Records the whole layer: `H = w.features F + bias` at the source points,
 /// then [`grouped_linear`]. `features [B, C, N]`, `idx [B, S, K]`,
 /// `rel [B, 3, S * K]` -> `[B, Cout, S * K]`.
 /// With `compact`, the output is flat `[1, Cout, P]` (see [`grouped_linear_compacted`]).
-#[allow(clippy::too_many_arguments)]
-pub fn forward(
-    stream: &mut Stream,
-    features: &Tensor,
-    idx: &Tensor,
-    rel: &Tensor,
-    w: &SplitWeight,
-    bias: &Tensor,
-    relu: bool,
-    compact: Option<&Compaction>,
-) -> Result<Tensor> {
+fn forward(stream: &mut Stream, layer: &GroupedLayer, bias: &Tensor, relu: bool) -> Result<Tensor> {
+    let GroupedLayer {
+        features,
+        idx,
+        rel,
+        w,
+        compact,
+    } = *layer;
     let h = mlp::Linear::new(features, &w.features)
         .bias(bias)
         .forward(stream)?;
@@ -445,17 +477,20 @@ pub fn forward(
 ///
 /// With `compact`, `dz` is the flat `[1, Cout, P]` of [`grouped_linear_compacted`]
 /// (the index and `rel` stay padded).
-#[allow(clippy::too_many_arguments)]
-pub fn backward(
+fn backward(
     stream: &mut Stream,
-    features: &Tensor,
-    rel: &Tensor,
+    layer: &GroupedLayer,
     inverse: &InverseIndex,
-    w: &SplitWeight,
     dz: &Tensor,
     need_dx: bool,
-    compact: Option<&Compaction>,
 ) -> Result<LinearGrads> {
+    let GroupedLayer {
+        features,
+        rel,
+        w,
+        compact,
+        ..
+    } = *layer;
     let [b, _, n] = features.dims::<3>(OP, DType::F32)?;
     let [cout, _] = w.features.dims::<2>(OP, DType::F32)?;
     let [_, _, cols] = rel.dims::<3>(OP, DType::F32)?;

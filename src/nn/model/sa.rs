@@ -160,7 +160,14 @@ impl Model {
         let relu = self.specs[layers.start].relu;
         // A one-layer SA2 is never compacted (see record_forward).
         let flat = compact.filter(|_| layers.len() > 1);
-        let y0 = grouped_linear::forward(s, f1, nb2, rel2, &split, b, relu, flat)?;
+        let y0 = grouped_linear::GroupedLayer {
+            features: f1,
+            idx: nb2,
+            rel: rel2,
+            w: &split,
+            compact: flat,
+        }
+        .forward(s, b, relu)?;
         let nsample = self.config.sa2.nsample;
         if layers.len() == 1 {
             // The first layer is the last: the plain pool (its backward too).
@@ -196,7 +203,14 @@ impl Model {
         let first = self.stages.sa2.start;
         let inverse = inverse_index::build(s, &t.nb2, self.config.sa1.npoint)?;
         let compact = t.compact2.as_ref().map(|c| &c.maps);
-        let g = grouped_linear::backward(s, &t.f1, &t.rel2, &inverse, &t.w2, &dz, true, compact)?;
+        let g = grouped_linear::GroupedLayer {
+            features: &t.f1,
+            idx: &t.nb2,
+            rel: &t.rel2,
+            w: &t.w2,
+            compact,
+        }
+        .backward(s, &inverse, &dz, true)?;
         grads[2 * first] = Some(g.dw);
         grads[2 * first + 1] = Some(g.db);
         Ok(g.dx)
