@@ -3,7 +3,7 @@ mod common;
 
 use common::gpu;
 use mechknow::gpu::{ceiling, grid_1d, AdapterChoice, DType, Gpu, Stream};
-use mechknow::ops::fps;
+use mechknow::ops::{fps, loss};
 use mechknow::Error;
 
 #[test]
@@ -62,6 +62,29 @@ fn stream_copy_and_clear_are_ordered() {
     s.clear(&b);
     s.submit().unwrap();
     assert_eq!(g.read_f32(&b).unwrap(), vec![0.0; 6]);
+}
+
+/// Every dispatch's parameters are a range of a shared buffer per stream:
+/// more dispatches than one such buffer holds (64 KiB, 16 bytes each at the
+/// least alignment) must each still read their own.
+#[test]
+fn every_dispatch_reads_its_own_parameters() {
+    let g = gpu();
+    let x = g.upload_f32("x", &[1.0, 2.0, 3.0, 4.0], &[4]).unwrap();
+    let count = 5000;
+    let mut s = Stream::new(g);
+    let sums: Vec<_> = (0..count)
+        .map(|i| loss::reduce_sum(&mut s, &x, i as f32).unwrap())
+        .collect();
+    s.submit().unwrap();
+    for (i, sum) in sums.iter().enumerate() {
+        let got = g.read_f32(sum).unwrap()[0];
+        assert_eq!(
+            got,
+            10.0 * i as f32,
+            "dispatch {i} read another's parameters"
+        );
+    }
 }
 
 #[test]

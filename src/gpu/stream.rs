@@ -1,7 +1,5 @@
 use std::sync::Arc;
 
-use wgpu::util::DeviceExt;
-
 use super::{Gpu, Tensor};
 use crate::error::{Error, Result};
 
@@ -22,6 +20,17 @@ pub fn grid_1d(invocations: usize, workgroup: u32) -> [u32; 3] {
 
 /// A storage binding: slot number and tensor.
 pub type Binding<'a> = (u32, &'a Tensor);
+
+/// Bytes of one buffer of dispatch parameters: every dispatch's uniform is a
+/// range of such a buffer, written once at submit, instead of a buffer of
+/// its own (hundreds per training step).
+const UNIFORM_CHUNK: u64 = 64 << 10;
+
+/// A buffer of dispatch parameters and the bytes recorded into it so far.
+struct UniformChunk {
+    buffer: wgpu::Buffer,
+    bytes: Vec<u8>,
+}
 
 enum Command {
     Dispatch {
@@ -73,6 +82,7 @@ pub struct Stream<'g> {
     gpu: &'g Gpu,
     commands: Vec<Command>,
     timed: bool,
+    uniforms: Vec<UniformChunk>,
 }
 
 impl<'g> Stream<'g> {
@@ -81,6 +91,7 @@ impl<'g> Stream<'g> {
             gpu,
             commands: Vec::new(),
             timed: false,
+            uniforms: Vec::new(),
         }
     }
 
@@ -90,6 +101,7 @@ impl<'g> Stream<'g> {
             gpu,
             commands: Vec::new(),
             timed: gpu.info.timestamps,
+            uniforms: Vec::new(),
         }
     }
 
@@ -120,23 +132,20 @@ impl<'g> Stream<'g> {
         if groups.contains(&0) {
             return Ok(());
         }
-        let uniform;
         let mut entries = Vec::with_capacity(buffers.len() + 1);
-        if !params.is_empty() {
-            // Uniform structs are padded to 16 bytes.
-            let mut bytes = params.to_vec();
-            bytes.resize(params.len().div_ceil(16) * 16, 0);
-            uniform = self
-                .gpu
-                .device
-                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some(label),
-                    contents: &bytes,
-                    usage: wgpu::BufferUsages::UNIFORM,
-                });
+        let uniform = if params.is_empty() {
+            None
+        } else {
+            Some(self.push_params(label, params))
+        };
+        if let Some((chunk, offset, size)) = uniform {
             entries.push(wgpu::BindGroupEntry {
                 binding: 0,
-                resource: uniform.as_entire_binding(),
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: &self.uniforms[chunk].buffer,
+                    offset,
+                    size: Some(size),
+                }),
             });
         }
         for (slot, tensor) in buffers {
@@ -161,6 +170,40 @@ impl<'g> Stream<'g> {
             _held: buffers.iter().map(|(_, t)| t.buffer.clone()).collect(),
         });
         Ok(())
+    }
+
+    /// Places `params`, padded to 16 bytes as uniform structs are, in the
+    /// stream's parameter buffers: (buffer index, byte offset, size).
+    fn push_params(
+        &mut self,
+        label: &'static str,
+        params: &[u8],
+    ) -> (usize, u64, std::num::NonZeroU64) {
+        let size = (params.len().div_ceil(16) * 16) as u64;
+        let align = (self.gpu.limits.min_uniform_buffer_offset_alignment as u64).max(16);
+        let fits = |c: &UniformChunk| {
+            (c.bytes.len() as u64).div_ceil(align) * align + size <= c.buffer.size()
+        };
+        if !self.uniforms.last().is_some_and(fits) {
+            let buffer = self.gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: UNIFORM_CHUNK.max(size),
+                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            self.uniforms.push(UniformChunk {
+                buffer,
+                bytes: Vec::new(),
+            });
+        }
+        let chunk = self.uniforms.len() - 1;
+        let bytes = &mut self.uniforms[chunk].bytes;
+        let offset = (bytes.len() as u64).div_ceil(align) * align;
+        bytes.resize(offset as usize, 0);
+        bytes.extend_from_slice(params);
+        bytes.resize((offset + size) as usize, 0);
+        let size = std::num::NonZeroU64::new(size).expect("params are not empty");
+        (chunk, offset, size)
     }
 
     /// Records a zero fill of the whole tensor.
@@ -214,6 +257,10 @@ impl<'g> Stream<'g> {
 
     fn finish(self, wait: bool) -> Result<Timing> {
         let gpu = self.gpu;
+        // The queue runs these writes before the command buffer below.
+        for chunk in &self.uniforms {
+            gpu.queue.write_buffer(&chunk.buffer, 0, &chunk.bytes);
+        }
         let mut encoder = gpu.device.create_command_encoder(&Default::default());
         let dispatches = self
             .commands
