@@ -3,6 +3,8 @@
 //! The PointNet++ operators run as WGSL compute shaders on wgpu (`gpu`, `ops`);
 //! every kernel has a plain-Rust CPU twin in the same file for testing.
 
+#![deny(rustdoc::broken_intra_doc_links, rustdoc::private_intra_doc_links)]
+
 pub mod commands;
 pub mod data;
 pub mod error;

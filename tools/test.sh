@@ -12,6 +12,8 @@ export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 
 cargo fmt --all -- --check
 cargo clippy --all-targets --locked -- -D warnings
+# Doc links are checked (lib.rs denies broken and private ones); any rustdoc warning fails.
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --locked
 cargo test --locked
 # Shaders ship without runtime bounds checks, and outputs are recycled buffers:
 # prove the kernels never needed checks and write every output element.

@@ -2,8 +2,8 @@
 //!
 //! Tensors per shard: `points` [S, N, 4] f32 (x, y, z, activated), `labels` [S, N] u8
 //! (function class ids), `states` [S, 3, 7] f32, `offsets` [S, 3, 7] f32, `function`
-//! [S] u8, `objects` [S, 2] u8 (category ids of the activated and associated object,
-//! 255 for none), `pair_type` [S] u8 (index in `pairs::ALL_PAIR_TYPES`). Optional (written
+//! `[S]` u8, `objects` `[S, 2]` u8 (category ids of the activated and associated object,
+//! 255 for none), `pair_type` `[S]` u8 (index in `pairs::ALL_PAIR_TYPES`). Optional (written
 //! by the generator, absent in older shards), where each object came from, enough to
 //! rebuild its mesh and pose ([`ObjectSource`]): `source_instance` [S, 2, 3] u32
 //! (category id, 0 catalogue / 1 `[[objects]]` file, index), `source_view` [S, 2] u32,
@@ -91,9 +91,9 @@ pub struct SceneSet {
     pub states: Vec<f32>,
     /// [S, 3, 7] state poses with positions relative to their anchor part centroid.
     pub offsets: Vec<f32>,
-    /// [S] scene function class id.
+    /// `[S]` scene function class id.
     pub function: Vec<u8>,
-    /// [S] "first+second" instance names (second empty for single objects).
+    /// `[S]` "first+second" instance names (second empty for single objects).
     pub instances: Vec<String>,
 }
 
@@ -163,11 +163,11 @@ pub type SceneSources = [Option<ObjectSource>; 2];
 /// Per-scene tensors of a shard that `SceneSet` does not hold.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SceneExtras {
-    /// [S] category ids of the activated and associated object (255: none).
+    /// `[S]` category ids of the activated and associated object (255: none).
     pub objects: Vec<[u8; 2]>,
-    /// [S] pair type ids.
+    /// `[S]` pair type ids.
     pub pair_types: Vec<u8>,
-    /// [S] where the objects came from; `None` for shards written before the
+    /// `[S]` where the objects came from; `None` for shards written before the
     /// generator recorded it (every shard of a split must have it for `Some`).
     pub sources: Option<Vec<SceneSources>>,
 }

@@ -304,6 +304,8 @@ impl<'g> Stream<'g> {
                         ..
                     }) = self.commands.get(i)
                     {
+                        // Names the op in validation errors and GPU captures.
+                        pass.insert_debug_marker(label);
                         pass.set_pipeline(pipeline);
                         pass.set_bind_group(0, bind_group, &[]);
                         pass.dispatch_workgroups(groups[0], groups[1], groups[2]);

@@ -12,7 +12,7 @@
 //!   child axes into reference axes (serialised as `[x, y, z, w]`);
 //! - fusion is frame-agnostic: its poses are in the frame of the network input. The
 //!   scenes are loaded in the head camera's optical frame [`CAMERA_FRAME`] (z forward,
-//!   x right, y down); [`run`] maps them into the gravity-aligned [`BASE_FRAME`] (the
+//!   x right, y down); [`run()`] maps them into the gravity-aligned [`BASE_FRAME`] (the
 //!   frame of the training scenes) before the network, and [`trajectory::plan_in`]
 //!   takes that frame as a parameter and reports everything in both frames
 //!   ([`trajectory::plan`] and [`plan`] assume camera-frame outputs).

@@ -40,13 +40,13 @@ struct ReduceParams {
 const REDUCE_CHUNK: usize = shaders::LOSS_REDUCE_WG as usize * 16;
 
 pub struct LossOutput {
-    /// Mean loss, shape [1].
+    /// Mean loss, shape `[1]`.
     pub loss: Tensor,
     /// d(weight * loss) / d(input).
     pub grad: Tensor,
 }
 
-/// Deterministic sum of all elements of `x` times `scale`, as a [1] tensor:
+/// Deterministic sum of all elements of `x` times `scale`, as a `[1]` tensor:
 /// fixed-shape partial sums per workgroup, repeated until one value remains.
 pub fn reduce_sum(stream: &mut Stream, x: &Tensor, scale: f32) -> Result<Tensor> {
     if x.dtype != DType::F32 || x.is_empty() {

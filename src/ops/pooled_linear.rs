@@ -413,7 +413,7 @@ impl PooledLayer<'_> {
         backward(stream, self, grad_pooled, pooled_dx(dx)?, variant)
     }
 
-    /// The backward of [`PooledLinear::forward_ranges`] (see [`backward_ranges`]).
+    /// The backward of [`PooledLinear::forward_ranges`] by the sparse kernels.
     pub fn backward_ranges(
         &self,
         stream: &mut Stream,

@@ -632,7 +632,7 @@ fn on_top(target: &SimObject, p: Vec3) -> bool {
 /// [`POUND_FOLLOW_M`]; the first contact (closest gap at most [`TOUCH_M`], by the
 /// engine's distance query between the two meshes) must be the head's striking face
 /// (within [`STRIKE_FACE_M`] of the head's lowest point) meeting the target from above
-/// (the contact direction's z at least [`STRIKE_MIN_NZ`]) on its top (see [`on_top`]);
+/// (the contact direction's z at least [`STRIKE_MIN_NZ`]) on its top (see `on_top`);
 /// the handle touching first, a side hit or no contact fail.
 pub fn pound(
     hammer: &SimObject,

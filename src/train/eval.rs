@@ -91,7 +91,7 @@ pub struct ModelEval {
 }
 
 /// Groups `decided_right` and `class_points` (per scene, see
-/// [`crate::train::Metrics::scene_class_points`]) by the scenes' pair type ids.
+/// `Metrics::scene_class_points`) by the scenes' pair type ids.
 pub fn per_pair_type(
     pair_types: &[u8],
     decided_right: &[bool],

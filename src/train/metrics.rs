@@ -130,7 +130,7 @@ impl Default for MetricsAccumulator {
 pub struct SceneEval<'a> {
     /// [N, 4]
     pub points: &'a [f32],
-    /// [N]
+    /// `[N]`
     pub labels: &'a [u8],
     /// The scene's function class id in the vocabulary.
     pub function: u8,
