@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use common::{gpu, mechknow, Rng};
 use glam::{Quat, Vec3};
 use mechknow::data::shard::SceneSet;
-use mechknow::infer::chain::{open_drawer_box, pull_direction};
+use mechknow::infer::chain::{open_drawer_box, pull_direction, ChainError};
 use mechknow::infer::fusion::{fuse, fuse_with, FusionConfig};
 use mechknow::infer::trajectory::{plan_in, PlanFrame, TrajectoryConfig};
 use mechknow::infer::{
@@ -527,4 +527,31 @@ fn infer_and_the_contain_chain_run_on_a_six_class_checkpoint() {
     // A model without contain.
     let five = train_tiny(&d.join("five"), None);
     fails(chain(&[], Some(&open), &five), "have no 'contain'");
+}
+
+/// A contain decision without anchors reaches the user as the pair's own error,
+/// not only as counts that look like a contain decision.
+#[test]
+fn a_failed_contain_step_names_the_pairs_error() {
+    let counts = r#"{"no_function":10,"contain":2390}"#.to_string();
+    let with = ChainError::NotContain {
+        decided: "no_function".into(),
+        counts: counts.clone(),
+        why: Some("contain: no points of that class on the Activated object".into()),
+    }
+    .to_string();
+    assert!(
+        with.contains("step 4") && with.contains("the pair failed: contain: no points"),
+        "{with}"
+    );
+    let without = ChainError::NotContain {
+        decided: "no_function".into(),
+        counts,
+        why: None,
+    }
+    .to_string();
+    assert!(
+        without.contains("check the crop") && !without.contains("the pair failed"),
+        "{without}"
+    );
 }

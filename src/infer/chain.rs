@@ -176,8 +176,13 @@ pub enum ChainError {
     Axis(String),
     /// Step 3: no crop box, or too few points in it.
     Crop(String),
-    /// Step 4 decided `decided`, not contain.
-    NotContain { decided: String, counts: String },
+    /// Step 4 decided `decided`, not contain; `why` is the pair's fusion or
+    /// grasp-pass error where it had one (a contain decision without anchors).
+    NotContain {
+        decided: String,
+        counts: String,
+        why: Option<String>,
+    },
 }
 
 impl std::fmt::Display for ChainError {
@@ -190,10 +195,20 @@ impl std::fmt::Display for ChainError {
             ),
             ChainError::Axis(e) => write!(f, "step 2: {e}"),
             ChainError::Crop(e) => write!(f, "step 3: {e}"),
-            ChainError::NotContain { decided, counts } => write!(
-                f,
-                "step 4: the network decided '{decided}' for (cropped drawer, case), not '{CONTAIN_CLASS}' (points per class: {counts}); check the crop in the JSON and the model"
-            ),
+            ChainError::NotContain {
+                decided,
+                counts,
+                why,
+            } => {
+                write!(
+                    f,
+                    "step 4: the network decided '{decided}' for (cropped drawer, case), not '{CONTAIN_CLASS}' (points per class: {counts})"
+                )?;
+                match why {
+                    Some(why) => write!(f, ": the pair failed: {why}"),
+                    None => write!(f, "; check the crop in the JSON and the model"),
+                }
+            }
         }
     }
 }
@@ -293,6 +308,7 @@ pub fn plan(
         return Err(ChainError::NotContain {
             decided: contain.plan.class_name().to_string(),
             counts: serde_json::to_string(&contain.plan.counts).unwrap_or_default(),
+            why: contain.candidates.iter().find_map(|c| c.error.clone()),
         });
     }
     Ok(ContainChain {
