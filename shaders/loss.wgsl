@@ -6,7 +6,8 @@ struct CeParams {
     batch: u32,
     classes: u32,
     n: u32,
-    _pad: u32,
+    // Row of `class_weights` per sample: 0 (one row for all) or K.
+    weight_stride: u32,
     // Gradient scale: loss weight / (B * N).
     grad_scale: f32,
 }
@@ -16,7 +17,8 @@ struct CeParams {
 @group(0) @binding(2) var<storage, read> labels: array<u32>;           // [B, N]
 @group(0) @binding(3) var<storage, read_write> point_loss: array<f32>; // [B, N]
 @group(0) @binding(4) var<storage, read_write> grad_logits: array<f32>; // [B, K, N]
-// Per-class factor of each point's term ([K]; all ones for the paper's loss).
+// Per-class factor of each point's term ([K], or [B, K] with weight_stride K;
+// all ones for the paper's loss).
 @group(0) @binding(11) var<storage, read> class_weights: array<f32>;
 
 @compute @workgroup_size(WG)
@@ -39,7 +41,7 @@ fn softmax_cross_entropy(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_wor
         total += exp(logits[base + k * ce.n] - top);
     }
     let log_total = log(total);
-    let w = class_weights[label];
+    let w = class_weights[b * ce.weight_stride + label];
     point_loss[id] = w * (log_total + top - logits[base + label * ce.n]);
     let scale = ce.grad_scale * w;
     for (var k = 0u; k < ce.classes; k++) {

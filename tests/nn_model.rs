@@ -365,11 +365,19 @@ fn principal_axis_yaw_points_the_long_tail_along_x() {
 fn gpu_gradients_match_cpu_reference() {
     let config = tiny();
     let p = params(&config);
-    let d = data(&config, B, 2);
+    let mut d = data(&config, B, 2);
+    // Sample 0 is a small part (3 grasp points) on no function, so that the
+    // share weights its grasp points up and its row differs from the others.
+    let n = config.num_points;
+    for (j, l) in d.labels[..n].iter_mut().enumerate() {
+        *l = u32::from(j < 3);
+    }
     let model = Model::new(gpu(), &config, &p).unwrap();
-    // Unequal class weights: the GPU and the twin must both apply them.
+    // Unequal class weights and a function point share (a weight row per
+    // sample): the GPU and the twin must both apply them.
     let weights = LossWeights {
         class: vec![0.5, 1.0, 3.0, 2.0, 1.5],
+        share: 0.5,
         ..LossWeights::default()
     };
     let (loss, grads) = model

@@ -23,8 +23,9 @@ fn cross_entropy_matches_cpu_and_finite_differences() {
             g.read_f32(&out.grad).unwrap(),
         )
     };
-    // Unweighted, and weighted with a zero and unequal weights.
-    for class_weights in [&[][..], &[0.5, 1.0, 4.0, 2.0, 0.0][..]] {
+    // Unweighted, weighted with a zero and unequal weights, and a row per sample.
+    let per_sample = [0.5, 1.0, 4.0, 2.0, 0.0, 1.0, 3.0, 0.25, 1.0, 8.0];
+    for class_weights in [&[][..], &[0.5, 1.0, 4.0, 2.0, 0.0][..], &per_sample[..]] {
         let (gl, gg) = run(class_weights);
         let (cl, cg) =
             loss::cpu::softmax_cross_entropy(&logits, &labels, class_weights, b, k, n, 0.9);
@@ -58,6 +59,45 @@ fn cross_entropy_matches_cpu_and_finite_differences() {
         assert!((b - want).abs() <= 1e-7, "element {i}: {b} vs {want}");
     }
     assert!(wl[0] > ul[0]);
+    // A row per sample scales each sample's points by its own row.
+    let (_, pg) = run(&per_sample);
+    for (i, (a, p)) in ug.iter().zip(&pg).enumerate() {
+        let sample = i / (k * n);
+        let label = labels[sample * n + i % n] as usize;
+        let want = per_sample[sample * k + label] * a;
+        assert!((p - want).abs() <= 1e-6, "element {i}: {p} vs {want}");
+    }
+}
+
+/// `share_weights`: a small function part is weighted up to the share of its
+/// sample's no-function points, a large one and "no function" are not, and the
+/// factor stops at its cap.
+#[test]
+fn share_weights_raise_small_parts_to_their_share() {
+    let (n, k) = (100, 3);
+    // Sample 0: 2 points of class 1 among 98 of no function; sample 1: half class 2;
+    // sample 2: one point of class 1.
+    let mut labels = vec![0u32; 3 * n];
+    labels[..2].fill(1);
+    labels[n..n + 50].fill(2);
+    labels[2 * n] = 1;
+    let table = loss::share_weights(&labels, 3, k, &[1.0, 2.0, 1.0], 0.25);
+    assert_eq!(table.len(), 3 * k);
+    // 0.25 * 98 / 2 = 12.25, on top of class 1's weight 2.
+    assert!((table[1] - 2.0 * 12.25).abs() < 1e-5, "{table:?}");
+    assert_eq!(table[0], 1.0);
+    assert_eq!(table[2], 1.0, "an absent class keeps its weight");
+    // 50 of 50: already above the share.
+    assert_eq!(&table[k..2 * k], &[1.0, 2.0, 1.0]);
+    // 0.25 * 99 / 1 = 24.75 < 64; a share of 1 hits the cap.
+    assert!((table[2 * k + 1] - 2.0 * 24.75).abs() < 1e-4, "{table:?}");
+    let capped = loss::share_weights(&labels, 3, k, &[], 1.0);
+    assert_eq!(capped[2 * k + 1], loss::MAX_SHARE_FACTOR);
+    // Share 0: the class weights, repeated.
+    assert_eq!(
+        loss::share_weights(&labels, 3, k, &[1.0, 2.0, 1.0], 0.0),
+        [1.0, 2.0, 1.0].repeat(3)
+    );
 }
 
 #[test]

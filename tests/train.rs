@@ -196,6 +196,27 @@ fn config_errors_name_the_problem() {
     let err = TrainConfig::from_toml_str(TINY, "tiny.toml", &["group_compaction=sometimes".into()])
         .unwrap_err();
     assert!(err.to_string().contains("sometimes"), "{err}");
+    // The function point share: off by default and left out of the stored
+    // config; a value outside [0, 1] or not finite names the key.
+    assert_eq!(config(&[]).function_point_share, 0.0);
+    assert!(!toml::to_string(&config(&[]))
+        .unwrap()
+        .contains("function_point_share"));
+    assert_eq!(
+        config(&["function_point_share=0.25"]).function_point_share,
+        0.25
+    );
+    for bad in [
+        "function_point_share=1.5",
+        "function_point_share=-0.1",
+        "function_point_share=nan",
+    ] {
+        let err = TrainConfig::from_toml_str(TINY, "tiny.toml", &[bad.into()]).unwrap_err();
+        assert!(
+            err.to_string().contains("function_point_share"),
+            "{bad}: {err}"
+        );
+    }
     // Class weights: empty by default (the paper's loss), one per class.
     assert!(config(&[]).class_weights.is_empty());
     assert_eq!(

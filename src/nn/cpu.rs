@@ -215,14 +215,9 @@ impl Net<'_> {
         let (b, n) = (t.batch, c.num_points);
         let (s1, k1, s2, k2) = (c.sa1.npoint, c.sa1.nsample, c.sa2.npoint, c.sa2.nsample);
         let mut grads = vec![Vec::new(); self.params.tensors.len()];
+        let class = weights.table(labels, b, c.classes);
         let (ce, d_logits) = loss::cpu::softmax_cross_entropy(
-            &t.logits,
-            labels,
-            &weights.class,
-            b,
-            c.classes,
-            n,
-            weights.ce,
+            &t.logits, labels, &class, b, c.classes, n, weights.ce,
         );
         let (mse, d_pose) =
             loss::cpu::mean_squared_error(t.pose.last().expect("layer"), targets, weights.mse);

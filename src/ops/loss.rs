@@ -14,7 +14,7 @@ struct CeParams {
     batch: u32,
     classes: u32,
     n: u32,
-    _pad: u32,
+    weight_stride: u32,
     grad_scale: f32,
 }
 
@@ -89,8 +89,9 @@ pub fn reduce_sum(stream: &mut Stream, x: &Tensor, scale: f32) -> Result<Tensor>
 /// Mean sparse softmax cross-entropy of `logits [B, K, N]` against `labels [B, N]`
 /// (values < K; validate them on the host with [`check_labels`]). The gradient is scaled by `weight`.
 ///
-/// `class_weights` (`[K]`, or empty for the paper's unweighted loss) multiplies
-/// each point's term by the weight of its label. The mean stays over all
+/// `class_weights` (`[K]`, `[B, K]` for a table per sample as [`share_weights`]
+/// makes it, or empty for the paper's unweighted loss) multiplies each point's
+/// term by the weight of its label. The mean stays over all
 /// `B * N` points: PyTorch's weighted mean divides by the sum of the points'
 /// weights instead, which would make a micro-batch's share of the loss depend
 /// on its labels; this way micro-batches add up exactly and weights of 1 give
@@ -114,7 +115,13 @@ pub fn softmax_cross_entropy(
             ),
         ));
     }
-    check_class_weights(class_weights, k)?;
+    // One row for every sample, or a row per sample.
+    let per_sample = class_weights.len() == b * k && b > 1;
+    if per_sample {
+        check_class_weights(class_weights, b * k)?;
+    } else {
+        check_class_weights(class_weights, k)?;
+    }
     let gpu = stream.gpu();
     let ones;
     let class_weights = if class_weights.is_empty() {
@@ -123,14 +130,15 @@ pub fn softmax_cross_entropy(
     } else {
         class_weights
     };
-    let class_weights = gpu.upload_f32("ce.class_weights", class_weights, &[k])?;
+    let class_weights =
+        gpu.upload_f32("ce.class_weights", class_weights, &[class_weights.len()])?;
     let point_loss = gpu.output("ce.point_loss", &[b, n], DType::F32)?;
     let grad = gpu.output("ce.grad_logits", &[b, k, n], DType::F32)?;
     let params = CeParams {
         batch: b as u32,
         classes: k as u32,
         n: n as u32,
-        _pad: 0,
+        weight_stride: if per_sample { k as u32 } else { 0 },
         grad_scale: weight / (b * n) as f32,
     };
     stream.dispatch(
@@ -202,6 +210,46 @@ pub fn check_labels(labels: &[u32], classes: usize) -> Result<()> {
     }
 }
 
+/// Most a function class's weight is raised by [`share_weights`] (a part of one
+/// point in a scene of thousands would otherwise weigh thousands of times more).
+pub const MAX_SHARE_FACTOR: f32 = 64.0;
+
+/// The per-sample weight table `[B, K]` for `labels` `[B, N]`: each function
+/// class (every class but 0, "no function") whose points in a sample are fewer
+/// than `share` times that sample's no-function points is weighted up so that
+/// together they weigh `share` times them (at most [`MAX_SHARE_FACTOR`] times),
+/// on top of `class_weights` (`[K]` or empty for all 1). A small part (a
+/// drawer's handle, 1.5% of its scene) then weighs in every scene as a large one
+/// does, where one class weight would also raise every large part of that class
+/// (a case, all of whose points are grasp). `share` 0 gives `class_weights`
+/// repeated.
+pub fn share_weights(
+    labels: &[u32],
+    batch: usize,
+    classes: usize,
+    class_weights: &[f32],
+    share: f32,
+) -> Vec<f32> {
+    let n = labels.len() / batch.max(1);
+    let mut table = Vec::with_capacity(batch * classes);
+    for sample in labels.chunks(n.max(1)).take(batch) {
+        let mut count = vec![0usize; classes];
+        for &l in sample {
+            count[(l as usize).min(classes - 1)] += 1;
+        }
+        for (c, &points) in count.iter().enumerate() {
+            let base = class_weights.get(c).copied().unwrap_or(1.0);
+            let factor = if c == 0 || points == 0 || share <= 0.0 {
+                1.0
+            } else {
+                (share * count[0] as f32 / points as f32).clamp(1.0, MAX_SHARE_FACTOR)
+            };
+            table.push(base * factor);
+        }
+    }
+    table
+}
+
 /// `class_weights` is empty (unweighted) or one finite weight >= 0 per class.
 pub fn check_class_weights(class_weights: &[f32], classes: usize) -> Result<()> {
     if class_weights.is_empty() {
@@ -231,7 +279,8 @@ pub fn check_class_weights(class_weights: &[f32], classes: usize) -> Result<()> 
 
 pub mod cpu {
     /// (mean loss, gradient scaled by `weight`), accumulated in f64;
-    /// `class_weights` as in [`super::softmax_cross_entropy`] (empty: all 1).
+    /// `class_weights` as in [`super::softmax_cross_entropy`] (`[K]`, `[B, K]`
+    /// or empty: all 1).
     pub fn softmax_cross_entropy(
         logits: &[f32],
         labels: &[u32],
@@ -248,7 +297,12 @@ pub mod cpu {
             for j in 0..n {
                 let at = |c: usize| bi * k * n + c * n + j;
                 let label = (labels[bi * n + j] as usize).min(k - 1);
-                let w = class_weights.get(label).copied().unwrap_or(1.0);
+                let row = if class_weights.len() == b * k {
+                    bi * k
+                } else {
+                    0
+                };
+                let w = class_weights.get(row + label).copied().unwrap_or(1.0);
                 let top = (0..k)
                     .map(|c| logits[at(c)])
                     .fold(f32::NEG_INFINITY, f32::max);

@@ -64,6 +64,13 @@ pub struct TrainConfig {
     /// paper's unweighted loss. Validation loss uses the same weights.
     #[serde(default)]
     pub class_weights: Vec<f32>,
+    /// In each sample, a function class with fewer points than this share of
+    /// the sample's no-function points is weighted up to it (at most
+    /// `ops::loss::MAX_SHARE_FACTOR` times), on top of `class_weights`: small
+    /// parts (a drawer's handle) weigh as much per scene as large ones. 0 (the
+    /// default, left out of the stored config) is off.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub function_point_share: f32,
     #[serde(default)]
     pub pose_target: PoseTarget,
     #[serde(default = "defaults::beta1")]
@@ -277,6 +284,12 @@ impl TrainConfig {
             }
         }
         crate::ops::loss::check_class_weights(&self.class_weights, self.model.classes)?;
+        let share = self.function_point_share;
+        if !(share.is_finite() && (0.0..=MAX_FUNCTION_POINT_SHARE).contains(&share)) {
+            return fail(format!(
+                "function_point_share must be in [0, {MAX_FUNCTION_POINT_SHARE}] (0: off), got {share}"
+            ));
+        }
         if let Some(r) = &self.replay {
             if !(r.share.is_finite() && r.share > 0.0 && r.share < 1.0) {
                 return fail(format!("replay.share must be in (0, 1), got {}", r.share));
@@ -364,4 +377,12 @@ fn parse_value(raw: &str) -> toml::Value {
         Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(raw.into())),
         Err(_) => toml::Value::String(raw.into()),
     }
+}
+
+/// The largest `function_point_share`: a part may be weighed up to as much as
+/// the rest of its scene.
+pub const MAX_FUNCTION_POINT_SHARE: f32 = 1.0;
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }

@@ -179,10 +179,12 @@ impl MetricsAccumulator {
         let mut predicted = Vec::with_capacity(n);
         let mut ce = 0f64;
         let mut class_points = (0u32, 0u32);
+        let labels: Vec<u32> = scene.labels.iter().map(|&l| u32::from(l)).collect();
+        let class_weights = weights.table(&labels, 1, classes);
         for (row, &label) in scene.logits.chunks_exact(classes).zip(scene.labels) {
             let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
             let sum: f64 = row.iter().map(|&v| f64::from(v - max).exp()).sum();
-            let w = weights.class.get(label as usize).copied().unwrap_or(1.0);
+            let w = class_weights.get(label as usize).copied().unwrap_or(1.0);
             ce += f64::from(w) * (sum.ln() - f64::from(row[label as usize] - max));
             let arg = row
                 .iter()

@@ -283,6 +283,7 @@ fn loss_weights(config: &TrainConfig) -> LossWeights {
         ce: config.ce_weight,
         mse: config.mse_weight,
         class: config.class_weights.clone(),
+        share: config.function_point_share,
     }
 }
 

@@ -65,6 +65,21 @@ pub struct LossWeights {
     /// Per-class factors of the cross-entropy's point terms (empty: the
     /// paper's unweighted loss; see `ops::loss::softmax_cross_entropy`).
     pub class: Vec<f32>,
+    /// Each sample's small function parts weighted up to this share of its
+    /// no-function points (`ops::loss::share_weights`); 0: off.
+    pub share: f32,
+}
+
+impl LossWeights {
+    /// The cross-entropy's weight table for `labels` of `batch` samples: `class`,
+    /// or with a `share`, a row per sample.
+    pub fn table(&self, labels: &[u32], batch: usize, classes: usize) -> Vec<f32> {
+        if self.share > 0.0 {
+            loss::share_weights(labels, batch, classes, &self.class, self.share)
+        } else {
+            self.class.clone()
+        }
+    }
 }
 
 impl Default for LossWeights {
@@ -74,6 +89,7 @@ impl Default for LossWeights {
             ce: 0.9,
             mse: 0.1,
             class: Vec::new(),
+            share: 0.0,
         }
     }
 }
@@ -282,7 +298,11 @@ impl Model {
         dropout_seed: u32,
         profile: bool,
     ) -> Result<(LossValues, Vec<Tensor>, StageTimes)> {
-        for (what, v) in [("ce", weights.ce), ("mse", weights.mse)] {
+        for (what, v) in [
+            ("ce", weights.ce),
+            ("mse", weights.mse),
+            ("share", weights.share),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(Error::Invalid(format!(
                     "loss weight {what} = {v} must be finite and >= 0"
@@ -313,8 +333,11 @@ impl Model {
             )?;
             let seed = chunk_dropout_seed(dropout_seed, range.start);
             let tape = self.record_forward(&mut rec, gpu, &part, Some(seed))?;
+            let chunk_labels = &batch.labels[range.start * n..range.end * n];
+            let class = weights.table(chunk_labels, part.batch, self.config.classes);
+            let targets = (&labels, &targets);
             let (ce, mse, grads) =
-                self.record_backward(&mut rec, &tape, &labels, &targets, weights, share)?;
+                self.record_backward(&mut rec, &tape, targets, &class, weights, share)?;
             match acc.as_mut() {
                 None => acc = Some(grads),
                 Some(acc) => {

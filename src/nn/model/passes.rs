@@ -187,8 +187,8 @@ impl Model {
         &self,
         rec: &mut Recorder,
         t: &Tape,
-        labels: &Tensor,
-        targets: &Tensor,
+        (labels, targets): (&Tensor, &Tensor),
+        class: &[f32],
         weights: &LossWeights,
         share: f32,
     ) -> Result<(Tensor, Tensor, Vec<Tensor>)> {
@@ -196,8 +196,7 @@ impl Model {
         let w = c.widths();
         let mut grads: Vec<Option<Tensor>> = vec![None; self.params.len()];
         let s = rec.s();
-        let ce =
-            loss::softmax_cross_entropy(s, &t.logits, labels, &weights.class, weights.ce * share)?;
+        let ce = loss::softmax_cross_entropy(s, &t.logits, labels, class, weights.ce * share)?;
         let pose_out = t.pose.last().expect("non-empty");
         let mse = loss::mean_squared_error(s, pose_out, targets, weights.mse * share)?;
         rec.mark("backward loss")?;
