@@ -169,12 +169,20 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
     );
     // The class balance, to choose `class_weights` from (pour parts are small).
     eprintln!(
-        "training points per class: {}; class weights: {}",
+        "training points per class: {}; class weights: {}{}",
         class_fractions(&train_set.labels, &vocabulary),
         if config.class_weights.is_empty() {
             "none (the paper's loss)".to_string()
         } else {
             format!("{:?}", config.class_weights)
+        },
+        if config.function_point_share > 0.0 {
+            format!(
+                "; function point share {} (small parts weighted up per sample)",
+                config.function_point_share
+            )
+        } else {
+            String::new()
         }
     );
     let mut options = TrainOptions {
