@@ -394,40 +394,19 @@ fn grouped_linear_rejects_bad_shapes() {
     let inv = inverse_index::build(&mut s, &idx, n).unwrap();
     let dz = up(&vec![0.0; b * cout * cols], &[b, cout, cols]);
     let dz_bad = up(&vec![0.0; b * cout * (cols + 1)], &[b, cout, cols + 1]);
-    let e = err_text(
-        grouped_linear::GroupedLayer {
-            features: &f,
-            idx: &idx,
-            rel: &rel,
-            w: &split,
-            compact: None,
-        }
-        .backward(&mut s, &inv, &dz_bad, true)
-        .map(drop),
-    );
-    assert!(e.contains("expected F32 [2, 4, 12]"), "{e}");
-    let inv_small = inverse_index::build(&mut s, &idx, n - 1).unwrap();
-    let e = err_text(
-        grouped_linear::GroupedLayer {
-            features: &f,
-            idx: &idx,
-            rel: &rel,
-            w: &split,
-            compact: None,
-        }
-        .backward(&mut s, &inv_small, &dz, true)
-        .map(drop),
-    );
-    assert!(e.contains("inverse index"), "{e}");
-    assert!(grouped_linear::GroupedLayer {
+    let layer = grouped_linear::GroupedLayer {
         features: &f,
         idx: &idx,
         rel: &rel,
         w: &split,
-        compact: None
-    }
-    .backward(&mut s, &inv, &dz, true)
-    .is_ok());
+        compact: None,
+    };
+    let e = err_text(layer.backward(&mut s, &inv, &dz_bad, true).map(drop));
+    assert!(e.contains("expected F32 [2, 4, 12]"), "{e}");
+    let inv_small = inverse_index::build(&mut s, &idx, n - 1).unwrap();
+    let e = err_text(layer.backward(&mut s, &inv_small, &dz, true).map(drop));
+    assert!(e.contains("inverse index"), "{e}");
+    assert!(layer.backward(&mut s, &inv, &dz, true).is_ok());
 }
 
 #[test]
