@@ -179,8 +179,13 @@ impl MetricsAccumulator {
         let mut predicted = Vec::with_capacity(n);
         let mut ce = 0f64;
         let mut class_points = (0u32, 0u32);
-        let labels: Vec<u32> = scene.labels.iter().map(|&l| u32::from(l)).collect();
-        let class_weights = weights.table(&labels, 1, classes);
+        // A row of its own only with a function point share.
+        let class_weights: std::borrow::Cow<[f32]> = if weights.share > 0.0 {
+            let labels: Vec<u32> = scene.labels.iter().map(|&l| u32::from(l)).collect();
+            weights.table(&labels, 1, classes).into()
+        } else {
+            weights.class.as_slice().into()
+        };
         for (row, &label) in scene.logits.chunks_exact(classes).zip(scene.labels) {
             let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
             let sum: f64 = row.iter().map(|&v| f64::from(v - max).exp()).sum();
