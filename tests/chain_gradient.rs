@@ -58,15 +58,49 @@ fn cpu_loss_with_flag(sc: &Scene, p: &[f32], flag: &[f32]) -> f64 {
     let centers_idx = fps::cpu::farthest_point_sampling(&sc.xyz, B, N, S);
     let centers = group::cpu::gather_points(&sc.xyz, &centers_idx, B, N, S);
     let nb = ball_query::cpu::ball_query(&sc.xyz, &centers, B, N, S, RADIUS, K);
-    let grouped = group::cpu::group_points(&sc.xyz, &centers, flag, &nb, B, N, S, K, 1);
-    let h = mlp::cpu::linear_forward(&grouped, w1, b1, B, 4, H, S * K, true);
+    let grouped = group::cpu::group_points(
+        &sc.xyz,
+        &centers,
+        flag,
+        &nb,
+        group::cpu::GroupDims {
+            batch: B,
+            n: N,
+            s: S,
+            k: K,
+            c: 1,
+        },
+    );
+    let h = mlp::cpu::linear_forward(
+        &grouped,
+        w1,
+        b1,
+        mlp::cpu::LinearDims {
+            batch: B,
+            cin: 4,
+            cout: H,
+            p: S * K,
+        },
+        true,
+    );
     let (pooled, _) = pool::cpu::max_pool(&h, K);
     let (nn_idx, nn_w) = interpolate::cpu::three_nn(&sc.xyz, &centers, B, N, S);
     let interp = interpolate::cpu::interpolate(&pooled, &nn_idx, &nn_w, B, H, S);
     let mut cat = vec![0f32; B * (H + 1) * N];
-    tensor::cpu::copy_channels(&interp, H, 0, &mut cat, H + 1, 0, H, B, N);
-    tensor::cpu::copy_channels(flag, 1, 0, &mut cat, H + 1, H, 1, B, N);
-    let logits = mlp::cpu::linear_forward(&cat, w2, b2, B, H + 1, CLASSES, N, false);
+    tensor::cpu::copy_channels(&interp, 0, &mut cat, 0, H, B, N);
+    tensor::cpu::copy_channels(flag, 0, &mut cat, H, 1, B, N);
+    let logits = mlp::cpu::linear_forward(
+        &cat,
+        w2,
+        b2,
+        mlp::cpu::LinearDims {
+            batch: B,
+            cin: H + 1,
+            cout: CLASSES,
+            p: N,
+        },
+        false,
+    );
     loss::cpu::softmax_cross_entropy(&logits, &sc.labels, &[], B, CLASSES, N, 1.0).0 as f64
 }
 

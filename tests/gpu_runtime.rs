@@ -178,7 +178,18 @@ fn recycled_garbage_never_leaks_into_mlp_outputs() {
         poisoned,
         "the test must exercise a recycled buffer"
     );
-    let want = mlp::cpu::linear_forward(&x, &w, &bias, b, cin, cout, p, false);
+    let want = mlp::cpu::linear_forward(
+        &x,
+        &w,
+        &bias,
+        mlp::cpu::LinearDims {
+            batch: b,
+            cin,
+            cout,
+            p,
+        },
+        false,
+    );
     common::assert_close(
         "recycled mlp output",
         &g.read_f32(&y).unwrap(),

@@ -254,8 +254,19 @@ fn group_points_matches_cpu_twin() {
         let f = (c > 0).then_some(&ft);
         let got = run(|s| group::group_points(s, &xyz, &centers, f, &it));
         assert_eq!(got.shape, [sc.b, 3 + c, sc.s * k]);
-        let want =
-            group::cpu::group_points(&sc.xyz, &sc.centers, &feats, &idx, sc.b, sc.n, sc.s, k, c);
+        let want = group::cpu::group_points(
+            &sc.xyz,
+            &sc.centers,
+            &feats,
+            &idx,
+            group::cpu::GroupDims {
+                batch: sc.b,
+                n: sc.n,
+                s: sc.s,
+                k,
+                c,
+            },
+        );
         assert_close(
             &format!("group_points K={k} C={c}"),
             &read(&got),
@@ -477,7 +488,19 @@ fn group_points_backward_matches_cpu_gradient_and_is_deterministic() {
 
     let loss = |f: &[f32]| {
         dot(
-            &group::cpu::group_points(&sc.xyz, &sc.centers, f, &idx, sc.b, sc.n, sc.s, k, c),
+            &group::cpu::group_points(
+                &sc.xyz,
+                &sc.centers,
+                f,
+                &idx,
+                group::cpu::GroupDims {
+                    batch: sc.b,
+                    n: sc.n,
+                    s: sc.s,
+                    k,
+                    c,
+                },
+            ),
             &r,
         )
     };
@@ -561,7 +584,7 @@ fn gather_sum_with_weights_matches_cpu_and_finite_differences() {
     };
     let got = backward(Some(&wt));
     let inv = inverse_index::cpu::build(&idx, b, q * 3, m);
-    let want = inverse_index::cpu::gather_sum(&r, b, ctot, q, off, c, &inv, Some(&w), 3);
+    let want = inverse_index::cpu::gather_sum(&r, off, c, &inv, Some(&w), 3);
     assert_close("gather_sum weighted", &got, &want, 1e-5, 1e-6);
     let again = backward(Some(&wt));
     assert!(
@@ -571,7 +594,7 @@ fn gather_sum_with_weights_matches_cpu_and_finite_differences() {
         "not bit-identical over two runs"
     );
     let unweighted = backward(None);
-    let want = inverse_index::cpu::gather_sum(&r, b, ctot, q, off, c, &inv, None, 3);
+    let want = inverse_index::cpu::gather_sum(&r, off, c, &inv, None, 3);
     assert_close("gather_sum unweighted", &unweighted, &want, 1e-5, 1e-6);
 
     let r_block: Vec<f32> = (0..b)
@@ -633,8 +656,8 @@ fn copy_channels_concat_and_slice() {
     let (at, bt) = (up(&a, &[b, ca, n]), up(&bm, &[b, cb, n]));
     let concat_cpu = |a: &[f32]| {
         let mut out = vec![0f32; b * (ca + cb) * n];
-        tensor::cpu::copy_channels(a, ca, 0, &mut out, ca + cb, 0, ca, b, n);
-        tensor::cpu::copy_channels(&bm, cb, 0, &mut out, ca + cb, ca, cb, b, n);
+        tensor::cpu::copy_channels(a, 0, &mut out, 0, ca, b, n);
+        tensor::cpu::copy_channels(&bm, 0, &mut out, ca, cb, b, n);
         out
     };
     let want = concat_cpu(&a);
@@ -667,7 +690,7 @@ fn copy_channels_concat_and_slice() {
             200,
         );
         let mut want_gb = vec![0f32; b * cb * n];
-        tensor::cpu::copy_channels(&r, ca + cb, ca, &mut want_gb, cb, 0, cb, b, n);
+        tensor::cpu::copy_channels(&r, ca, &mut want_gb, 0, cb, b, n);
         assert_eq!(read(&gb), want_gb, "{variant:?}");
     }
     // u32 tensors copy bit-exactly too.

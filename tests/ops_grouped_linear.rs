@@ -73,14 +73,29 @@ fn fused_kernel_matches_cpu_twin() {
         );
         let mut first: Option<Vec<f32>> = None;
         for relu in [false, true] {
-            let want = cpu::grouped_linear(&h, &idx, &rel, &w, b, n, cols, cout, relu);
+            let want = cpu::grouped_linear(
+                &h,
+                &idx,
+                &rel,
+                &w,
+                cpu::GroupedDims {
+                    batch: b,
+                    n,
+                    cols,
+                    cout,
+                },
+                relu,
+            );
             if relu {
                 let zeros = want.iter().filter(|&&v| v == 0.0).count();
                 assert!(zeros > want.len() / 4, "the ReLU clamps little");
             }
             for variant in variants(n) {
                 let got = run(|st| {
-                    grouped_linear::grouped_linear_with(st, &ht, &it, &rt, &wt, relu, variant)
+                    grouped_linear::GroupedLinear::new(&ht, &it, &rt, &wt)
+                        .relu(relu)
+                        .variant(variant)
+                        .record(st)
                 });
                 assert_eq!(got.shape, [b, cout, cols]);
                 let got = read(&got);
@@ -107,19 +122,32 @@ fn uniform_variant_needs_few_enough_points() {
     let (h, idx) = (up(&h_host, &[1, 4, n]), up_u32(&idx_host, &[1, 1, 4]));
     let (rel, w) = (up(&rel_host, &[1, 3, 4]), up(&w_host, &[4, 3]));
     let mut s = Stream::new(gpu());
-    let e = err_text(grouped_linear::grouped_linear_with(
-        &mut s,
-        &h,
-        &idx,
-        &rel,
-        &w,
-        true,
-        GroupedLinearVariant::UniformH,
-    ));
+    let e = err_text(
+        grouped_linear::GroupedLinear::new(&h, &idx, &rel, &w)
+            .relu(true)
+            .variant(GroupedLinearVariant::UniformH)
+            .record(&mut s),
+    );
     assert!(e.contains("N <= 4096"), "{e}");
     // The default variant falls back to StorageH.
-    let got = run(|st| grouped_linear::grouped_linear(st, &h, &idx, &rel, &w, false));
-    let want = cpu::grouped_linear(&h_host, &idx_host, &rel_host, &w_host, 1, n, 4, 4, false);
+    let got = run(|st| {
+        grouped_linear::GroupedLinear::new(&h, &idx, &rel, &w)
+            .relu(false)
+            .record(st)
+    });
+    let want = cpu::grouped_linear(
+        &h_host,
+        &idx_host,
+        &rel_host,
+        &w_host,
+        cpu::GroupedDims {
+            batch: 1,
+            n,
+            cols: 4,
+            cout: 4,
+        },
+        false,
+    );
     assert_close("N = 4097", &read(&got), &want, REL, FLOOR);
 }
 
@@ -193,8 +221,31 @@ impl Layer {
     /// The dense formulation on the CPU: group_points, then the MLP layer.
     fn dense_cpu(&self, w: &[f32], bias: &[f32], f: &[f32], relu: bool) -> Vec<f32> {
         let (b, n, s, k, c) = (self.b, self.n, self.s, self.k, self.c);
-        let g = group::cpu::group_points(&self.xyz, &self.centers, f, &self.idx, b, n, s, k, c);
-        mlp::cpu::linear_forward(&g, w, bias, b, 3 + c, self.cout, s * k, relu)
+        let g = group::cpu::group_points(
+            &self.xyz,
+            &self.centers,
+            f,
+            &self.idx,
+            group::cpu::GroupDims {
+                batch: b,
+                n,
+                s,
+                k,
+                c,
+            },
+        );
+        mlp::cpu::linear_forward(
+            &g,
+            w,
+            bias,
+            mlp::cpu::LinearDims {
+                batch: b,
+                cin: 3 + c,
+                cout: self.cout,
+                p: s * k,
+            },
+            relu,
+        )
     }
 }
 
@@ -300,19 +351,54 @@ fn decomposed_layer_equals_dense_group_and_linear() {
             }
 
             // The CPU twins of the decomposed layer.
-            let (b, n, c, cout) = (l.b, l.n, l.c, l.cout);
-            let want_rel =
-                group::cpu::group_points(&l.xyz, &l.centers, &[], &l.idx, b, n, l.s, k, 0);
+            let (b, n, cout) = (l.b, l.n, l.cout);
+            let want_rel = group::cpu::group_points(
+                &l.xyz,
+                &l.centers,
+                &[],
+                &l.idx,
+                group::cpu::GroupDims {
+                    batch: b,
+                    n,
+                    s: l.s,
+                    k,
+                    c: 0,
+                },
+            );
             assert_close(&what("rel"), &rel, &want_rel, REL, 1e-6);
-            let want_y = cpu::forward(&l.f, &l.idx, &rel, &l.w, &l.bias, b, n, cols, c, cout, relu);
+            let want_y = cpu::forward(
+                &l.f,
+                &l.idx,
+                &rel,
+                &l.w,
+                &l.bias,
+                cpu::GroupedDims {
+                    batch: b,
+                    n,
+                    cols,
+                    cout,
+                },
+                relu,
+            );
             assert_close(&what("y (twin)"), &y, &want_y, REL, FLOOR);
             let dz = if relu {
                 mechknow::nn::elementwise::cpu::relu_mask(&dy_host, &y)
             } else {
                 dy_host.clone()
             };
-            let (want_df, want_dw, want_db) =
-                cpu::backward(&l.f, &l.idx, &rel, &l.w, &dz, b, n, cols, c, cout);
+            let (want_df, want_dw, want_db) = cpu::backward(
+                &l.f,
+                &l.idx,
+                &rel,
+                &l.w,
+                &dz,
+                cpu::GroupedDims {
+                    batch: b,
+                    n,
+                    cols,
+                    cout,
+                },
+            );
             assert_close(&what("dF (twin)"), &df, &want_df, 1e-5, 0.1);
             assert_close(&what("dW (twin)"), &dw, &want_dw, 1e-4, 1.0);
             assert_close(&what("db (twin)"), &db, &want_db, 1e-4, 1.0);
@@ -366,7 +452,11 @@ fn grouped_linear_rejects_bad_shapes() {
     let rel = up(&vec![0.0; b * 3 * cols], &[b, 3, cols]);
     let w = up(&vec![0.0; cout * 3], &[cout, 3]);
     let mut gl = |h: &Tensor, idx: &Tensor, rel: &Tensor, w: &Tensor| {
-        err_text(grouped_linear::grouped_linear(&mut s, h, idx, rel, w, true))
+        err_text(
+            grouped_linear::GroupedLinear::new(h, idx, rel, w)
+                .relu(true)
+                .record(&mut s),
+        )
     };
     let idx_b1 = up_u32(&vec![0; cols], &[1, sk.0, sk.1]);
     assert!(gl(&h, &idx_b1, &rel, &w).contains("differ in B"));
@@ -460,13 +550,17 @@ fn compacted_layer_equals_the_padded_one() {
             .bias(&t.bias)
             .forward(&mut s)
             .unwrap();
-        let y =
-            grouped_linear::grouped_linear_with(&mut s, &h, &t.idx, &rel, &w.xyz, true, variant)
-                .unwrap();
+        let y = grouped_linear::GroupedLinear::new(&h, &t.idx, &rel, &w.xyz)
+            .relu(true)
+            .variant(variant)
+            .record(&mut s)
+            .unwrap();
         let want = compact::gather_columns_with(&mut s, &y, &k.flat_from_padded, true).unwrap();
-        let flat =
-            grouped_linear::grouped_linear_compacted(&mut s, &h, &t.idx, &rel, &w.xyz, true, &k)
-                .unwrap();
+        let flat = grouped_linear::GroupedLinear::new(&h, &t.idx, &rel, &w.xyz)
+            .relu(true)
+            .compact(&k)
+            .record(&mut s)
+            .unwrap();
         let inv = inverse_index::build(&mut s, &t.idx, l.n).unwrap();
         let g = grouped_linear::GroupedLayer {
             features: &t.f,

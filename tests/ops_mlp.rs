@@ -61,7 +61,16 @@ impl Layer {
     }
     fn cpu_forward(&self, relu: bool) -> Vec<f32> {
         cpu::linear_forward(
-            &self.x, &self.w, &self.bias, self.b, self.cin, self.cout, self.p, relu,
+            &self.x,
+            &self.w,
+            &self.bias,
+            cpu::LinearDims {
+                batch: self.b,
+                cin: self.cin,
+                cout: self.cout,
+                p: self.p,
+            },
+            relu,
         )
     }
 }
@@ -150,7 +159,18 @@ fn forward_without_bias_matches_the_twin_with_zero_bias() {
     for (seed, &(b, cin, cout, p)) in SHAPES.iter().enumerate().take(4) {
         let l = Layer::new(seed as u64 + 20, b, cin, cout, p);
         let zero = vec![0.0; cout];
-        let want = cpu::linear_forward(&l.x, &l.w, &zero, b, cin, cout, p, false);
+        let want = cpu::linear_forward(
+            &l.x,
+            &l.w,
+            &zero,
+            cpu::LinearDims {
+                batch: b,
+                cin,
+                cout,
+                p,
+            },
+            false,
+        );
         let (x, w, _) = l.upload();
         let mut s = Stream::new(gpu());
         let y = mlp::Linear::new(&x, &w).forward(&mut s).unwrap();
@@ -230,7 +250,19 @@ fn backward_matches_cpu_twin() {
         for variant in variants() {
             let (y, dx, dw, db) = backward(&l, &dy, relu, need_dx, variant);
             // The twin takes the GPU's y so that both see the same ReLU mask.
-            let (wdx, wdw, wdb) = cpu::linear_backward(&l.x, &l.w, &y, &dy, b, cin, cout, p, relu);
+            let (wdx, wdw, wdb) = cpu::linear_backward(
+                &l.x,
+                &l.w,
+                &y,
+                &dy,
+                cpu::LinearDims {
+                    batch: b,
+                    cin,
+                    cout,
+                    p,
+                },
+                relu,
+            );
             let what = format!("{variant:?} relu={relu} B={b} {cin}->{cout} P={p}");
             if need_dx {
                 assert_close(&format!("dx {what}"), &dx, &wdx, REL, FLOOR);
@@ -332,8 +364,19 @@ fn results_are_bit_identical_across_runs() {
             );
         }
         // Long sums (4100 points per split): f32 vs the twin's f64, looser.
-        let (wdx, wdw, wdb) =
-            cpu::linear_backward(&l.x, &l.w, &first.0, &dy, b, cin, cout, p, true);
+        let (wdx, wdw, wdb) = cpu::linear_backward(
+            &l.x,
+            &l.w,
+            &first.0,
+            &dy,
+            cpu::LinearDims {
+                batch: b,
+                cin,
+                cout,
+                p,
+            },
+            true,
+        );
         assert_close(&format!("dx {variant:?}"), &first.1, &wdx, REL, FLOOR);
         assert_close(&format!("dw {variant:?}"), &first.2, &wdw, 1e-4, 1.0);
         assert_close(&format!("db {variant:?}"), &first.3, &wdb, 1e-4, 1.0);
@@ -766,15 +809,37 @@ fn head_backward_matches_the_stored_dz_path() {
                 );
             }
             // CPU twin: dZ1 = scale * W1^T dl * (h > 0), then layer 0's backward.
-            let (dh, dw1, db1) =
-                cpu::linear_backward(&h, &w1, &dl, &dl, b, hidden, classes, p, false);
+            let (dh, dw1, db1) = cpu::linear_backward(
+                &h,
+                &w1,
+                &dl,
+                &dl,
+                cpu::LinearDims {
+                    batch: b,
+                    cin: hidden,
+                    cout: classes,
+                    p,
+                },
+                false,
+            );
             let dz: Vec<f32> = dh
                 .iter()
                 .zip(&h)
                 .map(|(&d, &hv)| if hv > 0.0 { scale * d } else { 0.0 })
                 .collect();
-            let (mut dx0, dw0, db0) =
-                cpu::linear_backward(&x, &w0, &h, &dz, b, cin, hidden, p, false);
+            let (mut dx0, dw0, db0) = cpu::linear_backward(
+                &x,
+                &w0,
+                &h,
+                &dz,
+                cpu::LinearDims {
+                    batch: b,
+                    cin,
+                    cout: hidden,
+                    p,
+                },
+                false,
+            );
             if masked {
                 for (d, &m) in dx0.iter_mut().zip(&below) {
                     if m <= 0.0 {

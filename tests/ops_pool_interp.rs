@@ -358,7 +358,7 @@ fn interpolate_matches_cpu_twin_and_writes_only_its_channels() {
                 .unwrap();
             let mut s = Stream::new(g);
             let write = interpolate::Store::Write;
-            interpolate::interpolate_with(&mut s, &f, &i, &w, &wide, offset, write, variant)
+            interpolate::interpolate_with(&mut s, &f, (&i, &w), &wide, offset, write, variant)
                 .unwrap();
             s.submit().unwrap();
             let got = read_f32(&wide);
@@ -407,7 +407,8 @@ fn interpolate_accumulate_matches_cpu_twin() {
                 let out = g.upload_f32("out", &base, &[b, c, n]).unwrap();
                 let mut s = Stream::new(g);
                 let store = interpolate::Store::Accumulate { relu };
-                interpolate::interpolate_with(&mut s, &f, &i, &w, &out, 0, store, variant).unwrap();
+                interpolate::interpolate_with(&mut s, &f, (&i, &w), &out, 0, store, variant)
+                    .unwrap();
                 s.submit().unwrap();
                 let name = format!("accumulate {variant:?} relu {relu} {b}x{c}x{n} from {m}");
                 assert_close(&name, &read_f32(&out), &want, 1e-5, 1e-6);
@@ -469,7 +470,7 @@ fn interpolate_rejects_bad_shapes() {
     // Blocked needs C % 4 == 0 and N % 4 == 0 (here C = 3).
     let blocked = interpolate::InterpolateVariant::Blocked;
     let write = interpolate::Store::Write;
-    assert!(interpolate::interpolate_with(&mut s, &f, &i, &w, &out, 0, write, blocked).is_err());
+    assert!(interpolate::interpolate_with(&mut s, &f, (&i, &w), &out, 0, write, blocked).is_err());
     s.submit().unwrap();
 }
 
@@ -605,16 +606,8 @@ fn interpolate_backward_matches_twin_finite_differences_and_is_deterministic() {
         let r = Rng::new(77).vec(b * ctot * n, -1.0, 1.0);
         let rt = g.upload_f32("r", &r, &[b, ctot, n]).unwrap();
         let analytic = run_interpolate_backward(&rt, offset, &case, &i, &w);
-        let want = interpolate::cpu::interpolate_backward(
-            &r,
-            ctot,
-            offset,
-            c,
-            &case.idx,
-            &case.weight,
-            b,
-            m,
-        );
+        let want =
+            interpolate::cpu::interpolate_backward(&r, offset, c, &case.idx, &case.weight, b, m);
         assert_close("interpolate_backward", &analytic, &want, 1e-5, 1e-5);
         // L = sum(out[:, offset..offset+c] * R[:, offset..offset+c]).
         let loss = |f: &[f32]| {
@@ -672,8 +665,7 @@ fn out_of_range_indices_contribute_nothing() {
         interpolate::interpolate_with(
             &mut s,
             &f,
-            &i,
-            &w,
+            (&i, &w),
             &out,
             0,
             interpolate::Store::Write,
@@ -694,7 +686,7 @@ fn out_of_range_indices_contribute_nothing() {
     let mut s = Stream::new(g);
     let gf = interpolate::interpolate_backward(&mut s, &gt, 0, c, &i, &w, m).unwrap();
     s.submit().unwrap();
-    let want_grad = interpolate::cpu::interpolate_backward(&grad, c, 0, c, &idx, &weight, b, m);
+    let want_grad = interpolate::cpu::interpolate_backward(&grad, 0, c, &idx, &weight, b, m);
     assert_close("backward", &read_f32(&gf), &want_grad, 1e-6, 1e-6);
 }
 

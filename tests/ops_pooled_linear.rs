@@ -134,7 +134,19 @@ fn sparse_matches_cpu_twin_and_dense_pair() {
             for variant in variants(k) {
                 let (_, pooled, argmax, dx, dw, db) = run(&c, &grad, relu, need_dx, variant);
                 let (wdx, wdw, wdb) = cpu::pooled_linear_backward(
-                    &c.x, &c.w, &pooled, &argmax, &grad, b, cin, cout, s, k, relu,
+                    &c.x,
+                    &c.w,
+                    &pooled,
+                    &argmax,
+                    &grad,
+                    cpu::PooledDims {
+                        batch: b,
+                        cin,
+                        cout,
+                        s,
+                        k,
+                    },
+                    relu,
                 );
                 let what = format!("{variant:?} {what}");
                 // Dense sums dW in another f32 order than the twin's f64.
@@ -224,12 +236,34 @@ fn fused_forward_matches_cpu_twin_and_dense_pair() {
         for relu in [true, false] {
             let what = format!("B={b} {cin}->{cout} S={s} K={k} relu={relu}");
             let (pooled, argmax) = forward(&c, relu, PooledVariant::Dense);
-            let (want, want_arg) =
-                cpu::pooled_linear_forward(&c.x, &c.w, &c.bias, b, cin, cout, s, k, relu);
+            let (want, want_arg) = cpu::pooled_linear_forward(
+                &c.x,
+                &c.w,
+                &c.bias,
+                cpu::PooledDims {
+                    batch: b,
+                    cin,
+                    cout,
+                    s,
+                    k,
+                },
+                relu,
+            );
             assert_close(&format!("pooled {what}"), &pooled, &want, REL, FLOOR);
             // The twin sums without FMA: an arg-max may differ only where the
             // twin's own values at both indices tie within REL.
-            let y = mlp::cpu::linear_forward(&c.x, &c.w, &c.bias, b, cin, cout, s * k, relu);
+            let y = mlp::cpu::linear_forward(
+                &c.x,
+                &c.w,
+                &c.bias,
+                mlp::cpu::LinearDims {
+                    batch: b,
+                    cin,
+                    cout,
+                    p: s * k,
+                },
+                relu,
+            );
             for (i, (&a, &wa)) in argmax.iter().zip(&want_arg).enumerate() {
                 total += 1;
                 if a != wa {
@@ -349,7 +383,18 @@ fn gradients_match_finite_differences() {
     // maxima keep clear of the runner-up, so no step changes the arg-max.
     let cols = |c: &Case| c.s * c.k;
     let margin_ok = |c: &Case| {
-        let z = mlp::cpu::linear_forward(&c.x, &c.w, &c.bias, c.b, c.cin, c.cout, cols(c), false);
+        let z = mlp::cpu::linear_forward(
+            &c.x,
+            &c.w,
+            &c.bias,
+            mlp::cpu::LinearDims {
+                batch: c.b,
+                cin: c.cin,
+                cout: c.cout,
+                p: cols(c),
+            },
+            false,
+        );
         if z.iter().any(|v| v.abs() < 4.0 * EPS * c.cin as f32) {
             return false;
         }
@@ -682,7 +727,19 @@ fn group_ranges_match_whole_stages_and_the_twin() {
                 assert_eq!(bits(&cols(&dx, cin, p, r.col0, n)), bits(&wdx), "dx {what}");
                 // The twin's dW and db of this range, summed over the ranges.
                 let (_, tdw, tdb) = cpu::pooled_linear_backward(
-                    &sub, &w, &wp, &wa, &sub_grad, 1, cin, cout, r.groups, r.nsample, relu,
+                    &sub,
+                    &w,
+                    &wp,
+                    &wa,
+                    &sub_grad,
+                    cpu::PooledDims {
+                        batch: 1,
+                        cin,
+                        cout,
+                        s: r.groups,
+                        k: r.nsample,
+                    },
+                    relu,
                 );
                 for (a, v) in want_dw.iter_mut().zip(tdw) {
                     *a += v;

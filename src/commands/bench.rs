@@ -308,7 +308,10 @@ pub fn run(gpu: &Gpu, options: &BenchOptions) -> Result<BenchReport> {
                     let h = mlp::Linear::new(&feat2, &w.features)
                         .bias(&b20)
                         .forward(s)?;
-                    grouped_linear::grouped_linear_with(s, &h, &idx2, &rel, &w.xyz, true, variant)
+                    grouped_linear::GroupedLinear::new(&h, &idx2, &rel, &w.xyz)
+                        .relu(true)
+                        .variant(variant)
+                        .record(s)
                         .map(drop)
                 })
             },

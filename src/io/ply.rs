@@ -1506,33 +1506,18 @@ mod tests {
             matches!(&e, PlyError::BadAscii { line: 24, token: 6, msg } if msg.contains("green") && msg.contains("zz")),
             "{e}"
         );
-        let short = ASCII_FACES.replace("1 2 3 0 1 2 3 100000", "1 2 3 0 1 2 3");
-        assert!(matches!(
-            read_ply(short.as_bytes()).unwrap_err(),
-            PlyError::BadAscii {
-                line: 24,
-                token: 8,
-                ..
-            }
-        ));
-        let long = ASCII_FACES.replace("1 2 3 0 1 2 3 100000", "1 2 3 0 1 2 3 100000 5");
-        assert!(matches!(
-            read_ply(long.as_bytes()).unwrap_err(),
-            PlyError::BadAscii {
-                line: 24,
-                token: 9,
-                ..
-            }
-        ));
-        let range = ASCII_FACES.replace("255 0 10", "256 0 10");
-        assert!(matches!(
-            read_ply(range.as_bytes()).unwrap_err(),
-            PlyError::BadAscii {
-                line: 22,
-                token: 7,
-                ..
-            }
-        ));
+        // A row one token short or long, and a colour out of its uchar range.
+        for (from, to, want_line, want_token) in [
+            ("1 2 3 0 1 2 3 100000", "1 2 3 0 1 2 3", 24, 8),
+            ("1 2 3 0 1 2 3 100000", "1 2 3 0 1 2 3 100000 5", 24, 9),
+            ("255 0 10", "256 0 10", 22, 7),
+        ] {
+            let e = read_ply(ASCII_FACES.replace(from, to).as_bytes()).unwrap_err();
+            assert!(
+                matches!(e, PlyError::BadAscii { line, token, .. } if line == want_line && token == want_token),
+                "{to}: {e}"
+            );
+        }
         let frac = ASCII_FACES.replace("255 0 10", "2.5 0 10");
         assert_eq!(kind(&read_ply(frac.as_bytes()).unwrap_err()), "BadAscii");
         let integral = ASCII_FACES.replace("255 0 10", "255.0 0 10");

@@ -71,7 +71,18 @@ impl Net<'_> {
 
     fn layer(&self, x: &[f32], batch: usize, p: usize, l: usize) -> Vec<f32> {
         let s = &self.specs[l];
-        mlp::cpu::linear_forward(x, self.w(l), self.b(l), batch, s.cin, s.cout, p, s.relu)
+        mlp::cpu::linear_forward(
+            x,
+            self.w(l),
+            self.b(l),
+            mlp::cpu::LinearDims {
+                batch,
+                cin: s.cin,
+                cout: s.cout,
+                p,
+            },
+            s.relu,
+        )
     }
 
     fn mlp(&self, x: &[f32], batch: usize, p: usize, prefix: &str) -> Vec<Vec<f32>> {
@@ -104,10 +115,12 @@ impl Net<'_> {
                 self.w(l),
                 &outs[i],
                 &d,
-                batch,
-                s.cin,
-                s.cout,
-                p,
+                mlp::cpu::LinearDims {
+                    batch,
+                    cin: s.cin,
+                    cout: s.cout,
+                    p,
+                },
                 s.relu,
             );
             grads[2 * l] = dw;
@@ -126,14 +139,38 @@ impl Net<'_> {
         let c1 = group::cpu::gather_points(&inp.xyz, &i1, b, n, s1);
         let nb1 =
             ball_query::cpu::ball_query(&inp.xyz, &c1, b, n, s1, c.network_radius(&c.sa1), k1);
-        let g1 = group::cpu::group_points(&inp.xyz, &c1, &inp.flag, &nb1, b, n, s1, k1, 1);
+        let g1 = group::cpu::group_points(
+            &inp.xyz,
+            &c1,
+            &inp.flag,
+            &nb1,
+            group::cpu::GroupDims {
+                batch: b,
+                n,
+                s: s1,
+                k: k1,
+                c: 1,
+            },
+        );
         let sa1 = self.mlp(&g1, b, s1 * k1, "sa1.");
         let (f1, argmax1) = pool::cpu::max_pool(sa1.last().expect("layer"), k1);
 
         let i2 = fps::cpu::farthest_point_sampling(&c1, b, s1, s2);
         let c2 = group::cpu::gather_points(&c1, &i2, b, s1, s2);
         let nb2 = ball_query::cpu::ball_query(&c1, &c2, b, s1, s2, c.network_radius(&c.sa2), k2);
-        let g2 = group::cpu::group_points(&c1, &c2, &f1, &nb2, b, s1, s2, k2, w.sa1);
+        let g2 = group::cpu::group_points(
+            &c1,
+            &c2,
+            &f1,
+            &nb2,
+            group::cpu::GroupDims {
+                batch: b,
+                n: s1,
+                s: s2,
+                k: k2,
+                c: w.sa1,
+            },
+        );
         let sa2 = self.mlp(&g2, b, s2 * k2, "sa2.");
         let (f2, argmax2) = pool::cpu::max_pool(sa2.last().expect("layer"), k2);
 
@@ -145,24 +182,24 @@ impl Net<'_> {
         let nn3 = interpolate::cpu::three_nn(&c2, &origin, b, s2, 1);
         let mut cat3 = vec![0f32; b * (w.sa3 + w.sa2) * s2];
         let up = interpolate::cpu::interpolate(&f3, &nn3.0, &nn3.1, b, w.sa3, 1);
-        tensor::cpu::copy_channels(&up, w.sa3, 0, &mut cat3, w.sa3 + w.sa2, 0, w.sa3, b, s2);
-        tensor::cpu::copy_channels(&f2, w.sa2, 0, &mut cat3, w.sa3 + w.sa2, w.sa3, w.sa2, b, s2);
+        tensor::cpu::copy_channels(&up, 0, &mut cat3, 0, w.sa3, b, s2);
+        tensor::cpu::copy_channels(&f2, 0, &mut cat3, w.sa3, w.sa2, b, s2);
         let fp3 = self.mlp(&cat3, b, s2, "fp3.");
 
         let nn2 = interpolate::cpu::three_nn(&c1, &c2, b, s1, s2);
         let mut cat2 = vec![0f32; b * (w.fp3 + w.sa1) * s1];
         let up =
             interpolate::cpu::interpolate(fp3.last().expect("layer"), &nn2.0, &nn2.1, b, w.fp3, s2);
-        tensor::cpu::copy_channels(&up, w.fp3, 0, &mut cat2, w.fp3 + w.sa1, 0, w.fp3, b, s1);
-        tensor::cpu::copy_channels(&f1, w.sa1, 0, &mut cat2, w.fp3 + w.sa1, w.fp3, w.sa1, b, s1);
+        tensor::cpu::copy_channels(&up, 0, &mut cat2, 0, w.fp3, b, s1);
+        tensor::cpu::copy_channels(&f1, 0, &mut cat2, w.fp3, w.sa1, b, s1);
         let fp2 = self.mlp(&cat2, b, s1, "fp2.");
 
         let nn1 = interpolate::cpu::three_nn(&inp.xyz, &c1, b, n, s1);
         let mut cat1 = vec![0f32; b * (w.fp2 + 4) * n];
         let up =
             interpolate::cpu::interpolate(fp2.last().expect("layer"), &nn1.0, &nn1.1, b, w.fp2, s1);
-        tensor::cpu::copy_channels(&up, w.fp2, 0, &mut cat1, w.fp2 + 4, 0, w.fp2, b, n);
-        tensor::cpu::copy_channels(&inp.l0, 4, 0, &mut cat1, w.fp2 + 4, w.fp2, 4, b, n);
+        tensor::cpu::copy_channels(&up, 0, &mut cat1, 0, w.fp2, b, n);
+        tensor::cpu::copy_channels(&inp.l0, 0, &mut cat1, w.fp2, 4, b, n);
         let fp1 = self.mlp(&cat1, b, n, "fp1.");
 
         let head = self.range("head.");
@@ -229,10 +266,12 @@ impl Net<'_> {
             self.w(h1),
             &t.logits,
             &d_logits,
-            b,
-            c.head_hidden,
-            c.classes,
-            n,
+            mlp::cpu::LinearDims {
+                batch: b,
+                cin: c.head_hidden,
+                cout: c.classes,
+                p: n,
+            },
             false,
         );
         grads[2 * h1] = dw;
@@ -247,72 +286,30 @@ impl Net<'_> {
             self.w(h0),
             &t.hidden,
             &d_hidden,
-            b,
-            w.fp1,
-            c.head_hidden,
-            n,
+            mlp::cpu::LinearDims {
+                batch: b,
+                cin: w.fp1,
+                cout: c.head_hidden,
+                p: n,
+            },
             true,
         );
         grads[2 * h0] = dw;
         grads[2 * h0 + 1] = db;
 
         let d_cat1 = self.mlp_backward(&t.cat1, &t.fp1, b, n, "fp1.", d_u0, &mut grads);
-        let d_fp2 = interpolate::cpu::interpolate_backward(
-            &d_cat1,
-            w.fp2 + 4,
-            0,
-            w.fp2,
-            &t.nn1.0,
-            &t.nn1.1,
-            b,
-            s1,
-        );
+        let d_fp2 =
+            interpolate::cpu::interpolate_backward(&d_cat1, 0, w.fp2, &t.nn1.0, &t.nn1.1, b, s1);
         let d_cat2 = self.mlp_backward(&t.cat2, &t.fp2, b, s1, "fp2.", d_fp2, &mut grads);
-        let d_fp3 = interpolate::cpu::interpolate_backward(
-            &d_cat2,
-            w.fp3 + w.sa1,
-            0,
-            w.fp3,
-            &t.nn2.0,
-            &t.nn2.1,
-            b,
-            s2,
-        );
+        let d_fp3 =
+            interpolate::cpu::interpolate_backward(&d_cat2, 0, w.fp3, &t.nn2.0, &t.nn2.1, b, s2);
         let mut d_f1 = vec![0f32; b * w.sa1 * s1];
-        tensor::cpu::copy_channels(
-            &d_cat2,
-            w.fp3 + w.sa1,
-            w.fp3,
-            &mut d_f1,
-            w.sa1,
-            0,
-            w.sa1,
-            b,
-            s1,
-        );
+        tensor::cpu::copy_channels(&d_cat2, w.fp3, &mut d_f1, 0, w.sa1, b, s1);
         let d_cat3 = self.mlp_backward(&t.cat3, &t.fp3, b, s2, "fp3.", d_fp3, &mut grads);
-        let mut d_f3 = interpolate::cpu::interpolate_backward(
-            &d_cat3,
-            w.sa3 + w.sa2,
-            0,
-            w.sa3,
-            &t.nn3.0,
-            &t.nn3.1,
-            b,
-            1,
-        );
+        let mut d_f3 =
+            interpolate::cpu::interpolate_backward(&d_cat3, 0, w.sa3, &t.nn3.0, &t.nn3.1, b, 1);
         let mut d_f2 = vec![0f32; b * w.sa2 * s2];
-        tensor::cpu::copy_channels(
-            &d_cat3,
-            w.sa3 + w.sa2,
-            w.sa3,
-            &mut d_f2,
-            w.sa2,
-            0,
-            w.sa2,
-            b,
-            s2,
-        );
+        tensor::cpu::copy_channels(&d_cat3, w.sa3, &mut d_f2, 0, w.sa2, b, s2);
         let d_f3_pose = self.mlp_backward(&t.f3, &t.pose, b, 1, "pose.", d_pose, &mut grads);
         add_assign(&mut d_f3, &d_f3_pose);
 

@@ -271,6 +271,17 @@ pub fn group_all_backward(stream: &mut Stream, grad: &Tensor, channels: usize) -
 }
 
 pub mod cpu {
+    /// The shapes of a grouping: `batch` clouds of `n` points with `c` feature
+    /// channels, `s` centres, `k` neighbours each.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+    pub struct GroupDims {
+        pub batch: usize,
+        pub n: usize,
+        pub s: usize,
+        pub k: usize,
+        pub c: usize,
+    }
+
     /// CPU twin of `gather_points`: `[B, S, 3]`.
     pub fn gather_points(xyz: &[f32], idx: &[u32], batch: usize, n: usize, s: usize) -> Vec<f32> {
         assert_eq!(xyz.len(), batch * n * 3);
@@ -283,19 +294,26 @@ pub mod cpu {
         out
     }
 
-    /// CPU twin of `group_points`: `[B, 3 + C, S * K]` (`features` is `[B, C, N]`, empty for C = 0).
-    #[allow(clippy::too_many_arguments)]
+    /// CPU twin of `group_points`: `[B, 3 + C, S * K]` (`features` is `[B, C, N]`, empty for C = 0):
+    /// each neighbour's position relative to its centre, then its features.
+    ///
+    /// ```
+    /// use mechknow::ops::group::cpu::{group_points, GroupDims};
+    /// // Two points, one centre at (1, 0, 0), both points as its K = 2 neighbours.
+    /// let xyz = [0.0, 0.0, 0.0, 2.0, 1.0, 0.0];
+    /// let dims = GroupDims { batch: 1, n: 2, s: 1, k: 2, c: 1 };
+    /// let g = group_points(&xyz, &[1.0, 0.0, 0.0], &[5.0, 6.0], &[1, 0], dims);
+    /// // Rows x, y, z, feature; columns the neighbours in index order.
+    /// assert_eq!(g, [1.0, -1.0, 1.0, 0.0, 0.0, 0.0, 6.0, 5.0]);
+    /// ```
     pub fn group_points(
         xyz: &[f32],
         centers: &[f32],
         features: &[f32],
         idx: &[u32],
-        batch: usize,
-        n: usize,
-        s: usize,
-        k: usize,
-        c: usize,
+        dims: GroupDims,
     ) -> Vec<f32> {
+        let GroupDims { batch, n, s, k, c } = dims;
         assert_eq!(xyz.len(), batch * n * 3);
         assert_eq!(centers.len(), batch * s * 3);
         assert_eq!(features.len(), batch * c * n);
@@ -345,13 +363,13 @@ pub mod cpu {
         c: usize,
     ) -> Vec<f32> {
         let inv = super::inverse_index::cpu::build(idx, batch, cols, n);
-        super::inverse_index::cpu::gather_sum(grad, batch, 3 + c, cols, 3, c, &inv, None, 1)
+        super::inverse_index::cpu::gather_sum(grad, 3, c, &inv, None, 1)
     }
 
     /// CPU twin of `group_all_backward`: `[B, C, N]`.
     pub fn group_all_backward(grad: &[f32], batch: usize, n: usize, c: usize) -> Vec<f32> {
         let mut out = vec![0f32; batch * c * n];
-        super::super::tensor::cpu::copy_channels(grad, 3 + c, 3, &mut out, c, 0, c, batch, n);
+        super::super::tensor::cpu::copy_channels(grad, 3, &mut out, 0, c, batch, n);
         out
     }
 }

@@ -179,56 +179,79 @@ fn uniform(gpu: &Gpu, name: &str, vec4s: usize) -> Tensor {
     }
 }
 
-/// Records `y[b, o, col] = act(H[b, o, idx[b, col]] + sum_d w_xyz[o, d] rel[b, d, col])`
+/// The fused kernel on a precomputed `H`: records
+/// `y[b, o, col] = act(H[b, o, idx[b, col]] + sum_d w_xyz[o, d] rel[b, d, col])`
 /// for `h [B, Cout, N]`, `idx [B, S, K]` u32, `rel [B, 3, S * K]`,
-/// `w_xyz [Cout, 3]` -> `[B, Cout, S * K]`, with the adapter's default variant.
-pub fn grouped_linear(
-    stream: &mut Stream,
-    h: &Tensor,
-    idx: &Tensor,
-    rel: &Tensor,
-    w_xyz: &Tensor,
+/// `w_xyz [Cout, 3]` -> `[B, Cout, S * K]`. With [`Self::compact`] (a compacted
+/// stage, `ops::compact`): the same values at the kept columns only, in the
+/// flat `[1, Cout, P]` layout.
+#[derive(Clone, Copy)]
+pub struct GroupedLinear<'a> {
+    h: &'a Tensor,
+    idx: &'a Tensor,
+    rel: &'a Tensor,
+    w_xyz: &'a Tensor,
     relu: bool,
-) -> Result<Tensor> {
-    let n = h.shape.get(2).copied().unwrap_or(0);
-    let variant = default_variant(stream, n);
-    grouped_linear_with(stream, h, idx, rel, w_xyz, relu, variant)
+    variant: Option<GroupedLinearVariant>,
+    compact: Option<&'a Compaction>,
 }
 
-pub fn grouped_linear_with(
-    stream: &mut Stream,
-    h: &Tensor,
-    idx: &Tensor,
-    rel: &Tensor,
-    w_xyz: &Tensor,
-    relu: bool,
-    variant: GroupedLinearVariant,
-) -> Result<Tensor> {
-    record(stream, h, idx, rel, w_xyz, relu, variant, None)
+impl<'a> GroupedLinear<'a> {
+    /// No activation, the adapter's default variant for H's N, not compacted.
+    pub fn new(h: &'a Tensor, idx: &'a Tensor, rel: &'a Tensor, w_xyz: &'a Tensor) -> Self {
+        GroupedLinear {
+            h,
+            idx,
+            rel,
+            w_xyz,
+            relu: false,
+            variant: None,
+            compact: None,
+        }
+    }
+
+    /// ReLU on the output when `relu`.
+    pub fn relu(self, relu: bool) -> Self {
+        GroupedLinear { relu, ..self }
+    }
+
+    /// This variant instead of [`default_variant`].
+    pub fn variant(self, variant: GroupedLinearVariant) -> Self {
+        GroupedLinear {
+            variant: Some(variant),
+            ..self
+        }
+    }
+
+    /// The flat layout of this compaction's kept columns.
+    pub fn compact(self, compact: &'a Compaction) -> Self {
+        GroupedLinear {
+            compact: Some(compact),
+            ..self
+        }
+    }
+
+    /// Records the kernel; returns the output.
+    pub fn record(&self, stream: &mut Stream) -> Result<Tensor> {
+        let n = self.h.shape.get(2).copied().unwrap_or(0);
+        let variant = self.variant.unwrap_or_else(|| default_variant(stream, n));
+        record(
+            stream,
+            self.h,
+            (self.idx, self.rel),
+            self.w_xyz,
+            self.relu,
+            variant,
+            self.compact,
+        )
+    }
 }
 
-/// [`grouped_linear`] of a compacted stage (`ops::compact`): the same
-/// values, at the kept columns only, in the flat `[1, Cout, P]` layout.
-pub fn grouped_linear_compacted(
-    stream: &mut Stream,
-    h: &Tensor,
-    idx: &Tensor,
-    rel: &Tensor,
-    w_xyz: &Tensor,
-    relu: bool,
-    compact: &Compaction,
-) -> Result<Tensor> {
-    let n = h.shape.get(2).copied().unwrap_or(0);
-    let variant = default_variant(stream, n);
-    record(stream, h, idx, rel, w_xyz, relu, variant, Some(compact))
-}
-
-#[allow(clippy::too_many_arguments)]
+/// `grouping` = (`idx`, `rel`): the neighbours' indices and relative coordinates.
 fn record(
     stream: &mut Stream,
     h: &Tensor,
-    idx: &Tensor,
-    rel: &Tensor,
+    (idx, rel): (&Tensor, &Tensor),
     w_xyz: &Tensor,
     relu: bool,
     variant: GroupedLinearVariant,
@@ -418,7 +441,7 @@ fn record(
 /// `features` `[B, C, N]`, the groups `idx` `[B, S, K]` (u32) with their
 /// `rel` = `xyz - centre` `[B, 3, S * K]`, the split weight, and the stage's
 /// compaction where it runs compacted. [`GroupedLayer::forward`] and
-/// [`GroupedLayer::backward`] are the entry points; [`grouped_linear`] is the
+/// [`GroupedLayer::backward`] are the entry points; [`GroupedLinear`] is the
 /// kernel on a precomputed `H`.
 #[derive(Clone, Copy)]
 pub struct GroupedLayer<'a> {
@@ -450,9 +473,9 @@ impl GroupedLayer<'_> {
 }
 
 /// Records the whole layer: `H = w.features F + bias` at the source points,
-/// then [`grouped_linear`]. `features [B, C, N]`, `idx [B, S, K]`,
+/// then [`GroupedLinear`]. `features [B, C, N]`, `idx [B, S, K]`,
 /// `rel [B, 3, S * K]` -> `[B, Cout, S * K]`.
-/// With `compact`, the output is flat `[1, Cout, P]` (see [`grouped_linear_compacted`]).
+/// With `compact`, the output is flat `[1, Cout, P]` (see [`GroupedLinear::compact`]).
 fn forward(stream: &mut Stream, layer: &GroupedLayer, bias: &Tensor, relu: bool) -> Result<Tensor> {
     let GroupedLayer {
         features,
@@ -464,9 +487,10 @@ fn forward(stream: &mut Stream, layer: &GroupedLayer, bias: &Tensor, relu: bool)
     let h = mlp::Linear::new(features, &w.features)
         .bias(bias)
         .forward(stream)?;
+    let kernel = GroupedLinear::new(&h, idx, rel, &w.xyz).relu(relu);
     match compact {
-        Some(k) => grouped_linear_compacted(stream, &h, idx, rel, &w.xyz, relu, k),
-        None => grouped_linear(stream, &h, idx, rel, &w.xyz, relu),
+        Some(k) => kernel.compact(k).record(stream),
+        None => kernel.record(stream),
     }
 }
 
@@ -475,7 +499,7 @@ fn forward(stream: &mut Stream, layer: &GroupedLayer, bias: &Tensor, relu: bool)
 /// `inverse` = `inverse_index::build(idx, N)`. Returns `dx` = dF `[B, C, N]`
 /// (a dummy without `need_dx`), `dw` `[Cout, 3 + C]` and `db` `[Cout]`.
 ///
-/// With `compact`, `dz` is the flat `[1, Cout, P]` of [`grouped_linear_compacted`]
+/// With `compact`, `dz` is the flat `[1, Cout, P]` of [`GroupedLinear::compact`]
 /// (the index and `rel` stay padded).
 fn backward(
     stream: &mut Stream,
@@ -543,21 +567,42 @@ pub mod cpu {
 
     use crate::ops::{inverse_index, mlp, tensor};
 
+    /// The shapes of a grouped layer: `batch` clouds of `n` points, `cols` grouped
+    /// columns (S * K) each, `cout` output channels. The feature channels C follow
+    /// from W `[cout, 3 + C]`.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+    pub struct GroupedDims {
+        pub batch: usize,
+        pub n: usize,
+        pub cols: usize,
+        pub cout: usize,
+    }
+
+    impl GroupedDims {
+        /// C of W `[cout, 3 + C]`.
+        fn feature_channels(&self, w: &[f32]) -> usize {
+            assert!(self.cout > 0 && w.len().is_multiple_of(self.cout) && w.len() >= 3 * self.cout);
+            w.len() / self.cout - 3
+        }
+    }
+
     /// CPU twin of `grouped_linear`: `h [B, Cout, N]`, `idx [B, cols]`,
     /// `rel [B, 3, cols]`, `w_xyz [Cout, 3]` -> `[B, Cout, cols]`, each value
     /// `act(((h + wx rx) + wy ry) + wz rz)` in f32.
-    #[allow(clippy::too_many_arguments)]
     pub fn grouped_linear(
         h: &[f32],
         idx: &[u32],
         rel: &[f32],
         w_xyz: &[f32],
-        batch: usize,
-        n: usize,
-        cols: usize,
-        cout: usize,
+        dims: GroupedDims,
         relu: bool,
     ) -> Vec<f32> {
+        let GroupedDims {
+            batch,
+            n,
+            cols,
+            cout,
+        } = dims;
         assert_eq!(h.len(), batch * cout * n);
         assert_eq!(idx.len(), batch * cols);
         assert_eq!(rel.len(), batch * 3 * cols);
@@ -584,60 +629,92 @@ pub mod cpu {
     pub fn split_weight(w: &[f32], cout: usize, c: usize) -> (Vec<f32>, Vec<f32>) {
         let mut xyz = vec![0f32; cout * 3];
         let mut f = vec![0f32; cout * c];
-        tensor::cpu::copy_channels(w, 3 + c, 0, &mut xyz, 3, 0, 3, cout, 1);
-        tensor::cpu::copy_channels(w, 3 + c, 3, &mut f, c, 0, c, cout, 1);
+        tensor::cpu::copy_channels(w, 0, &mut xyz, 0, 3, cout, 1);
+        tensor::cpu::copy_channels(w, 3, &mut f, 0, c, cout, 1);
         (xyz, f)
     }
 
     /// CPU twin of `merge_weight_grads`.
     pub fn merge_weight_grads(dw_xyz: &[f32], dw_f: &[f32], cout: usize, c: usize) -> Vec<f32> {
         let mut dw = vec![0f32; cout * (3 + c)];
-        tensor::cpu::copy_channels(dw_xyz, 3, 0, &mut dw, 3 + c, 0, 3, cout, 1);
-        tensor::cpu::copy_channels(dw_f, c, 0, &mut dw, 3 + c, 3, c, cout, 1);
+        tensor::cpu::copy_channels(dw_xyz, 0, &mut dw, 0, 3, cout, 1);
+        tensor::cpu::copy_channels(dw_f, 0, &mut dw, 3, c, cout, 1);
         dw
     }
 
     /// CPU twin of `forward`: `features [B, C, N]`, `w [Cout, 3 + C]`.
-    #[allow(clippy::too_many_arguments)]
     pub fn forward(
         features: &[f32],
         idx: &[u32],
         rel: &[f32],
         w: &[f32],
         bias: &[f32],
-        batch: usize,
-        n: usize,
-        cols: usize,
-        c: usize,
-        cout: usize,
+        dims: GroupedDims,
         relu: bool,
     ) -> Vec<f32> {
+        let GroupedDims { batch, n, cout, .. } = dims;
+        let c = dims.feature_channels(w);
         let (w_xyz, w_f) = split_weight(w, cout, c);
-        let h = mlp::cpu::linear_forward(features, &w_f, bias, batch, c, cout, n, false);
-        grouped_linear(&h, idx, rel, &w_xyz, batch, n, cols, cout, relu)
+        let h = mlp::cpu::linear_forward(
+            features,
+            &w_f,
+            bias,
+            mlp::cpu::LinearDims {
+                batch,
+                cin: c,
+                cout,
+                p: n,
+            },
+            false,
+        );
+        grouped_linear(&h, idx, rel, &w_xyz, dims, relu)
     }
 
     /// CPU twin of `backward`: (dF `[B, C, N]`, dW `[Cout, 3 + C]`, db `[Cout]`).
-    #[allow(clippy::too_many_arguments)]
     pub fn backward(
         features: &[f32],
         idx: &[u32],
         rel: &[f32],
         w: &[f32],
         dz: &[f32],
-        batch: usize,
-        n: usize,
-        cols: usize,
-        c: usize,
-        cout: usize,
+        dims: GroupedDims,
     ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let GroupedDims {
+            batch,
+            n,
+            cols,
+            cout,
+        } = dims;
+        let c = dims.feature_channels(w);
         let (w_xyz, w_f) = split_weight(w, cout, c);
-        let (_, dw_xyz, _) =
-            mlp::cpu::linear_backward(rel, &w_xyz, dz, dz, batch, 3, cout, cols, false);
+        let (_, dw_xyz, _) = mlp::cpu::linear_backward(
+            rel,
+            &w_xyz,
+            dz,
+            dz,
+            mlp::cpu::LinearDims {
+                batch,
+                cin: 3,
+                cout,
+                p: cols,
+            },
+            false,
+        );
         let inv = inverse_index::cpu::build(idx, batch, cols, n);
-        let dh = inverse_index::cpu::gather_sum(dz, batch, cout, cols, 0, cout, &inv, None, 1);
-        let (df, dw_f, db) =
-            mlp::cpu::linear_backward(features, &w_f, &dh, &dh, batch, c, cout, n, false);
+        let dh = inverse_index::cpu::gather_sum(dz, 0, cout, &inv, None, 1);
+        let (df, dw_f, db) = mlp::cpu::linear_backward(
+            features,
+            &w_f,
+            &dh,
+            &dh,
+            mlp::cpu::LinearDims {
+                batch,
+                cin: c,
+                cout,
+                p: n,
+            },
+            false,
+        );
         (df, merge_weight_grads(&dw_xyz, &dw_f, cout, c), db)
     }
 }

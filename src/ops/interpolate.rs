@@ -259,8 +259,7 @@ pub fn interpolate(
     interpolate_with(
         stream,
         features,
-        idx,
-        weight,
+        (idx, weight),
         out,
         channel_offset,
         store,
@@ -287,15 +286,15 @@ pub fn interpolate_accumulate(
 ) -> Result<()> {
     let variant = default_variant_for(features, idx)?;
     let store = Store::Accumulate { relu };
-    interpolate_with(stream, features, idx, weight, out, 0, store, variant)
+    interpolate_with(stream, features, (idx, weight), out, 0, store, variant)
 }
 
-#[allow(clippy::too_many_arguments)]
+/// [`interpolate`] or [`interpolate_accumulate`] with the variant and the store
+/// given; `(idx, weight)` are [`three_nn`]'s neighbours.
 pub fn interpolate_with(
     stream: &mut Stream,
     features: &Tensor,
-    idx: &Tensor,
-    weight: &Tensor,
+    (idx, weight): (&Tensor, &Tensor),
     out: &Tensor,
     channel_offset: usize,
     store: Store,
@@ -568,10 +567,8 @@ pub mod cpu {
     /// CPU twin of `interpolate_backward`: `grad` `[B, Ctot, N]`, channels
     /// `offset .. offset + c`; returns `[B, c, M]`. Gather order: for each
     /// coarse point, entries `(n, t)` in ascending `3n + t`.
-    #[allow(clippy::too_many_arguments)]
     pub fn interpolate_backward(
         grad: &[f32],
-        ctot: usize,
         offset: usize,
         c: usize,
         idx: &[u32],
@@ -582,7 +579,9 @@ pub mod cpu {
         assert_eq!(idx.len(), weight.len());
         let e_per_b = idx.len() / batch;
         let n = e_per_b / 3;
-        assert_eq!(grad.len(), batch * ctot * n);
+        assert!(n > 0 && grad.len().is_multiple_of(batch * n));
+        let ctot = grad.len() / (batch * n);
+        assert!(offset + c <= ctot);
         let mut out = vec![0f32; batch * c * m];
         for b in 0..batch {
             let mut buckets: Vec<Vec<usize>> = vec![Vec::new(); m];

@@ -437,22 +437,22 @@ pub mod cpu {
     }
 
     /// CPU twin of `gather_sum`: `[B, channels, M]`, same summation order.
-    #[allow(clippy::too_many_arguments)]
     pub fn gather_sum(
         grad: &[f32],
-        batch: usize,
-        ctot: usize,
-        q: usize,
         channel_offset: usize,
         channels: usize,
         inv: &InverseIndex,
         weights: Option<&[f32]>,
         entries_per_column: usize,
     ) -> Vec<f32> {
-        let (e, m) = (inv.entries_per_batch, inv.targets);
-        assert_eq!(grad.len(), batch * ctot * q);
-        assert_eq!(q * entries_per_column, e);
-        assert_eq!(inv.batch, batch);
+        let (batch, e, m) = (inv.batch, inv.entries_per_batch, inv.targets);
+        // The gradient is `[B, Ctot, Q]` over the index's columns Q.
+        assert!(entries_per_column > 0 && e.is_multiple_of(entries_per_column));
+        let q = e / entries_per_column;
+        let rows = batch * q;
+        let ctot = grad.len().checked_div(rows).unwrap_or(0);
+        assert_eq!(grad.len(), rows * ctot);
+        assert!(channel_offset + channels <= ctot || rows == 0);
         let mut out = vec![0f32; batch * channels * m];
         for b in 0..batch {
             let off = &inv.offsets[b * (m + 1)..(b + 1) * (m + 1)];

@@ -274,21 +274,19 @@ impl<'a> Linear<'a> {
         dx: Dx,
     ) -> Result<LinearGrads> {
         let variant = self.variant_for(stream);
-        backward(stream, self.x, self.w, y, dy, self.relu, dx, variant)
+        backward(stream, self, y, dy, dx, variant)
     }
 }
 
-#[allow(clippy::too_many_arguments)]
 fn backward(
     stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
+    layer: &Linear,
     y: &Tensor,
     dy: &Tensor,
-    relu: bool,
     dx: Dx,
     variant: MlpVariant,
 ) -> Result<LinearGrads> {
+    let (x, w, relu) = (layer.x, layer.w, layer.relu);
     let d = validate(x, w, None)?;
     y.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
     dy.expect(OP, &[d.batch, d.cout, d.p], DType::F32)?;
@@ -688,23 +686,34 @@ fn gemm(stream: &mut Stream, g: &Gemm, variant: MlpVariant, name: &str) -> Resul
     Ok(out)
 }
 
-/// Records a RegisterBlocked kernel (`entry` of shaders/mlp.wgsl) over the
-/// rows of W in 64 KiB uniform blocks, one dispatch per block: at most
-/// `nb_max` blocks of 8 rows per invocation, `pool` = mlp_max_pool's
-/// params (zeros otherwise), `lanes` = the WG pipeline constant, `bindings` = every binding
-/// but the params (0) and W (2), `grid` = the workgroups for (rows of the
-/// block, NB).
-#[allow(clippy::too_many_arguments)]
+/// Which RegisterBlocked kernel to record, and how.
+struct BlockedKernel<'a> {
+    /// The entry point of shaders/mlp.wgsl.
+    entry: &'a str,
+    /// At most this many blocks of 8 rows of W per invocation.
+    nb_max: usize,
+    /// mlp_max_pool's params (zeros otherwise).
+    pool: PoolParams,
+    /// The WG pipeline constant.
+    lanes: usize,
+}
+
+/// Records a RegisterBlocked kernel over the rows of W in 64 KiB uniform
+/// blocks, one dispatch per block: `bindings` = every binding but the params
+/// (0) and W (2), `grid` = the workgroups for (rows of the block, NB).
 fn register_blocked(
     stream: &mut Stream,
     g: &Gemm,
-    entry: &str,
-    nb_max: usize,
-    pool: PoolParams,
-    lanes: usize,
+    kernel: BlockedKernel,
     bindings: &[(u32, &Tensor)],
     grid: impl Fn(usize, usize) -> Result<[u32; 3]>,
 ) -> Result<()> {
+    let BlockedKernel {
+        entry,
+        nb_max,
+        pool,
+        lanes,
+    } = kernel;
     let gpu = stream.gpu();
     if !register_blocked_supported(gpu) {
         return Err(unsupported(gpu));
@@ -898,22 +907,19 @@ fn max_pool_dispatch(
         max_pool_iterations(k, cin),
     )?;
     let bindings = [(1, x), (3, b), (4, x), (5, pooled), (6, argmax)];
-    register_blocked(
-        stream,
-        g,
-        "mlp_max_pool",
-        FUSED_NB_MAX,
+    let kernel = BlockedKernel {
+        entry: "mlp_max_pool",
+        nb_max: FUSED_NB_MAX,
         pool,
-        shaders::MLP_POOL_WG as usize,
-        &bindings,
-        |rows, nb| {
-            Ok([
-                groups.div_ceil(shaders::MLP_POOL_WG),
-                u32_of(rows.div_ceil(8 * nb), "N/8")?,
-                1,
-            ])
-        },
-    )
+        lanes: shaders::MLP_POOL_WG as usize,
+    };
+    register_blocked(stream, g, kernel, &bindings, |rows, nb| {
+        Ok([
+            groups.div_ceil(shaders::MLP_POOL_WG),
+            u32_of(rows.div_ceil(8 * nb), "N/8")?,
+            1,
+        ])
+    })
 }
 
 /// Lanes per mlp_v4 / mlp_v1 workgroup for `p4` vec4s of points: the
@@ -952,8 +958,13 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
                 Some(l) => bindings.extend([(8, l.grad), (10, l.v)]),
                 None => bindings.push((1, g.input)),
             }
-            let (nb, pool) = (NB_MAX, PoolParams::default());
-            register_blocked(stream, g, entry, nb, pool, lanes, &bindings, |rows, nb| {
+            let kernel = BlockedKernel {
+                entry,
+                nb_max: NB_MAX,
+                pool: PoolParams::default(),
+                lanes,
+            };
+            register_blocked(stream, g, kernel, &bindings, |rows, nb| {
                 Ok([
                     u32_of(p4.div_ceil(lanes), "P/4 / lanes")?,
                     u32_of(rows.div_ceil(8 * nb), "N/8")?,
@@ -1259,19 +1270,40 @@ pub(crate) fn reduce_weight_partials(
 pub mod cpu {
     //! CPU twins of the MLP kernels, same semantics.
 
+    /// The shapes of a pointwise linear layer: X `[batch, cin, p]`, W `[cout, cin]`,
+    /// b `[cout]`, Y `[batch, cout, p]`.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+    pub struct LinearDims {
+        pub batch: usize,
+        pub cin: usize,
+        pub cout: usize,
+        pub p: usize,
+    }
+
     /// `Y = act(W X + b)`; each output sums in the kernels' order: bias first,
     /// then input channels ascending, in f32.
-    #[allow(clippy::too_many_arguments)]
+    ///
+    /// ```
+    /// use mechknow::ops::mlp::cpu::{linear_forward, LinearDims};
+    /// // One sample, 2 input channels of 3 points, 1 output: relu(x0 - x1 + 0.5).
+    /// let x = [1.0, 2.0, 3.0, 3.0, 1.0, 0.0];
+    /// let dims = LinearDims { batch: 1, cin: 2, cout: 1, p: 3 };
+    /// let y = linear_forward(&x, &[1.0, -1.0], &[0.5], dims, true);
+    /// assert_eq!(y, [0.0, 1.5, 3.5]);
+    /// ```
     pub fn linear_forward(
         x: &[f32],
         w: &[f32],
         b: &[f32],
-        batch: usize,
-        cin: usize,
-        cout: usize,
-        p: usize,
+        dims: LinearDims,
         relu: bool,
     ) -> Vec<f32> {
+        let LinearDims {
+            batch,
+            cin,
+            cout,
+            p,
+        } = dims;
         assert_eq!(x.len(), batch * cin * p);
         assert_eq!(w.len(), cout * cin);
         assert_eq!(b.len(), cout);
@@ -1300,18 +1332,20 @@ pub mod cpu {
     /// Returns `(dx [B, Cin, P], dw [Cout, Cin], db [Cout])` for upstream `dy`
     /// and forward output `y`: dZ = dY * (Y > 0) when `relu`; dX = W^T dZ
     /// (f32, output channels ascending, like the kernels); dW and db in f64.
-    #[allow(clippy::too_many_arguments)]
     pub fn linear_backward(
         x: &[f32],
         w: &[f32],
         y: &[f32],
         dy: &[f32],
-        batch: usize,
-        cin: usize,
-        cout: usize,
-        p: usize,
+        dims: LinearDims,
         relu: bool,
     ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let LinearDims {
+            batch,
+            cin,
+            cout,
+            p,
+        } = dims;
         assert_eq!(x.len(), batch * cin * p);
         assert_eq!(w.len(), cout * cin);
         assert_eq!(y.len(), batch * cout * p);

@@ -597,7 +597,6 @@ struct RangeDims {
 /// The sparse kernels: dW/db partials per split of groups (all blocks into
 /// one partial buffer, one reduction), then dX (when needed) per group and
 /// block of input channels into one `dx_shape` output.
-#[allow(clippy::too_many_arguments)]
 fn sparse(
     stream: &mut Stream,
     layer: &PooledLayer,
@@ -732,21 +731,48 @@ fn sparse(
 pub mod cpu {
     //! CPU twins of the fused forward and the sparse backward, same semantics.
 
+    use crate::ops::mlp::cpu as mlp;
+
+    /// The shapes of a pooled layer: X `[batch, cin, s * k]` (K columns per group),
+    /// W `[cout, cin]`, the pooled output `[batch, cout, s]`.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+    pub struct PooledDims {
+        pub batch: usize,
+        pub cin: usize,
+        pub cout: usize,
+        pub s: usize,
+        pub k: usize,
+    }
+
     /// `(pooled, argmax)`, `[B, Cout, S]` each, of `max_k act(W X + b)` for
     /// X `[B, Cin, S*K]`: the layer's twin then the pool's (ties: first k).
-    #[allow(clippy::too_many_arguments)]
     pub fn pooled_linear_forward(
         x: &[f32],
         w: &[f32],
         bias: &[f32],
-        batch: usize,
-        cin: usize,
-        cout: usize,
-        s: usize,
-        k: usize,
+        dims: PooledDims,
         relu: bool,
     ) -> (Vec<f32>, Vec<u32>) {
-        let y = crate::ops::mlp::cpu::linear_forward(x, w, bias, batch, cin, cout, s * k, relu);
+        let PooledDims {
+            batch,
+            cin,
+            cout,
+            s,
+            k,
+        } = dims;
+        let p = s * k;
+        let y = mlp::linear_forward(
+            x,
+            w,
+            bias,
+            mlp::LinearDims {
+                batch,
+                cin,
+                cout,
+                p,
+            },
+            relu,
+        );
         crate::ops::pool::cpu::max_pool(&y, k)
     }
 
@@ -754,20 +780,22 @@ pub mod cpu {
     /// from the pooled output `pooled`, its arg-max and `grad` (all `[B, Cout, S]`):
     /// dz = grad * (pooled > 0 under ReLU); dX sums over o ascending in f32
     /// (like the kernel), dW and db in f64.
-    #[allow(clippy::too_many_arguments)]
     pub fn pooled_linear_backward(
         x: &[f32],
         w: &[f32],
         pooled: &[f32],
         argmax: &[u32],
         grad: &[f32],
-        batch: usize,
-        cin: usize,
-        cout: usize,
-        s: usize,
-        k: usize,
+        dims: PooledDims,
         relu: bool,
     ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let PooledDims {
+            batch,
+            cin,
+            cout,
+            s,
+            k,
+        } = dims;
         let cols = s * k;
         assert_eq!(x.len(), batch * cin * cols);
         assert_eq!(w.len(), cout * cin);

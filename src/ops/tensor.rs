@@ -295,21 +295,34 @@ pub mod cpu {
         out
     }
 
-    /// CPU twin of `copy_channels` on host slices `[B, Cs, N]` -> `[B, Cd, N]`.
-    #[allow(clippy::too_many_arguments)]
+    /// CPU twin of `copy_channels` on host slices `[B, Cs, N]` -> `[B, Cd, N]`:
+    /// channels `src_offset..+count` into `dst_offset..+count`; Cs and Cd follow
+    /// from the slices' lengths.
+    ///
+    /// ```
+    /// use mechknow::ops::tensor::cpu::copy_channels;
+    /// // B = 1, N = 2: source channel 1 of 2 into destination channel 0 of 3.
+    /// let src = [1, 2, 3, 4];
+    /// let mut dst = [0; 6];
+    /// copy_channels(&src, 1, &mut dst, 0, 1, 1, 2);
+    /// assert_eq!(dst, [3, 4, 0, 0, 0, 0]);
+    /// ```
     pub fn copy_channels<T: Copy>(
         src: &[T],
-        cs: usize,
         src_offset: usize,
         dst: &mut [T],
-        cd: usize,
         dst_offset: usize,
         count: usize,
         batch: usize,
         n: usize,
     ) {
-        assert_eq!(src.len(), batch * cs * n);
-        assert_eq!(dst.len(), batch * cd * n);
+        let rows = batch * n;
+        if rows == 0 {
+            return;
+        }
+        assert!(src.len().is_multiple_of(rows) && dst.len().is_multiple_of(rows));
+        let (cs, cd) = (src.len() / rows, dst.len() / rows);
+        assert!(src_offset + count <= cs && dst_offset + count <= cd);
         for b in 0..batch {
             let s = (b * cs + src_offset) * n;
             let d = (b * cd + dst_offset) * n;

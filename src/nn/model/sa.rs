@@ -145,7 +145,7 @@ impl Model {
     /// the dense formulation.
     ///
     /// With `compact`, the first layer stores its output in the flat layout
-    /// (`grouped_linear_compacted`) and the rest of the stage runs compacted.
+    /// (`GroupedLinear::compact`) and the rest of the stage runs compacted.
     pub(super) fn sa2_forward(
         &self,
         s: &mut Stream,
