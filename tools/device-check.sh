@@ -23,10 +23,12 @@ mkdir -p "$bin" && tar -C "$bin" -xJf .device/bin.tar.xz || exit 1
   "$bin/mechknow" adapters
 } 2>&1 | tee "$out/adapters.txt"
 # Kernel tests on the hardware adapter (tests reading repo paths are skipped).
-for t in ops_mlp ops_pooled_linear ops_fps ops_group ops_pool_interp nn_model; do
-  echo "== $t"
-  "$bin/$t" --skip toml_configs 2>&1
-done > "$out/tests.txt" 2>&1
+{
+  echo "== ops"
+  "$bin/ops" --skip toml_configs 2>&1
+  echo "== model (nn_model)"
+  "$bin/model" nn_model:: --skip toml_configs 2>&1
+} > "$out/tests.txt" 2>&1
 grep -E "^== |^test result:|FAILED|panicked" "$out/tests.txt"
 "$bin/mechknow" bench --iterations 5 2>&1 | tee "$out/bench.md"
 data=$work/data

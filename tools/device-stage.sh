@@ -9,7 +9,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 grep -qx '/.device/' .git/info/exclude 2>/dev/null || echo '/.device/' >> .git/info/exclude
 cargo build --release --locked --bins
-tests=(ops_mlp ops_pooled_linear ops_fps ops_group ops_pool_interp nn_model)
+tests=(ops model)
 args=()
 for t in "${tests[@]}"; do args+=(--test "$t"); done
 log=$(mktemp)

@@ -2,9 +2,8 @@
 //! kernel against its CPU twin in both variants, the decomposed layer against
 //! the dense `group_points` + `linear_forward` / `linear_backward`, finite
 //! differences, determinism and shape errors.
-mod common;
 
-use common::{
+use crate::common::{
     assert_close, expect_uniform_64k, expected_variants, finite_difference_check, gpu, read, run,
     up, up_u32, Expect, Rng,
 };

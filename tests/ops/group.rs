@@ -1,9 +1,9 @@
 //! Ball query, gathering/grouping, inverse index, gather-sum and channel copies:
 //! GPU against the CPU twins, edge cases, finite-difference gradients,
 //! determinism and parameter errors.
-mod common;
 
-use common::{assert_close, finite_difference_check, gpu, read, run, up, up_u32, Rng};
+use crate::common;
+use crate::common::{assert_close, finite_difference_check, gpu, read, run, up, up_u32, Rng};
 use mechknow::gpu::{DType, Stream, Tensor};
 use mechknow::ops::ball_query::BallQueryVariant;
 use mechknow::ops::inverse_index::{BuildVariant, InverseIndex};

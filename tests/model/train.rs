@@ -1,15 +1,13 @@
 //! Training loop: exact resume, NaN stop keeping the last good checkpoint, config
 //! and checkpoint errors. Tiny preset, synthetic scenes: seconds on lavapipe.
 
-mod common;
-
-use common::{gpu, Rng};
+use crate::common::{gpu, Rng};
 use mechknow::data::shard::SceneSet;
 use mechknow::train::checkpoint::Checkpoint;
 use mechknow::train::run::{self, LAST_CHECKPOINT, LOG_CSV, LOG_JSONL, PLOT_PNG};
 use mechknow::train::{TrainConfig, TrainOptions};
 
-const TINY: &str = include_str!("../assets/configs/tiny.toml");
+const TINY: &str = include_str!("../../assets/configs/tiny.toml");
 
 fn config(overrides: &[&str]) -> TrainConfig {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();

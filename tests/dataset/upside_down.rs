@@ -3,8 +3,7 @@
 //! with a bottle, cup or bowl mouth down exist, their would-be pours are no function,
 //! and the inverted instances' views are rendered from the turned-over mesh.
 
-mod common;
-
+use crate::common;
 use std::collections::HashMap;
 use std::path::Path;
 

@@ -2,9 +2,7 @@
 //! backward against their CPU twins, the dense pair they replace, and finite
 //! differences.
 
-mod common;
-
-use common::{
+use crate::common::{
     assert_close, check_expected, expect_register_blocked, expected_variants,
     finite_difference_check, gpu, Expect, Rng,
 };

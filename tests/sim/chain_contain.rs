@@ -2,11 +2,9 @@
 //! rule, `mechknow infer` on a six-class checkpoint, `mechknow chain contain` with its
 //! errors, the drawer-axis estimate and the open drawer's crop box.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 
-use common::{gpu, mechknow, Rng};
+use crate::common::{gpu, mechknow, Rng};
 use glam::{Quat, Vec3};
 use mechknow::data::shard::SceneSet;
 use mechknow::infer::chain::{open_drawer_box, pull_direction, ChainError};
@@ -20,7 +18,7 @@ use mechknow::train::run::{self, LAST_CHECKPOINT};
 use mechknow::train::{TrainConfig, TrainOptions};
 use mechknow::vocab::{Function, Vocabulary};
 
-const TINY: &str = include_str!("../assets/configs/tiny.toml");
+const TINY: &str = include_str!("../../assets/configs/tiny.toml");
 
 fn contain_vocabulary() -> Vocabulary {
     let mut v = Vocabulary::default();

@@ -1,7 +1,7 @@
 //! The runtime: adapter selection errors, tensor limits, timing.
-mod common;
 
-use common::gpu;
+use crate::common;
+use crate::common::gpu;
 use mechknow::gpu::{ceiling, grid_1d, AdapterChoice, DType, Gpu, Stream};
 use mechknow::ops::{fps, loss};
 use mechknow::Error;

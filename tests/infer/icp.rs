@@ -3,8 +3,7 @@
 //! errors, and on a tiny generated dataset a scene registered against its own
 //! training twin gets the truth states back, through the library and the binary.
 
-mod common;
-
+use crate::common;
 use glam::{Quat, Vec3};
 use mechknow::data::pairs::PairType;
 use mechknow::data::shard::Split;

@@ -1,6 +1,4 @@
-mod common;
-
-use common::{expect_subgroups, expected_variants, gpu, Expect, Rng};
+use crate::common::{expect_subgroups, expected_variants, gpu, Expect, Rng};
 use mechknow::gpu::{AdapterClass, Stream};
 use mechknow::ops::fps::{self, FpsVariant};
 

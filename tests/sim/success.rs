@@ -2,8 +2,7 @@
 //! failure each), truth plans against deliberately wrong ones on a tiny generated
 //! dataset, and bad input.
 
-mod common;
-
+use crate::common;
 use glam::Vec3;
 use mechknow::data::config::PourApproach;
 use mechknow::data::pairs::PairType;

@@ -1,6 +1,6 @@
 //! `write_views` and `mechknow views`: files, sidecars, re-projection.
-mod common;
 
+use crate::common;
 use mechknow::commands::views::write_views;
 use mechknow::data::surface::sample_surface;
 use mechknow::data::views::{fixtures, ViewConfig};

@@ -1,8 +1,7 @@
 //! Partial views: GPU z-buffer vs its CPU twin (bit for bit), vs ray casting
 //! (agreement), camera convention, config validation, empty views.
-mod common;
 
-use common::gpu;
+use crate::common::gpu;
 use mechknow::data::surface::sample_surface;
 use mechknow::data::views::{
     self, cpu, fixtures, partial_views, partial_views_of_points, sample_cameras, CameraPose,

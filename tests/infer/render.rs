@@ -1,7 +1,7 @@
 //! Offscreen renderer: GPU splatting against its CPU twin (pixel-exact), overlays,
 //! contact sheets, PNG output, plots and the preview command.
-mod common;
 
+use crate::common;
 use glam::Vec3;
 use mechknow::commands::preview::{self, PreviewOptions};
 use mechknow::data::shard::SceneSet;

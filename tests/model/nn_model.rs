@@ -2,11 +2,10 @@
 //! reference composed from the ops' twins, finite differences of the total
 //! loss in every layer, micro-batching, determinism, Adam, checkpoints and
 //! input errors. Config presets and their TOML files are checked here too.
-mod common;
 
 use std::collections::HashMap;
 
-use common::{assert_close, finite_difference_check, gpu, Rng};
+use crate::common::{assert_close, finite_difference_check, gpu, Rng};
 use mechknow::nn::{
     cpu, parameter_shapes, Batch, GroupCompaction, InputYaw, LossWeights, Model, ModelConfig,
     Parameters, TrainState,

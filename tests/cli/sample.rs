@@ -1,6 +1,6 @@
 //! `mechknow sample --fps`: end to end through the binary.
-mod common;
 
+use crate::common;
 use std::process::Command;
 
 use mechknow::io::ply::{self, Format, PointCloud, PropertyType};

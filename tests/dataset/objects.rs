@@ -1,8 +1,8 @@
 //! `[[objects]]` in `mechknow generate`: meshes and scans from files in the styles
 //! other programs write (tests/data/README.md), mixed with the catalogue and alone;
 //! every bad entry stops a run before the GPU stage with an error naming it.
-mod common;
 
+use crate::common;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 

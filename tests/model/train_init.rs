@@ -2,11 +2,9 @@
 //! frozen backbones, replay of an old dataset, and vocabularies read from the data
 //! (a sixth class trained, evaluated and named). Tiny preset: seconds on lavapipe.
 
-mod common;
-
 use std::path::Path;
 
-use common::{gpu, Rng};
+use crate::common::{gpu, Rng};
 use mechknow::data::pairs::PAIR_TYPES;
 use mechknow::data::shard::{
     load_split, sha256_hex, write_dataset, SceneExtras, SceneSet, Split, NO_PAIR_TYPE,
@@ -18,7 +16,7 @@ use mechknow::train::run::{self, LAST_CHECKPOINT, LOG_CSV, LOG_JSONL};
 use mechknow::train::{TrainConfig, TrainOptions};
 use mechknow::vocab::{Function, Vocabulary};
 
-const TINY: &str = include_str!("../assets/configs/tiny.toml");
+const TINY: &str = include_str!("../../assets/configs/tiny.toml");
 
 fn config(overrides: &[&str]) -> TrainConfig {
     let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();

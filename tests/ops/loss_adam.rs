@@ -1,6 +1,4 @@
-mod common;
-
-use common::{assert_close, finite_difference_check, gpu, Rng};
+use crate::common::{assert_close, finite_difference_check, gpu, Rng};
 use mechknow::gpu::{DType, Stream};
 use mechknow::ops::adam::{self, AdamConfig, AdamState};
 use mechknow::ops::loss;

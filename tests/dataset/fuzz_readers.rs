@@ -19,10 +19,10 @@ use mechknow::io::{cloud, obj, off, pcd, ply, ply_mesh, stl};
 use mechknow::nn::Parameters;
 use mechknow::train::{Checkpoint, TrainConfig};
 
-const TINY: &str = include_str!("../assets/configs/tiny.toml");
-const LITE_SHIPPED: &str = include_str!("../assets/configs/lite-shipped.toml");
-const DATA_SMALL: &str = include_str!("../assets/configs/data-small.toml");
-const DATA_VARIED: &str = include_str!("../assets/configs/data-varied.toml");
+const TINY: &str = include_str!("../../assets/configs/tiny.toml");
+const LITE_SHIPPED: &str = include_str!("../../assets/configs/lite-shipped.toml");
+const DATA_SMALL: &str = include_str!("../../assets/configs/data-small.toml");
+const DATA_VARIED: &str = include_str!("../../assets/configs/data-varied.toml");
 
 /// SplitMix64: the stream of mutation choices.
 struct Rng(u64);

@@ -1,6 +1,4 @@
-mod common;
-
-use common::{
+use crate::common::{
     assert_close, expect_register_blocked, expected_variants, finite_difference_check, gpu, Expect,
     Rng,
 };

@@ -2,8 +2,7 @@
 //! killed with SIGKILL after a checkpoint resumes to the same weights, bit for bit,
 //! as an uninterrupted run; bad input gives a clear error and a non-zero exit.
 
-mod common;
-
+use crate::common;
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};

@@ -2,13 +2,11 @@
 //! scenes (base frame, z up), then `Inference` on objects built from such scenes (in the
 //! camera frame, as loaded from files), the `mechknow infer` binary, and bad inputs.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
-use common::{gpu, Rng};
+use crate::common::{gpu, Rng};
 use glam::{Quat, Vec3};
 use mechknow::data::shard::SceneSet;
 use mechknow::infer::input::{ObjectCloud, SceneObjects};
@@ -20,7 +18,7 @@ use mechknow::train::run::{self, LAST_CHECKPOINT};
 use mechknow::train::{TrainConfig, TrainOptions};
 use serde_json::Value;
 
-const TINY: &str = include_str!("../assets/configs/tiny.toml");
+const TINY: &str = include_str!("../../assets/configs/tiny.toml");
 /// The tiny model sees 64 points: the paper's 100 of 2400 would never be reached.
 const MIN_FUNCTION_POINTS: usize = 4;
 

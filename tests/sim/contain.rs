@@ -4,8 +4,7 @@
 //! `mechknow success --task contain` on a tiny generated dataset: the closed twin of
 //! an open drawer, truth plans, a shifted goal, an untrained network and bad input.
 
-mod common;
-
+use crate::common;
 use glam::{Quat, Vec3};
 use mechknow::data::catalogue::{drawer_opening, instance, open_instance};
 use mechknow::data::config::PourApproach;
@@ -432,7 +431,7 @@ fn contain_trials_judge_the_truth_a_shifted_goal_and_an_untrained_network() {
     // model (any rate; every trial must end in a counted cause or a success).
     let gpu = common::gpu();
     let cfg = mechknow::train::TrainConfig::from_toml_str(
-        include_str!("../assets/configs/tiny.toml"),
+        include_str!("../../assets/configs/tiny.toml"),
         "tiny.toml",
         &["model.classes=6".to_string()],
     )

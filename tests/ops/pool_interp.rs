@@ -1,6 +1,5 @@
-mod common;
-
-use common::{assert_close, finite_difference_check, gpu, Rng};
+use crate::common;
+use crate::common::{assert_close, finite_difference_check, gpu, Rng};
 use mechknow::gpu::{DType, Stream, Tensor};
 use mechknow::ops::{dropout, interpolate, pool};
 

@@ -3,9 +3,8 @@
 //! same chain built from the CPU twins. This is the network's gradient path
 //! in miniature: FPS, ball query, grouping, shared MLP, max-pool, 3-NN
 //! interpolation, concat, shared MLP, softmax cross-entropy.
-mod common;
 
-use common::{assert_close, finite_difference_check, gpu, Rng};
+use crate::common::{assert_close, finite_difference_check, gpu, Rng};
 use mechknow::gpu::{DType, Stream, Tensor};
 use mechknow::ops::{ball_query, fps, group, interpolate, inverse_index, loss, mlp, pool, tensor};
 
