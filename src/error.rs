@@ -45,8 +45,47 @@ pub enum Error {
     },
     #[error(transparent)]
     Ply(#[from] PlyError),
+    /// A checkpoint that cannot be read or does not fit: `origin` names the file
+    /// (or what was being written).
+    #[error("{origin}: {message}")]
+    Checkpoint { origin: String, message: String },
+    /// A training or data config (a TOML file, or `--set` overrides) that does not
+    /// parse or holds an invalid value.
+    #[error("{origin}: {message}")]
+    Config { origin: String, message: String },
+    /// A dataset directory, manifest or shard that is malformed or does not match
+    /// what reads it.
+    #[error("{origin}: {message}")]
+    Dataset { origin: String, message: String },
+    /// Any other invalid input, named in the message.
     #[error("{0}")]
     Invalid(String),
+}
+
+impl Error {
+    /// An [`Error::Checkpoint`] about `origin`.
+    pub fn checkpoint(origin: impl std::fmt::Display, message: impl Into<String>) -> Error {
+        Error::Checkpoint {
+            origin: origin.to_string(),
+            message: message.into(),
+        }
+    }
+
+    /// An [`Error::Config`] about `origin`.
+    pub fn config(origin: impl std::fmt::Display, message: impl Into<String>) -> Error {
+        Error::Config {
+            origin: origin.to_string(),
+            message: message.into(),
+        }
+    }
+
+    /// An [`Error::Dataset`] about `origin`.
+    pub fn dataset(origin: impl std::fmt::Display, message: impl Into<String>) -> Error {
+        Error::Dataset {
+            origin: origin.to_string(),
+            message: message.into(),
+        }
+    }
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -210,12 +210,12 @@ impl GenerateConfig {
     /// read: `data::objects::load_objects` does that.
     pub fn from_toml_in(text: &str, origin: &str, base: &Path) -> Result<GenerateConfig> {
         let mut config: GenerateConfig =
-            toml::from_str(text).map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
+            toml::from_str(text).map_err(|e| Error::config(origin, e.to_string()))?;
         objects::resolve_paths(&mut config.objects, base)
-            .map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
+            .map_err(|e| Error::config(origin, e.to_string()))?;
         config
             .validate()
-            .map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
+            .map_err(|e| Error::config(origin, e.to_string()))?;
         Ok(config)
     }
 

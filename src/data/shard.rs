@@ -827,7 +827,7 @@ pub fn decode_shard_with(
     split: Option<Split>,
     vocabulary: &Vocabulary,
 ) -> Result<Shard> {
-    decode(bytes, split, vocabulary).map_err(|e| Error::Invalid(format!("{origin}: {e}")))
+    decode(bytes, split, vocabulary).map_err(|e| Error::dataset(origin, e.to_string()))
 }
 
 /// Reads and validates one shard file.
@@ -968,7 +968,7 @@ fn load_listed(
         if let Some(entry) = listed {
             entry.check_scenes(dir, &path, shard.scenes.len())?;
         }
-        let bad = |m: String| Err(Error::Invalid(format!("{}: {m}", path.display())));
+        let bad = |m: String| Err(Error::dataset(path.display(), m));
         if shard.info.shard_index != index {
             return bad(format!(
                 "metadata shard_index {} does not match the file name",
@@ -1111,10 +1111,7 @@ impl ManifestListing {
     fn read(dir: &Path) -> Result<ManifestListing> {
         let path = dir.join(MANIFEST);
         if !dir.is_dir() {
-            return Err(Error::Invalid(format!(
-                "{}: no such dataset directory",
-                dir.display()
-            )));
+            return Err(Error::dataset(dir.display(), "no such dataset directory"));
         }
         let bytes = match std::fs::read(&path) {
             Ok(b) => b,
@@ -1129,16 +1126,15 @@ impl ManifestListing {
             Err(source) => return Err(Error::Io { path, source }),
         };
         let mut listing: ManifestListing = serde_json::from_slice(&bytes).map_err(|e| {
-            Error::Invalid(format!(
-                "{}: not a dataset manifest ({e}); {}",
+            Error::dataset(
                 path.display(),
-                regenerate_hint(dir)
-            ))
+                format!("not a dataset manifest ({e}); {}", regenerate_hint(dir)),
+            )
         })?;
         listing.identity = listing.fingerprint(&bytes);
         if let Some(v) = &listing.vocabulary {
             v.validate()
-                .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+                .map_err(|e| Error::dataset(path.display(), e.to_string()))?;
         }
         Ok(listing)
     }

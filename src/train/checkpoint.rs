@@ -70,7 +70,7 @@ impl std::fmt::Display for Parent {
 
 fn view<'a>(shape: &[usize], data: &'a [f32]) -> Result<TensorView<'a>> {
     TensorView::new(Dtype::F32, shape.to_vec(), bytemuck::cast_slice(data))
-        .map_err(|e| Error::Invalid(format!("checkpoint tensor: {e}")))
+        .map_err(|e| Error::checkpoint("checkpoint tensor", e.to_string()))
 }
 
 impl Checkpoint {
@@ -109,7 +109,7 @@ impl Checkpoint {
             metadata.insert("vocabulary".into(), v.to_json());
         }
         let bytes = safetensors::serialize(views, Some(metadata))
-            .map_err(|e| Error::Invalid(format!("serialising checkpoint: {e}")))?;
+            .map_err(|e| Error::checkpoint("serialising checkpoint", e.to_string()))?;
         sort_header(bytes)
     }
 
@@ -121,7 +121,7 @@ impl Checkpoint {
     /// Parses and checks a checkpoint; `origin` names it in errors. The parameter
     /// list must match `expected` (names and shapes in order) when given.
     pub fn from_bytes(bytes: &[u8], origin: &str) -> Result<Checkpoint> {
-        let bad = |m: String| Error::Invalid(format!("{origin}: {m}"));
+        let bad = |m: String| Error::checkpoint(origin, m);
         let (_, header) = SafeTensors::read_metadata(bytes)
             .map_err(|e| bad(format!("not a safetensors checkpoint ({e})")))?;
         let meta = header.metadata().clone().unwrap_or_default();
@@ -290,7 +290,7 @@ impl Checkpoint {
 /// map to map, so two saves of one checkpoint would differ in their header bytes. The
 /// tensor layout (order, offsets, alignment padding to 8 bytes) stays the crate's.
 fn sort_header(bytes: Vec<u8>) -> Result<Vec<u8>> {
-    let bad = |m: String| Error::Invalid(format!("serialising checkpoint: {m}"));
+    let bad = |m: String| Error::checkpoint("serialising checkpoint", m);
     let len = bytes
         .get(..8)
         .map(|b| u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize)
@@ -375,6 +375,27 @@ mod tests {
 
     /// A config doctored past the limits is refused by the loader, naming the file,
     /// before anything is sized from it.
+    #[test]
+    fn errors_are_typed_by_what_was_read() {
+        let bytes = tiny_checkpoint().to_bytes().unwrap();
+        let e = Checkpoint::from_bytes(&bytes[..bytes.len() / 2], "cut.safetensors").err();
+        assert!(
+            matches!(&e, Some(Error::Checkpoint { origin, .. }) if origin == "cut.safetensors"),
+            "{e:?}"
+        );
+        let e = TrainConfig::from_toml_str("epochs = [", "bad.toml", &[]).err();
+        assert!(
+            matches!(&e, Some(Error::Config { origin, .. }) if origin == "bad.toml"),
+            "{e:?}"
+        );
+        let missing = tempfile::tempdir().unwrap().path().join("nothing");
+        let e = crate::data::shard::dataset_identity(&missing).err();
+        assert!(
+            matches!(&e, Some(Error::Dataset { message, .. }) if message.contains("no such dataset")),
+            "{e:?}"
+        );
+    }
+
     #[test]
     fn doctored_sizes_are_refused_naming_the_file() {
         let dir = tempfile::tempdir().unwrap();

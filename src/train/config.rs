@@ -193,17 +193,17 @@ impl TrainConfig {
     /// Parses TOML text (`origin` names the source in errors) and applies overrides.
     pub fn from_toml_str(text: &str, origin: &str, overrides: &[String]) -> Result<TrainConfig> {
         let mut value: toml::Table = toml::from_str(text)
-            .map_err(|e| Error::Invalid(format!("{origin}: not a valid TOML config: {e}")))?;
+            .map_err(|e| Error::config(origin, format!("not a valid TOML config: {e}")))?;
         expand_model_preset(&mut value, origin)?;
         for item in overrides {
             apply_override(&mut value, item)?;
         }
         let config: TrainConfig = toml::Value::Table(value)
             .try_into()
-            .map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
+            .map_err(|e| Error::config(origin, e.to_string()))?;
         config
             .validate()
-            .map_err(|e| Error::Invalid(format!("{origin}: {e}")))?;
+            .map_err(|e| Error::config(origin, e.to_string()))?;
         Ok(config)
     }
 
@@ -322,7 +322,7 @@ fn expand_model_preset(table: &mut toml::Table, origin: &str) -> Result<()> {
     if let toml::Value::String(name) = model {
         let preset = ModelConfig::preset(name)?;
         let value = toml::Value::try_from(&preset)
-            .map_err(|e| Error::Invalid(format!("{origin}: model preset '{name}': {e}")))?;
+            .map_err(|e| Error::config(origin, format!("model preset '{name}': {e}")))?;
         table.insert("model".into(), value);
     }
     Ok(())
@@ -333,10 +333,10 @@ fn expand_model_preset(table: &mut toml::Table, origin: &str) -> Result<()> {
 fn apply_override(table: &mut toml::Table, item: &str) -> Result<()> {
     let (key, raw) = item
         .split_once('=')
-        .ok_or_else(|| Error::Invalid(format!("--set '{item}': expected key=value")))?;
+        .ok_or_else(|| Error::config(format!("--set '{item}'"), "expected key=value"))?;
     let key = key.trim();
     if key.is_empty() {
-        return Err(Error::Invalid(format!("--set '{item}': empty key")));
+        return Err(Error::config(format!("--set '{item}'"), "empty key"));
     }
     let value = parse_value(raw.trim());
     let parts: Vec<&str> = key.split('.').collect();
@@ -347,7 +347,7 @@ fn apply_override(table: &mut toml::Table, item: &str) -> Result<()> {
                 if let toml::Value::String(name) = &value {
                     let preset = ModelConfig::preset(name)?;
                     let v = toml::Value::try_from(&preset)
-                        .map_err(|e| Error::Invalid(format!("--set model={name}: {e}")))?;
+                        .map_err(|e| Error::config(format!("--set model={name}"), e.to_string()))?;
                     current.insert((*part).into(), v);
                     return Ok(());
                 }
