@@ -8,11 +8,14 @@
 pub mod commands;
 pub mod data;
 pub mod error;
+// The kernel layers document every public item (CI lints with -D warnings).
+#[warn(missing_docs)]
 pub mod gpu;
 pub mod infer;
 pub mod io;
 pub mod limits;
 pub mod nn;
+#[warn(missing_docs)]
 pub mod ops;
 pub mod raster;
 pub mod render;

@@ -72,6 +72,7 @@ pub fn measure(gpu: &Gpu, runs: usize) -> Result<f64> {
     Ok(flop / times[times.len() / 2] / 1e9)
 }
 
+/// CPU twin of the FMA ceiling kernel.
 pub mod cpu {
     /// CPU twin: the sums invocation `i` stores after `iterations` steps.
     pub fn fma_chains(i: u32, iterations: u32) -> [f32; 4] {

@@ -57,14 +57,23 @@ fn parse_kernels(value: Option<&str>) -> Result<Option<AdapterClass>> {
 /// The facts about the open adapter that commands print and benches record.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct GpuInfo {
+    /// The adapter's name, as wgpu reports it.
     pub name: String,
+    /// The wgpu backend (Vulkan, Gl, ...).
     pub backend: String,
+    /// Cpu, DiscreteGpu, IntegratedGpu, ...
     pub device_type: String,
+    /// The driver and its version.
     pub driver: String,
+    /// Which kernel variants run: software or hardware.
     pub class: AdapterClass,
+    /// Whether the subgroup kernels can run.
     pub subgroups: bool,
+    /// Invocations per subgroup (0 without subgroups).
     pub subgroup_size: u32,
+    /// Whether timestamp queries time the dispatches.
     pub timestamps: bool,
+    /// The largest storage binding, in bytes.
     pub max_storage_binding_bytes: u64,
 }
 
@@ -98,10 +107,15 @@ struct PipelineKey {
 
 /// One device and queue for the whole process; pipelines are built once and cached.
 pub struct Gpu {
+    /// The wgpu device.
     pub device: wgpu::Device,
+    /// Its one queue.
     pub queue: wgpu::Queue,
+    /// What commands print about the adapter.
     pub info: GpuInfo,
+    /// The limits the device was opened with.
     pub limits: wgpu::Limits,
+    /// The features the device was opened with.
     pub features: wgpu::Features,
     modules: Mutex<HashMap<&'static str, Arc<wgpu::ShaderModule>>>,
     pipelines: Mutex<HashMap<PipelineKey, Arc<wgpu::ComputePipeline>>>,
@@ -355,6 +369,7 @@ impl Gpu {
         adapters.iter().map(|a| describe(&a.get_info())).collect()
     }
 
+    /// The kernel class in use (see [`GpuInfo::class`]).
     pub fn class(&self) -> AdapterClass {
         self.info.class
     }

@@ -13,6 +13,7 @@
 
 /// A WGSL shader: its file, the parts it is assembled from and its needs.
 pub struct Shader {
+    /// The file's stem under `shaders/`.
     pub name: &'static str,
     /// The assembled source that naga and wgpu compile.
     pub source: &'static str,
@@ -79,7 +80,8 @@ macro_rules! shaders {
             )]
             pub const $rust: u32 = $size;
         )*)?)*
-        $(pub const $ident: Shader = Shader {
+        $(#[doc = concat!("The kernels of shaders/", $file, ".wgsl.")]
+        pub const $ident: Shader = Shader {
             name: $file,
             source: concat!(
                 include_str!("../../shaders/common.wgsl"), "\n",

@@ -58,6 +58,7 @@ enum Command {
 /// Per-dispatch GPU durations from timestamp queries.
 #[derive(Debug, Clone, Default)]
 pub struct Timing {
+    /// `(dispatch name, milliseconds)` in recording order.
     pub entries: Vec<(&'static str, f64)>,
 }
 
@@ -86,6 +87,7 @@ pub struct Stream<'g> {
 }
 
 impl<'g> Stream<'g> {
+    /// An empty stream on `gpu`.
     pub fn new(gpu: &'g Gpu) -> Self {
         Stream {
             gpu,
@@ -105,6 +107,7 @@ impl<'g> Stream<'g> {
         }
     }
 
+    /// The GPU it records for.
     pub fn gpu(&self) -> &'g Gpu {
         self.gpu
     }

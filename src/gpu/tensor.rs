@@ -5,13 +5,17 @@ use wgpu::util::DeviceExt;
 use super::Gpu;
 use crate::error::{Error, Result};
 
+/// Element types of [`Tensor`]s.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DType {
+    /// 32-bit float.
     F32,
+    /// 32-bit unsigned integer.
     U32,
 }
 
 impl DType {
+    /// Bytes per element.
     pub fn size(self) -> usize {
         4
     }
@@ -20,21 +24,28 @@ impl DType {
 /// A GPU buffer with a shape and element type. Cloning shares the buffer.
 #[derive(Clone, Debug)]
 pub struct Tensor {
+    /// The storage buffer (shared by clones).
     pub buffer: Arc<wgpu::Buffer>,
+    /// Dimensions, outermost first.
     pub shape: Vec<usize>,
+    /// Element type.
     pub dtype: DType,
+    /// A label for errors and GPU debuggers.
     pub name: String,
 }
 
 impl Tensor {
+    /// Number of elements.
     pub fn len(&self) -> usize {
         self.shape.iter().product()
     }
 
+    /// Whether it has no element.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 
+    /// Size in bytes.
     pub fn bytes(&self) -> u64 {
         (self.len() * self.dtype.size()) as u64
     }
@@ -150,10 +161,12 @@ impl Gpu {
         })
     }
 
+    /// A new tensor of `shape` holding `data` (its length must match).
     pub fn upload_f32(&self, name: &str, data: &[f32], shape: &[usize]) -> Result<Tensor> {
         self.tensor_from_bytes(name, bytemuck::cast_slice(data), shape, DType::F32)
     }
 
+    /// A new u32 tensor of `shape` holding `data` (its length must match).
     pub fn upload_u32(&self, name: &str, data: &[u32], shape: &[usize]) -> Result<Tensor> {
         self.tensor_from_bytes(name, bytemuck::cast_slice(data), shape, DType::U32)
     }
@@ -288,6 +301,7 @@ impl Gpu {
         Ok(data)
     }
 
+    /// Reads an f32 tensor back (waits for the queue).
     pub fn read_f32(&self, tensor: &Tensor) -> Result<Vec<f32>> {
         if tensor.dtype != DType::F32 {
             return Err(crate::error::shape_error(
@@ -298,6 +312,7 @@ impl Gpu {
         Ok(bytemuck::pod_collect_to_vec(&self.read_bytes(tensor)?))
     }
 
+    /// Reads a u32 tensor back (waits for the queue).
     pub fn read_u32(&self, tensor: &Tensor) -> Result<Vec<u32>> {
         if tensor.dtype != DType::U32 {
             return Err(crate::error::shape_error(

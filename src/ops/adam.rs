@@ -5,10 +5,14 @@ use bytemuck::{Pod, Zeroable};
 use crate::error::{shape_error, Result};
 use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
 
+/// Adam's constants.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdamConfig {
+    /// Decay of the first moment.
     pub beta1: f32,
+    /// Decay of the second moment.
     pub beta2: f32,
+    /// Added to the root of the second moment.
     pub eps: f32,
 }
 
@@ -47,7 +51,9 @@ fn corrections(config: &AdamConfig, step: u32) -> (f32, f32) {
 
 /// Adam's first and second moments of one parameter tensor.
 pub struct AdamState {
+    /// The first moment (mean of the gradients).
     pub moment1: Tensor,
+    /// The second moment (mean of the squared gradients).
     pub moment2: Tensor,
 }
 
@@ -127,6 +133,7 @@ pub fn adam_step(
     )
 }
 
+/// CPU twin of the Adam update.
 pub mod cpu {
     use super::AdamConfig;
 

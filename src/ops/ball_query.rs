@@ -31,6 +31,7 @@ pub enum BallQueryVariant {
     Blocked,
 }
 
+/// The variant for the adapter's class.
 pub fn default_variant(stream: &Stream) -> BallQueryVariant {
     match stream.gpu().class() {
         AdapterClass::Software => BallQueryVariant::Blocked,
@@ -145,6 +146,7 @@ pub fn ball_query(
     ball_query_with(stream, xyz, centers, radius, nsample, variant)
 }
 
+/// `ball_query` with the variant given.
 pub fn ball_query_with(
     stream: &mut Stream,
     xyz: &Tensor,
@@ -221,6 +223,7 @@ pub fn ball_query_with(
     Ok(out)
 }
 
+/// CPU twin of the ball query.
 pub mod cpu {
     fn dist2(p: &[f32], c: &[f32]) -> f32 {
         let (dx, dy, dz) = (p[0] - c[0], p[1] - c[1], p[2] - c[2]);

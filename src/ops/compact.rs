@@ -97,6 +97,7 @@ pub fn gather_columns(stream: &mut Stream, src: &Tensor, map: &Tensor) -> Result
     gather_columns_with(stream, src, map, false)
 }
 
+/// [`gather_columns`] with `quads` given.
 pub fn gather_columns_with(
     stream: &mut Stream,
     src: &Tensor,
@@ -174,9 +175,11 @@ pub fn unit_for(k: usize) -> Option<usize> {
 /// Where each group of a stage goes in the flat layout (host side).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CompactPlan {
+    /// Clouds (B).
     pub batch: usize,
     /// Groups per cloud (S) and columns per padded group (K).
     pub groups: usize,
+    /// Columns per padded group (K).
     pub nsample: usize,
     /// One per class, by ascending width; they tile the flat columns and groups.
     pub ranges: Vec<GroupRange>,
@@ -194,6 +197,7 @@ pub struct CompactPlan {
     /// cloud's ascending, and where each cloud's start (`B + 1` entries):
     /// for kernels that work cloud by cloud (`grouped_linear`).
     pub cloud_quads: Vec<u32>,
+    /// Where each cloud's quads start in `cloud_quads`.
     pub cloud_quad_offsets: Vec<usize>,
 }
 
@@ -292,6 +296,7 @@ impl CompactPlan {
 
 /// A [`CompactPlan`] with its maps on the GPU.
 pub struct Compaction {
+    /// The host-side plan.
     pub plan: CompactPlan,
     /// `[1, P]`: padded `[B, C, S * K]` -> flat `[1, C, P]`.
     pub flat_from_padded: Tensor,
@@ -306,6 +311,7 @@ pub struct Compaction {
 }
 
 impl Compaction {
+    /// Uploads the plan's maps.
     pub fn upload(gpu: &Gpu, plan: CompactPlan) -> Result<Compaction> {
         let (b, s, k) = (plan.batch, plan.groups, plan.nsample);
         Ok(Compaction {

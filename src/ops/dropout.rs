@@ -117,6 +117,7 @@ pub fn dropout_backward(
     apply("dropout_backward", stream, grad, rate, seed)
 }
 
+/// CPU twin of the dropout mask.
 pub mod cpu {
     /// PCG-RXS-M-XS hash (Jarzynski & Olano 2020), as in dropout.wgsl.
     pub fn pcg(v: u32) -> u32 {

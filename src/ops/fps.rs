@@ -105,6 +105,7 @@ pub fn default_variant(stream: &Stream) -> FpsVariant {
     }
 }
 
+/// Checks `xyz` `[B, N, 3]` and `npoint` (1..=N) for `op`; returns `(B, N)`.
 pub fn validate(op: &'static str, xyz: &Tensor, npoint: usize) -> Result<(usize, usize)> {
     let [b, n, three] = xyz.dims::<3>(op, DType::F32)?;
     if three != 3 {
@@ -143,6 +144,7 @@ pub fn farthest_point_sampling(stream: &mut Stream, xyz: &Tensor, npoint: usize)
     farthest_point_sampling_with(stream, xyz, npoint, variant)
 }
 
+/// `farthest_point_sampling` with the variant given.
 pub fn farthest_point_sampling_with(
     stream: &mut Stream,
     xyz: &Tensor,
@@ -218,6 +220,7 @@ pub fn farthest_point_sampling_with(
     Ok(picked)
 }
 
+/// CPU twin of farthest point sampling (same ties: the lowest index).
 pub mod cpu {
     /// CPU twin of the FPS kernels: identical indices.
     pub fn farthest_point_sampling(xyz: &[f32], batch: usize, n: usize, npoint: usize) -> Vec<u32> {

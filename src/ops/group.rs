@@ -109,14 +109,15 @@ pub fn gather_points(stream: &mut Stream, xyz: &Tensor, idx: &Tensor) -> Result<
     Ok(out)
 }
 
-/// `xyz [B, N, 3]`, `centers [B, S, 3]`, `features [B, C, N]` (optional),
-/// `idx [B, S, K]` -> `[B, 3 + C, S * K]`.
 /// Loop iterations of one `group_points` / `group_all` invocation (one grouped
 /// column): its 3 coordinates and `channels` features.
 pub fn iterations(channels: usize) -> usize {
     3 + channels
 }
 
+/// Each neighbour's position relative to its centre, then its features:
+/// `xyz [B, N, 3]`, `centers [B, S, 3]`, `features [B, C, N]` (optional),
+/// `idx [B, S, K]` -> `[B, 3 + C, S * K]`.
 pub fn group_points(
     stream: &mut Stream,
     xyz: &Tensor,
@@ -270,15 +271,21 @@ pub fn group_all_backward(stream: &mut Stream, grad: &Tensor, channels: usize) -
     Ok(out)
 }
 
+/// CPU twins of the gathers and groupings.
 pub mod cpu {
     /// The shapes of a grouping: `batch` clouds of `n` points with `c` feature
     /// channels, `s` centres, `k` neighbours each.
     #[derive(Clone, Copy, Debug, PartialEq, Eq)]
     pub struct GroupDims {
+        /// Clouds.
         pub batch: usize,
+        /// Points per cloud.
         pub n: usize,
+        /// Centres per cloud.
         pub s: usize,
+        /// Neighbours per centre.
         pub k: usize,
+        /// Feature channels (0: coordinates only).
         pub c: usize,
     }
 

@@ -75,6 +75,7 @@ pub fn uniform_h_supported(gpu: &Gpu, n: usize) -> bool {
         && gpu.limits.max_uniform_buffer_binding_size as usize >= HU_VEC4 * 16
 }
 
+/// The variant for the adapter and `n` source points.
 pub fn default_variant(stream: &Stream, n: usize) -> GroupedLinearVariant {
     let gpu = stream.gpu();
     if gpu.info.class == AdapterClass::Software && uniform_h_supported(gpu, n) {
@@ -445,10 +446,15 @@ fn record(
 /// kernel on a precomputed `H`.
 #[derive(Clone, Copy)]
 pub struct GroupedLayer<'a> {
+    /// `[B, C, N]` at the source points.
     pub features: &'a Tensor,
+    /// `[B, S, K]` neighbour indices (u32).
     pub idx: &'a Tensor,
+    /// `[B, 3, S * K]` neighbour positions relative to their centres.
     pub rel: &'a Tensor,
+    /// The layer's weight, split into its coordinate and feature columns.
     pub w: &'a SplitWeight,
+    /// The compaction of this stage, if it runs compacted.
     pub compact: Option<&'a Compaction>,
 }
 
@@ -572,9 +578,13 @@ pub mod cpu {
     /// from W `[cout, 3 + C]`.
     #[derive(Clone, Copy, Debug, PartialEq, Eq)]
     pub struct GroupedDims {
+        /// Clouds.
         pub batch: usize,
+        /// Source points per cloud.
         pub n: usize,
+        /// Grouped columns per cloud (S * K).
         pub cols: usize,
+        /// Output channels.
         pub cout: usize,
     }
 

@@ -121,6 +121,7 @@ pub fn three_nn(stream: &mut Stream, fine: &Tensor, coarse: &Tensor) -> Result<(
     three_nn_with(stream, fine, coarse, variant)
 }
 
+/// `three_nn` with the variant given.
 pub fn three_nn_with(
     stream: &mut Stream,
     fine: &Tensor,
@@ -229,7 +230,11 @@ pub enum Store {
     /// propagation whose interpolated part was multiplied by its weight
     /// columns before interpolating (see `nn::model`), `out` holding the
     /// skip part `W_skip S + b`.
-    Accumulate { relu: bool },
+    /// `out = act(out + interpolated)`.
+    Accumulate {
+        /// ReLU after the sum.
+        relu: bool,
+    },
 }
 
 impl Store {
@@ -472,6 +477,7 @@ pub fn interpolate_backward(
     )
 }
 
+/// CPU twins of the 3-NN, the interpolation and its backward.
 pub mod cpu {
     /// CPU twin of `three_nn`: same comparisons, same float operations.
     pub fn three_nn(

@@ -51,8 +51,11 @@ pub struct InverseIndex {
     pub offsets: Tensor,
     /// `[B, E]` u32, entry numbers within the batch.
     pub entries: Tensor,
+    /// Clouds (B).
     pub batch: usize,
+    /// Targets per cloud (M).
     pub targets: usize,
+    /// Entries per cloud (E).
     pub entries_per_batch: usize,
 }
 
@@ -87,6 +90,7 @@ pub enum BuildVariant {
     Atomic,
 }
 
+/// The build variant for the adapter's class.
 pub fn default_variant(stream: &Stream) -> BuildVariant {
     match stream.gpu().class() {
         AdapterClass::Software => BuildVariant::Serial,
@@ -100,6 +104,7 @@ pub fn build(stream: &mut Stream, idx: &Tensor, targets: usize) -> Result<Invers
     build_with(stream, idx, targets, variant)
 }
 
+/// `build` with the variant given.
 pub fn build_with(
     stream: &mut Stream,
     idx: &Tensor,
@@ -392,14 +397,20 @@ fn record_gather_sum(
     Ok(out)
 }
 
+/// CPU twins of the build and the gather sum.
 pub mod cpu {
     /// Host copy of an inverse index, same layout as the GPU tensors.
     #[derive(Clone, Debug, PartialEq, Eq)]
     pub struct InverseIndex {
+        /// `[B, M + 1]`, per cloud.
         pub offsets: Vec<u32>,
+        /// `[B, E]`, entry numbers within the cloud.
         pub entries: Vec<u32>,
+        /// Clouds (B).
         pub batch: usize,
+        /// Targets per cloud (M).
         pub targets: usize,
+        /// Entries per cloud (E).
         pub entries_per_batch: usize,
     }
 

@@ -39,6 +39,7 @@ struct ReduceParams {
 /// shader's `REDUCE_WG`: 16 per invocation).
 const REDUCE_CHUNK: usize = shaders::LOSS_REDUCE_WG as usize * 16;
 
+/// A loss and its gradient.
 pub struct LossOutput {
     /// Mean loss, shape `[1]`.
     pub loss: Tensor,
@@ -277,6 +278,7 @@ pub fn check_class_weights(class_weights: &[f32], classes: usize) -> Result<()> 
     Ok(())
 }
 
+/// CPU twins of the losses, in f64.
 pub mod cpu {
     /// (mean loss, gradient scaled by `weight`), accumulated in f64;
     /// `class_weights` as in [`super::softmax_cross_entropy`] (`[K]`, `[B, K]`
@@ -318,6 +320,7 @@ pub mod cpu {
         ((total / (b * n) as f64) as f32, grad)
     }
 
+    /// `weight * mean((prediction - target)^2)` and its gradient.
     pub fn mean_squared_error(prediction: &[f32], target: &[f32], weight: f32) -> (f32, Vec<f32>) {
         let len = prediction.len();
         let scale = weight * 2.0 / len as f32;

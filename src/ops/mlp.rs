@@ -21,9 +21,13 @@ const OP: &str = "linear";
 /// `[1, Cout, G]` output.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct GroupRange {
+    /// The first input column of the range.
     pub col0: usize,
+    /// Groups in the range.
     pub groups: usize,
+    /// Columns per group (K).
     pub nsample: usize,
+    /// The first output group.
     pub g0: usize,
 }
 
@@ -69,8 +73,11 @@ pub fn flops_forward(b: usize, cin: usize, cout: usize, p: usize) -> f64 {
 
 /// Gradients of one layer. `dx` is a 1-element dummy when it was not asked for.
 pub struct LinearGrads {
+    /// `[B, Cin, P]` (a 1-element dummy with [`Dx::Skip`]).
     pub dx: Tensor,
+    /// `[Cout, Cin]`.
     pub dw: Tensor,
+    /// `[Cout]`.
     pub db: Tensor,
 }
 
@@ -148,6 +155,7 @@ pub struct Linear<'a> {
 pub enum Dx<'a> {
     /// None (the first layer): `dx` is a 1-element dummy.
     Skip,
+    /// `W^T dZ`.
     Plain,
     /// `scale * W^T dZ`, multiplied by `(mask > 0)` as it is stored, with
     /// `mask` `[B, Cin, P]` the ReLU output of the layer below: that layer's
@@ -207,6 +215,7 @@ impl<'a> Linear<'a> {
         self
     }
 
+    /// This variant instead of the adapter's default.
     pub fn variant(mut self, variant: MlpVariant) -> Self {
         self.variant = Some(variant);
         self
@@ -340,14 +349,19 @@ const HEAD_CLASSES_MAX: usize = 8;
 /// layer's weight.
 #[derive(Clone, Copy)]
 pub struct HeadLayers<'a> {
+    /// The hidden layer's input `[B, Cin, P]`.
     pub x: &'a Tensor,
+    /// The hidden layer's weight `[H, Cin]`.
     pub w0: &'a Tensor,
+    /// The hidden layer's output `[B, H, P]`.
     pub hidden: &'a Tensor,
+    /// The output layer's weight `[C, H]`.
     pub w1: &'a Tensor,
     /// The scale of D's kept values (1 without dropout).
     pub dropout_scale: f32,
     /// Where given, the hidden layer's dX leaves multiplied by `(dx_mask > 0)`.
     pub dx_mask: Option<&'a Tensor>,
+    /// The kernel variant of both layers.
     pub variant: MlpVariant,
 }
 
@@ -1274,9 +1288,13 @@ pub mod cpu {
     /// b `[cout]`, Y `[batch, cout, p]`.
     #[derive(Clone, Copy, Debug, PartialEq, Eq)]
     pub struct LinearDims {
+        /// Clouds.
         pub batch: usize,
+        /// Input channels.
         pub cin: usize,
+        /// Output channels.
         pub cout: usize,
+        /// Points (columns) per cloud.
         pub p: usize,
     }
 

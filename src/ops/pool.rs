@@ -46,6 +46,7 @@ pub fn default_variant(nsample: usize) -> PoolVariant {
     }
 }
 
+/// The backward variant for `nsample` columns per group.
 pub fn default_backward_variant(nsample: usize) -> PoolBackwardVariant {
     if nsample.is_multiple_of(4) {
         PoolBackwardVariant::PerGroupVec4
@@ -101,10 +102,12 @@ pub fn backward_iterations(variant: PoolBackwardVariant, nsample: usize) -> usiz
     }
 }
 
+/// Max over each group of `nsample` columns: `(pooled, argmax)`.
 pub fn max_pool(stream: &mut Stream, x: &Tensor, nsample: usize) -> Result<(Tensor, Tensor)> {
     max_pool_with(stream, x, nsample, default_variant(nsample))
 }
 
+/// [`max_pool`] with the variant given.
 pub fn max_pool_with(
     stream: &mut Stream,
     x: &Tensor,
@@ -166,6 +169,7 @@ pub fn max_pool_backward(
     )
 }
 
+/// `max_pool_backward` with the variant given.
 pub fn max_pool_backward_with(
     stream: &mut Stream,
     grad_out: &Tensor,
@@ -226,6 +230,7 @@ pub fn max_pool_backward_with(
     Ok(grad_in)
 }
 
+/// CPU twins of the pool and its backward.
 pub mod cpu {
     /// CPU twin of `max_pool`: `x` is `[rows, S*K]` flattened (`rows = B*C`);
     /// returns values and arg-max, `[rows, S]` each.

@@ -86,6 +86,7 @@ pub fn fuses_groups(groups: usize) -> bool {
 pub struct PooledForward {
     /// `[B, Cout, S]` and the arg-max `k` of each (u32).
     pub pooled: Tensor,
+    /// `[B, Cout, S]` u32.
     pub argmax: Tensor,
     /// The full layer output `[B, Cout, S*K]`: only the dense variant
     /// computes it (its backward reads it).
@@ -120,6 +121,7 @@ impl<'a> PooledLinear<'a> {
         }
     }
 
+    /// ReLU before the pool when `on`.
     pub fn relu(mut self, on: bool) -> Self {
         self.relu = on;
         self
@@ -388,8 +390,11 @@ pub struct PooledLayer<'a> {
     pub y: Option<&'a Tensor>,
     /// Pooled output `[B, Cout, S]` and its arg-max (`k`, u32).
     pub pooled: &'a Tensor,
+    /// `[B, Cout, S]` u32.
     pub argmax: &'a Tensor,
+    /// Columns per group (K).
     pub nsample: usize,
+    /// Whether the forward applied ReLU.
     pub relu: bool,
 }
 
@@ -737,10 +742,15 @@ pub mod cpu {
     /// W `[cout, cin]`, the pooled output `[batch, cout, s]`.
     #[derive(Clone, Copy, Debug, PartialEq, Eq)]
     pub struct PooledDims {
+        /// Clouds.
         pub batch: usize,
+        /// Input channels.
         pub cin: usize,
+        /// Output channels.
         pub cout: usize,
+        /// Groups per cloud (S).
         pub s: usize,
+        /// Columns per group (K).
         pub k: usize,
     }
 

@@ -117,6 +117,7 @@ pub fn copy_channels(
     )
 }
 
+/// `copy_channels` with the variant given.
 pub fn copy_channels_with(
     stream: &mut Stream,
     src: &Tensor,
@@ -267,6 +268,7 @@ pub fn join_columns(
     Ok(out)
 }
 
+/// CPU twins of the tensor copies.
 pub mod cpu {
     /// CPU twin of `split_columns` on a host matrix `[rows, cols]`.
     pub fn split_columns(w: &[f32], rows: usize, at: usize) -> (Vec<f32>, Vec<f32>) {
