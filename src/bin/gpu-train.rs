@@ -4,7 +4,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use mechknow::data::shard::{dataset_identity, dataset_vocabulary, load_split, Split};
+use mechknow::data::shard::{
+    dataset_identity, dataset_vocabulary, load_split, load_split_with_extras, Split,
+};
 use mechknow::train::init::{check_init, InitFrom};
 use mechknow::train::{run, TrainConfig, TrainOptions};
 use mechknow::vocab::{self, Vocabulary};
@@ -143,7 +145,7 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
     // Shapes past a software adapter's loop budget are refused before the data loads.
     config.model.check_adapter(&gpu)?;
     // Both splits are checked against dataset.json (see `load_split`) before any step.
-    let train_set = load_split(&cli.data, Split::Train)?;
+    let (train_set, train_extras) = load_split_with_extras(&cli.data, Split::Train)?;
     let val_set = load_split(&cli.data, Split::Val)?;
     let dataset = dataset_identity(&cli.data)?;
     let replay_set = match &config.replay {
@@ -185,6 +187,9 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
             String::new()
         }
     );
+    for (name, times) in &config.oversample {
+        eprintln!("oversample: every {name} scene {times} times per epoch's shuffle");
+    }
     let mut options = TrainOptions {
         resume: cli.resume,
         stop_after_epochs: cli.stop_after,
@@ -192,6 +197,8 @@ fn real_main(cli: Cli) -> mechknow::Result<()> {
         allow_other_data: cli.allow_other_data,
         init_from: cli.init_from.clone(),
         vocabulary: Some(vocabulary),
+        // Shards from before pair types were recorded have none.
+        train_pair_types: (!train_extras.pair_types.is_empty()).then_some(train_extras.pair_types),
         ..TrainOptions::default()
     };
     if cli.no_progress {

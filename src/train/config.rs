@@ -5,6 +5,7 @@
 //! table; a preset name is expanded into its table before overrides apply, so
 //! `--set model.sa1.npoint=128` works on presets too.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -104,6 +105,12 @@ pub struct TrainConfig {
     /// from the training split of an older dataset (fine-tuning without forgetting).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub replay: Option<Replay>,
+    /// Pair types drawn more often: `{ "grasp(cup)" = 4 }` puts every training scene
+    /// of that type 4 times into each epoch's shuffle, so that a part few scenes
+    /// show (a cup's handle) gets more steps. Empty (the default, left out of the
+    /// stored config): every scene once.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub oversample: BTreeMap<String, u32>,
 }
 
 /// Which parameters are frozen (get no update; their Adam moments stay zero).
@@ -290,6 +297,18 @@ impl TrainConfig {
                 "function_point_share must be in [0, {MAX_FUNCTION_POINT_SHARE}] (0: off), got {share}"
             ));
         }
+        for (name, &times) in &self.oversample {
+            if crate::data::pairs::PairType::from_name(name).is_none() {
+                return fail(format!(
+                    "oversample: unknown pair type '{name}' (names as `mechknow generate` prints them, e.g. \"grasp(cup)\")"
+                ));
+            }
+            if !(1..=MAX_OVERSAMPLE).contains(&times) {
+                return fail(format!(
+                    "oversample.\"{name}\" must be in 1..={MAX_OVERSAMPLE}, got {times}"
+                ));
+            }
+        }
         if let Some(r) = &self.replay {
             if !(r.share.is_finite() && r.share > 0.0 && r.share < 1.0) {
                 return fail(format!("replay.share must be in (0, 1), got {}", r.share));
@@ -378,6 +397,9 @@ fn parse_value(raw: &str) -> toml::Value {
         Err(_) => toml::Value::String(raw.into()),
     }
 }
+
+/// The most times `oversample` may repeat a scene in one epoch's shuffle.
+pub const MAX_OVERSAMPLE: u32 = 64;
 
 /// The largest `function_point_share`: a part may be weighed up to as much as
 /// the rest of its scene.

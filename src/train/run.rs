@@ -47,6 +47,9 @@ pub struct TrainOptions {
     /// The training data's vocabulary (`data::shard::dataset_vocabulary`), recorded
     /// in every checkpoint; `None`: the default five classes.
     pub vocabulary: Option<Vocabulary>,
+    /// The pair type id of every training scene (`SceneExtras::pair_types`), which
+    /// `config.oversample` needs.
+    pub train_pair_types: Option<Vec<u8>>,
 }
 
 impl Default for TrainOptions {
@@ -59,6 +62,7 @@ impl Default for TrainOptions {
             allow_other_data: false,
             init_from: None,
             vocabulary: None,
+            train_pair_types: None,
         }
     }
 }
@@ -94,6 +98,62 @@ pub fn epoch_order(len: usize, seed: u64, epoch: usize) -> Vec<usize> {
         Pcg64Mcg::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     order.shuffle(&mut rng);
     order
+}
+
+/// [`epoch_order`] of a pool in which scene `i` stands `repeats[i]` times: the same
+/// order as [`epoch_order`] when every count is 1.
+pub fn epoch_order_repeated(repeats: &[u32], seed: u64, epoch: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = repeats
+        .iter()
+        .enumerate()
+        .flat_map(|(i, &r)| std::iter::repeat_n(i, r as usize))
+        .collect();
+    let mut rng =
+        Pcg64Mcg::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    order.shuffle(&mut rng);
+    order
+}
+
+/// How often each of `scenes` training scenes stands in an epoch's shuffle by
+/// `config.oversample` (`None`: once each), from their pair type ids.
+pub fn scene_repeats(
+    config: &TrainConfig,
+    pair_types: Option<&[u8]>,
+    scenes: usize,
+) -> Result<Option<Vec<u32>>> {
+    if config.oversample.is_empty() {
+        return Ok(None);
+    }
+    let ids = pair_types.ok_or_else(|| {
+        Error::config(
+            "oversample",
+            "needs the training split's pair types (shards from before they were recorded: regenerate the dataset)",
+        )
+    })?;
+    if ids.len() != scenes {
+        return Err(Error::config(
+            "oversample",
+            format!("{} pair types for {scenes} training scenes", ids.len()),
+        ));
+    }
+    let mut repeats = vec![1u32; scenes];
+    for (name, &times) in &config.oversample {
+        let id = crate::data::pairs::PairType::from_name(name)
+            .ok_or_else(|| Error::config("oversample", format!("unknown pair type '{name}'")))?
+            .id();
+        let mut found = 0;
+        for (r, _) in repeats.iter_mut().zip(ids).filter(|(_, &t)| t == id) {
+            *r = times;
+            found += 1;
+        }
+        if found == 0 {
+            return Err(Error::config(
+                "oversample",
+                format!("no training scene is a {name}"),
+            ));
+        }
+    }
+    Ok(Some(repeats))
 }
 
 /// Dropout seed of Adam step `step` (pure function of seed and step).
@@ -480,8 +540,12 @@ pub fn train_with_replay(
     let new_per_batch = config.batch - replay_per_batch;
     let mut replay =
         replay_set.map(|set| ReplayDraw::new(set.len(), config.seed, replay_per_batch));
+    let repeats = scene_repeats(config, options.train_pair_types.as_deref(), train_set.len())?;
+    let pool = repeats
+        .as_ref()
+        .map_or(train_set.len(), |r| r.iter().map(|&n| n as usize).sum());
     let steps_per_epoch = {
-        let full = train_set.len().div_ceil(new_per_batch);
+        let full = pool.div_ceil(new_per_batch);
         if config.max_steps_per_epoch > 0 {
             full.min(config.max_steps_per_epoch)
         } else {
@@ -498,7 +562,10 @@ pub fn train_with_replay(
             break;
         }
         let started = Instant::now();
-        let order = epoch_order(train_set.len(), config.seed, epoch);
+        let order = match &repeats {
+            Some(r) => epoch_order_repeated(r, config.seed, epoch),
+            None => epoch_order(train_set.len(), config.seed, epoch),
+        };
         let bar = progress_bar(options.progress, steps_per_epoch, epoch, config.epochs);
         let (mut loss_sum, mut ce_sum, mut mse_sum, mut seen) = (0f64, 0f64, 0f64, 0usize);
         let mut lr = config.learning_rate_at(samples_seen);

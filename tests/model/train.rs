@@ -326,3 +326,55 @@ fn the_shipped_model_is_the_documented_recipe_and_loads() {
         assert!(ckpt.epoch >= 1 && ckpt.samples_seen >= 8000);
     }
 }
+
+#[test]
+fn oversample_repeats_the_named_pair_types_in_every_shuffle() {
+    use mechknow::data::pairs::PairType;
+    // Every count 1 is the plain shuffle.
+    assert_eq!(
+        run::epoch_order_repeated(&[1; 9], 5, 3),
+        run::epoch_order(9, 5, 3)
+    );
+    let cup = PairType::from_name("grasp(cup)").unwrap().id();
+    let bottle = PairType::from_name("grasp(bottle)").unwrap().id();
+    let cfg = config(&["oversample={\"grasp(cup)\" = 3}"]);
+    let types = [bottle, cup, bottle, cup];
+    let repeats = run::scene_repeats(&cfg, Some(&types), 4).unwrap().unwrap();
+    assert_eq!(repeats, [1, 3, 1, 3]);
+    let order = run::epoch_order_repeated(&repeats, 0, 1);
+    assert_eq!(order.len(), 8);
+    for (scene, want) in [(0, 1), (1, 3), (2, 1), (3, 3)] {
+        assert_eq!(order.iter().filter(|&&i| i == scene).count(), want);
+    }
+    // Without the setting nothing is repeated, and pair types are not needed.
+    assert_eq!(run::scene_repeats(&config(&[]), None, 4).unwrap(), None);
+    // Errors name the problem before any step.
+    for (types, scenes, want) in [
+        (None, 4, "needs the training split's pair types"),
+        (Some(&types[..3]), 4, "3 pair types for 4"),
+        (
+            Some(&[bottle; 4][..]),
+            4,
+            "no training scene is a grasp(cup)",
+        ),
+    ] {
+        let e = run::scene_repeats(&cfg, types, scenes)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(want), "{e}");
+    }
+    for (set, want) in [
+        (
+            "oversample={\"grasp(mug)\" = 2}",
+            "unknown pair type 'grasp(mug)'",
+        ),
+        ("oversample={\"grasp(cup)\" = 0}", "must be in 1..=64"),
+    ] {
+        let e = TrainConfig::from_toml_str(TINY, "tiny.toml", &[set.to_string()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(want), "{set}: {e}");
+    }
+    // Left out of the stored config when empty, so older checkpoints still match.
+    assert!(!config(&[]).to_toml().contains("oversample"));
+}
