@@ -256,12 +256,7 @@ pub fn import_mesh_bytes(
             mesh.triangles.len()
         )));
     }
-    if let Some((i, p)) = mesh
-        .positions
-        .iter()
-        .enumerate()
-        .find(|(_, p)| p.iter().any(|v| !v.is_finite()))
-    {
+    if let Some((i, p)) = mesh.first_non_finite_vertex() {
         return Err(Error::Invalid(format!(
             "mesh '{name}': vertex {i} has a non-finite coordinate {p:?}"
         )));

@@ -154,6 +154,27 @@ pub struct Mesh {
     pub triangle_parts: Vec<Part>,
 }
 
+impl Mesh {
+    /// The first vertex with a non-finite coordinate, and its index.
+    pub fn first_non_finite_vertex(&self) -> Option<(usize, [f32; 3])> {
+        self.positions
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.iter().any(|v| !v.is_finite()))
+            .map(|(i, p)| (i, *p))
+    }
+
+    /// The first triangle that references a vertex past the last, and its index.
+    pub fn first_out_of_range_triangle(&self) -> Option<(usize, [u32; 3])> {
+        let n = self.positions.len();
+        self.triangles
+            .iter()
+            .enumerate()
+            .find(|(_, tri)| tri.iter().any(|&i| i as usize >= n))
+            .map(|(t, tri)| (t, *tri))
+    }
+}
+
 /// Points sampled from a mesh (or a scan), each with its part label.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct LabelledCloud {

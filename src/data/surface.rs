@@ -57,12 +57,7 @@ pub fn sample_surface(mesh: &Mesh, n: usize, seed: u64) -> Result<LabelledCloud>
             mesh.triangles.len()
         )));
     }
-    if let Some((t, tri)) = mesh
-        .triangles
-        .iter()
-        .enumerate()
-        .find(|(_, tri)| tri.iter().any(|&i| i as usize >= mesh.positions.len()))
-    {
+    if let Some((t, tri)) = mesh.first_out_of_range_triangle() {
         return Err(Error::Invalid(format!(
             "mesh '{}': triangle {t} references vertex {:?} but there are {} vertices",
             mesh.name,

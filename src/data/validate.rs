@@ -37,12 +37,7 @@ pub fn validate_mesh(mesh: &Mesh) -> Result<()> {
             mesh.triangles.len()
         ));
     }
-    if let Some((i, p)) = mesh
-        .positions
-        .iter()
-        .enumerate()
-        .find(|(_, p)| p.iter().any(|v| !v.is_finite()))
-    {
+    if let Some((i, p)) = mesh.first_non_finite_vertex() {
         return bad(format!("vertex {i} has a non-finite coordinate {p:?}"));
     }
     let n = mesh.positions.len();

@@ -365,23 +365,13 @@ pub fn check_mesh(mesh: &Mesh) -> Result<()> {
             mesh.name
         )));
     }
-    if let Some((i, p)) = mesh
-        .positions
-        .iter()
-        .enumerate()
-        .find(|(_, p)| p.iter().any(|c| !c.is_finite()))
-    {
+    if let Some((i, p)) = mesh.first_non_finite_vertex() {
         return Err(Error::Invalid(format!(
             "mesh '{}': vertex {i} = {p:?} is not finite",
             mesh.name
         )));
     }
-    if let Some((t, tri)) = mesh
-        .triangles
-        .iter()
-        .enumerate()
-        .find(|(_, tri)| tri.iter().any(|&i| i as usize >= mesh.positions.len()))
-    {
+    if let Some((t, tri)) = mesh.first_out_of_range_triangle() {
         return Err(Error::Invalid(format!(
             "mesh '{}': triangle {t} references vertex {tri:?} but there are {} vertices",
             mesh.name,
