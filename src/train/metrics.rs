@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::data::scene::anchor;
 use crate::data::Function;
 use crate::nn::LossWeights;
-use crate::vocab::{ObjectRole, Vocabulary, NUM_CLASSES};
+use crate::vocab::{Vocabulary, NUM_CLASSES};
 
 pub const STATES: usize = 3;
 pub const POSE: usize = 7;
@@ -35,35 +35,10 @@ pub fn state_anchors_of(
 ) -> [Option<[f32; 3]>; 3] {
     let points: &[[f32; 4]] = bytemuck::cast_slice(points);
     std::array::from_fn(|state| {
-        anchor(rule, state)
-            .and_then(|(role, part)| centroid(points, labels, role, part.map(|_| class)))
+        anchor(rule, state).and_then(|(role, part)| {
+            crate::data::scene::anchor_centroid_of(points, labels, role, part.map(|_| class))
+        })
     })
-}
-
-/// Centroid (f64 sums, as `infer::fusion` computes it) of `role`'s points labelled
-/// `class` (`None`: any label).
-fn centroid(
-    points: &[[f32; 4]],
-    labels: &[u8],
-    role: ObjectRole,
-    class: Option<u8>,
-) -> Option<[f32; 3]> {
-    let mut sum = [0f64; 3];
-    let mut n = 0usize;
-    for (p, &l) in points.iter().zip(labels) {
-        let r = if p[3] >= 0.5 {
-            ObjectRole::Activated
-        } else {
-            ObjectRole::Associated
-        };
-        if r == role && class.is_none_or(|c| c == l) {
-            for k in 0..3 {
-                sum[k] += f64::from(p[k]);
-            }
-            n += 1;
-        }
-    }
-    (n > 0).then(|| sum.map(|v| (v / n as f64) as f32))
 }
 
 /// The paper's decision rule: the function class (not "no function") with the most
