@@ -607,12 +607,7 @@ pub mod cpu {
         dims: GroupedDims,
         relu: bool,
     ) -> Vec<f32> {
-        let GroupedDims {
-            batch,
-            n,
-            cols,
-            cout,
-        } = dims;
+        let (batch, n, cols, cout) = (dims.batch, dims.n, dims.cols, dims.cout);
         assert_eq!(h.len(), batch * cout * n);
         assert_eq!(idx.len(), batch * cols);
         assert_eq!(rel.len(), batch * 3 * cols);
@@ -689,12 +684,7 @@ pub mod cpu {
         dz: &[f32],
         dims: GroupedDims,
     ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        let GroupedDims {
-            batch,
-            n,
-            cols,
-            cout,
-        } = dims;
+        let (batch, n, cols, cout) = (dims.batch, dims.n, dims.cols, dims.cout);
         let c = dims.feature_channels(w);
         let (w_xyz, w_f) = split_weight(w, cout, c);
         let (_, dw_xyz, _) = mlp::cpu::linear_backward(

@@ -1316,12 +1316,7 @@ pub mod cpu {
         dims: LinearDims,
         relu: bool,
     ) -> Vec<f32> {
-        let LinearDims {
-            batch,
-            cin,
-            cout,
-            p,
-        } = dims;
+        let (batch, cin, cout, p) = (dims.batch, dims.cin, dims.cout, dims.p);
         assert_eq!(x.len(), batch * cin * p);
         assert_eq!(w.len(), cout * cin);
         assert_eq!(b.len(), cout);
@@ -1358,12 +1353,7 @@ pub mod cpu {
         dims: LinearDims,
         relu: bool,
     ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        let LinearDims {
-            batch,
-            cin,
-            cout,
-            p,
-        } = dims;
+        let (batch, cin, cout, p) = (dims.batch, dims.cin, dims.cout, dims.p);
         assert_eq!(x.len(), batch * cin * p);
         assert_eq!(w.len(), cout * cin);
         assert_eq!(y.len(), batch * cout * p);

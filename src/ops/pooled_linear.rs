@@ -763,13 +763,7 @@ pub mod cpu {
         dims: PooledDims,
         relu: bool,
     ) -> (Vec<f32>, Vec<u32>) {
-        let PooledDims {
-            batch,
-            cin,
-            cout,
-            s,
-            k,
-        } = dims;
+        let (batch, cin, cout, s, k) = (dims.batch, dims.cin, dims.cout, dims.s, dims.k);
         let p = s * k;
         let y = mlp::linear_forward(
             x,
@@ -799,13 +793,7 @@ pub mod cpu {
         dims: PooledDims,
         relu: bool,
     ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-        let PooledDims {
-            batch,
-            cin,
-            cout,
-            s,
-            k,
-        } = dims;
+        let (batch, cin, cout, s, k) = (dims.batch, dims.cin, dims.cout, dims.s, dims.k);
         let cols = s * k;
         assert_eq!(x.len(), batch * cin * cols);
         assert_eq!(w.len(), cout * cin);
