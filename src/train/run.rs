@@ -93,7 +93,11 @@ pub struct TrainSummary {
 /// Shuffle of epoch `epoch`: a pure function of (seed, epoch), so a resumed run
 /// sees the same order.
 pub fn epoch_order(len: usize, seed: u64, epoch: usize) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..len).collect();
+    shuffled((0..len).collect(), seed, epoch)
+}
+
+/// `order` shuffled by epoch `epoch`'s generator.
+fn shuffled(mut order: Vec<usize>, seed: u64, epoch: usize) -> Vec<usize> {
     let mut rng =
         Pcg64Mcg::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
     order.shuffle(&mut rng);
@@ -103,15 +107,12 @@ pub fn epoch_order(len: usize, seed: u64, epoch: usize) -> Vec<usize> {
 /// [`epoch_order`] of a pool in which scene `i` stands `repeats[i]` times: the same
 /// order as [`epoch_order`] when every count is 1.
 pub fn epoch_order_repeated(repeats: &[u32], seed: u64, epoch: usize) -> Vec<usize> {
-    let mut order: Vec<usize> = repeats
+    let pool = repeats
         .iter()
         .enumerate()
         .flat_map(|(i, &r)| std::iter::repeat_n(i, r as usize))
         .collect();
-    let mut rng =
-        Pcg64Mcg::seed_from_u64(seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-    order.shuffle(&mut rng);
-    order
+    shuffled(pool, seed, epoch)
 }
 
 /// How often each of `scenes` training scenes stands in an epoch's shuffle by
