@@ -36,6 +36,15 @@ pub enum Error {
     #[error("{op}: {message}")]
     Shape { op: &'static str, message: String },
     /// A validation or device error reported by wgpu.
+    /// A dispatch whose buffers or parameters do not fit what its WGSL entry point
+    /// declares (gpu::reflect).
+    #[error("{op}: {message} (entry point {entry}, whose bindings are: {slots})")]
+    Binding {
+        op: &'static str,
+        entry: String,
+        message: String,
+        slots: String,
+    },
     #[error("GPU error: {0}")]
     Device(String),
     #[error("{path}: {source}")]

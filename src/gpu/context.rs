@@ -1,6 +1,7 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
+use super::reflect;
 use super::shaders::Shader;
 use crate::error::{Error, Result};
 
@@ -105,6 +106,27 @@ struct PipelineKey {
     constants: Vec<(String, u64)>,
 }
 
+/// A compiled entry point and the bindings its WGSL declares, which every
+/// dispatch of it is checked against ([`reflect::check_dispatch`]).
+#[derive(Clone)]
+pub struct Kernel {
+    pub(super) pipeline: Arc<wgpu::ComputePipeline>,
+    pub(super) entry: Arc<str>,
+    pub(super) slots: Arc<[reflect::Slot]>,
+}
+
+impl Kernel {
+    /// The entry point's name.
+    pub fn entry(&self) -> &str {
+        &self.entry
+    }
+
+    /// The bindings of group 0 the entry point uses.
+    pub fn slots(&self) -> &[reflect::Slot] {
+        &self.slots
+    }
+}
+
 /// One device and queue for the whole process; pipelines are built once and cached.
 pub struct Gpu {
     /// The wgpu device.
@@ -118,7 +140,7 @@ pub struct Gpu {
     /// The features the device was opened with.
     pub features: wgpu::Features,
     modules: Mutex<HashMap<&'static str, Arc<wgpu::ShaderModule>>>,
-    pipelines: Mutex<HashMap<PipelineKey, Arc<wgpu::ComputePipeline>>>,
+    pipelines: Mutex<HashMap<PipelineKey, Kernel>>,
     /// wgpu reports validation errors through a callback; we keep the first
     /// one and turn it into an `Error` at the next synchronisation point.
     device_error: Arc<Mutex<Option<String>>>,
@@ -408,7 +430,7 @@ impl Gpu {
         shader: &Shader,
         entry: &str,
         constants: &[(&str, f64)],
-    ) -> Result<Arc<wgpu::ComputePipeline>> {
+    ) -> Result<Kernel> {
         if shader.needs_subgroups && !self.info.subgroups {
             return Err(Error::Invalid(format!(
                 "shader {} needs subgroup operations, which adapter '{}' lacks",
@@ -455,12 +477,16 @@ impl Gpu {
                 cache: None,
             });
         self.check_device_error()?;
-        let pipeline = Arc::new(pipeline);
+        let kernel = Kernel {
+            pipeline: Arc::new(pipeline),
+            entry: entry.into(),
+            slots: reflect::entry_slots(shader, entry)?.into(),
+        };
         self.pipelines
             .lock()
             .unwrap_or_else(|p| p.into_inner())
-            .insert(key, pipeline.clone());
-        Ok(pipeline)
+            .insert(key, kernel.clone());
+        Ok(kernel)
     }
 
     /// Returns (and clears) the first device error wgpu reported since the last check.

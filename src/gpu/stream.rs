@@ -1,6 +1,6 @@
 use std::sync::Arc;
 
-use super::{Gpu, Tensor};
+use super::{reflect, Gpu, Kernel, Tensor};
 use crate::error::{Error, Result};
 
 /// Largest workgroup count per dimension that every adapter accepts.
@@ -117,11 +117,17 @@ impl<'g> Stream<'g> {
     pub fn dispatch(
         &mut self,
         label: &'static str,
-        pipeline: Arc<wgpu::ComputePipeline>,
+        kernel: Kernel,
         params: &[u8],
         buffers: &[Binding<'_>],
         groups: [u32; 3],
     ) -> Result<()> {
+        let ids: Vec<reflect::Bound> = buffers
+            .iter()
+            .map(|(slot, t)| (*slot, Arc::as_ptr(&t.buffer) as usize, t.buffer.size()))
+            .collect();
+        reflect::check_dispatch(label, &kernel.entry, &kernel.slots, params.len(), &ids)?;
+        let pipeline = kernel.pipeline;
         for &g in &groups {
             if g > self.gpu.limits.max_compute_workgroups_per_dimension {
                 return Err(Error::LimitTooSmall {

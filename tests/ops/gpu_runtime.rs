@@ -87,6 +87,49 @@ fn every_dispatch_reads_its_own_parameters() {
     }
 }
 
+/// Each dispatch is checked against what its WGSL entry point declares (naga's
+/// reflection) before wgpu sees it: a drifted slot or parameter struct is an error
+/// naming the op, not a validation panic.
+#[test]
+fn dispatches_are_checked_against_the_shaders_bindings() {
+    use mechknow::gpu::reflect::SlotKind;
+    let g = gpu();
+    let kernel = g
+        .pipeline(&mechknow::gpu::shaders::TENSOR, "copy_channels", &[])
+        .unwrap();
+    // tensor.wgsl's copy_channels: Params (8 u32 = 32 bytes), src read, dst written.
+    let slots: Vec<_> = kernel.slots().iter().map(|s| (s.binding, s.kind)).collect();
+    assert_eq!(
+        slots,
+        vec![
+            (0, SlotKind::Uniform { bytes: 32 }),
+            (1, SlotKind::Storage { writable: false }),
+            (2, SlotKind::Storage { writable: true }),
+        ]
+    );
+    let src = g.upload_f32("src", &[1.0; 8], &[8]).unwrap();
+    let dst = g.upload_f32("dst", &[0.0; 8], &[8]).unwrap();
+    let params = [0u8; 32];
+    let mut s = Stream::new(g);
+    let mut dispatch = |params: &[u8], buffers: &[mechknow::gpu::Binding<'_>]| {
+        s.dispatch("test::copy", kernel.clone(), params, buffers, [1, 1, 1])
+            .map_err(|e| e.to_string())
+    };
+    assert_eq!(dispatch(&params, &[(1, &src), (2, &dst)]), Ok(()));
+    for (params, buffers, want) in [
+        (&params[..], vec![(1, &src), (3, &dst)], "binding 3"),
+        (&params[..], vec![(1, &src)], "binding 2 is given no buffer"),
+        (&params[..16], vec![(1, &src), (2, &dst)], "16 bytes"),
+        (&params[..], vec![(1, &src), (2, &src)], "bound at 1 and 2"),
+    ] {
+        let e = dispatch(params, &buffers).unwrap_err();
+        assert!(
+            e.contains("test::copy") && e.contains("copy_channels") && e.contains(want),
+            "{want}: {e}"
+        );
+    }
+}
+
 #[test]
 fn timed_streams_report_each_dispatch() {
     let g = gpu();
