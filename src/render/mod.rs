@@ -258,6 +258,11 @@ pub const OUTLINE: [u8; 4] = [25, 25, 25, 255];
 /// Writes `image` as PNG to `path` atomically: a temporary file in the same
 /// directory, flushed and synced, then renamed over `path`.
 pub fn save_png_atomic(image: &RgbaImage, path: &Path) -> Result<()> {
+    crate::io::atomic::write_bytes(path, &encode_png(image, path)?)
+}
+
+/// `image` encoded as PNG bytes; `path` names the file in errors.
+fn encode_png(image: &RgbaImage, path: &Path) -> Result<Vec<u8>> {
     let mut png = Vec::new();
     image::ImageEncoder::write_image(
         image::codecs::png::PngEncoder::new(&mut png),
@@ -267,21 +272,13 @@ pub fn save_png_atomic(image: &RgbaImage, path: &Path) -> Result<()> {
         image::ExtendedColorType::Rgba8,
     )
     .map_err(|e| Error::Invalid(format!("{}: PNG encoding failed: {e}", path.display())))?;
-    crate::io::atomic::write_bytes(path, &png)
+    Ok(png)
 }
 
 /// [`save_png_atomic`] with `tEXt` chunks (keyword, Latin-1 text), e.g. the legend's
 /// class names, which image viewers and `png_text` read back.
 pub fn save_png_with_text(image: &RgbaImage, path: &Path, text: &[(&str, String)]) -> Result<()> {
-    let mut png = Vec::new();
-    image::ImageEncoder::write_image(
-        image::codecs::png::PngEncoder::new(&mut png),
-        image.as_raw(),
-        image.width(),
-        image.height(),
-        image::ExtendedColorType::Rgba8,
-    )
-    .map_err(|e| Error::Invalid(format!("{}: PNG encoding failed: {e}", path.display())))?;
+    let mut png = encode_png(image, path)?;
     // Signature (8 bytes) and IHDR (4 + 4 + 13 + 4): text chunks go right after it.
     let at = 8 + 25;
     let mut chunks = Vec::new();

@@ -474,21 +474,22 @@ mod tests {
                 offsets[s * 7 + k] -= anchors[s].unwrap()[k];
             }
         }
-        let mut acc = MetricsAccumulator::default();
-        acc.add(
-            &SceneEval {
+        // One pour scene of these points and labels with the given prediction.
+        let add = |acc: &mut MetricsAccumulator, logits: &[f32], poses: &[f32], min_points| {
+            let scene = SceneEval {
                 points: &points,
                 labels: &labels,
                 function: Function::Pour.class_id(),
                 states: &states,
                 target: &offsets,
-                logits: &logits,
-                poses: &offsets,
+                logits,
+                poses,
                 offsets: true,
-            },
-            &LossWeights::default(),
-            2,
-        );
+            };
+            acc.add(&scene, &LossWeights::default(), min_points);
+        };
+        let mut acc = MetricsAccumulator::default();
+        add(&mut acc, &logits, &offsets, 2);
         let m = acc.finish();
         assert_eq!(m.point_accuracy, Some(1.0));
         assert_eq!(m.function_accuracy_per_class[2], Some(1.0));
@@ -502,20 +503,7 @@ mod tests {
             shifted[s * 7] += 0.01;
         }
         let mut acc = MetricsAccumulator::default();
-        acc.add(
-            &SceneEval {
-                points: &points,
-                labels: &labels,
-                function: Function::Pour.class_id(),
-                states: &states,
-                target: &offsets,
-                logits: &logits,
-                poses: &shifted,
-                offsets: true,
-            },
-            &LossWeights::default(),
-            1000,
-        );
+        add(&mut acc, &logits, &shifted, 1000);
         let m = acc.finish();
         assert!((m.position_mae_cm.unwrap() - 1.0 / 3.0).abs() < 1e-3);
         assert_eq!(m.function_accuracy, Some(0.0), "5 points < 1000 -> none");
@@ -532,20 +520,7 @@ mod tests {
             .collect();
         let mut acc = MetricsAccumulator::default();
         for (logits, poses) in [(&logits, &shifted), (&none_logits, &offsets)] {
-            acc.add(
-                &SceneEval {
-                    points: &points,
-                    labels: &labels,
-                    function: Function::Pour.class_id(),
-                    states: &states,
-                    target: &offsets,
-                    logits,
-                    poses,
-                    offsets: true,
-                },
-                &LossWeights::default(),
-                2,
-            );
+            add(&mut acc, logits, poses, 2);
         }
         let m = acc.finish();
         assert_eq!((m.misclassified_scenes, m.anchor_fallbacks), (1, 1));
