@@ -64,6 +64,19 @@ pub struct ModelConfig {
     /// tenths. Pose outputs stay in metres.
     #[serde(default = "unit_scale", skip_serializing_if = "is_unit_scale")]
     pub input_scale: f32,
+    /// A second point feature beside the activated flag (beyond the paper): each
+    /// point's horizontal distance from the centroid of its own object's points (the
+    /// points with the same flag), in network units. It does not change with the
+    /// object's yaw, and a part that sticks out sideways (a cup's handle) lies farther
+    /// out than the body it hangs on, at any yaw; from coordinates alone the network
+    /// must learn that circle for every orientation. Off (the paper) by default, then
+    /// left out of the stored config.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub radial_feature: bool,
+}
+
+fn is_false(value: &bool) -> bool {
+    !*value
 }
 
 fn unit_scale() -> f32 {
@@ -108,28 +121,30 @@ impl ModelConfig {
             nsample,
             mlp: mlp.to_vec(),
         };
-        let config = match name {
-            "paper" => ModelConfig {
-                num_points: 2400,
-                sa1: sa(512, 0.02, 32, &[32, 32, 64]),
-                sa2: sa(256, 0.05, 64, &[64, 64, 128]),
-                sa3: GlobalSaConfig {
-                    mlp: vec![128, 256, 512],
-                },
-                fp3: vec![128, 128],
-                fp2: vec![128, 64],
-                fp1: vec![64, 64, 64],
-                head_hidden: 128,
-                dropout: 0.5,
-                pose_hidden: vec![256, 128],
-                classes: 5,
-                states: 3,
-                center_input: false,
-                input_yaw: InputYaw::Scene,
-                input_scale: 1.0,
+        // The paper's network; the others differ in sizes only.
+        let paper = ModelConfig {
+            num_points: 2400,
+            sa1: sa(512, 0.02, 32, &[32, 32, 64]),
+            sa2: sa(256, 0.05, 64, &[64, 64, 128]),
+            sa3: GlobalSaConfig {
+                mlp: vec![128, 256, 512],
             },
+            fp3: vec![128, 128],
+            fp2: vec![128, 64],
+            fp1: vec![64, 64, 64],
+            head_hidden: 128,
+            dropout: 0.5,
+            pose_hidden: vec![256, 128],
+            classes: 5,
+            states: 3,
+            center_input: false,
+            input_yaw: InputYaw::Scene,
+            input_scale: 1.0,
+            radial_feature: false,
+        };
+        let config = match name {
+            "paper" => paper,
             "lite" => ModelConfig {
-                num_points: 2400,
                 sa1: sa(256, 0.02, 64, &[16, 16, 32]),
                 sa2: sa(128, 0.05, 64, &[32, 32, 64]),
                 sa3: GlobalSaConfig {
@@ -138,14 +153,8 @@ impl ModelConfig {
                 fp3: vec![64, 64],
                 fp2: vec![64, 32],
                 fp1: vec![32, 32, 32],
-                head_hidden: 128,
-                dropout: 0.5,
                 pose_hidden: vec![128, 64],
-                classes: 5,
-                states: 3,
-                center_input: false,
-                input_yaw: InputYaw::Scene,
-                input_scale: 1.0,
+                ..paper
             },
             "tiny" => ModelConfig {
                 num_points: 64,
@@ -156,13 +165,8 @@ impl ModelConfig {
                 fp2: vec![16, 16],
                 fp1: vec![16, 16],
                 head_hidden: 16,
-                dropout: 0.5,
                 pose_hidden: vec![16, 16],
-                classes: 5,
-                states: 3,
-                center_input: false,
-                input_yaw: InputYaw::Scene,
-                input_scale: 1.0,
+                ..paper
             },
             other => {
                 return Err(Error::Invalid(format!(
@@ -199,6 +203,12 @@ impl ModelConfig {
     /// The ball radius of `sa` in network units ([`Self::input_scale`]).
     pub fn network_radius(&self, sa: &SaConfig) -> f32 {
         sa.radius * self.input_scale
+    }
+
+    /// Features per input point beside its coordinates: the activated flag, then
+    /// the radial distance where [`Self::radial_feature`] is on.
+    pub fn point_features(&self) -> usize {
+        1 + usize::from(self.radial_feature)
     }
 
     /// Pose values per sample (`states * 7`).

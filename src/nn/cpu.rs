@@ -142,14 +142,14 @@ impl Net<'_> {
         let g1 = group::cpu::group_points(
             &inp.xyz,
             &c1,
-            &inp.flag,
+            &inp.features,
             &nb1,
             group::cpu::GroupDims {
                 batch: b,
                 n,
                 s: s1,
                 k: k1,
-                c: 1,
+                c: c.point_features(),
             },
         );
         let sa1 = self.mlp(&g1, b, s1 * k1, "sa1.");
@@ -195,11 +195,12 @@ impl Net<'_> {
         let fp2 = self.mlp(&cat2, b, s1, "fp2.");
 
         let nn1 = interpolate::cpu::three_nn(&inp.xyz, &c1, b, n, s1);
-        let mut cat1 = vec![0f32; b * (w.fp2 + 4) * n];
+        let skip = 3 + c.point_features();
+        let mut cat1 = vec![0f32; b * (w.fp2 + skip) * n];
         let up =
             interpolate::cpu::interpolate(fp2.last().expect("layer"), &nn1.0, &nn1.1, b, w.fp2, s1);
         tensor::cpu::copy_channels(&up, 0, &mut cat1, 0, w.fp2, b, n);
-        tensor::cpu::copy_channels(&inp.l0, 0, &mut cat1, w.fp2, 4, b, n);
+        tensor::cpu::copy_channels(&inp.l0, 0, &mut cat1, w.fp2, skip, b, n);
         let fp1 = self.mlp(&cat1, b, n, "fp1.");
 
         let head = self.range("head.");

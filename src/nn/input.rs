@@ -10,9 +10,10 @@ pub(crate) struct HostInputs {
     pub batch: usize,
     /// `[B, N, 3]`.
     pub xyz: Vec<f32>,
-    /// `[B, 1, N]`.
-    pub flag: Vec<f32>,
-    /// `[B, 4, N]`: channel-major `[xyz, flag]`, FP1's skip features.
+    /// `[B, F, N]` with `F = ModelConfig::point_features`: the activated flag, then
+    /// the radial distance ([`radial_distances`]) where the config asks for it.
+    pub features: Vec<f32>,
+    /// `[B, 3 + F, N]`: channel-major `[xyz, features]`, FP1's skip features.
     pub l0: Vec<f32>,
     /// `[B]`: the angle (radians, about +z) each sample was turned by
     /// ([`super::config::InputYaw`]; 0 for the scene frame).
@@ -49,9 +50,10 @@ pub(crate) fn prepare_points(
             points[i]
         )));
     }
+    let f = config.point_features();
     let mut xyz = Vec::with_capacity(batch * n * 3);
-    let mut flag = Vec::with_capacity(batch * n);
-    let mut l0 = vec![0f32; batch * 4 * n];
+    let mut features = vec![0f32; batch * f * n];
+    let mut l0 = vec![0f32; batch * (3 + f) * n];
     let mut yaw = Vec::with_capacity(batch);
     let mut single = Vec::with_capacity(batch);
     for b in 0..batch {
@@ -68,27 +70,38 @@ pub(crate) fn prepare_points(
         yaw.push(angle);
         single.push(single_object(sample));
         let (sin, cos) = angle.sin_cos();
+        let k = config.input_scale;
+        let radial = if config.radial_feature {
+            radial_distances(sample)
+        } else {
+            Vec::new()
+        };
         for j in 0..n {
             let p = &sample[j * 4..][..4];
             let (x, y) = (p[0] - centre[0], p[1] - centre[1]);
-            let k = config.input_scale;
-            let q = [
+            let mut q = [
                 k * (cos * x - sin * y),
                 k * (sin * x + cos * y),
                 k * (p[2] - centre[2]),
                 p[3],
+                0.0,
             ];
+            if let Some(r) = radial.get(j) {
+                q[4] = k * r;
+            }
             xyz.extend_from_slice(&q[..3]);
-            flag.push(q[3]);
-            for (c, &v) in q.iter().enumerate() {
-                l0[(b * 4 + c) * n + j] = v;
+            for c in 0..f {
+                features[(b * f + c) * n + j] = q[3 + c];
+            }
+            for (c, &v) in q[..3 + f].iter().enumerate() {
+                l0[(b * (3 + f) + c) * n + j] = v;
             }
         }
     }
     Ok(HostInputs {
         batch,
         xyz,
-        flag,
+        features,
         l0,
         yaw,
         single,
@@ -135,6 +148,37 @@ pub fn principal_axis_yaw(sample: &[f32]) -> f32 {
         phi += std::f64::consts::PI;
     }
     (-phi) as f32
+}
+
+/// Each point's horizontal distance (metres) from the centroid of the points of
+/// one sample `[N, 4]` that share its flag (activated or not): its own object's, in a
+/// pair. A turn about the vertical axis or a shift leaves it as it is. Pad points
+/// ([`is_pad`]) belong to no object and get 0.
+pub fn radial_distances(sample: &[f32]) -> Vec<f32> {
+    let group = |p: &[f32]| usize::from(p[3] > 0.5);
+    let mut sum = [[0f64; 2]; 2];
+    let mut count = [0usize; 2];
+    for p in sample.chunks_exact(4).filter(|p| !is_pad(p)) {
+        let g = group(p);
+        sum[g][0] += f64::from(p[0]);
+        sum[g][1] += f64::from(p[1]);
+        count[g] += 1;
+    }
+    let centre = |g: usize| {
+        let c = count[g].max(1) as f64;
+        [sum[g][0] / c, sum[g][1] / c]
+    };
+    let centres = [centre(0), centre(1)];
+    sample
+        .chunks_exact(4)
+        .map(|p| {
+            if is_pad(p) {
+                return 0.0;
+            }
+            let c = centres[group(p)];
+            (f64::from(p[0]) - c[0]).hypot(f64::from(p[1]) - c[1]) as f32
+        })
+        .collect()
 }
 
 /// Whether a network input point `[x, y, z, flag]` is a zero pad point (all four
@@ -218,11 +262,12 @@ pub(crate) fn slice_inputs(
     n: usize,
     range: std::ops::Range<usize>,
 ) -> HostInputs {
+    let f = inp.features.len() / (inp.batch * n).max(1);
     HostInputs {
         batch: range.len(),
         xyz: inp.xyz[range.start * n * 3..range.end * n * 3].to_vec(),
-        flag: inp.flag[range.start * n..range.end * n].to_vec(),
-        l0: inp.l0[range.start * 4 * n..range.end * 4 * n].to_vec(),
+        features: inp.features[range.start * f * n..range.end * f * n].to_vec(),
+        l0: inp.l0[range.start * (3 + f) * n..range.end * (3 + f) * n].to_vec(),
         yaw: inp.yaw[range.clone()].to_vec(),
         single: inp.single[range.clone()].to_vec(),
     }

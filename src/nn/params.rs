@@ -68,13 +68,20 @@ fn stage(
 pub fn layer_specs(config: &ModelConfig) -> Vec<LayerSpec> {
     let w = config.widths();
     let mut out = Vec::new();
-    stage(&mut out, "sa1.mlp", 3 + 1, &config.sa1.mlp, false);
+    let features = config.point_features();
+    stage(&mut out, "sa1.mlp", 3 + features, &config.sa1.mlp, false);
     stage(&mut out, "sa2.mlp", 3 + w.sa1, &config.sa2.mlp, false);
     stage(&mut out, "sa3.mlp", 3 + w.sa2, &config.sa3.mlp, false);
     stage(&mut out, "fp3.mlp", w.sa3 + w.sa2, &config.fp3, false);
     stage(&mut out, "fp2.mlp", w.fp3 + w.sa1, &config.fp2, false);
-    // FP1's skip features are [xyz, activated flag].
-    stage(&mut out, "fp1.mlp", w.fp2 + 4, &config.fp1, false);
+    // FP1's skip features are [xyz, point features].
+    stage(
+        &mut out,
+        "fp1.mlp",
+        w.fp2 + 3 + features,
+        &config.fp1,
+        false,
+    );
     stage(
         &mut out,
         "head.conv",

@@ -6,8 +6,10 @@
 //! (the last function-head layer), which may have more rows when the vocabulary
 //! adds classes: old rows are copied, new rows are drawn as the seeded
 //! initialisation of the new config draws them (Xavier uniform weights, zero bias).
-//! A new `model.input_scale` rescales the weights that read coordinates, so the
-//! fine-tuned network starts as its parent's function.
+//! A new `model.input_scale` rescales the weights that read coordinates, and a
+//! `model.radial_feature` that the parent lacks gets zero weights in the two layers
+//! that read point features, so the fine-tuned network starts as its parent's
+//! function.
 
 use std::path::Path;
 
@@ -63,7 +65,9 @@ pub fn init_parameters(
     let mut params = Parameters::init(model, seed);
     let logits = logits_layer(model);
     let growable = [format!("{logits}.weight"), format!("{logits}.bias")];
-    let needs = "--init-from needs the same network (only the logits layer may have more rows, for added classes)";
+    let needs = "--init-from needs the same network (only the logits layer may have more rows, for added classes, and the point-feature layers a radial column)";
+    let radial_added = model.radial_feature && !ckpt.config.model.radial_feature;
+    let feature_layers = ["sa1.mlp.0.weight", "fp1.mlp.0.weight"];
     if params.tensors.len() != ckpt.params.tensors.len() {
         return Err(Error::Invalid(format!(
             "{origin}: the checkpoint's network has {} parameter tensors, the config's {}; {needs}",
@@ -87,6 +91,26 @@ pub fn init_parameters(
             && new.shape.len() == old.shape.len()
             && new.shape[1..] == old.shape[1..]
             && new.shape[0] > old.shape[0];
+        // The radial feature is the last input column of both layers that read
+        // point features; zero weights there leave the parent's function.
+        let radial_column = radial_added
+            && feature_layers.contains(&new.name.as_str())
+            && new.shape.len() == 2
+            && old.shape.len() == 2
+            && new.shape[0] == old.shape[0]
+            && new.shape[1] == old.shape[1] + 1;
+        if radial_column {
+            let (cin_new, cin_old) = (new.shape[1], old.shape[1]);
+            for (row, old_row) in new
+                .data
+                .chunks_exact_mut(cin_new)
+                .zip(old.data.chunks_exact(cin_old))
+            {
+                row[..cin_old].copy_from_slice(old_row);
+                row[cin_old] = 0.0;
+            }
+            continue;
+        }
         if !widened {
             return Err(Error::Invalid(format!(
                 "{origin}: tensor '{}' has shape {:?} in the checkpoint but {:?} in the config's network; {needs}",
@@ -104,7 +128,8 @@ pub fn init_parameters(
 }
 
 /// The weight columns that read input coordinates, as (tensor name, first
-/// column): the grouped `[xyz, features]` of SA1-SA3 and FP1's `[xyz, flag]` skip.
+/// column): the grouped `[xyz, features]` of SA1-SA3 and FP1's `[xyz, point
+/// features]` skip.
 pub fn coordinate_columns(model: &ModelConfig) -> [(String, usize); 4] {
     let w = model.widths();
     [

@@ -361,6 +361,104 @@ fn principal_axis_yaw_points_the_long_tail_along_x() {
 }
 
 #[test]
+fn radial_distances_are_per_object_and_yaw_invariant() {
+    use mechknow::nn::input::radial_distances;
+    // Activated: a ring of radius 0.1 about (1, 2) with a point 0.2 out (a handle);
+    // the other object: two points 0.6 apart; one zero pad point.
+    let mut sample = Vec::new();
+    for i in 0..8 {
+        let a = i as f32 * std::f32::consts::FRAC_PI_4;
+        sample.extend([
+            1.0 + 0.1 * a.cos(),
+            2.0 + 0.1 * a.sin(),
+            0.3 * i as f32,
+            1.0,
+        ]);
+    }
+    sample.extend([-1.0, 0.0, 0.0, 0.0, -0.4, 0.0, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    let r = radial_distances(&sample);
+    assert_eq!(r.len(), 11);
+    for (j, &d) in r[..8].iter().enumerate() {
+        assert!((d - 0.1).abs() < 1e-5, "ring point {j}: {d}");
+    }
+    assert!(
+        (r[8] - 0.3).abs() < 1e-5 && (r[9] - 0.3).abs() < 1e-5,
+        "{r:?}"
+    );
+    assert_eq!(r[10], 0.0, "a pad point");
+    // A sideways point lies farther out than the body, at every yaw and shift.
+    let mut handled = sample[..32].to_vec();
+    handled.extend([1.25, 2.0, 0.5, 1.0]);
+    for yaw in [0.0f32, 1.0, 2.5, 4.0] {
+        let (sin, cos) = yaw.sin_cos();
+        let turned: Vec<f32> = handled
+            .chunks_exact(4)
+            .flat_map(|p| {
+                [
+                    cos * p[0] - sin * p[1] + 3.0,
+                    sin * p[0] + cos * p[1],
+                    p[2],
+                    p[3],
+                ]
+            })
+            .collect();
+        let got = radial_distances(&turned);
+        assert_close("turned", &got, &radial_distances(&handled), 1e-4, 1e-5);
+        let body = got[..8].iter().fold(0f32, |m, &v| m.max(v));
+        assert!(
+            got[8] > 1.5 * body,
+            "yaw {yaw}: handle {} body {body}",
+            got[8]
+        );
+    }
+}
+
+#[test]
+fn radial_feature_twins_and_reaches_the_outputs() {
+    let mut config = tiny();
+    config.radial_feature = true;
+    config.center_input = true;
+    config.input_scale = 2.0;
+    let p = params(&config);
+    let d = data(&config, B, 5);
+    let model = Model::new(gpu(), &config, &p).unwrap();
+    let out = model.forward(gpu(), &d.points, B).unwrap();
+    let reference = cpu::forward(&config, &p, &d.points, B).unwrap();
+    assert_close("logits", &out.logits, &reference.logits, 1e-4, 1e-2);
+    assert_close("poses", &out.poses, &reference.poses, 1e-4, 1e-2);
+    let weights = LossWeights::default();
+    let (loss, grads) = model
+        .loss_and_gradients(gpu(), &batch(&d, B), &weights, 3)
+        .unwrap();
+    let (ref_loss, ref_grads) =
+        cpu::loss_and_gradients(&config, &p, &batch(&d, B), &weights, 3).unwrap();
+    assert!(
+        (loss.ce - ref_loss.ce).abs() <= 1e-5 * ref_loss.ce.abs().max(1.0),
+        "{loss:?} vs {ref_loss:?}"
+    );
+    let names = parameter_shapes(&config);
+    let shapes: HashMap<_, _> = names.iter().cloned().collect();
+    assert_eq!(shapes["sa1.mlp.0.weight"], vec![8, 5]);
+    assert_eq!(shapes["fp1.mlp.0.weight"], vec![16, 16 + 5]);
+    for ((g, r), (name, _)) in read_grads(&grads).iter().zip(&ref_grads).zip(&names) {
+        assert_close(name, g, r, 1e-3, 1e-5);
+    }
+    // The radial column is read: zeroing its weights changes the logits.
+    let mut cut = p.clone();
+    for t in &mut cut.tensors {
+        if t.name == "sa1.mlp.0.weight" || t.name == "fp1.mlp.0.weight" {
+            let cin = t.shape[1];
+            t.data
+                .chunks_exact_mut(cin)
+                .for_each(|row| row[cin - 1] = 0.0);
+        }
+    }
+    let blind = cpu::forward(&config, &cut, &d.points, B).unwrap();
+    let diff = max_abs_diff(&blind.logits, &reference.logits);
+    assert!(diff > 1e-3, "the radial feature changed nothing: {diff}");
+}
+
+#[test]
 fn gpu_gradients_match_cpu_reference() {
     let config = tiny();
     let p = params(&config);

@@ -503,6 +503,55 @@ fn a_new_input_scale_starts_as_the_parents_function() {
 }
 
 #[test]
+fn an_added_radial_feature_starts_as_the_parents_function() {
+    use mechknow::nn::cpu;
+    let old_cfg = config(&[]);
+    let mut old = parent_checkpoint(&old_cfg);
+    let mut rng = Rng::new(4);
+    for t in old
+        .params
+        .tensors
+        .iter_mut()
+        .filter(|t| t.name.ends_with(".bias"))
+    {
+        t.data.iter_mut().for_each(|v| *v = rng.uniform(-0.1, 0.1));
+    }
+    let radial = config(&["model.radial_feature=true"]);
+    assert!(radial
+        .model
+        .to_toml_string()
+        .unwrap()
+        .contains("radial_feature = true"));
+    assert!(!old_cfg.model.to_toml_string().unwrap().contains("radial"));
+    let n = old_cfg.model.num_points;
+    let points = clouds(2, n, 6);
+    let before = cpu::forward(&old_cfg.model, &old.params, &points, 2).unwrap();
+    let params = init_parameters(&radial.model, 0, &old, "old.safetensors").unwrap();
+    let after = cpu::forward(&radial.model, &params, &points, 2).unwrap();
+    assert_eq!(before.logits, after.logits);
+    assert_eq!(before.poses, after.poses);
+    // The new columns are zero, the others the parent's.
+    for (p, o) in params.tensors.iter().zip(&old.params.tensors) {
+        if p.shape == o.shape {
+            assert_eq!(p.data, o.data, "{}", p.name);
+            continue;
+        }
+        let (cin, cin_old) = (p.shape[1], o.shape[1]);
+        assert_eq!(cin, cin_old + 1, "{}", p.name);
+        for (row, old_row) in p.data.chunks_exact(cin).zip(o.data.chunks_exact(cin_old)) {
+            assert_eq!(&row[..cin_old], old_row, "{}", p.name);
+            assert_eq!(row[cin_old], 0.0, "{}", p.name);
+        }
+    }
+    // A radial parent cannot start a network without it.
+    let radial_parent = parent_checkpoint(&radial);
+    let e = init_parameters(&old_cfg.model, 0, &radial_parent, "radial.safetensors")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("sa1.mlp.0.weight"), "{e}");
+}
+
+#[test]
 fn input_scale_is_checked_and_left_out_of_the_stored_config_at_one() {
     for bad in ["0.0", "-1.0", "nan", "1e9"] {
         let o = vec![format!("model.input_scale={bad}")];

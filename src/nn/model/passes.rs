@@ -62,8 +62,9 @@ impl Model {
         let c = &self.config;
         let (b, n) = (inp.batch, c.num_points);
         let xyz = gpu.upload_f32("input.xyz", &inp.xyz, &[b, n, 3])?;
-        let flag = gpu.upload_f32("input.flag", &inp.flag, &[b, 1, n])?;
-        let l0 = gpu.upload_f32("input.xyz_flag", &inp.l0, &[b, 4, n])?;
+        let f = c.point_features();
+        let features = gpu.upload_f32("input.features", &inp.features, &[b, f, n])?;
+        let l0 = gpu.upload_f32("input.xyz_features", &inp.l0, &[b, 3 + f, n])?;
 
         // Sampling and grouping of SA1 and SA2 (they depend on xyz only),
         // then the stages' compaction plans.
@@ -99,7 +100,7 @@ impl Model {
         rec.mark("forward sampling")?;
         // SA1.
         let s = rec.s();
-        let g1 = group::group_points(s, &xyz, &c1, Some(&flag), &nb1)?;
+        let g1 = group::group_points(s, &xyz, &c1, Some(&features), &nb1)?;
         let g1 = match &k1 {
             Some(k) => gather_columns_with(s, &g1, &k.flat_from_padded, true)?,
             None => g1,
@@ -138,7 +139,7 @@ impl Model {
         let fp2 =
             self.feature_propagation_forward(s, fp3.last(), &f1, nn2, self.stages.fp2.clone())?;
         rec.mark("forward fp2")?;
-        // FP1: skip features [xyz, flag].
+        // FP1: skip features [xyz, point features].
         let s = rec.s();
         let nn1 = interpolate::three_nn(s, &xyz, &c1)?;
         let fp1 =
