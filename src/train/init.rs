@@ -176,8 +176,8 @@ pub fn check_init(
     init_parameters(model, seed, &from.checkpoint, origin)
 }
 
-/// Whether `model` differs from the checkpoint's in settings that keep every
-/// tensor's shape (sample counts, radii, dropout, centring), worth a note.
+/// Whether `model` differs from the checkpoint's beyond its classes (sample counts,
+/// radii, dropout, centring, scale, the radial feature), worth a note.
 pub fn differs_beyond_classes(model: &ModelConfig, from: &InitFrom) -> bool {
     let mut same = model.clone();
     same.classes = from.checkpoint.config.model.classes;

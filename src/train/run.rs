@@ -413,18 +413,21 @@ pub fn train_with_replay(
             let from = InitFrom::load(path)?;
             let params = check_init(&config.model, config.seed, &vocabulary, &from)?;
             if differs_beyond_classes(&config.model, &from) {
-                let had = from.checkpoint.config.model.input_scale;
-                let how = if had == config.model.input_scale {
-                    "the weights are copied as they are".to_string()
-                } else {
-                    format!(
-                        "the weights are copied, those that read coordinates rescaled from input_scale {had} to {}",
-                        config.model.input_scale
-                    )
-                };
+                let parent = &from.checkpoint.config.model;
+                let mut how = vec!["the weights are copied".to_string()];
+                if parent.input_scale != config.model.input_scale {
+                    how.push(format!(
+                        "those that read coordinates rescaled from input_scale {} to {}",
+                        parent.input_scale, config.model.input_scale
+                    ));
+                }
+                if config.model.radial_feature && !parent.radial_feature {
+                    how.push("the radial feature's new columns set to zero".into());
+                }
                 eprintln!(
-                    "note: the config's model differs from {}'s in settings that keep every tensor's shape; {how}",
-                    from.parent.path
+                    "note: the config's model differs from {}'s beyond its classes; {}",
+                    from.parent.path,
+                    how.join(", ")
                 );
             }
             Some((from, params))
