@@ -197,6 +197,11 @@ enum Command {
         /// assets/models/lite.safetensors, or MECHKNOW_MODEL).
         #[arg(long, value_name = "CKPT")]
         model: Option<PathBuf>,
+        /// A second checkpoint for every pass on one object alone (the grasp passes),
+        /// e.g. a network trained on single objects (assets/configs/lite-grasp.toml);
+        /// default: --model runs them too.
+        #[arg(long, value_name = "CKPT")]
+        grasp_model: Option<PathBuf>,
         #[command(flatten)]
         scene: SceneArgs,
         /// Head camera pose in base_footprint, x,y,z,qx,qy,qz,qw (default: HSR neutral head).
@@ -268,6 +273,11 @@ enum Command {
         /// assets/models/lite.safetensors, or MECHKNOW_MODEL).
         #[arg(long, value_name = "CKPT")]
         model: Option<PathBuf>,
+        /// A second checkpoint for every pass on one object alone (the grasp passes),
+        /// e.g. a network trained on single objects (assets/configs/lite-grasp.toml);
+        /// default: --model runs them too.
+        #[arg(long, value_name = "CKPT")]
+        grasp_model: Option<PathBuf>,
         /// Dataset directory (shards written by this version of `mechknow generate`).
         #[arg(long, value_name = "DIR")]
         data: PathBuf,
@@ -710,6 +720,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
         }
         Command::Infer {
             model,
+            grasp_model,
             scene,
             camera_pose,
             out,
@@ -724,6 +735,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             };
             let request = infer::InferRequest {
                 model,
+                grasp_model,
                 input: scene.into_input()?,
                 camera_in_base: camera_pose
                     .as_deref()
@@ -800,6 +812,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
         }
         Command::Success {
             model,
+            grasp_model,
             data,
             split,
             trials,
@@ -856,6 +869,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             };
             let request = mechknow::commands::success::SuccessRequest {
                 model,
+                grasp_model,
                 data,
                 options,
                 icp_samples,

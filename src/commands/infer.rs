@@ -23,6 +23,8 @@ pub const PNG_SIZE: u32 = 512;
 #[derive(Debug, Clone)]
 pub struct InferRequest {
     pub model: PathBuf,
+    /// The grasp network (`--grasp-model`; `None`: `model` runs every pass).
+    pub grasp_model: Option<PathBuf>,
     pub input: SceneInput,
     /// Camera pose in `base_footprint`; `None`: the HSR neutral head.
     pub camera_in_base: Option<Pose>,
@@ -83,7 +85,8 @@ pub fn infer(gpu: &Gpu, request: &InferRequest) -> Result<(InferenceResult, Stri
             input.dropped_points
         );
     }
-    let inference = Inference::load(gpu, &request.model)?;
+    let inference =
+        Inference::load_with_grasp(gpu, &request.model, request.grasp_model.as_deref())?;
     let mut options = InferOptions {
         choice: request.choice,
         grasp_anchor: request.grasp_anchor,

@@ -16,6 +16,9 @@ use crate::{Error, Result};
 pub struct SuccessRequest {
     /// Checkpoint for [`Method::Network`].
     pub model: Option<PathBuf>,
+    /// The network method's grasp network (`--grasp-model`; `None`: `model` runs
+    /// every pass).
+    pub grasp_model: Option<PathBuf>,
     pub data: PathBuf,
     pub options: SuccessOptions,
     /// Training samples per pair type that [`Method::Icp`] registers against.
@@ -53,7 +56,7 @@ pub fn success(
             };
             // The dataset first: a dataset without source records fails before the model load.
             trials::load(&request.data, request.options.split)?;
-            let inference = Inference::load(gpu, model)?;
+            let inference = Inference::load_with_grasp(gpu, model, request.grasp_model.as_deref())?;
             let planner = NetworkPlanner {
                 gpu,
                 inference: &inference,
@@ -265,7 +268,11 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
     }
     let data = trials::load(&request.data, request.options.split)?;
     let inference = match (methods.contains(&Method::Network), &request.model) {
-        (true, Some(model)) => Some(Inference::load(gpu, model)?),
+        (true, Some(model)) => Some(Inference::load_with_grasp(
+            gpu,
+            model,
+            request.grasp_model.as_deref(),
+        )?),
         (true, None) => {
             return Err(Error::Invalid(
                 "the network method needs --model CKPT".into(),

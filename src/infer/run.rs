@@ -200,6 +200,10 @@ pub struct Inference {
     /// Decision threshold used when [`InferOptions::min_function_points`] is `None`:
     /// the checkpoint's training config value, or the paper's 100 for [`Inference::new`].
     pub min_function_points: usize,
+    /// A second network for every pass on one object alone (the grasp passes and the
+    /// single-object candidates), set by [`Inference::with_grasp_network`]; `None`:
+    /// this network runs them too, as in the paper.
+    pub grasp: Option<Box<Inference>>,
 }
 
 impl Inference {
@@ -245,7 +249,44 @@ impl Inference {
             config,
             vocabulary,
             min_function_points: FusionConfig::default().min_function_points,
+            grasp: None,
         })
+    }
+
+    /// This network for pairs and `grasp` for every pass on one object alone: a
+    /// network trained on single objects only learns parts (a cup's handle) that a
+    /// pair network's features leave out. `grasp`'s classes must be this network's
+    /// first ones, in order (its labels are fused by this network's vocabulary), and
+    /// it must have no grasp network of its own.
+    pub fn with_grasp_network(mut self, grasp: Inference) -> Result<Inference> {
+        self.vocabulary
+            .check_extends(&grasp.vocabulary, "the grasp network's classes")?;
+        if grasp.grasp.is_some() {
+            return Err(Error::Invalid(
+                "the grasp network has a grasp network of its own".into(),
+            ));
+        }
+        self.grasp = Some(Box::new(grasp));
+        Ok(self)
+    }
+
+    /// [`Inference::load`] of `checkpoint`, with `grasp` (a checkpoint, if given) as
+    /// its grasp network ([`Inference::with_grasp_network`]).
+    pub fn load_with_grasp(
+        gpu: &Gpu,
+        checkpoint: &Path,
+        grasp: Option<&Path>,
+    ) -> Result<Inference> {
+        let inference = Inference::load(gpu, checkpoint)?;
+        match grasp {
+            None => Ok(inference),
+            Some(path) => {
+                let named =
+                    |e: Error| Error::Invalid(format!("--grasp-model {}: {e}", path.display()));
+                let network = Inference::load(gpu, path).map_err(named)?;
+                inference.with_grasp_network(network).map_err(named)
+            }
+        }
     }
 
     /// Loads a checkpoint (its model config and parameters) and uploads it. A file of
@@ -265,6 +306,42 @@ impl Inference {
     /// Network outputs of `cands` on `scene` (already in the network frame), one
     /// batched forward pass.
     pub fn evaluate(
+        &self,
+        gpu: &Gpu,
+        scene: &SceneObjects,
+        cands: &[Candidate],
+        options: &InferOptions,
+    ) -> Result<Vec<NetworkOutput>> {
+        if let Some(grasp) = &self.grasp {
+            // Singles on the grasp network, pairs here; outputs back in candidate order.
+            let (singles, pairs): (Vec<usize>, Vec<usize>) =
+                (0..cands.len()).partition(|&i| cands[i].associated.is_none());
+            let pick = |idx: &[usize]| idx.iter().map(|&i| cands[i]).collect::<Vec<_>>();
+            let mut out: Vec<Option<NetworkOutput>> = vec![None; cands.len()];
+            let single_out = if singles.is_empty() {
+                Vec::new()
+            } else {
+                grasp.evaluate(gpu, scene, &pick(&singles), options)?
+            };
+            let pair_out = if pairs.is_empty() {
+                Vec::new()
+            } else {
+                self.evaluate_here(gpu, scene, &pick(&pairs), options)?
+            };
+            for (i, o) in singles
+                .iter()
+                .zip(single_out)
+                .chain(pairs.iter().zip(pair_out))
+            {
+                out[*i] = Some(o);
+            }
+            return Ok(out.into_iter().flatten().collect());
+        }
+        self.evaluate_here(gpu, scene, cands, options)
+    }
+
+    /// [`Inference::evaluate`] of every candidate on this network.
+    fn evaluate_here(
         &self,
         gpu: &Gpu,
         scene: &SceneObjects,

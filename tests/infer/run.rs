@@ -838,3 +838,84 @@ fn every_feasible_pair_has_a_trajectory_and_the_choice_is_recorded() {
         "{stderr}"
     );
 }
+
+/// `--grasp-model`: every single-object pass (the single candidates and the grasp
+/// pass of the moving object) runs on the grasp network, every pair on the pair
+/// network, and their outputs keep candidate order.
+#[test]
+fn a_grasp_network_runs_every_single_object_pass() {
+    use mechknow::infer::candidates::candidates;
+    use mechknow::nn::{Model, Parameters};
+    let gpu = gpu();
+    let pair = inference();
+    let config = Checkpoint::load(checkpoint()).unwrap().config.model;
+    let other = || {
+        let model = Model::new(gpu, &config, &Parameters::init(&config, 99)).unwrap();
+        Inference::new(gpu, model).unwrap()
+    };
+    let both = Inference::load(gpu, checkpoint())
+        .unwrap()
+        .with_grasp_network(other())
+        .unwrap();
+    let alone = other();
+    let scene = camera_scene(21, 120).transformed(&neutral_camera_pose(), BASE_FRAME);
+    let cands = candidates(2);
+    assert!(cands.iter().any(|c| c.associated.is_none()));
+    let options = InferOptions::default();
+    let got = both.evaluate(gpu, &scene, &cands, &options).unwrap();
+    let from_pair = pair.evaluate(gpu, &scene, &cands, &options).unwrap();
+    let from_grasp = alone.evaluate(gpu, &scene, &cands, &options).unwrap();
+    assert_eq!(got.len(), cands.len());
+    for (i, c) in cands.iter().enumerate() {
+        let want = if c.associated.is_none() {
+            &from_grasp[i]
+        } else {
+            &from_pair[i]
+        };
+        assert_eq!(&got[i], want, "candidate {i} ({c:?})");
+        // The two networks differ, so the routing is seen.
+        assert_ne!(from_grasp[i].offsets, from_pair[i].offsets, "candidate {i}");
+    }
+    // One object: the plan is the grasp network's grasp.
+    let single = SceneObjects {
+        objects: vec![scene.objects[0].clone()],
+        frame: BASE_FRAME,
+    };
+    let grasp_of = |inf: &Inference| {
+        let result = inf.run(gpu, &single, &options).unwrap();
+        assert_eq!(result.plan.function, Function::Grasp);
+        result.plan.base.grasp.unwrap().pose
+    };
+    assert_eq!(grasp_of(&both), grasp_of(&alone));
+    assert_ne!(grasp_of(&both), grasp_of(pair));
+
+    // A grasp network whose classes the pair network lacks, or one with a grasp
+    // network of its own, is refused.
+    let mut six = config.clone();
+    six.classes = 6;
+    let mut vocabulary = mechknow::vocab::Vocabulary::default();
+    vocabulary.functions.push("contain".into());
+    vocabulary.like.insert("contain".into(), Function::Support);
+    let model = Model::new(gpu, &six, &Parameters::init(&six, 1)).unwrap();
+    let contain = Inference::with_vocabulary(gpu, model, vocabulary).unwrap();
+    let e = Inference::load(gpu, checkpoint())
+        .unwrap()
+        .with_grasp_network(contain)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("grasp network") && e.contains("contain"), "{e}");
+    let nested = other().with_grasp_network(other()).unwrap();
+    let e = other()
+        .with_grasp_network(nested)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("of its own"), "{e}");
+    // A missing file names the flag.
+    let e = Inference::load_with_grasp(gpu, checkpoint(), Some(Path::new("/nonexistent.st")))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("--grasp-model /nonexistent.st"), "{e}");
+}
