@@ -302,10 +302,12 @@ fn the_shipped_model_is_the_documented_recipe_and_loads() {
         "model.input_yaw=\"scene\"".into(),
     ];
     let decimetres = root.join("assets/configs/lite-decimetres.toml");
+    let grasp = root.join("assets/configs/lite-grasp.toml");
     for (file, path, overrides) in [
         ("lite.safetensors", &shipped, &fourth[..]),
         ("lite-last.safetensors", &shipped, &[]),
         ("lite-decimetres-last.safetensors", &decimetres, &[]),
+        ("lite-grasp.safetensors", &grasp, &[]),
     ] {
         let recipe = TrainConfig::load(path, overrides).unwrap();
         assert!(recipe.model.center_input);

@@ -448,13 +448,11 @@ fn clouds(batch: usize, n: usize, seed: u64) -> Vec<f32> {
         .collect()
 }
 
-#[test]
-fn a_new_input_scale_starts_as_the_parents_function() {
-    use mechknow::nn::cpu;
-    let old_cfg = config(&[]);
-    let mut old = parent_checkpoint(&old_cfg);
-    // Biases away from zero, so that a coordinate term is not the only one left.
-    let mut rng = Rng::new(3);
+/// A parent checkpoint of `cfg` with biases away from zero (drawn from `seed`), so
+/// that a coordinate or feature term is not the only one left.
+fn biased_parent(cfg: &TrainConfig, seed: u64) -> Checkpoint {
+    let mut old = parent_checkpoint(cfg);
+    let mut rng = Rng::new(seed);
     for t in old
         .params
         .tensors
@@ -463,6 +461,14 @@ fn a_new_input_scale_starts_as_the_parents_function() {
     {
         t.data.iter_mut().for_each(|v| *v = rng.uniform(-0.1, 0.1));
     }
+    old
+}
+
+#[test]
+fn a_new_input_scale_starts_as_the_parents_function() {
+    use mechknow::nn::cpu;
+    let old_cfg = config(&[]);
+    let old = biased_parent(&old_cfg, 3);
     let scaled = config(&["model.input_scale=10.0"]);
     let n = old_cfg.model.num_points;
     let points = clouds(2, n, 5);
@@ -506,16 +512,7 @@ fn a_new_input_scale_starts_as_the_parents_function() {
 fn an_added_radial_feature_starts_as_the_parents_function() {
     use mechknow::nn::cpu;
     let old_cfg = config(&[]);
-    let mut old = parent_checkpoint(&old_cfg);
-    let mut rng = Rng::new(4);
-    for t in old
-        .params
-        .tensors
-        .iter_mut()
-        .filter(|t| t.name.ends_with(".bias"))
-    {
-        t.data.iter_mut().for_each(|v| *v = rng.uniform(-0.1, 0.1));
-    }
+    let old = biased_parent(&old_cfg, 4);
     let radial = config(&["model.radial_feature=true"]);
     assert!(radial
         .model
