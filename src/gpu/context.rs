@@ -141,6 +141,8 @@ pub struct Gpu {
     pub features: wgpu::Features,
     modules: Mutex<HashMap<&'static str, Arc<wgpu::ShaderModule>>>,
     pipelines: Mutex<HashMap<PipelineKey, Kernel>>,
+    /// Each shader's bindings per entry point, reflected once per shader.
+    reflections: Mutex<HashMap<&'static str, Arc<reflect::ShaderSlots>>>,
     /// wgpu reports validation errors through a callback; we keep the first
     /// one and turn it into an `Error` at the next synchronisation point.
     device_error: Arc<Mutex<Option<String>>>,
@@ -372,6 +374,7 @@ impl Gpu {
             features,
             modules: Mutex::new(HashMap::new()),
             pipelines: Mutex::new(HashMap::new()),
+            reflections: Mutex::new(HashMap::new()),
             output_pool: Mutex::new(Vec::new()),
             poison_outputs: std::env::var("MECHKNOW_POISON_OUTPUTS").is_ok_and(|v| v == "1"),
             device_error,
@@ -480,13 +483,41 @@ impl Gpu {
         let kernel = Kernel {
             pipeline: Arc::new(pipeline),
             entry: entry.into(),
-            slots: reflect::entry_slots(shader, entry)?.into(),
+            slots: self.entry_slots(shader, entry)?,
         };
         self.pipelines
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .insert(key, kernel.clone());
         Ok(kernel)
+    }
+
+    /// The bindings `entry` of `shader` uses ([`reflect::shader_slots`], cached per
+    /// shader).
+    fn entry_slots(&self, shader: &Shader, entry: &str) -> Result<Arc<[reflect::Slot]>> {
+        let cached = self
+            .reflections
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(shader.name)
+            .cloned();
+        let slots = match cached {
+            Some(s) => s,
+            None => {
+                let s = Arc::new(reflect::shader_slots(shader)?);
+                self.reflections
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .insert(shader.name, s.clone());
+                s
+            }
+        };
+        slots.get(entry).cloned().ok_or_else(|| {
+            Error::Device(format!(
+                "reflecting shader {}: no entry point '{entry}'",
+                shader.name
+            ))
+        })
     }
 
     /// Returns (and clears) the first device error wgpu reported since the last check.

@@ -4,6 +4,9 @@
 //! shader is an error naming the op and the slot, not a wgpu validation panic or a
 //! kernel reading the wrong buffer.
 
+use std::collections::HashMap;
+use std::sync::Arc;
+
 use crate::error::{Error, Result};
 
 use super::shaders::Shader;
@@ -32,10 +35,14 @@ pub struct Slot {
     pub kind: SlotKind,
 }
 
-/// The bindings of group 0 that `entry` of `shader` uses (directly or through the
-/// functions it calls), in binding order. A binding the entry point never touches
-/// is left out: wgpu's derived layout leaves it out too.
-pub fn entry_slots(shader: &Shader, entry: &str) -> Result<Vec<Slot>> {
+/// A shader's entry points and the bindings each uses ([`shader_slots`]).
+pub type ShaderSlots = HashMap<String, Arc<[Slot]>>;
+
+/// The bindings of group 0 that each entry point of `shader` uses (directly or
+/// through the functions it calls), in binding order, by entry point name: one naga
+/// parse for the whole shader. A binding an entry point never touches is left out
+/// of its list: wgpu's derived layout leaves it out too.
+pub fn shader_slots(shader: &Shader) -> Result<ShaderSlots> {
     let fail = |what: String| Error::Device(format!("reflecting shader {}: {what}", shader.name));
     let module = naga::front::wgsl::parse_str(shader.source)
         .map_err(|e| fail(e.emit_to_string(shader.source)))?;
@@ -45,36 +52,35 @@ pub fn entry_slots(shader: &Shader, entry: &str) -> Result<Vec<Slot>> {
     )
     .validate(&module)
     .map_err(|e| fail(format!("{e:?}")))?;
-    let index = module
-        .entry_points
-        .iter()
-        .position(|e| e.name == entry)
-        .ok_or_else(|| fail(format!("no entry point '{entry}'")))?;
-    let uses = info.get_entry_point(index);
-    let mut slots = Vec::new();
-    for (handle, var) in module.global_variables.iter() {
-        let Some(binding) = &var.binding else {
-            continue;
-        };
-        if binding.group != 0 || uses[handle].is_empty() {
-            continue;
+    let mut out = HashMap::new();
+    for (index, entry) in module.entry_points.iter().enumerate() {
+        let uses = info.get_entry_point(index);
+        let mut slots = Vec::new();
+        for (handle, var) in module.global_variables.iter() {
+            let Some(binding) = &var.binding else {
+                continue;
+            };
+            if binding.group != 0 || uses[handle].is_empty() {
+                continue;
+            }
+            let kind = match var.space {
+                naga::AddressSpace::Uniform => SlotKind::Uniform {
+                    bytes: module.types[var.ty].inner.size(module.to_ctx()),
+                },
+                naga::AddressSpace::Storage { access } => SlotKind::Storage {
+                    writable: access.contains(naga::StorageAccess::STORE),
+                },
+                other => return Err(fail(format!("binding {} is in {other:?}", binding.binding))),
+            };
+            slots.push(Slot {
+                binding: binding.binding,
+                kind,
+            });
         }
-        let kind = match var.space {
-            naga::AddressSpace::Uniform => SlotKind::Uniform {
-                bytes: module.types[var.ty].inner.size(module.to_ctx()),
-            },
-            naga::AddressSpace::Storage { access } => SlotKind::Storage {
-                writable: access.contains(naga::StorageAccess::STORE),
-            },
-            other => return Err(fail(format!("binding {} is in {other:?}", binding.binding))),
-        };
-        slots.push(Slot {
-            binding: binding.binding,
-            kind,
-        });
+        slots.sort_by_key(|s| s.binding);
+        out.insert(entry.name.clone(), slots.into());
     }
-    slots.sort_by_key(|s| s.binding);
-    Ok(slots)
+    Ok(out)
 }
 
 /// `slots` as "0 uniform (16 bytes), 1 read, 2 read_write", for errors.

@@ -426,23 +426,10 @@ fn radial_feature_twins_and_reaches_the_outputs() {
     let reference = cpu::forward(&config, &p, &d.points, B).unwrap();
     assert_close("logits", &out.logits, &reference.logits, 1e-4, 1e-2);
     assert_close("poses", &out.poses, &reference.poses, 1e-4, 1e-2);
-    let weights = LossWeights::default();
-    let (loss, grads) = model
-        .loss_and_gradients(gpu(), &batch(&d, B), &weights, 3)
-        .unwrap();
-    let (ref_loss, ref_grads) =
-        cpu::loss_and_gradients(&config, &p, &batch(&d, B), &weights, 3).unwrap();
-    assert!(
-        (loss.ce - ref_loss.ce).abs() <= 1e-5 * ref_loss.ce.abs().max(1.0),
-        "{loss:?} vs {ref_loss:?}"
-    );
-    let names = parameter_shapes(&config);
-    let shapes: HashMap<_, _> = names.iter().cloned().collect();
+    assert_gradients_match_twin(&model, &p, &d, &LossWeights::default(), 3);
+    let shapes: HashMap<_, _> = parameter_shapes(&config).into_iter().collect();
     assert_eq!(shapes["sa1.mlp.0.weight"], vec![8, 5]);
     assert_eq!(shapes["fp1.mlp.0.weight"], vec![16, 16 + 5]);
-    for ((g, r), (name, _)) in read_grads(&grads).iter().zip(&ref_grads).zip(&names) {
-        assert_close(name, g, r, 1e-3, 1e-5);
-    }
     // The radial column is read: zeroing its weights changes the logits.
     let mut cut = p.clone();
     for t in &mut cut.tensors {
@@ -456,6 +443,36 @@ fn radial_feature_twins_and_reaches_the_outputs() {
     let blind = cpu::forward(&config, &cut, &d.points, B).unwrap();
     let diff = max_abs_diff(&blind.logits, &reference.logits);
     assert!(diff > 1e-3, "the radial feature changed nothing: {diff}");
+}
+
+/// The GPU loss and every gradient against the CPU twin's, at `seed`'s dropout.
+fn assert_gradients_match_twin(
+    model: &Model,
+    p: &Parameters,
+    d: &Data,
+    weights: &LossWeights,
+    seed: u32,
+) {
+    let config = &model.config;
+    let (loss, grads) = model
+        .loss_and_gradients(gpu(), &batch(d, B), weights, seed)
+        .unwrap();
+    let (ref_loss, ref_grads) =
+        cpu::loss_and_gradients(config, p, &batch(d, B), weights, seed).unwrap();
+    assert!(
+        (loss.ce - ref_loss.ce).abs() <= 1e-5 * ref_loss.ce.abs().max(1.0),
+        "{loss:?} vs {ref_loss:?}"
+    );
+    assert!(
+        (loss.mse - ref_loss.mse).abs() <= 1e-5 * ref_loss.mse.abs().max(1e-3),
+        "{loss:?} vs {ref_loss:?}"
+    );
+    let names = parameter_shapes(config);
+    assert_eq!(grads.len(), names.len());
+    // dW: GPU split-K f32 sums vs CPU f64 sums of f32 products.
+    for ((g, r), (name, _)) in read_grads(&grads).iter().zip(&ref_grads).zip(&names) {
+        assert_close(name, g, r, 1e-3, 1e-5);
+    }
 }
 
 #[test]
@@ -477,25 +494,7 @@ fn gpu_gradients_match_cpu_reference() {
         share: 0.5,
         ..LossWeights::default()
     };
-    let (loss, grads) = model
-        .loss_and_gradients(gpu(), &batch(&d, B), &weights, 11)
-        .unwrap();
-    let (ref_loss, ref_grads) =
-        cpu::loss_and_gradients(&config, &p, &batch(&d, B), &weights, 11).unwrap();
-    assert!(
-        (loss.ce - ref_loss.ce).abs() <= 1e-5 * ref_loss.ce.abs().max(1.0),
-        "{loss:?} vs {ref_loss:?}"
-    );
-    assert!(
-        (loss.mse - ref_loss.mse).abs() <= 1e-5 * ref_loss.mse.abs().max(1e-3),
-        "{loss:?} vs {ref_loss:?}"
-    );
-    let names = parameter_shapes(&config);
-    assert_eq!(grads.len(), names.len());
-    // dW: GPU split-K f32 sums vs CPU f64 sums of f32 products.
-    for ((g, r), (name, _)) in read_grads(&grads).iter().zip(&ref_grads).zip(&names) {
-        assert_close(name, g, r, 1e-3, 1e-5);
-    }
+    assert_gradients_match_twin(&model, &p, &d, &weights, 11);
 }
 
 /// Central differences of the CPU loss at several steps for `probes` spread
