@@ -2,8 +2,9 @@
 # The main job on a small default, end to end on this machine's adapter:
 # generate a small pose-varied dataset and preview it, evaluate the shipped
 # model (assets/models/lite.safetensors) on its test split, run inference with
-# it on a pour, a pound and a support scene of that split, then train the lite
-# network for one short demonstration epoch.
+# it and the shipped grasp network (assets/models/lite-grasp.safetensors) on a pour,
+# a pound and a support scene of that split, then train the lite network for one
+# short demonstration epoch.
 # Everything lands in runs/main/. Extra arguments go to gpu-train.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -12,10 +13,13 @@ if [ -n "$fallback" ]; then export "$fallback"; fi
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}"
 
 model=assets/models/lite.safetensors
-if [ ! -f "$model" ]; then
-  echo "run.sh: the shipped model $model is missing; assets/models/README.md gives the command that trains it" >&2
-  exit 1
-fi
+grasp=assets/models/lite-grasp.safetensors
+for f in "$model" "$grasp"; do
+  if [ ! -f "$f" ]; then
+    echo "run.sh: the shipped model $f is missing; assets/models/README.md gives the command that trains it" >&2
+    exit 1
+  fi
+done
 cargo build --release --locked
 bin=./target/release
 out=runs/main
@@ -34,9 +38,9 @@ echo "== evaluation of the shipped model ($model, test split: held-out instances
 for job in pour:4 pound:7 support:11; do
   task=${job%%:*}
   index=${job##*:}
-  echo "== inference with the shipped model on test scene $index (a $task pair)"
+  echo "== inference with the shipped models on test scene $index (a $task pair)"
   "$bin/mechknow" export-scene "$out/data" --split test --index "$index" --out "$out/scene"
-  "$bin/mechknow" infer --model "$model" \
+  "$bin/mechknow" infer --model "$model" --grasp-model "$grasp" \
     --cloud "$out/scene/scene${index}_activated.ply" --cloud "$out/scene/scene${index}_associated.ply" \
     --out "$out/infer-$task.json" --png "$out/infer-$task.png"
   echo "true labels and states: $out/scene/scene$index.json; result: $out/infer-$task.json, $out/infer-$task.png"

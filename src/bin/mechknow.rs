@@ -198,10 +198,12 @@ enum Command {
         #[arg(long, value_name = "CKPT")]
         model: Option<PathBuf>,
         /// A second checkpoint for every pass on one object alone (the grasp passes),
-        /// e.g. a network trained on single objects (assets/configs/lite-grasp.toml);
-        /// default: --model runs them too.
-        #[arg(long, value_name = "CKPT")]
-        grasp_model: Option<PathBuf>,
+        /// e.g. a network trained on single objects (assets/configs/lite-grasp.toml), or
+        /// none. Default: with the shipped model, the shipped grasp network
+        /// (assets/models/lite-grasp.safetensors, or MECHKNOW_GRASP_MODEL); with
+        /// --model, that model runs them too.
+        #[arg(long, value_name = "CKPT|none")]
+        grasp_model: Option<mechknow::commands::GraspModelArg>,
         #[command(flatten)]
         scene: SceneArgs,
         /// Head camera pose in base_footprint, x,y,z,qx,qy,qz,qw (default: HSR neutral head).
@@ -223,8 +225,9 @@ enum Command {
         seed: u64,
         /// Grasp states: object = the offset plus the centroid of all the object's
         /// points (the paper's rule); part = the centroid of its points labelled grasp.
-        #[arg(long, value_name = "ANCHOR", default_value = "object")]
-        grasp_anchor: mechknow::infer::GraspAnchor,
+        /// Default: part with a grasp network, else object.
+        #[arg(long, value_name = "ANCHOR")]
+        grasp_anchor: Option<mechknow::infer::GraspAnchor>,
     },
     /// A task's whole sequence on the robot (docs/inference.md): `chain contain` grasps
     /// the closed drawer's handle, pulls it open, crops the open drawer's new cloud,
@@ -274,10 +277,12 @@ enum Command {
         #[arg(long, value_name = "CKPT")]
         model: Option<PathBuf>,
         /// A second checkpoint for every pass on one object alone (the grasp passes),
-        /// e.g. a network trained on single objects (assets/configs/lite-grasp.toml);
-        /// default: --model runs them too.
-        #[arg(long, value_name = "CKPT")]
-        grasp_model: Option<PathBuf>,
+        /// e.g. a network trained on single objects (assets/configs/lite-grasp.toml), or
+        /// none. Default: with the shipped model, the shipped grasp network
+        /// (assets/models/lite-grasp.safetensors, or MECHKNOW_GRASP_MODEL); with
+        /// --model, that model runs them too.
+        #[arg(long, value_name = "CKPT|none")]
+        grasp_model: Option<mechknow::commands::GraspModelArg>,
         /// Dataset directory (shards written by this version of `mechknow generate`).
         #[arg(long, value_name = "DIR")]
         data: PathBuf,
@@ -288,7 +293,8 @@ enum Command {
         #[arg(long, default_value_t = 30)]
         trials: usize,
         /// pour, pound, place, grasp, all (those four) or contain (the drawer-and-case
-        /// chain of Sec. IV-E, on data with contain scenes).
+        /// chain of Sec. IV-E, on data with contain scenes), or a comma list (e.g.
+        /// pound,place: each task draws the same scenes as alone).
         #[arg(long, default_value = "all")]
         task: String,
         /// network, truth (the scene's ground-truth states) or icp (the paper's ICP
@@ -314,8 +320,9 @@ enum Command {
         strip_trials: usize,
         /// Network grasps: object = the offset plus the centroid of all the object's
         /// points (the paper's rule); part = the centroid of its points labelled grasp.
-        #[arg(long, value_name = "ANCHOR", default_value = "object")]
-        grasp_anchor: mechknow::infer::GraspAnchor,
+        /// Default: part with a grasp network, else object.
+        #[arg(long, value_name = "ANCHOR")]
+        grasp_anchor: Option<mechknow::infer::GraspAnchor>,
         /// Seed of the scene draw.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -729,13 +736,10 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             seed,
             grasp_anchor,
         } => {
-            let model = match model {
-                Some(m) => m,
-                None => mechknow::commands::shipped_model()?,
-            };
+            let networks = mechknow::commands::resolve_networks(model, grasp_model, grasp_anchor)?;
             let request = infer::InferRequest {
-                model,
-                grasp_model,
+                model: networks.model,
+                grasp_model: networks.grasp_model,
                 input: scene.into_input()?,
                 camera_in_base: camera_pose
                     .as_deref()
@@ -747,7 +751,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     ChooseArg::Best => mechknow::infer::run::Choice::Best,
                     ChooseArg::Random => mechknow::infer::run::Choice::Random { seed },
                 },
-                grasp_anchor,
+                grasp_anchor: networks.grasp_anchor,
             };
             let gpu = open_gpu(&cli.gpu)?;
             let (result, json) = infer::infer(&gpu, &request)?;
@@ -827,6 +831,15 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             json,
         } => {
             let methods = mechknow::commands::success::parse_methods(&method)?;
+            let network = methods.contains(&mechknow::sim::Method::Network);
+            // The shipped models are looked up only where a network plans.
+            let (model, grasp_model, grasp_anchor) = if network {
+                let n = mechknow::commands::resolve_networks(model, grasp_model, grasp_anchor)?;
+                (Some(n.model), n.grasp_model, n.grasp_anchor)
+            } else {
+                // Truth and ICP plan no grasp by a network.
+                (model, None, grasp_anchor.unwrap_or_default())
+            };
             let options = mechknow::sim::SuccessOptions {
                 split: split.into(),
                 tasks: mechknow::sim::Task::parse_list(&task)?,
@@ -854,18 +867,10 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             if let Some(path) = &figure {
                 mechknow::io::atomic::check_output_file(path)?;
             }
-            let network = methods.contains(&mechknow::sim::Method::Network);
-            let (gpu, model) = if network || figure.is_some() {
-                (
-                    Some(open_gpu(&cli.gpu)?),
-                    match model {
-                        Some(m) => Some(m),
-                        None if network => Some(mechknow::commands::shipped_model()?),
-                        None => None,
-                    },
-                )
+            let gpu = if network || figure.is_some() {
+                Some(open_gpu(&cli.gpu)?)
             } else {
-                (None, model)
+                None
             };
             let request = mechknow::commands::success::SuccessRequest {
                 model,

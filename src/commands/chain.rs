@@ -304,17 +304,7 @@ pub fn run(gpu: &Gpu, prepared: &Prepared) -> Result<ChainResult> {
         &options.step,
     )?;
 
-    let tiles = tiles(
-        &camera_in_base,
-        &grasp_drawer,
-        &open_motion,
-        &open.points,
-        &b,
-        &contain,
-        &drawer_open.points,
-        &close,
-    );
-    let result = ChainResult {
+    let mut result = ChainResult {
         task: CONTAIN_CLASS,
         open_distance_m: d,
         pull_axis: PullAxis {
@@ -328,8 +318,9 @@ pub fn run(gpu: &Gpu, prepared: &Prepared) -> Result<ChainResult> {
         crop,
         contain,
         close,
-        tiles,
+        tiles: Vec::new(),
     };
+    result.tiles = tiles(&result, &open.points, &b, &drawer_open.points);
     let json = serde_json::to_string_pretty(&result)
         .map_err(|e| Error::Invalid(format!("chain result to JSON: {e}")))?;
     crate::io::atomic::write_bytes(&request.out.join(JSON_FILE), format!("{json}\n").as_bytes())?;
@@ -360,19 +351,22 @@ fn positions(poses: &[FramedPose]) -> Option<Vec<[f32; 3]>> {
     (!poses.is_empty()).then(|| poses.iter().map(|p| p.pose.position.to_array()).collect())
 }
 
-/// The PNG's four tiles in the camera frame (module docs' steps 1+2, 3, 4, 5).
-#[allow(clippy::too_many_arguments)]
+/// The PNG's four tiles of `result` in the camera frame (module docs' steps 1+2, 3, 4,
+/// 5): the open drawer's cloud with the crop box `b` outlined, and the `cropped` points.
 fn tiles(
-    camera_in_base: &Pose,
-    grasp: &InferenceResult,
-    open: &Motion,
+    result: &ChainResult,
     open_cloud: &[[f32; 3]],
     b: &CropBox,
-    contain: &InferenceResult,
     cropped: &[[f32; 3]],
-    close: &Motion,
 ) -> Vec<SceneView> {
-    let to_camera = camera_in_base.inverse();
+    let ChainResult {
+        grasp_drawer: grasp,
+        open,
+        contain,
+        close,
+        ..
+    } = result;
+    let to_camera = result.camera_in_base.pose.inverse();
     let cam = |p: [f32; 3], flag: f32| {
         let c = to_camera.transform_point(Vec3::from(p));
         [c.x, c.y, c.z, flag]

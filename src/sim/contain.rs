@@ -529,6 +529,18 @@ impl ChainClouds {
     }
 }
 
+/// One contain test scene as [`chain_plan`] replays it: the shard's points
+/// (`[N, 4]`, flat), the open drawer's and the case's source records, the scene's
+/// opening and the seed of the closed cloud's sensor noise.
+#[derive(Clone, Copy)]
+pub struct ChainScene<'a> {
+    pub points: &'a [f32],
+    pub drawer: &'a ObjectSource,
+    pub case_source: Option<&'a ObjectSource>,
+    pub opening_m: f32,
+    pub seed: u64,
+}
+
 /// The network's contain plan for a rebuilt scene, as `mechknow chain contain` runs
 /// it: the closed twin's cloud ([`ChainClouds`]), the open drawer's and the case's
 /// (the scene's `points`, `[x, y, z, activated]`, split by the flag), all in the scene
@@ -540,19 +552,21 @@ impl ChainClouds {
 /// [`PULL_AXIS_TOLERANCE_DEG`] of the drawer's outward one. Returns the contain step's
 /// function, moving object, states and grasp (scene frame), or the cause of the
 /// failure.
-#[allow(clippy::too_many_arguments)]
 pub fn chain_plan(
     clouds: &mut ChainClouds,
     gpu: &Gpu,
     inference: &Inference,
     infer: InferOptions,
-    points: &[f32],
-    drawer: &ObjectSource,
-    case_source: Option<&ObjectSource>,
-    opening_m: f32,
-    seed: u64,
+    scene: &ChainScene<'_>,
 ) -> std::result::Result<(Function, ObjectRole, Vec<Pose>, Pose), Cause> {
     let failed = |e: Error| Cause::new("plan failed", e.to_string());
+    let ChainScene {
+        points,
+        drawer,
+        case_source,
+        opening_m,
+        seed,
+    } = *scene;
     let [mut open, mut case] = crate::infer::icp::split_objects(points);
     if clouds.scenes_cropped() {
         // The scene's drawer is already the crop: the chain crops the robot's whole

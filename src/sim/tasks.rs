@@ -12,6 +12,7 @@ use rapier3d::prelude::{
 
 use super::world::{from_engine, insert_fixed, to_engine, SimObject};
 use super::*;
+use crate::data::pairs::{grasp_part, GraspPart};
 use crate::data::{Category, Function, Part};
 use crate::infer::fusion::ObjectRole;
 use crate::infer::run::InferenceResult;
@@ -177,13 +178,23 @@ pub fn check_grasp(object: &SimObject, grasp: &Pose, approach: bool) -> Verdict 
 fn check_pinch(object: &SimObject, p: Vec3, dist: f32, part: Part) -> Verdict {
     let inside = object.inside_local(p);
     if !object.is_graspable(part) {
+        // Where the graspable part is, to tell a centre beside it from one far off.
+        let graspable = match grasp_part(object.category, object.has_handle) {
+            Some(GraspPart::Only(g)) => object
+                .part_distance_local(p, g)
+                .map(|d| format!("; the {} is {:.1} cm away", g.name(), 100.0 * d)),
+            _ => None,
+        };
+        let height = object.max.z - object.min.z;
         return Err(Cause::new(
             "grasp on the wrong part",
             format!(
-                "nearest part to the grasp centre is {} ({:.1} cm, {})",
+                "nearest part to the grasp centre is {} ({:.1} cm, {}){}; centre at {:.0}% of the object's height",
                 part.name(),
                 100.0 * dist,
-                if inside { "inside" } else { "outside" }
+                if inside { "inside" } else { "outside" },
+                graspable.unwrap_or_default(),
+                100.0 * (p.z + object.origin.z - object.min.z) / height.max(1e-6),
             ),
         ));
     }

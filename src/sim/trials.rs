@@ -76,22 +76,30 @@ impl Task {
         }
     }
 
-    /// `pour`, `pound`, `place`, `grasp`, `contain` or `all` (the first four).
+    /// `pour`, `pound`, `place`, `grasp`, `contain`, a comma list of them, or `all`
+    /// (the first four).
     pub fn parse_list(text: &str) -> Result<Vec<Task>> {
         let t = text.trim();
         if t == "all" {
             return Ok(Task::ALL.to_vec());
         }
-        Task::ALL
-            .into_iter()
-            .chain([Task::Contain])
-            .find(|x| x.name() == t)
-            .map(|x| vec![x])
-            .ok_or_else(|| {
-                Error::Invalid(format!(
-                    "unknown task '{text}' (expected pour, pound, place, grasp, contain or all)"
-                ))
-            })
+        let mut tasks = Vec::new();
+        for name in t.split(',').map(str::trim) {
+            let task = Task::ALL
+                .into_iter()
+                .chain([Task::Contain])
+                .find(|x| x.name() == name)
+                .ok_or_else(|| {
+                    Error::Invalid(format!(
+                        "unknown task '{name}' (expected pour, pound, place, grasp, contain, a comma list of them, or all)"
+                    ))
+                })?;
+            if tasks.contains(&task) {
+                return Err(Error::Invalid(format!("task '{name}' given twice")));
+            }
+            tasks.push(task);
+        }
+        Ok(tasks)
     }
 }
 
@@ -615,11 +623,13 @@ pub fn contain_network_plan(
             grasp_anchor: planner.grasp_anchor,
             ..InferOptions::default()
         },
-        &set.points[index * n * 4..(index + 1) * n * 4],
-        &drawer,
-        sources[1].as_ref(),
-        opening_m,
-        seed ^ (index as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        &contain::ChainScene {
+            points: &set.points[index * n * 4..(index + 1) * n * 4],
+            drawer: &drawer,
+            case_source: sources[1].as_ref(),
+            opening_m,
+            seed: seed ^ (index as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        },
     )
 }
 

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use glam::{Quat, Vec3};
 use rapier3d::parry::query::{PointQuery, Ray, RayCast};
-use rapier3d::parry::shape::{CompositeShapeRef, SharedShape, TriMesh};
+use rapier3d::parry::shape::{CompositeShapeRef, SharedShape, TriMesh, Triangle};
 use rapier3d::prelude::{ColliderBuilder, PhysicsWorld, RigidBodyBuilder};
 
 use crate::data::pairs::{grasp_part, GraspPart};
@@ -174,6 +174,20 @@ impl SimObject {
         let (tri, proj, _) = CompositeShapeRef(self.shape.as_ref())
             .project_local_point_and_get_location(p, f32::MAX, false)?;
         Some(((proj.point - p).length(), self.parts[tri as usize]))
+    }
+
+    /// Distance from body-frame `p` to the nearest triangle of `part` (None: the
+    /// object has no such triangle).
+    pub fn part_distance_local(&self, p: Vec3, part: Part) -> Option<f32> {
+        self.triangles
+            .iter()
+            .zip(&self.parts)
+            .filter(|(_, &q)| q == part)
+            .map(|(t, _)| {
+                let [a, b, c] = t.map(|i| self.local[i as usize]);
+                Triangle::new(a, b, c).distance_to_local_point(p, false)
+            })
+            .min_by(f32::total_cmp)
     }
 
     /// First triangle hit along a body-frame ray: distance and triangle index.

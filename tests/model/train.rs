@@ -294,22 +294,17 @@ fn the_shipped_model_is_the_documented_recipe_and_loads() {
     // the one the shipped checkpoints were trained with, or --resume refuses it.
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let shipped = root.join("assets/configs/lite-shipped.toml");
-    // The resume point is the recipe's current stage; the default model is the
-    // fourth stage's, with the settings the recipe file names for stages 1-4. The
-    // run in decimetres has its own recipe file.
-    let fourth = [
-        "learning_rate=0.001".into(),
-        "model.input_yaw=\"scene\"".into(),
-    ];
+    // The default model and the resume point are the recipe's current stage. The
+    // run in decimetres and the grasp network have their own recipe files.
     let decimetres = root.join("assets/configs/lite-decimetres.toml");
     let grasp = root.join("assets/configs/lite-grasp.toml");
-    for (file, path, overrides) in [
-        ("lite.safetensors", &shipped, &fourth[..]),
-        ("lite-last.safetensors", &shipped, &[]),
-        ("lite-decimetres-last.safetensors", &decimetres, &[]),
-        ("lite-grasp.safetensors", &grasp, &[]),
+    for (file, path) in [
+        ("lite.safetensors", &shipped),
+        ("lite-last.safetensors", &shipped),
+        ("lite-decimetres-last.safetensors", &decimetres),
+        ("lite-grasp.safetensors", &grasp),
     ] {
-        let recipe = TrainConfig::load(path, overrides).unwrap();
+        let recipe = TrainConfig::load(path, &[]).unwrap();
         assert!(recipe.model.center_input);
         let ckpt = Checkpoint::load(&root.join("assets/models").join(file)).unwrap();
         // The run's length (`--epochs`) is no part of the recipe: a resume may set any.

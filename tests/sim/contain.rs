@@ -538,6 +538,18 @@ fn contain_trials_judge_the_truth_a_shifted_goal_and_an_untrained_network() {
     assert!(e.contains("not supported for the contain task"), "{e}");
     assert_eq!(Task::parse_list("contain").unwrap(), vec![Task::Contain]);
     assert!(!Task::parse_list("all").unwrap().contains(&Task::Contain));
+    // A comma list keeps its order; each task's scenes are drawn by its own seed.
+    assert_eq!(
+        Task::parse_list("pound, place").unwrap(),
+        vec![Task::Pound, Task::Place]
+    );
+    for (list, want) in [
+        ("pound,juggle", "unknown task 'juggle'"),
+        ("pour,pour", "task 'pour' given twice"),
+    ] {
+        let e = Task::parse_list(list).unwrap_err().to_string();
+        assert!(e.contains(want), "{list}: {e}");
+    }
     let grasps = tmp.path().join("grasps");
     std::fs::create_dir_all(&grasps).unwrap();
     let no_contain = common::generate(
