@@ -1153,31 +1153,15 @@ fn drawer(b: &mut Builder, d: &DrawerShape, opening: f64) {
                 3,
                 faces_with(body, &[NEG_Y], Part::Other),
             ));
-            b.component(front(
-                v(x0, front_back, floor_top),
-                v(x1, front_face, qz0),
-                &[POS_Z],
-            ));
-            b.component(front(
-                v(x0, front_back, qz1),
-                v(x1, front_face, z1),
-                &[NEG_Z],
-            ));
-            b.component(front(
-                v(x0, front_back, qz0),
-                v(qx0, front_face, qz1),
-                &[POS_X],
-            ));
-            b.component(front(
-                v(qx1, front_back, qz0),
-                v(x1, front_face, qz1),
-                &[NEG_X],
-            ));
-            b.component(front(
-                v(qx0, front_back, qz0),
-                v(qx1, front_face - pd, qz1),
-                &[POS_Y],
-            ));
+            for (lo, hi, pocket) in [
+                (v(x0, front_back, floor_top), v(x1, front_face, qz0), POS_Z),
+                (v(x0, front_back, qz1), v(x1, front_face, z1), NEG_Z),
+                (v(x0, front_back, qz0), v(qx0, front_face, qz1), POS_X),
+                (v(qx1, front_back, qz0), v(x1, front_face, qz1), NEG_X),
+                (v(qx0, front_back, qz0), v(qx1, front_face - pd, qz1), POS_Y),
+            ] {
+                b.component(front(lo, hi, &[pocket]));
+            }
         }
     }
 }

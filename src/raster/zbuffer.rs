@@ -17,7 +17,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::{shape_error, Result};
-use crate::gpu::{grid_1d, shaders, DType, Gpu, Stream, Tensor};
+use crate::gpu::{grid_1d, shaders, Binding, DType, Gpu, Stream, Tensor};
 
 /// Depth of a pixel that no triangle or splat covers.
 pub const EMPTY: u32 = u32::MAX;
@@ -392,14 +392,13 @@ pub fn cleared(stream: &mut Stream, name: &str, rects: &Tensor, raster: Raster) 
     let gpu = stream.gpu();
     let (w, h) = (raster.width as usize, raster.height as usize);
     let buffer = gpu.output(name, &[views, h, w], DType::U32)?;
-    let params = job_params(views, 0, raster);
-    let pipeline = gpu.pipeline(&shaders::ZBUFFER, "zb_clear", &[])?;
     // Enough groups for the largest rectangle, capped (the kernel strides).
     let groups = (w * h).div_ceil(WG as usize).clamp(1, 1024) as u32;
-    stream.dispatch(
+    launch(
+        stream,
         OP,
-        pipeline,
-        bytemuck::bytes_of(&params),
+        "zb_clear",
+        &job_params(views, 0, raster),
         &[(6, &buffer), (11, rects)],
         [groups, views as u32, 1],
     )?;
@@ -426,6 +425,20 @@ fn job_params(views: usize, job_count: usize, raster: Raster) -> Params {
         splat_m: 0.0,
         words: 0,
     }
+}
+
+/// Records one dispatch of the z-buffer shader's `entry` (every pass shares its
+/// module and its `Params` layout).
+fn launch(
+    stream: &mut Stream,
+    op: &'static str,
+    entry: &str,
+    params: &Params,
+    buffers: &[Binding<'_>],
+    groups: [u32; 3],
+) -> Result<()> {
+    let pipeline = stream.gpu().pipeline(&shaders::ZBUFFER, entry, &[])?;
+    stream.dispatch(op, pipeline, bytemuck::bytes_of(params), buffers, groups)
 }
 
 /// Records the front-triangle pass: `[V, H, W]` plane indices (smallest among
@@ -455,12 +468,11 @@ pub fn resolve(
         return Ok(ids);
     }
     jobs.expect(OP, &[job_count, 16], DType::U32)?;
-    let gpu = stream.gpu();
-    let pipeline = gpu.pipeline(&shaders::ZBUFFER, "zb_resolve", &[])?;
-    stream.dispatch(
+    launch(
+        stream,
         OP,
-        pipeline,
-        bytemuck::bytes_of(&job_params(v, job_count, raster)),
+        "zb_resolve",
+        &job_params(v, job_count, raster),
         &[(2, jobs), (7, depth), (8, &ids)],
         grid_1d(job_count, WG),
     )?;
@@ -486,12 +498,11 @@ pub fn rasterize(
     }
     jobs.expect(OP, &[job_count, 16], DType::U32)?;
     let params = job_params(v, job_count, raster);
-    let gpu = stream.gpu();
-    let pipeline = gpu.pipeline(&shaders::ZBUFFER, "zb_raster", &[])?;
-    stream.dispatch(
+    launch(
+        stream,
         OP,
-        pipeline,
-        bytemuck::bytes_of(&params),
+        "zb_raster",
+        &params,
         &[(2, jobs), (4, &depth)],
         grid_1d(job_count, WG),
     )?;
@@ -523,12 +534,11 @@ pub fn splat(
         splat_m,
         words: 0,
     };
-    let gpu = stream.gpu();
-    let pipeline = gpu.pipeline(&shaders::ZBUFFER, "zb_splat", &[])?;
-    stream.dispatch(
+    launch(
+        stream,
         OP,
-        pipeline,
-        bytemuck::bytes_of(&params),
+        "zb_splat",
+        &params,
         &[(1, cameras), (3, points), (4, &depth)],
         grid_1d(n * v, WG),
     )?;
@@ -623,14 +633,13 @@ fn visibility_pass(
         splat_m: 0.0,
         words: words as u32,
     };
-    let gpu = stream.gpu();
-    let pipeline = gpu.pipeline(&shaders::ZBUFFER, entry, &[])?;
     let mut bindings = vec![(1, cameras), (3, points), (5, &mask)];
     bindings.extend_from_slice(buffers);
-    stream.dispatch(
+    launch(
+        stream,
         OP,
-        pipeline,
-        bytemuck::bytes_of(&params),
+        entry,
+        &params,
         &bindings,
         [words.div_ceil(WG as usize) as u32, v as u32, 1],
     )?;
