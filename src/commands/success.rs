@@ -167,25 +167,33 @@ impl Comparison {
             head += &format!(" {0} successes | {0} rate |", r.method.name());
             rule += "---:|---:|";
         }
-        head += " main failure causes |\n";
-        rule += "---|\n";
+        head += " main failure causes | graspable part hidden: trials (successes) |\n";
+        rule += "---|---|\n";
         let mut out = head + &rule;
         for (k, t) in first.tasks.iter().enumerate() {
             let mut row = format!("| {} | {} |", t.task.name(), t.trials);
             let mut causes = Vec::new();
+            let mut hidden = Vec::new();
             for r in &self.reports {
                 let Some(s) = r.tasks.get(k) else { continue };
                 row += &format!(" {} | {:.1}% |", s.successes, 100.0 * s.rate);
                 if let Some(c) = &s.main_cause {
                     causes.push(format!("{}: {c} ({})", r.method.name(), s.causes[c]));
                 }
+                hidden.push(format!(
+                    "{} {}",
+                    r.method.name(),
+                    s.hidden_grasp_part_successes
+                ));
             }
             let causes = if causes.is_empty() {
                 "-".to_string()
             } else {
                 causes.join("; ")
             };
-            out += &format!("{row} {causes} |\n");
+            // The scenes are the same for every method, so the hidden trials are too.
+            let hidden = format!("{} ({})", t.hidden_grasp_part, hidden.join(", "));
+            out += &format!("{row} {causes} | {hidden} |\n");
         }
         out
     }

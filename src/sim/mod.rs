@@ -62,6 +62,9 @@ pub const GRASP_OUTSIDE_M: f32 = 0.02;
 pub const GRIPPER_OPENING_M: f32 = 0.14;
 /// The straight approach checked before a grasp, metres along the hand's +z.
 pub const APPROACH_M: f32 = 0.15;
+/// A cloud point within this of a part's surface counts as a point of that part in
+/// [`TrialRecord::grasp_part_points`]: the views' 2 mm noise, twice.
+pub const PART_POINT_M: f32 = 0.004;
 
 /// Pour: particle radius, metres.
 pub const PARTICLE_RADIUS_M: f32 = 0.0025;

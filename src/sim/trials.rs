@@ -23,8 +23,8 @@ use crate::data::shard::{
 use crate::data::states::{state_poses, ObjectGeometry, PlacedObject};
 use crate::data::{catalogue, surface, Category, Function, Mesh};
 use crate::gpu::Gpu;
-use crate::infer::fusion::GraspAnchor;
 use crate::infer::fusion::{ClassCounts, FusionOutcome, ObjectRole};
+use crate::infer::fusion::{GraspAnchor, MIN_GRASP_PART_POINTS};
 use crate::infer::icp::{self, IcpLibrary, IcpOptions, IcpTarget};
 use crate::infer::input::{ObjectCloud, SceneObjects};
 use crate::infer::run::{InferOptions, Inference};
@@ -211,9 +211,17 @@ pub struct TrialRecord {
     /// The counted cause of a failure.
     pub cause: Option<String>,
     pub detail: Option<String>,
+    /// Points of the moving object's cloud on its graspable part (within
+    /// [`PART_POINT_M`](super::PART_POINT_M)): a handle the view hides has next to
+    /// none, and no plan from the cloud can find it. `None`: the scene moves nothing.
+    pub grasp_part_points: Option<usize>,
     pub inference_s: f64,
     pub simulation_s: f64,
 }
+
+/// Fewer points than this on the graspable part is a part the view hides: as few as
+/// the part anchor refuses to anchor on ([`MIN_GRASP_PART_POINTS`]).
+pub const HIDDEN_PART_POINTS: usize = MIN_GRASP_PART_POINTS;
 
 /// The trials of one task.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -229,6 +237,11 @@ pub struct TaskSummary {
     pub causes: BTreeMap<String, usize>,
     /// The most frequent cause (ties: the first by name).
     pub main_cause: Option<String>,
+    /// Trials whose view shows fewer than [`HIDDEN_PART_POINTS`] points of the moving
+    /// object's graspable part ([`TrialRecord::grasp_part_points`]), and how many of
+    /// them succeeded: a handle the camera cannot see.
+    pub hidden_grasp_part: usize,
+    pub hidden_grasp_part_successes: usize,
     /// Planning time of the task's trials (the network's inference, or ICP), seconds.
     pub inference_seconds: f64,
     /// Physics time of the task's trials (path, execution and judgement), seconds.
@@ -336,11 +349,12 @@ impl SuccessReport {
         })
     }
 
-    /// Markdown table: per task trials, successes, rate, the main failure cause and the
-    /// planning (inference) and simulation seconds.
+    /// Markdown table: per task trials, successes, rate, the main failure cause, the
+    /// trials whose view hides the graspable part, and the planning (inference) and
+    /// simulation seconds.
     pub fn markdown(&self) -> String {
         let mut out = format!(
-            "| task ({}, {} split) | trials | successes | rate | main failure cause | inference s | simulation s |\n|---|---:|---:|---:|---|---:|---:|\n",
+            "| task ({}, {} split) | trials | successes | rate | main failure cause | graspable part hidden: trials (successes) | inference s | simulation s |\n|---|---:|---:|---:|---|---:|---:|---:|\n",
             self.method.name(),
             self.split.name()
         );
@@ -351,12 +365,14 @@ impl SuccessReport {
                 .map(|c| format!("{c} ({})", t.causes[c]))
                 .unwrap_or_else(|| "-".into());
             out += &format!(
-                "| {} | {} | {} | {:.1}% | {} | {:.1} | {:.1} |\n",
+                "| {} | {} | {} | {:.1}% | {} | {} ({}) | {:.1} | {:.1} |\n",
                 t.task.name(),
                 t.trials,
                 t.successes,
                 100.0 * t.rate,
                 cause,
+                t.hidden_grasp_part,
+                t.hidden_grasp_part_successes,
                 t.inference_seconds,
                 t.sim_seconds
             );
@@ -1055,6 +1071,8 @@ pub fn run_with(
             rate: 0.0,
             causes: BTreeMap::new(),
             main_cause: None,
+            hidden_grasp_part: 0,
+            hidden_grasp_part_successes: 0,
             inference_seconds: 0.0,
             sim_seconds: 0.0,
         };
@@ -1130,13 +1148,31 @@ pub fn run_with(
             report.simulation_s += simulation_s;
             summary.inference_seconds += inference_s;
             summary.sim_seconds += simulation_s;
+            let grasp_part_points = scene.pair.moving_object().and_then(|role| {
+                let k = usize::from(role == ObjectRole::Associated);
+                let activated = role == ObjectRole::Activated;
+                let cloud = set.points[index * set.num_points * 4..][..set.num_points * 4]
+                    .chunks_exact(4)
+                    .filter(|p| !crate::data::resample::is_pad(p) && (p[3] >= 0.5) == activated)
+                    .map(|p| Vec3::new(p[0], p[1], p[2]));
+                scene.objects.get(k).map(|o| o.graspable_points(cloud))
+            });
+            let mut detail = verdict.as_ref().err().map(|c| c.detail.clone());
+            if let (Some(d), Some(n), Err(c)) = (&mut detail, grasp_part_points, &verdict) {
+                if c.kind == "grasp on the wrong part" {
+                    d.push_str(&format!(
+                        "; {n} of the view's points are on the graspable part"
+                    ));
+                }
+            }
             let record = TrialRecord {
                 task,
                 scene: index,
                 instances: set.instances[index].clone(),
                 success: verdict.is_ok(),
                 cause: verdict.as_ref().err().map(|c| c.kind.to_string()),
-                detail: verdict.as_ref().err().map(|c| c.detail.clone()),
+                detail,
+                grasp_part_points,
                 inference_s,
                 simulation_s,
             };
@@ -1144,6 +1180,13 @@ pub fn run_with(
                 *summary.causes.entry(c.clone()).or_default() += 1;
             } else {
                 summary.successes += 1;
+            }
+            if record
+                .grasp_part_points
+                .is_some_and(|n| n < HIDDEN_PART_POINTS)
+            {
+                summary.hidden_grasp_part += 1;
+                summary.hidden_grasp_part_successes += usize::from(record.success);
             }
             progress(&record);
             report.records.push(record);

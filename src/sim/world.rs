@@ -9,6 +9,7 @@ use rapier3d::parry::query::{PointQuery, Ray, RayCast};
 use rapier3d::parry::shape::{CompositeShapeRef, SharedShape, TriMesh, Triangle};
 use rapier3d::prelude::{ColliderBuilder, PhysicsWorld, RigidBodyBuilder};
 
+use super::PART_POINT_M;
 use crate::data::pairs::{grasp_part, GraspPart};
 use crate::data::states::Placement;
 use crate::data::{Category, Mesh, Part};
@@ -188,6 +189,19 @@ impl SimObject {
                 Triangle::new(a, b, c).distance_to_local_point(p, false)
             })
             .min_by(f32::total_cmp)
+    }
+
+    /// How many of the scene-frame `points` lie within [`PART_POINT_M`] of a
+    /// graspable triangle (the part of [`SimObject::is_graspable`]): how much of that
+    /// part a view shows.
+    pub fn graspable_points(&self, points: impl IntoIterator<Item = Vec3>) -> usize {
+        points
+            .into_iter()
+            .filter(|&p| {
+                self.nearest_local(p - self.origin)
+                    .is_some_and(|(d, part)| d <= PART_POINT_M && self.is_graspable(part))
+            })
+            .count()
     }
 
     /// First triangle hit along a body-frame ray: distance and triangle index.

@@ -128,6 +128,45 @@ fn grasp_on_the_part_succeeds_and_a_miss_or_a_pass_through_fails() {
 }
 
 #[test]
+fn a_views_graspable_points_are_those_on_the_handle() {
+    use mechknow::data::Part;
+    // Cup 0 has a handle; its surface points carry the part they were drawn on.
+    let mesh = catalogue::instance(Category::Cup, 0, 3).unwrap();
+    let cloud = surface::sample_surface(&mesh, 5000, 2).unwrap();
+    let at = Vec3::new(0.3, -0.2, 0.5);
+    let placement = Placement {
+        scale: 1.0,
+        yaw: 0.0,
+        translation: at.to_array(),
+    };
+    let object = SimObject::placed(&mesh, &placement).unwrap();
+    let (handle, rest): (Vec<_>, Vec<_>) = cloud
+        .points
+        .iter()
+        .zip(&cloud.parts)
+        .map(|(p, &part)| (Vec3::from(*p) + at, part))
+        .partition(|(_, part)| *part == Part::Handle);
+    let handle: Vec<Vec3> = handle.into_iter().map(|(p, _)| p).collect();
+    let rest: Vec<Vec3> = rest.into_iter().map(|(p, _)| p).collect();
+    assert!(handle.len() > 50, "{} handle points", handle.len());
+    // Every handle point counts; of the others only a few at the handle's roots do.
+    assert_eq!(
+        object.graspable_points(handle.iter().copied()),
+        handle.len()
+    );
+    let stray = object.graspable_points(rest.iter().copied());
+    assert!(
+        stray * 50 < rest.len(),
+        "{stray} of {} body points",
+        rest.len()
+    );
+    // A cloud 20 cm above the handle, or none, shows none of it.
+    let off = handle.iter().map(|p| *p + Vec3::new(0.0, 0.0, 0.2));
+    assert_eq!(object.graspable_points(off), 0);
+    assert_eq!(object.graspable_points(std::iter::empty()), 0);
+}
+
+#[test]
 fn a_body_grasp_may_wrap_the_cavity_but_a_handle_grasp_may_not() {
     // Cup 3 has no handle: its rule grasp is the body's centroid, in the cavity, where
     // fingers closing from every side meet the body.
@@ -296,8 +335,26 @@ fn truth_succeeds_where_shifted_states_fail_and_bad_input_is_an_error() {
             assert_eq!(t.rate, 1.0, "{t:?}");
         }
     }
+    // Every trial moves an object and counts the view's points on its graspable part;
+    // a task's hidden-part trials are those with fewer than the part anchor needs.
+    assert!(truth
+        .records
+        .iter()
+        .all(|r| r.grasp_part_points.is_some_and(|n| n <= 2400)));
+    for t in &truth.tasks {
+        let hidden: Vec<_> = truth
+            .records
+            .iter()
+            .filter(|r| r.task == t.task)
+            .filter(|r| r.grasp_part_points.unwrap() < mechknow::sim::trials::HIDDEN_PART_POINTS)
+            .collect();
+        assert_eq!(t.hidden_grasp_part, hidden.len(), "{t:?}");
+        let won = hidden.iter().filter(|r| r.success).count();
+        assert_eq!(t.hidden_grasp_part_successes, won, "{t:?}");
+    }
     let json = truth.to_json();
     assert!(json["success_rate"]["place"].is_number());
+    assert!(json["records"][0]["grasp_part_points"].is_number());
     assert!(json["records"].as_array().unwrap().len() >= 6);
     assert!(truth.strips.is_empty(), "recorded without being asked");
 
@@ -352,6 +409,7 @@ fn truth_succeeds_where_shifted_states_fail_and_bad_input_is_an_error() {
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success() && text.contains("| grasp |"), "{text}");
+    assert!(text.contains("graspable part hidden"), "{text}");
     for (args, needle) in [
         (
             vec!["--method", "truth", "--trials", "0"],
