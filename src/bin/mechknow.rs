@@ -193,17 +193,8 @@ enum Command {
     /// second pass and its hand_palm_link path, one of them carried out (--choose), as
     /// JSON (schema in docs/inference.md).
     Infer {
-        /// Checkpoint written by gpu-train (default: the shipped model,
-        /// assets/models/lite.safetensors, or MECHKNOW_MODEL).
-        #[arg(long, value_name = "CKPT")]
-        model: Option<PathBuf>,
-        /// A second checkpoint for every pass on one object alone (the grasp passes),
-        /// e.g. a network trained on single objects (assets/configs/lite-grasp.toml), or
-        /// none. Default: with the shipped model, the shipped grasp network
-        /// (assets/models/lite-grasp.safetensors, or MECHKNOW_GRASP_MODEL); with
-        /// --model, that model runs them too.
-        #[arg(long, value_name = "CKPT|none")]
-        grasp_model: Option<mechknow::commands::GraspModelArg>,
+        #[command(flatten)]
+        networks: NetworkArgs,
         #[command(flatten)]
         scene: SceneArgs,
         /// Head camera pose in base_footprint, x,y,z,qx,qy,qz,qw (default: HSR neutral head).
@@ -223,11 +214,6 @@ enum Command {
         /// Seed of --choose random (the same seed, the same pick; unused by best).
         #[arg(long, value_name = "S", default_value_t = 0)]
         seed: u64,
-        /// Grasp states: object = the offset plus the centroid of all the object's
-        /// points (the paper's rule); part = the centroid of its points labelled grasp.
-        /// Default: part with a grasp network, else object.
-        #[arg(long, value_name = "ANCHOR")]
-        grasp_anchor: Option<mechknow::infer::GraspAnchor>,
     },
     /// A task's whole sequence on the robot (docs/inference.md): `chain contain` grasps
     /// the closed drawer's handle, pulls it open, crops the open drawer's new cloud,
@@ -272,17 +258,9 @@ enum Command {
     /// plans a scene (the network as `infer` runs it, or the ground-truth states) and
     /// executes it with rapier on the scene's meshes; a table per task, or JSON.
     Success {
-        /// Checkpoint for --method network (default: the shipped model,
-        /// assets/models/lite.safetensors, or MECHKNOW_MODEL).
-        #[arg(long, value_name = "CKPT")]
-        model: Option<PathBuf>,
-        /// A second checkpoint for every pass on one object alone (the grasp passes),
-        /// e.g. a network trained on single objects (assets/configs/lite-grasp.toml), or
-        /// none. Default: with the shipped model, the shipped grasp network
-        /// (assets/models/lite-grasp.safetensors, or MECHKNOW_GRASP_MODEL); with
-        /// --model, that model runs them too.
-        #[arg(long, value_name = "CKPT|none")]
-        grasp_model: Option<mechknow::commands::GraspModelArg>,
+        /// The networks of --method network.
+        #[command(flatten)]
+        networks: NetworkArgs,
         /// Dataset directory (shards written by this version of `mechknow generate`).
         #[arg(long, value_name = "DIR")]
         data: PathBuf,
@@ -318,11 +296,6 @@ enum Command {
         /// Trials per task and method that --strip shows.
         #[arg(long, value_name = "N", default_value_t = 2)]
         strip_trials: usize,
-        /// Network grasps: object = the offset plus the centroid of all the object's
-        /// points (the paper's rule); part = the centroid of its points labelled grasp.
-        /// Default: part with a grasp network, else object.
-        #[arg(long, value_name = "ANCHOR")]
-        grasp_anchor: Option<mechknow::infer::GraspAnchor>,
         /// Seed of the scene draw.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -356,6 +329,33 @@ enum Command {
         #[arg(long, conflicts_with_all = ["merge", "shard"])]
         force: bool,
     },
+}
+
+/// The networks `infer` and `success` plan with (`commands::resolve_networks`).
+#[derive(Args)]
+struct NetworkArgs {
+    /// Checkpoint written by gpu-train (default: the shipped model,
+    /// assets/models/lite.safetensors, or MECHKNOW_MODEL).
+    #[arg(long, value_name = "CKPT")]
+    model: Option<PathBuf>,
+    /// A second checkpoint for every pass on one object alone (the grasp passes),
+    /// e.g. a network trained on single objects (assets/configs/lite-grasp.toml), or
+    /// none. Default: with the shipped model, the shipped grasp network
+    /// (assets/models/lite-grasp.safetensors, or MECHKNOW_GRASP_MODEL); with
+    /// --model, that model runs them too.
+    #[arg(long, value_name = "CKPT|none")]
+    grasp_model: Option<mechknow::commands::GraspModelArg>,
+    /// Grasp states: object = the offset plus the centroid of all the object's
+    /// points (the paper's rule); part = the centroid of its points labelled grasp.
+    /// Default: part with a grasp network, else object.
+    #[arg(long, value_name = "ANCHOR")]
+    grasp_anchor: Option<mechknow::infer::GraspAnchor>,
+}
+
+impl NetworkArgs {
+    fn resolve(self) -> mechknow::Result<mechknow::commands::Networks> {
+        mechknow::commands::resolve_networks(self.model, self.grasp_model, self.grasp_anchor)
+    }
 }
 
 /// Scene input of `infer`: exactly one of clouds, an instance cloud, or depth + masks.
@@ -726,17 +726,15 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             );
         }
         Command::Infer {
-            model,
-            grasp_model,
+            networks,
             scene,
             camera_pose,
             out,
             png,
             choose,
             seed,
-            grasp_anchor,
         } => {
-            let networks = mechknow::commands::resolve_networks(model, grasp_model, grasp_anchor)?;
+            let networks = networks.resolve()?;
             let request = infer::InferRequest {
                 model: networks.model,
                 grasp_model: networks.grasp_model,
@@ -815,8 +813,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             }
         }
         Command::Success {
-            model,
-            grasp_model,
+            networks,
             data,
             split,
             trials,
@@ -826,7 +823,6 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             figure,
             strip,
             strip_trials,
-            grasp_anchor,
             seed,
             json,
         } => {
@@ -834,11 +830,15 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             let network = methods.contains(&mechknow::sim::Method::Network);
             // The shipped models are looked up only where a network plans.
             let (model, grasp_model, grasp_anchor) = if network {
-                let n = mechknow::commands::resolve_networks(model, grasp_model, grasp_anchor)?;
+                let n = networks.resolve()?;
                 (Some(n.model), n.grasp_model, n.grasp_anchor)
             } else {
                 // Truth and ICP plan no grasp by a network.
-                (model, None, grasp_anchor.unwrap_or_default())
+                (
+                    networks.model,
+                    None,
+                    networks.grasp_anchor.unwrap_or_default(),
+                )
             };
             let options = mechknow::sim::SuccessOptions {
                 split: split.into(),
