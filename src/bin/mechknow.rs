@@ -412,6 +412,17 @@ enum ChainTask {
         /// Checkpoint with a `contain` class (fine-tuned on the contain data).
         #[arg(long, value_name = "CKPT")]
         model: PathBuf,
+        /// A grasp network for the passes on one object (the closed drawer's handle,
+        /// the case), e.g. the shipped one fine-tuned on the contain data's grasps
+        /// (assets/configs/data-contain-grasp.toml), or none (default: --model runs
+        /// them; MECHKNOW_GRASP_MODEL).
+        #[arg(long, value_name = "CKPT|none")]
+        grasp_model: Option<mechknow::commands::GraspModelArg>,
+        /// Grasp states: object (the offset plus the object's centroid) or part (the
+        /// centroid of its points labelled grasp). Default: part with a grasp network,
+        /// else object.
+        #[arg(long, value_name = "ANCHOR")]
+        grasp_anchor: Option<mechknow::infer::GraspAnchor>,
         /// The closed drawer's cloud (PLY/PCD, camera frame).
         #[arg(long, value_name = "FILE")]
         drawer: PathBuf,
@@ -683,6 +694,8 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             task:
                 ChainTask::Contain {
                     model,
+                    grasp_model,
+                    grasp_anchor,
                     drawer,
                     case,
                     open_drawer,
@@ -694,7 +707,11 @@ fn run(cli: Cli) -> mechknow::Result<()> {
         } => {
             use mechknow::commands::chain;
             let request = chain::ChainRequest {
-                model,
+                networks: mechknow::commands::resolve_networks(
+                    Some(model),
+                    grasp_model,
+                    grasp_anchor,
+                )?,
                 drawer,
                 case,
                 open_drawer,

@@ -27,6 +27,7 @@ use std::path::{Path, PathBuf};
 use glam::Vec3;
 use serde::Serialize;
 
+use crate::commands::Networks;
 use crate::gpu::Gpu;
 use crate::infer::candidates::transform_points;
 use crate::infer::chain::{self as steps, horizontal_unit, ChainOptions};
@@ -51,7 +52,9 @@ pub const TILE: u32 = 384;
 /// What `mechknow chain contain` was asked to do.
 #[derive(Debug, Clone)]
 pub struct ChainRequest {
-    pub model: PathBuf,
+    /// The pair network (with a `contain` class), the grasp network for the passes on
+    /// one object (the closed drawer's handle, the case), if any, and the grasp anchor.
+    pub networks: Networks,
     /// The closed drawer's cloud (camera frame).
     pub drawer: PathBuf,
     /// The case's cloud (camera frame).
@@ -165,14 +168,21 @@ pub fn prepare(request: &ChainRequest) -> Result<Prepared> {
     for name in [JSON_FILE, PNG_FILE] {
         crate::io::atomic::check_output_file(&request.out.join(name))?;
     }
-    let ckpt = Checkpoint::load(&request.model)?;
-    let vocabulary = ckpt.vocabulary();
+    let model = &request.networks.model;
+    let vocabulary = Checkpoint::load(model)?.vocabulary();
     if !has_contain(&vocabulary) {
         return Err(Error::Invalid(format!(
             "{}: the model's classes [{}] have no '{CONTAIN_CLASS}'; fine-tune one on the contain data (assets/configs/data-contain.toml, gpu-train --init-from)",
-            request.model.display(),
+            model.display(),
             vocabulary.functions.join(", ")
         )));
+    }
+    if let Some(grasp) = &request.networks.grasp_model {
+        let named = |e: Error| Error::Invalid(format!("--grasp-model {}: {e}", grasp.display()));
+        let grasp_vocabulary = Checkpoint::load(grasp).map_err(named)?.vocabulary();
+        vocabulary
+            .check_extends(&grasp_vocabulary, "the grasp network's classes")
+            .map_err(named)?;
     }
     Ok(Prepared {
         request: request.clone(),
@@ -233,8 +243,13 @@ fn straight_motion(
 /// Runs the five steps (module docs) and writes `chain.json` and `chain.png`.
 pub fn run(gpu: &Gpu, prepared: &Prepared) -> Result<ChainResult> {
     let request = &prepared.request;
-    let inference = Inference::load(gpu, &request.model)?;
-    let mut options = InferOptions::default();
+    let networks = &request.networks;
+    let inference =
+        Inference::load_with_grasp(gpu, &networks.model, networks.grasp_model.as_deref())?;
+    let mut options = InferOptions {
+        grasp_anchor: networks.grasp_anchor,
+        ..InferOptions::default()
+    };
     if let Some(p) = request.camera_in_base {
         options.camera_in_base = p;
     }

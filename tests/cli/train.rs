@@ -620,20 +620,15 @@ fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
             .stderr(std::process::Stdio::null());
         c
     };
-    // Staging directories of `generate` runs, with shards in them.
-    let staged = || {
-        std::fs::read_dir(dir.path())
-            .unwrap()
-            .flatten()
-            .filter(|e| e.file_name().to_string_lossy().contains(".generating-"))
-            .any(|e| {
-                std::fs::read_dir(e.path())
-                    .map(|mut d| d.next().is_some())
-                    .unwrap_or(false)
-            })
+    // The staging directory of the `generate` run `pid` holds a shard.
+    let staged = |pid: u32| {
+        let name = format!(".data.generating-{pid}");
+        std::fs::read_dir(dir.path().join(name))
+            .map(|mut d| d.next().is_some())
+            .unwrap_or(false)
     };
-    // The first run is watched: when its first shard appears marks where the shard
-    // window starts, however the load stretches the stages before it.
+    // The first run is watched: its shard window (from the first shard in staging
+    // to the end) sets how long odd attempts wait once they see a shard.
     let started = Instant::now();
     let mut first = run().spawn().unwrap();
     let mut window_start = None;
@@ -641,14 +636,14 @@ fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
         if let Some(status) = first.try_wait().unwrap() {
             break status;
         }
-        if window_start.is_none() && staged() {
+        if window_start.is_none() && staged(first.id()) {
             window_start = Some(started.elapsed());
         }
-        std::thread::sleep(std::time::Duration::from_millis(2));
+        std::thread::sleep(Duration::from_millis(1));
     };
     assert!(status.success());
-    let full = started.elapsed();
-    let window_start = window_start.unwrap_or(Duration::ZERO).min(full);
+    let mut full = started.elapsed();
+    let mut window = full.saturating_sub(window_start.unwrap_or(Duration::ZERO));
     let complete = |why: &str| {
         for split in [Split::Train, Split::Val, Split::Test] {
             load_split(&out, split).unwrap_or_else(|e| panic!("{why}: {e}"));
@@ -660,42 +655,55 @@ fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
     // Kills that caught shards written but not yet published: the window a
     // partial dataset would show in.
     let mut mid_write = 0;
-    // Kill times sweep the run (its length varies with the load); stop once the
-    // shard stage has been hit twice.
-    // A run that ends before its kill shortens the estimate, so a first slow run
-    // (cold caches) does not push every later kill past the end.
-    let mut full = full;
-    for attempt in 0u32..60 {
+    for attempt in 0u32..40 {
         if mid_write >= 2 && interrupted >= 5 {
             break;
         }
-        // A golden-ratio sweep: even attempts over the whole run, odd ones over its
-        // shard window (from the first shard to the end), so some kills land there
-        // however short it is.
+        // A golden-ratio sweep. Even attempts kill at a time over the whole run;
+        // odd ones kill a time into the shard window after their own first shard
+        // shows, so the window is hit however the load shifts the stages before it.
         let sweep = 0.02 + 0.96 * (f64::from(attempt / 2) * 0.618_034).fract();
-        let (fraction, kill_at) = if attempt % 2 == 0 {
-            (sweep, full.mul_f64(sweep))
-        } else {
-            let at = window_start + (full.saturating_sub(window_start)).mul_f64(sweep);
-            (at.as_secs_f64() / full.as_secs_f64().max(1e-9), at)
-        };
+        let in_window = attempt % 2 == 1;
         let spawned = Instant::now();
         let mut child = run().spawn().unwrap();
         let mut finished = false;
-        while spawned.elapsed() < kill_at {
+        let mut seen: Option<Instant> = None;
+        loop {
             if child.try_wait().unwrap().is_some() {
                 finished = true;
-                full = full.min(spawned.elapsed());
                 break;
             }
-            std::thread::sleep(std::time::Duration::from_millis(5));
+            let due = if in_window {
+                if seen.is_none() && staged(child.id()) {
+                    seen = Some(Instant::now());
+                }
+                seen.is_some_and(|t| t.elapsed() >= window.mul_f64(sweep * 0.9))
+            } else {
+                spawned.elapsed() >= full.mul_f64(sweep)
+            };
+            if due {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(1));
         }
-        finished |= child.try_wait().unwrap().is_some();
+        // A run that ends before its kill shortens the estimates, so a slow first
+        // run (cold caches) does not push every later kill past the end.
+        if finished {
+            full = full.min(spawned.elapsed());
+            if let Some(t) = seen {
+                window = window.min(t.elapsed());
+            }
+        }
+        let pid = child.id();
         child.kill().unwrap();
         child.wait().unwrap();
         interrupted += !finished as usize;
-        mid_write += staged() as usize;
-        let why = format!("killed at {:.0}% of a run", 100.0 * fraction);
+        mid_write += (!finished && staged(pid)) as usize;
+        let why = if in_window {
+            format!("killed {:.0}% into the shard window", 100.0 * sweep * 0.9)
+        } else {
+            format!("killed at {:.0}% of a run", 100.0 * sweep)
+        };
         let present = out.exists() && std::fs::read_dir(&out).unwrap().next().is_some();
         if present {
             assert!(
@@ -708,7 +716,7 @@ fn generate_killed_at_any_point_leaves_a_complete_dataset_or_none() {
     assert!(interrupted > 0, "every run finished before it was killed");
     assert!(
         mid_write > 0,
-        "no kill landed while shards were being written"
+        "no kill landed while shards were being written (shard window {window:?} of a {full:?} run)"
     );
     assert!(run().status().unwrap().success());
     complete("after the interrupted runs");

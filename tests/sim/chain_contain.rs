@@ -525,6 +525,48 @@ fn infer_and_the_contain_chain_run_on_a_six_class_checkpoint() {
     // A model without contain.
     let five = train_tiny(&d.join("five"), None);
     fails(chain(&[], Some(&open), &five), "have no 'contain'");
+    // `--grasp-model` runs the closed drawer's pass on that network: the five-class one
+    // labels every point support, the six-class one contain; `none` is --model again.
+    let drawer_counts = |grasp: &str| {
+        let out = chain(
+            &[
+                "--open-distance",
+                "0.25",
+                "--pull-direction",
+                "-1,0,0",
+                "--grasp-model",
+                grasp,
+            ],
+            Some(&open),
+            &model,
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join("chain.json")).unwrap()).unwrap();
+        let count = |class: &str| v["grasp_drawer"]["counts"][class].as_u64().unwrap_or(0);
+        (count("support"), count("contain"))
+    };
+    let (support, contain) = drawer_counts(five.to_str().unwrap());
+    assert!(
+        support > 0 && contain == 0,
+        "{support} support, {contain} contain"
+    );
+    let (support, contain) = drawer_counts("none");
+    assert!(
+        support == 0 && contain > 0,
+        "{support} support, {contain} contain"
+    );
+    fails(
+        chain(
+            &[
+                "--grasp-model",
+                d.join("missing.safetensors").to_str().unwrap(),
+            ],
+            Some(&open),
+            &model,
+        ),
+        "--grasp-model",
+    );
 }
 
 /// A contain decision without anchors reaches the user as the pair's own error,
