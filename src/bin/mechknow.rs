@@ -346,7 +346,8 @@ struct NetworkArgs {
     #[arg(long, value_name = "CKPT|none")]
     grasp_model: Option<mechknow::commands::GraspModelArg>,
     /// Grasp states: object = the offset plus the centroid of all the object's
-    /// points (the paper's rule); part = the centroid of its points labelled grasp.
+    /// points (the paper's rule); part = the centroid of its points labelled grasp;
+    /// peak = the centroid of their densest 2 cm ball.
     /// Default: part with a grasp network, else object.
     #[arg(long, value_name = "ANCHOR")]
     grasp_anchor: Option<mechknow::infer::GraspAnchor>,
@@ -418,7 +419,8 @@ enum ChainTask {
         /// them; MECHKNOW_GRASP_MODEL).
         #[arg(long, value_name = "CKPT|none")]
         grasp_model: Option<mechknow::commands::GraspModelArg>,
-        /// Grasp states: object (the offset plus the object's centroid) or part (the
+        /// Grasp states: object (the offset plus the object's centroid), peak (the
+        /// centroid of the densest 2 cm ball of its points labelled grasp) or part (the
         /// centroid of its points labelled grasp). Default: part with a grasp network,
         /// else object.
         #[arg(long, value_name = "ANCHOR")]

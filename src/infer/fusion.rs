@@ -89,6 +89,12 @@ pub enum GraspAnchor {
     /// handle better than the regression does. With fewer than
     /// [`MIN_GRASP_PART_POINTS`] such points, [`GraspAnchor::Object`].
     Part,
+    /// The centroid of the densest cluster of those points: the ball of
+    /// [`PEAK_RADIUS_M`] about the labelled point with the most labelled neighbours.
+    /// Labels strewn around a small part (a drawer's finger pocket) pull the
+    /// [`GraspAnchor::Part`] centroid off it; the peak stays on the part. With fewer
+    /// than [`MIN_GRASP_PART_POINTS`] points in the ball, [`GraspAnchor::Part`].
+    Peak,
 }
 
 impl GraspAnchor {
@@ -96,6 +102,7 @@ impl GraspAnchor {
         match self {
             GraspAnchor::Object => "object",
             GraspAnchor::Part => "part",
+            GraspAnchor::Peak => "peak",
         }
     }
 }
@@ -106,8 +113,9 @@ impl std::str::FromStr for GraspAnchor {
         match s {
             "object" => Ok(GraspAnchor::Object),
             "part" => Ok(GraspAnchor::Part),
+            "peak" => Ok(GraspAnchor::Peak),
             _ => Err(format!(
-                "unknown grasp anchor '{s}' (expected object or part)"
+                "unknown grasp anchor '{s}' (expected object, part or peak)"
             )),
         }
     }
@@ -116,6 +124,28 @@ impl std::str::FromStr for GraspAnchor {
 /// Fewest grasp-labelled points [`GraspAnchor::Part`] anchors on: a few stray labels
 /// are no part.
 pub const MIN_GRASP_PART_POINTS: usize = 10;
+
+/// Radius of [`GraspAnchor::Peak`]'s ball, metres: about a handle's or a finger
+/// pocket's height, so the ball stays on one part.
+pub const PEAK_RADIUS_M: f32 = 0.02;
+
+/// The centroid of the points within [`PEAK_RADIUS_M`] of the point of `part` with
+/// the most such neighbours (the first of equals, so the result is deterministic),
+/// and their count.
+pub fn peak_centroid(part: &[Vec3]) -> Option<(Vec3, usize)> {
+    let r2 = PEAK_RADIUS_M * PEAK_RADIUS_M;
+    let near = |c: Vec3| part.iter().filter(move |p| p.distance_squared(c) <= r2);
+    let mut best: Option<(usize, Vec3)> = None;
+    for &c in part {
+        let n = near(c).count();
+        if best.is_none_or(|(m, _)| n > m) {
+            best = Some((n, c));
+        }
+    }
+    let (n, c) = best?;
+    let sum = near(c).fold(DVec3::ZERO, |s, p| s + p.as_dvec3());
+    Some(((sum / n as f64).as_vec3(), n))
+}
 
 /// Number of (finite) points predicted for each class: the fusion's confidence.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -421,14 +451,23 @@ fn grasp_state(
         return Ok(object);
     }
     let grasp = Function::Grasp.class_id();
-    let n = points
+    let part: Vec<Vec3> = points
         .iter()
         .filter(|p| p.role == role && p.class == grasp)
-        .count();
-    match centroid(points, role, Some(grasp)) {
-        Some(c) if n >= MIN_GRASP_PART_POINTS => Pose::new(c, object.orientation, "state 1"),
-        _ => Ok(object),
+        .map(|p| p.position)
+        .collect();
+    if part.len() < MIN_GRASP_PART_POINTS {
+        return Ok(object);
     }
+    let peak = (anchor == GraspAnchor::Peak)
+        .then(|| peak_centroid(&part))
+        .flatten()
+        .filter(|&(_, n)| n >= MIN_GRASP_PART_POINTS);
+    let c = match (peak, centroid(points, role, Some(grasp))) {
+        (Some((c, _)), _) | (None, Some(c)) => c,
+        (None, None) => return Ok(object),
+    };
+    Pose::new(c, object.orientation, "state 1")
 }
 
 /// Grasp pose from the second network pass, run on the moving object alone, by the

@@ -2,7 +2,8 @@
 
 use glam::{Quat, Vec3};
 use mechknow::infer::fusion::{
-    fuse, grasp_pose, grasp_pose_with, FusionConfig, GraspAnchor, ObjectRole, MIN_GRASP_PART_POINTS,
+    fuse, grasp_pose, grasp_pose_with, peak_centroid, FusionConfig, GraspAnchor, ObjectRole,
+    MIN_GRASP_PART_POINTS, PEAK_RADIUS_M,
 };
 use mechknow::infer::trajectory::{
     camera_pose_in_base, hand_waypoints, interpolate, neutral_camera_pose, plan, StepLimits,
@@ -228,7 +229,64 @@ fn grasp_anchored_on_the_part_is_the_grasp_points_centroid() {
     assert!("handle"
         .parse::<GraspAnchor>()
         .unwrap_err()
-        .contains("object or part"));
+        .contains("object, part or peak"));
+}
+
+/// Grasp labels strewn along the body beside a small dense part pull the part's
+/// centroid off it; the peak anchor stays on the dense part, and falls back to the
+/// part rule when no ball holds enough labels.
+#[test]
+fn grasp_anchored_on_the_peak_ignores_labels_strewn_beside_the_part() {
+    let handle = Vec3::new(0.1, 0.0, 1.0);
+    let mut out = empty_output(offsets());
+    let mut grasp = |p: Vec3| {
+        out.points.push([p.x, p.y, p.z, ACTIVATED]);
+        out.labels.push(Function::Grasp.class_id());
+    };
+    // 60 labels within 1.2 cm of the handle, and 100 labels 2 mm apart on a line 5-25
+    // cm off it: 21 in any ball there.
+    for i in 0..60 {
+        let t = i as f32 * 0.37;
+        grasp(handle + 0.007 * Vec3::new(t.sin(), t.cos(), (2.0 * t).sin()));
+    }
+    for i in 0..100 {
+        grasp(handle + Vec3::X * (0.05 + 0.002 * i as f32));
+    }
+    cluster(
+        &mut out,
+        handle + Vec3::Z * 0.2,
+        300,
+        ACTIVATED,
+        Function::NoFunction,
+    );
+    let with = |anchor| FusionConfig {
+        grasp_anchor: anchor,
+        ..FusionConfig::default()
+    };
+    let vocab = Vocabulary::default();
+    let part = grasp_pose_with(&out, &with(GraspAnchor::Part), &vocab).unwrap();
+    assert!(part.position.distance(handle) > 0.05, "{part:?}");
+    let peak = grasp_pose_with(&out, &with(GraspAnchor::Peak), &vocab).unwrap();
+    assert!(peak.position.distance(handle) < 0.01, "{peak:?}");
+    assert_eq!("peak".parse::<GraspAnchor>(), Ok(GraspAnchor::Peak));
+
+    // The ball's own centroid and count, first of equals.
+    let line: Vec<Vec3> = (0..5).map(|i| Vec3::X * (0.015 * i as f32)).collect();
+    let (c, n) = peak_centroid(&line).unwrap();
+    assert_eq!(n, 3, "{line:?}");
+    assert_vec_near(c, line[1], 1e-6, "ball about the second point");
+    assert!(peak_centroid(&[]).is_none());
+
+    // Labels no closer than the radius: no ball has enough, so the part rule.
+    let mut sparse = empty_output(offsets());
+    for i in 0..20 {
+        let p = handle + Vec3::X * (1.5 * PEAK_RADIUS_M * i as f32);
+        sparse.points.push([p.x, p.y, p.z, ACTIVATED]);
+        sparse.labels.push(Function::Grasp.class_id());
+    }
+    let a = grasp_pose_with(&sparse, &with(GraspAnchor::Peak), &vocab).unwrap();
+    let b = grasp_pose_with(&sparse, &with(GraspAnchor::Part), &vocab).unwrap();
+    assert_pose_near(&a, &b, "sparse labels");
 }
 
 #[test]
