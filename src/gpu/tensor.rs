@@ -303,21 +303,25 @@ impl Gpu {
 
     /// Reads an f32 tensor back (waits for the queue).
     pub fn read_f32(&self, tensor: &Tensor) -> Result<Vec<f32>> {
-        if tensor.dtype != DType::F32 {
-            return Err(crate::error::shape_error(
-                "read",
-                format!("tensor '{}' is not f32", tensor.name),
-            ));
-        }
-        Ok(bytemuck::pod_collect_to_vec(&self.read_bytes(tensor)?))
+        self.read_as(tensor, DType::F32, "f32")
     }
 
     /// Reads a u32 tensor back (waits for the queue).
     pub fn read_u32(&self, tensor: &Tensor) -> Result<Vec<u32>> {
-        if tensor.dtype != DType::U32 {
+        self.read_as(tensor, DType::U32, "u32")
+    }
+
+    /// Reads `tensor` back as `T` once it is checked to be `dtype` (named `what`).
+    fn read_as<T: bytemuck::Pod>(
+        &self,
+        tensor: &Tensor,
+        dtype: DType,
+        what: &str,
+    ) -> Result<Vec<T>> {
+        if tensor.dtype != dtype {
             return Err(crate::error::shape_error(
                 "read",
-                format!("tensor '{}' is not u32", tensor.name),
+                format!("tensor '{}' is not {what}", tensor.name),
             ));
         }
         Ok(bytemuck::pod_collect_to_vec(&self.read_bytes(tensor)?))

@@ -40,3 +40,19 @@ pub(crate) fn shorten(s: &str) -> String {
 pub(crate) fn coordinate(tok: &str) -> Option<f32> {
     tok.parse::<f32>().ok()
 }
+
+/// The next three coordinate tokens of a vertex line; `bad` turns a message
+/// into the format's error (which names the line).
+pub(crate) fn vertex<'a>(
+    toks: &mut impl Iterator<Item = &'a str>,
+    bad: impl Fn(String) -> crate::Error,
+) -> crate::Result<[f32; 3]> {
+    let mut p = [0.0f32; 3];
+    for (k, v) in p.iter_mut().enumerate() {
+        let tok = toks
+            .next()
+            .ok_or_else(|| bad(format!("vertex has {k} coordinates, expected 3")))?;
+        *v = coordinate(tok).ok_or_else(|| bad(format!("'{}' is not a number", shorten(tok))))?;
+    }
+    Ok(p)
+}

@@ -8,7 +8,7 @@
 use std::borrow::Cow;
 use std::fmt::Write as _;
 
-use super::mesh_file::{coordinate, push_fan, shorten, RawMesh};
+use super::mesh_file::{push_fan, shorten, vertex, RawMesh};
 use crate::{Error, Result};
 
 pub fn read_obj(bytes: &[u8]) -> Result<RawMesh> {
@@ -49,17 +49,7 @@ fn statement(mesh: &mut RawMesh, polygon: &mut Vec<u32>, line_no: usize, line: &
     let line = line.split('#').next().unwrap_or("");
     let mut toks = line.split_ascii_whitespace();
     match toks.next() {
-        Some("v") => {
-            let mut p = [0.0f32; 3];
-            for (k, v) in p.iter_mut().enumerate() {
-                let tok = toks
-                    .next()
-                    .ok_or_else(|| bad(format!("vertex has {k} coordinates, expected 3")))?;
-                *v = coordinate(tok)
-                    .ok_or_else(|| bad(format!("'{}' is not a number", shorten(tok))))?;
-            }
-            mesh.positions.push(p);
-        }
+        Some("v") => mesh.positions.push(vertex(&mut toks, bad)?),
         Some("f") => {
             polygon.clear();
             for tok in toks {

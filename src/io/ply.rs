@@ -1236,17 +1236,24 @@ mod tests {
         c
     }
 
+    const FORMATS: [Format; 3] = [
+        Format::Ascii,
+        Format::BinaryLittleEndian,
+        Format::BinaryBigEndian,
+    ];
+
+    /// `c` written in `format` and read back.
+    fn rewritten(c: &PointCloud, format: Format) -> PointCloud {
+        let mut buf = Vec::new();
+        write_ply(c, format, &mut buf).unwrap();
+        read_ply(&buf).unwrap()
+    }
+
     #[test]
     fn round_trip_both_formats() {
         let c = all_types_cloud();
-        for format in [
-            Format::Ascii,
-            Format::BinaryLittleEndian,
-            Format::BinaryBigEndian,
-        ] {
-            let mut buf = Vec::new();
-            write_ply(&c, format, &mut buf).unwrap();
-            assert_eq!(read_ply(&buf).unwrap(), c, "{format:?}");
+        for format in FORMATS {
+            assert_eq!(rewritten(&c, format), c, "{format:?}");
         }
     }
 
@@ -1293,14 +1300,8 @@ mod tests {
             .unwrap();
         c.push_property("f32", PropertyType::F32, vec![0.1, 1.0, 2.0, 3.0])
             .unwrap();
-        for format in [
-            Format::Ascii,
-            Format::BinaryLittleEndian,
-            Format::BinaryBigEndian,
-        ] {
-            let mut buf = Vec::new();
-            write_ply(&c, format, &mut buf).unwrap();
-            let r = read_ply(&buf).unwrap();
+        for format in FORMATS {
+            let r = rewritten(&c, format);
             assert_eq!(r.column("u8").unwrap(), [3.0, 255.0, 0.0, 0.0]);
             assert_eq!(r.column("i16").unwrap(), [-3.0, 32767.0, -1.0, 1.0]);
             assert_eq!(r.column("f32").unwrap()[0], 0.1f32 as f64);
@@ -1739,14 +1740,8 @@ mod tests {
 
         #[test]
         fn random_clouds_round_trip(c in cloud_strategy()) {
-            for format in [
-            Format::Ascii,
-            Format::BinaryLittleEndian,
-            Format::BinaryBigEndian,
-        ] {
-                let mut buf = Vec::new();
-                write_ply(&c, format, &mut buf).unwrap();
-                prop_assert_eq!(&read_ply(&buf).unwrap(), &c);
+            for format in FORMATS {
+                prop_assert_eq!(&rewritten(&c, format), &c);
             }
         }
     }

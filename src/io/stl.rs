@@ -11,7 +11,7 @@
 use std::collections::HashMap;
 use std::fmt::Write as _;
 
-use super::mesh_file::{coordinate, push_fan, shorten, RawMesh};
+use super::mesh_file::{push_fan, vertex, RawMesh};
 use crate::{Error, Result};
 
 /// True for bytes laid out as binary STL (size matches the declared count).
@@ -100,14 +100,7 @@ fn read_ascii(bytes: &[u8]) -> Result<RawMesh> {
                 if !in_loop {
                     return Err(bad("'vertex' outside 'outer loop'".into()));
                 }
-                let mut p = [0.0f32; 3];
-                for (k, c) in p.iter_mut().enumerate() {
-                    let tok = toks
-                        .next()
-                        .ok_or_else(|| bad(format!("vertex has {k} coordinates, expected 3")))?;
-                    *c = coordinate(tok)
-                        .ok_or_else(|| bad(format!("'{}' is not a number", shorten(tok))))?;
-                }
+                let p = vertex(&mut toks, bad)?;
                 polygon.push(w.vertex(p));
             }
             Some("solid") => {

@@ -12,28 +12,30 @@ use super::params::{layer_specs, LayerSpec, Parameters};
 use crate::error::Result;
 use crate::ops::{ball_query, dropout, fps, group, interpolate, loss, mlp, pool, tensor};
 
+/// A set abstraction's grouped input, its MLP's layer outputs and the pool's arg-max.
+struct SaTape {
+    grouped: Vec<f32>,
+    outs: Vec<Vec<f32>>,
+    argmax: Vec<u32>,
+}
+
+/// A feature propagation's neighbours, `[interpolated, skip]` input and MLP outputs.
+struct FpTape {
+    nn: (Vec<u32>, Vec<f32>),
+    cat: Vec<f32>,
+    outs: Vec<Vec<f32>>,
+}
+
 struct Tape {
     batch: usize,
-    g1: Vec<f32>,
-    sa1: Vec<Vec<f32>>,
-    argmax1: Vec<u32>,
+    sa1: SaTape,
     nb2: Vec<u32>,
-    g2: Vec<f32>,
-    sa2: Vec<Vec<f32>>,
-    argmax2: Vec<u32>,
-    g3: Vec<f32>,
-    sa3: Vec<Vec<f32>>,
-    argmax3: Vec<u32>,
+    sa2: SaTape,
+    sa3: SaTape,
     f3: Vec<f32>,
-    nn3: (Vec<u32>, Vec<f32>),
-    cat3: Vec<f32>,
-    fp3: Vec<Vec<f32>>,
-    nn2: (Vec<u32>, Vec<f32>),
-    cat2: Vec<f32>,
-    fp2: Vec<Vec<f32>>,
-    nn1: (Vec<u32>, Vec<f32>),
-    cat1: Vec<f32>,
-    fp1: Vec<Vec<f32>>,
+    fp3: FpTape,
+    fp2: FpTape,
+    fp1: FpTape,
     hidden: Vec<f32>,
     hidden_dropped: Vec<f32>,
     logits: Vec<f32>,
@@ -75,12 +77,7 @@ impl Net<'_> {
             x,
             self.w(l),
             self.b(l),
-            mlp::cpu::LinearDims {
-                batch,
-                cin: s.cin,
-                cout: s.cout,
-                p,
-            },
+            mlp::cpu::LinearDims::new(batch, s.cin, s.cout, p),
             s.relu,
         )
     }
@@ -110,24 +107,98 @@ impl Net<'_> {
         for (i, l) in self.range(prefix).enumerate().rev() {
             let s = &self.specs[l];
             let input = if i == 0 { x } else { &outs[i - 1] };
-            let (dx, dw, db) = mlp::cpu::linear_backward(
-                input,
-                self.w(l),
-                &outs[i],
-                &d,
-                mlp::cpu::LinearDims {
-                    batch,
-                    cin: s.cin,
-                    cout: s.cout,
-                    p,
-                },
-                s.relu,
-            );
-            grads[2 * l] = dw;
-            grads[2 * l + 1] = db;
-            d = dx;
+            let dims = mlp::cpu::LinearDims::new(batch, s.cin, s.cout, p);
+            d = self.layer_backward(l, (input, &outs[i]), &d, dims, s.relu, grads);
         }
         d
+    }
+
+    /// Backward of layer `l` (input `x`, output `y`): dX, and (dW, db) stored in `grads`.
+    fn layer_backward(
+        &self,
+        l: usize,
+        (x, y): (&[f32], &[f32]),
+        dy: &[f32],
+        dims: mlp::cpu::LinearDims,
+        relu: bool,
+        grads: &mut [Vec<f32>],
+    ) -> Vec<f32> {
+        let (dx, dw, db) = mlp::cpu::linear_backward(x, self.w(l), y, dy, dims, relu);
+        grads[2 * l] = dw;
+        grads[2 * l + 1] = db;
+        dx
+    }
+
+    /// A set abstraction's MLP over `grouped` (`cols` columns per cloud) and the
+    /// max-pool over groups of `k`: the tape and the pooled features.
+    fn abstraction(
+        &self,
+        grouped: Vec<f32>,
+        batch: usize,
+        (cols, k): (usize, usize),
+        prefix: &str,
+    ) -> (SaTape, Vec<f32>) {
+        let outs = self.mlp(&grouped, batch, cols, prefix);
+        let (pooled, argmax) = pool::cpu::max_pool(outs.last().expect("layer"), k);
+        let tape = SaTape {
+            grouped,
+            outs,
+            argmax,
+        };
+        (tape, pooled)
+    }
+
+    /// Backward of [`Self::abstraction`] for the pooled gradient `d_pooled`.
+    fn abstraction_backward(
+        &self,
+        sa: &SaTape,
+        batch: usize,
+        (cols, k): (usize, usize),
+        prefix: &str,
+        d_pooled: &[f32],
+        grads: &mut [Vec<f32>],
+    ) -> Vec<f32> {
+        let d = pool::cpu::max_pool_backward(d_pooled, &sa.argmax, k);
+        self.mlp_backward(&sa.grouped, &sa.outs, batch, cols, prefix, d, grads)
+    }
+
+    /// Backward of [`Self::propagate`] (`n`, `s`, `cu` as there) for the
+    /// outputs' gradient `d_out`: the gradients of the `[interpolated, skip]`
+    /// input and of `up`.
+    fn propagate_backward(
+        &self,
+        fp: &FpTape,
+        batch: usize,
+        (n, s, cu): (usize, usize, usize),
+        prefix: &str,
+        d_out: Vec<f32>,
+        grads: &mut [Vec<f32>],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let d_cat = self.mlp_backward(&fp.cat, &fp.outs, batch, n, prefix, d_out, grads);
+        let (idx, weight) = (&fp.nn.0, &fp.nn.1);
+        let d_up = interpolate::cpu::interpolate_backward(&d_cat, 0, cu, idx, weight, batch, s);
+        (d_cat, d_up)
+    }
+
+    /// A feature propagation onto the `n` points `dense`: `up` (`cu` channels at
+    /// the `s` points `sparse`) interpolated, beside `skip` (`cs` channels), then
+    /// the `prefix` MLP.
+    fn propagate(
+        &self,
+        batch: usize,
+        (dense, n): (&[f32], usize),
+        (sparse, s): (&[f32], usize),
+        (up, cu): (&[f32], usize),
+        (skip, cs): (&[f32], usize),
+        prefix: &str,
+    ) -> FpTape {
+        let nn = interpolate::cpu::three_nn(dense, sparse, batch, n, s);
+        let mut cat = vec![0f32; batch * (cu + cs) * n];
+        let up = interpolate::cpu::interpolate(up, &nn.0, &nn.1, batch, cu, s);
+        tensor::cpu::copy_channels(&up, 0, &mut cat, 0, cu, batch, n);
+        tensor::cpu::copy_channels(skip, 0, &mut cat, cu, cs, batch, n);
+        let outs = self.mlp(&cat, batch, n, prefix);
+        FpTape { nn, cat, outs }
     }
 
     fn forward(&self, inp: &HostInputs, dropout_seed: Option<u32>) -> Tape {
@@ -152,8 +223,7 @@ impl Net<'_> {
                 c: c.point_features(),
             },
         );
-        let sa1 = self.mlp(&g1, b, s1 * k1, "sa1.");
-        let (f1, argmax1) = pool::cpu::max_pool(sa1.last().expect("layer"), k1);
+        let (sa1, f1) = self.abstraction(g1, b, (s1 * k1, k1), "sa1.");
 
         let i2 = fps::cpu::farthest_point_sampling(&c1, b, s1, s2);
         let c2 = group::cpu::gather_points(&c1, &i2, b, s1, s2);
@@ -171,40 +241,35 @@ impl Net<'_> {
                 c: w.sa1,
             },
         );
-        let sa2 = self.mlp(&g2, b, s2 * k2, "sa2.");
-        let (f2, argmax2) = pool::cpu::max_pool(sa2.last().expect("layer"), k2);
+        let (sa2, f2) = self.abstraction(g2, b, (s2 * k2, k2), "sa2.");
 
         let g3 = group::cpu::group_all(&c2, &f2, b, s2, w.sa2);
-        let sa3 = self.mlp(&g3, b, s2, "sa3.");
-        let (f3, argmax3) = pool::cpu::max_pool(sa3.last().expect("layer"), s2);
+        let (sa3, f3) = self.abstraction(g3, b, (s2, s2), "sa3.");
 
         let origin = vec![0f32; b * 3];
-        let nn3 = interpolate::cpu::three_nn(&c2, &origin, b, s2, 1);
-        let mut cat3 = vec![0f32; b * (w.sa3 + w.sa2) * s2];
-        let up = interpolate::cpu::interpolate(&f3, &nn3.0, &nn3.1, b, w.sa3, 1);
-        tensor::cpu::copy_channels(&up, 0, &mut cat3, 0, w.sa3, b, s2);
-        tensor::cpu::copy_channels(&f2, 0, &mut cat3, w.sa3, w.sa2, b, s2);
-        let fp3 = self.mlp(&cat3, b, s2, "fp3.");
-
-        let nn2 = interpolate::cpu::three_nn(&c1, &c2, b, s1, s2);
-        let mut cat2 = vec![0f32; b * (w.fp3 + w.sa1) * s1];
-        let up =
-            interpolate::cpu::interpolate(fp3.last().expect("layer"), &nn2.0, &nn2.1, b, w.fp3, s2);
-        tensor::cpu::copy_channels(&up, 0, &mut cat2, 0, w.fp3, b, s1);
-        tensor::cpu::copy_channels(&f1, 0, &mut cat2, w.fp3, w.sa1, b, s1);
-        let fp2 = self.mlp(&cat2, b, s1, "fp2.");
-
-        let nn1 = interpolate::cpu::three_nn(&inp.xyz, &c1, b, n, s1);
+        let fp3 = self.propagate(
+            b,
+            (&c2, s2),
+            (&origin, 1),
+            (&f3, w.sa3),
+            (&f2, w.sa2),
+            "fp3.",
+        );
+        let up = fp3.outs.last().expect("layer");
+        let fp2 = self.propagate(b, (&c1, s1), (&c2, s2), (up, w.fp3), (&f1, w.sa1), "fp2.");
         let skip = 3 + c.point_features();
-        let mut cat1 = vec![0f32; b * (w.fp2 + skip) * n];
-        let up =
-            interpolate::cpu::interpolate(fp2.last().expect("layer"), &nn1.0, &nn1.1, b, w.fp2, s1);
-        tensor::cpu::copy_channels(&up, 0, &mut cat1, 0, w.fp2, b, n);
-        tensor::cpu::copy_channels(&inp.l0, 0, &mut cat1, w.fp2, skip, b, n);
-        let fp1 = self.mlp(&cat1, b, n, "fp1.");
+        let up = fp2.outs.last().expect("layer");
+        let fp1 = self.propagate(
+            b,
+            (&inp.xyz, n),
+            (&c1, s1),
+            (up, w.fp2),
+            (&inp.l0, skip),
+            "fp1.",
+        );
 
         let head = self.range("head.");
-        let hidden = self.layer(fp1.last().expect("layer"), b, n, head.start);
+        let hidden = self.layer(fp1.outs.last().expect("layer"), b, n, head.start);
         let hidden_dropped = match dropout_seed {
             Some(seed) if c.dropout > 0.0 => dropout::cpu::dropout(&hidden, c.dropout, seed),
             _ => hidden.clone(),
@@ -213,25 +278,13 @@ impl Net<'_> {
         let pose = self.mlp(&f3, b, 1, "pose.");
         Tape {
             batch: b,
-            g1,
             sa1,
-            argmax1,
             nb2,
-            g2,
             sa2,
-            argmax2,
-            g3,
             sa3,
-            argmax3,
             f3,
-            nn3,
-            cat3,
             fp3,
-            nn2,
-            cat2,
             fp2,
-            nn1,
-            cat1,
             fp1,
             hidden,
             hidden_dropped,
@@ -262,72 +315,44 @@ impl Net<'_> {
 
         let head = self.range("head.");
         let (h1, h0) = (head.start + 1, head.start);
-        let (dx, dw, db) = mlp::cpu::linear_backward(
-            &t.hidden_dropped,
-            self.w(h1),
-            &t.logits,
-            &d_logits,
-            mlp::cpu::LinearDims {
-                batch: b,
-                cin: c.head_hidden,
-                cout: c.classes,
-                p: n,
-            },
-            false,
-        );
-        grads[2 * h1] = dw;
-        grads[2 * h1 + 1] = db;
+        let dims = mlp::cpu::LinearDims::new(b, c.head_hidden, c.classes, n);
+        let io = (&t.hidden_dropped[..], &t.logits[..]);
+        let dx = self.layer_backward(h1, io, &d_logits, dims, false, &mut grads);
         let d_hidden = if c.dropout > 0.0 {
             dropout::cpu::dropout(&dx, c.dropout, seed)
         } else {
             dx
         };
-        let (d_u0, dw, db) = mlp::cpu::linear_backward(
-            t.fp1.last().expect("layer"),
-            self.w(h0),
-            &t.hidden,
-            &d_hidden,
-            mlp::cpu::LinearDims {
-                batch: b,
-                cin: w.fp1,
-                cout: c.head_hidden,
-                p: n,
-            },
-            true,
-        );
-        grads[2 * h0] = dw;
-        grads[2 * h0 + 1] = db;
+        let dims = mlp::cpu::LinearDims::new(b, w.fp1, c.head_hidden, n);
+        let io = (&t.fp1.outs.last().expect("layer")[..], &t.hidden[..]);
+        let d_u0 = self.layer_backward(h0, io, &d_hidden, dims, true, &mut grads);
 
-        let d_cat1 = self.mlp_backward(&t.cat1, &t.fp1, b, n, "fp1.", d_u0, &mut grads);
-        let d_fp2 =
-            interpolate::cpu::interpolate_backward(&d_cat1, 0, w.fp2, &t.nn1.0, &t.nn1.1, b, s1);
-        let d_cat2 = self.mlp_backward(&t.cat2, &t.fp2, b, s1, "fp2.", d_fp2, &mut grads);
-        let d_fp3 =
-            interpolate::cpu::interpolate_backward(&d_cat2, 0, w.fp3, &t.nn2.0, &t.nn2.1, b, s2);
+        let (_, d_fp2) =
+            self.propagate_backward(&t.fp1, b, (n, s1, w.fp2), "fp1.", d_u0, &mut grads);
+        let (d_cat2, d_fp3) =
+            self.propagate_backward(&t.fp2, b, (s1, s2, w.fp3), "fp2.", d_fp2, &mut grads);
         let mut d_f1 = vec![0f32; b * w.sa1 * s1];
         tensor::cpu::copy_channels(&d_cat2, w.fp3, &mut d_f1, 0, w.sa1, b, s1);
-        let d_cat3 = self.mlp_backward(&t.cat3, &t.fp3, b, s2, "fp3.", d_fp3, &mut grads);
-        let mut d_f3 =
-            interpolate::cpu::interpolate_backward(&d_cat3, 0, w.sa3, &t.nn3.0, &t.nn3.1, b, 1);
+        let (d_cat3, mut d_f3) =
+            self.propagate_backward(&t.fp3, b, (s2, 1, w.sa3), "fp3.", d_fp3, &mut grads);
         let mut d_f2 = vec![0f32; b * w.sa2 * s2];
         tensor::cpu::copy_channels(&d_cat3, w.sa3, &mut d_f2, 0, w.sa2, b, s2);
         let d_f3_pose = self.mlp_backward(&t.f3, &t.pose, b, 1, "pose.", d_pose, &mut grads);
         add_assign(&mut d_f3, &d_f3_pose);
 
-        let d = pool::cpu::max_pool_backward(&d_f3, &t.argmax3, s2);
-        let d_g3 = self.mlp_backward(&t.g3, &t.sa3, b, s2, "sa3.", d, &mut grads);
+        let d_g3 = self.abstraction_backward(&t.sa3, b, (s2, s2), "sa3.", &d_f3, &mut grads);
         add_assign(
             &mut d_f2,
             &group::cpu::group_all_backward(&d_g3, b, s2, w.sa2),
         );
-        let d = pool::cpu::max_pool_backward(&d_f2, &t.argmax2, k2);
-        let d_g2 = self.mlp_backward(&t.g2, &t.sa2, b, s2 * k2, "sa2.", d, &mut grads);
+        let cols = (s2 * k2, k2);
+        let d_g2 = self.abstraction_backward(&t.sa2, b, cols, "sa2.", &d_f2, &mut grads);
         add_assign(
             &mut d_f1,
             &group::cpu::group_points_backward(&d_g2, &t.nb2, b, s1, s2 * k2, w.sa1),
         );
-        let d = pool::cpu::max_pool_backward(&d_f1, &t.argmax1, k1);
-        self.mlp_backward(&t.g1, &t.sa1, b, s1 * k1, "sa1.", d, &mut grads);
+        let cols = (s1 * k1, k1);
+        self.abstraction_backward(&t.sa1, b, cols, "sa1.", &d_f1, &mut grads);
         (ce, mse, grads)
     }
 }

@@ -216,6 +216,23 @@ pub fn group_all(stream: &mut Stream, xyz: &Tensor, features: Option<&Tensor>) -
     Ok(out)
 }
 
+/// `[B, columns]` of a gradient `[B, 3 + channels, columns]` of grouped
+/// coordinates and features.
+fn grouped_grad_dims(op: &'static str, grad: &Tensor, channels: usize) -> Result<[usize; 2]> {
+    let [b, ctot, cols] = grad.dims::<3>(op, DType::F32)?;
+    if ctot != 3 + channels {
+        return Err(shape_error(
+            op,
+            format!(
+                "grad {:?} must have 3 + C = {} channels",
+                grad.shape,
+                3 + channels
+            ),
+        ));
+    }
+    Ok([b, cols])
+}
+
 /// Gradient of `group_points` with respect to the features:
 /// `grad_grouped [B, 3 + C, S * K]`, `inverse` = `inverse_index::build(idx, N)`
 /// -> `[B, C, N]`. Each point sums, in ascending column order, the gradient of
@@ -227,17 +244,7 @@ pub fn group_points_backward(
     channels: usize,
 ) -> Result<Tensor> {
     const OP: &str = "group_points_backward";
-    let [b, ctot, q] = grad_grouped.dims::<3>(OP, DType::F32)?;
-    if ctot != 3 + channels {
-        return Err(shape_error(
-            OP,
-            format!(
-                "grad {:?} must have 3 + C = {} channels",
-                grad_grouped.shape,
-                3 + channels
-            ),
-        ));
-    }
+    let [b, q] = grouped_grad_dims(OP, grad_grouped, channels)?;
     if inverse.entries_per_batch != q || inverse.batch != b {
         return Err(shape_error(
             OP,
@@ -253,17 +260,7 @@ pub fn group_points_backward(
 /// Gradient of `group_all` with respect to the features: `grad [B, 3 + C, N]` -> `[B, C, N]`.
 pub fn group_all_backward(stream: &mut Stream, grad: &Tensor, channels: usize) -> Result<Tensor> {
     const OP: &str = "group_all_backward";
-    let [b, ctot, n] = grad.dims::<3>(OP, DType::F32)?;
-    if ctot != 3 + channels {
-        return Err(shape_error(
-            OP,
-            format!(
-                "grad {:?} must have 3 + C = {} channels",
-                grad.shape,
-                3 + channels
-            ),
-        ));
-    }
+    let [b, n] = grouped_grad_dims(OP, grad, channels)?;
     let out = stream
         .gpu()
         .output("group_all.grad_features", &[b, channels, n], DType::F32)?;

@@ -30,7 +30,7 @@ use super::inverse_index::{self, InverseIndex};
 use super::mlp::{self, LinearGrads};
 use super::tensor::{join_columns, split_columns};
 use crate::error::{shape_error, Result};
-use crate::gpu::{grid_1d, shaders, AdapterClass, DType, Gpu, Stream, Tensor};
+use crate::gpu::{grid_1d, shaders, AdapterClass, Binding, DType, Gpu, Stream, Tensor};
 
 const OP: &str = "grouped_linear";
 const WG: u32 = shaders::GROUPED_LINEAR_WG;
@@ -315,15 +315,27 @@ fn record(
         )
     };
 
+    // The layout passes: one invocation per output value (or quad).
+    let relayout = |stream: &mut Stream, label, entry, total: usize, buffers: &[Binding<'_>]| {
+        let params = params(0, 0, 0, total);
+        let kernel = pipe(entry, false)?;
+        stream.dispatch(
+            label,
+            kernel,
+            bytemuck::bytes_of(&params),
+            buffers,
+            grid_1d(total, WG),
+        )
+    };
     // Wxyz as [chunks, 3, CH], zero past Cout.
     let w_chunks = gpu.output("grouped_linear.w_xyz_chunks", &[chunks, 3, ch], DType::F32)?;
-    let total = chunks * 3 * ch;
-    stream.dispatch(
+    let buffers = [(12, w_xyz), (13, &w_chunks)];
+    relayout(
+        stream,
         "grouped_linear.prep_w",
-        pipe("prep_w", false)?,
-        bytemuck::bytes_of(&params(0, 0, 0, total)),
-        &[(12, w_xyz), (13, &w_chunks)],
-        grid_1d(total, WG),
+        "prep_w",
+        chunks * 3 * ch,
+        &buffers,
     )?;
     // H as [B, chunks, N, CH] (point-major channel quads), zero past Cout.
     let ht = gpu.output(
@@ -332,12 +344,13 @@ fn record(
         DType::F32,
     )?;
     let total = d.batch * chunks * (ch / 4) * d.n;
-    stream.dispatch(
+    let buffers = [(10, h), (11, &ht)];
+    relayout(
+        stream,
         "grouped_linear.transpose_h",
-        pipe("transpose_h", false)?,
-        bytemuck::bytes_of(&params(0, 0, 0, total)),
-        &[(10, h), (11, &ht)],
-        grid_1d(total, WG),
+        "transpose_h",
+        total,
+        &buffers,
     )?;
 
     let out = match flat {
@@ -594,6 +607,11 @@ pub mod cpu {
             assert!(self.cout > 0 && w.len().is_multiple_of(self.cout) && w.len() >= 3 * self.cout);
             w.len() / self.cout - 3
         }
+
+        /// The dims of a linear layer of `cin` inputs over `p` columns per cloud.
+        fn linear(&self, cin: usize, p: usize) -> mlp::cpu::LinearDims {
+            mlp::cpu::LinearDims::new(self.batch, cin, self.cout, p)
+        }
     }
 
     /// CPU twin of `grouped_linear`: `h [B, Cout, N]`, `idx [B, cols]`,
@@ -657,21 +675,10 @@ pub mod cpu {
         dims: GroupedDims,
         relu: bool,
     ) -> Vec<f32> {
-        let GroupedDims { batch, n, cout, .. } = dims;
+        let GroupedDims { n, cout, .. } = dims;
         let c = dims.feature_channels(w);
         let (w_xyz, w_f) = split_weight(w, cout, c);
-        let h = mlp::cpu::linear_forward(
-            features,
-            &w_f,
-            bias,
-            mlp::cpu::LinearDims {
-                batch,
-                cin: c,
-                cout,
-                p: n,
-            },
-            false,
-        );
+        let h = mlp::cpu::linear_forward(features, &w_f, bias, dims.linear(c, n), false);
         grouped_linear(&h, idx, rel, &w_xyz, dims, relu)
     }
 
@@ -687,34 +694,12 @@ pub mod cpu {
         let (batch, n, cols, cout) = (dims.batch, dims.n, dims.cols, dims.cout);
         let c = dims.feature_channels(w);
         let (w_xyz, w_f) = split_weight(w, cout, c);
-        let (_, dw_xyz, _) = mlp::cpu::linear_backward(
-            rel,
-            &w_xyz,
-            dz,
-            dz,
-            mlp::cpu::LinearDims {
-                batch,
-                cin: 3,
-                cout,
-                p: cols,
-            },
-            false,
-        );
+        let (_, dw_xyz, _) =
+            mlp::cpu::linear_backward(rel, &w_xyz, dz, dz, dims.linear(3, cols), false);
         let inv = inverse_index::cpu::build(idx, batch, cols, n);
         let dh = inverse_index::cpu::gather_sum(dz, 0, cout, &inv, None, 1);
-        let (df, dw_f, db) = mlp::cpu::linear_backward(
-            features,
-            &w_f,
-            &dh,
-            &dh,
-            mlp::cpu::LinearDims {
-                batch,
-                cin: c,
-                cout,
-                p: n,
-            },
-            false,
-        );
+        let (df, dw_f, db) =
+            mlp::cpu::linear_backward(features, &w_f, &dh, &dh, dims.linear(c, n), false);
         (df, merge_weight_grads(&dw_xyz, &dw_f, cout, c), db)
     }
 }

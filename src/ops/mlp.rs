@@ -429,7 +429,11 @@ pub fn head_backward(
     let gpu = stream.gpu();
     let (dw1, db1) = weight_grads(stream, hidden, dlogits, None, d1, variant, None)?;
     // V = scale * W1^T, rows of 8 (classes zero-padded), in a uniform block.
-    let vu = prepped_uniform(stream, w1, (d1.cin, d1.cout), true, dropout_scale, 8)?
+    let prep = Prep {
+        cols4: 8,
+        ..Prep::new(d1.cin, d1.cout, true, dropout_scale)
+    };
+    let vu = prepped_uniform(stream, w1, prep)?
         .ok_or_else(|| shape_error(OP, "the head's W1^T does not fit a uniform block"))?;
     let logits = Logits {
         grad: dlogits,
@@ -585,6 +589,23 @@ struct DwParams {
     classes: u32,
 }
 
+impl DwParams {
+    /// `abc`: the variant's `a`, `b`, `c` with their names for the range errors.
+    fn new(d: Dims, abc: [(usize, &str); 3], classes: u32) -> Result<Self> {
+        let [a, b, c] = abc;
+        Ok(DwParams {
+            batch: u32_of(d.batch, "B")?,
+            k: u32_of(d.cin, "Cin")?,
+            n: u32_of(d.cout, "Cout")?,
+            p: u32_of(d.p, "P")?,
+            a: u32_of(a.0, a.1)?,
+            b: u32_of(b.0, b.1)?,
+            c: u32_of(c.0, c.1)?,
+            classes,
+        })
+    }
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
 struct RedParams {
@@ -738,7 +759,7 @@ fn register_blocked(
     let k4 = g.k.div_ceil(4);
     // The kernel reads W rows as vec4s: pad K to a multiple of 4 (and transpose).
     let w4 = if g.transposed || !g.k.is_multiple_of(4) || g.w_scale != 1.0 {
-        prep_weights(stream, g.w, (g.n, g.k), g.transposed, g.w_scale)?
+        prep_weights(stream, g.w, Prep::new(g.n, g.k, g.transposed, g.w_scale))?
     } else {
         g.w.clone()
     };
@@ -1030,34 +1051,39 @@ fn gemm_into(stream: &mut Stream, g: &Gemm, variant: MlpVariant, out: &Tensor) -
     Ok(())
 }
 
-/// `[rows, cols4 * 4]` copy of `scale * w` (`[rows, cols]`, or `[cols, rows]`
-/// when `transposed`) with zero padding columns.
-fn prep_weights(
-    stream: &mut Stream,
-    w: &Tensor,
-    (rows, cols): (usize, usize),
-    transposed: bool,
-    scale: f32,
-) -> Result<Tensor> {
-    prep_weights_to(
-        stream,
-        w,
-        (rows, cols),
-        transposed,
-        scale,
-        cols.div_ceil(4) * 4,
-    )
-}
-
-/// [`prep_weights`] with rows of `cols4` values (>= cols, a multiple of 4).
-fn prep_weights_to(
-    stream: &mut Stream,
-    w: &Tensor,
-    (rows, cols): (usize, usize),
+/// How [`prep_weights`] lays out W `[rows, cols]` (or `[cols, rows]` when
+/// `transposed`): rows of `cols4` values (>= cols, a multiple of 4), scaled.
+#[derive(Clone, Copy)]
+struct Prep {
+    rows: usize,
+    cols: usize,
     transposed: bool,
     scale: f32,
     cols4: usize,
-) -> Result<Tensor> {
+}
+
+impl Prep {
+    /// Rows padded to whole vec4s.
+    fn new(rows: usize, cols: usize, transposed: bool, scale: f32) -> Self {
+        Prep {
+            rows,
+            cols,
+            transposed,
+            scale,
+            cols4: cols.div_ceil(4) * 4,
+        }
+    }
+}
+
+/// `[rows, cols4]` copy of `scale * w` laid out by `prep`, zero padding columns.
+fn prep_weights(stream: &mut Stream, w: &Tensor, prep: Prep) -> Result<Tensor> {
+    let Prep {
+        rows,
+        cols,
+        transposed,
+        scale,
+        cols4,
+    } = prep;
     let gpu = stream.gpu();
     let out = gpu.zeros("mlp.w_padded", &[rows, cols4], DType::F32)?;
     let total = rows * cols4;
@@ -1087,30 +1113,24 @@ fn prep_weights_to(
 /// gathers, where a storage load runs a branchy loop over the SIMD lanes.
 pub(crate) fn weights_uniform(stream: &mut Stream, w: &Tensor) -> Result<Option<Tensor>> {
     let [rows, cols] = w.dims::<2>(OP, DType::F32)?;
-    prepped_uniform(stream, w, (rows, cols), false, 1.0, cols.div_ceil(4) * 4)
+    prepped_uniform(stream, w, Prep::new(rows, cols, false, 1.0))
 }
 
-/// [`prep_weights_to`]'s `[rows, cols4]` in a 64 KiB uniform block, or
+/// [`prep_weights`]'s `[rows, cols4]` in a 64 KiB uniform block, or
 /// `None` when it does not fit one (no prep pass where W already has that
 /// layout).
-fn prepped_uniform(
-    stream: &mut Stream,
-    w: &Tensor,
-    (rows, cols): (usize, usize),
-    transposed: bool,
-    scale: f32,
-    cols4: usize,
-) -> Result<Option<Tensor>> {
-    if rows * cols4 > UBO_VEC4 * 4 {
+fn prepped_uniform(stream: &mut Stream, w: &Tensor, prep: Prep) -> Result<Option<Tensor>> {
+    let size = prep.rows * prep.cols4;
+    if size > UBO_VEC4 * 4 {
         return Ok(None);
     }
-    let padded = if !transposed && scale == 1.0 && cols4 == cols {
+    let padded = if !prep.transposed && prep.scale == 1.0 && prep.cols4 == prep.cols {
         w.clone()
     } else {
-        prep_weights_to(stream, w, (rows, cols), transposed, scale, cols4)?
+        prep_weights(stream, w, prep)?
     };
     let wu = uniform_block(stream.gpu())?;
-    stream.copy(&padded, 0, &wu, 0, rows * cols4)?;
+    stream.copy(&padded, 0, &wu, 0, size)?;
     Ok(Some(wu))
 }
 
@@ -1166,16 +1186,11 @@ fn weight_grads(
                 },
                 steps,
             )?;
-            let params = DwParams {
-                batch: u32_of(d.batch, "B")?,
-                k: u32_of(d.cin, "Cin")?,
-                n: u32_of(d.cout, "Cout")?,
-                p: u32_of(d.p, "P")?,
-                a: u32_of(p4, "P/4")?,
-                b: u32_of(steps, "steps")?,
-                c: u32_of(total, "B*P/4")?,
-                classes: logits.map_or(0, |l| l.classes as u32),
-            };
+            let params = DwParams::new(
+                d,
+                [(p4, "P/4"), (steps, "steps"), (total, "B*P/4")],
+                logits.map_or(0, |l| l.classes as u32),
+            )?;
             let (nbo, nbi) = (dw_blocks(d.cout), dw_blocks(d.cin));
             let entry = match (logits, d.p.is_multiple_of(4)) {
                 (Some(_), true) => "mlp_dw_v4_logits",
@@ -1221,16 +1236,7 @@ fn weight_grads(
             }
             let total = d.batch * d.p;
             let steps = total.div_ceil(splits);
-            let params = DwParams {
-                batch: u32_of(d.batch, "B")?,
-                k: u32_of(d.cin, "Cin")?,
-                n: u32_of(d.cout, "Cout")?,
-                p: u32_of(d.p, "P")?,
-                a: u32_of(steps, "steps")?,
-                b: u32_of(total, "B*P")?,
-                c: 0,
-                classes: 0,
-            };
+            let params = DwParams::new(d, [(steps, "steps"), (total, "B*P"), (0, "")], 0)?;
             let pipeline =
                 gpu.pipeline(&shaders::MLP_TILED, "mlp_dw_tiled", &[("MASK", mask_const)])?;
             let groups = [
@@ -1298,6 +1304,18 @@ pub mod cpu {
         pub p: usize,
     }
 
+    impl LinearDims {
+        /// X `[batch, cin, p]` into `cout` output channels.
+        pub fn new(batch: usize, cin: usize, cout: usize, p: usize) -> Self {
+            LinearDims {
+                batch,
+                cin,
+                cout,
+                p,
+            }
+        }
+    }
+
     /// `Y = act(W X + b)`; each output sums in the kernels' order: bias first,
     /// then input channels ascending, in f32.
     ///
@@ -1340,6 +1358,11 @@ pub mod cpu {
             }
         }
         y
+    }
+
+    /// f64 sums (dW, db) as the f32 the kernels return.
+    pub(crate) fn to_f32(sums: Vec<f64>) -> Vec<f32> {
+        sums.into_iter().map(|v| v as f32).collect()
     }
 
     /// Returns `(dx [B, Cin, P], dw [Cout, Cin], db [Cout])` for upstream `dy`
@@ -1385,11 +1408,7 @@ pub mod cpu {
                 }
             }
         }
-        (
-            dx,
-            dw.into_iter().map(|v| v as f32).collect(),
-            db.into_iter().map(|v| v as f32).collect(),
-        )
+        (dx, to_f32(dw), to_f32(db))
     }
 }
 

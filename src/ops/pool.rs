@@ -1,10 +1,12 @@
 //! Max pooling over the `nsample` neighbours of each group:
 //! `[B, C, S*K]` -> `[B, C, S]` values and `[B, C, S]` arg-max (`k` index, first max on ties).
 
+use std::fmt::Debug;
+
 use bytemuck::{Pod, Zeroable};
 
 use crate::error::{shape_error, Result};
-use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
+use crate::gpu::{grid_1d, shaders, DType, Gpu, Stream, Tensor};
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -107,6 +109,29 @@ pub fn max_pool(stream: &mut Stream, x: &Tensor, nsample: usize) -> Result<(Tens
     max_pool_with(stream, x, nsample, default_variant(nsample))
 }
 
+/// Refuses a `vec4` variant for groups of K % 4 != 0 columns.
+fn check_quads(op: &'static str, variant: impl Debug, vec4: bool, nsample: usize) -> Result<()> {
+    if vec4 && !nsample.is_multiple_of(4) {
+        return Err(shape_error(
+            op,
+            format!("{variant:?} needs nsample % 4 == 0, got {nsample}"),
+        ));
+    }
+    Ok(())
+}
+
+/// The loop budget of `variant`'s `iterations` per invocation over groups of K columns.
+fn check_group_loops(
+    gpu: &Gpu,
+    op: &'static str,
+    variant: impl Debug,
+    nsample: usize,
+    iterations: usize,
+) -> Result<()> {
+    let shape = || format!("{variant:?} over K = {nsample} columns per group");
+    gpu.check_loops(op, shape, iterations)
+}
+
 /// [`max_pool`] with the variant given.
 pub fn max_pool_with(
     stream: &mut Stream,
@@ -117,18 +142,9 @@ pub fn max_pool_with(
     const OP: &str = "max_pool";
     let (b, c, s) = validate(OP, x, nsample)?;
     let outputs = b * c * s;
-    if variant == PoolVariant::Vec4 && !nsample.is_multiple_of(4) {
-        return Err(shape_error(
-            OP,
-            format!("{variant:?} needs nsample % 4 == 0, got {nsample}"),
-        ));
-    }
+    check_quads(OP, variant, variant == PoolVariant::Vec4, nsample)?;
     let gpu = stream.gpu();
-    gpu.check_loops(
-        OP,
-        || format!("{variant:?} over K = {nsample} columns per group"),
-        iterations(variant, nsample),
-    )?;
+    check_group_loops(gpu, OP, variant, nsample, iterations(variant, nsample))?;
     let out = gpu.output("max_pool.out", &[b, c, s], DType::F32)?;
     let argmax = gpu.output("max_pool.argmax", &[b, c, s], DType::U32)?;
     let params = Params {
@@ -183,12 +199,8 @@ pub fn max_pool_backward_with(
     if nsample == 0 {
         return Err(shape_error(OP, "nsample must be at least 1"));
     }
-    if variant == PoolBackwardVariant::PerGroupVec4 && !nsample.is_multiple_of(4) {
-        return Err(shape_error(
-            OP,
-            format!("{variant:?} needs nsample % 4 == 0, got {nsample}"),
-        ));
-    }
+    let vec4 = variant == PoolBackwardVariant::PerGroupVec4;
+    check_quads(OP, variant, vec4, nsample)?;
     let outputs = b * c * s;
     if outputs == 0 {
         return Err(shape_error(
@@ -204,11 +216,8 @@ pub fn max_pool_backward_with(
         ));
     }
     let gpu = stream.gpu();
-    gpu.check_loops(
-        OP,
-        || format!("{variant:?} over K = {nsample} columns per group"),
-        backward_iterations(variant, nsample),
-    )?;
+    let steps = backward_iterations(variant, nsample);
+    check_group_loops(gpu, OP, variant, nsample, steps)?;
     let grad_in = gpu.output("max_pool.grad_in", &[b, c, s * nsample], DType::F32)?;
     let params = Params {
         outputs: outputs as u32,

@@ -138,10 +138,9 @@ impl<'a> PooledLinear<'a> {
     /// Groups of `nsample` (K) consecutive columns: pooled and arg-max
     /// `[B, Cout, S]`, and the full output where the dense variant ran.
     pub fn forward(&self, stream: &mut Stream, nsample: usize) -> Result<PooledForward> {
-        let (x, w, b, relu) = (self.x, self.w, self.b, self.relu);
         match self.variant {
-            Some(variant) => forward_with(stream, x, w, b, nsample, relu, variant),
-            None => default_forward(stream, x, w, b, nsample, relu),
+            Some(variant) => self.forward_with(stream, nsample, variant),
+            None => self.default_forward(stream, nsample),
         }
     }
 
@@ -154,101 +153,99 @@ impl<'a> PooledLinear<'a> {
         ranges: &[GroupRange],
         total_groups: usize,
     ) -> Result<(Tensor, Tensor)> {
-        forward_ranges(
-            stream,
-            self.x,
-            self.w,
-            self.b,
-            self.relu,
-            ranges,
-            total_groups,
-        )
-    }
-}
-
-/// [`PooledLinear::forward`] with the adapter's default variant.
-fn default_forward(
-    stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    nsample: usize,
-    relu: bool,
-) -> Result<PooledForward> {
-    let (batch, cin, cols) = match x.shape[..] {
-        [b, cin, cols] => (b, cin, cols),
-        _ => (0, 0, 0),
-    };
-    let groups = cols / nsample.max(1);
-    let variant = match default_variant(stream, nsample) {
-        PooledVariant::Sparse
-            if batch > 0
-                && fuses_groups(groups)
-                && fused_forward_supported(stream, nsample, cin) =>
+        let (x, w, b, relu) = (self.x, self.w, self.b, self.relu);
+        let cin = x.shape.get(1).copied().unwrap_or(0);
+        if let Some(r) = ranges
+            .iter()
+            .find(|r| !compact_supported(stream, r.nsample, cin))
         {
-            PooledVariant::Sparse
+            return Err(shape_error(
+                "pooled_linear_forward",
+                format!(
+                    "a compacted stage needs the fused and sparse kernels for K = {} and Cin = {cin} on adapter '{}'",
+                    r.nsample,
+                    stream.gpu().info.name
+                ),
+            ));
         }
-        _ => PooledVariant::Dense,
-    };
-    forward_with(stream, x, w, b, nsample, relu, variant)
-}
+        mlp::linear_max_pool_ranges(stream, x, w, b, relu, ranges, total_groups)
+    }
 
-fn forward_with(
-    stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    nsample: usize,
-    relu: bool,
-    variant: PooledVariant,
-) -> Result<PooledForward> {
-    const OP_FWD: &str = "pooled_linear_forward";
-    let [_, cin, cols] = x.dims::<3>(OP_FWD, DType::F32)?;
-    let [cout, wcin] = w.dims::<2>(OP_FWD, DType::F32)?;
-    if wcin != cin || b.shape != [cout] {
-        return Err(shape_error(
-            OP_FWD,
-            format!(
-                "X {:?} [B, Cin, S*K] needs W [Cout, Cin] and bias [Cout]; got W {:?}, bias {:?}",
-                x.shape, w.shape, b.shape
-            ),
-        ));
-    }
-    if nsample == 0 || !cols.is_multiple_of(nsample) {
-        return Err(shape_error(
-            OP_FWD,
-            format!(
-                "X {:?} must have S * K columns with K = {nsample} >= 1",
-                x.shape
-            ),
-        ));
-    }
-    match variant {
-        PooledVariant::Dense => {
-            let y = mlp::Linear::new(x, w).bias(b).relu(relu).forward(stream)?;
-            let (pooled, argmax) = pool::max_pool(stream, &y, nsample)?;
-            Ok(PooledForward {
-                pooled,
-                argmax,
-                y: Some(y),
-            })
-        }
-        PooledVariant::Sparse => {
-            if !fused_forward_supported(stream, nsample, cin) {
-                return Err(shape_error(
-                    OP_FWD,
-                    format!(
-                        "the fused kernel needs the RegisterBlocked MLP kernels, K % 4 == 0, K <= {PER} and Cin <= 2048; adapter '{}', K = {nsample}, Cin = {cin}",
-                        stream.gpu().info.name
-                    ),
-                ));
+    /// [`PooledLinear::forward`] with the adapter's default variant.
+    fn default_forward(&self, stream: &mut Stream, nsample: usize) -> Result<PooledForward> {
+        let (batch, cin, cols) = match self.x.shape[..] {
+            [b, cin, cols] => (b, cin, cols),
+            _ => (0, 0, 0),
+        };
+        let groups = cols / nsample.max(1);
+        let variant = match default_variant(stream, nsample) {
+            PooledVariant::Sparse
+                if batch > 0
+                    && fuses_groups(groups)
+                    && fused_forward_supported(stream, nsample, cin) =>
+            {
+                PooledVariant::Sparse
             }
-            let (pooled, argmax) = mlp::linear_max_pool(stream, x, w, b, relu, nsample)?;
-            Ok(PooledForward {
-                pooled,
-                argmax,
-                y: None,
-            })
+            _ => PooledVariant::Dense,
+        };
+        self.forward_with(stream, nsample, variant)
+    }
+
+    fn forward_with(
+        &self,
+        stream: &mut Stream,
+        nsample: usize,
+        variant: PooledVariant,
+    ) -> Result<PooledForward> {
+        const OP_FWD: &str = "pooled_linear_forward";
+        let (x, w, b, relu) = (self.x, self.w, self.b, self.relu);
+        let [_, cin, cols] = x.dims::<3>(OP_FWD, DType::F32)?;
+        let [cout, wcin] = w.dims::<2>(OP_FWD, DType::F32)?;
+        if wcin != cin || b.shape != [cout] {
+            return Err(shape_error(
+                OP_FWD,
+                format!(
+                    "X {:?} [B, Cin, S*K] needs W [Cout, Cin] and bias [Cout]; got W {:?}, bias {:?}",
+                    x.shape, w.shape, b.shape
+                ),
+            ));
+        }
+        if nsample == 0 || !cols.is_multiple_of(nsample) {
+            return Err(shape_error(
+                OP_FWD,
+                format!(
+                    "X {:?} must have S * K columns with K = {nsample} >= 1",
+                    x.shape
+                ),
+            ));
+        }
+        match variant {
+            PooledVariant::Dense => {
+                let y = mlp::Linear::new(x, w).bias(b).relu(relu).forward(stream)?;
+                let (pooled, argmax) = pool::max_pool(stream, &y, nsample)?;
+                Ok(PooledForward {
+                    pooled,
+                    argmax,
+                    y: Some(y),
+                })
+            }
+            PooledVariant::Sparse => {
+                if !fused_forward_supported(stream, nsample, cin) {
+                    return Err(shape_error(
+                        OP_FWD,
+                        format!(
+                            "the fused kernel needs the RegisterBlocked MLP kernels, K % 4 == 0, K <= {PER} and Cin <= 2048; adapter '{}', K = {nsample}, Cin = {cin}",
+                            stream.gpu().info.name
+                        ),
+                    ));
+                }
+                let (pooled, argmax) = mlp::linear_max_pool(stream, x, w, b, relu, nsample)?;
+                Ok(PooledForward {
+                    pooled,
+                    argmax,
+                    y: None,
+                })
+            }
         }
     }
 }
@@ -274,32 +271,6 @@ struct Params {
 
 /// Defined beside the `mlp` kernels that also read it.
 pub use super::mlp::GroupRange;
-
-fn forward_ranges(
-    stream: &mut Stream,
-    x: &Tensor,
-    w: &Tensor,
-    b: &Tensor,
-    relu: bool,
-    ranges: &[GroupRange],
-    total_groups: usize,
-) -> Result<(Tensor, Tensor)> {
-    let cin = x.shape.get(1).copied().unwrap_or(0);
-    if let Some(r) = ranges
-        .iter()
-        .find(|r| !compact_supported(stream, r.nsample, cin))
-    {
-        return Err(shape_error(
-            "pooled_linear_forward",
-            format!(
-                "a compacted stage needs the fused and sparse kernels for K = {} and Cin = {cin} on adapter '{}'",
-                r.nsample,
-                stream.gpu().info.name
-            ),
-        ));
-    }
-    mlp::linear_max_pool_ranges(stream, x, w, b, relu, ranges, total_groups)
-}
 
 /// Whether a compacted stage's pooled layer (fused forward, sparse backward)
 /// can run groups of `nsample` columns and `cin` input channels here.
@@ -369,15 +340,7 @@ fn backward_ranges(
             gstride: total_groups,
         })
         .collect();
-    sparse(
-        stream,
-        layer,
-        grad_pooled,
-        dx,
-        (cin, cout),
-        &blocks,
-        &[1, cin, cols],
-    )
+    sparse(stream, layer, grad_pooled, dx, &blocks)
 }
 
 /// The layer and its pooling, as recorded by the forward pass.
@@ -533,15 +496,7 @@ fn backward(
                 g0: 0,
                 gstride: s,
             };
-            sparse(
-                stream,
-                layer,
-                grad_pooled,
-                dx,
-                (cin, cout),
-                &[whole],
-                &[b, cin, cols],
-            )
+            sparse(stream, layer, grad_pooled, dx, &[whole])
         }
     }
 }
@@ -601,16 +556,17 @@ struct RangeDims {
 
 /// The sparse kernels: dW/db partials per split of groups (all blocks into
 /// one partial buffer, one reduction), then dX (when needed) per group and
-/// block of input channels into one `dx_shape` output.
+/// block of input channels into one output shaped like `layer.x` (the callers
+/// have checked X `[B, Cin, cols]` and W `[Cout, Cin]`).
 fn sparse(
     stream: &mut Stream,
     layer: &PooledLayer,
     grad_pooled: &Tensor,
     dx: Dx,
-    (cin, cout): (usize, usize),
     blocks: &[RangeDims],
-    dx_shape: &[usize],
 ) -> Result<LinearGrads> {
+    let (cin, cout) = (layer.x.shape[1], layer.w.shape[0]);
+    let dx_shape = &layer.x.shape[..];
     let need_dx = !matches!(dx, Dx::Skip);
     let gpu = stream.gpu();
     let steps: Vec<usize> = blocks.iter().map(|d| dw_steps(d.batch * d.s)).collect();
@@ -765,18 +721,7 @@ pub mod cpu {
     ) -> (Vec<f32>, Vec<u32>) {
         let (batch, cin, cout, s, k) = (dims.batch, dims.cin, dims.cout, dims.s, dims.k);
         let p = s * k;
-        let y = mlp::linear_forward(
-            x,
-            w,
-            bias,
-            mlp::LinearDims {
-                batch,
-                cin,
-                cout,
-                p,
-            },
-            relu,
-        );
+        let y = mlp::linear_forward(x, w, bias, mlp::LinearDims::new(batch, cin, cout, p), relu);
         crate::ops::pool::cpu::max_pool(&y, k)
     }
 
@@ -823,11 +768,7 @@ pub mod cpu {
                 }
             }
         }
-        (
-            dx,
-            dw.into_iter().map(|v| v as f32).collect(),
-            db.into_iter().map(|v| v as f32).collect(),
-        )
+        (dx, mlp::to_f32(dw), mlp::to_f32(db))
     }
 }
 

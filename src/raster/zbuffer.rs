@@ -398,7 +398,7 @@ pub fn cleared(stream: &mut Stream, name: &str, rects: &Tensor, raster: Raster) 
         stream,
         OP,
         "zb_clear",
-        &job_params(views, 0, raster),
+        &params(views, 0, raster),
         &[(6, &buffer), (11, rects)],
         [groups, views as u32, 1],
     )?;
@@ -414,12 +414,14 @@ pub fn upload_rects(gpu: &Gpu, rects: &[[u32; 4]]) -> Result<Tensor> {
     )
 }
 
-fn job_params(views: usize, job_count: usize, raster: Raster) -> Params {
+/// `Params` for `views` images and `count` jobs or points; the pass-specific
+/// fields zero.
+fn params(views: usize, count: usize, raster: Raster) -> Params {
     Params {
         width: raster.width,
         height: raster.height,
         views: views as u32,
-        count: job_count as u32,
+        count: count as u32,
         near: raster.near,
         tolerance: 0.0,
         splat_m: 0.0,
@@ -462,21 +464,59 @@ pub fn resolve(
             ),
         ));
     }
-    rects.expect(OP, &[v, 4], DType::U32)?;
-    let ids = cleared(stream, "zbuffer.ids", rects, raster)?;
-    if job_count == 0 {
-        return Ok(ids);
-    }
-    jobs.expect(OP, &[job_count, 16], DType::U32)?;
-    launch(
+    let ids = cleared_views(stream, OP, "zbuffer.ids", v, rects, raster)?;
+    let buffers = [(7, depth), (8, &ids)];
+    launch_jobs(
         stream,
         OP,
         "zb_resolve",
-        &job_params(v, job_count, raster),
-        &[(2, jobs), (7, depth), (8, &ids)],
-        grid_1d(job_count, WG),
+        v,
+        (jobs, job_count),
+        raster,
+        &buffers,
     )?;
     Ok(ids)
+}
+
+/// Records `entry` with one invocation per raster job (nothing when there are
+/// none), the jobs at binding 2 besides `buffers`.
+fn launch_jobs(
+    stream: &mut Stream,
+    op: &'static str,
+    entry: &str,
+    views: usize,
+    (jobs, job_count): (&Tensor, usize),
+    raster: Raster,
+    buffers: &[Binding<'_>],
+) -> Result<()> {
+    if job_count == 0 {
+        return Ok(());
+    }
+    jobs.expect(op, &[job_count, 16], DType::U32)?;
+    let mut bindings = vec![(2, jobs)];
+    bindings.extend_from_slice(buffers);
+    let params = params(views, job_count, raster);
+    launch(
+        stream,
+        op,
+        entry,
+        &params,
+        &bindings,
+        grid_1d(job_count, WG),
+    )
+}
+
+/// [`cleared`] after checking that `rects` is `[views, 4]`.
+fn cleared_views(
+    stream: &mut Stream,
+    op: &'static str,
+    name: &str,
+    views: usize,
+    rects: &Tensor,
+    raster: Raster,
+) -> Result<Tensor> {
+    rects.expect(op, &[views, 4], DType::U32)?;
+    cleared(stream, name, rects, raster)
 }
 
 /// Records the rasterization of `jobs` (from [`setup_jobs`], uploaded as `[J, 16]` u32)
@@ -491,20 +531,16 @@ pub fn rasterize(
 ) -> Result<Tensor> {
     const OP: &str = "zbuffer::rasterize";
     let v = check_cameras(OP, cameras)?;
-    rects.expect(OP, &[v, 4], DType::U32)?;
-    let depth = cleared(stream, "zbuffer.depth", rects, raster)?;
-    if job_count == 0 {
-        return Ok(depth);
-    }
-    jobs.expect(OP, &[job_count, 16], DType::U32)?;
-    let params = job_params(v, job_count, raster);
-    launch(
+    let depth = cleared_views(stream, OP, "zbuffer.depth", v, rects, raster)?;
+    let buffers = [(4, &depth)];
+    launch_jobs(
         stream,
         OP,
         "zb_raster",
-        &params,
-        &[(2, jobs), (4, &depth)],
-        grid_1d(job_count, WG),
+        v,
+        (jobs, job_count),
+        raster,
+        &buffers,
     )?;
     Ok(depth)
 }
@@ -522,23 +558,15 @@ pub fn splat(
     const OP: &str = "zbuffer::splat";
     let v = check_cameras(OP, cameras)?;
     let n = check_points(OP, points)?;
-    rects.expect(OP, &[v, 4], DType::U32)?;
-    let depth = cleared(stream, "zbuffer.depth", rects, raster)?;
-    let params = Params {
-        width: raster.width,
-        height: raster.height,
-        views: v as u32,
-        count: n as u32,
-        near: raster.near,
-        tolerance: 0.0,
-        splat_m,
-        words: 0,
-    };
+    let depth = cleared_views(stream, OP, "zbuffer.depth", v, rects, raster)?;
     launch(
         stream,
         OP,
         "zb_splat",
-        &params,
+        &Params {
+            splat_m,
+            ..params(v, n, raster)
+        },
         &[(1, cameras), (3, points), (4, &depth)],
         grid_1d(n * v, WG),
     )?;
@@ -624,14 +652,9 @@ fn visibility_pass(
         .gpu()
         .output("zbuffer.mask", &[v, words], DType::U32)?;
     let params = Params {
-        width: raster.width,
-        height: raster.height,
-        views: v as u32,
-        count: n as u32,
-        near: raster.near,
         tolerance,
-        splat_m: 0.0,
         words: words as u32,
+        ..params(v, n, raster)
     };
     let mut bindings = vec![(1, cameras), (3, points), (5, &mask)];
     bindings.extend_from_slice(buffers);
@@ -648,14 +671,7 @@ fn visibility_pass(
 
 /// Uploads planes as `[T, 4]` f32 (a 1-element dummy when there are none).
 pub fn upload_planes(gpu: &Gpu, planes: &[[f32; 4]]) -> Result<Tensor> {
-    if planes.is_empty() {
-        return gpu.zeros("zbuffer.planes", &[1, 4], DType::F32);
-    }
-    gpu.upload_f32(
-        "zbuffer.planes",
-        bytemuck::cast_slice(planes),
-        &[planes.len(), 4],
-    )
+    upload_rows(gpu, "zbuffer.planes", planes, 4, DType::F32)
 }
 
 /// Uploads cameras as `[V, 16]` f32.
@@ -669,14 +685,26 @@ pub fn upload_cameras(gpu: &Gpu, cameras: &[Camera]) -> Result<Tensor> {
 
 /// Uploads jobs as `[J, 16]` u32 (a 1-element dummy when there are none).
 pub fn upload_jobs(gpu: &Gpu, jobs: &[RasterJob]) -> Result<Tensor> {
-    if jobs.is_empty() {
-        return gpu.zeros("zbuffer.jobs", &[1, 16], DType::U32);
+    upload_rows(gpu, "zbuffer.jobs", jobs, 16, DType::U32)
+}
+
+/// Uploads `rows` as `[R, width]` of `dtype`, or a zero `[1, width]` when
+/// there are none (a binding cannot be empty).
+fn upload_rows<T: Pod>(
+    gpu: &Gpu,
+    name: &str,
+    rows: &[T],
+    width: usize,
+    dtype: DType,
+) -> Result<Tensor> {
+    if rows.is_empty() {
+        return gpu.zeros(name, &[1, width], dtype);
     }
-    gpu.upload_u32(
-        "zbuffer.jobs",
-        bytemuck::cast_slice(jobs),
-        &[jobs.len(), 16],
-    )
+    let shape = [rows.len(), width];
+    match dtype {
+        DType::F32 => gpu.upload_f32(name, bytemuck::cast_slice(rows), &shape),
+        DType::U32 => gpu.upload_u32(name, bytemuck::cast_slice(rows), &shape),
+    }
 }
 
 /// Uploads points as `[N, 4]` f32 (w = 0).
@@ -754,35 +782,46 @@ pub mod cpu {
         raster: Raster,
     ) -> Vec<u32> {
         let (w, h) = (raster.width as usize, raster.height as usize);
+        bit_masks(cameras, points, |view, cam, q| {
+            if project(cam, q, raster).is_none() {
+                return false;
+            }
+            let [fx, fy, cx, cy] = cam.intrinsics;
+            let (u, v) = (fx * (q[0] / q[2]) + cx, fy * (q[1] / q[2]) + cy);
+            let (lo_u, lo_v) = (u.floor(), v.floor());
+            let (mut any_valid, mut visible) = (false, false);
+            for k in 0..4u32 {
+                let (pu, pv) = (lo_u + (k & 1) as f32, lo_v + (k >> 1) as f32);
+                if !(pu >= 0.0 && pv >= 0.0 && pu < w as f32 && pv < h as f32) {
+                    continue;
+                }
+                let id = ids[view * w * h + pv as usize * w + pu as usize];
+                if id == EMPTY {
+                    continue;
+                }
+                let pl = planes[id as usize];
+                let inv_z = pl[0] * u + pl[1] * v + pl[2];
+                if inv_z > 0.0 {
+                    any_valid = true;
+                    visible = visible || q[2] <= 1.0 / inv_z + tolerance;
+                }
+            }
+            visible || !any_valid
+        })
+    }
+
+    /// `[V, ceil(N / 32)]` bit masks (bit i of word w: point 32 w + i), set
+    /// where `visible(view, camera, q)` holds for the point `q` in the camera frame.
+    fn bit_masks(
+        cameras: &[Camera],
+        points: &[[f32; 3]],
+        mut visible: impl FnMut(usize, &Camera, [f32; 3]) -> bool,
+    ) -> Vec<u32> {
         let words = points.len().div_ceil(32);
         let mut mask = vec![0u32; cameras.len() * words];
         for (view, cam) in cameras.iter().enumerate() {
-            let [fx, fy, cx, cy] = cam.intrinsics;
             for (i, &p) in points.iter().enumerate() {
-                let q = cam.to_camera(p);
-                if project(cam, q, raster).is_none() {
-                    continue;
-                }
-                let (u, v) = (fx * (q[0] / q[2]) + cx, fy * (q[1] / q[2]) + cy);
-                let (lo_u, lo_v) = (u.floor(), v.floor());
-                let (mut any_valid, mut visible) = (false, false);
-                for k in 0..4u32 {
-                    let (pu, pv) = (lo_u + (k & 1) as f32, lo_v + (k >> 1) as f32);
-                    if !(pu >= 0.0 && pv >= 0.0 && pu < w as f32 && pv < h as f32) {
-                        continue;
-                    }
-                    let id = ids[view * w * h + pv as usize * w + pu as usize];
-                    if id == EMPTY {
-                        continue;
-                    }
-                    let pl = planes[id as usize];
-                    let inv_z = pl[0] * u + pl[1] * v + pl[2];
-                    if inv_z > 0.0 {
-                        any_valid = true;
-                        visible = visible || q[2] <= 1.0 / inv_z + tolerance;
-                    }
-                }
-                if visible || !any_valid {
+                if visible(view, cam, cam.to_camera(p)) {
                     mask[view * words + i / 32] |= 1 << (i % 32);
                 }
             }
@@ -857,20 +896,12 @@ pub mod cpu {
         raster: Raster,
     ) -> Vec<u32> {
         let (w, h) = (raster.width as usize, raster.height as usize);
-        let words = points.len().div_ceil(32);
-        let mut mask = vec![0u32; cameras.len() * words];
-        for (view, cam) in cameras.iter().enumerate() {
-            for (i, &p) in points.iter().enumerate() {
-                let q = cam.to_camera(p);
-                if let Some((pu, pv)) = project(cam, q, raster) {
-                    let d = depth[view * w * h + pv * w + pu];
-                    if d == EMPTY || q[2] <= f32::from_bits(d) + tolerance {
-                        mask[view * words + i / 32] |= 1 << (i % 32);
-                    }
-                }
-            }
-        }
-        mask
+        bit_masks(cameras, points, |view, cam, q| {
+            project(cam, q, raster).is_some_and(|(pu, pv)| {
+                let d = depth[view * w * h + pv * w + pu];
+                d == EMPTY || q[2] <= f32::from_bits(d) + tolerance
+            })
+        })
     }
 }
 

@@ -248,9 +248,7 @@ pub mod cpu {
 
     /// CPU twin of [`super::scene_image`].
     pub fn scene_image(scene: &SceneView, size: u32) -> Result<RgbaImage> {
-        render_scene(0, scene, size, &mut |c, cam, o| {
-            splat::cpu::render(c, cam, o)
-        })
+        render_scene(0, scene, size, &mut splat::cpu::render)
     }
 
     /// CPU twin of [`super::contact_sheet`].
@@ -259,9 +257,7 @@ pub mod cpu {
         columns: usize,
         tile_size: u32,
     ) -> Result<RgbaImage> {
-        contact_sheet_with(scenes, columns, tile_size, &mut |c, cam, o| {
-            splat::cpu::render(c, cam, o)
-        })
+        contact_sheet_with(scenes, columns, tile_size, &mut splat::cpu::render)
     }
 
     /// CPU twin of [`super::contact_sheet_named`].
@@ -271,8 +267,12 @@ pub mod cpu {
         tile_size: u32,
         vocabulary: &Vocabulary,
     ) -> Result<RgbaImage> {
-        contact_sheet_of(scenes, columns, tile_size, vocabulary, &mut |c, cam, o| {
-            splat::cpu::render(c, cam, o)
-        })
+        contact_sheet_of(
+            scenes,
+            columns,
+            tile_size,
+            vocabulary,
+            &mut splat::cpu::render,
+        )
     }
 }
