@@ -298,13 +298,33 @@ fn the_shipped_model_is_the_documented_recipe_and_loads() {
     // run in decimetres and the grasp network have their own recipe files.
     let decimetres = root.join("assets/configs/lite-decimetres.toml");
     let grasp = root.join("assets/configs/lite-grasp.toml");
-    for (file, path) in [
-        ("lite.safetensors", &shipped),
-        ("lite-last.safetensors", &shipped),
-        ("lite-decimetres-last.safetensors", &decimetres),
-        ("lite-grasp.safetensors", &grasp),
+    // The contain fine-tunes: their recipe files with the card's --set and --replay.
+    let contain: Vec<String> = [
+        "model.classes=6",
+        "class_weights=[1.0,4.0,8.0,1.0,1.0,2.0]",
+        "replay.data=\"data/orders\"",
+        "replay.share=0.5",
+    ]
+    .map(String::from)
+    .to_vec();
+    let contain_grasp: Vec<String> = [
+        "oversample={}",
+        "function_point_share=0.25",
+        "class_weights=[1.0,1.0,1.0,1.0,1.0]",
+        "replay.data=\"data/grasp\"",
+        "replay.share=0.5",
+    ]
+    .map(String::from)
+    .to_vec();
+    for (file, path, overrides) in [
+        ("lite.safetensors", &shipped, &[][..]),
+        ("lite-last.safetensors", &shipped, &[][..]),
+        ("lite-decimetres-last.safetensors", &decimetres, &[][..]),
+        ("lite-grasp.safetensors", &grasp, &[][..]),
+        ("contain.safetensors", &shipped, &contain[..]),
+        ("contain-grasp.safetensors", &grasp, &contain_grasp[..]),
     ] {
-        let recipe = TrainConfig::load(path, &[]).unwrap();
+        let recipe = TrainConfig::load(path, overrides).unwrap();
         assert!(recipe.model.center_input);
         let ckpt = Checkpoint::load(&root.join("assets/models").join(file)).unwrap();
         // The run's length (`--epochs`) is no part of the recipe: a resume may set any.
