@@ -143,8 +143,7 @@ pub fn peak_centroid(part: &[Vec3]) -> Option<(Vec3, usize)> {
         }
     }
     let (n, c) = best?;
-    let sum = near(c).fold(DVec3::ZERO, |s, p| s + p.as_dvec3());
-    Some(((sum / n as f64).as_vec3(), n))
+    Some((mean(near(c)), n))
 }
 
 /// Number of (finite) points predicted for each class: the fusion's confidence.
@@ -463,11 +462,14 @@ fn grasp_state(
         .then(|| peak_centroid(&part))
         .flatten()
         .filter(|&(_, n)| n >= MIN_GRASP_PART_POINTS);
-    let c = match (peak, centroid(points, role, Some(grasp))) {
-        (Some((c, _)), _) | (None, Some(c)) => c,
-        (None, None) => return Ok(object),
-    };
+    let c = peak.map_or_else(|| mean(part.iter()), |(c, _)| c);
     Pose::new(c, object.orientation, "state 1")
+}
+
+/// Mean of non-empty `points`, summed in f64 in their order.
+fn mean<'a>(points: impl Iterator<Item = &'a Vec3>) -> Vec3 {
+    let (sum, n) = points.fold((DVec3::ZERO, 0usize), |(s, n), p| (s + p.as_dvec3(), n + 1));
+    (sum / n as f64).as_vec3()
 }
 
 /// Grasp pose from the second network pass, run on the moving object alone, by the
