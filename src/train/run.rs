@@ -644,11 +644,18 @@ pub fn train_with_replay(
         if best.accuracy.is_none_or(|b| accuracy > b) {
             best.accuracy = Some(accuracy);
         }
-        let mut ckpt =
-            state.to_checkpoint(gpu, config, epoch, step, samples_seen, Some(val.loss), best)?;
-        ckpt.dataset = options.dataset.clone();
-        ckpt.parent = parent.clone();
-        ckpt.vocabulary = Some(vocabulary.clone());
+        let ckpt = Checkpoint {
+            epoch,
+            step,
+            samples_seen,
+            val_loss: Some(val.loss),
+            best_val_loss: best.loss,
+            best_val_accuracy: best.accuracy,
+            dataset: options.dataset.clone(),
+            parent: parent.clone(),
+            vocabulary: Some(vocabulary.clone()),
+            ..state.to_checkpoint(gpu, config)?
+        };
         // Checkpoint first: a log line never refers to an epoch that a resume would redo.
         ckpt.save(&last_path)?;
         if improved {

@@ -112,17 +112,9 @@ impl TrainingState {
         &self.inner.model
     }
 
-    #[allow(clippy::too_many_arguments)]
-    pub fn to_checkpoint(
-        &self,
-        gpu: &Gpu,
-        config: &TrainConfig,
-        epoch: usize,
-        step: u64,
-        samples_seen: u64,
-        val_loss: Option<f64>,
-        best: Best,
-    ) -> Result<Checkpoint> {
+    /// The weights and Adam moments as a checkpoint of `config`; the run's counters
+    /// (epoch, step, samples, validation figures) are zero and for the caller to set.
+    pub fn to_checkpoint(&self, gpu: &Gpu, config: &TrainConfig) -> Result<Checkpoint> {
         let params = self.inner.params_to_host(gpu)?;
         let moments = self.inner.adam_moments_to_host(gpu)?;
         let find = |name: String| -> Result<Vec<f32>> {
@@ -143,12 +135,12 @@ impl TrainingState {
             params,
             adam_m,
             adam_v,
-            epoch,
-            step,
-            samples_seen,
-            val_loss,
-            best_val_loss: best.loss,
-            best_val_accuracy: best.accuracy,
+            epoch: 0,
+            step: 0,
+            samples_seen: 0,
+            val_loss: None,
+            best_val_loss: None,
+            best_val_accuracy: None,
             dataset: None,
             parent: None,
             vocabulary: None,
