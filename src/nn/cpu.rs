@@ -92,11 +92,9 @@ impl Net<'_> {
     }
 
     /// Backward of [`Self::mlp`]: dX, and (dW, db) stored in `grads`.
-    #[allow(clippy::too_many_arguments)]
     fn mlp_backward(
         &self,
-        x: &[f32],
-        outs: &[Vec<f32>],
+        (x, outs): (&[f32], &[Vec<f32>]),
         batch: usize,
         p: usize,
         prefix: &str,
@@ -159,7 +157,7 @@ impl Net<'_> {
         grads: &mut [Vec<f32>],
     ) -> Vec<f32> {
         let d = pool::cpu::max_pool_backward(d_pooled, &sa.argmax, k);
-        self.mlp_backward(&sa.grouped, &sa.outs, batch, cols, prefix, d, grads)
+        self.mlp_backward((&sa.grouped, &sa.outs), batch, cols, prefix, d, grads)
     }
 
     /// Backward of [`Self::propagate`] (`n`, `s`, `cu` as there) for the
@@ -174,7 +172,7 @@ impl Net<'_> {
         d_out: Vec<f32>,
         grads: &mut [Vec<f32>],
     ) -> (Vec<f32>, Vec<f32>) {
-        let d_cat = self.mlp_backward(&fp.cat, &fp.outs, batch, n, prefix, d_out, grads);
+        let d_cat = self.mlp_backward((&fp.cat, &fp.outs), batch, n, prefix, d_out, grads);
         let (idx, weight) = (&fp.nn.0, &fp.nn.1);
         let d_up = interpolate::cpu::interpolate_backward(&d_cat, 0, cu, idx, weight, batch, s);
         (d_cat, d_up)
@@ -337,7 +335,7 @@ impl Net<'_> {
             self.propagate_backward(&t.fp3, b, (s2, 1, w.sa3), "fp3.", d_fp3, &mut grads);
         let mut d_f2 = vec![0f32; b * w.sa2 * s2];
         tensor::cpu::copy_channels(&d_cat3, w.sa3, &mut d_f2, 0, w.sa2, b, s2);
-        let d_f3_pose = self.mlp_backward(&t.f3, &t.pose, b, 1, "pose.", d_pose, &mut grads);
+        let d_f3_pose = self.mlp_backward((&t.f3, &t.pose), b, 1, "pose.", d_pose, &mut grads);
         add_assign(&mut d_f3, &d_f3_pose);
 
         let d_g3 = self.abstraction_backward(&t.sa3, b, (s2, s2), "sa3.", &d_f3, &mut grads);

@@ -93,7 +93,7 @@ impl Model {
             };
             let rest = first + 1..layers.end;
             let upper = (dy, dy_masked);
-            self.mlp_backward(s, &t.outs[0], &t.outs[1..], rest, upper, input, grads)?
+            self.mlp_backward(s, (&t.outs[0], &t.outs[1..]), rest, upper, input, grads)?
         } else if relu && !dy_masked {
             relu_mask(s, &dy, &t.outs[0])?
         } else {

@@ -44,12 +44,10 @@ impl Model {
     /// already applied when `dy_masked`. Each dX leaves multiplied by the ReLU
     /// derivative of the layer below (`mlp::Dx::Masked`), so no
     /// layer reads its mask twice.
-    #[allow(clippy::too_many_arguments)]
     pub(super) fn mlp_backward(
         &self,
         s: &mut Stream,
-        x: &Tensor,
-        outs: &[Tensor],
+        (x, outs): (&Tensor, &[Tensor]),
         layers: std::ops::Range<usize>,
         (dy, dy_masked): (Tensor, bool),
         input: InputGrad,

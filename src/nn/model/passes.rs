@@ -183,7 +183,6 @@ impl Model {
     }
 
     /// Records losses and the backward pass of one micro-batch: (CE, MSE, gradients).
-    #[allow(clippy::too_many_arguments)]
     pub(super) fn record_backward(
         &self,
         rec: &mut Recorder,
@@ -250,8 +249,7 @@ impl Model {
         let s = rec.s();
         let d_f3_pose = self.mlp_backward(
             s,
-            &t.f3,
-            &t.pose,
+            (&t.f3, &t.pose),
             self.stages.pose.clone(),
             (mse.grad, false),
             InputGrad::Plain,

@@ -132,7 +132,7 @@ impl Model {
             return Ok(g.dx);
         }
         let dy = (g.dx, mask_below);
-        self.mlp_backward(s, x, outs, layers.start..last, dy, input, grads)
+        self.mlp_backward(s, (x, outs), layers.start..last, dy, input, grads)
     }
 
     /// SA2's shared MLP on the groups `nb2` of the SA1 points (features `f1`,
