@@ -12,6 +12,22 @@ use crate::ops::compact::gather_columns_with;
 use crate::ops::grouped_linear::SplitWeight;
 use crate::ops::{ball_query, fps, group, interpolate, loss, pool};
 
+/// What a set abstraction's forward pass recorded, for its backward
+/// (`Model::set_abstraction_backward`).
+pub(super) struct SaRecord<'a> {
+    /// The stage's input.
+    pub(super) x: &'a Tensor,
+    /// Its layers' outputs but the last, and the last where it was kept.
+    pub(super) outs: &'a [Tensor],
+    pub(super) last_out: Option<&'a Tensor>,
+    /// (pooled output, arg-max, neighbours per group).
+    pub(super) pooled: (&'a Tensor, &'a Tensor, usize),
+    /// The stage's layers.
+    pub(super) layers: std::ops::Range<usize>,
+    /// The compacted layout, where the stage ran compacted.
+    pub(super) compact: Option<&'a CompactedStage>,
+}
+
 /// Forward tensors kept for the backward pass.
 pub(super) struct Tape {
     pub(super) g1: Tensor,
@@ -259,17 +275,15 @@ impl Model {
         rec.mark("backward pose")?;
         // SA3.
         let s = rec.s();
-        let d_g3 = self.set_abstraction_backward(
-            s,
-            &t.g3,
-            (&t.sa3, t.sa3_last.as_ref()),
-            (&t.f3, &t.argmax3, c.sa2.npoint),
-            self.stages.sa3.clone(),
-            &d_f3,
-            InputGrad::Plain,
-            &mut grads,
-            None,
-        )?;
+        let sa3 = SaRecord {
+            x: &t.g3,
+            outs: &t.sa3,
+            last_out: t.sa3_last.as_ref(),
+            pooled: (&t.f3, &t.argmax3, c.sa2.npoint),
+            layers: self.stages.sa3.clone(),
+            compact: None,
+        };
+        let d_g3 = self.set_abstraction_backward(s, &sa3, &d_f3, InputGrad::Plain, &mut grads)?;
         let d_f2_sa3 = group::group_all_backward(s, &d_g3, w.sa2)?;
         add_assign(s, &d_f2, &d_f2_sa3)?;
         rec.mark("backward sa3")?;
@@ -287,17 +301,15 @@ impl Model {
             } else {
                 InputGrad::Plain
             };
-            self.set_abstraction_backward(
-                s,
-                &t.sa2[0],
-                (&t.sa2[1..], t.sa2_last.as_ref()),
-                (&t.f2, &t.argmax2, c.sa2.nsample),
-                sa2.start + 1..sa2.end,
-                &d_f2,
-                input,
-                &mut grads,
-                t.compact2.as_ref(),
-            )?
+            let rest = SaRecord {
+                x: &t.sa2[0],
+                outs: &t.sa2[1..],
+                last_out: t.sa2_last.as_ref(),
+                pooled: (&t.f2, &t.argmax2, c.sa2.nsample),
+                layers: sa2.start + 1..sa2.end,
+                compact: t.compact2.as_ref(),
+            };
+            self.set_abstraction_backward(s, &rest, &d_f2, input, &mut grads)?
             // (Flat where SA2 is compacted: grouped_linear's backward reads it so.)
         } else {
             let d_y0 = pool::max_pool_backward(s, &d_f2, &t.argmax2, c.sa2.nsample)?;
@@ -312,17 +324,15 @@ impl Model {
         rec.mark("backward sa2")?;
         // SA1: no gradient w.r.t. the input.
         let s = rec.s();
-        self.set_abstraction_backward(
-            s,
-            &t.g1,
-            (&t.sa1, t.sa1_last.as_ref()),
-            (&t.f1, &t.argmax1, c.sa1.nsample),
-            self.stages.sa1.clone(),
-            &d_f1,
-            InputGrad::Skip,
-            &mut grads,
-            t.compact1.as_ref(),
-        )?;
+        let sa1 = SaRecord {
+            x: &t.g1,
+            outs: &t.sa1,
+            last_out: t.sa1_last.as_ref(),
+            pooled: (&t.f1, &t.argmax1, c.sa1.nsample),
+            layers: self.stages.sa1.clone(),
+            compact: t.compact1.as_ref(),
+        };
+        self.set_abstraction_backward(s, &sa1, &d_f1, InputGrad::Skip, &mut grads)?;
         rec.mark("backward sa1")?;
         let grads = grads
             .into_iter()

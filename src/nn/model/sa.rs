@@ -1,9 +1,8 @@
 //! The set abstractions: a shared MLP with its max-pool, and SA2's first
 //! layer through `ops::grouped_linear`.
 
-use super::compaction::CompactedStage;
 use super::layers::InputGrad;
-use super::passes::Tape;
+use super::passes::{SaRecord, Tape};
 use super::Model;
 use crate::error::Result;
 use crate::gpu::{Stream, Tensor};
@@ -75,25 +74,28 @@ impl Model {
         })
     }
 
-    /// Backward of a set abstraction's shared MLP and max-pool: the last layer
-    /// and the pool together by the sparse kernel (only arg-max columns carry
-    /// gradient), the others by [`Self::mlp_backward`]. `pooled` is (pooled
-    /// output, arg-max, neighbours per group); returns the gradient w.r.t. `x`
-    /// as `input` asks. A compacted stage (`compact`) takes `d_pooled`
-    /// `[B, C, S]` and works on and returns flat tensors.
-    #[allow(clippy::too_many_arguments)]
+    /// Backward of a set abstraction's shared MLP and max-pool (`stage`, as its
+    /// forward recorded it): the last layer and the pool together by the sparse
+    /// kernel (only arg-max columns carry gradient), the others by
+    /// [`Self::mlp_backward`]; returns the gradient w.r.t. the stage's input as
+    /// `input` asks. A compacted stage takes `d_pooled` `[B, C, S]` and works on
+    /// and returns flat tensors.
     pub(super) fn set_abstraction_backward(
         &self,
         s: &mut Stream,
-        x: &Tensor,
-        (outs, last_out): (&[Tensor], Option<&Tensor>),
-        pooled: (&Tensor, &Tensor, usize),
-        layers: std::ops::Range<usize>,
+        stage: &SaRecord<'_>,
         d_pooled: &Tensor,
         input: InputGrad,
         grads: &mut [Option<Tensor>],
-        compact: Option<&CompactedStage>,
     ) -> Result<Tensor> {
+        let SaRecord {
+            x,
+            outs,
+            last_out,
+            pooled,
+            ref layers,
+            compact,
+        } = *stage;
         let last = layers.end - 1;
         // Layers of the stage; `outs` holds all outputs but the last.
         let n = outs.len() + 1;
