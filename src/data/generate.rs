@@ -37,7 +37,7 @@ use super::objects::{FileObject, Shape};
 use super::pairs::{PairType, PAIR_TYPES};
 use super::scene::{build_scene, Candidates, ObjectModel, Scene, SceneConfig};
 use super::shard::{
-    decode_shard_with, sha256_hex, shard_file_name, split_files, write_atomic,
+    decode_shard_file, sha256_hex, shard_file_name, split_files, write_atomic,
     write_shard_with_sources, ObjectSource, SceneSources, ShardEntry, ShardInfo, SourceKind, Split,
     SCHEMA_VERSION,
 };
@@ -668,17 +668,14 @@ fn scene_sources(scene: &Scene, by_name: &HashMap<&str, Option<InstanceRef>>) ->
 /// Checks that `out` can be a dataset directory before any work: it is a directory
 /// or can be created, and it is writable. Creates it.
 pub fn check_out_dir(out: &Path) -> Result<()> {
+    // The generic check's first refusal, worded for `generate --out`.
     if out.exists() && !out.is_dir() {
         return Err(Error::Invalid(format!(
             "--out {}: exists and is not a directory; give a directory for the shards",
             out.display()
         )));
     }
-    std::fs::create_dir_all(out).map_err(|source| Error::Io {
-        path: out.to_path_buf(),
-        source,
-    })?;
-    crate::io::atomic::check_writable_dir(out)
+    crate::io::atomic::check_output_dir(out)
 }
 
 /// Makes `out` ready for a job of `config` (after [`check_out_dir`], before the
@@ -843,13 +840,7 @@ pub fn merge(dir: &Path) -> Result<Manifest> {
                 source,
             })?;
             let sha256 = sha256_hex(&bytes);
-            let shard = decode_shard_with(
-                &bytes,
-                &path.display().to_string(),
-                Some(split),
-                &vocabulary,
-            )?;
-            drop(bytes);
+            let shard = decode_shard_file(bytes, &path, split, &vocabulary)?;
             let bad = |m: String| Err(Error::Invalid(format!("{}: {m}", path.display())));
             if shard.info.config_json != reference {
                 return bad(format!(

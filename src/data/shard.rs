@@ -830,6 +830,18 @@ pub fn decode_shard_with(
     decode(bytes, split, vocabulary).map_err(|e| Error::dataset(origin, e.to_string()))
 }
 
+/// [`decode_shard_with`] of `bytes`, read from the shard file `path` of `split`.
+/// Takes the bytes so that they are freed once decoded: a split's files are read
+/// one by one, and only one file's bytes need to be held at a time.
+pub(crate) fn decode_shard_file(
+    bytes: Vec<u8>,
+    path: &Path,
+    split: Split,
+    vocabulary: &Vocabulary,
+) -> Result<Shard> {
+    decode_shard_with(&bytes, &path.display().to_string(), Some(split), vocabulary)
+}
+
 /// Reads and validates one shard file.
 pub fn read_shard(path: &Path, split: Option<Split>) -> Result<Shard> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io {
@@ -958,13 +970,7 @@ fn load_listed(
         let vocabulary = manifest
             .and_then(|m| m.vocabulary.clone())
             .unwrap_or_default();
-        let shard = decode_shard_with(
-            &bytes,
-            &path.display().to_string(),
-            Some(split),
-            &vocabulary,
-        )?;
-        drop(bytes);
+        let shard = decode_shard_file(bytes, &path, split, &vocabulary)?;
         if let Some(entry) = listed {
             entry.check_scenes(dir, &path, shard.scenes.len())?;
         }
