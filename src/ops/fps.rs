@@ -107,19 +107,7 @@ pub fn default_variant(stream: &Stream) -> FpsVariant {
 
 /// Checks `xyz` `[B, N, 3]` and `npoint` (1..=N) for `op`; returns `(B, N)`.
 pub fn validate(op: &'static str, xyz: &Tensor, npoint: usize) -> Result<(usize, usize)> {
-    let [b, n, three] = xyz.dims::<3>(op, DType::F32)?;
-    if three != 3 {
-        return Err(shape_error(
-            op,
-            format!("points must be [B, N, 3], got {:?}", xyz.shape),
-        ));
-    }
-    if n == 0 || b == 0 {
-        return Err(shape_error(
-            op,
-            format!("empty point cloud {:?}", xyz.shape),
-        ));
-    }
+    let (b, n) = super::point_clouds(op, "points", xyz)?;
     if npoint == 0 || npoint > n {
         return Err(shape_error(
             op,

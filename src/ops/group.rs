@@ -11,6 +11,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::inverse_index::{self, InverseIndex};
+use super::point_clouds;
 use super::tensor::copy_channels;
 use crate::error::{shape_error, Result};
 use crate::gpu::{grid_1d, shaders, DType, Stream, Tensor};
@@ -27,20 +28,6 @@ struct Params {
 }
 
 const WG: u32 = shaders::GROUP_WG;
-
-fn points(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
-    let [b, n, three] = t.dims::<3>(op, DType::F32)?;
-    if three != 3 {
-        return Err(shape_error(
-            op,
-            format!("{what} must be [B, N, 3], got {:?}", t.shape),
-        ));
-    }
-    if b == 0 || n == 0 {
-        return Err(shape_error(op, format!("{what} is empty: {:?}", t.shape)));
-    }
-    Ok((b, n))
-}
 
 /// `[B, C, N]` features matching `b`, `n`; returns C (0 without features).
 fn feature_channels(
@@ -80,7 +67,7 @@ fn dispatch(
 /// `xyz [B, N, 3]`, `idx [B, S]` u32 -> `[B, S, 3]`: the coordinates of the picked points.
 pub fn gather_points(stream: &mut Stream, xyz: &Tensor, idx: &Tensor) -> Result<Tensor> {
     const OP: &str = "gather_points";
-    let (b, n) = points(OP, "points", xyz)?;
+    let (b, n) = point_clouds(OP, "points", xyz)?;
     let [ib, s] = idx.dims::<2>(OP, DType::U32)?;
     if ib != b || s == 0 {
         return Err(shape_error(
@@ -126,8 +113,8 @@ pub fn group_points(
     idx: &Tensor,
 ) -> Result<Tensor> {
     const OP: &str = "group_points";
-    let (b, n) = points(OP, "points", xyz)?;
-    let (cb, s) = points(OP, "centers", centers)?;
+    let (b, n) = point_clouds(OP, "points", xyz)?;
+    let (cb, s) = point_clouds(OP, "centers", centers)?;
     if cb != b {
         return Err(shape_error(
             OP,
@@ -189,7 +176,7 @@ pub fn group_points(
 /// one group of all points around (0, 0, 0), so xyz stays absolute.
 pub fn group_all(stream: &mut Stream, xyz: &Tensor, features: Option<&Tensor>) -> Result<Tensor> {
     const OP: &str = "group_all";
-    let (b, n) = points(OP, "points", xyz)?;
+    let (b, n) = point_clouds(OP, "points", xyz)?;
     let c = feature_channels(OP, features, b, n)?;
     stream
         .gpu()

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use bytemuck::{Pod, Zeroable};
 
-use super::inverse_index;
+use super::{inverse_index, point_clouds};
 use crate::error::{shape_error, Result};
 use crate::gpu::{shaders, AdapterClass, DType, Stream, Tensor};
 
@@ -29,23 +29,6 @@ const WG: usize = shaders::INTERPOLATE_WG as usize;
 const CHANNEL_BLOCK: usize = 4;
 /// Workgroup counts per dimension that every adapter accepts.
 const MAX_GROUPS: usize = 65535;
-
-fn points(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
-    let [b, n, three] = t.dims::<3>(op, DType::F32)?;
-    if three != 3 {
-        return Err(shape_error(
-            op,
-            format!("{what} points must be [B, N, 3], got {:?}", t.shape),
-        ));
-    }
-    if b == 0 || n == 0 {
-        return Err(shape_error(
-            op,
-            format!("{what} point cloud is empty: {:?}", t.shape),
-        ));
-    }
-    Ok((b, n))
-}
 
 fn check_grid(op: &'static str, b: usize, n: usize) -> Result<()> {
     if b > MAX_GROUPS || n.div_ceil(WG) > MAX_GROUPS {
@@ -114,7 +97,7 @@ pub fn three_nn_variant_within(
 /// `1 / max(d^2, 1e-10)` normalised to sum 1; with `M < 3` the missing slots
 /// get index 0 and weight 0.
 pub fn three_nn(stream: &mut Stream, fine: &Tensor, coarse: &Tensor) -> Result<(Tensor, Tensor)> {
-    let (_, m) = points("three_nn", "coarse", coarse)?;
+    let (_, m) = point_clouds("three_nn", "coarse points", coarse)?;
     let gpu = stream.gpu();
     let preferred = default_three_nn_variant(gpu.class(), m);
     let variant = three_nn_variant_within(preferred, m, gpu.loop_budget());
@@ -129,8 +112,8 @@ pub fn three_nn_with(
     variant: ThreeNnVariant,
 ) -> Result<(Tensor, Tensor)> {
     const OP: &str = "three_nn";
-    let (b, n) = points(OP, "fine", fine)?;
-    let (bc, m) = points(OP, "coarse", coarse)?;
+    let (b, n) = point_clouds(OP, "fine points", fine)?;
+    let (bc, m) = point_clouds(OP, "coarse points", coarse)?;
     if bc != b {
         return Err(shape_error(
             OP,

@@ -19,3 +19,22 @@ pub mod mlp;
 pub mod pool;
 pub mod pooled_linear;
 pub mod tensor;
+
+use crate::error::{shape_error, Result};
+use crate::gpu::{DType, Tensor};
+
+/// Checks that `t` is a non-empty batch of clouds `[B, N, 3]` for `op` (`what`
+/// names it in errors); returns `(B, N)`.
+pub(crate) fn point_clouds(op: &'static str, what: &str, t: &Tensor) -> Result<(usize, usize)> {
+    let [b, n, three] = t.dims::<3>(op, DType::F32)?;
+    if three != 3 {
+        return Err(shape_error(
+            op,
+            format!("{what} must be [B, N, 3], got {:?}", t.shape),
+        ));
+    }
+    if b == 0 || n == 0 {
+        return Err(shape_error(op, format!("{what} is empty: {:?}", t.shape)));
+    }
+    Ok((b, n))
+}
