@@ -288,6 +288,26 @@ fn label(m: &ModelEval) -> String {
     format!("{name} ({target}, epoch {})", m.epoch)
 }
 
+/// Ends a table's header row (its `leading` cells already written) with a column
+/// per model, and writes the separator row.
+fn model_columns(s: &mut String, report: &EvalReport, leading: usize) {
+    for m in &report.models {
+        s.push_str(&format!(" {} |", label(m)));
+    }
+    s.push_str(&format!(
+        "\n|{}\n",
+        "---|".repeat(leading + report.models.len())
+    ));
+}
+
+/// Ends a table row (its leading cells already written) with a cell per model.
+fn model_cells(s: &mut String, report: &EvalReport, cell: impl Fn(&ModelEval) -> String) {
+    for m in &report.models {
+        s.push_str(&format!(" {} |", cell(m)));
+    }
+    s.push('\n');
+}
+
 /// Both tables as markdown.
 pub fn markdown(report: &EvalReport) -> String {
     let mut s = String::new();
@@ -306,13 +326,7 @@ pub fn markdown(report: &EvalReport) -> String {
             String::new()
         }
     ));
-    for m in &report.models {
-        s.push_str(&format!(" {} |", label(m)));
-    }
-    s.push_str(&format!(
-        "\n|---|---|{}\n",
-        "---|".repeat(report.models.len())
-    ));
+    model_columns(&mut s, report, 2);
     let rows = class_rows(report);
     for f in &rows {
         let scenes = report
@@ -321,13 +335,9 @@ pub fn markdown(report: &EvalReport) -> String {
             .and_then(|m| by_name(m, &m.metrics.function_scenes_per_class, f))
             .unwrap_or(0);
         s.push_str(&format!("| {f} | {scenes} |"));
-        for m in &report.models {
-            s.push_str(&format!(
-                " {} |",
-                pct(by_name(m, &m.metrics.function_accuracy_per_class, f).flatten())
-            ));
-        }
-        s.push('\n');
+        model_cells(&mut s, report, |m| {
+            pct(by_name(m, &m.metrics.function_accuracy_per_class, f).flatten())
+        });
     }
     s.push_str("| **all** | |");
     for m in &report.models {
@@ -343,13 +353,7 @@ pub fn markdown(report: &EvalReport) -> String {
     }
     if !pair_rows.is_empty() {
         s.push_str("\n\n### Function accuracy / recall of the scene's function points, per pair type\n\n| pair type | scenes |");
-        for m in &report.models {
-            s.push_str(&format!(" {} |", label(m)));
-        }
-        s.push_str(&format!(
-            "\n|---|---|{}\n",
-            "---|".repeat(report.models.len())
-        ));
+        model_columns(&mut s, report, 2);
         for name in &pair_rows {
             let scenes = report
                 .models
@@ -357,15 +361,14 @@ pub fn markdown(report: &EvalReport) -> String {
                 .find_map(|m| m.function_accuracy_per_pair_type.get(*name))
                 .map_or(0, |a| a.scenes);
             s.push_str(&format!("| {name} | {scenes} |"));
-            for m in &report.models {
+            model_cells(&mut s, report, |m| {
                 let a = m.function_accuracy_per_pair_type.get(*name);
-                s.push_str(&format!(
-                    " {} / {} |",
+                format!(
+                    "{} / {}",
                     pct(a.map(|a| a.accuracy)),
                     pct(a.and_then(|a| a.class_point_recall))
-                ));
-            }
-            s.push('\n');
+                )
+            });
         }
         s.pop();
     }
@@ -379,21 +382,17 @@ pub fn markdown(report: &EvalReport) -> String {
         s.push_str(&format!(
             "\n\n### Mean absolute error of state positions, cm (Table II layout): {title}\n\n| task |"
         ));
-        for m in &report.models {
-            s.push_str(&format!(" {} |", label(m)));
-        }
-        s.push_str(&format!("\n|---|{}\n", "---|".repeat(report.models.len())));
+        model_columns(&mut s, report, 1);
         for f in rows.iter().skip(1) {
             s.push_str(&format!("| {} |", task_name(f)));
-            for m in &report.models {
+            model_cells(&mut s, report, |m| {
                 let v = if clean {
                     by_name(m, &m.metrics.position_mae_cm_clean_per_class, f)
                 } else {
                     by_name(m, &m.metrics.position_mae_cm_per_class, f)
                 };
-                s.push_str(&format!(" {} |", cm(v.flatten())));
-            }
-            s.push('\n');
+                cm(v.flatten())
+            });
         }
         s.pop();
     }
@@ -409,25 +408,15 @@ pub fn markdown(report: &EvalReport) -> String {
         ("anchor fallback", |m: &Summary| m.fallback_scenes),
     ] {
         s.push_str(&format!("| {name} |"));
-        for m in &report.models {
-            s.push_str(&format!(" {} |", get(&m.summary)));
-        }
-        s.push('\n');
+        model_cells(&mut s, report, |m| get(&m.summary).to_string());
     }
     s.push_str("\n### Point accuracy per class\n\n| class |");
-    for m in &report.models {
-        s.push_str(&format!(" {} |", label(m)));
-    }
-    s.push_str(&format!("\n|---|{}\n", "---|".repeat(report.models.len())));
+    model_columns(&mut s, report, 1);
     for f in &rows {
         s.push_str(&format!("| {f} |"));
-        for m in &report.models {
-            s.push_str(&format!(
-                " {} |",
-                pct(by_name(m, &m.metrics.point_accuracy_per_class, f).flatten())
-            ));
-        }
-        s.push('\n');
+        model_cells(&mut s, report, |m| {
+            pct(by_name(m, &m.metrics.point_accuracy_per_class, f).flatten())
+        });
     }
     for m in &report.models {
         if let Some(parent) = &m.parent {
