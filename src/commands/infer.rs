@@ -43,14 +43,7 @@ pub fn parse_camera_pose(text: &str) -> Result<Pose> {
             "camera pose {text:?}: {why}; expected x,y,z,qx,qy,qz,qw (metres, quaternion)"
         ))
     };
-    let v: Vec<f32> = text
-        .split(',')
-        .map(|t| t.trim().parse::<f32>())
-        .collect::<std::result::Result<_, _>>()
-        .map_err(|_| bad("not a number".into()))?;
-    let [x, y, z, qx, qy, qz, qw] = v[..] else {
-        return Err(bad(format!("{} values", v.len())));
-    };
+    let [x, y, z, qx, qy, qz, qw] = crate::infer::input::comma_values(text).map_err(bad)?;
     Pose::new(
         Vec3::new(x, y, z),
         Quat::from_xyzw(qx, qy, qz, qw),

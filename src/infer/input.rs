@@ -70,23 +70,28 @@ impl std::str::FromStr for Pinhole {
     type Err = Error;
     /// Parses `fx,fy,cx,cy` (e.g. the real Xtion: `537.44,537.33,320.74,236.62`).
     fn from_str(s: &str) -> Result<Pinhole> {
-        let bad = |why: &str| {
+        let bad = |why: String| {
             Error::Invalid(format!(
                 "intrinsics {s:?}: {why}; expected fx,fy,cx,cy in pixels"
             ))
         };
-        let v: Vec<f32> = s
-            .split(',')
-            .map(|t| t.trim().parse::<f32>())
-            .collect::<std::result::Result<_, _>>()
-            .map_err(|_| bad("not a number"))?;
-        let [fx, fy, cx, cy] = v[..] else {
-            return Err(bad(&format!("{} values", v.len())));
-        };
+        let [fx, fy, cx, cy] = comma_values(s).map_err(bad)?;
         let p = Pinhole { fx, fy, cx, cy };
-        p.validate().map_err(|e| bad(&e))?;
+        p.validate().map_err(bad)?;
         Ok(p)
     }
+}
+
+/// The `N` comma-separated numbers of a command-line value, or why not
+/// ("not a number", "{count} values") for the caller's message.
+pub fn comma_values<const N: usize>(text: &str) -> std::result::Result<[f32; N], String> {
+    let v: Vec<f32> = text
+        .split(',')
+        .map(|t| t.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| "not a number".to_string())?;
+    v.try_into()
+        .map_err(|v: Vec<f32>| format!("{} values", v.len()))
 }
 
 impl Pinhole {
