@@ -168,6 +168,12 @@ impl ViewConfig {
             }
             Ok(())
         };
+        let positive = |name: &str, v: f32| -> Result<()> {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("{name} = {v} must be finite and > 0"));
+            }
+            Ok(())
+        };
         if self.views == 0 {
             return bad("views = 0: need at least one view".into());
         }
@@ -181,27 +187,15 @@ impl ViewConfig {
                 self.elevation_deg
             ));
         }
-        if !(self.near_m.is_finite() && self.near_m > 0.0) {
-            return bad(format!("near_m = {} must be finite and > 0", self.near_m));
-        }
+        positive("near_m", self.near_m)?;
         if self.distance_m[0] <= self.near_m {
             return bad(format!(
                 "distance_m = {:?} must stay beyond the near plane near_m = {}",
                 self.distance_m, self.near_m
             ));
         }
-        if !(self.depth_tolerance_m.is_finite() && self.depth_tolerance_m > 0.0) {
-            return bad(format!(
-                "depth_tolerance_m = {} must be finite and > 0",
-                self.depth_tolerance_m
-            ));
-        }
-        if !(self.splat_radius_m.is_finite() && self.splat_radius_m > 0.0) {
-            return bad(format!(
-                "splat_radius_m = {} must be finite and > 0",
-                self.splat_radius_m
-            ));
-        }
+        positive("depth_tolerance_m", self.depth_tolerance_m)?;
+        positive("splat_radius_m", self.splat_radius_m)?;
         if !(1..=4).contains(&self.supersampling) {
             return bad(format!(
                 "supersampling = {} must be 1 to 4",
