@@ -190,6 +190,24 @@ impl Gpu {
         })
     }
 
+    /// A uniform buffer of `vec4s` vec4s as an f32 tensor `[4 * vec4s]`, for
+    /// kernels that read a block of a larger tensor through the uniform path (it
+    /// is filled by copies).
+    pub fn uniform_f32(&self, name: &str, vec4s: usize) -> Tensor {
+        let buffer = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(name),
+            size: (vec4s * 16) as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        Tensor {
+            buffer: Arc::new(buffer),
+            shape: vec![vec4s * 4],
+            dtype: DType::F32,
+            name: name.to_string(),
+        }
+    }
+
     /// An output tensor whose contents are unspecified (recycled): for kernels
     /// that overwrite every element. Fresh buffers cost lavapipe page faults
     /// plus wgpu's zero fill (~90 ms for 128 MiB), so outputs of the same size

@@ -21,8 +21,6 @@
 //! Indices `>= N` are clamped to `N - 1` in the forward pass (as
 //! `group_points` does) and skipped by the inverse index in the backward pass.
 
-use std::sync::Arc;
-
 use bytemuck::{Pod, Zeroable};
 
 use super::compact::{self, Compaction};
@@ -163,21 +161,6 @@ fn validate(h: &Tensor, idx: &Tensor, rel: &Tensor, w_xyz: &Tensor) -> Result<Di
         cols,
         cout,
     })
-}
-
-fn uniform(gpu: &Gpu, name: &str, vec4s: usize) -> Tensor {
-    let buffer = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some(name),
-        size: (vec4s * 16) as u64,
-        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    });
-    Tensor {
-        buffer: Arc::new(buffer),
-        shape: vec![vec4s * 4],
-        dtype: DType::F32,
-        name: name.into(),
-    }
 }
 
 /// The fused kernel on a precomputed `H`: records
@@ -392,7 +375,7 @@ fn record(
     // Copies first, so that the dispatches share one compute pass.
     let wus = (0..chunks)
         .map(|j| {
-            let wu = uniform(gpu, "grouped_linear.w_uniform", WU_VEC4);
+            let wu = gpu.uniform_f32("grouped_linear.w_uniform", WU_VEC4);
             stream.copy(&w_chunks, j * 3 * ch, &wu, 0, 3 * ch)?;
             Ok(wu)
         })
@@ -401,7 +384,7 @@ fn record(
         let mut hus = Vec::with_capacity(d.batch * chunks);
         for b in 0..d.batch {
             for j in 0..chunks {
-                let hu = uniform(gpu, "grouped_linear.h_uniform", HU_VEC4);
+                let hu = gpu.uniform_f32("grouped_linear.h_uniform", HU_VEC4);
                 stream.copy(&ht, (b * chunks + j) * d.n * ch, &hu, 0, d.n * ch)?;
                 hus.push(hu);
             }
@@ -430,7 +413,7 @@ fn record(
         }
     } else {
         // The kernel never reads `hu` here, but the layout has the slot.
-        let dummy = uniform(gpu, "grouped_linear.h_uniform (unused)", HU_VEC4);
+        let dummy = gpu.uniform_f32("grouped_linear.h_uniform (unused)", HU_VEC4);
         let total = if flat.is_some() {
             flat_quads
         } else {

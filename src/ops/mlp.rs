@@ -688,19 +688,8 @@ fn unsupported(gpu: &Gpu) -> Error {
 }
 
 /// A 64 KiB uniform buffer for one block of W rows (filled by a copy).
-fn uniform_block(gpu: &Gpu) -> Result<Tensor> {
-    let buffer = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-        label: Some("mlp.w_uniform"),
-        size: (UBO_VEC4 * 16) as u64,
-        usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    });
-    Ok(Tensor {
-        buffer: std::sync::Arc::new(buffer),
-        shape: vec![UBO_VEC4 * 4],
-        dtype: DType::F32,
-        name: "mlp.w_uniform".into(),
-    })
+fn uniform_block(gpu: &Gpu) -> Tensor {
+    gpu.uniform_f32("mlp.w_uniform", UBO_VEC4)
 }
 
 fn u32_of(v: usize, what: &str) -> Result<u32> {
@@ -779,7 +768,7 @@ fn register_blocked(
     )?;
     for o_base in (0..g.n).step_by(rows) {
         let o_end = (o_base + rows).min(g.n);
-        let wu = uniform_block(gpu)?;
+        let wu = uniform_block(gpu);
         stream.copy(&w4, o_base * k4 * 4, &wu, 0, (o_end - o_base) * k4 * 4)?;
         let params = BlockedParams {
             batch: u32_of(g.batch, "B")?,
@@ -1129,7 +1118,7 @@ fn prepped_uniform(stream: &mut Stream, w: &Tensor, prep: Prep) -> Result<Option
     } else {
         prep_weights(stream, w, prep)?
     };
-    let wu = uniform_block(stream.gpu())?;
+    let wu = uniform_block(stream.gpu());
     stream.copy(&padded, 0, &wu, 0, size)?;
     Ok(Some(wu))
 }
