@@ -296,6 +296,10 @@ enum Command {
         /// Trials per task and method that --strip shows.
         #[arg(long, value_name = "N", default_value_t = 2)]
         strip_trials: usize,
+        /// Contain: where the chain takes the drawer's handle (as `chain contain
+        /// --handle-fit`). Default: relief.
+        #[arg(long, value_name = "FIT")]
+        handle_fit: Option<mechknow::infer::chain::HandleFit>,
         /// Seed of the scene draw.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -351,11 +355,23 @@ struct NetworkArgs {
     /// Default: part with a grasp network, else object.
     #[arg(long, value_name = "ANCHOR")]
     grasp_anchor: Option<mechknow::infer::GraspAnchor>,
+    /// Where place and contain put the object down: network = the regressed states
+    /// (the paper's rule); contact = their height from the clouds, the object's
+    /// lowest point 5 mm above the densest 1 cm slab of the plate's or drawer's
+    /// labelled points; aligned = contact, turned first so an elongated object lies
+    /// along an elongated receptacle. Default: network.
+    #[arg(long, value_name = "FIT")]
+    place_fit: Option<mechknow::infer::PlaceFit>,
 }
 
 impl NetworkArgs {
     fn resolve(self) -> mechknow::Result<mechknow::commands::Networks> {
-        mechknow::commands::resolve_networks(self.model, self.grasp_model, self.grasp_anchor)
+        mechknow::commands::resolve_networks(
+            self.model,
+            self.grasp_model,
+            self.grasp_anchor,
+            self.place_fit,
+        )
     }
 }
 
@@ -425,6 +441,13 @@ enum ChainTask {
         /// else object.
         #[arg(long, value_name = "ANCHOR")]
         grasp_anchor: Option<mechknow::infer::GraspAnchor>,
+        /// Where the case is put down: network = the regressed states (the paper's
+        /// rule); contact = their height from the clouds, the case's lowest point 5 mm
+        /// above the densest 1 cm slab of the drawer's points labelled contain;
+        /// aligned = contact, turned first so the case lies along the interior.
+        /// Default: network.
+        #[arg(long, value_name = "FIT")]
+        place_fit: Option<mechknow::infer::PlaceFit>,
         /// The closed drawer's cloud (PLY/PCD, camera frame).
         #[arg(long, value_name = "FILE")]
         drawer: PathBuf,
@@ -442,6 +465,11 @@ enum ChainTask {
         /// the closed cloud and the handle).
         #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
         pull_direction: Option<String>,
+        /// Where the hand takes the handle: network = the grasp network's grasp;
+        /// relief = that grasp moved to the centroid of the bar, knob or pocket that
+        /// stands out of or lies in the drawer's front next to it. Default: relief.
+        #[arg(long, value_name = "FIT")]
+        handle_fit: Option<mechknow::infer::chain::HandleFit>,
         /// Head camera pose in base_footprint, x,y,z,qx,qy,qz,qw (default: HSR neutral head).
         #[arg(long, value_name = "POSE", allow_hyphen_values = true)]
         camera_pose: Option<String>,
@@ -698,11 +726,13 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     model,
                     grasp_model,
                     grasp_anchor,
+                    place_fit,
                     drawer,
                     case,
                     open_drawer,
                     open_distance,
                     pull_direction,
+                    handle_fit,
                     camera_pose,
                     out,
                 },
@@ -713,6 +743,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     Some(model),
                     grasp_model,
                     grasp_anchor,
+                    place_fit,
                 )?,
                 drawer,
                 case,
@@ -722,6 +753,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     .as_deref()
                     .map(chain::parse_direction)
                     .transpose()?,
+                handle_fit: handle_fit.unwrap_or_default(),
                 camera_in_base: camera_pose
                     .as_deref()
                     .map(infer::parse_camera_pose)
@@ -769,6 +801,7 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                     ChooseArg::Random => mechknow::infer::run::Choice::Random { seed },
                 },
                 grasp_anchor: networks.grasp_anchor,
+                place_fit: networks.place_fit.unwrap_or_default(),
             };
             let gpu = open_gpu(&cli.gpu)?;
             let (result, json) = infer::infer(&gpu, &request)?;
@@ -842,21 +875,23 @@ fn run(cli: Cli) -> mechknow::Result<()> {
             figure,
             strip,
             strip_trials,
+            handle_fit,
             seed,
             json,
         } => {
             let methods = mechknow::commands::success::parse_methods(&method)?;
             let network = methods.contains(&mechknow::sim::Method::Network);
             // The shipped models are looked up only where a network plans.
-            let (model, grasp_model, grasp_anchor) = if network {
+            let (model, grasp_model, grasp_anchor, place_fit) = if network {
                 let n = networks.resolve()?;
-                (Some(n.model), n.grasp_model, n.grasp_anchor)
+                (Some(n.model), n.grasp_model, n.grasp_anchor, n.place_fit)
             } else {
-                // Truth and ICP plan no grasp by a network.
+                // Truth and ICP plan no grasp or place by a network.
                 (
                     networks.model,
                     None,
                     networks.grasp_anchor.unwrap_or_default(),
+                    networks.place_fit,
                 )
             };
             let options = mechknow::sim::SuccessOptions {
@@ -868,6 +903,8 @@ fn run(cli: Cli) -> mechknow::Result<()> {
                 goal_shift_m: None,
                 strip_trials: if strip.is_some() { strip_trials } else { 0 },
                 grasp_anchor,
+                place_fit,
+                handle_fit: handle_fit.unwrap_or_default(),
             };
             options.validate()?;
             if let Some(path) = &strip {

@@ -30,7 +30,7 @@ use serde::Serialize;
 use crate::commands::Networks;
 use crate::gpu::Gpu;
 use crate::infer::candidates::transform_points;
-use crate::infer::chain::{self as steps, horizontal_unit, ChainOptions};
+use crate::infer::chain::{self as steps, horizontal_unit, ChainOptions, HandleFit};
 use crate::infer::input::{load_scene, ObjectCloud, SceneInput};
 use crate::infer::run::{InferOptions, Inference, InferenceResult};
 use crate::infer::trajectory::{interpolate, FramedPose, PosesInFrame};
@@ -64,6 +64,8 @@ pub struct ChainRequest {
     pub open_distance_m: f32,
     /// The outward axis in `base_footprint` instead of the estimate.
     pub pull_direction: Option<Vec3>,
+    /// Where the hand takes the handle.
+    pub handle_fit: HandleFit,
     /// Camera pose in `base_footprint`; `None`: the HSR neutral head.
     pub camera_in_base: Option<Pose>,
     /// Output directory: `chain.json` and `chain.png`.
@@ -110,6 +112,16 @@ pub struct CropStep {
     pub kept_points: usize,
 }
 
+/// Where step 1 put the hand on the handle, in the gravity-aligned base.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HandleStep {
+    pub fit: HandleFit,
+    /// The hand on the handle, where the pull starts.
+    pub grasp: FramedPose,
+    /// The grasp network's own grasp, before the fit.
+    pub network_grasp: FramedPose,
+}
+
 /// Everything the chain computed; serialises to `chain.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct ChainResult {
@@ -119,6 +131,8 @@ pub struct ChainResult {
     pub camera_in_base: FramedPose,
     /// Step 1: the closed drawer alone (its grasp: the handle).
     pub grasp_drawer: InferenceResult,
+    /// Step 1's hand on the handle.
+    pub handle: HandleStep,
     /// Step 2: pulling the handle out.
     pub open: Motion,
     /// Step 3: the open drawer's crop.
@@ -248,6 +262,9 @@ pub fn run(gpu: &Gpu, prepared: &Prepared) -> Result<ChainResult> {
         Inference::load_with_grasp(gpu, &networks.model, networks.grasp_model.as_deref())?;
     let mut options = InferOptions {
         grasp_anchor: networks.grasp_anchor,
+        place_fit: networks
+            .place_fit
+            .unwrap_or(crate::infer::chain::CONTAIN_PLACE_FIT),
         ..InferOptions::default()
     };
     if let Some(p) = request.camera_in_base {
@@ -273,11 +290,13 @@ pub fn run(gpu: &Gpu, prepared: &Prepared) -> Result<ChainResult> {
             infer: options,
             open_distance_m: request.open_distance_m,
             pull_direction: request.pull_direction,
+            handle_fit: request.handle_fit,
         },
     )?;
     let steps::ContainChain {
         grasp_drawer,
         handle_grasp,
+        network_handle_grasp,
         direction,
         direction_source: source,
         crop: b,
@@ -329,6 +348,11 @@ pub fn run(gpu: &Gpu, prepared: &Prepared) -> Result<ChainResult> {
         },
         camera_in_base: FramedPose::new(BASE_FRAME, camera_in_base),
         grasp_drawer,
+        handle: HandleStep {
+            fit: request.handle_fit,
+            grasp: FramedPose::new(BASE_FRAME, handle_grasp),
+            network_grasp: FramedPose::new(BASE_FRAME, network_handle_grasp),
+        },
         open: open_motion,
         crop,
         contain,

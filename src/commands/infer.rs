@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use glam::{Quat, Vec3};
 
 use crate::gpu::Gpu;
-use crate::infer::fusion::GraspAnchor;
+use crate::infer::fusion::{GraspAnchor, PlaceFit};
 use crate::infer::input::{load_scene_with_report, InputReport, SceneInput};
 use crate::infer::run::{Choice, InferOptions, Inference, InferenceResult};
 use crate::infer::Pose;
@@ -34,6 +34,8 @@ pub struct InferRequest {
     pub choice: Choice,
     /// Where grasp states are anchored (`--grasp-anchor`).
     pub grasp_anchor: GraspAnchor,
+    /// How high the support rule puts the moving object down (`--place-fit`).
+    pub place_fit: PlaceFit,
 }
 
 /// Parses `x,y,z,qx,qy,qz,qw` (metres, quaternion normalised; zero or non-finite is an error).
@@ -83,6 +85,7 @@ pub fn infer(gpu: &Gpu, request: &InferRequest) -> Result<(InferenceResult, Stri
     let mut options = InferOptions {
         choice: request.choice,
         grasp_anchor: request.grasp_anchor,
+        place_fit: request.place_fit,
         ..InferOptions::default()
     };
     if let Some(pose) = request.camera_in_base {

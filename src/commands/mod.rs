@@ -17,7 +17,7 @@ pub mod views;
 use std::path::{Path, PathBuf};
 
 use crate::gpu::{AdapterChoice, AdapterClass, Gpu};
-use crate::infer::fusion::GraspAnchor;
+use crate::infer::fusion::{GraspAnchor, PlaceFit};
 
 /// Opens the GPU the way every command does: environment defaults
 /// (`MECHKNOW_ADAPTER`, `WGPU_BACKEND`, `MECHKNOW_KERNELS`), overridden by the
@@ -98,12 +98,14 @@ impl std::str::FromStr for GraspModelArg {
     }
 }
 
-/// The networks and grasp anchor a network command runs with.
+/// The networks, grasp anchor and place height a network command runs with.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Networks {
     pub model: PathBuf,
     pub grasp_model: Option<PathBuf>,
     pub grasp_anchor: GraspAnchor,
+    /// `None`: the command's own default (`network`; `aligned` for contain).
+    pub place_fit: Option<PlaceFit>,
 }
 
 /// Resolves `--model`, `--grasp-model` and `--grasp-anchor` the same way for every
@@ -112,11 +114,12 @@ pub struct Networks {
 /// replaces it); with `--model` the grasp passes run on that model unless
 /// `--grasp-model` names one. The anchor defaults to the grasp network's (`part`: it
 /// was trained to find the graspable part, not the offset) and else to the paper's
-/// (`object`).
+/// (`object`). The place fit is left to the command (`Networks::place_fit`).
 pub fn resolve_networks(
     model: Option<PathBuf>,
     grasp_model: Option<GraspModelArg>,
     grasp_anchor: Option<GraspAnchor>,
+    place_fit: Option<PlaceFit>,
 ) -> crate::Result<Networks> {
     let default_pair = model.is_none() && std::env::var_os("MECHKNOW_MODEL").is_none();
     let model = match model {
@@ -146,6 +149,7 @@ pub fn resolve_networks(
         model,
         grasp_model,
         grasp_anchor,
+        place_fit,
     })
 }
 
@@ -161,17 +165,17 @@ mod tests {
             eprintln!("skipped: MECHKNOW_MODEL or MECHKNOW_GRASP_MODEL is set");
             return;
         }
-        let shipped = resolve_networks(None, None, None).unwrap();
+        let shipped = resolve_networks(None, None, None, None).unwrap();
         assert!(shipped.model.ends_with(SHIPPED_MODEL));
         let grasp = shipped.grasp_model.as_deref().unwrap();
         assert!(grasp.ends_with(SHIPPED_GRASP_MODEL), "{}", grasp.display());
         assert_eq!(shipped.grasp_anchor, GraspAnchor::Part);
         // `none` runs every pass on the pair network, anchored by the paper's rule.
-        let alone = resolve_networks(None, Some("none".parse().unwrap()), None).unwrap();
+        let alone = resolve_networks(None, Some("none".parse().unwrap()), None, None).unwrap();
         assert_eq!(alone.grasp_model, None);
         assert_eq!(alone.grasp_anchor, GraspAnchor::Object);
         // A model of one's own does not get the shipped grasp network.
-        let own = resolve_networks(Some("my.safetensors".into()), None, None).unwrap();
+        let own = resolve_networks(Some("my.safetensors".into()), None, None, None).unwrap();
         assert_eq!(own.model, PathBuf::from("my.safetensors"));
         assert_eq!(own.grasp_model, None);
         assert_eq!(own.grasp_anchor, GraspAnchor::Object);
@@ -180,9 +184,12 @@ mod tests {
             Some("my.safetensors".into()),
             Some("g.safetensors".parse().unwrap()),
             Some(GraspAnchor::Object),
+            Some(PlaceFit::Contact),
         )
         .unwrap();
         assert_eq!(named.grasp_model, Some(PathBuf::from("g.safetensors")));
         assert_eq!(named.grasp_anchor, GraspAnchor::Object);
+        assert_eq!(named.place_fit, Some(PlaceFit::Contact));
+        assert_eq!(own.place_fit, None);
     }
 }

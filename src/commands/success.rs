@@ -61,6 +61,8 @@ pub fn success(
                 gpu,
                 inference: &inference,
                 grasp_anchor: request.options.grasp_anchor,
+                place_fit: request.options.place_fit,
+                handle_fit: request.options.handle_fit,
             };
             trials::run(&request.data, &request.options, Some(&planner), progress)
         }
@@ -292,6 +294,8 @@ pub fn figure(gpu: &Gpu, request: &SuccessRequest, methods: &[Method]) -> Result
         gpu,
         inference,
         grasp_anchor: request.options.grasp_anchor,
+        place_fit: request.options.place_fit,
+        handle_fit: request.options.handle_fit,
     });
     let icp = if methods.contains(&Method::Icp) {
         Some(IcpPlanner::load(

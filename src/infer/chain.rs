@@ -31,7 +31,7 @@ use glam::Vec3;
 
 use super::input::{ObjectCloud, SceneObjects, MIN_OBJECT_POINTS};
 use super::run::{InferOptions, Inference, InferenceResult};
-use super::{Pose, BASE_FRAME};
+use super::{PlaceFit, Pose, BASE_FRAME};
 use crate::gpu::Gpu;
 use crate::io::cloud::PointCloud;
 // The box and its constants live in `data::drawer`, where the generator crops its
@@ -45,6 +45,10 @@ use crate::Error;
 
 /// The class the contain step needs in the model's vocabulary.
 pub const CONTAIN_CLASS: &str = "contain";
+/// How step 4 puts the case down unless told: the network's goal set upright, on
+/// the drawer's floor and along its interior. On the held-out drawers it beats the
+/// regressed states (docs/knowledge.md, "Putting the case down").
+pub const CONTAIN_PLACE_FIT: PlaceFit = PlaceFit::Aligned;
 /// The front face is sought among the points this close to the handle, metres
 /// (within a catalogue cabinet's half width and height, so the sides stay out).
 pub const FACE_RADIUS_M: f32 = 0.12;
@@ -69,6 +73,11 @@ pub fn has_contain(vocabulary: &Vocabulary) -> bool {
 /// both in a gravity-aligned frame: the normal of the front face next to the handle
 /// (module docs).
 pub fn pull_direction(closed: &[[f32; 3]], handle: Vec3) -> crate::Result<Vec3> {
+    front_face(closed, handle).map(|(u, _)| u)
+}
+
+/// [`pull_direction`]'s axis `u` and the mean of the front face's points.
+fn front_face(closed: &[[f32; 3]], handle: Vec3) -> crate::Result<(Vec3, Vec3)> {
     use rand::{RngExt, SeedableRng};
     if closed.is_empty() {
         return Err(Error::Invalid("drawer axis: the cloud is empty".into()));
@@ -134,7 +143,37 @@ pub fn pull_direction(closed: &[[f32; 3]], handle: Vec3) -> crate::Result<Vec3> 
             c.to_array()
         )));
     }
-    Ok(if ahead < 0.0 { -u } else { u })
+    Ok((if ahead < 0.0 { -u } else { u }, m))
+}
+
+/// Points off the front plane by more than this are a handle's relief, metres.
+pub const RELIEF_MIN_M: f32 = 0.004;
+/// A recess is at most this deep (a finger pocket), metres.
+pub const RECESS_MAX_M: f32 = 0.015;
+/// A protrusion reaches at most this far out (a bar or a knob), metres.
+pub const PROTRUSION_MAX_M: f32 = 0.05;
+/// Relief is sought this far across the front from the network's grasp, metres.
+pub const RELIEF_RADIUS_M: f32 = 0.03;
+/// Fewer relief points than this leave the network's grasp as it is.
+pub const RELIEF_MIN_POINTS: usize = 10;
+
+/// The centroid of the closed drawer's relief next to `grasp`: the points within
+/// [`RELIEF_RADIUS_M`] of it across the front (`u`, `face`: [`front_face`]) that stand
+/// out of the front plane by [`RELIEF_MIN_M`] to [`PROTRUSION_MAX_M`], or lie in it by
+/// [`RELIEF_MIN_M`] to [`RECESS_MAX_M`]. `None` with fewer than [`RELIEF_MIN_POINTS`].
+pub fn relief_centroid(closed: &[[f32; 3]], grasp: Vec3, u: Vec3, face: Vec3) -> Option<Vec3> {
+    let relief: Vec<Vec3> = closed
+        .iter()
+        .map(|p| Vec3::from(*p))
+        .filter(|p| {
+            let d = u.dot(*p - face);
+            let across = (*p - grasp) - u * u.dot(*p - grasp);
+            across.length() < RELIEF_RADIUS_M
+                && ((RELIEF_MIN_M..=PROTRUSION_MAX_M).contains(&d)
+                    || (RELIEF_MIN_M..=RECESS_MAX_M).contains(&-d))
+        })
+        .collect();
+    (relief.len() >= RELIEF_MIN_POINTS).then(|| relief.iter().sum::<Vec3>() / relief.len() as f32)
 }
 
 /// How to run the steps.
@@ -146,6 +185,45 @@ pub struct ChainOptions {
     pub open_distance_m: f32,
     /// The outward axis instead of the estimate (horizontal part used).
     pub pull_direction: Option<Vec3>,
+    /// Where the hand takes the handle.
+    pub handle_fit: HandleFit,
+}
+
+/// Where step 1 puts the hand on the handle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HandleFit {
+    /// The grasp network's grasp, as `infer` gives it.
+    Network,
+    /// That grasp moved to the centroid of the front's relief next to it
+    /// ([`relief_centroid`]): the bar, knob or finger pocket that stands out of or
+    /// lies in the front plane step 2 finds. Labels strewn over the front beside a
+    /// small handle put the network's grasp a centimetre or more off it; the relief
+    /// is the handle's own shape. Without relief there, the network's grasp.
+    #[default]
+    Relief,
+}
+
+impl HandleFit {
+    pub fn name(self) -> &'static str {
+        match self {
+            HandleFit::Network => "network",
+            HandleFit::Relief => "relief",
+        }
+    }
+}
+
+impl std::str::FromStr for HandleFit {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "network" => Ok(HandleFit::Network),
+            "relief" => Ok(HandleFit::Relief),
+            _ => Err(format!(
+                "unknown handle fit '{s}' (expected network or relief)"
+            )),
+        }
+    }
 }
 
 /// What the steps found, everything in [`BASE_FRAME`].
@@ -153,8 +231,10 @@ pub struct ChainOptions {
 pub struct ContainChain {
     /// Step 1: the closed drawer alone.
     pub grasp_drawer: InferenceResult,
-    /// Its grasp: the hand on the handle, `H0`.
+    /// Its grasp: the hand on the handle, `H0` (after [`HandleFit`]).
     pub handle_grasp: Pose,
+    /// The grasp network's own grasp of the handle, before [`HandleFit`].
+    pub network_handle_grasp: Pose,
     /// Step 2: the unit outward axis and whether it was `given` or `estimated`.
     pub direction: Vec3,
     pub direction_source: &'static str,
@@ -263,6 +343,17 @@ pub fn plan(
         ),
     };
     let d = options.open_distance_m;
+    let network_handle = handle_grasp;
+    let mut handle_grasp = handle_grasp;
+    if options.handle_fit == HandleFit::Relief {
+        let relief = front_face(&closed.points, handle)
+            .ok()
+            .and_then(|(_, face)| relief_centroid(&closed.points, handle, direction, face));
+        if let Some(c) = relief {
+            handle_grasp.position = c;
+        }
+    }
+    let handle = handle_grasp.position;
 
     // 3. Crop the open drawer's cloud to the exposed drawer.
     let crop = open_drawer_box(&closed.points, handle, direction, d)
@@ -314,6 +405,7 @@ pub fn plan(
     Ok(ContainChain {
         grasp_drawer,
         handle_grasp,
+        network_handle_grasp: network_handle,
         direction,
         direction_source,
         crop,

@@ -44,6 +44,7 @@ use glam::{DVec3, Vec3};
 use serde::{Deserialize, Serialize};
 
 use super::{Function, InferError, InferResult, NetworkOutput, Pose, NUM_CLASSES};
+use crate::data::states::along_width;
 use crate::vocab::Vocabulary;
 
 pub use crate::vocab::ObjectRole;
@@ -65,6 +66,9 @@ pub struct FusionConfig {
     /// Where a grasp state's position is anchored.
     #[serde(default)]
     pub grasp_anchor: GraspAnchor,
+    /// How the support rule's last states are set in height.
+    #[serde(default)]
+    pub place_fit: PlaceFit,
 }
 
 impl Default for FusionConfig {
@@ -72,9 +76,74 @@ impl Default for FusionConfig {
         FusionConfig {
             min_function_points: 100,
             grasp_anchor: GraspAnchor::default(),
+            place_fit: PlaceFit::default(),
         }
     }
 }
+
+/// Where the support rule (place, and added classes that follow it, such as
+/// contain) puts the moving object down: the states after S1.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlaceFit {
+    /// As the offsets regress them (the paper's rule).
+    #[default]
+    Network,
+    /// The network's plan set upright and in height from the clouds: every state
+    /// after S1 keeps only its turn about the vertical from S1 (the labels of the
+    /// rule turn the object no other way), then moves along +z by the one amount that puts the lowest point of the moving object's
+    /// cloud, carried rigidly from S1 to the last state, [`CONTACT_CLEARANCE_M`] above
+    /// the surface: the mean height of the activated object's points of the decided
+    /// class in their densest horizontal slab of ±[`CONTACT_SLAB_M`] (the plate's
+    /// well, the drawer's floor; walls and rims spread over many slabs). A regressed
+    /// height a centimetre low pushes a case into a drawer's floor; one a few
+    /// centimetres high drops it.
+    Contact,
+    /// [`PlaceFit::Contact`], and first the states after S1 turned about the
+    /// vertical through the last one so that the carried object's long axis in plan
+    /// lies along the long axis of those surface points, the smaller way; only where
+    /// both are elongated ([`ALIGN_MIN_ELONGATION`]): a case into a drawer, not a cup
+    /// onto a round plate.
+    Aligned,
+}
+
+impl PlaceFit {
+    pub fn name(self) -> &'static str {
+        match self {
+            PlaceFit::Network => "network",
+            PlaceFit::Contact => "contact",
+            PlaceFit::Aligned => "aligned",
+        }
+    }
+}
+
+impl std::str::FromStr for PlaceFit {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "network" => Ok(PlaceFit::Network),
+            "contact" => Ok(PlaceFit::Contact),
+            "aligned" => Ok(PlaceFit::Aligned),
+            _ => Err(format!(
+                "unknown place fit '{s}' (expected network, contact or aligned)"
+            )),
+        }
+    }
+}
+
+/// Half the height of the horizontal slab [`PlaceFit::Contact`] finds the surface
+/// in, metres: above the sensor's scatter of a few millimetres about a floor, below a
+/// drawer's or a plate's step.
+pub const CONTACT_SLAB_M: f32 = 0.005;
+/// The gap [`PlaceFit::Contact`] leaves under the moving object's lowest seen point,
+/// metres: a view from above misses the rounded bottom edge of a case by up to about
+/// a centimetre, and a drop that short is harmless where a push into the floor is not.
+pub const CONTACT_CLEARANCE_M: f32 = 0.01;
+/// [`PlaceFit::Aligned`] turns only where both point sets are at least this many
+/// times longer than wide in plan (the square root of their horizontal covariance's
+/// eigenvalue ratio): a partial view of a round plate stays under it, a case and an
+/// open drawer's interior lie above.
+pub const ALIGN_MIN_ELONGATION: f32 = 1.5;
 
 /// Where a grasp state's position comes from (its orientation is always the offset's).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -426,6 +495,11 @@ pub fn fuse_with(
             )
         })
         .collect::<InferResult<Vec<_>>>()?;
+    let mut states = states;
+    if function == Function::Support && config.place_fit != PlaceFit::Network {
+        let align = config.place_fit == PlaceFit::Aligned;
+        settle_on_contact(&points, label, (moving, other), align, &mut states);
+    }
     Ok(FusionOutcome {
         function,
         class,
@@ -434,6 +508,124 @@ pub fn fuse_with(
         states,
         ignored_points,
     })
+}
+
+/// The mean of the values in the densest window of width `2 * half` (the first of
+/// equals, lowest first), `None` for none.
+fn densest_slab(mut values: Vec<f32>, half: f32) -> Option<f32> {
+    values.sort_by(f32::total_cmp);
+    let (mut best, mut lo) = (None::<(usize, usize)>, 0);
+    for hi in 0..values.len() {
+        while values[hi] - values[lo] > 2.0 * half {
+            lo += 1;
+        }
+        if best.is_none_or(|(a, b)| hi - lo > b - a) {
+            best = Some((lo, hi));
+        }
+    }
+    let (a, b) = best?;
+    Some(values[a..=b].iter().map(|&v| f64::from(v)).sum::<f64>() as f32 / (b - a + 1) as f32)
+}
+
+/// The long axis in plan of `points`: its angle from +x in (-90, 90] degrees, as
+/// radians, and the elongation (the square root of the horizontal covariance's
+/// eigenvalue ratio, at least 1). `None` for fewer than three points or no spread.
+pub fn plan_axis(points: impl Iterator<Item = Vec3> + Clone) -> Option<(f32, f32)> {
+    let n = points.clone().count();
+    if n < 3 {
+        return None;
+    }
+    let m = points.clone().fold(DVec3::ZERO, |s, p| s + p.as_dvec3()) / n as f64;
+    let (mut sxx, mut sxy, mut syy) = (0f64, 0f64, 0f64);
+    for p in points {
+        let (dx, dy) = (f64::from(p.x) - m.x, f64::from(p.y) - m.y);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    let (half_trace, det) = (0.5 * (sxx + syy), sxx * syy - sxy * sxy);
+    let root = (half_trace * half_trace - det).max(0.0).sqrt();
+    let (major, minor) = (half_trace + root, half_trace - root);
+    if major <= 0.0 {
+        return None;
+    }
+    let elongation = if minor > 0.0 {
+        (major / minor).sqrt()
+    } else {
+        f64::INFINITY
+    };
+    Some((
+        (0.5 * (2.0 * sxy).atan2(sxx - syy)) as f32,
+        elongation as f32,
+    ))
+}
+
+/// The turn about +z in `q` (its twist about the vertical).
+fn yaw_part(q: glam::Quat) -> glam::Quat {
+    let twist = glam::Quat::from_xyzw(0.0, 0.0, q.z, q.w);
+    // A half turn about a horizontal axis has no twist; keep the object as it was.
+    if twist.length_squared() > 1e-12 {
+        twist.normalize()
+    } else {
+        glam::Quat::IDENTITY
+    }
+}
+
+/// [`PlaceFit::Contact`] (and with `align`, [`PlaceFit::Aligned`]'s turn first) on
+/// the support rule's states: `moving`'s points are carried rigidly from S1 to the
+/// last state and set down on `other`'s points of class `label`. Returns the lift
+/// (negative: lowered); `None` (states unchanged) with fewer than two states or an
+/// empty point set.
+fn settle_on_contact(
+    points: &[LabelledPoint],
+    label: u8,
+    (moving, other): (ObjectRole, ObjectRole),
+    align: bool,
+    states: &mut [Pose],
+) -> Option<f32> {
+    if states.len() < 2 {
+        return None;
+    }
+    let first = states[0];
+    let surface = || {
+        points
+            .iter()
+            .filter(move |p| p.role == other && p.class == label)
+            .map(|p| p.position)
+    };
+    let carried = |states: &[Pose]| {
+        let carry = states[states.len() - 1] * first.inverse();
+        points
+            .iter()
+            .filter(move |p| p.role == moving)
+            .map(move |p| carry.transform_point(p.position))
+    };
+    // The labels of the support rule only turn the object about the vertical, so a
+    // regressed tilt of a few degrees is noise, and it lowers one end of a case.
+    for s in &mut states[1..] {
+        s.orientation =
+            (yaw_part(s.orientation * first.orientation.inverse()) * first.orientation).normalize();
+    }
+    if align {
+        let long = |axis: Option<(f32, f32)>| axis.filter(|&(_, e)| e >= ALIGN_MIN_ELONGATION);
+        if let (Some((to, _)), Some((from, _))) =
+            (long(plan_axis(surface())), long(plan_axis(carried(states))))
+        {
+            let turn = along_width(to - from);
+            let pivot = states[states.len() - 1].position;
+            for s in &mut states[1..] {
+                s.position = pivot + turn * (s.position - pivot);
+                s.orientation = (turn * s.orientation).normalize();
+            }
+        }
+    }
+    let lowest = carried(states).map(|p| p.z).reduce(f32::min)?;
+    let floor = densest_slab(surface().map(|p| p.z).collect(), CONTACT_SLAB_M)?;
+    let lift = floor + CONTACT_CLEARANCE_M - lowest;
+    for s in &mut states[1..] {
+        s.position.z += lift;
+    }
+    Some(lift)
 }
 
 /// A grasp state of `role`'s points by `anchor`: the offset re-anchored on all of

@@ -40,7 +40,7 @@ use serde::{Deserialize, Serialize};
 
 pub use fusion::{
     fuse, fuse_with, grasp_pose, grasp_pose_with, ClassCounts, FusionConfig, FusionOutcome,
-    GraspAnchor, ObjectRole, VocabClass,
+    GraspAnchor, ObjectRole, PlaceFit, VocabClass,
 };
 pub use run::{run, InferOptions, Inference, InferenceResult};
 pub use trajectory::{

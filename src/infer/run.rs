@@ -35,7 +35,9 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::candidates::{self, Candidate};
-use super::fusion::{self, ClassCounts, FusionConfig, FusionOutcome, GraspAnchor, ObjectRole};
+use super::fusion::{
+    self, ClassCounts, FusionConfig, FusionOutcome, GraspAnchor, ObjectRole, PlaceFit,
+};
 use super::input::SceneObjects;
 use super::trajectory::{self, PlanFrame, PlanResult, StepLimits, TrajectoryConfig};
 use super::{neutral_camera_pose, Function, NetworkOutput, Pose, BASE_FRAME};
@@ -101,6 +103,8 @@ pub struct InferOptions {
     pub choice: Choice,
     /// Where grasp states are anchored.
     pub grasp_anchor: GraspAnchor,
+    /// How high the support rule puts the moving object down.
+    pub place_fit: PlaceFit,
 }
 
 impl Default for InferOptions {
@@ -114,6 +118,7 @@ impl Default for InferOptions {
             only_pair: None,
             choice: Choice::Best,
             grasp_anchor: GraspAnchor::default(),
+            place_fit: PlaceFit::default(),
         }
     }
 }
@@ -415,6 +420,7 @@ impl Inference {
                 .min_function_points
                 .unwrap_or(self.min_function_points),
             grasp_anchor: options.grasp_anchor,
+            place_fit: options.place_fit,
         };
         let cands = match options.only_pair {
             Some((a, b)) => {

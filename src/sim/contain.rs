@@ -46,7 +46,7 @@ use crate::data::shard::ObjectSource;
 use crate::data::states::Placement;
 use crate::data::{catalogue, surface, views, Category, Function, LabelledCloud, Mesh, Part};
 use crate::gpu::Gpu;
-use crate::infer::chain::{self, ChainError, ChainOptions};
+use crate::infer::chain::{self, ChainError, ChainOptions, HandleFit};
 use crate::infer::fusion::ObjectRole;
 use crate::infer::input::ObjectCloud;
 use crate::infer::run::{InferOptions, Inference};
@@ -557,6 +557,7 @@ pub fn chain_plan(
     gpu: &Gpu,
     inference: &Inference,
     infer: InferOptions,
+    handle_fit: HandleFit,
     scene: &ChainScene<'_>,
 ) -> std::result::Result<(Function, ObjectRole, Vec<Pose>, Pose), Cause> {
     let failed = |e: Error| Cause::new("plan failed", e.to_string());
@@ -601,6 +602,7 @@ pub fn chain_plan(
         infer,
         open_distance_m: opening_m,
         pull_direction: None,
+        handle_fit,
     };
     let steps = chain::plan(gpu, inference, &closed, &case, &open, &options).map_err(|e| {
         let kind = match &e {

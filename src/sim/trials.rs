@@ -24,12 +24,12 @@ use crate::data::states::{state_poses, ObjectGeometry, PlacedObject};
 use crate::data::{catalogue, surface, Category, Function, Mesh};
 use crate::gpu::Gpu;
 use crate::infer::fusion::{ClassCounts, FusionOutcome, ObjectRole};
-use crate::infer::fusion::{GraspAnchor, MIN_GRASP_PART_POINTS};
+use crate::infer::fusion::{GraspAnchor, PlaceFit, MIN_GRASP_PART_POINTS};
 use crate::infer::icp::{self, IcpLibrary, IcpOptions, IcpTarget};
 use crate::infer::input::{ObjectCloud, SceneObjects};
 use crate::infer::run::{InferOptions, Inference};
 use crate::infer::trajectory::{self, PlanFrame, TrajectoryConfig};
-use crate::infer::{Pose, BASE_FRAME};
+use crate::infer::{chain, Pose, BASE_FRAME};
 use crate::{Error, Result};
 
 /// The tasks of the paper's robot experiments, plus grasp, plus the few-shot contain
@@ -158,6 +158,13 @@ pub struct SuccessOptions {
     /// Where the network's grasp states are anchored (as `mechknow infer
     /// --grasp-anchor`).
     pub grasp_anchor: GraspAnchor,
+    /// Where the network's support-rule plans put the moving object down (as
+    /// `mechknow infer --place-fit`); `None`: `network` for place, and
+    /// [`chain::CONTAIN_PLACE_FIT`] for contain, as `mechknow chain contain`.
+    pub place_fit: Option<PlaceFit>,
+    /// Where the contain chain takes the drawer's handle (as `mechknow chain contain
+    /// --handle-fit`).
+    pub handle_fit: chain::HandleFit,
 }
 
 impl Default for SuccessOptions {
@@ -171,6 +178,8 @@ impl Default for SuccessOptions {
             goal_shift_m: None,
             strip_trials: 0,
             grasp_anchor: GraspAnchor::default(),
+            place_fit: None,
+            handle_fit: chain::HandleFit::default(),
         }
     }
 }
@@ -386,6 +395,9 @@ pub struct NetworkPlanner<'a> {
     pub gpu: &'a Gpu,
     pub inference: &'a Inference,
     pub grasp_anchor: GraspAnchor,
+    pub place_fit: Option<PlaceFit>,
+    /// Where the contain chain takes the drawer's handle.
+    pub handle_fit: chain::HandleFit,
 }
 
 /// The ICP side of `Method::Icp`: training samples per pair type and the registration
@@ -602,6 +614,7 @@ pub fn network_plan(
             &objects,
             &InferOptions {
                 grasp_anchor: planner.grasp_anchor,
+                place_fit: planner.place_fit.unwrap_or_default(),
                 ..InferOptions::default()
             },
         )
@@ -637,8 +650,10 @@ pub fn contain_network_plan(
         planner.inference,
         InferOptions {
             grasp_anchor: planner.grasp_anchor,
+            place_fit: planner.place_fit.unwrap_or(chain::CONTAIN_PLACE_FIT),
             ..InferOptions::default()
         },
+        planner.handle_fit,
         &contain::ChainScene {
             points: &set.points[index * n * 4..(index + 1) * n * 4],
             drawer: &drawer,

@@ -2,8 +2,9 @@
 
 use glam::{Quat, Vec3};
 use mechknow::infer::fusion::{
-    fuse, grasp_pose, grasp_pose_with, peak_centroid, FusionConfig, GraspAnchor, ObjectRole,
-    MIN_GRASP_PART_POINTS, PEAK_RADIUS_M,
+    fuse, grasp_pose, grasp_pose_with, peak_centroid, plan_axis, FusionConfig, GraspAnchor,
+    ObjectRole, PlaceFit, ALIGN_MIN_ELONGATION, CONTACT_CLEARANCE_M, MIN_GRASP_PART_POINTS,
+    PEAK_RADIUS_M,
 };
 use mechknow::infer::trajectory::{
     camera_pose_in_base, hand_waypoints, interpolate, neutral_camera_pose, plan, StepLimits,
@@ -190,6 +191,119 @@ fn support_moves_the_associated_object_onto_the_plate() {
     assert_eq!(f.function, Function::Support);
     assert_eq!(f.moving_object, Some(ObjectRole::Associated));
     assert_states(&f.states, [cup_bottom, plate, plate]);
+}
+
+/// A drawer's exposed interior (activated, labelled support: a floor 30 x 10 cm at
+/// z = 0.4 and a back wall 15 cm high) and a 16 x 5 x 3 cm case (associated, labelled
+/// support) turned 40 degrees, with offsets that lift the case 10 cm above the
+/// interior's centroid, tilted 5 degrees.
+fn drawer_and_case() -> (NetworkOutput, Vec<Vec3>) {
+    let tilt = Quat::from_rotation_x(5f32.to_radians());
+    let o = |p: [f32; 3], q: Quat| [p[0], p[1], p[2], q.x, q.y, q.z, q.w];
+    let mut out = empty_output([
+        o([0.0; 3], Quat::IDENTITY),
+        o([0.0, 0.0, 0.2], tilt),
+        o([0.0, 0.0, 0.1], Quat::from_rotation_z(0.2) * tilt),
+    ]);
+    let mut push = |p: Vec3, flag: f32| {
+        out.points.push([p.x, p.y, p.z, flag]);
+        out.labels.push(Function::Support.class_id());
+    };
+    for i in 0..31 {
+        for j in 0..11 {
+            let x = -0.15 + 0.01 * i as f32;
+            push(Vec3::new(x, -0.05 + 0.01 * j as f32, 0.4), ACTIVATED);
+        }
+    }
+    for i in 0..11 {
+        for k in 2..17 {
+            let x = -0.15 + 0.03 * i as f32;
+            push(Vec3::new(x, 0.05, 0.4 + 0.01 * k as f32), ACTIVATED);
+        }
+    }
+    let turn = Quat::from_rotation_z(40f32.to_radians());
+    let mut case = Vec::new();
+    for i in 0..17 {
+        for j in 0..5 {
+            for z in [0.0, 0.03] {
+                let local = Vec3::new(-0.08 + 0.01 * i as f32, -0.025 + 0.0125 * j as f32, z);
+                let p = Vec3::new(0.5, 0.3, 0.9) + turn * local;
+                push(p, ASSOCIATED);
+                case.push(p);
+            }
+        }
+    }
+    (out, case)
+}
+
+#[test]
+fn place_fit_sets_the_case_down_upright_on_the_floor_and_along_the_drawer() {
+    let (out, case) = drawer_and_case();
+    let fused = |fit| {
+        let config = FusionConfig {
+            place_fit: fit,
+            ..FusionConfig::default()
+        };
+        let f = fuse(&out, &config).unwrap();
+        assert_eq!(f.function, Function::Support);
+        f.states
+    };
+    let carried = |states: &[Pose]| -> Vec<Vec3> {
+        let carry = states[2] * states[0].inverse();
+        case.iter().map(|p| carry.transform_point(*p)).collect()
+    };
+    let lowest = |states: &[Pose]| {
+        carried(states)
+            .iter()
+            .map(|p| p.z)
+            .fold(f32::INFINITY, f32::min)
+    };
+    let tilt = |states: &[Pose]| {
+        ((states[2].orientation * states[0].orientation.inverse()) * Vec3::Z).angle_between(Vec3::Z)
+    };
+    let long_axis = |states: &[Pose]| plan_axis(carried(states).into_iter()).unwrap();
+    let on_floor = 0.4 + CONTACT_CLEARANCE_M;
+
+    // The regressed states: 10 cm above the interior's centroid, tilted.
+    let network = fused(PlaceFit::Network);
+    assert!(lowest(&network) - on_floor > 0.05, "{network:?}");
+    assert!(tilt(&network) > 4f32.to_radians());
+    assert_eq!(fused(PlaceFit::default()), network);
+
+    // Contact: upright, its lowest point the clearance above the floor (not above the
+    // wall's points, which spread over many slabs), the lift between S2 and S3 kept.
+    let contact = fused(PlaceFit::Contact);
+    assert!((lowest(&contact) - on_floor).abs() < 1e-4, "{contact:?}");
+    assert!(tilt(&contact) < 1e-3, "{}", tilt(&contact));
+    let rise = |s: &[Pose]| s[1].position.z - s[2].position.z;
+    assert!((rise(&contact) - rise(&network)).abs() < 1e-4);
+    assert_eq!(contact[0], network[0], "S1 stays where the case is");
+    // It keeps the network's turn about the vertical: the case is not along the drawer.
+    let (angle, elongation) = long_axis(&contact);
+    assert!(elongation > ALIGN_MIN_ELONGATION);
+    assert!(angle.to_degrees().abs() > 30.0, "{}", angle.to_degrees());
+
+    // Aligned: the same, and the case's long axis along the floor's (x).
+    let aligned = fused(PlaceFit::Aligned);
+    assert!((lowest(&aligned) - on_floor).abs() < 1e-4);
+    assert!(tilt(&aligned) < 1e-3);
+    let (angle, _) = long_axis(&aligned);
+    assert!(angle.to_degrees().abs() < 1.0, "{}", angle.to_degrees());
+    assert!(
+        aligned[2].position.distance(contact[2].position) < 1e-5,
+        "turned about S3"
+    );
+
+    // A round surface gives no long axis to turn to.
+    let disk: Vec<Vec3> = (0..200)
+        .map(|i| {
+            let (r, t) = (0.1 * ((i % 10) as f32 + 1.0) / 10.0, i as f32 * 0.61);
+            Vec3::new(r * t.cos(), r * t.sin(), 0.0)
+        })
+        .collect();
+    assert!(plan_axis(disk.into_iter()).unwrap().1 < ALIGN_MIN_ELONGATION);
+    assert_eq!("aligned".parse::<PlaceFit>(), Ok(PlaceFit::Aligned));
+    assert!("upright".parse::<PlaceFit>().is_err());
 }
 
 #[test]

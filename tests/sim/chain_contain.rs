@@ -7,7 +7,9 @@ use std::path::{Path, PathBuf};
 use crate::common::{gpu, mechknow, Rng};
 use glam::{Quat, Vec3};
 use mechknow::data::shard::SceneSet;
-use mechknow::infer::chain::{open_drawer_box, pull_direction, ChainError};
+use mechknow::infer::chain::{
+    open_drawer_box, pull_direction, relief_centroid, ChainError, HandleFit, RELIEF_MIN_POINTS,
+};
 use mechknow::infer::fusion::{fuse, fuse_with, FusionConfig};
 use mechknow::infer::trajectory::{plan_in, PlanFrame, TrajectoryConfig};
 use mechknow::infer::{
@@ -187,6 +189,78 @@ fn write_camera_ply(path: &Path, base: &[[f32; 3]]) -> PathBuf {
     )
     .unwrap();
     path.to_path_buf()
+}
+
+/// A cabinet front at x = 1 (outward -x) with its top behind it, and a finger pocket
+/// 12 x 3.5 cm recessed 9 mm into the front about (y, z) = (0, 0.5375).
+fn front_with_pocket(pocket: bool) -> Vec<[f32; 3]> {
+    let mut front = Vec::new();
+    grid([1.0, -0.2, 0.3], [1.0, 0.2, 0.6], 0.005, &mut front);
+    let in_pocket = |p: &[f32; 3]| pocket && p[1].abs() <= 0.06 && (0.52..=0.555).contains(&p[2]);
+    let mut cloud: Vec<[f32; 3]> = front
+        .into_iter()
+        .map(|p| {
+            if in_pocket(&p) {
+                [1.009, p[1], p[2]]
+            } else {
+                p
+            }
+        })
+        .collect();
+    grid([1.02, -0.2, 0.6], [1.4, 0.2, 0.6], 0.02, &mut cloud);
+    cloud
+}
+
+#[test]
+fn the_handle_fit_moves_the_grasp_into_the_pocket_or_onto_the_bar_beside_it() {
+    let (u, face) = (Vec3::NEG_X, Vec3::new(1.0, 0.0, 0.45));
+    let cloud = front_with_pocket(true);
+    assert!(
+        pull_direction(&cloud, Vec3::new(1.0, 0.0, 0.5))
+            .unwrap()
+            .distance(u)
+            < 1e-3
+    );
+    // A network grasp 2 cm below the pocket and 1.5 cm aside, on the flat front.
+    let guess = Vec3::new(1.0, 0.015, 0.52 - 0.005);
+    let c = relief_centroid(&cloud, guess, u, face).unwrap();
+    assert!(
+        c.x > 1.008,
+        "the fit lies in the pocket, not on the front: {c}"
+    );
+    assert!((c.z - 0.5375).abs() < 0.01, "{c}");
+    assert!(c.y.abs() < 0.03, "{c}");
+    // A flat front has no relief: the network's grasp stays.
+    assert_eq!(
+        relief_centroid(&front_with_pocket(false), guess, u, face),
+        None
+    );
+    // Relief too far across is not this handle's.
+    let far = Vec3::new(1.0, 0.15, 0.4);
+    assert_eq!(relief_centroid(&cloud, far, u, face), None);
+    // A bar 3.5 cm out of the front, 12 cm long at z = 0.45.
+    let mut with_bar = front_with_pocket(false);
+    grid(
+        [0.965, -0.06, 0.45],
+        [0.965, 0.06, 0.45],
+        0.005,
+        &mut with_bar,
+    );
+    let c = relief_centroid(&with_bar, Vec3::new(1.0, 0.01, 0.46), u, face).unwrap();
+    assert!(
+        (c.x - 0.965).abs() < 1e-4 && (c.z - 0.45).abs() < 1e-4,
+        "{c}"
+    );
+    // Fewer relief points than the minimum are noise.
+    let mut speck = front_with_pocket(false);
+    speck.extend((0..RELIEF_MIN_POINTS - 1).map(|i| [0.99, 0.001 * i as f32, 0.45]));
+    assert_eq!(
+        relief_centroid(&speck, Vec3::new(1.0, 0.0, 0.45), u, face),
+        None
+    );
+    assert_eq!("network".parse::<HandleFit>(), Ok(HandleFit::Network));
+    assert_eq!(HandleFit::default(), HandleFit::Relief);
+    assert!("knob".parse::<HandleFit>().is_err());
 }
 
 #[test]

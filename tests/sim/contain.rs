@@ -448,6 +448,8 @@ fn contain_trials_judge_the_truth_a_shifted_goal_and_an_untrained_network() {
         gpu,
         inference: &inference,
         grasp_anchor: Default::default(),
+        place_fit: None,
+        handle_fit: Default::default(),
     };
     let options = SuccessOptions {
         tasks: vec![Task::Contain],
