@@ -158,7 +158,8 @@ pub const RELIEF_RADIUS_M: f32 = 0.03;
 pub const RELIEF_MIN_POINTS: usize = 10;
 
 /// The centroid of the closed drawer's relief next to `grasp`: the points within
-/// [`RELIEF_RADIUS_M`] of it across the front (`u`, `face`: [`front_face`]) that stand
+/// [`RELIEF_RADIUS_M`] of it across the front (`u` and `face`: the axis of
+/// [`pull_direction`] and a point of the front plane) that stand
 /// out of the front plane by [`RELIEF_MIN_M`] to [`PROTRUSION_MAX_M`], or lie in it by
 /// [`RELIEF_MIN_M`] to [`RECESS_MAX_M`]. `None` with fewer than [`RELIEF_MIN_POINTS`].
 pub fn relief_centroid(closed: &[[f32; 3]], grasp: Vec3, u: Vec3, face: Vec3) -> Option<Vec3> {
@@ -204,27 +205,10 @@ pub enum HandleFit {
     Relief,
 }
 
-impl HandleFit {
-    pub fn name(self) -> &'static str {
-        match self {
-            HandleFit::Network => "network",
-            HandleFit::Relief => "relief",
-        }
-    }
-}
-
-impl std::str::FromStr for HandleFit {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "network" => Ok(HandleFit::Network),
-            "relief" => Ok(HandleFit::Relief),
-            _ => Err(format!(
-                "unknown handle fit '{s}' (expected network or relief)"
-            )),
-        }
-    }
-}
+option_names!("handle fit", HandleFit {
+    Network = "network",
+    Relief = "relief",
+});
 
 /// What the steps found, everything in [`BASE_FRAME`].
 #[derive(Clone, Debug)]

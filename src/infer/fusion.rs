@@ -107,29 +107,11 @@ pub enum PlaceFit {
     Aligned,
 }
 
-impl PlaceFit {
-    pub fn name(self) -> &'static str {
-        match self {
-            PlaceFit::Network => "network",
-            PlaceFit::Contact => "contact",
-            PlaceFit::Aligned => "aligned",
-        }
-    }
-}
-
-impl std::str::FromStr for PlaceFit {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "network" => Ok(PlaceFit::Network),
-            "contact" => Ok(PlaceFit::Contact),
-            "aligned" => Ok(PlaceFit::Aligned),
-            _ => Err(format!(
-                "unknown place fit '{s}' (expected network, contact or aligned)"
-            )),
-        }
-    }
-}
+option_names!("place fit", PlaceFit {
+    Network = "network",
+    Contact = "contact",
+    Aligned = "aligned",
+});
 
 /// Half the height of the horizontal slab [`PlaceFit::Contact`] finds the surface
 /// in, metres: above the sensor's scatter of a few millimetres about a floor, below a
@@ -166,29 +148,11 @@ pub enum GraspAnchor {
     Peak,
 }
 
-impl GraspAnchor {
-    pub fn name(self) -> &'static str {
-        match self {
-            GraspAnchor::Object => "object",
-            GraspAnchor::Part => "part",
-            GraspAnchor::Peak => "peak",
-        }
-    }
-}
-
-impl std::str::FromStr for GraspAnchor {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "object" => Ok(GraspAnchor::Object),
-            "part" => Ok(GraspAnchor::Part),
-            "peak" => Ok(GraspAnchor::Peak),
-            _ => Err(format!(
-                "unknown grasp anchor '{s}' (expected object, part or peak)"
-            )),
-        }
-    }
-}
+option_names!("grasp anchor", GraspAnchor {
+    Object = "object",
+    Part = "part",
+    Peak = "peak",
+});
 
 /// Fewest grasp-labelled points [`GraspAnchor::Part`] anchors on: a few stray labels
 /// are no part.
