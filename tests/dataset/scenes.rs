@@ -10,6 +10,7 @@ use mechknow::data::pairs::{point_label, PAIR_TYPES};
 use mechknow::data::resample::Padding;
 use mechknow::data::scene::{anchor, build_scene, Candidates, ObjectModel, Scene, SceneConfig};
 use mechknow::data::shard::{self, load_split, ShardInfo, Split};
+use mechknow::data::views::Visibility;
 use mechknow::data::{Category, Function, LabelledCloud, Part};
 use mechknow::infer::{fuse, FusionConfig, NetworkOutput, ObjectRole};
 
@@ -1036,6 +1037,13 @@ fn config_files_and_errors() {
     let varied = GenerateConfig::load(&root.join("data-varied.toml")).unwrap();
     assert_eq!(varied.augmentation.yaw_deg, [0.0, 360.0]);
     generate::split_assignment(&varied).unwrap();
+    // Table I's fully visible twin of the shipped model's data differs in that alone.
+    let orders = GenerateConfig::load(&root.join("data-orders.toml")).unwrap();
+    let mut full = GenerateConfig::load(&root.join("data-orders-full.toml")).unwrap();
+    assert_eq!(full.views.visibility, Visibility::Full);
+    assert_eq!(orders.views.visibility, Visibility::Partial);
+    full.views.visibility = Visibility::Partial;
+    assert_eq!(full, orders);
     // The paper's few-shot view counts, one view of each of 7 drawers and 15 cases.
     let few = GenerateConfig::load(&root.join("data-contain-varied.toml")).unwrap();
     let train = &generate::split_assignment(&few).unwrap()[&Split::Train];
