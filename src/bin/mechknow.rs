@@ -356,10 +356,11 @@ struct NetworkArgs {
     #[arg(long, value_name = "ANCHOR")]
     grasp_anchor: Option<mechknow::infer::GraspAnchor>,
     /// Where place and contain put the object down: network = the regressed states
-    /// (the paper's rule); contact = their height from the clouds, the object's
-    /// lowest point 5 mm above the densest 1 cm slab of the plate's or drawer's
-    /// labelled points; aligned = contact, turned first so an elongated object lies
-    /// along an elongated receptacle. Default: network.
+    /// (the paper's rule); contact = upright, and at a height from the clouds, the
+    /// object's lowest point 1 cm above the densest 1 cm slab of the plate's or
+    /// drawer's labelled points; aligned = contact, turned first so an elongated
+    /// object lies along an elongated receptacle. Default: network (for contain:
+    /// aligned, as chain contain).
     #[arg(long, value_name = "FIT")]
     place_fit: Option<mechknow::infer::PlaceFit>,
 }
@@ -442,10 +443,10 @@ enum ChainTask {
         #[arg(long, value_name = "ANCHOR")]
         grasp_anchor: Option<mechknow::infer::GraspAnchor>,
         /// Where the case is put down: network = the regressed states (the paper's
-        /// rule); contact = their height from the clouds, the case's lowest point 5 mm
-        /// above the densest 1 cm slab of the drawer's points labelled contain;
-        /// aligned = contact, turned first so the case lies along the interior.
-        /// Default: network.
+        /// rule); contact = upright, and at a height from the clouds, the case's
+        /// lowest point 1 cm above the densest 1 cm slab of the drawer's points
+        /// labelled contain; aligned = contact, turned first so the case lies along
+        /// the interior. Default: aligned.
         #[arg(long, value_name = "FIT")]
         place_fit: Option<mechknow::infer::PlaceFit>,
         /// The closed drawer's cloud (PLY/PCD, camera frame).
