@@ -29,6 +29,7 @@
 
 use glam::Vec3;
 
+use super::fusion::plan_axis;
 use super::input::{ObjectCloud, SceneObjects, MIN_OBJECT_POINTS};
 use super::run::{InferOptions, Inference, InferenceResult};
 use super::{PlaceFit, Pose, BASE_FRAME};
@@ -126,14 +127,8 @@ fn front_face(closed: &[[f32; 3]], handle: Vec3) -> crate::Result<(Vec3, Vec3)> 
         .filter(|p| n.dot(*p - a).abs() < FACE_INLIER_M)
         .collect();
     let m = face.iter().sum::<Vec3>() / count as f32;
-    let (mut sxx, mut sxy, mut syy) = (0f32, 0f32, 0f32);
-    for p in &face {
-        let (dx, dy) = (p.x - m.x, p.y - m.y);
-        sxx += dx * dx;
-        sxy += dx * dy;
-        syy += dy * dy;
-    }
-    let theta = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    // A face of coincident points (no line) faces nowhere; take +x's normal then.
+    let theta = plan_axis(face.iter().copied()).map_or(0.0, |(theta, _)| theta);
     let u = Vec3::new(-theta.sin(), theta.cos(), 0.0);
     let c = closed.iter().map(|p| Vec3::from(*p)).sum::<Vec3>() / closed.len() as f32;
     let ahead = u.dot(m - c);
@@ -318,22 +313,21 @@ pub fn plan(
         })?;
     let handle = handle_grasp.position;
 
-    // 2. The drawer's axis.
+    // 2. The drawer's axis, and the front it is the normal of (the relief fit's
+    // plane; with a given axis the front is still sought, and may not be seen).
+    let front = front_face(&closed.points, handle);
     let (direction, direction_source) = match options.pull_direction.and_then(horizontal_unit) {
         Some(u) => (u, "given"),
-        None => (
-            pull_direction(&closed.points, handle).map_err(|e| ChainError::Axis(e.to_string()))?,
-            "estimated",
-        ),
+        None => match &front {
+            Ok((u, _)) => (*u, "estimated"),
+            Err(e) => return Err(ChainError::Axis(e.to_string())),
+        },
     };
     let d = options.open_distance_m;
     let network_handle = handle_grasp;
     let mut handle_grasp = handle_grasp;
-    if options.handle_fit == HandleFit::Relief {
-        let relief = front_face(&closed.points, handle)
-            .ok()
-            .and_then(|(_, face)| relief_centroid(&closed.points, handle, direction, face));
-        if let Some(c) = relief {
+    if let (HandleFit::Relief, Ok((_, face))) = (options.handle_fit, &front) {
+        if let Some(c) = relief_centroid(&closed.points, handle, direction, *face) {
             handle_grasp.position = c;
         }
     }

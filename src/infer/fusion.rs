@@ -66,7 +66,7 @@ pub struct FusionConfig {
     /// Where a grasp state's position is anchored.
     #[serde(default)]
     pub grasp_anchor: GraspAnchor,
-    /// How the support rule's last states are set in height.
+    /// Where the support rule puts the moving object down.
     #[serde(default)]
     pub place_fit: PlaceFit,
 }
@@ -91,8 +91,9 @@ pub enum PlaceFit {
     Network,
     /// The network's plan set upright and in height from the clouds: every state
     /// after S1 keeps only its turn about the vertical from S1 (the labels of the
-    /// rule turn the object no other way), then moves along +z by the one amount that puts the lowest point of the moving object's
-    /// cloud, carried rigidly from S1 to the last state, [`CONTACT_CLEARANCE_M`] above
+    /// rule turn the object no other way), then moves along +z by the one amount
+    /// that puts the lowest point of the moving object's cloud, carried rigidly
+    /// from S1 to the last state, [`CONTACT_CLEARANCE_M`] above
     /// the surface: the mean height of the activated object's points of the decided
     /// class in their densest horizontal slab of ±[`CONTACT_SLAB_M`] (the plate's
     /// well, the drawer's floor; walls and rims spread over many slabs). A regressed
@@ -446,7 +447,7 @@ pub fn fuse_with(
         Function::Pour | Function::Pound => (ObjectRole::Activated, ObjectRole::Associated),
         Function::Support => (ObjectRole::Associated, ObjectRole::Activated),
     };
-    let states = (0..output.offsets.len())
+    let mut states = (0..output.offsets.len())
         .map(|i| {
             let anchor = if i == 0 { moving } else { other };
             recover_state(
@@ -459,7 +460,6 @@ pub fn fuse_with(
             )
         })
         .collect::<InferResult<Vec<_>>>()?;
-    let mut states = states;
     if function == Function::Support && config.place_fit != PlaceFit::Network {
         let align = config.place_fit == PlaceFit::Aligned;
         settle_on_contact(&points, label, (moving, other), align, &mut states);
@@ -537,18 +537,17 @@ fn yaw_part(q: glam::Quat) -> glam::Quat {
 
 /// [`PlaceFit::Contact`] (and with `align`, [`PlaceFit::Aligned`]'s turn first) on
 /// the support rule's states: `moving`'s points are carried rigidly from S1 to the
-/// last state and set down on `other`'s points of class `label`. Returns the lift
-/// (negative: lowered); `None` (states unchanged) with fewer than two states or an
-/// empty point set.
+/// last state and set down on `other`'s points of class `label`. With fewer than two
+/// states or an empty point set the states stay as they are.
 fn settle_on_contact(
     points: &[LabelledPoint],
     label: u8,
     (moving, other): (ObjectRole, ObjectRole),
     align: bool,
     states: &mut [Pose],
-) -> Option<f32> {
-    if states.len() < 2 {
-        return None;
+) {
+    if states.len() < 2 || !points.iter().any(|p| p.role == moving) {
+        return;
     }
     let first = states[0];
     let surface = || {
@@ -556,6 +555,9 @@ fn settle_on_contact(
             .iter()
             .filter(move |p| p.role == other && p.class == label)
             .map(|p| p.position)
+    };
+    let Some(floor) = densest_slab(surface().map(|p| p.z).collect(), CONTACT_SLAB_M) else {
+        return;
     };
     let carried = |states: &[Pose]| {
         let carry = states[states.len() - 1] * first.inverse();
@@ -583,13 +585,11 @@ fn settle_on_contact(
             }
         }
     }
-    let lowest = carried(states).map(|p| p.z).reduce(f32::min)?;
-    let floor = densest_slab(surface().map(|p| p.z).collect(), CONTACT_SLAB_M)?;
+    let lowest = carried(states).map(|p| p.z).fold(f32::INFINITY, f32::min);
     let lift = floor + CONTACT_CLEARANCE_M - lowest;
     for s in &mut states[1..] {
         s.position.z += lift;
     }
-    Some(lift)
 }
 
 /// A grasp state of `role`'s points by `anchor`: the offset re-anchored on all of
